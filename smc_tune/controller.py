@@ -1,0 +1,538 @@
+"""The sliding-mode trajectory-tracking law of the paper, deployable on its own.
+
+This module depends on numpy only.  It holds
+
+* :class:`Gains` and :class:`ControllerSettings` / :class:`AvoidanceSettings`,
+  typed and validated records with one unit per field;
+* :func:`law_update`, the law of section 3.1 (equations 3-12) and the
+  obstacle-avoidance rule of section 3.2, written once against an ``ops``
+  back-end (see :mod:`smc_tune.ops`) so that the simulator's batched and
+  compiled versions run *this* code, not a copy of it;
+* :func:`scan_features`, which reduces a LaserScan ``ranges`` array to what the
+  avoidance rule needs;
+* :class:`SMCController`, a small stateful class a ROS 2 node (or any other
+  deployment) calls once per control period.
+
+Sign and unit conventions
+-------------------------
+The pose ``(x, y, psi)`` is that of the axle centre [m, m, rad]; the tracked
+point is ``h = (x, y) + a (cos psi, sin psi)``; the error is ``e = h_d - h``.
+Angles of LiDAR beams are measured counter-clockwise from the robot's heading,
+as the LDS-01 driver publishes them (``angle_min = 0``).
+
+Discretisation (documented because the paper does not say)
+----------------------------------------------------------
+* ``int e dt`` is a forward rectangle sum: ``I_k = I_{k-1} + e_k dt``.
+* ``de/dt`` and ``d2e/dt2`` are backward differences of the measured samples,
+  ``de_k = (e_k - e_{k-1}) / dt`` and ``dde_k = (de_k - de_{k-1}) / dt``, each
+  optionally passed through a first-order low-pass filter of time constant
+  ``derivative_filter_tau``.  They are zero until enough samples exist (one
+  for ``de``, two for ``dde``), so the first commands carry no spurious spike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Callable, Literal
+
+import numpy as np
+
+from .ops import NP
+
+__all__ = [
+    "Gains",
+    "AvoidanceSettings",
+    "ControllerSettings",
+    "SMCController",
+    "scan_features",
+    "law_update",
+    "law_memory",
+    "BIG_RANGE",
+]
+
+BIG_RANGE = 1.0e3
+"""Stand-in distance [m] for 'no valid return' (finite, so averages stay finite)."""
+
+GAIN_NAMES = ("lambda_p", "lambda_i", "lambda_d", "k")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The four gains of the PID sliding surface and the switching term.
+
+    ``s = lambda_p e + lambda_i int(e) + lambda_d de/dt`` and the switching
+    gain ``k`` of ``u_d = J^-1 k sig(s)``.  The surface polynomial
+    ``lambda_d r^2 + lambda_p r + lambda_i`` has real negative roots when
+    ``lambda_p^2 > 4 lambda_d lambda_i`` (section 3.1): that root condition is
+    checked here.
+    """
+
+    lambda_p: float  #: proportional gain of the surface [-]
+    lambda_i: float  #: integral gain [1/s]
+    lambda_d: float  #: derivative gain [s]
+    k: float  #: switching gain [m/s]
+
+    def __post_init__(self):
+        for name in GAIN_NAMES:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool):
+                raise ValueError(f"gain {name} must be a number, got {v!r}")
+            if not math.isfinite(float(v)):
+                raise ValueError(f"gain {name} must be finite, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.lambda_p <= 0:
+            raise ValueError(f"gain lambda_p must be > 0, got {self.lambda_p}")
+        if self.lambda_i <= 0:
+            raise ValueError(f"gain lambda_i must be > 0, got {self.lambda_i}")
+        if self.lambda_d < 0:
+            raise ValueError(f"gain lambda_d must be >= 0, got {self.lambda_d}")
+        if self.k < 0:
+            raise ValueError(f"gain k must be >= 0, got {self.k}")
+        if not self.lambda_p**2 > 4.0 * self.lambda_d * self.lambda_i:
+            raise ValueError(
+                "gains break the root condition lambda_p^2 > 4 lambda_d lambda_i: "
+                f"{self.lambda_p:g}^2 = {self.lambda_p**2:g} <= "
+                f"4*{self.lambda_d:g}*{self.lambda_i:g} = {4 * self.lambda_d * self.lambda_i:g}"
+            )
+
+    @property
+    def root_margin(self) -> float:
+        """``1 - 4 lambda_d lambda_i / lambda_p^2``, in (0, 1]; 0 is the boundary."""
+        return 1.0 - 4.0 * self.lambda_d * self.lambda_i / self.lambda_p**2
+
+    def as_array(self) -> np.ndarray:
+        """``[lambda_p, lambda_i, lambda_d, k]``."""
+        return np.array([self.lambda_p, self.lambda_i, self.lambda_d, self.k])
+
+    @classmethod
+    def from_array(cls, x) -> "Gains":
+        """Build from ``[lambda_p, lambda_i, lambda_d, k]``."""
+        x = np.asarray(x, dtype=float).ravel()
+        if x.size != 4:
+            raise ValueError(f"expected 4 gains (lambda_p, lambda_i, lambda_d, k), got {x.size}")
+        return cls(*map(float, x))
+
+    @classmethod
+    def parse(cls, text: str) -> "Gains":
+        """Parse ``"lambda_p,lambda_i,lambda_d,k"`` (as on the command line)."""
+        parts = [p for p in text.replace(" ", "").split(",") if p]
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            raise ValueError(f"gains must be 4 comma-separated numbers, got {text!r}") from None
+        if len(values) != 4:
+            raise ValueError(
+                f"gains must be 4 comma-separated numbers lambda_p,lambda_i,lambda_d,k; got {len(values)}"
+            )
+        return cls.from_array(values)
+
+
+@dataclass(frozen=True)
+class AvoidanceSettings:
+    """The LiDAR obstacle-avoidance rule of section 3.2 and its variants.
+
+    The literal rule (the defaults): if any valid beam in the front
+    ``sector_deg`` is shorter than ``r_o``, command ``(u_avoid, w_avoid)``;
+    otherwise the SMC command.
+    """
+
+    enabled: bool = True  #: apply the rule at all
+    r_o: float = 0.15  #: trigger distance R_o [m] (the paper's gamma_i = 15 cm)
+    u_avoid: float = 0.05  #: linear velocity while avoiding [m/s]
+    w_avoid: float = 0.5  #: angular velocity magnitude while avoiding [rad/s]
+    sector_deg: float = 180.0  #: width of the front sector, centred on the heading [deg]
+    invalid: Literal["ignore", "too_close"] = "ignore"
+    """Invalid returns (published as 0.0): ``ignore`` them, or count them as
+    ``too_close`` (what a naive ``min(ranges) < R_o`` does)."""
+    release: float | None = None
+    """Hysteresis: leave avoidance only once the nearest valid front return is
+    at least this far [m]; ``None`` means ``r_o`` (the literal rule)."""
+    hold_time: float = 0.0  #: minimum time spent in an avoidance episode [s]
+    turn: Literal["left", "away"] = "left"
+    """``left``: always turn counter-clockwise (the paper); ``away``: turn away
+    from the side of the nearest return, chosen when the episode starts."""
+
+    def __post_init__(self):
+        if self.r_o <= 0:
+            raise ValueError(f"avoidance.r_o must be > 0, got {self.r_o}")
+        if not 0 < self.sector_deg <= 360:
+            raise ValueError(f"avoidance.sector_deg must be in (0, 360], got {self.sector_deg}")
+        if self.release is not None and self.release < self.r_o:
+            raise ValueError(
+                f"avoidance.release ({self.release}) must be >= avoidance.r_o ({self.r_o})"
+            )
+        if self.hold_time < 0:
+            raise ValueError(f"avoidance.hold_time must be >= 0, got {self.hold_time}")
+        if self.invalid not in ("ignore", "too_close"):
+            raise ValueError(f"avoidance.invalid must be 'ignore' or 'too_close', got {self.invalid!r}")
+        if self.turn not in ("left", "away"):
+            raise ValueError(f"avoidance.turn must be 'left' or 'away', got {self.turn!r}")
+
+    @property
+    def release_distance(self) -> float:
+        """The release distance [m] actually used."""
+        return self.r_o if self.release is None else self.release
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Everything besides the gains that decides the law's output."""
+
+    a: float = 0.1  #: offset of the tracked point ahead of the axle [m]
+    sig: Literal["sign", "sat", "tanh"] = "sign"  #: switching function (the paper: sign)
+    phi: float = 0.05  #: boundary-layer width of ``sat``/``tanh`` [units of s]
+    control_rate: float = 10.0  #: rate of the control loop [Hz]
+    u_max: float = 0.22  #: linear velocity the controller will command at most [m/s]
+    w_max: float = 2.84  #: angular velocity the controller will command at most [rad/s]
+    derivative_filter_tau: float = 0.0  #: low-pass time constant on de and dde; 0 = none [s]
+    anti_windup: bool = False  #: freeze the integral while avoiding or saturated
+    avoidance: AvoidanceSettings = field(default_factory=AvoidanceSettings)
+
+    def __post_init__(self):
+        if isinstance(self.avoidance, dict):
+            object.__setattr__(self, "avoidance", AvoidanceSettings(**self.avoidance))
+        if self.a <= 0:
+            raise ValueError(f"controller.a must be > 0, got {self.a}")
+        if self.sig not in ("sign", "sat", "tanh"):
+            raise ValueError(f"controller.sig must be 'sign', 'sat' or 'tanh', got {self.sig!r}")
+        if self.phi <= 0:
+            raise ValueError(f"controller.phi must be > 0, got {self.phi}")
+        if self.control_rate <= 0:
+            raise ValueError(f"controller.control_rate must be > 0, got {self.control_rate}")
+        if self.u_max <= 0 or self.w_max <= 0:
+            raise ValueError("controller.u_max and controller.w_max must be > 0")
+        if self.derivative_filter_tau < 0:
+            raise ValueError("controller.derivative_filter_tau must be >= 0")
+
+    @property
+    def period(self) -> float:
+        """Control period [s]."""
+        return 1.0 / self.control_rate
+
+
+# --------------------------------------------------------------------------
+# The law, written once against an ops back-end
+# --------------------------------------------------------------------------
+
+#: Names of the law's memory (per rollout).  Vectors are split into x and y.
+LAW_MEMORY = (
+    "ix", "iy",            # integral of e [m s]
+    "epx", "epy",          # previous error sample [m]
+    "dpx", "dpy",          # previous (filtered) de [m/s]
+    "ddx", "ddy",          # previous (filtered) dde [m/s^2]
+    "nk",                  # samples seen so far (saturates at 2)
+    "mode",                # 1 while avoiding
+    "t_in",                # time spent in the current avoidance episode [s]
+    "turn_dir",            # +1 left, -1 right (held over an episode)
+    "sat_prev",            # 1 if the previous SMC command saturated
+)
+
+
+def law_memory(shape=()) -> dict:
+    """Initial memory of the law (zeros; ``turn_dir`` = +1)."""
+    mem = {name: np.zeros(shape) for name in LAW_MEMORY}
+    mem["turn_dir"] = np.ones(shape)
+    return mem
+
+
+def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
+    """The numeric parameters :func:`law_update` reads, from records.
+
+    ``gains`` may be a :class:`Gains` or anything with the four attributes
+    (arrays for a batch, CasADi symbols for the compiled kernel).
+    """
+    av = settings.avoidance
+    return SimpleNamespace(
+        lp=gains.lambda_p, li=gains.lambda_i, ld=gains.lambda_d, k=gains.k,
+        a=settings.a, phi=settings.phi, u_max=settings.u_max, w_max=settings.w_max,
+        deriv_alpha=_filter_alpha(settings),
+        anti_windup=float(settings.anti_windup),
+        r_o=av.r_o, release=av.release_distance, hold=av.hold_time,
+        u_avoid=av.u_avoid, w_avoid=av.w_avoid, turn_away=float(av.turn == "away"),
+    )
+
+
+def _filter_alpha(settings: ControllerSettings) -> float:
+    tau, dt = settings.derivative_filter_tau, settings.period
+    return 1.0 if tau == 0 else dt / (tau + dt)
+
+
+def _sig(ops, s, kind: str, phi):
+    if kind == "sign":
+        return ops.sign(s)
+    if kind == "sat":
+        return ops.fmin(ops.fmax(s / phi, -1.0), 1.0)
+    if kind == "tanh":
+        return ops.tanh(s / phi)
+    raise ValueError(f"unknown switching function {kind!r}")
+
+
+def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
+               invalid="ignore", avoidance=True):
+    """One control period of the law.
+
+    Parameters
+    ----------
+    ops : namespace
+        Array back-end (:data:`smc_tune.ops.NP` or :func:`smc_tune.ops.casadi_ops`).
+    P : namespace
+        Numeric parameters, from :func:`law_params` (scalars, arrays or symbols).
+    mem : dict
+        Law memory (:data:`LAW_MEMORY`); not modified, a new dict is returned.
+    e : (ex, ey)
+        Position error ``h_d - h`` of the tracked point [m].
+    hd_dot : (vx, vy)
+        Reference velocity [m/s].
+    cs : (cos psi, sin psi)
+        Heading of the robot.
+    dt : float
+        Time since the previous sample [s] (the control period in simulation).
+    feat : (d_near, theta_near, invalid_any)
+        Scan features from :func:`scan_features` or the simulator's geometric
+        query: nearest valid return in the front sector [m] (``BIG_RANGE`` when
+        none), its bearing [deg], and 1 if any front beam is invalid.
+    sig, invalid, avoidance : str, str, bool
+        Structural settings (chosen before compiling).
+
+    Returns
+    -------
+    u, w, mem_new, info
+        Command [m/s, rad/s], new memory, and ``info`` with the sliding surface
+        ``(sx, sy)`` and the SMC command before the avoidance switch.
+    """
+    ex, ey = e
+    c, s_ = cs
+    nk = mem["nk"]
+    alpha = P.deriv_alpha
+
+    # Derivatives of the measured error: backward differences, optional filter.
+    have1 = nk >= 1
+    have2 = nk >= 2
+    dxr = ops.where(have1, (ex - mem["epx"]) / dt, 0.0)
+    dyr = ops.where(have1, (ey - mem["epy"]) / dt, 0.0)
+    dex = ops.where(have1, mem["dpx"] + alpha * (dxr - mem["dpx"]), 0.0)
+    dey = ops.where(have1, mem["dpy"] + alpha * (dyr - mem["dpy"]), 0.0)
+    ddxr = ops.where(have2, (dex - mem["dpx"]) / dt, 0.0)
+    ddyr = ops.where(have2, (dey - mem["dpy"]) / dt, 0.0)
+    ddex = ops.where(have2, mem["ddx"] + alpha * (ddxr - mem["ddx"]), 0.0)
+    ddey = ops.where(have2, mem["ddy"] + alpha * (ddyr - mem["ddy"]), 0.0)
+
+    # Avoidance decision (section 3.2) with optional hysteresis and hold time.
+    mode = mem["mode"]
+    if avoidance:
+        d_near, theta_near, inv_any = feat
+        trig = d_near < P.r_o
+        if invalid == "too_close":
+            trig = ops.or_(trig, inv_any > 0.5)
+        released = ops.and_(d_near >= P.release, mem["t_in"] >= P.hold)
+        if invalid == "too_close":
+            released = ops.and_(released, inv_any < 0.5)
+        avoiding = ops.as_float(ops.or_(trig, ops.and_(mode > 0.5, ops.not_(released))))
+        starting = ops.and_(avoiding > 0.5, mode < 0.5)
+        # Turn away from the side of the nearest return (bearing > 0: on the left).
+        away_dir = ops.where(theta_near > 0, -1.0, 1.0)
+        new_dir = ops.where(P.turn_away > 0.5, away_dir, 1.0)
+        turn_dir = ops.where(starting, new_dir, mem["turn_dir"])
+        t_in = ops.where(avoiding > 0.5, ops.where(starting, 0.0, mem["t_in"] + dt), 0.0)
+    else:
+        avoiding = mode * 0.0
+        turn_dir = mem["turn_dir"]
+        t_in = mem["t_in"]
+
+    # Integral of the error, optionally frozen (anti-windup).
+    freeze = (P.anti_windup > 0.5) * ops.as_float(ops.or_(avoiding > 0.5, mem["sat_prev"] > 0.5))
+    ix = mem["ix"] + (1.0 - freeze) * ex * dt
+    iy = mem["iy"] + (1.0 - freeze) * ey * dt
+
+    # Sliding surface (4) and the law u = J^-1 [hd_dot + li/lp e + ld/lp dde + k sig(s)].
+    sx = P.lp * ex + P.li * ix + P.ld * dex
+    sy = P.lp * ey + P.li * iy + P.ld * dey
+    vx = hd_dot[0] + (P.li / P.lp) * ex + (P.ld / P.lp) * ddex + P.k * _sig(ops, sx, sig, P.phi)
+    vy = hd_dot[1] + (P.li / P.lp) * ey + (P.ld / P.lp) * ddey + P.k * _sig(ops, sy, sig, P.phi)
+    # J^-1 = [[c, s], [-s/a, c/a]]  (det J = a)
+    u_smc = c * vx + s_ * vy
+    w_smc = (c * vy - s_ * vx) / P.a
+    sat = ops.as_float(ops.or_(ops.fabs(u_smc) > P.u_max, ops.fabs(w_smc) > P.w_max))
+
+    if avoidance:
+        u = ops.where(avoiding > 0.5, P.u_avoid, u_smc)
+        w = ops.where(avoiding > 0.5, turn_dir * P.w_avoid, w_smc)
+    else:
+        u, w = u_smc, w_smc
+    u = ops.fmin(ops.fmax(u, -P.u_max), P.u_max)
+    w = ops.fmin(ops.fmax(w, -P.w_max), P.w_max)
+
+    mem_new = {
+        "ix": ix, "iy": iy, "epx": ex, "epy": ey, "dpx": dex, "dpy": dey,
+        "ddx": ddex, "ddy": ddey, "nk": ops.fmin(nk + 1.0, 2.0), "mode": avoiding,
+        "t_in": t_in, "turn_dir": turn_dir, "sat_prev": sat,
+    }
+    info = {"sx": sx, "sy": sy, "u_smc": u_smc, "w_smc": w_smc}
+    return u, w, mem_new, info
+
+
+# --------------------------------------------------------------------------
+# LaserScan -> features
+# --------------------------------------------------------------------------
+
+def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0,
+                  angle_increment: float = math.radians(1.0), range_min: float = 0.12,
+                  range_max: float = 3.5):
+    """Reduce LaserScan ``ranges`` to the features the avoidance rule reads.
+
+    Parameters
+    ----------
+    ranges : array (..., n_beams)
+        Ranges [m] as the driver publishes them: invalid returns are 0.0 (or
+        non-finite); beam ``j`` is at ``angle_min + j * angle_increment`` rad,
+        counter-clockwise from the heading.
+    settings : AvoidanceSettings
+        Sector width.
+    angle_min, angle_increment, range_min, range_max : float
+        The LaserScan message fields (LDS-01 defaults).
+
+    Returns
+    -------
+    d_near, theta_near, invalid_any : arrays (...)
+        Nearest valid return in the front sector [m] (``BIG_RANGE`` if none),
+        its bearing in (-180, 180] [deg] (0 if none), and 1.0 where any beam
+        of the sector is invalid.
+    """
+    r = np.asarray(ranges, dtype=float)
+    n = r.shape[-1]
+    ang = np.degrees(angle_min + angle_increment * np.arange(n))
+    rel = (ang + 180.0) % 360.0 - 180.0
+    rel = np.where(rel == -180.0, 180.0, rel)
+    half = settings.sector_deg / 2.0
+    in_sector = np.abs(rel) <= half + 1e-9
+    rs = r[..., in_sector]
+    valid = np.isfinite(rs) & (rs >= range_min) & (rs <= range_max)
+    masked = np.where(valid, rs, BIG_RANGE)
+    j = np.argmin(masked, axis=-1)
+    d_near = np.take_along_axis(masked, j[..., None], axis=-1)[..., 0]
+    theta = np.where(d_near < BIG_RANGE, rel[in_sector][j], 0.0)
+    invalid_any = (~valid).any(axis=-1).astype(float)
+    return d_near, theta, invalid_any
+
+
+# --------------------------------------------------------------------------
+# Deployable controller
+# --------------------------------------------------------------------------
+
+Reference = Callable[[float], tuple]
+
+
+class SMCController:
+    """The paper's sliding-mode law with the avoidance rule, for deployment.
+
+    Parameters
+    ----------
+    gains : Gains or sequence of 4 floats
+        ``(lambda_p, lambda_i, lambda_d, k)``.
+    settings : ControllerSettings, optional
+        Defaults follow the paper.
+    reference : callable, optional
+        ``reference(t) -> (h_d, h_d_dot)`` with two-vectors [m], [m/s].  If
+        omitted, pass ``reference=`` to every :meth:`step`.
+
+    Examples
+    --------
+    Regulate the tracked point to (1, 0) from the origin:
+
+    >>> ctrl = SMCController([1.0, 0.5, 0.0, 0.0],
+    ...                      reference=lambda t: ((1.0, 0.0), (0.0, 0.0)))
+    >>> u, w = ctrl.step(0.0, (0.0, 0.0, 0.0))
+    >>> round(u, 3), round(w, 3)   # 0.5 * 0.9 m error, straight ahead
+    (0.22, 0.0)
+    """
+
+    def __init__(self, gains, settings: ControllerSettings | None = None,
+                 reference: Reference | None = None):
+        if not isinstance(gains, Gains):
+            gains = Gains.from_array(gains)
+        self.gains = gains
+        self.settings = settings or ControllerSettings()
+        self.reference = reference
+        self._P = law_params(gains, self.settings)
+        self.reset()
+
+    @classmethod
+    def from_file(cls, path, reference: Reference | None = None) -> "SMCController":
+        """Build the controller from an exported gains file (ROS 2 YAML or JSON)."""
+        from .export import load_gains  # local: the exporter imports this module
+
+        gains, settings = load_gains(path, with_settings=True)
+        return cls(gains, settings, reference=reference)
+
+    def reset(self) -> None:
+        """Forget the integral, the derivative history and the avoidance state."""
+        self._mem = law_memory(())
+        self._t_prev: float | None = None
+        self.last = {}
+
+    @property
+    def avoiding(self) -> bool:
+        """True while the avoidance rule is in command."""
+        return bool(self._mem["mode"] > 0.5)
+
+    def step(self, t: float, pose, scan=None, reference=None, **scan_fields) -> tuple[float, float]:
+        """Compute the command for one control period.
+
+        Parameters
+        ----------
+        t : float
+            Time [s] of the measurement.
+        pose : (x, y, psi)
+            Axle-centre pose [m, m, rad] (odometry).
+        scan : array of ranges, optional
+            LaserScan ``ranges``; ``None`` means no obstacle information.
+        reference : (h_d, h_d_dot), optional
+            The reference at ``t`` (else the callable given at construction).
+        **scan_fields
+            ``angle_min``, ``angle_increment``, ``range_min``, ``range_max`` of
+            the LaserScan message, when not the LDS-01's.
+
+        Returns
+        -------
+        (u, w) : floats
+            Linear [m/s] and angular [rad/s] velocity command.
+        """
+        if reference is None:
+            if self.reference is None:
+                raise ValueError("no reference: pass reference= to step() or to the constructor")
+            reference = self.reference(t)
+        hd, hd_dot = reference
+        x, y, psi = (float(v) for v in pose)
+        c, s = math.cos(psi), math.sin(psi)
+        a = self.settings.a
+        e = (float(hd[0]) - (x + a * c), float(hd[1]) - (y + a * s))
+        dt = self.settings.period if self._t_prev is None else float(t) - self._t_prev
+        if dt <= 0:
+            raise ValueError(f"time must increase between steps (dt = {dt})")
+        av = self.settings.avoidance
+        if scan is None or not av.enabled:
+            feat = (np.float64(BIG_RANGE), np.float64(0.0), np.float64(0.0))
+        else:
+            feat = scan_features(scan, av, **scan_fields)
+        u, w, mem, info = law_update(
+            NP, self._P, self._mem, e, (float(hd_dot[0]), float(hd_dot[1])), (c, s), dt,
+            feat, sig=self.settings.sig, invalid=av.invalid, avoidance=av.enabled,
+        )
+        self._mem = mem
+        self._t_prev = float(t)
+        self.last = {k: float(v) for k, v in info.items()}
+        return float(u), float(w)
+
+    def to_dict(self) -> dict:
+        """Gains and settings as plain data."""
+        return {"gains": dataclasses.asdict(self.gains), "settings": dataclasses.asdict(self.settings)}
+
+    def __repr__(self) -> str:
+        g = self.gains
+        return (f"SMCController(lambda_p={g.lambda_p:g}, lambda_i={g.lambda_i:g}, "
+                f"lambda_d={g.lambda_d:g}, k={g.k:g}, sig={self.settings.sig!r})")

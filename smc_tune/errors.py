@@ -1,0 +1,55 @@
+"""User-facing errors: one clear message, exit code 2 at the command line."""
+
+from __future__ import annotations
+
+__all__ = ["InputError", "format_validation_error", "yaml_line"]
+
+
+class InputError(ValueError):
+    """Bad input from the user: a file, a field, a value.  Its message is shown as is."""
+
+
+def yaml_line(node, loc) -> int | None:
+    """1-based line of the YAML node at path ``loc`` (keys and list indices), if found."""
+    line = None
+    for key in loc:
+        if node is None:
+            break
+        if hasattr(node, "value") and isinstance(node.value, list) and node.value and isinstance(node.value[0], tuple):
+            # A mapping: find the key.
+            nxt = None
+            for k, v in node.value:
+                if getattr(k, "value", None) == str(key):
+                    line = k.start_mark.line + 1
+                    nxt = v
+                    break
+            node = nxt
+        elif hasattr(node, "value") and isinstance(node.value, list) and isinstance(key, int):
+            if 0 <= key < len(node.value):
+                node = node.value[key]
+                line = node.start_mark.line + 1
+            else:
+                node = None
+        else:
+            break
+    return line
+
+
+def format_validation_error(exc, source: str, node=None) -> str:
+    """One message naming every rejected field (dotted path, YAML line, reason)."""
+    parts = []
+    for err in exc.errors():
+        loc = [p for p in err["loc"] if not (isinstance(p, str) and p in ("box", "circle", "point", "line", "figure_eight", "function-after[_check(), Scenario]"))]
+        loc = [p for p in loc if not (isinstance(p, str) and p.startswith(("function-", "tagged-union")))]
+        dotted = ".".join(str(p) for p in loc) or "(top level)"
+        line = yaml_line(node, loc) if node is not None else None
+        where = f"{source}:{line}" if line else source
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden" or err["type"] == "unexpected_keyword_argument":
+            msg = "unknown key"
+        elif err["type"] == "missing":
+            msg = "required field is missing"
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        parts.append(f"{where}: {dotted}: {msg}")
+    return "\n".join(parts)

@@ -1,0 +1,273 @@
+"""The LDS-01 (HLS-LFCD2) LiDAR: ray casting and an exact geometric query.
+
+Two ways to see obstacles, which must agree:
+
+* :func:`raycast` casts every beam against every obstacle (numpy, vectorised
+  over rollouts, beams and obstacles) and publishes ranges as the driver does:
+  a return under ``range_min`` or beyond ``range_max`` is 0.0.  Gaussian range
+  noise is applied before that test.  :func:`smc_tune.controller.scan_features`
+  then reduces the scan.
+* :func:`geometric_features` computes the same three features directly from
+  the obstacle geometry, without beams, for the compiled hot loop.  Each
+  obstacle is split into "radial primitives" (the faces of a box that face
+  the sensor, or a circle) along which the first-hit range ``r(delta)`` grows
+  with the angle ``|delta|`` from the primitive's nearest direction.  So the
+  beams of the primitive whose range lies in ``[range_min, range_max]`` form
+  two angular intervals, and the nearest valid beam is the first whole beam
+  angle inside them: exact for the discrete 1-degree beams, not an
+  approximation by a continuous fan.  Not modelled there (and said so): one
+  obstacle hiding another from the sensor; the ray caster does model it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+
+from .controller import BIG_RANGE
+
+__all__ = ["LidarConfig", "raycast", "geometric_features", "sensor_pose"]
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """The LDS-01 as mounted on the Burger."""
+
+    n_beams: int = 360  #: beams per scan
+    angle_increment_deg: float = 1.0  #: [deg]
+    range_min: float = 0.12  #: returns closer than this are published as 0.0 [m]
+    range_max: float = 3.5  #: [m]
+    offset_x: float = -0.032  #: sensor ahead of the axle centre [m] (negative: behind)
+    scan_rate: float = 5.0  #: full scans per second [Hz]; the scan is held between
+    noise_sigma: float = 0.0  #: Gaussian range noise [m] (Gazebo's model: 0.01)
+
+    def __post_init__(self):
+        if self.n_beams <= 0 or self.angle_increment_deg <= 0:
+            raise ValueError("lidar.n_beams and lidar.angle_increment_deg must be > 0")
+        if not 0 < self.range_min < self.range_max:
+            raise ValueError("lidar needs 0 < range_min < range_max")
+        if self.scan_rate <= 0:
+            raise ValueError(f"lidar.scan_rate must be > 0, got {self.scan_rate}")
+        if self.noise_sigma < 0:
+            raise ValueError(f"lidar.noise_sigma must be >= 0, got {self.noise_sigma}")
+
+    def beam_angles_deg(self) -> np.ndarray:
+        """Beam bearings relative to the heading, in [0, 360) [deg]."""
+        return self.angle_increment_deg * np.arange(self.n_beams)
+
+
+def sensor_pose(x, y, c, s, offset_x):
+    """Sensor position for an axle pose (heading as cos, sin)."""
+    return x + offset_x * c, y + offset_x * s
+
+
+# --------------------------------------------------------------------------
+# Ray casting (numpy reference)
+# --------------------------------------------------------------------------
+
+def raycast(sx, sy, psi, obstacles, cfg: LidarConfig, noise=None):
+    """Cast all beams of one scan per rollout.
+
+    Parameters
+    ----------
+    sx, sy, psi : arrays (R,)
+        Sensor position [m] and heading [rad].
+    obstacles : list of Box / Circle
+        The same obstacles for every rollout.
+    cfg : LidarConfig
+    noise : array broadcastable to (R, n_beams), optional
+        Range noise [m] added to the true ranges before the validity test
+        (the caller draws it, so that it can be shared between rollouts).
+
+    Returns
+    -------
+    ranges : array (R, n_beams)
+        As the driver publishes them: invalid returns are 0.0.
+    """
+    sx, sy, psi = (np.atleast_1d(np.asarray(v, dtype=float))[:, None] for v in (sx, sy, psi))
+    ang = psi + np.radians(cfg.beam_angles_deg())[None, :]
+    dx, dy = np.cos(ang), np.sin(ang)  # (R, n)
+    best = np.full(ang.shape, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for ob in obstacles:
+            cx, cy = ob.center
+            mx, my = sx - cx, sy - cy
+            if ob.kind == "circle":
+                b = dx * mx + dy * my
+                cc = mx * mx + my * my - ob.radius**2
+                disc = b * b - cc
+                t = -b - np.sqrt(np.maximum(disc, 0.0))
+                hit = (disc >= 0) & (t >= 0) & (cc > 0)
+            else:
+                hx, hy = ob.size[0] / 2, ob.size[1] / 2
+                cz, sz = math.cos(ob.yaw), math.sin(ob.yaw)
+                # The ray in the box frame, then the slab test.
+                lx, ly = cz * mx + sz * my, -sz * mx + cz * my
+                ux, uy = cz * dx + sz * dy, -sz * dx + cz * dy
+                tmin = np.full(ang.shape, -np.inf)
+                tmax = np.full(ang.shape, np.inf)
+                for l, u, h in ((lx, ux, hx), (ly, uy, hy)):
+                    t1, t2 = (-h - l) / u, (h - l) / u
+                    inside = np.abs(l) <= h  # a ray parallel to the slab: inside it or never
+                    lo = np.where(u == 0, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+                    hi = np.where(u == 0, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
+                    tmin, tmax = np.maximum(tmin, lo), np.minimum(tmax, hi)
+                t = tmin
+                hit = (t <= tmax) & (t >= 0)
+            best = np.minimum(best, np.where(hit, t, np.inf))
+    r = best if noise is None else best + noise
+    valid = np.isfinite(r) & (r >= cfg.range_min) & (r <= cfg.range_max)
+    return np.where(valid, r, 0.0)
+
+
+# --------------------------------------------------------------------------
+# Exact geometric query (ops back-end)
+# --------------------------------------------------------------------------
+
+def _deg(x):
+    return x * (180.0 / math.pi)
+
+
+def _primitive(ops, phi, lo, hi, dmin, dmax, rfun, visible, L):
+    """Features of one radial primitive.
+
+    ``phi``: bearing of the nearest direction [deg]; ``lo, hi``: window of the
+    primitive relative to ``phi`` [deg]; ``dmin``: |delta| below which a beam
+    reads under range_min (0: none); ``dmax``: |delta| beyond which it reads
+    over range_max (negative: no beam within range); ``rfun(delta_deg)``;
+    ``visible``: mask; ``L``: sector/beam numbers.
+
+    Returns ``d_near, theta_near, blind_any, count``.
+    """
+    inc = L.inc
+    Lw = ops.fmax(phi + lo, -L.half)
+    Uw = ops.fmin(phi + hi, L.half)
+    # Right of phi: first beam at or after phi + dmin.
+    aR = ops.fmax(Lw, phi + dmin)
+    bR = ops.fmin(Uw, phi + dmax)
+    jR = ops.ceil(aR / inc - 1e-9) * inc
+    okR = ops.and_(visible, jR <= bR + 1e-9)
+    # Left of phi: last beam at or before phi - dmin.
+    aL = ops.fmax(Lw, phi - dmax)
+    bL = ops.fmin(Uw, phi - dmin)
+    jL = ops.floor(bL / inc + 1e-9) * inc
+    okL = ops.and_(visible, jL >= aL - 1e-9)
+    rR = ops.where(okR, rfun(jR - phi), BIG_RANGE)
+    rL = ops.where(okL, rfun(jL - phi), BIG_RANGE)
+    d_near = ops.fmin(rR, rL)
+    theta = ops.where(rR <= rL, jR, jL)
+    # Blind beams: |delta| < dmin inside the window.
+    aB = ops.fmax(Lw, phi - dmin)
+    bB = ops.fmin(Uw, phi + dmin)
+    blind = ops.and_(ops.and_(visible, dmin > 0),
+                     ops.ceil(aB / inc + 1e-9) <= ops.floor(bB / inc - 1e-9))
+    # Beams with any return (within range_max) inside the window.
+    aC = ops.fmax(Lw, phi - ops.fmax(dmax, 0.0))
+    bC = ops.fmin(Uw, phi + ops.fmax(dmax, 0.0))
+    n = ops.floor(bC / inc + 1e-9) - ops.ceil(aC / inc - 1e-9) + 1.0
+    count = ops.where(ops.and_(visible, dmax >= 0), ops.fmax(n, 0.0), 0.0)
+    return d_near, theta, ops.as_float(blind), count
+
+
+def _combine(ops, acc, feat):
+    if acc is None:
+        return feat
+    d0, t0, b0, n0 = acc
+    d1, t1, b1, n1 = feat
+    closer = d1 < d0
+    return (ops.fmin(d0, d1), ops.where(closer, t1, t0), ops.fmax(b0, b1), n0 + n1)
+
+
+def geometric_features(ops, sx, sy, c, s, boxes, circles, L):
+    """Scan features computed from geometry (see the module docstring).
+
+    Parameters
+    ----------
+    sx, sy : sensor position [m]; ``c, s``: heading as (cos, sin).
+    boxes : list of namespaces ``cx, cy, hx, hy, c, s`` (numbers or symbols)
+    circles : list of namespaces ``cx, cy, r``
+    L : namespace with ``inc`` (beam increment) and ``half`` (half the sector)
+        [deg], ``rmin``, ``rmax`` [m] and ``n_sector`` (beams in the sector).
+
+    Returns
+    -------
+    d_near, theta_near, invalid_any
+        As :func:`smc_tune.controller.scan_features` returns them.
+    """
+    acc = None
+
+    def rel_bearing(dx, dy):
+        # Bearing of world direction (dx, dy) relative to the heading [deg].
+        return _deg(ops.atan2(c * dy - s * dx, c * dx + s * dy))
+
+    for b in boxes:
+        # Outward normals (world) and their half extents / tangent half lengths.
+        faces = (
+            (b.c, b.s, b.hx, b.hy),
+            (-b.c, -b.s, b.hx, b.hy),
+            (-b.s, b.c, b.hy, b.hx),
+            (b.s, -b.c, b.hy, b.hx),
+        )
+        for nx, ny, hn, ht in faces:
+            # Perpendicular distance from the sensor to the face's line.
+            p = nx * (sx - b.cx) + ny * (sy - b.cy) - hn
+            visible = p > 1e-12
+            ps = ops.where(visible, p, 1.0)
+            # Tangential coordinate of the sensor (t = (-ny, nx)).
+            tau = -ny * (sx - b.cx) + nx * (sy - b.cy)
+            phi = rel_bearing(-nx, -ny)
+            lo = _deg(ops.atan2(tau - ht, ps))
+            hi = _deg(ops.atan2(tau + ht, ps))
+            dmin = ops.where(ps < L.rmin, _deg(ops.acos(ops.fmin(ps / L.rmin, 1.0))), 0.0)
+            dmax = ops.where(ps < L.rmax, _deg(ops.acos(ops.fmin(ps / L.rmax, 1.0))), -1.0)
+
+            def rfun(delta, ps=ps):
+                return ps / ops.cos(delta * (math.pi / 180.0))
+
+            acc = _combine(ops, acc, _primitive(ops, phi, lo, hi, dmin, dmax, rfun, visible, L))
+
+    for ci in circles:
+        dx, dy = ci.cx - sx, ci.cy - sy
+        D2 = dx * dx + dy * dy
+        D = ops.sqrt(D2)
+        visible = D > ci.r + 1e-12
+        Ds = ops.where(visible, D, ci.r + 1.0)
+        D2s = Ds * Ds
+        r2 = ci.r * ci.r
+        tan2 = D2s - r2  # squared tangent length
+        w = _deg(ops.atan2(ci.r, ops.sqrt(ops.fmax(tan2, 0.0))))  # half-width of the window
+
+        def thresh(x):
+            cosv = (D2s + x * x - r2) / (2.0 * x * Ds)
+            inner = _deg(ops.acos(ops.fmin(ops.fmax(cosv, -1.0), 1.0)))
+            return ops.where(x * x >= tan2, w, inner)
+
+        dmin = ops.where(Ds - ci.r < L.rmin, thresh(L.rmin), 0.0)
+        dmax = ops.where(Ds - ci.r <= L.rmax, thresh(L.rmax), -1.0)
+        phi = rel_bearing(dx, dy)
+
+        def rfun(delta, Ds=Ds, r2=r2):
+            dr = delta * (math.pi / 180.0)
+            sn = ops.sin(dr)
+            return Ds * ops.cos(dr) - ops.sqrt(ops.fmax(r2 - D2s * sn * sn, 0.0))
+
+        acc = _combine(ops, acc, _primitive(ops, phi, -w, w, dmin, dmax, rfun, visible, L))
+
+    if acc is None:
+        zero = sx * 0.0
+        return zero + BIG_RANGE, zero, zero + 1.0
+    d_near, theta, blind, count = acc
+    no_return = ops.as_float(count < L.n_sector - 0.5)
+    return d_near, theta, ops.fmax(blind, no_return)
+
+
+def sector_numbers(cfg: LidarConfig, sector_deg: float) -> SimpleNamespace:
+    """The sector/beam numbers :func:`geometric_features` needs."""
+    half = sector_deg / 2.0
+    inc = cfg.angle_increment_deg
+    n_sector = 2 * math.floor(half / inc + 1e-9) + 1
+    return SimpleNamespace(inc=inc, half=half, rmin=cfg.range_min, rmax=cfg.range_max,
+                           n_sector=float(n_sector))

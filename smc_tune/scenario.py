@@ -1,0 +1,291 @@
+"""Scenarios as data: a reference, a start pose, obstacles and a duration.
+
+Scenarios are YAML files.  Those shipped with the package (``smc_tune/scenarios``)
+load by name, any other by path::
+
+    >>> from smc_tune.scenario import load_scenario
+    >>> sc = load_scenario("paper_circle")
+    >>> sc.duration, len(sc.obstacle_list())
+    (90.0, 2)
+
+Every reference is turned into one generic form per axis,
+``p0 + v t + A1 cos(w1 t + f1) + A2 cos(w2 t + f2)``, so that one compiled
+simulator kernel serves every scenario.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from .errors import InputError, format_validation_error
+from .geometry import Box, Circle
+
+__all__ = ["Scenario", "load_scenario", "list_scenarios", "SCENARIO_DIR"]
+
+SCENARIO_DIR = resources.files("smc_tune") / "scenarios"
+
+Vec2 = tuple[float, float]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Pose(_Strict):
+    """Axle-centre pose."""
+
+    x: float = 0.0  #: [m]
+    y: float = 0.0  #: [m]
+    psi: float = 0.0  #: heading [rad]
+
+
+class CircleRef(_Strict):
+    """``h_d = center + radius (cos(omega t + phase), sin(omega t + phase))``."""
+
+    kind: Literal["circle"]
+    center: Vec2 = (0.0, 0.0)  #: [m]
+    radius: float = Field(gt=0)  #: [m]
+    omega: float = Field(0.1)  #: angular rate, signed [rad/s]
+    phase: float = 0.0  #: [rad]
+
+    def coefficients(self):
+        cx, cy = self.center
+        R, w, f = self.radius, self.omega, self.phase
+        return ([cx, 0.0, R, w, f, 0.0, 0.0, 0.0],
+                [cy, 0.0, R, w, f - math.pi / 2, 0.0, 0.0, 0.0])
+
+
+class FigureEightRef(_Strict):
+    """``h_d = center + (ax sin(omega t), ay sin(2 omega t))`` (a lemniscate of Gerono)."""
+
+    kind: Literal["figure_eight"]
+    center: Vec2 = (0.0, 0.0)  #: [m]
+    ax: float = Field(gt=0)  #: half-width along x [m]
+    ay: float = Field(gt=0)  #: half-height along y [m]
+    omega: float = Field(0.05, gt=0)  #: [rad/s]
+
+    def coefficients(self):
+        cx, cy = self.center
+        w = self.omega
+        return ([cx, 0.0, self.ax, w, -math.pi / 2, 0.0, 0.0, 0.0],
+                [cy, 0.0, self.ay, 2 * w, -math.pi / 2, 0.0, 0.0, 0.0])
+
+
+class LineRef(_Strict):
+    """``h_d = start + velocity t``."""
+
+    kind: Literal["line"]
+    start: Vec2 = (0.0, 0.0)  #: [m]
+    velocity: Vec2  #: [m/s]
+
+    def coefficients(self):
+        return ([self.start[0], self.velocity[0], 0, 0, 0, 0, 0, 0],
+                [self.start[1], self.velocity[1], 0, 0, 0, 0, 0, 0])
+
+
+class PointRef(_Strict):
+    """Position regulation: ``h_d = position``."""
+
+    kind: Literal["point"]
+    position: Vec2  #: [m]
+
+    def coefficients(self):
+        return ([self.position[0], 0, 0, 0, 0, 0, 0, 0],
+                [self.position[1], 0, 0, 0, 0, 0, 0, 0])
+
+
+ReferenceSpec = Annotated[Union[CircleRef, FigureEightRef, LineRef, PointRef], Field(discriminator="kind")]
+
+
+class BoxSpec(_Strict):
+    kind: Literal["box"]
+    center: Vec2  #: [m]
+    size: Vec2 = (0.10, 0.10)  #: [m]
+    yaw: float = 0.0  #: [rad]
+
+    @field_validator("size")
+    @classmethod
+    def _positive(cls, v):
+        if min(v) <= 0:
+            raise ValueError("box sides must be > 0")
+        return v
+
+    def build(self):
+        return Box(self.center, self.size, self.yaw)
+
+
+class CircleSpec(_Strict):
+    kind: Literal["circle"]
+    center: Vec2  #: [m]
+    radius: float = Field(0.05, gt=0)  #: [m]
+
+    def build(self):
+        return Circle(self.center, self.radius)
+
+
+ObstacleSpec = Annotated[Union[BoxSpec, CircleSpec], Field(discriminator="kind")]
+
+
+class RandomObstacles(_Strict):
+    """Obstacles dropped on the reference path at random times, from a seed."""
+
+    count: int = Field(ge=1, le=64)
+    seed: int = 0
+    kind: Literal["box", "circle"] = "box"
+    size: float = Field(0.10, gt=0)  #: box side or circle diameter [m]
+    window: Vec2 = (0.15, 0.9)  #: fraction of the duration in which they are met
+    lateral_sigma: float = Field(0.03, ge=0)  #: offset from the path [m]
+    min_spacing: float = Field(0.4, ge=0)  #: between obstacle centres [m]
+
+
+class Scenario(_Strict):
+    """One scenario (a row of a scenario set)."""
+
+    name: str
+    description: str = ""
+    duration: float = Field(gt=0)  #: [s]
+    start: Pose = Pose()
+    reference: ReferenceSpec
+    obstacles: list[ObstacleSpec] = []
+    random_obstacles: RandomObstacles | None = None
+    settle_time: float = Field(20.0, ge=0)  #: steady-state metrics start here [s]
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.settle_time >= self.duration:
+            raise ValueError(f"settle_time ({self.settle_time}) must be < duration ({self.duration})")
+        if self.random_obstacles is not None:
+            lo, hi = self.random_obstacles.window
+            if not 0 <= lo < hi <= 1:
+                raise ValueError("random_obstacles.window must satisfy 0 <= lo < hi <= 1")
+        return self
+
+    # -- reference ---------------------------------------------------------
+    @cached_property
+    def ref_coefficients(self) -> np.ndarray:
+        """(2, 8) coefficients of the generic reference form."""
+        return np.array(self.reference.coefficients(), dtype=float)
+
+    def reference_at(self, t):
+        """``h_d(t), h_d_dot(t)``, each of shape (2,) + shape(t)."""
+        t = np.asarray(t, dtype=float)
+        C = self.ref_coefficients
+        hd, vd = [], []
+        for p0, v, A1, w1, f1, A2, w2, f2 in C:
+            hd.append(p0 + v * t + A1 * np.cos(w1 * t + f1) + A2 * np.cos(w2 * t + f2))
+            vd.append(v - A1 * w1 * np.sin(w1 * t + f1) - A2 * w2 * np.sin(w2 * t + f2) + 0 * t)
+        return np.array(hd), np.array(vd)
+
+    def reference_fn(self):
+        """``t -> (h_d, h_d_dot)`` for :class:`smc_tune.controller.SMCController`."""
+        return _ReferenceFn(self)
+
+    # -- obstacles ---------------------------------------------------------
+    def obstacle_list(self) -> list:
+        """Concrete obstacles (fixed ones, then the seeded random ones)."""
+        return self._obstacles
+
+    @cached_property
+    def _obstacles(self) -> list:
+        out = [o.build() for o in self.obstacles]
+        ro = self.random_obstacles
+        if ro is None:
+            return out
+        rng = np.random.default_rng(ro.seed)
+        placed = []
+        tries = 0
+        while len(placed) < ro.count and tries < 1000 * ro.count:
+            tries += 1
+            t = rng.uniform(ro.window[0], ro.window[1]) * self.duration
+            hd, vd = self.reference_at(t)
+            n = np.array([-vd[1], vd[0]])
+            n = n / (np.linalg.norm(n) or 1.0)
+            c = hd + rng.normal(0.0, ro.lateral_sigma) * n
+            if any(np.hypot(*(c - q)) < ro.min_spacing for q in placed):
+                continue
+            if np.hypot(c[0] - self.start.x, c[1] - self.start.y) < 0.35:
+                continue  # never on top of the robot's start
+            placed.append(c)
+            if ro.kind == "box":
+                out.append(Box(tuple(c), (ro.size, ro.size), float(rng.uniform(0, math.pi / 2))))
+            else:
+                out.append(Circle(tuple(c), ro.size / 2))
+        if len(placed) < ro.count:
+            raise ValueError(f"scenario {self.name}: could not place {ro.count} random obstacles "
+                             f"{ro.min_spacing} m apart")
+        return out
+
+
+class _ReferenceFn:
+    """Picklable ``t -> (h_d, h_d_dot)``."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+
+    def __call__(self, t):
+        hd, vd = self.scenario.reference_at(float(t))
+        return tuple(hd), tuple(vd)
+
+
+def list_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    return sorted(p.name[:-5] for p in SCENARIO_DIR.iterdir() if p.name.endswith(".yaml"))
+
+
+def _read_yaml(path: Path):
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        return yaml.compose(text), yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML: {exc}") from None
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name, or any scenario file by path.
+
+    Raises
+    ------
+    InputError
+        Unknown name, missing file, invalid YAML, or a value the schema
+        rejects (the message names the field and its line).
+    """
+    if isinstance(name_or_path, Scenario):
+        return name_or_path
+    s = str(name_or_path)
+    if s.endswith((".yaml", ".yml")) or "/" in s:
+        path = Path(s)
+    else:
+        path = SCENARIO_DIR / f"{s}.yaml"
+        if not path.is_file():
+            raise InputError(f"unknown scenario {s!r}; shipped scenarios: {', '.join(list_scenarios())}")
+    node, data = _read_yaml(path)
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: a scenario must be a mapping of fields")
+    return scenario_from_dict(data, source=str(path), node=node)
+
+
+def scenario_from_dict(data: dict, source: str = "<scenario>", node=None) -> Scenario:
+    """Validate a scenario given as a mapping (raises :class:`InputError`)."""
+    from pydantic import ValidationError
+
+    try:
+        sc = Scenario.model_validate(data)
+        sc.obstacle_list()
+        return sc
+    except ValidationError as exc:
+        raise InputError(format_validation_error(exc, source, node)) from None
+    except ValueError as exc:
+        raise InputError(f"{source}: {exc}") from None

@@ -1,0 +1,225 @@
+"""Two engines that run :func:`~smc_tune.sim.model.control_step` over many rollouts.
+
+* :class:`NumpyEngine` evaluates the step on arrays of rollouts, one Python
+  iteration per control period.  It is the reference: it can cast every LiDAR
+  beam (with range noise) and record traces.
+* :class:`CasadiEngine` turns the same step into a CasADi graph, generates C,
+  compiles it once with the system C compiler (cached on disk) and maps it
+  over rollouts on several threads.  It uses the exact geometric LiDAR query.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from ..controller import scan_features
+from ..lidar import raycast, sensor_pose
+from ..ops import NP
+from .model import Layout, Structure, control_step, scan_step
+
+__all__ = ["NumpyEngine", "CasadiEngine", "kernel_cache_dir"]
+
+#: Periods (scans) advanced per call of the compiled kernel.
+CHUNK_PERIODS = 50
+
+
+class NumpyEngine:
+    """Vectorised numpy rollouts (reference engine)."""
+
+    name = "numpy"
+
+    def __init__(self, layout: Layout, lidar: str = "geometric"):
+        self.layout = layout
+        self.lidar = lidar
+
+    def run(self, Z0, Pm, n_steps, *, cfg, scenarios, scen_index, noise_seed=0, traces=False):
+        """Advance the state columns ``Z0`` by ``n_steps`` control periods.
+
+        Returns the final state (and, with ``traces``, a dict of (n_steps, R) arrays).
+        """
+        L, S = self.layout, self.layout.S
+        P = L.unpack_params(Pm)
+        st = L.unpack_state(np.array(Z0, dtype=float))
+        trace = {} if traces else None
+        n_sub = S.steps_per_scan
+        lid = cfg.lidar
+        av = cfg.controller.avoidance
+        rngs = [np.random.default_rng([int(noise_seed), m]) for m in range(len(scenarios))]
+        groups = [np.flatnonzero(scen_index == m) for m in range(len(scenarios))]
+        feat = None
+        with np.errstate(all="ignore"):
+            for k in range(n_steps):
+                if k % n_sub == 0:
+                    if self.lidar == "raycast" and S.avoidance:
+                        feat = self._raycast_features(st, P, cfg, scenarios, groups, rngs)
+                    else:
+                        feat = scan_step(NP, P, st, S)
+                st = control_step(NP, P, st, feat, S, trace)
+        Z = np.array(L.pack_state(st))
+        if traces:
+            return Z, {k: np.array(v) for k, v in trace.items()}
+        return Z
+
+    @staticmethod
+    def _raycast_features(st, P, cfg, scenarios, groups, rngs):
+        lid = cfg.lidar
+        sx, sy = sensor_pose(st["x"], st["y"], st["c"], st["s"], P.lidar_off)
+        psi = np.arctan2(st["s"], st["c"])
+        R = st["x"].shape[0]
+        d = np.empty(R)
+        th = np.empty(R)
+        inv = np.empty(R)
+        for m, rows in enumerate(groups):
+            if rows.size == 0:
+                continue
+            noise = None
+            if lid.noise_sigma > 0:
+                # One draw per scenario and scan, shared by every gain vector
+                # (common random numbers: candidates are compared on equal terms).
+                noise = lid.noise_sigma * rngs[m].standard_normal(lid.n_beams)[None, :]
+            ranges = raycast(sx[rows], sy[rows], psi[rows], scenarios[m].obstacle_list(), lid, noise)
+            d[rows], th[rows], inv[rows] = scan_features(
+                ranges, cfg.controller.avoidance, angle_increment=math.radians(lid.angle_increment_deg),
+                range_min=lid.range_min, range_max=lid.range_max)
+        return d, th, inv
+
+
+# ---------------------------------------------------------------------------
+# Compiled engine
+# ---------------------------------------------------------------------------
+
+_SOURCES = ("ops.py", "controller.py", "robot.py", "geometry.py", "lidar.py", "sim/model.py",
+            "sim/engines.py")
+_CFLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-fPIC", "-shared")
+_lock = threading.Lock()
+_loaded: dict = {}
+
+
+def kernel_cache_dir() -> Path:
+    """Where compiled kernels are kept (``$SMC_TUNE_CACHE`` or the XDG cache)."""
+    env = os.environ.get("SMC_TUNE_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "smc_tune" / "kernels"
+
+
+def _source_hash() -> str:
+    import casadi
+
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent.parent
+    for rel in _SOURCES:
+        h.update((root / rel).read_bytes())
+    h.update(casadi.__version__.encode())
+    h.update(" ".join(_CFLAGS).encode())
+    return h.hexdigest()[:16]
+
+
+def _compiler() -> str:
+    for cc in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cc and shutil.which(cc):
+            return cc
+    raise RuntimeError("the compiled engine needs a C compiler (cc, gcc or clang) on PATH; "
+                       "use engine='numpy' instead")
+
+
+class CasadiEngine:
+    """Rollouts compiled to C through CasADi, mapped over threads."""
+
+    name = "casadi"
+
+    def __init__(self, layout: Layout, n_threads: int = 2):
+        self.layout = layout
+        self.n_threads = max(1, int(n_threads))
+        self._chunk = self._load()
+        self._mapped: dict = {}
+
+    # -- building -------------------------------------------------------------
+    def _build_chunk(self, ca):
+        L, S = self.layout, self.layout.S
+        from ..ops import casadi_ops
+
+        ops = casadi_ops()
+        nz = L.n_state + L.n_params
+        z = ca.SX.sym("z", nz)
+        st = {n: z[i] for i, n in enumerate(L.state)}
+        P = L.unpack_params([z[L.n_state + i] for i in range(L.n_params)])
+        feat = scan_step(ops, P, st, S)
+        for _ in range(S.steps_per_scan):
+            st = control_step(ops, P, st, feat, S)
+        z_next = ca.vertcat(*L.pack_state(st), z[L.n_state:])
+        period = ca.Function("smc_period", [z], [z_next])
+        return period.fold(CHUNK_PERIODS)
+
+    def _key(self) -> str:
+        S = self.layout.S
+        spec = repr(sorted(vars(S).items())) + str(CHUNK_PERIODS)
+        return hashlib.sha256((spec + _source_hash()).encode()).hexdigest()[:20]
+
+    def _load(self):
+        import casadi as ca
+
+        key = self._key()
+        with _lock:
+            if key in _loaded:
+                return _loaded[key]
+            cache = kernel_cache_dir()
+            so = cache / f"smc_{key}.so"
+            if not so.exists():
+                cache.mkdir(parents=True, exist_ok=True)
+                chunk = self._build_chunk(ca)
+                name = f"smc_{key}"
+                z = ca.MX.sym("z", chunk.size1_in(0))
+                wrapped = ca.Function(name, [z], [chunk(z)])
+                with tempfile.TemporaryDirectory() as tmp:
+                    cfile = f"{name}.c"
+                    cg = ca.CodeGenerator(cfile, {"with_header": False})
+                    cg.add(wrapped)
+                    cg.generate(tmp + os.sep)
+                    tmp_so = Path(tmp) / f"{name}.so"
+                    cmd = [_compiler(), *_CFLAGS, "-o", str(tmp_so), str(Path(tmp) / cfile), "-lm"]
+                    proc = subprocess.run(cmd, capture_output=True, text=True)
+                    if proc.returncode != 0:
+                        raise RuntimeError("compiling the simulator kernel failed:\n" + proc.stderr[-2000:])
+                    # Atomic publish: concurrent processes never see half a file.
+                    part = so.with_suffix(f".{os.getpid()}.part")
+                    shutil.copyfile(tmp_so, part)
+                    os.replace(part, so)
+            fn = ca.external(f"smc_{key}", str(so))
+            _loaded[key] = fn
+            return fn
+
+    # -- running --------------------------------------------------------------
+    def _mapped_fn(self, R: int):
+        fn = self._mapped.get(R)
+        if fn is None:
+            fn = self._chunk if R == 1 else self._chunk.map(R, "thread", min(self.n_threads, R))
+            self._mapped[R] = fn
+        return fn
+
+    def run(self, Z0, Pm, n_steps, *, progress=None, **_):
+        """Advance the state columns ``Z0`` by at least ``n_steps`` periods.
+
+        Steps past a scenario's duration are masked out of every metric.
+        """
+        S = self.layout.S
+        per_chunk = CHUNK_PERIODS * S.steps_per_scan
+        n_chunks = max(1, math.ceil(n_steps / per_chunk))
+        R = Z0.shape[1]
+        z = np.vstack([Z0, Pm])
+        fn = self._mapped_fn(R)
+        for _ in range(n_chunks):
+            z = np.asarray(fn(z))
+            if progress is not None:
+                progress(per_chunk)
+        return z[: self.layout.n_state]

@@ -1,0 +1,355 @@
+"""The closed loop of one control period, written once for every engine.
+
+A rollout is described by two flat vectors:
+
+* a **parameter vector** (gains, settings, robot and sensor numbers, the
+  reference, the obstacles), laid out by :class:`Layout`;
+* a **state vector** (pose, reference oscillators, the law's memory, the
+  actuator, the delay line and the running metrics).
+
+:func:`control_step` advances the state by one control period and
+:func:`scan_step` computes the held LiDAR features at a scan instant.  Both
+take an ``ops`` back-end, so the numpy engine evaluates them on arrays of
+rollouts and the CasADi engine compiles them to C.  Structural choices
+(number of obstacles, switching function, delay length, ...) are in
+:class:`Structure`; everything numeric is data, so one compiled kernel
+serves every scenario and every gain vector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+
+from ..controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_update
+from ..geometry import footprint_clearance
+from ..lidar import LidarConfig, geometric_features, sector_numbers, sensor_pose
+from ..robot import RobotConfig, actuate, integrate_arc
+
+__all__ = ["SimConfig", "Structure", "Layout", "control_step", "scan_step", "METRICS"]
+
+HUGE = 1.0e9  # stands in for "no limit" (finite: keeps the compiled code branch-free)
+FAR = 1.0e4  # where padding obstacles live [m]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Robot, sensor and controller settings of a simulation (everything but gains and scenario)."""
+
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+
+    def __post_init__(self):
+        for name, cls in (("robot", RobotConfig), ("lidar", LidarConfig), ("controller", ControllerSettings)):
+            v = getattr(self, name)
+            if isinstance(v, dict):
+                object.__setattr__(self, name, cls(**v))
+        ratio = self.controller.control_rate / self.lidar.scan_rate
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"controller.control_rate ({self.controller.control_rate} Hz) must be a whole "
+                f"multiple of lidar.scan_rate ({self.lidar.scan_rate} Hz)")
+
+    @property
+    def steps_per_scan(self) -> int:
+        return int(round(self.controller.control_rate / self.lidar.scan_rate))
+
+    @property
+    def dt(self) -> float:
+        return self.controller.period
+
+
+@dataclass(frozen=True)
+class Structure:
+    """What must be fixed before compiling a kernel."""
+
+    n_box: int
+    n_circle: int
+    sig: str
+    invalid: str
+    avoidance: bool
+    quantize: bool
+    delay: int
+    footprint: str
+    steps_per_scan: int
+
+    @classmethod
+    def of(cls, cfg: SimConfig, n_box: int, n_circle: int) -> "Structure":
+        cs = cfg.controller
+        return cls(n_box=n_box, n_circle=n_circle, sig=cs.sig, invalid=cs.avoidance.invalid,
+                   avoidance=cs.avoidance.enabled, quantize=cfg.robot.quantize,
+                   delay=int(cfg.robot.delay_steps), footprint=cfg.robot.footprint,
+                   steps_per_scan=cfg.steps_per_scan)
+
+
+LAW_PARAMS = ("lp", "li", "ld", "k", "a", "phi", "u_max", "w_max", "deriv_alpha", "anti_windup",
+              "r_o", "release", "hold", "u_avoid", "w_avoid", "turn_away")
+ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "track", "lag_alpha")
+MISC_PARAMS = ("dt", "t_end", "settle", "fp_radius", "fp_hl", "fp_hw", "fp_off", "lidar_off",
+               "l_inc", "l_half", "l_rmin", "l_rmax", "l_nsector")
+# Reference per axis: p0, v, A1, A2, w1, w2 and the one-step rotations of the two oscillators.
+REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A1", "A2", "w1", "w2",
+                                                          "r1c", "r1s", "r2c", "r2s"))
+BOX_FIELDS = ("cx", "cy", "hx", "hy", "c", "s")
+CIRCLE_FIELDS = ("cx", "cy", "r")
+
+#: Metrics accumulated in the state, in order.
+METRIC_STATE = ("ise_x", "ise_y", "iae", "itae", "emax", "ss_sq", "ss_t", "effort", "tv_u", "tv_w",
+                "up", "wp", "t_avoid", "n_avoid", "clear_min", "collided", "t_col", "x_col", "y_col",
+                "diverged", "t_div")
+OSC_STATE = tuple(f"{n}_{ax}" for ax in "xy" for n in ("C1", "S1", "C2", "S2"))
+
+#: Metrics reported per rollout (see :mod:`smc_tune.sim.metrics`).
+METRICS = ("ise", "ise_x", "ise_y", "iae", "itae", "max_error", "ss_rms", "effort", "tv_u", "tv_w",
+           "chattering", "collided", "collision_time", "collision_x", "collision_y", "min_clearance",
+           "time_avoiding", "n_avoid", "diverged", "divergence_time")
+
+
+class Layout:
+    """Names and positions of the parameter and state vectors for a :class:`Structure`."""
+
+    def __init__(self, S: Structure):
+        self.S = S
+        p = list(LAW_PARAMS) + list(ROBOT_PARAMS) + list(MISC_PARAMS) + list(REF_PARAMS)
+        for i in range(S.n_box):
+            p += [f"box{i}_{f}" for f in BOX_FIELDS]
+        for i in range(S.n_circle):
+            p += [f"circ{i}_{f}" for f in CIRCLE_FIELDS]
+        self.params = tuple(p)
+        st = ["x", "y", "c", "s", "k"] + list(OSC_STATE) + list(LAW_MEMORY) + ["ul", "wl"]
+        for i in range(S.delay):
+            st += [f"qu{i}", f"qw{i}"]
+        st += list(METRIC_STATE)
+        self.state = tuple(st)
+        self.pi = {n: i for i, n in enumerate(self.params)}
+        self.si = {n: i for i, n in enumerate(self.state)}
+
+    @property
+    def n_params(self) -> int:
+        return len(self.params)
+
+    @property
+    def n_state(self) -> int:
+        return len(self.state)
+
+    # -- building numbers -----------------------------------------------------
+    def param_matrix(self, gains: np.ndarray, cfg: SimConfig, scenarios: list) -> np.ndarray:
+        """Parameters of the rollouts ``gains x scenarios``, shape (n_params, B*M).
+
+        Column ``b*M + m`` holds gains ``b`` on scenario ``m``.
+        """
+        gains = np.atleast_2d(np.asarray(gains, dtype=float))
+        B, M = gains.shape[0], len(scenarios)
+        cols = np.empty((self.n_params, B * M))
+        base = self._scenario_columns(cfg, scenarios)  # (n_params, M)
+        cols[:] = np.tile(base, (1, B))
+        for j, name in enumerate(("lp", "li", "ld", "k")):
+            cols[self.pi[name]] = np.repeat(gains[:, j], M)
+        return cols
+
+    def _scenario_columns(self, cfg: SimConfig, scenarios: list) -> np.ndarray:
+        cs, rb, ld = cfg.controller, cfg.robot, cfg.lidar
+        av = cs.avoidance
+        dt = cfg.dt
+        L = sector_numbers(ld, min(av.sector_deg, 360.0))
+        common = dict(
+            lp=1.0, li=1.0, ld=0.0, k=0.0, a=cs.a, phi=cs.phi, u_max=cs.u_max, w_max=cs.w_max,
+            deriv_alpha=(1.0 if cs.derivative_filter_tau == 0 else dt / (cs.derivative_filter_tau + dt)),
+            anti_windup=float(cs.anti_windup), r_o=av.r_o, release=av.release_distance,
+            hold=av.hold_time, u_avoid=av.u_avoid, w_avoid=av.w_avoid,
+            turn_away=float(av.turn == "away"),
+            ru_max=min(rb.u_max, HUGE), rw_max=min(rb.w_max, HUGE),
+            wheel_max=HUGE if rb.wheel_max is None else rb.wheel_max, track=rb.track,
+            lag_alpha=rb.lag_alpha(dt), dt=dt, fp_radius=rb.radius, fp_hl=rb.length / 2,
+            fp_hw=rb.width / 2, fp_off=rb.rect_offset, lidar_off=ld.offset_x, l_inc=L.inc,
+            l_half=L.half, l_rmin=L.rmin, l_rmax=L.rmax, l_nsector=L.n_sector,
+        )
+        out = np.zeros((self.n_params, len(scenarios)))
+        for m, sc in enumerate(scenarios):
+            vals = dict(common, t_end=sc.duration, settle=sc.settle_time)
+            C = sc.ref_coefficients
+            for ax, row in zip("xy", C):
+                p0, v, A1, w1, f1, A2, w2, f2 = row
+                vals.update({f"p0_{ax}": p0, f"v_{ax}": v, f"A1_{ax}": A1, f"A2_{ax}": A2,
+                             f"w1_{ax}": w1, f"w2_{ax}": w2,
+                             f"r1c_{ax}": math.cos(w1 * dt), f"r1s_{ax}": math.sin(w1 * dt),
+                             f"r2c_{ax}": math.cos(w2 * dt), f"r2s_{ax}": math.sin(w2 * dt)})
+            boxes = [o for o in sc.obstacle_list() if o.kind == "box"]
+            circles = [o for o in sc.obstacle_list() if o.kind == "circle"]
+            if len(boxes) > self.S.n_box or len(circles) > self.S.n_circle:
+                raise ValueError("structure has too few obstacle slots for scenario " + sc.name)
+            for i in range(self.S.n_box):
+                if i < len(boxes):
+                    b = boxes[i]
+                    v6 = (b.center[0], b.center[1], b.size[0] / 2, b.size[1] / 2,
+                          math.cos(b.yaw), math.sin(b.yaw))
+                else:
+                    v6 = (FAR + 10.0 * i, FAR, 0.01, 0.01, 1.0, 0.0)
+                vals.update({f"box{i}_{f}": v for f, v in zip(BOX_FIELDS, v6)})
+            for i in range(self.S.n_circle):
+                if i < len(circles):
+                    ci = circles[i]
+                    v3 = (ci.center[0], ci.center[1], ci.radius)
+                else:
+                    v3 = (-FAR - 10.0 * i, FAR, 0.01)
+                vals.update({f"circ{i}_{f}": v for f, v in zip(CIRCLE_FIELDS, v3)})
+            out[:, m] = [vals[n] for n in self.params]
+        return out
+
+    def initial_state(self, scenarios: list, B: int) -> np.ndarray:
+        """Initial states of the rollouts ``B gains x scenarios``, shape (n_state, B*M)."""
+        M = len(scenarios)
+        z = np.zeros((self.n_state, M))
+        si = self.si
+        for m, sc in enumerate(scenarios):
+            z[si["x"], m] = sc.start.x
+            z[si["y"], m] = sc.start.y
+            z[si["c"], m] = math.cos(sc.start.psi)
+            z[si["s"], m] = math.sin(sc.start.psi)
+            for ax, row in zip("xy", sc.ref_coefficients):
+                _, _, _, w1, f1, _, w2, f2 = row
+                z[si[f"C1_{ax}"], m], z[si[f"S1_{ax}"], m] = math.cos(f1), math.sin(f1)
+                z[si[f"C2_{ax}"], m], z[si[f"S2_{ax}"], m] = math.cos(f2), math.sin(f2)
+        z[si["turn_dir"]] = 1.0
+        z[si["clear_min"]] = BIG_RANGE
+        return np.tile(z, (1, B))
+
+    # -- views ------------------------------------------------------------------
+    def unpack_params(self, p) -> SimpleNamespace:
+        """Namespace view of a parameter vector (numpy rows or CasADi entries)."""
+        P = SimpleNamespace(**{n: p[i] for i, n in enumerate(self.params)})
+        P.boxes = [SimpleNamespace(**{f: getattr(P, f"box{i}_{f}") for f in BOX_FIELDS})
+                   for i in range(self.S.n_box)]
+        P.circles = [SimpleNamespace(**{f: getattr(P, f"circ{i}_{f}") for f in CIRCLE_FIELDS})
+                     for i in range(self.S.n_circle)]
+        P.footprint = SimpleNamespace(radius=P.fp_radius, hl=P.fp_hl, hw=P.fp_hw, off=P.fp_off)
+        P.robot = SimpleNamespace(u_max=P.ru_max, w_max=P.rw_max, wheel_max=P.wheel_max, track=P.track)
+        P.L = SimpleNamespace(inc=P.l_inc, half=P.l_half, rmin=P.l_rmin, rmax=P.l_rmax,
+                              n_sector=P.l_nsector)
+        return P
+
+    def unpack_state(self, z) -> dict:
+        return {n: z[i] for i, n in enumerate(self.state)}
+
+    def pack_state(self, st: dict) -> list:
+        return [st[n] for n in self.state]
+
+
+def scan_step(ops, P, st, S: Structure):
+    """Scan features at the current pose, by the exact geometric query."""
+    if not S.avoidance:
+        zero = st["x"] * 0.0
+        return (zero + BIG_RANGE, zero, zero)
+    sx, sy = sensor_pose(st["x"], st["y"], st["c"], st["s"], P.lidar_off)
+    return geometric_features(ops, sx, sy, st["c"], st["s"], P.boxes, P.circles, P.L)
+
+
+def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None) -> dict:
+    """Advance one rollout (or an array of them) by one control period."""
+    x, y, c, s = st["x"], st["y"], st["c"], st["s"]
+    dt = P.dt
+    t = st["k"] * dt
+    # Reference from the rotating oscillators: cos/sin(w t + f).
+    hd, vd = [], []
+    for ax in "xy":
+        C1, S1, C2, S2 = (st[f"{n}_{ax}"] for n in ("C1", "S1", "C2", "S2"))
+        A1, A2 = getattr(P, f"A1_{ax}"), getattr(P, f"A2_{ax}")
+        hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t + A1 * C1 + A2 * C2)
+        vd.append(getattr(P, f"v_{ax}") - A1 * getattr(P, f"w1_{ax}") * S1
+                  - A2 * getattr(P, f"w2_{ax}") * S2)
+    hx, hy = x + P.a * c, y + P.a * s
+    ex, ey = hd[0] - hx, hd[1] - hy
+
+    mem = {n: st[n] for n in LAW_MEMORY}
+    u_cmd, w_cmd, mem_new, info = law_update(
+        ops, P, mem, (ex, ey), (vd[0], vd[1]), (c, s), dt, feat,
+        sig=S.sig, invalid=S.invalid, avoidance=S.avoidance)
+
+    new = dict(st)
+    # Command delay: a shift register of whole periods.
+    if S.delay > 0:
+        u_app, w_app = st["qu0"], st["qw0"]
+        for i in range(S.delay - 1):
+            new[f"qu{i}"], new[f"qw{i}"] = st[f"qu{i + 1}"], st[f"qw{i + 1}"]
+        new[f"qu{S.delay - 1}"], new[f"qw{S.delay - 1}"] = u_cmd, w_cmd
+    else:
+        u_app, w_app = u_cmd, w_cmd
+    u_a, w_a = actuate(ops, P.robot, u_app, w_app, quantize=S.quantize)
+    ul = st["ul"] + P.lag_alpha * (u_a - st["ul"])
+    wl = st["wl"] + P.lag_alpha * (w_a - st["wl"])
+    xn, yn, cn, sn = integrate_arc(ops, x, y, c, s, ul, wl, dt)
+
+    # Metrics of the sample at t (the command then acts over [t, t + dt)).
+    act = ops.as_float(t < P.t_end - 0.5 * dt)
+    e2 = ex * ex + ey * ey
+    en = ops.sqrt(e2)
+    new["ise_x"] = st["ise_x"] + act * ex * ex * dt
+    new["ise_y"] = st["ise_y"] + act * ey * ey * dt
+    new["iae"] = st["iae"] + act * en * dt
+    new["itae"] = st["itae"] + act * t * en * dt
+    new["emax"] = ops.fmax(st["emax"], act * en)
+    settled = act * ops.as_float(t >= P.settle - 1e-9)
+    new["ss_sq"] = st["ss_sq"] + settled * e2 * dt
+    new["ss_t"] = st["ss_t"] + settled * dt
+    new["effort"] = st["effort"] + act * (ul * ul + wl * wl) * dt
+    started = ops.as_float(st["k"] > 0.5)
+    new["tv_u"] = st["tv_u"] + act * started * ops.fabs(ul - st["up"])
+    new["tv_w"] = st["tv_w"] + act * started * ops.fabs(wl - st["wp"])
+    new["up"], new["wp"] = ul, wl
+    avoiding = mem_new["mode"]
+    new["t_avoid"] = st["t_avoid"] + act * avoiding * dt
+    new["n_avoid"] = st["n_avoid"] + act * avoiding * (1.0 - st["mode"])
+
+    clr = None
+    for b in P.boxes:
+        d = footprint_clearance(ops, P.footprint, x, y, c, s, b, "box", S.footprint)
+        clr = d if clr is None else ops.fmin(clr, d)
+    for ci in P.circles:
+        d = footprint_clearance(ops, P.footprint, x, y, c, s, ci, "circle", S.footprint)
+        clr = d if clr is None else ops.fmin(clr, d)
+    if clr is not None:
+        new["clear_min"] = ops.fmin(st["clear_min"], ops.where(act > 0.5, clr, BIG_RANGE))
+        hit = act * ops.as_float(clr < 0.0)
+        first = hit * (1.0 - st["collided"])
+        new["t_col"] = st["t_col"] + first * t
+        new["x_col"] = st["x_col"] + first * x
+        new["y_col"] = st["y_col"] + first * y
+        new["collided"] = ops.fmax(st["collided"], hit)
+
+    # Oscillators advance by one period.
+    for ax in "xy":
+        for j in ("1", "2"):
+            Cq, Sq = st[f"C{j}_{ax}"], st[f"S{j}_{ax}"]
+            rc, rs = getattr(P, f"r{j}c_{ax}"), getattr(P, f"r{j}s_{ax}")
+            new[f"C{j}_{ax}"] = Cq * rc - Sq * rs
+            new[f"S{j}_{ax}"] = Sq * rc + Cq * rs
+
+    # Divergence: a non-finite pose or memory freezes the rollout (every state
+    # keeps its last finite value) and is flagged, so no NaN reaches a metric.
+    ok = ops.and_(ops.and_(ops.isfinite(xn), ops.isfinite(yn)),
+                  ops.and_(ops.isfinite(mem_new["ix"] + mem_new["iy"]), ops.isfinite(cn + sn)))
+    ok = ops.and_(ok, ops.isfinite(ul + wl + e2))
+    ok = ops.and_(ok, st["diverged"] < 0.5)
+    okf = ops.as_float(ok)
+    new.update({"x": xn, "y": yn, "c": cn, "s": sn, "ul": ul, "wl": wl})
+    new.update(mem_new)
+    for name in new:
+        if name != "diverged" and name != "t_div" and name != "k":
+            new[name] = ops.where(ok, new[name], st[name])
+    newly_div = act * (1.0 - okf) * (1.0 - st["diverged"])
+    new["t_div"] = st["t_div"] + newly_div * t
+    new["diverged"] = ops.fmax(st["diverged"], act * (1.0 - okf))
+    new["k"] = st["k"] + 1.0
+
+    if trace is not None:
+        for key, val in (("t", t), ("x", x), ("y", y), ("c", c), ("s", s), ("hx", hx), ("hy", hy),
+                         ("hdx", hd[0]), ("hdy", hd[1]), ("ex", ex), ("ey", ey), ("u", ul),
+                         ("w", wl), ("u_cmd", u_cmd), ("w_cmd", w_cmd), ("mode", avoiding),
+                         ("sx", info["sx"]), ("sy", info["sy"]), ("d_near", feat[0]),
+                         ("clearance", clr if clr is not None else x * 0 + BIG_RANGE)):
+            trace.setdefault(key, []).append(val)
+    return new
