@@ -247,8 +247,9 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
     (arrays for a batch, CasADi symbols for the compiled kernel).
     """
     av = settings.avoidance
+    lp, li, ld = gains.lambda_p, gains.lambda_i, gains.lambda_d
     return SimpleNamespace(
-        lp=gains.lambda_p, li=gains.lambda_i, ld=gains.lambda_d, k=gains.k,
+        lp=lp, li=li, ld=ld, k=gains.k, ki=li / lp, kd=ld / lp, inv_a=1.0 / settings.a,
         a=settings.a, phi=settings.phi, u_max=settings.u_max, w_max=settings.w_max,
         deriv_alpha=_filter_alpha(settings),
         anti_windup=float(settings.anti_windup),
@@ -266,14 +267,14 @@ def _sig(ops, s, kind: str, phi):
     if kind == "sign":
         return ops.sign(s)
     if kind == "sat":
-        return ops.fmin(ops.fmax(s / phi, -1.0), 1.0)
+        return ops.fmin(ops.fmax(s * (1.0 / phi), -1.0), 1.0)
     if kind == "tanh":
-        return ops.tanh(s / phi)
+        return ops.tanh(s * (1.0 / phi))
     raise ValueError(f"unknown switching function {kind!r}")
 
 
 def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
-               invalid="ignore", avoidance=True):
+               invalid="ignore", avoidance=True, inv_dt=None):
     """One control period of the law.
 
     Parameters
@@ -292,6 +293,8 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         Heading of the robot.
     dt : float
         Time since the previous sample [s] (the control period in simulation).
+    inv_dt : float, optional
+        ``1 / dt`` when the caller has it (the compiled kernel precomputes it).
     feat : (d_near, theta_near, invalid_any)
         Scan features from :func:`scan_features` or the simulator's geometric
         query: nearest valid return in the front sector [m] (``BIG_RANGE`` when
@@ -308,19 +311,18 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     ex, ey = e
     c, s_ = cs
     nk = mem["nk"]
+    if inv_dt is None:
+        inv_dt = 1.0 / dt
     alpha = P.deriv_alpha
 
-    # Derivatives of the measured error: backward differences, optional filter.
-    have1 = nk >= 1
-    have2 = nk >= 2
-    dxr = ops.where(have1, (ex - mem["epx"]) / dt, 0.0)
-    dyr = ops.where(have1, (ey - mem["epy"]) / dt, 0.0)
-    dex = ops.where(have1, mem["dpx"] + alpha * (dxr - mem["dpx"]), 0.0)
-    dey = ops.where(have1, mem["dpy"] + alpha * (dyr - mem["dpy"]), 0.0)
-    ddxr = ops.where(have2, (dex - mem["dpx"]) / dt, 0.0)
-    ddyr = ops.where(have2, (dey - mem["dpy"]) / dt, 0.0)
-    ddex = ops.where(have2, mem["ddx"] + alpha * (ddxr - mem["ddx"]), 0.0)
-    ddey = ops.where(have2, mem["ddy"] + alpha * (ddyr - mem["ddy"]), 0.0)
+    # Derivatives of the measured error: backward differences, optional filter,
+    # zero until enough samples exist.
+    have1 = ops.as_float(nk >= 1)
+    have2 = ops.as_float(nk >= 2)
+    dex = have1 * (mem["dpx"] + alpha * ((ex - mem["epx"]) * inv_dt - mem["dpx"]))
+    dey = have1 * (mem["dpy"] + alpha * ((ey - mem["epy"]) * inv_dt - mem["dpy"]))
+    ddex = have2 * (mem["ddx"] + alpha * ((dex - mem["dpx"]) * inv_dt - mem["ddx"]))
+    ddey = have2 * (mem["ddy"] + alpha * ((dey - mem["dpy"]) * inv_dt - mem["ddy"]))
 
     # Avoidance decision (section 3.2) with optional hysteresis and hold time.
     mode = mem["mode"]
@@ -352,11 +354,12 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     # Sliding surface (4) and the law u = J^-1 [hd_dot + li/lp e + ld/lp dde + k sig(s)].
     sx = P.lp * ex + P.li * ix + P.ld * dex
     sy = P.lp * ey + P.li * iy + P.ld * dey
-    vx = hd_dot[0] + (P.li / P.lp) * ex + (P.ld / P.lp) * ddex + P.k * _sig(ops, sx, sig, P.phi)
-    vy = hd_dot[1] + (P.li / P.lp) * ey + (P.ld / P.lp) * ddey + P.k * _sig(ops, sy, sig, P.phi)
+    # (ki = li/lp and kd = ld/lp are precomputed by the caller.)
+    vx = hd_dot[0] + P.ki * ex + P.kd * ddex + P.k * _sig(ops, sx, sig, P.phi)
+    vy = hd_dot[1] + P.ki * ey + P.kd * ddey + P.k * _sig(ops, sy, sig, P.phi)
     # J^-1 = [[c, s], [-s/a, c/a]]  (det J = a)
     u_smc = c * vx + s_ * vy
-    w_smc = (c * vy - s_ * vx) / P.a
+    w_smc = (c * vy - s_ * vx) * P.inv_a
     sat = ops.as_float(ops.or_(ops.fabs(u_smc) > P.u_max, ops.fabs(w_smc) > P.w_max))
 
     if avoidance:

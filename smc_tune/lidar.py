@@ -99,8 +99,10 @@ def raycast(sx, sy, psi, obstacles, cfg: LidarConfig, noise=None):
                 b = dx * mx + dy * my
                 cc = mx * mx + my * my - ob.radius**2
                 disc = b * b - cc
-                t = -b - np.sqrt(np.maximum(disc, 0.0))
-                hit = (disc >= 0) & (t >= 0) & (cc > 0)
+                # Near root -b - sqrt(disc), in the cancellation-free form cc / (-b + sqrt(disc)).
+                q = -b + np.sqrt(np.maximum(disc, 0.0))
+                t = cc / q
+                hit = (disc >= 0) & (q > 0) & (cc > 0)
             else:
                 hx, hy = ob.size[0] / 2, ob.size[1] / 2
                 cz, sz = math.cos(ob.yaw), math.sin(ob.yaw)
@@ -172,13 +174,83 @@ def _primitive(ops, phi, lo, hi, dmin, dmax, rfun, visible, L):
     return d_near, theta, ops.as_float(blind), count
 
 
-def _combine(ops, acc, feat):
+def _rel_bearing(ops, c, s, dx, dy):
+    """Bearing of world direction (dx, dy) relative to the heading (c, s) [deg]."""
+    return _deg(ops.atan2(c * dy - s * dx, c * dx + s * dy))
+
+
+def box_features(ops, sx, sy, c, s, b, L):
+    """Features ``(d_near, theta, blind, count)`` of one box (namespace ``cx, cy, hx, hy, c, s``)."""
+    acc = None
+    # Outward normals (world) with the face's half extent along the normal and along the face.
+    faces = ((b.c, b.s, b.hx, b.hy), (-b.c, -b.s, b.hx, b.hy),
+             (-b.s, b.c, b.hy, b.hx), (b.s, -b.c, b.hy, b.hx))
+    for nx, ny, hn, ht in faces:
+        # Perpendicular distance from the sensor to the face's line (> 0: the face is seen).
+        p = nx * (sx - b.cx) + ny * (sy - b.cy) - hn
+        visible = p > 1e-12
+        ps = ops.where(visible, p, 1.0)
+        # Tangential coordinate of the sensor along t = (-ny, nx).
+        tau = -ny * (sx - b.cx) + nx * (sy - b.cy)
+        phi = _rel_bearing(ops, c, s, -nx, -ny)
+        lo = _deg(ops.atan2(tau - ht, ps))
+        hi = _deg(ops.atan2(tau + ht, ps))
+        dmin = ops.where(ps < L.rmin, _deg(ops.acos(ops.fmin(ps / L.rmin, 1.0))), 0.0)
+        dmax = ops.where(ps < L.rmax, _deg(ops.acos(ops.fmin(ps / L.rmax, 1.0))), -1.0)
+
+        def rfun(delta, ps=ps):
+            return ps / ops.cos(delta * (math.pi / 180.0))
+
+        acc = combine_features(ops, acc, _primitive(ops, phi, lo, hi, dmin, dmax, rfun, visible, L))
+    return acc
+
+
+def circle_features(ops, sx, sy, c, s, ci, L):
+    """Features ``(d_near, theta, blind, count)`` of one circle (namespace ``cx, cy, r``)."""
+    dx, dy = ci.cx - sx, ci.cy - sy
+    D = ops.sqrt(dx * dx + dy * dy)
+    visible = D > ci.r + 1e-12
+    Ds = ops.where(visible, D, ci.r + 1.0)
+    D2s = Ds * Ds
+    r2 = ci.r * ci.r
+    tan2 = D2s - r2  # squared tangent length
+    w = _deg(ops.atan2(ci.r, ops.sqrt(ops.fmax(tan2, 0.0))))  # half-width of the window
+
+    def thresh(x):
+        # |delta| at which the near side of the circle is at range x.
+        cosv = (D2s + x * x - r2) / (2.0 * x * Ds)
+        inner = _deg(ops.acos(ops.fmin(ops.fmax(cosv, -1.0), 1.0)))
+        return ops.where(x * x >= tan2, w, inner)
+
+    dmin = ops.where(Ds - ci.r < L.rmin, thresh(L.rmin), 0.0)
+    dmax = ops.where(Ds - ci.r <= L.rmax, thresh(L.rmax), -1.0)
+    phi = _rel_bearing(ops, c, s, dx, dy)
+
+    def rfun(delta):
+        dr = delta * (math.pi / 180.0)
+        sn = ops.sin(dr)
+        return Ds * ops.cos(dr) - ops.sqrt(ops.fmax(r2 - D2s * sn * sn, 0.0))
+
+    return _primitive(ops, phi, -w, w, dmin, dmax, rfun, visible, L)
+
+
+def combine_features(ops, acc, feat):
+    """Merge per-primitive features: nearest return, any blind beam, beam counts added."""
     if acc is None:
         return feat
     d0, t0, b0, n0 = acc
     d1, t1, b1, n1 = feat
-    closer = d1 < d0
-    return (ops.fmin(d0, d1), ops.where(closer, t1, t0), ops.fmax(b0, b1), n0 + n1)
+    return (ops.fmin(d0, d1), ops.where(d1 < d0, t1, t0), ops.fmax(b0, b1), n0 + n1)
+
+
+def finish_features(ops, acc, L, like):
+    """``(d_near, theta_near, invalid_any)`` from merged primitive features."""
+    if acc is None:
+        zero = like * 0.0
+        return zero + BIG_RANGE, zero, zero + 1.0
+    d_near, theta, blind, count = acc
+    no_return = ops.as_float(count < L.n_sector - 0.5)
+    return d_near, theta, ops.fmax(blind, no_return)
 
 
 def geometric_features(ops, sx, sy, c, s, boxes, circles, L):
@@ -198,70 +270,11 @@ def geometric_features(ops, sx, sy, c, s, boxes, circles, L):
         As :func:`smc_tune.controller.scan_features` returns them.
     """
     acc = None
-
-    def rel_bearing(dx, dy):
-        # Bearing of world direction (dx, dy) relative to the heading [deg].
-        return _deg(ops.atan2(c * dy - s * dx, c * dx + s * dy))
-
     for b in boxes:
-        # Outward normals (world) and their half extents / tangent half lengths.
-        faces = (
-            (b.c, b.s, b.hx, b.hy),
-            (-b.c, -b.s, b.hx, b.hy),
-            (-b.s, b.c, b.hy, b.hx),
-            (b.s, -b.c, b.hy, b.hx),
-        )
-        for nx, ny, hn, ht in faces:
-            # Perpendicular distance from the sensor to the face's line.
-            p = nx * (sx - b.cx) + ny * (sy - b.cy) - hn
-            visible = p > 1e-12
-            ps = ops.where(visible, p, 1.0)
-            # Tangential coordinate of the sensor (t = (-ny, nx)).
-            tau = -ny * (sx - b.cx) + nx * (sy - b.cy)
-            phi = rel_bearing(-nx, -ny)
-            lo = _deg(ops.atan2(tau - ht, ps))
-            hi = _deg(ops.atan2(tau + ht, ps))
-            dmin = ops.where(ps < L.rmin, _deg(ops.acos(ops.fmin(ps / L.rmin, 1.0))), 0.0)
-            dmax = ops.where(ps < L.rmax, _deg(ops.acos(ops.fmin(ps / L.rmax, 1.0))), -1.0)
-
-            def rfun(delta, ps=ps):
-                return ps / ops.cos(delta * (math.pi / 180.0))
-
-            acc = _combine(ops, acc, _primitive(ops, phi, lo, hi, dmin, dmax, rfun, visible, L))
-
+        acc = combine_features(ops, acc, box_features(ops, sx, sy, c, s, b, L))
     for ci in circles:
-        dx, dy = ci.cx - sx, ci.cy - sy
-        D2 = dx * dx + dy * dy
-        D = ops.sqrt(D2)
-        visible = D > ci.r + 1e-12
-        Ds = ops.where(visible, D, ci.r + 1.0)
-        D2s = Ds * Ds
-        r2 = ci.r * ci.r
-        tan2 = D2s - r2  # squared tangent length
-        w = _deg(ops.atan2(ci.r, ops.sqrt(ops.fmax(tan2, 0.0))))  # half-width of the window
-
-        def thresh(x):
-            cosv = (D2s + x * x - r2) / (2.0 * x * Ds)
-            inner = _deg(ops.acos(ops.fmin(ops.fmax(cosv, -1.0), 1.0)))
-            return ops.where(x * x >= tan2, w, inner)
-
-        dmin = ops.where(Ds - ci.r < L.rmin, thresh(L.rmin), 0.0)
-        dmax = ops.where(Ds - ci.r <= L.rmax, thresh(L.rmax), -1.0)
-        phi = rel_bearing(dx, dy)
-
-        def rfun(delta, Ds=Ds, r2=r2):
-            dr = delta * (math.pi / 180.0)
-            sn = ops.sin(dr)
-            return Ds * ops.cos(dr) - ops.sqrt(ops.fmax(r2 - D2s * sn * sn, 0.0))
-
-        acc = _combine(ops, acc, _primitive(ops, phi, -w, w, dmin, dmax, rfun, visible, L))
-
-    if acc is None:
-        zero = sx * 0.0
-        return zero + BIG_RANGE, zero, zero + 1.0
-    d_near, theta, blind, count = acc
-    no_return = ops.as_float(count < L.n_sector - 0.5)
-    return d_near, theta, ops.fmax(blind, no_return)
+        acc = combine_features(ops, acc, circle_features(ops, sx, sy, c, s, ci, L))
+    return finish_features(ops, acc, L, sx)
 
 
 def sector_numbers(cfg: LidarConfig, sector_deg: float) -> SimpleNamespace:

@@ -14,9 +14,11 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import math
+
 import numpy as np
 
-__all__ = ["NP", "casadi_ops"]
+__all__ = ["NP", "SCALAR", "casadi_ops"]
 
 
 def _np_where(cond, a, b):
@@ -94,3 +96,31 @@ def casadi_ops(smooth: float | None = None) -> SimpleNamespace:
         ops.fmin = lambda a, b: 0.5 * (a + b - ca.sqrt((a - b) ** 2 + w * w))
         ops.fmax = lambda a, b: 0.5 * (a + b + ca.sqrt((a - b) ** 2 + w * w))
     return ops
+
+
+def _sign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+SCALAR = SimpleNamespace(
+    name="scalar",
+    sin=math.sin,
+    cos=math.cos,
+    tanh=math.tanh,
+    sqrt=math.sqrt,
+    atan2=math.atan2,
+    acos=math.acos,
+    floor=lambda x: float(math.floor(x)),
+    ceil=lambda x: float(math.ceil(x)),
+    fabs=abs,
+    sign=_sign,
+    fmin=min,
+    fmax=max,
+    where=lambda c, a, b: a if c else b,
+    and_=lambda a, b: bool(a) and bool(b),
+    or_=lambda a, b: bool(a) or bool(b),
+    not_=lambda a: not a,
+    isfinite=math.isfinite,
+    as_float=float,
+)
+"""Plain-Python back-end on floats (the benchmark's reference loop)."""

@@ -95,25 +95,66 @@ def actuate(ops, R, u, w, *, quantize: bool):
     return 0.5 * (vr + vl), (vr - vl) / R.track
 
 
-def integrate_arc(ops, x, y, c, s, u, w, dt):
+def arc_series_terms(max_th: float) -> int:
+    """Fewest Taylor terms making :func:`integrate_arc` exact to 1e-17 for ``|th| <= max_th``.
+
+    0 means the turn can be too large for the series: use libm.
+    """
+    if not math.isfinite(max_th) or max_th > 0.5:
+        return 0
+    for n in range(1, 12):
+        # The first omitted terms are of order th^(2n) / (2n+1)!.
+        if max_th ** (2 * n) / math.factorial(2 * n + 1) < 1e-17:
+            return n
+    return 0
+
+
+def _horner(t2, coeffs):
+    acc = coeffs[-1]
+    for c in reversed(coeffs[:-1]):
+        acc = c + t2 * acc
+    return acc
+
+
+def integrate_arc(ops, x, y, c, s, u, w, dt, *, terms: int = 0):
     """Exact pose after ``dt`` at constant (u, w): an arc, not an Euler step.
 
     The heading is carried as ``(cos psi, sin psi)`` and rotated, which avoids
     re-evaluating trigonometric functions of ``psi``.
 
+    With ``terms > 0`` the turn ``th = w dt`` is known to be small enough
+    (:func:`arc_series_terms`) for ``sin(th)/th`` and ``(1 - cos th)/th^2`` to be
+    evaluated by Taylor polynomials of that many terms, whose truncation error
+    is below 1e-17: the same numbers to machine precision, without libm calls
+    or divisions.
+
     Returns ``x, y, c, s`` after the step.
     """
     th = w * dt
-    small = ops.fabs(th) < 1e-4
-    th_safe = ops.where(small, 1.0, th)
-    ct = ops.cos(th)
-    st = ops.sin(th)
-    # sin(th)/th and (1 - cos th)/th, with their series near 0.
-    f1 = ops.where(small, 1.0 - th * th / 6.0, st / th_safe)
-    f2 = ops.where(small, th / 2.0 - th * th * th / 24.0, (1.0 - ct) / th_safe)
+    if terms > 0:
+        t2 = th * th
+        f1 = _horner(t2, [(-1) ** j / math.factorial(2 * j + 1) for j in range(terms)])
+        g = _horner(t2, [(-1) ** j / math.factorial(2 * j + 2) for j in range(terms)])
+        st = th * f1
+        ct = 1.0 - t2 * g
+        f2 = th * g
+    else:
+        small = ops.fabs(th) < 1e-4
+        th_safe = ops.where(small, 1.0, th)
+        ct = ops.cos(th)
+        st = ops.sin(th)
+        # sin(th)/th and (1 - cos th)/th, with their series near 0.
+        f1 = ops.where(small, 1.0 - th * th / 6.0, st / th_safe)
+        f2 = ops.where(small, th / 2.0 - th * th * th / 24.0, (1.0 - ct) / th_safe)
     d = u * dt
     x_new = x + d * (c * f1 - s * f2)
     y_new = y + d * (s * f1 + c * f2)
     c_new = c * ct - s * st
     s_new = s * ct + c * st
     return x_new, y_new, c_new, s_new
+
+
+def max_turn(R, dt: float) -> float:
+    """Largest |w| dt the actuation can produce in one period [rad]."""
+    w = min(R.w_max, (2.0 * R.wheel_max / R.track) if R.wheel_max is not None else math.inf)
+    return w * dt

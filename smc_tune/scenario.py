@@ -9,7 +9,7 @@ load by name, any other by path::
     (90.0, 2)
 
 Every reference is turned into one generic form per axis,
-``p0 + v t + A1 cos(w1 t + f1) + A2 cos(w2 t + f2)``, so that one compiled
+``p0 + v t + A cos(w t + f)``, so that one compiled
 simulator kernel serves every scenario.
 """
 
@@ -36,7 +36,7 @@ Vec2 = tuple[float, float]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Pose(_Strict):
@@ -59,8 +59,7 @@ class CircleRef(_Strict):
     def coefficients(self):
         cx, cy = self.center
         R, w, f = self.radius, self.omega, self.phase
-        return ([cx, 0.0, R, w, f, 0.0, 0.0, 0.0],
-                [cy, 0.0, R, w, f - math.pi / 2, 0.0, 0.0, 0.0])
+        return ([cx, 0.0, R, w, f], [cy, 0.0, R, w, f - math.pi / 2])
 
 
 class FigureEightRef(_Strict):
@@ -75,8 +74,7 @@ class FigureEightRef(_Strict):
     def coefficients(self):
         cx, cy = self.center
         w = self.omega
-        return ([cx, 0.0, self.ax, w, -math.pi / 2, 0.0, 0.0, 0.0],
-                [cy, 0.0, self.ay, 2 * w, -math.pi / 2, 0.0, 0.0, 0.0])
+        return ([cx, 0.0, self.ax, w, -math.pi / 2], [cy, 0.0, self.ay, 2 * w, -math.pi / 2])
 
 
 class LineRef(_Strict):
@@ -87,8 +85,7 @@ class LineRef(_Strict):
     velocity: Vec2  #: [m/s]
 
     def coefficients(self):
-        return ([self.start[0], self.velocity[0], 0, 0, 0, 0, 0, 0],
-                [self.start[1], self.velocity[1], 0, 0, 0, 0, 0, 0])
+        return ([self.start[0], self.velocity[0], 0, 0, 0], [self.start[1], self.velocity[1], 0, 0, 0])
 
 
 class PointRef(_Strict):
@@ -98,8 +95,7 @@ class PointRef(_Strict):
     position: Vec2  #: [m]
 
     def coefficients(self):
-        return ([self.position[0], 0, 0, 0, 0, 0, 0, 0],
-                [self.position[1], 0, 0, 0, 0, 0, 0, 0])
+        return ([self.position[0], 0, 0, 0, 0], [self.position[1], 0, 0, 0, 0])
 
 
 ReferenceSpec = Annotated[Union[CircleRef, FigureEightRef, LineRef, PointRef], Field(discriminator="kind")]
@@ -171,7 +167,7 @@ class Scenario(_Strict):
     # -- reference ---------------------------------------------------------
     @cached_property
     def ref_coefficients(self) -> np.ndarray:
-        """(2, 8) coefficients of the generic reference form."""
+        """(2, 5) coefficients ``p0, v, A, w, f`` of the generic reference form, per axis."""
         return np.array(self.reference.coefficients(), dtype=float)
 
     def reference_at(self, t):
@@ -179,9 +175,9 @@ class Scenario(_Strict):
         t = np.asarray(t, dtype=float)
         C = self.ref_coefficients
         hd, vd = [], []
-        for p0, v, A1, w1, f1, A2, w2, f2 in C:
-            hd.append(p0 + v * t + A1 * np.cos(w1 * t + f1) + A2 * np.cos(w2 * t + f2))
-            vd.append(v - A1 * w1 * np.sin(w1 * t + f1) - A2 * w2 * np.sin(w2 * t + f2) + 0 * t)
+        for p0, v, A, w, f in C:
+            hd.append(p0 + v * t + A * np.cos(w * t + f))
+            vd.append(v - A * w * np.sin(w * t + f) + 0 * t)
         return np.array(hd), np.array(vd)
 
     def reference_fn(self):

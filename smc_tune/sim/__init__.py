@@ -18,9 +18,12 @@ from ..controller import BIG_RANGE, Gains
 from ..errors import InputError
 from ..scenario import Scenario, load_scenario
 from .engines import CasadiEngine, NumpyEngine
-from .model import METRICS, Layout, SimConfig, Structure
+from .model import CLEARANCE_CAP, METRICS, Layout, SimConfig, Structure
 
-__all__ = ["simulate", "BatchResult", "SimConfig", "METRICS", "metric_docs"]
+DIVERGED_VALUE = 1.0e12
+"""Finite stand-in for a metric that a diverged rollout made non-finite."""
+
+__all__ = ["simulate", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs"]
 
 #: What each metric means (units in brackets).
 metric_docs = {
@@ -39,7 +42,8 @@ metric_docs = {
     "collision_time": "time of the first contact [s] (NaN: none)",
     "collision_x": "axle x at the first contact [m] (NaN: none)",
     "collision_y": "axle y at the first contact [m] (NaN: none)",
-    "min_clearance": f"smallest footprint-obstacle distance [m] ({BIG_RANGE:g}: no obstacle)",
+    "min_clearance": f"smallest footprint-obstacle distance [m], exact below {CLEARANCE_CAP} m "
+                     f"and reported as {CLEARANCE_CAP} when farther (or no obstacle)",
     "time_avoiding": "time the avoidance rule was in command [s]",
     "n_avoid": "number of avoidance episodes",
     "diverged": "1 if the state became non-finite (the rollout was frozen there)",
@@ -99,12 +103,21 @@ def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, t_scale: float) -> 
     out["collision_time"] = np.where(col, st["t_col"], np.nan)
     out["collision_x"] = np.where(col, st["x_col"], np.nan)
     out["collision_y"] = np.where(col, st["y_col"], np.nan)
-    out["min_clearance"] = st["clear_min"]
+    out["min_clearance"] = np.minimum(st["clear_min"], CLEARANCE_CAP)
     out["time_avoiding"], out["n_avoid"] = st["t_avoid"], st["n_avoid"]
     div = st["diverged"] > 0.5
     out["diverged"] = div.astype(float)
     out["divergence_time"] = np.where(div, st["t_div"], np.nan)
-    return {k: np.array(out[k], dtype=float) for k in METRICS}
+    out = {k: np.array(out[k], dtype=float) for k in METRICS}
+    # A rollout that diverged keeps its flag; its metrics are made finite
+    # (DIVERGED_VALUE) so that no average is poisoned.
+    for k, v in out.items():
+        if k in ("collision_time", "collision_x", "collision_y", "divergence_time"):
+            continue
+        bad = div & ~np.isfinite(v)
+        v[bad] = DIVERGED_VALUE
+        v[~np.isfinite(v)] = DIVERGED_VALUE
+    return out
 
 
 def _as_gain_matrix(gains) -> np.ndarray:

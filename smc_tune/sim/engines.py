@@ -24,7 +24,9 @@ import numpy as np
 from ..controller import scan_features
 from ..lidar import raycast, sensor_pose
 from ..ops import NP
-from .model import Layout, Structure, control_step, scan_step
+from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, Structure, clearance_bound, control_step,
+                    core_step, obstacle_clearance, obstacle_features, obstacle_seen, obstacle_slots,
+                    record_clearance, scan_step)
 
 __all__ = ["NumpyEngine", "CasadiEngine", "kernel_cache_dir"]
 
@@ -125,6 +127,25 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+def _inline_minmax(path: Path) -> None:
+    """Make CasADi's fmin/fmax helpers a plain comparison.
+
+    The generated helpers call libm's ``fmin``/``fmax``, which the compiler
+    cannot inline without ``-ffinite-math-only`` (that flag would also remove
+    the divergence checks).  They are a large share of the kernel's time.  On
+    finite numbers both forms give the same result.
+    """
+    src = path.read_text()
+    for fn, op in (("fmax", ">"), ("fmin", "<")):
+        old = f"  return {fn}(x, y);"
+        if old not in src:
+            continue
+        src = src.replace(old, f"  return x{op}y ? x : y;")
+    src = src.replace("casadi_real casadi_fmax(", "static inline casadi_real casadi_fmax(")
+    src = src.replace("casadi_real casadi_fmin(", "static inline casadi_real casadi_fmin(")
+    path.write_text(src)
+
+
 def _compiler() -> str:
     for cc in (os.environ.get("CC"), "cc", "gcc", "clang"):
         if cc and shutil.which(cc):
@@ -146,19 +167,75 @@ class CasadiEngine:
 
     # -- building -------------------------------------------------------------
     def _build_chunk(self, ca):
-        L, S = self.layout, self.layout.S
+        """The kernel: ``CHUNK_PERIODS`` scan periods of the closed loop.
+
+        Per-obstacle work sits behind switches (compiled to ``if``): the exact
+        LiDAR features of an obstacle only when it is within the release
+        distance of the sensor, its exact clearance only when the bounding
+        circles are closer than :data:`CLEARANCE_CAP`.  Skipped work cannot
+        change a decision or a reported number (see :mod:`.model`).
+        """
         from ..ops import casadi_ops
 
+        L, S = self.layout, self.layout.S
         ops = casadi_ops()
-        nz = L.n_state + L.n_params
-        z = ca.SX.sym("z", nz)
-        st = {n: z[i] for i, n in enumerate(L.state)}
-        P = L.unpack_params([z[L.n_state + i] for i in range(L.n_params)])
-        feat = scan_step(ops, P, st, S)
+        nS, nP = L.n_state, L.n_params
+        xs, ps = ca.SX.sym("x", nS), ca.SX.sym("p", nP)
+        st = {n: xs[i] for i, n in enumerate(L.state)}
+        P = L.unpack_params([ps[i] for i in range(nP)])
+        slots = obstacle_slots(S)
+        fsym = ca.SX.sym("f", 4 * len(slots))
+
+        def fn(name, ins, outs):
+            return ca.Function(name, ins, [ca.vertcat(*outs)])
+
+        per_obs = [tuple(fsym[4 * j + q] for q in range(4)) for j in range(len(slots))]
+        comb = fn("smc_features", [fsym, ps], scan_step(ops, P, st, S, per_obstacle=per_obs))
+        scan_sw, clr_sw = [], []
+        for j, (kind, i) in enumerate(slots):
+            exact = fn(f"smc_scan{j}", [xs, ps], obstacle_features(ops, P, st, kind, i))
+            if S.invalid == "ignore":
+                far = fn(f"smc_scanfar{j}", [xs, ps], [ca.SX(v) for v in FAR_FEATURES])
+                exact = ca.Function.conditional(f"smc_scansw{j}", [far], exact)
+            scan_sw.append(exact)
+            c_exact = fn(f"smc_clr{j}", [xs, ps], [obstacle_clearance(ops, P, st, kind, i, S)])
+            c_far = fn(f"smc_clrfar{j}", [xs, ps], [clearance_bound(ops, P, st, kind, i, S)])
+            clr_sw.append(ca.Function.conditional(f"smc_clrsw{j}", [c_far], c_exact))
+        seen = fn("smc_seen", [xs, ps], [ops.as_float(obstacle_seen(ops, P, st, k, i)) for k, i in slots]
+                  or [ca.SX(0)])
+        near = fn("smc_near", [xs, ps],
+                  [ops.as_float(clearance_bound(ops, P, st, k, i, S) < CLEARANCE_CAP) for k, i in slots]
+                  or [ca.SX(0)])
+        feat_sym = ca.SX.sym("feat", 3)
+        new, aux = core_step(ops, P, st, tuple(feat_sym[q] for q in range(3)), S)
+        core = ca.Function("smc_core", [xs, ps, feat_sym],
+                           [ca.vertcat(*L.pack_state(new)), ca.vertcat(*aux)])
+        xn, auxs = ca.SX.sym("xn", nS), ca.SX.sym("aux", 4)
+        csym = ca.SX.sym("clr", max(1, len(slots)))
+        stn = {n: xn[i] for i, n in enumerate(L.state)}
+        fin = record_clearance(ops, stn, tuple(auxs[q] for q in range(4)),
+                               [csym[j] for j in range(len(slots))])
+        finish = ca.Function("smc_finish", [xn, auxs, csym], [ca.vertcat(*L.pack_state(fin))])
+
+        z = ca.MX.sym("z", nS + nP)
+        zs, p = z[:nS], z[nS:]
+        if S.avoidance and slots:
+            flags = seen(zs, p)
+            feats = []
+            for j, sw in enumerate(scan_sw):
+                feats.append(sw(flags[j], zs, p) if S.invalid == "ignore" else sw(zs, p))
+            feat = comb(ca.vertcat(*feats), p)
+        else:
+            feat = comb(ca.MX.zeros(4 * len(slots)), p)
         for _ in range(S.steps_per_scan):
-            st = control_step(ops, P, st, feat, S)
-        z_next = ca.vertcat(*L.pack_state(st), z[L.n_state:])
-        period = ca.Function("smc_period", [z], [z_next])
+            out, ax = core(zs, p, feat)
+            if slots:
+                nf = near(zs, p)
+                clr = [sw(nf[j], zs, p) for j, sw in enumerate(clr_sw)]
+                zs = finish(out, ax, ca.vertcat(*clr))
+            else:
+                zs = out
+        period = ca.Function("smc_period", [z], [ca.vertcat(zs, p)])
         return period.fold(CHUNK_PERIODS)
 
     def _key(self) -> str:
@@ -186,6 +263,7 @@ class CasadiEngine:
                     cg = ca.CodeGenerator(cfile, {"with_header": False})
                     cg.add(wrapped)
                     cg.generate(tmp + os.sep)
+                    _inline_minmax(Path(tmp) / cfile)
                     tmp_so = Path(tmp) / f"{name}.so"
                     cmd = [_compiler(), *_CFLAGS, "-o", str(tmp_so), str(Path(tmp) / cfile), "-lm"]
                     proc = subprocess.run(cmd, capture_output=True, text=True)

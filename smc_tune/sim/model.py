@@ -26,8 +26,9 @@ import numpy as np
 
 from ..controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_update
 from ..geometry import footprint_clearance
-from ..lidar import LidarConfig, geometric_features, sector_numbers, sensor_pose
-from ..robot import RobotConfig, actuate, integrate_arc
+from ..lidar import (LidarConfig, box_features, circle_features, combine_features, finish_features,
+                     sector_numbers, sensor_pose)
+from ..robot import RobotConfig, actuate, arc_series_terms, integrate_arc, max_turn
 
 __all__ = ["SimConfig", "Structure", "Layout", "control_step", "scan_step", "METRICS"]
 
@@ -76,6 +77,8 @@ class Structure:
     delay: int
     footprint: str
     steps_per_scan: int
+    arc_terms: int
+    """Taylor terms of the arc functions (0: libm sin/cos), from the largest turn per period."""
 
     @classmethod
     def of(cls, cfg: SimConfig, n_box: int, n_circle: int) -> "Structure":
@@ -83,17 +86,17 @@ class Structure:
         return cls(n_box=n_box, n_circle=n_circle, sig=cs.sig, invalid=cs.avoidance.invalid,
                    avoidance=cs.avoidance.enabled, quantize=cfg.robot.quantize,
                    delay=int(cfg.robot.delay_steps), footprint=cfg.robot.footprint,
-                   steps_per_scan=cfg.steps_per_scan)
+                   steps_per_scan=cfg.steps_per_scan,
+                   arc_terms=arc_series_terms(max_turn(cfg.robot, cfg.dt)))
 
 
-LAW_PARAMS = ("lp", "li", "ld", "k", "a", "phi", "u_max", "w_max", "deriv_alpha", "anti_windup",
+LAW_PARAMS = ("lp", "li", "ld", "k", "ki", "kd", "inv_a", "a", "phi", "u_max", "w_max", "deriv_alpha", "anti_windup",
               "r_o", "release", "hold", "u_avoid", "w_avoid", "turn_away")
 ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "track", "lag_alpha")
-MISC_PARAMS = ("dt", "t_end", "settle", "fp_radius", "fp_hl", "fp_hw", "fp_off", "lidar_off",
+MISC_PARAMS = ("dt", "inv_dt", "t_end", "settle", "fp_radius", "fp_hl", "fp_hw", "fp_off", "lidar_off",
                "l_inc", "l_half", "l_rmin", "l_rmax", "l_nsector")
-# Reference per axis: p0, v, A1, A2, w1, w2 and the one-step rotations of the two oscillators.
-REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A1", "A2", "w1", "w2",
-                                                          "r1c", "r1s", "r2c", "r2s"))
+# Reference per axis: p0 + v t + A cos(w t + f); the oscillator's one-step rotation (rc, rs).
+REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A", "Aw", "rc", "rs"))
 BOX_FIELDS = ("cx", "cy", "hx", "hy", "c", "s")
 CIRCLE_FIELDS = ("cx", "cy", "r")
 
@@ -101,7 +104,7 @@ CIRCLE_FIELDS = ("cx", "cy", "r")
 METRIC_STATE = ("ise_x", "ise_y", "iae", "itae", "emax", "ss_sq", "ss_t", "effort", "tv_u", "tv_w",
                 "up", "wp", "t_avoid", "n_avoid", "clear_min", "collided", "t_col", "x_col", "y_col",
                 "diverged", "t_div")
-OSC_STATE = tuple(f"{n}_{ax}" for ax in "xy" for n in ("C1", "S1", "C2", "S2"))
+OSC_STATE = tuple(f"{n}_{ax}" for ax in "xy" for n in ("C", "S"))
 
 #: Metrics reported per rollout (see :mod:`smc_tune.sim.metrics`).
 METRICS = ("ise", "ise_x", "ise_y", "iae", "itae", "max_error", "ss_rms", "effort", "tv_u", "tv_w",
@@ -149,6 +152,8 @@ class Layout:
         cols[:] = np.tile(base, (1, B))
         for j, name in enumerate(("lp", "li", "ld", "k")):
             cols[self.pi[name]] = np.repeat(gains[:, j], M)
+        cols[self.pi["ki"]] = cols[self.pi["li"]] / cols[self.pi["lp"]]
+        cols[self.pi["kd"]] = cols[self.pi["ld"]] / cols[self.pi["lp"]]
         return cols
 
     def _scenario_columns(self, cfg: SimConfig, scenarios: list) -> np.ndarray:
@@ -157,14 +162,14 @@ class Layout:
         dt = cfg.dt
         L = sector_numbers(ld, min(av.sector_deg, 360.0))
         common = dict(
-            lp=1.0, li=1.0, ld=0.0, k=0.0, a=cs.a, phi=cs.phi, u_max=cs.u_max, w_max=cs.w_max,
+            lp=1.0, li=1.0, ld=0.0, k=0.0, ki=1.0, kd=0.0, inv_a=1.0 / cs.a, a=cs.a, phi=cs.phi, u_max=cs.u_max, w_max=cs.w_max,
             deriv_alpha=(1.0 if cs.derivative_filter_tau == 0 else dt / (cs.derivative_filter_tau + dt)),
             anti_windup=float(cs.anti_windup), r_o=av.r_o, release=av.release_distance,
             hold=av.hold_time, u_avoid=av.u_avoid, w_avoid=av.w_avoid,
             turn_away=float(av.turn == "away"),
             ru_max=min(rb.u_max, HUGE), rw_max=min(rb.w_max, HUGE),
             wheel_max=HUGE if rb.wheel_max is None else rb.wheel_max, track=rb.track,
-            lag_alpha=rb.lag_alpha(dt), dt=dt, fp_radius=rb.radius, fp_hl=rb.length / 2,
+            lag_alpha=rb.lag_alpha(dt), dt=dt, inv_dt=1.0 / dt, fp_radius=rb.radius, fp_hl=rb.length / 2,
             fp_hw=rb.width / 2, fp_off=rb.rect_offset, lidar_off=ld.offset_x, l_inc=L.inc,
             l_half=L.half, l_rmin=L.rmin, l_rmax=L.rmax, l_nsector=L.n_sector,
         )
@@ -173,11 +178,9 @@ class Layout:
             vals = dict(common, t_end=sc.duration, settle=sc.settle_time)
             C = sc.ref_coefficients
             for ax, row in zip("xy", C):
-                p0, v, A1, w1, f1, A2, w2, f2 = row
-                vals.update({f"p0_{ax}": p0, f"v_{ax}": v, f"A1_{ax}": A1, f"A2_{ax}": A2,
-                             f"w1_{ax}": w1, f"w2_{ax}": w2,
-                             f"r1c_{ax}": math.cos(w1 * dt), f"r1s_{ax}": math.sin(w1 * dt),
-                             f"r2c_{ax}": math.cos(w2 * dt), f"r2s_{ax}": math.sin(w2 * dt)})
+                p0, v, A, w, _ = row
+                vals.update({f"p0_{ax}": p0, f"v_{ax}": v, f"A_{ax}": A, f"Aw_{ax}": A * w,
+                             f"rc_{ax}": math.cos(w * dt), f"rs_{ax}": math.sin(w * dt)})
             boxes = [o for o in sc.obstacle_list() if o.kind == "box"]
             circles = [o for o in sc.obstacle_list() if o.kind == "circle"]
             if len(boxes) > self.S.n_box or len(circles) > self.S.n_circle:
@@ -211,9 +214,8 @@ class Layout:
             z[si["c"], m] = math.cos(sc.start.psi)
             z[si["s"], m] = math.sin(sc.start.psi)
             for ax, row in zip("xy", sc.ref_coefficients):
-                _, _, _, w1, f1, _, w2, f2 = row
-                z[si[f"C1_{ax}"], m], z[si[f"S1_{ax}"], m] = math.cos(f1), math.sin(f1)
-                z[si[f"C2_{ax}"], m], z[si[f"S2_{ax}"], m] = math.cos(f2), math.sin(f2)
+                f = row[4]
+                z[si[f"C_{ax}"], m], z[si[f"S_{ax}"], m] = math.cos(f), math.sin(f)
         z[si["turn_dir"]] = 1.0
         z[si["clear_min"]] = BIG_RANGE
         return np.tile(z, (1, B))
@@ -239,35 +241,143 @@ class Layout:
         return [st[n] for n in self.state]
 
 
-def scan_step(ops, P, st, S: Structure):
-    """Scan features at the current pose, by the exact geometric query."""
+CLEARANCE_CAP = 0.15
+"""Clearances are reported up to this distance [m]; farther counts as 'far'.
+
+Below it the value is exact; the compiled engine skips the exact computation
+for obstacles whose bounding circles are farther apart than this."""
+
+
+def obstacle_slots(S: Structure):
+    """``(kind, index)`` of every obstacle slot, boxes first."""
+    return [("box", i) for i in range(S.n_box)] + [("circle", i) for i in range(S.n_circle)]
+
+
+def _obstacle(P, kind, i):
+    return P.boxes[i] if kind == "box" else P.circles[i]
+
+
+def _obstacle_radius(ops, ob, kind):
+    return ops.sqrt(ob.hx * ob.hx + ob.hy * ob.hy) if kind == "box" else ob.r
+
+
+def obstacle_features(ops, P, st, kind, i):
+    """Exact LiDAR features ``(d, theta, blind, count)`` of one obstacle slot."""
+    sx, sy = sensor_pose(st["x"], st["y"], st["c"], st["s"], P.lidar_off)
+    ob = _obstacle(P, kind, i)
+    fn = box_features if kind == "box" else circle_features
+    return fn(ops, sx, sy, st["c"], st["s"], ob, P.L)
+
+
+def obstacle_seen(ops, P, st, kind, i):
+    """False only if no point of the obstacle is within the release distance of the sensor.
+
+    Then every beam that hits it reads farther than ``max(R_o, release)`` and
+    the obstacle cannot change a decision of the ('ignore') rule.
+    """
+    sx, sy = sensor_pose(st["x"], st["y"], st["c"], st["s"], P.lidar_off)
+    ob = _obstacle(P, kind, i)
+    dx, dy = sx - ob.cx, sy - ob.cy
+    reach = ops.fmax(P.r_o, P.release) + _obstacle_radius(ops, ob, kind) + 1e-6
+    return dx * dx + dy * dy <= reach * reach
+
+
+FAR_FEATURES = (BIG_RANGE, 0.0, 0.0, 0.0)
+
+
+def scan_step(ops, P, st, S: Structure, per_obstacle=None):
+    """Scan features at the current pose, by the exact geometric query.
+
+    ``per_obstacle`` may hold precomputed features of each slot (the compiled
+    engine passes features computed under a switch).
+    """
     if not S.avoidance:
         zero = st["x"] * 0.0
         return (zero + BIG_RANGE, zero, zero)
-    sx, sy = sensor_pose(st["x"], st["y"], st["c"], st["s"], P.lidar_off)
-    return geometric_features(ops, sx, sy, st["c"], st["s"], P.boxes, P.circles, P.L)
+    acc = None
+    for j, (kind, i) in enumerate(obstacle_slots(S)):
+        f = per_obstacle[j] if per_obstacle is not None else obstacle_features(ops, P, st, kind, i)
+        acc = combine_features(ops, acc, f)
+    return finish_features(ops, acc, P.L, st["x"])
 
 
-def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None) -> dict:
-    """Advance one rollout (or an array of them) by one control period."""
+def robot_radius(ops, P, S: Structure):
+    """Radius of the circle about the axle that holds the footprint [m]."""
+    if S.footprint == "circle":
+        return P.fp_radius
+    ax = ops.fabs(P.fp_off) + P.fp_hl
+    return ops.sqrt(ax * ax + P.fp_hw * P.fp_hw)
+
+
+def obstacle_clearance(ops, P, st, kind, i, S: Structure):
+    """Exact clearance [m] between the footprint and one obstacle slot."""
+    return footprint_clearance(ops, P.footprint, st["x"], st["y"], st["c"], st["s"],
+                               _obstacle(P, kind, i), kind, S.footprint)
+
+
+def clearance_bound(ops, P, st, kind, i, S: Structure):
+    """Lower bound on the clearance from bounding circles [m] (cheap)."""
+    ob = _obstacle(P, kind, i)
+    dx, dy = st["x"] - ob.cx, st["y"] - ob.cy
+    return ops.sqrt(dx * dx + dy * dy) - robot_radius(ops, P, S) - _obstacle_radius(ops, ob, kind)
+
+
+def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None,
+                 clearances=None) -> dict:
+    """Advance one rollout (or an array of them) by one control period.
+
+    ``clearances`` (one per obstacle slot, at the current pose) may be given
+    by the caller; otherwise they are computed exactly here.
+    """
+    new, aux = core_step(ops, P, st, feat, S, trace)
+    if clearances is None:
+        clearances = [obstacle_clearance(ops, P, st, kind, i, S) for kind, i in obstacle_slots(S)]
+    new = record_clearance(ops, new, aux, clearances, trace)
+    return new
+
+
+def record_clearance(ops, new: dict, aux, clearances, trace=None) -> dict:
+    """Fold this step's clearances into the collision metrics."""
+    act, t, x, y = aux
+    if not clearances:
+        return new
+    clr = clearances[0]
+    for d in clearances[1:]:
+        clr = ops.fmin(clr, d)
+    new = dict(new)
+    new["clear_min"] = ops.fmin(new["clear_min"], ops.where(act > 0.5, clr, BIG_RANGE))
+    hit = act * ops.as_float(clr < 0.0)
+    first = hit * (1.0 - new["collided"])
+    new["t_col"] = new["t_col"] + first * t
+    new["x_col"] = new["x_col"] + first * x
+    new["y_col"] = new["y_col"] + first * y
+    new["collided"] = ops.fmax(new["collided"], hit)
+    if trace is not None:
+        trace.setdefault("clearance", []).append(clr)
+    return new
+
+
+def core_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None):
+    """Everything of a control period but the collision check.
+
+    Returns the new state and ``aux = (active, t, x, y)`` of the sample.
+    """
     x, y, c, s = st["x"], st["y"], st["c"], st["s"]
     dt = P.dt
     t = st["k"] * dt
-    # Reference from the rotating oscillators: cos/sin(w t + f).
+    # Reference from the rotating oscillator (C, S) = (cos, sin)(w t + f).
     hd, vd = [], []
     for ax in "xy":
-        C1, S1, C2, S2 = (st[f"{n}_{ax}"] for n in ("C1", "S1", "C2", "S2"))
-        A1, A2 = getattr(P, f"A1_{ax}"), getattr(P, f"A2_{ax}")
-        hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t + A1 * C1 + A2 * C2)
-        vd.append(getattr(P, f"v_{ax}") - A1 * getattr(P, f"w1_{ax}") * S1
-                  - A2 * getattr(P, f"w2_{ax}") * S2)
+        C, S_ = st[f"C_{ax}"], st[f"S_{ax}"]
+        hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t + getattr(P, f"A_{ax}") * C)
+        vd.append(getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * S_)
     hx, hy = x + P.a * c, y + P.a * s
     ex, ey = hd[0] - hx, hd[1] - hy
 
     mem = {n: st[n] for n in LAW_MEMORY}
     u_cmd, w_cmd, mem_new, info = law_update(
         ops, P, mem, (ex, ey), (vd[0], vd[1]), (c, s), dt, feat,
-        sig=S.sig, invalid=S.invalid, avoidance=S.avoidance)
+        sig=S.sig, invalid=S.invalid, avoidance=S.avoidance, inv_dt=P.inv_dt)
 
     new = dict(st)
     # Command delay: a shift register of whole periods.
@@ -281,10 +391,26 @@ def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None
     u_a, w_a = actuate(ops, P.robot, u_app, w_app, quantize=S.quantize)
     ul = st["ul"] + P.lag_alpha * (u_a - st["ul"])
     wl = st["wl"] + P.lag_alpha * (w_a - st["wl"])
-    xn, yn, cn, sn = integrate_arc(ops, x, y, c, s, ul, wl, dt)
+    xn, yn, cn, sn = integrate_arc(ops, x, y, c, s, ul, wl, dt, terms=S.arc_terms)
+
+    # Divergence: a non-finite pose, velocity or integral freezes the rollout
+    # where it was and is flagged, so no NaN reaches a metric.
+    act = ops.as_float(t < P.t_end - 0.5 * dt)
+    ok = ops.and_(ops.isfinite(xn + yn + cn + sn + ul + wl + mem_new["ix"] + mem_new["iy"]),
+                  st["diverged"] < 0.5)
+    okf = ops.as_float(ok)
+    for name, val in (("x", xn), ("y", yn), ("c", cn), ("s", sn), ("ul", ul), ("wl", wl),
+                      ("ix", mem_new["ix"]), ("iy", mem_new["iy"])):
+        new[name] = ops.where(ok, val, st[name])
+    for name in LAW_MEMORY:
+        if name not in ("ix", "iy"):
+            new[name] = mem_new[name]
+    ul, wl = new["ul"], new["wl"]
+    newly_div = act * (1.0 - okf) * (1.0 - st["diverged"])
+    new["t_div"] = st["t_div"] + newly_div * t
+    new["diverged"] = ops.fmax(st["diverged"], act * (1.0 - okf))
 
     # Metrics of the sample at t (the command then acts over [t, t + dt)).
-    act = ops.as_float(t < P.t_end - 0.5 * dt)
     e2 = ex * ex + ey * ey
     en = ops.sqrt(e2)
     new["ise_x"] = st["ise_x"] + act * ex * ex * dt
@@ -296,60 +422,26 @@ def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None
     new["ss_sq"] = st["ss_sq"] + settled * e2 * dt
     new["ss_t"] = st["ss_t"] + settled * dt
     new["effort"] = st["effort"] + act * (ul * ul + wl * wl) * dt
-    started = ops.as_float(st["k"] > 0.5)
-    new["tv_u"] = st["tv_u"] + act * started * ops.fabs(ul - st["up"])
-    new["tv_w"] = st["tv_w"] + act * started * ops.fabs(wl - st["wp"])
+    started = act * ops.as_float(st["k"] > 0.5)
+    new["tv_u"] = st["tv_u"] + started * ops.fabs(ul - st["up"])
+    new["tv_w"] = st["tv_w"] + started * ops.fabs(wl - st["wp"])
     new["up"], new["wp"] = ul, wl
     avoiding = mem_new["mode"]
     new["t_avoid"] = st["t_avoid"] + act * avoiding * dt
     new["n_avoid"] = st["n_avoid"] + act * avoiding * (1.0 - st["mode"])
 
-    clr = None
-    for b in P.boxes:
-        d = footprint_clearance(ops, P.footprint, x, y, c, s, b, "box", S.footprint)
-        clr = d if clr is None else ops.fmin(clr, d)
-    for ci in P.circles:
-        d = footprint_clearance(ops, P.footprint, x, y, c, s, ci, "circle", S.footprint)
-        clr = d if clr is None else ops.fmin(clr, d)
-    if clr is not None:
-        new["clear_min"] = ops.fmin(st["clear_min"], ops.where(act > 0.5, clr, BIG_RANGE))
-        hit = act * ops.as_float(clr < 0.0)
-        first = hit * (1.0 - st["collided"])
-        new["t_col"] = st["t_col"] + first * t
-        new["x_col"] = st["x_col"] + first * x
-        new["y_col"] = st["y_col"] + first * y
-        new["collided"] = ops.fmax(st["collided"], hit)
-
     # Oscillators advance by one period.
     for ax in "xy":
-        for j in ("1", "2"):
-            Cq, Sq = st[f"C{j}_{ax}"], st[f"S{j}_{ax}"]
-            rc, rs = getattr(P, f"r{j}c_{ax}"), getattr(P, f"r{j}s_{ax}")
-            new[f"C{j}_{ax}"] = Cq * rc - Sq * rs
-            new[f"S{j}_{ax}"] = Sq * rc + Cq * rs
-
-    # Divergence: a non-finite pose or memory freezes the rollout (every state
-    # keeps its last finite value) and is flagged, so no NaN reaches a metric.
-    ok = ops.and_(ops.and_(ops.isfinite(xn), ops.isfinite(yn)),
-                  ops.and_(ops.isfinite(mem_new["ix"] + mem_new["iy"]), ops.isfinite(cn + sn)))
-    ok = ops.and_(ok, ops.isfinite(ul + wl + e2))
-    ok = ops.and_(ok, st["diverged"] < 0.5)
-    okf = ops.as_float(ok)
-    new.update({"x": xn, "y": yn, "c": cn, "s": sn, "ul": ul, "wl": wl})
-    new.update(mem_new)
-    for name in new:
-        if name != "diverged" and name != "t_div" and name != "k":
-            new[name] = ops.where(ok, new[name], st[name])
-    newly_div = act * (1.0 - okf) * (1.0 - st["diverged"])
-    new["t_div"] = st["t_div"] + newly_div * t
-    new["diverged"] = ops.fmax(st["diverged"], act * (1.0 - okf))
+        Cq, Sq = st[f"C_{ax}"], st[f"S_{ax}"]
+        rc, rs = getattr(P, f"rc_{ax}"), getattr(P, f"rs_{ax}")
+        new[f"C_{ax}"] = Cq * rc - Sq * rs
+        new[f"S_{ax}"] = Sq * rc + Cq * rs
     new["k"] = st["k"] + 1.0
 
     if trace is not None:
         for key, val in (("t", t), ("x", x), ("y", y), ("c", c), ("s", s), ("hx", hx), ("hy", hy),
                          ("hdx", hd[0]), ("hdy", hd[1]), ("ex", ex), ("ey", ey), ("u", ul),
                          ("w", wl), ("u_cmd", u_cmd), ("w_cmd", w_cmd), ("mode", avoiding),
-                         ("sx", info["sx"]), ("sy", info["sy"]), ("d_near", feat[0]),
-                         ("clearance", clr if clr is not None else x * 0 + BIG_RANGE)):
+                         ("sx", info["sx"]), ("sy", info["sy"]), ("d_near", feat[0])):
             trace.setdefault(key, []).append(val)
-    return new
+    return new, (act, t, x, y)

@@ -1,0 +1,143 @@
+"""Command line: ``smc-tune``.
+
+A thin layer over the library: parse, call, print.  Bad input ends in one
+message on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from .errors import InputError
+
+__all__ = ["main"]
+
+COMMANDS = ("simulate", "scenarios", "study", "validate", "report", "export")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="smc-tune",
+        description="Tune the sliding-mode controller of a TurtleBot3 Burger in simulation.",
+        epilog="Run 'smc-tune STUDY.yaml' to run a whole study (same as 'smc-tune study STUDY.yaml').",
+    )
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    sp = sub.add_parser("simulate", help="simulate one gain vector on one scenario and print metrics",
+                        description="Simulate gains on a scenario and print the metrics.")
+    sp.add_argument("--scenario", default="paper_circle", help="shipped scenario name or YAML path")
+    sp.add_argument("--gains", default=None,
+                    help="lambda_p,lambda_i,lambda_d,k (default: the paper's baseline)")
+    sp.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
+    sp.add_argument("--engine", choices=("auto", "numpy", "casadi"), default="auto")
+    sp.add_argument("--footprint", choices=("rect", "circle"), default=None)
+    sp.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+
+    sub.add_parser("scenarios", help="list the shipped scenarios")
+
+    for name, text in (("study", "run a study"), ("validate", "check a study file without running it")):
+        s = sub.add_parser(name, help=text, description=text.capitalize() + ".")
+        s.add_argument("study", help="study YAML file")
+        if name == "study":
+            s.add_argument("--resume", action="store_true", help="continue from the journal")
+            s.add_argument("--quiet", action="store_true", help="no progress bars")
+            s.add_argument("--out", default=None, help="results folder (default: results/<name>)")
+    return ap
+
+
+def _cmd_simulate(a) -> int:
+    from dataclasses import replace
+
+    from .baseline import paper_gains
+    from .controller import Gains
+    from .scenario import load_scenario
+    from .sim import SimConfig, metric_docs, simulate
+
+    gains = paper_gains() if a.gains is None else _parse_gains(a.gains)
+    sc = load_scenario(a.scenario)
+    cfg = SimConfig()
+    if a.rate is not None:
+        cfg = SimConfig(robot=cfg.robot, lidar=cfg.lidar,
+                        controller=replace(cfg.controller, control_rate=a.rate))
+    if a.footprint is not None:
+        cfg = SimConfig(robot=replace(cfg.robot, footprint=a.footprint), lidar=cfg.lidar,
+                        controller=cfg.controller)
+    res = simulate([gains], [sc], cfg, engine=a.engine)
+    row = res.to_json_dict()
+    if a.json:
+        print(json.dumps(row))
+        return 0
+    g = gains
+    print(f"scenario {sc.name}: lambda_p={g.lambda_p:g} lambda_i={g.lambda_i:g} "
+          f"lambda_d={g.lambda_d:g} k={g.k:g}  ({res.engine}, {res.n_steps} steps, "
+          f"{res.wall_time * 1e3:.1f} ms)")
+    for k, v in row.items():
+        val = "-" if v is None else f"{v:.6g}"
+        print(f"  {k:<16} {val:>12}   {metric_docs[k]}")
+    return 0
+
+
+def _parse_gains(text):
+    from .controller import Gains
+
+    try:
+        return Gains.parse(text)
+    except ValueError as exc:
+        raise InputError(f"--gains: {exc}") from None
+
+
+def _cmd_scenarios(a) -> int:
+    from .scenario import list_scenarios, load_scenario
+
+    for name in list_scenarios():
+        print(f"{name:<20} {load_scenario(name).description}")
+    return 0
+
+
+def _cmd_study(a) -> int:
+    from .study import run_study
+
+    run_study(a.study, resume=a.resume, quiet=a.quiet, out=a.out)
+    return 0
+
+
+def _cmd_validate(a) -> int:
+    from .study import load_study
+
+    st = load_study(a.study)
+    print(f"{a.study}: valid study '{st.name}' ({len(st.optimizers)} optimizer(s), "
+          f"{len(st.scenarios.train)} training and {len(st.scenarios.test)} held-out scenario(s))")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Entry point of ``smc-tune``; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] not in COMMANDS and not argv[0].startswith("-"):
+        argv = ["study"] + argv
+    ap = _parser()
+    a = ap.parse_args(argv)
+    if a.command is None:
+        ap.print_help()
+        return 2
+    handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "study": _cmd_study,
+               "validate": _cmd_validate}.get(a.command)
+    if handler is None:
+        from . import reports
+
+        return reports.cli(a)
+    try:
+        return handler(a)
+    except InputError as exc:
+        print(f"smc-tune: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("smc-tune: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,14 @@
+import os
+import tempfile
+
+import numpy as np
+import pytest
+
+# Compiled kernels go to a per-session cache unless the user set one.
+os.environ.setdefault("SMC_TUNE_CACHE", os.path.join(tempfile.gettempdir(), "smc_tune_test_kernels"))
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

@@ -1,0 +1,102 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings, strategies as st
+
+from smc_tune.controller import AvoidanceSettings, BIG_RANGE, scan_features
+from smc_tune.geometry import Box, Circle
+from smc_tune.lidar import LidarConfig, geometric_features, raycast, sector_numbers
+from smc_tune.ops import NP
+
+LID = LidarConfig()
+
+
+def test_ranges_equal_analytic_distances_to_a_box():
+    box = Box((0.5, 0.0), (0.1, 0.1), 0.0)
+    r = raycast([0.0], [0.0], [0.0], [box], LID)[0]
+    assert r[0] == pytest.approx(0.45)
+    for deg in (1, 3, 5):  # the front face, at 0.45 / cos(theta)
+        assert r[deg] == pytest.approx(0.45 / math.cos(math.radians(deg)))
+        assert r[360 - deg] == pytest.approx(0.45 / math.cos(math.radians(deg)))
+    assert r[90] == 0.0 and r[180] == 0.0  # no return: published as 0.0
+
+
+def test_rotated_box_corner_and_circle():
+    box = Box((0.5, 0.0), (0.1, 0.1), math.pi / 4)
+    r = raycast([0.0], [0.0], [0.0], [box], LID)[0]
+    assert r[0] == pytest.approx(0.5 - 0.05 * math.sqrt(2))
+    circ = Circle((0.0, 0.8), 0.1)
+    r = raycast([0.0], [0.0], [0.0], [circ], LID)[0]
+    assert r[90] == pytest.approx(0.7)
+
+
+def test_returns_under_range_min_are_invalid():
+    box = Box((0.15, 0.0), (0.1, 0.4), 0.0)  # front face 0.10 m away, 0.4 m wide
+    r = raycast([0.0], [0.0], [0.0], [box], LID)[0]
+    assert r[0] == 0.0
+    # Beams at larger angles reach the face farther than 0.12 m: valid.
+    assert r[40] == pytest.approx(0.10 / math.cos(math.radians(40)))
+    d, th, inv = scan_features(r, AvoidanceSettings())
+    assert inv == 1.0
+    assert d == pytest.approx(0.10 / math.cos(math.radians(34)))  # first beam past 0.12 m
+    d2, _, _ = scan_features(r, AvoidanceSettings(invalid="too_close"))
+    assert d2 == d  # the feature is the same; the rule reads invalid_any
+
+
+def test_noise_is_added_before_the_validity_test():
+    box = Box((0.5, 0.0), (0.1, 0.1), 0.0)
+    noise = np.zeros((1, 360))
+    noise[0, 0] = -0.34  # 0.45 - 0.34 < 0.12
+    r = raycast([0.0], [0.0], [0.0], [box], LID, noise)[0]
+    assert r[0] == 0.0 and r[1] > 0.4
+
+
+def _features_both(sx, sy, psi, ob, sector=180.0, lid=LID):
+    av = AvoidanceSettings(sector_deg=sector)
+    rng = raycast([sx], [sy], [psi], [ob], lid)
+    d1, t1, i1 = scan_features(rng, av, angle_increment=math.radians(lid.angle_increment_deg),
+                               range_min=lid.range_min, range_max=lid.range_max)
+    L = sector_numbers(lid, sector)
+    from types import SimpleNamespace
+    if ob.kind == "box":
+        boxes = [SimpleNamespace(cx=ob.center[0], cy=ob.center[1], hx=ob.size[0] / 2, hy=ob.size[1] / 2,
+                                 c=math.cos(ob.yaw), s=math.sin(ob.yaw))]
+        circles = []
+    else:
+        boxes, circles = [], [SimpleNamespace(cx=ob.center[0], cy=ob.center[1], r=ob.radius)]
+    d2, t2, i2 = geometric_features(NP, sx, sy, math.cos(psi), math.sin(psi), boxes, circles, L)
+    return (float(d1[0]), float(t1[0]), float(i1[0])), (float(d2), float(t2), float(i2))
+
+
+@given(px=st.floats(-0.6, 0.6), py=st.floats(-0.6, 0.6), psi=st.floats(-math.pi, math.pi),
+       w=st.floats(0.03, 0.4), h=st.floats(0.03, 0.4), yaw=st.floats(0, math.pi),
+       sector=st.sampled_from([180.0, 120.0, 90.0]))
+@settings(max_examples=300, deadline=None)
+def test_geometric_query_equals_the_beams_for_boxes(px, py, psi, w, h, yaw, sector):
+    box = Box((px, py), (w, h), yaw)
+    # The sensor at the origin must be outside the box.
+    lx = math.cos(yaw) * (-px) + math.sin(yaw) * (-py)
+    ly = -math.sin(yaw) * (-px) + math.cos(yaw) * (-py)
+    assume(abs(lx) > w / 2 + 1e-3 or abs(ly) > h / 2 + 1e-3)
+    ray, geo = _features_both(0.0, 0.0, psi, box, sector)
+    assert geo[0] == pytest.approx(ray[0], rel=1e-9, abs=1e-9)
+    if ray[0] < BIG_RANGE:
+        assert geo[1] == pytest.approx(ray[1], abs=1e-6) or geo[0] == pytest.approx(ray[0], abs=1e-12)
+    assert geo[2] == ray[2]
+
+
+@given(px=st.floats(-0.6, 0.6), py=st.floats(-0.6, 0.6), psi=st.floats(-math.pi, math.pi),
+       r=st.floats(0.02, 0.3))
+@settings(max_examples=200, deadline=None)
+def test_geometric_query_equals_the_beams_for_circles(px, py, psi, r):
+    assume(math.hypot(px, py) > r + 1e-3)
+    ray, geo = _features_both(0.0, 0.0, psi, Circle((px, py), r))
+    assert geo[0] == pytest.approx(ray[0], rel=1e-9, abs=1e-9)
+    assert geo[2] == ray[2]
+
+
+def test_obstacle_behind_is_not_seen_in_the_front_sector():
+    box = Box((-0.2, 0.0), (0.1, 0.1), 0.0)
+    ray, geo = _features_both(0.0, 0.0, 0.0, box)
+    assert ray[0] == BIG_RANGE and geo[0] == BIG_RANGE
