@@ -8,21 +8,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 from .errors import InputError
 
 __all__ = ["main"]
 
-COMMANDS = ("simulate", "scenarios", "study", "validate", "report", "export")
+COMMANDS = ("simulate", "scenarios")
 
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="smc-tune",
         description="Tune the sliding-mode controller of a TurtleBot3 Burger in simulation.",
-        epilog="Run 'smc-tune STUDY.yaml' to run a whole study (same as 'smc-tune study STUDY.yaml').",
     )
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -38,13 +36,6 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list the shipped scenarios")
 
-    for name, text in (("study", "run a study"), ("validate", "check a study file without running it")):
-        s = sub.add_parser(name, help=text, description=text.capitalize() + ".")
-        s.add_argument("study", help="study YAML file")
-        if name == "study":
-            s.add_argument("--resume", action="store_true", help="continue from the journal")
-            s.add_argument("--quiet", action="store_true", help="no progress bars")
-            s.add_argument("--out", default=None, help="results folder (default: results/<name>)")
     return ap
 
 
@@ -52,7 +43,6 @@ def _cmd_simulate(a) -> int:
     from dataclasses import replace
 
     from .baseline import paper_gains
-    from .controller import Gains
     from .scenario import load_scenario
     from .sim import SimConfig, metric_docs, simulate
 
@@ -97,38 +87,15 @@ def _cmd_scenarios(a) -> int:
     return 0
 
 
-def _cmd_study(a) -> int:
-    from .study import run_study
-
-    run_study(a.study, resume=a.resume, quiet=a.quiet, out=a.out)
-    return 0
-
-
-def _cmd_validate(a) -> int:
-    from .study import load_study
-
-    st = load_study(a.study)
-    print(f"{a.study}: valid study '{st.name}' ({len(st.optimizers)} optimizer(s), "
-          f"{len(st.scenarios.train)} training and {len(st.scenarios.test)} held-out scenario(s))")
-    return 0
-
-
 def main(argv=None) -> int:
     """Entry point of ``smc-tune``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] not in COMMANDS and not argv[0].startswith("-"):
-        argv = ["study"] + argv
     ap = _parser()
     a = ap.parse_args(argv)
     if a.command is None:
         ap.print_help()
         return 2
-    handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "study": _cmd_study,
-               "validate": _cmd_validate}.get(a.command)
-    if handler is None:
-        from . import reports
-
-        return reports.cli(a)
+    handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios}[a.command]
     try:
         return handler(a)
     except InputError as exc:

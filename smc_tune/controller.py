@@ -33,10 +33,8 @@ Discretisation (documented because the paper does not say)
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Callable, Literal
 
@@ -463,14 +461,6 @@ class SMCController:
         self.reference = reference
         self._P = law_params(gains, self.settings)
         self.reset()
-
-    @classmethod
-    def from_file(cls, path, reference: Reference | None = None) -> "SMCController":
-        """Build the controller from an exported gains file (ROS 2 YAML or JSON)."""
-        from .export import load_gains  # local: the exporter imports this module
-
-        gains, settings = load_gains(path, with_settings=True)
-        return cls(gains, settings, reference=reference)
 
     def reset(self) -> None:
         """Forget the integral, the derivative history and the avoidance state."""

@@ -216,14 +216,15 @@ def circle_features(ops, sx, sy, c, s, ci, L):
     tan2 = D2s - r2  # squared tangent length
     w = _deg(ops.atan2(ci.r, ops.sqrt(ops.fmax(tan2, 0.0))))  # half-width of the window
 
-    def thresh(x):
-        # |delta| at which the near side of the circle is at range x.
+    def thresh(x, whole):
+        # |delta| at which the near side of the circle is at range x; ``whole``
+        # when every beam of the window (the tangent ones included) is closer.
         cosv = (D2s + x * x - r2) / (2.0 * x * Ds)
         inner = _deg(ops.acos(ops.fmin(ops.fmax(cosv, -1.0), 1.0)))
-        return ops.where(x * x >= tan2, w, inner)
+        return ops.where(x * x >= tan2, whole, inner)
 
-    dmin = ops.where(Ds - ci.r < L.rmin, thresh(L.rmin), 0.0)
-    dmax = ops.where(Ds - ci.r <= L.rmax, thresh(L.rmax), -1.0)
+    dmin = ops.where(Ds - ci.r < L.rmin, thresh(L.rmin, w + 1e-6), 0.0)
+    dmax = ops.where(Ds - ci.r <= L.rmax, thresh(L.rmax, w), -1.0)
     phi = _rel_bearing(ops, c, s, dx, dy)
 
     def rfun(delta):

@@ -92,7 +92,9 @@ def test_geometric_query_equals_the_beams_for_boxes(px, py, psi, w, h, yaw, sect
 def test_geometric_query_equals_the_beams_for_circles(px, py, psi, r):
     assume(math.hypot(px, py) > r + 1e-3)
     ray, geo = _features_both(0.0, 0.0, psi, Circle((px, py), r))
-    assert geo[0] == pytest.approx(ray[0], rel=1e-9, abs=1e-9)
+    # A beam tangent to the circle is ill-conditioned: both ranges carry an
+    # error of order sqrt(machine epsilon) * r, a few 1e-9 m.
+    assert geo[0] == pytest.approx(ray[0], rel=1e-9, abs=1e-7)
     assert geo[2] == ray[2]
 
 

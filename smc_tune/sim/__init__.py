@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..controller import BIG_RANGE, Gains
+from ..controller import Gains
 from ..errors import InputError
-from ..scenario import Scenario, load_scenario
+from ..scenario import load_scenario
 from .engines import CasadiEngine, NumpyEngine
 from .model import CLEARANCE_CAP, METRICS, Layout, SimConfig, Structure
 

@@ -24,7 +24,7 @@ import numpy as np
 from ..controller import scan_features
 from ..lidar import raycast, sensor_pose
 from ..ops import NP
-from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, Structure, clearance_bound, control_step,
+from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, clearance_bound, control_step,
                     core_step, obstacle_clearance, obstacle_features, obstacle_seen, obstacle_slots,
                     record_clearance, scan_step)
 
@@ -53,8 +53,6 @@ class NumpyEngine:
         st = L.unpack_state(np.array(Z0, dtype=float))
         trace = {} if traces else None
         n_sub = S.steps_per_scan
-        lid = cfg.lidar
-        av = cfg.controller.avoidance
         rngs = [np.random.default_rng([int(noise_seed), m]) for m in range(len(scenarios))]
         groups = [np.flatnonzero(scen_index == m) for m in range(len(scenarios))]
         feat = None
@@ -101,7 +99,8 @@ class NumpyEngine:
 
 _SOURCES = ("ops.py", "controller.py", "robot.py", "geometry.py", "lidar.py", "sim/model.py",
             "sim/engines.py")
-_CFLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-fPIC", "-shared")
+_CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fPIC",
+           "-shared")  # no FMA contraction: the same IEEE arithmetic as numpy, to the last bit
 _lock = threading.Lock()
 _loaded: dict = {}
 

@@ -1,0 +1,41 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from smc_tune.cli import main
+
+
+def test_simulate_json_prints_the_metrics(capsys):
+    assert main(["simulate", "--scenario", "paper_circle_free", "--gains", "1,0.5,1e-6,0.01", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["ise"] == pytest.approx(2.0207, rel=1e-3)
+    assert row["collision_time"] is None
+
+
+def test_simulate_table(capsys):
+    assert main(["simulate", "--scenario", "point_regulation", "--engine", "numpy"]) == 0
+    out = capsys.readouterr().out
+    assert "ise" in out and "point_regulation" in out
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["simulate", "--gains", "1,0.5,1"], "4 comma-separated"),
+    (["simulate", "--gains", "1,0.5,10,0.1"], "root condition"),
+    (["simulate", "--scenario", "nowhere"], "unknown scenario"),
+    (["simulate", "--scenario", "missing/file.yaml"], "file not found"),
+])
+def test_bad_input_is_one_message_and_exit_2(args, needle):
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", *args], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert needle in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.count("\n") == 1
+
+
+def test_help_everywhere():
+    for args in ([], ["simulate"], ["scenarios"]):
+        proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", *args, "--help"],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0 and "usage" in proc.stdout
