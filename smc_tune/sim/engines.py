@@ -24,9 +24,9 @@ import numpy as np
 from ..controller import scan_features
 from ..lidar import raycast, sensor_pose
 from ..ops import NP
-from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, clearance_bound, control_step,
+from .model import (FAR_FEATURES, Layout, clearance_bound, control_step,
                     core_step, obstacle_clearance, obstacle_features, obstacle_seen, obstacle_slots,
-                    record_clearance, scan_step)
+                    scan_step)
 
 __all__ = ["NumpyEngine", "CasadiEngine", "kernel_cache_dir"]
 
@@ -202,19 +202,12 @@ class CasadiEngine:
             clr_sw.append(ca.Function.conditional(f"smc_clrsw{j}", [c_far], c_exact))
         seen = fn("smc_seen", [xs, ps], [ops.as_float(obstacle_seen(ops, P, st, k, i)) for k, i in slots]
                   or [ca.SX(0)])
-        near = fn("smc_near", [xs, ps],
-                  [ops.as_float(clearance_bound(ops, P, st, k, i, S) < CLEARANCE_CAP) for k, i in slots]
-                  or [ca.SX(0)])
         feat_sym = ca.SX.sym("feat", 3)
-        new, aux = core_step(ops, P, st, tuple(feat_sym[q] for q in range(3)), S)
-        core = ca.Function("smc_core", [xs, ps, feat_sym],
-                           [ca.vertcat(*L.pack_state(new)), ca.vertcat(*aux)])
-        xn, auxs = ca.SX.sym("xn", nS), ca.SX.sym("aux", 4)
-        csym = ca.SX.sym("clr", max(1, len(slots)))
-        stn = {n: xn[i] for i, n in enumerate(L.state)}
-        fin = record_clearance(ops, stn, tuple(auxs[q] for q in range(4)),
-                               [csym[j] for j in range(len(slots))])
-        finish = ca.Function("smc_finish", [xn, auxs, csym], [ca.vertcat(*L.pack_state(fin))])
+        csym = ca.SX.sym("clr", len(slots))
+        new, _ = core_step(ops, P, st, tuple(feat_sym[q] for q in range(3)), S,
+                           clearances=[csym[j] for j in range(len(slots))])
+        core = ca.Function("smc_core", [xs, ps, feat_sym, csym], [ca.vertcat(*L.pack_state(new))])
+        near_idx = [L.si[f"near{j}"] for j in range(len(slots))]
 
         z = ca.MX.sym("z", nS + nP)
         zs, p = z[:nS], z[nS:]
@@ -227,13 +220,9 @@ class CasadiEngine:
         else:
             feat = comb(ca.MX.zeros(4 * len(slots)), p)
         for _ in range(S.steps_per_scan):
-            out, ax = core(zs, p, feat)
-            if slots:
-                nf = near(zs, p)
-                clr = [sw(nf[j], zs, p) for j, sw in enumerate(clr_sw)]
-                zs = finish(out, ax, ca.vertcat(*clr))
-            else:
-                zs = out
+            # Exact clearance only for the slots flagged near at this pose.
+            clr = [sw(zs[near_idx[j]], zs, p) for j, sw in enumerate(clr_sw)]
+            zs = core(zs, p, feat, ca.vertcat(*clr) if clr else ca.MX(0, 1))
         period = ca.Function("smc_period", [z], [ca.vertcat(zs, p)])
         return period.fold(CHUNK_PERIODS)
 

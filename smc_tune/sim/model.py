@@ -127,6 +127,9 @@ class Layout:
         for i in range(S.delay):
             st += [f"qu{i}", f"qw{i}"]
         st += list(METRIC_STATE)
+        # Per obstacle slot: 1 if the bounding circles are within CLEARANCE_CAP
+        # at the current pose (the compiled engine computes the exact clearance then).
+        st += [f"near{j}" for j in range(S.n_box + S.n_circle)]
         self.state = tuple(st)
         self.pi = {n: i for i, n in enumerate(self.params)}
         self.si = {n: i for i, n in enumerate(self.state)}
@@ -218,6 +221,8 @@ class Layout:
                 z[si[f"C_{ax}"], m], z[si[f"S_{ax}"], m] = math.cos(f), math.sin(f)
         z[si["turn_dir"]] = 1.0
         z[si["clear_min"]] = BIG_RANGE
+        for j in range(self.S.n_box + self.S.n_circle):
+            z[si[f"near{j}"]] = 1.0
         return np.tile(z, (1, B))
 
     # -- views ------------------------------------------------------------------
@@ -329,10 +334,9 @@ def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None
     ``clearances`` (one per obstacle slot, at the current pose) may be given
     by the caller; otherwise they are computed exactly here.
     """
-    new, aux = core_step(ops, P, st, feat, S, trace)
     if clearances is None:
         clearances = [obstacle_clearance(ops, P, st, kind, i, S) for kind, i in obstacle_slots(S)]
-    new = record_clearance(ops, new, aux, clearances, trace)
+    new, _ = core_step(ops, P, st, feat, S, trace, clearances)
     return new
 
 
@@ -357,10 +361,11 @@ def record_clearance(ops, new: dict, aux, clearances, trace=None) -> dict:
     return new
 
 
-def core_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None):
-    """Everything of a control period but the collision check.
+def core_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None, clearances=()):
+    """One control period, given the clearances of each obstacle slot at the current pose.
 
-    Returns the new state and ``aux = (active, t, x, y)`` of the sample.
+    Returns the new state (with the ``near`` flags of the new pose) and
+    ``aux = (active, t, x, y)`` of the sample.
     """
     x, y, c, s = st["x"], st["y"], st["c"], st["s"]
     dt = P.dt
@@ -444,4 +449,8 @@ def core_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None):
                          ("w", wl), ("u_cmd", u_cmd), ("w_cmd", w_cmd), ("mode", avoiding),
                          ("sx", info["sx"]), ("sy", info["sy"]), ("d_near", feat[0])):
             trace.setdefault(key, []).append(val)
-    return new, (act, t, x, y)
+    aux = (act, t, x, y)
+    new = record_clearance(ops, new, aux, list(clearances), trace)
+    for j, (kind, i) in enumerate(obstacle_slots(S)):
+        new[f"near{j}"] = ops.as_float(clearance_bound(ops, P, new, kind, i, S) < CLEARANCE_CAP)
+    return new, aux
