@@ -52,6 +52,12 @@ def test_noise_is_added_before_the_validity_test():
     assert r[0] == 0.0 and r[1] > 0.4
 
 
+def _off_beam(bearing_rad, psi):
+    """True if a bearing (world) is not within 1e-6 deg of a beam (ill-posed, measure zero)."""
+    rel = math.degrees(bearing_rad - psi)
+    return abs(rel - round(rel)) > 1e-6
+
+
 def _features_both(sx, sy, psi, ob, sector=180.0, lid=LID):
     av = AvoidanceSettings(sector_deg=sector)
     rng = raycast([sx], [sy], [psi], [ob], lid)
@@ -79,6 +85,8 @@ def test_geometric_query_equals_the_beams_for_boxes(px, py, psi, w, h, yaw, sect
     lx = math.cos(yaw) * (-px) + math.sin(yaw) * (-py)
     ly = -math.sin(yaw) * (-px) + math.cos(yaw) * (-py)
     assume(abs(lx) > w / 2 + 1e-3 or abs(ly) > h / 2 + 1e-3)
+    # A beam through a corner exactly is a tie between two faces: leave those out.
+    assume(all(_off_beam(math.atan2(cy, cx), psi) for cx, cy in box.corners()))
     ray, geo = _features_both(0.0, 0.0, psi, box, sector)
     assert geo[0] == pytest.approx(ray[0], rel=1e-9, abs=1e-9)
     if ray[0] < BIG_RANGE:
@@ -90,7 +98,11 @@ def test_geometric_query_equals_the_beams_for_boxes(px, py, psi, w, h, yaw, sect
        r=st.floats(0.02, 0.3))
 @settings(max_examples=200, deadline=None)
 def test_geometric_query_equals_the_beams_for_circles(px, py, psi, r):
-    assume(math.hypot(px, py) > r + 1e-3)
+    D = math.hypot(px, py)
+    assume(D > r + 1e-3)
+    # A beam tangent to the circle exactly is ill-posed: leave those out.
+    half = math.asin(r / D)
+    assume(_off_beam(math.atan2(py, px) + half, psi) and _off_beam(math.atan2(py, px) - half, psi))
     ray, geo = _features_both(0.0, 0.0, psi, Circle((px, py), r))
     # A beam tangent to the circle is ill-conditioned: both ranges carry an
     # error of order sqrt(machine epsilon) * r, a few 1e-9 m.
@@ -102,3 +114,39 @@ def test_obstacle_behind_is_not_seen_in_the_front_sector():
     box = Box((-0.2, 0.0), (0.1, 0.1), 0.0)
     ray, geo = _features_both(0.0, 0.0, 0.0, box)
     assert ray[0] == BIG_RANGE and geo[0] == BIG_RANGE
+
+
+def test_avoidance_switches_on_exactly_when_the_box_enters_r_o():
+    from smc_tune.sim import simulate
+
+    res = simulate([[1.0, 0.5, 1e-6, 0.01]], ["line_obstacle"], engine="numpy", lidar="raycast",
+                   traces=True)
+    tr = {k: v[0, 0] for k, v in res.traces.items()}
+    mode, d = tr["mode"], tr["d_near"]
+    k_on = int(np.flatnonzero(mode > 0.5)[0])
+    assert k_on % 2 == 0  # at a scan instant (5 Hz scans, 10 Hz control)
+    assert d[k_on] < 0.15 <= d[k_on - 2]
+    assert not np.any(mode[:k_on])
+    # The nearest beam's range against the analytic distance from the sensor to the box
+    # (face at x = 0.95 m): between the true distance and distance / cos(0.5 deg).
+    sx = tr["x"][k_on] - 0.032 * tr["c"][k_on]
+    sy = tr["y"][k_on] - 0.032 * tr["s"][k_on]
+    dx = max(0.95 - sx, 0.0)
+    dy = max(abs(sy) - 0.05, 0.0)
+    true = math.hypot(dx, dy)
+    assert true - 1e-12 <= d[k_on] <= true / math.cos(math.radians(0.5)) + 1e-12
+
+
+@pytest.mark.parametrize("scenario", ["paper_circle", "random_obstacles", "line_obstacle"])
+def test_geometric_query_gives_the_beams_decisions_along_trajectories(scenario):
+    from smc_tune.sim import simulate
+
+    G = [[1.0, 0.5, 1e-6, 0.01], [2.0, 1.0, 0.05, 0.05]]
+    a = simulate(G, [scenario], engine="numpy", lidar="raycast", traces=True)
+    b = simulate(G, [scenario], engine="numpy", lidar="geometric", traces=True)
+    np.testing.assert_array_equal(a.traces["mode"], b.traces["mode"])
+    # Ranges agree where decisions are made.  (Farther away they may differ where one
+    # obstacle hides another from the sensor, which the geometric query does not model.)
+    near = np.minimum(a.traces["d_near"], b.traces["d_near"]) < 0.5
+    np.testing.assert_allclose(a.traces["d_near"][near], b.traces["d_near"][near], rtol=1e-9)
+    np.testing.assert_allclose(a.metrics["ise"], b.metrics["ise"], rtol=1e-12)
