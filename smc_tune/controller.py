@@ -329,7 +329,9 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         trig = d_near < P.r_o
         if invalid == "too_close":
             trig = ops.or_(trig, inv_any > 0.5)
-        released = ops.and_(d_near >= P.release, mem["t_in"] >= P.hold)
+        # Time the current episode has lasted at this sample.
+        elapsed = mem["t_in"] + dt
+        released = ops.and_(d_near >= P.release, elapsed >= P.hold - 1e-9)
         if invalid == "too_close":
             released = ops.and_(released, inv_any < 0.5)
         avoiding = ops.as_float(ops.or_(trig, ops.and_(mode > 0.5, ops.not_(released))))

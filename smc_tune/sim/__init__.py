@@ -139,7 +139,7 @@ def geometric_lidar_ok(cfg: SimConfig) -> bool:
 
 def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
              lidar: str = "auto", traces: bool = False, seed: int = 0, n_threads: int = 2,
-             progress=None) -> BatchResult:
+             progress=None, overrides: dict | None = None) -> BatchResult:
     """Roll out every gain vector on every scenario.
 
     Parameters
@@ -164,6 +164,9 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
         Threads of the compiled engine.
     progress : callable, optional
         Called with the number of control periods just simulated.
+    overrides : dict, optional
+        Per-row values of avoidance settings (see
+        :data:`smc_tune.sim.model.TUNABLE`), each an array of B numbers.
 
     Returns
     -------
@@ -197,7 +200,10 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
         raise InputError("the compiled engine records no traces and sees obstacles geometrically; "
                          "use engine='numpy'")
 
-    Pm = layout.param_matrix(G, cfg, scs)
+    try:
+        Pm = layout.param_matrix(G, cfg, scs, overrides)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
     Z0 = layout.initial_state(scs, B)
     scen_index = np.tile(np.arange(M), B)
     t0 = time.perf_counter()

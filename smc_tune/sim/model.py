@@ -98,6 +98,16 @@ MISC_PARAMS = ("dt", "inv_dt", "t_end", "settle", "fp_radius", "fp_hl", "fp_hw",
 # Reference per axis: p0 + v t + A cos(w t + f); the oscillator's one-step rotation (rc, rs).
 REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A", "Aw", "rc", "rs"))
 BOX_FIELDS = ("cx", "cy", "hx", "hy", "c", "s")
+
+#: Settings a search may vary per candidate (name in studies -> parameter name).
+TUNABLE = {
+    "r_o": "r_o",            # trigger distance [m]
+    "release": "release",    # hysteresis release distance [m]
+    "hold_time": "hold",     # minimum avoidance episode [s]
+    "u_avoid": "u_avoid",    # [m/s]
+    "w_avoid": "w_avoid",    # [rad/s]
+    "phi": "phi",            # boundary layer of sat/tanh
+}
 CIRCLE_FIELDS = ("cx", "cy", "r")
 
 #: Metrics accumulated in the state, in order.
@@ -143,10 +153,13 @@ class Layout:
         return len(self.state)
 
     # -- building numbers -----------------------------------------------------
-    def param_matrix(self, gains: np.ndarray, cfg: SimConfig, scenarios: list) -> np.ndarray:
+    def param_matrix(self, gains: np.ndarray, cfg: SimConfig, scenarios: list,
+                     overrides: dict | None = None) -> np.ndarray:
         """Parameters of the rollouts ``gains x scenarios``, shape (n_params, B*M).
 
-        Column ``b*M + m`` holds gains ``b`` on scenario ``m``.
+        Column ``b*M + m`` holds gains ``b`` on scenario ``m``.  ``overrides``
+        maps names of :data:`TUNABLE` settings to arrays of B values (one per
+        gain row), for searches over the avoidance rule beside the gains.
         """
         gains = np.atleast_2d(np.asarray(gains, dtype=float))
         B, M = gains.shape[0], len(scenarios)
@@ -157,6 +170,17 @@ class Layout:
             cols[self.pi[name]] = np.repeat(gains[:, j], M)
         cols[self.pi["ki"]] = cols[self.pi["li"]] / cols[self.pi["lp"]]
         cols[self.pi["kd"]] = cols[self.pi["ld"]] / cols[self.pi["lp"]]
+        for name, values in (overrides or {}).items():
+            if name not in TUNABLE:
+                raise ValueError(f"unknown tunable setting {name!r}; known: {', '.join(TUNABLE)}")
+            v = np.broadcast_to(np.asarray(values, dtype=float), (B,))
+            cols[self.pi[TUNABLE[name]]] = np.repeat(v, M)
+        if overrides and ("r_o" in overrides or "release" in overrides):
+            # The release distance is never below R_o (None in the settings means R_o).
+            ro, rel = cols[self.pi["r_o"]], cols[self.pi["release"]]
+            if "release" not in overrides and cfg.controller.avoidance.release is None:
+                rel = ro
+            cols[self.pi["release"]] = np.maximum(rel, ro)
         return cols
 
     def _scenario_columns(self, cfg: SimConfig, scenarios: list) -> np.ndarray:

@@ -1,0 +1,177 @@
+"""The avoidance rule's variants and the collision geometry (issue: the literal rule collides)."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings, strategies as st
+
+from smc_tune.controller import AvoidanceSettings, ControllerSettings, SMCController
+from smc_tune.geometry import Box, footprint_clearance
+from smc_tune.ops import NP
+
+FP = SimpleNamespace(radius=0.105, hl=0.069, hw=0.089, off=-0.032)
+
+
+def _box_ns(b: Box):
+    return SimpleNamespace(cx=b.center[0], cy=b.center[1], hx=b.size[0] / 2, hy=b.size[1] / 2,
+                           c=math.cos(b.yaw), s=math.sin(b.yaw))
+
+
+def _robot_corners(x, y, psi):
+    c, s = math.cos(psi), math.sin(psi)
+    cx, cy = x + FP.off * c, y + FP.off * s
+    return np.array([[cx + a * FP.hl * c - b * FP.hw * s, cy + a * FP.hl * s + b * FP.hw * c]
+                     for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))])
+
+
+def _seg_dist(p, a, b):
+    ab, ap = b - a, p - a
+    t = np.clip(ap @ ab / (ab @ ab), 0.0, 1.0)
+    return float(np.linalg.norm(ap - t * ab))
+
+
+def _polygon_distance(P, Q):
+    """Independent reference: min over all vertex-edge pairs (valid for separated convex polygons)."""
+    d = math.inf
+    for A, B in ((P, Q), (Q, P)):
+        for p in A:
+            for i in range(len(B)):
+                d = min(d, _seg_dist(p, B[i], B[(i + 1) % len(B)]))
+    return d
+
+
+def _separated(P, Q):
+    """Separating-axis test for convex polygons."""
+    for poly in (P, Q):
+        for i in range(len(poly)):
+            e = poly[(i + 1) % len(poly)] - poly[i]
+            n = np.array([-e[1], e[0]])
+            if (P @ n).max() < (Q @ n).min() or (Q @ n).max() < (P @ n).min():
+                return True
+    return False
+
+
+@pytest.mark.parametrize("psi,box,expected", [
+    (0.0, Box((0.3, 0.0)), 0.3 - 0.05 - (0.069 - 0.032)),             # face to face
+    (0.0, Box((0.3, 0.0), yaw=math.pi / 4), 0.3 - 0.05 * math.sqrt(2) - 0.037),  # corner to face
+    (math.pi / 2, Box((0.3, 0.0)), 0.3 - 0.05 - 0.089),               # robot turned: its side
+    (0.0, Box((0.3, 0.3)), math.hypot(0.25 - 0.037, 0.25 - 0.089)),   # corner to corner
+    (0.0, Box((0.06, 0.0)), -(0.037 - 0.01)),                         # overlap: depth of a corner
+])
+def test_rectangle_footprint_against_boxes(psi, box, expected):
+    d = footprint_clearance(NP, FP, 0.0, 0.0, math.cos(psi), math.sin(psi), _box_ns(box), "box", "rect")
+    assert d == pytest.approx(expected, abs=1e-12)
+
+
+@given(bx=st.floats(-0.6, 0.6), by=st.floats(-0.6, 0.6), yaw=st.floats(0, math.pi),
+       psi=st.floats(-math.pi, math.pi), w=st.floats(0.02, 0.5), h=st.floats(0.02, 0.5))
+@settings(max_examples=300, deadline=None)
+def test_rectangle_clearance_matches_a_brute_force_reference(bx, by, yaw, psi, w, h):
+    box = Box((bx, by), (w, h), yaw)
+    R = _robot_corners(0.0, 0.0, psi)
+    Q = box.corners()
+    d = footprint_clearance(NP, FP, 0.0, 0.0, math.cos(psi), math.sin(psi), _box_ns(box), "box", "rect")
+    if _separated(R, Q):
+        assert d == pytest.approx(_polygon_distance(R, Q), abs=1e-12)
+    else:
+        # Overlapping: negative unless the rectangles cross without a vertex inside the
+        # other (impossible at the first contact, which always is vertex to edge).
+        corner_inside = any(np.all(np.abs((q - box.center) @ np.array(
+            [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])) < np.array([w, h]) / 2)
+            for q in R)
+        assume(corner_inside or d <= 0)
+        assert d <= 1e-12
+
+
+def test_circle_footprint_against_a_box_and_a_circle():
+    d = footprint_clearance(NP, FP, 0, 0, 1.0, 0.0, _box_ns(Box((0.3, 0.0))), "box", "circle")
+    assert d == pytest.approx(0.3 - 0.05 - 0.105)
+    circ = SimpleNamespace(cx=0.0, cy=0.5, r=0.1)
+    assert footprint_clearance(NP, FP, 0, 0, 1.0, 0.0, circ, "circle", "circle") == pytest.approx(0.295)
+    assert footprint_clearance(NP, FP, 0, 0, 1.0, 0.0, circ, "circle", "rect") == pytest.approx(0.5 - 0.089 - 0.1)
+
+
+# -- switching against hand-built scans ------------------------------------------------------
+
+def _scan(**beams):
+    r = np.zeros(360)
+    for deg, val in beams.items():
+        r[int(deg.strip("b"))] = val
+    return r
+
+
+def _controller(**av):
+    return SMCController([1.0, 0.5, 0.0, 0.0],
+                         ControllerSettings(avoidance=AvoidanceSettings(**av)),
+                         reference=lambda t: ((1.0, 0.0), (0.0, 0.0)))
+
+
+def _run(ctrl, scans, dt=0.1):
+    out = []
+    for k, sc in enumerate(scans):
+        u, w = ctrl.step(k * dt, (0.0, 0.0, 0.0), sc)
+        out.append((ctrl.avoiding, u, w))
+    return out
+
+
+def test_literal_rule_follows_r_o_exactly():
+    out = _run(_controller(), [_scan(b0=0.151), _scan(b0=0.149), _scan(b0=0.151)])
+    assert [o[0] for o in out] == [False, True, False]
+    assert out[1][1:] == pytest.approx((0.05, 0.5))
+
+
+def test_hysteresis_holds_until_the_release_distance():
+    out = _run(_controller(release=0.3),
+               [_scan(b0=0.14), _scan(b0=0.2), _scan(b0=0.29), _scan(b0=0.31), _scan(b0=0.2)])
+    assert [o[0] for o in out] == [True, True, True, False, False]
+
+
+def test_hold_time_keeps_the_episode_going():
+    clear = _scan(b0=1.0)
+    out = _run(_controller(hold_time=0.25), [_scan(b0=0.1 + 0.03), clear, clear, clear, clear])
+    # Entered at t = 0; held at 0.1 and 0.2 s (t_in < 0.25), released at 0.3 s.
+    assert [o[0] for o in out] == [True, True, True, False, False]
+
+
+def test_turn_away_follows_the_obstacle_side():
+    left = _run(_controller(turn="away"), [_scan(b30=0.13)])[0]   # obstacle on the left
+    right = _run(_controller(turn="away"), [_scan(b330=0.13)])[0]  # on the right
+    assert left[0] and right[0]
+    assert left[2] == pytest.approx(-0.5) and right[2] == pytest.approx(0.5)
+    # The literal rule always turns left.
+    assert _run(_controller(), [_scan(b330=0.13)])[0][2] == pytest.approx(0.5)
+    # Chosen at the start of an episode and held.
+    seq = _run(_controller(turn="away"), [_scan(b30=0.13), _scan(b330=0.13)])
+    assert seq[1][2] == pytest.approx(-0.5)
+
+
+def test_invalid_returns_as_the_setting_says():
+    blind = _scan(b0=0.0, b1=0.5)  # beam 0 too close: published as 0.0
+    ign = _run(_controller(invalid="ignore"), [blind])[0]
+    close = _run(_controller(invalid="too_close"), [blind])[0]
+    assert not ign[0] and close[0]
+    # A scan with no returns at all: 'too_close' avoids forever, 'ignore' never.
+    empty = np.zeros(360)
+    assert not _run(_controller(), [empty])[0][0]
+    assert _run(_controller(invalid="too_close"), [empty])[0][0]
+
+
+def test_sector_width_is_a_setting():
+    side = _scan(b80=0.1 + 0.02)
+    assert _run(_controller(), [side])[0][0]
+    assert not _run(_controller(sector_deg=120), [side])[0][0]
+
+
+def test_rule_parameters_can_vary_per_rollout():
+    from smc_tune.sim import simulate
+
+    G = np.tile([1.0, 0.5, 1e-6, 0.01], (2, 1))
+    r = simulate(G, ["paper_circle"], overrides={"r_o": [0.15, 0.3]})
+    assert r.metrics["collided"][0, 0] == 1.0   # the literal rule: contact with box 1
+    assert r.metrics["collided"][1, 0] == 0.0   # R_o = 0.3 m clears both boxes
+    assert r.metrics["min_clearance"][1, 0] > 0
+    from smc_tune.errors import InputError
+    with pytest.raises(InputError, match="unknown tunable"):
+        simulate(G, ["paper_circle"], overrides={"colour": [1, 2]})
