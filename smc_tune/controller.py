@@ -272,7 +272,7 @@ def _sig(ops, s, kind: str, phi):
 
 
 def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
-               invalid="ignore", avoidance=True, inv_dt=None):
+               invalid="ignore", avoidance=True, inv_dt=None, blend=None):
     """One control period of the law.
 
     Parameters
@@ -293,6 +293,10 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         Time since the previous sample [s] (the control period in simulation).
     inv_dt : float, optional
         ``1 / dt`` when the caller has it (the compiled kernel precomputes it).
+    blend : float, optional
+        Smooth switch for gradient-based tuning: the avoidance weight is
+        ``1 / (1 + exp((d_near - R_o) / blend))`` and the two commands are
+        blended with it (no hysteresis or hold time).  ``None``: the exact rule.
     feat : (d_near, theta_near, invalid_any)
         Scan features from :func:`scan_features` or the simulator's geometric
         query: nearest valid return in the front sector [m] (``BIG_RANGE`` when
@@ -324,7 +328,13 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
 
     # Avoidance decision (section 3.2) with optional hysteresis and hold time.
     mode = mem["mode"]
-    if avoidance:
+    if avoidance and blend is not None:
+        d_near, theta_near, _ = feat
+        avoiding = 0.5 * (1.0 + ops.tanh((P.r_o - d_near) / (2.0 * blend)))  # logistic
+        away_dir = -ops.tanh(theta_near / 5.0)
+        turn_dir = P.turn_away * away_dir + (1.0 - P.turn_away)
+        t_in = mem["t_in"]
+    elif avoidance:
         d_near, theta_near, inv_any = feat
         trig = d_near < P.r_o
         if invalid == "too_close":
@@ -362,7 +372,10 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     w_smc = (c * vy - s_ * vx) * P.inv_a
     sat = ops.as_float(ops.or_(ops.fabs(u_smc) > P.u_max, ops.fabs(w_smc) > P.w_max))
 
-    if avoidance:
+    if avoidance and blend is not None:
+        u = avoiding * P.u_avoid + (1.0 - avoiding) * u_smc
+        w = avoiding * turn_dir * P.w_avoid + (1.0 - avoiding) * w_smc
+    elif avoidance:
         u = ops.where(avoiding > 0.5, P.u_avoid, u_smc)
         w = ops.where(avoiding > 0.5, turn_dir * P.w_avoid, w_smc)
     else:
@@ -372,7 +385,7 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
 
     mem_new = {
         "ix": ix, "iy": iy, "epx": ex, "epy": ey, "dpx": dex, "dpy": dey,
-        "ddx": ddex, "ddy": ddey, "nk": ops.fmin(nk + 1.0, 2.0), "mode": avoiding,
+        "ddx": ddex, "ddy": ddey, "nk": ops.where(nk < 1.5, nk + 1.0, 2.0), "mode": avoiding,
         "t_in": t_in, "turn_dir": turn_dir, "sat_prev": sat,
     }
     info = {"sx": sx, "sy": sy, "u_smc": u_smc, "w_smc": w_smc}

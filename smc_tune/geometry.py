@@ -139,4 +139,5 @@ def footprint_clearance(ops, F, x, y, c, s, obs, kind: str, footprint: str):
         vy = obs.cy + sx * obs.hx * obs.s + sy * obs.hy * obs.c
         lx, ly = _to_local(vx, vy, rcx, rcy, c, s)
         accumulate(*rect_sdf_parts(ops, lx, ly, F.hl, F.hw))
-    return ops.sqrt(best_out2) + best_in
+    # (fmax: a smooth back-end's soft minimum can dip below zero.)
+    return ops.sqrt(ops.fmax(best_out2, 0.0)) + best_in

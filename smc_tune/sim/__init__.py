@@ -23,7 +23,7 @@ from .model import CLEARANCE_CAP, METRICS, Layout, SimConfig, Structure
 DIVERGED_VALUE = 1.0e12
 """Finite stand-in for a metric that a diverged rollout made non-finite."""
 
-__all__ = ["simulate", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs"]
+__all__ = ["simulate", "Simulator", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs"]
 
 #: What each metric means (units in brackets).
 metric_docs = {
@@ -137,6 +137,94 @@ def geometric_lidar_ok(cfg: SimConfig) -> bool:
     return cfg.lidar.noise_sigma == 0 and cfg.controller.avoidance.sector_deg <= 180.0
 
 
+class Simulator:
+    """A prepared batch simulator for a fixed configuration and scenario list.
+
+    Repeated calls (an optimizer's evaluations) skip the set-up that
+    :func:`simulate` does each time: scenarios are loaded, the layout and the
+    compiled kernel are made once.
+
+    Parameters are those of :func:`simulate`.
+    """
+
+    def __init__(self, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
+                 lidar: str = "auto", n_threads: int = 2, seed: int = 0):
+        cfg = config or SimConfig()
+        scs = [load_scenario(s) for s in (scenarios if isinstance(scenarios, (list, tuple)) else [scenarios])]
+        if not scs:
+            raise InputError("no scenarios to simulate")
+        n_box = max(sum(o.kind == "box" for o in sc.obstacle_list()) for sc in scs)
+        n_circ = max(sum(o.kind == "circle" for o in sc.obstacle_list()) for sc in scs)
+        self.config, self.scenarios, self.seed = cfg, scs, seed
+        self.layout = Layout(Structure.of(cfg, n_box, n_circ))
+        self.n_steps = max(int(round(sc.duration * cfg.controller.control_rate)) for sc in scs)
+        geo_ok = geometric_lidar_ok(cfg)
+        if lidar == "auto":
+            lidar = "geometric" if geo_ok else "raycast"
+        if lidar not in ("geometric", "raycast"):
+            raise InputError(f"lidar must be 'auto', 'geometric' or 'raycast', got {lidar!r}")
+        if lidar == "geometric" and not geo_ok:
+            raise InputError("the geometric LiDAR query needs noise_sigma = 0 and a sector <= 180 deg; "
+                             "use lidar='raycast'")
+        if engine == "auto":
+            engine = "casadi" if lidar == "geometric" else "numpy"
+        if engine not in ("numpy", "casadi"):
+            raise InputError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
+        if engine == "casadi" and lidar != "geometric":
+            raise InputError("the compiled engine sees obstacles geometrically; use engine='numpy'")
+        self.engine_name, self.lidar = engine, lidar
+        self.n_threads = n_threads
+        self._engine = None
+
+    @property
+    def names(self) -> tuple:
+        return tuple(sc.name for sc in self.scenarios)
+
+    def _get_engine(self, traces: bool):
+        if traces or self.engine_name == "numpy":
+            return NumpyEngine(self.layout, lidar=self.lidar)
+        if self._engine is None:
+            self._engine = CasadiEngine(self.layout, n_threads=self.n_threads)
+        return self._engine
+
+    def run(self, gains, *, overrides: dict | None = None, traces: bool = False,
+            progress=None) -> BatchResult:
+        """Simulate gain rows ``(B, 4)`` on every scenario."""
+        G = _as_gain_matrix(gains)
+        B, M = G.shape[0], len(self.scenarios)
+        L = self.layout
+        try:
+            Pm = L.param_matrix(G, self.config, self.scenarios, overrides)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        Z0 = L.initial_state(self.scenarios, B)
+        t0 = time.perf_counter()
+        eng = self._get_engine(traces)
+        tr = None
+        if isinstance(eng, NumpyEngine):
+            out = eng.run(Z0, Pm, self.n_steps, cfg=self.config, scenarios=self.scenarios,
+                          scen_index=np.tile(np.arange(M), B), noise_seed=self.seed, traces=traces)
+            if traces:
+                Z, raw = out
+                n = self.n_steps
+                tr = {k: np.moveaxis(v.reshape(n, B, M), 0, -1) for k, v in raw.items()}
+                tr["psi"] = np.arctan2(tr["s"], tr["c"])
+            else:
+                Z = out
+            if progress is not None:
+                progress(self.n_steps)
+        else:
+            Z = eng.run(Z0, Pm, self.n_steps, progress=progress)
+        wall = time.perf_counter() - t0
+        return BatchResult(gains=G, scenarios=self.names, metrics=_finalize(L, Z, B, M, self.config.dt),
+                           engine=eng.name, wall_time=wall, n_steps=self.n_steps, traces=tr)
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_engine"] = None  # compiled functions are reloaded (from the disk cache) per process
+        return d
+
+
 def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
              lidar: str = "auto", traces: bool = False, seed: int = 0, n_threads: int = 2,
              progress=None, overrides: dict | None = None) -> BatchResult:
@@ -172,58 +260,9 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
     -------
     BatchResult
     """
-    cfg = config or SimConfig()
-    scs = [load_scenario(s) for s in (scenarios if isinstance(scenarios, (list, tuple)) else [scenarios])]
-    if not scs:
-        raise InputError("no scenarios to simulate")
-    G = _as_gain_matrix(gains)
-    B, M = G.shape[0], len(scs)
-    n_box = max(sum(o.kind == "box" for o in sc.obstacle_list()) for sc in scs)
-    n_circ = max(sum(o.kind == "circle" for o in sc.obstacle_list()) for sc in scs)
-    S = Structure.of(cfg, n_box, n_circ)
-    layout = Layout(S)
-    rate = cfg.controller.control_rate
-    n_steps = max(int(round(sc.duration * rate)) for sc in scs)
-    geo_ok = geometric_lidar_ok(cfg)
-    if lidar == "auto":
-        lidar = "geometric" if geo_ok else "raycast"
-    if lidar not in ("geometric", "raycast"):
-        raise InputError(f"lidar must be 'auto', 'geometric' or 'raycast', got {lidar!r}")
-    if lidar == "geometric" and not geo_ok:
-        raise InputError("the geometric LiDAR query needs noise_sigma = 0 and a sector <= 180 deg; "
-                         "use lidar='raycast'")
-    if engine == "auto":
-        engine = "casadi" if (lidar == "geometric" and not traces) else "numpy"
-    if engine not in ("numpy", "casadi"):
-        raise InputError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
-    if engine == "casadi" and (traces or lidar != "geometric"):
-        raise InputError("the compiled engine records no traces and sees obstacles geometrically; "
-                         "use engine='numpy'")
-
-    try:
-        Pm = layout.param_matrix(G, cfg, scs, overrides)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    Z0 = layout.initial_state(scs, B)
-    scen_index = np.tile(np.arange(M), B)
-    t0 = time.perf_counter()
-    tr = None
-    if engine == "numpy":
-        eng = NumpyEngine(layout, lidar=lidar)
-        out = eng.run(Z0, Pm, n_steps, cfg=cfg, scenarios=scs, scen_index=scen_index,
-                      noise_seed=seed, traces=traces)
-        if traces:
-            Z, raw = out
-            tr = {k: np.moveaxis(v.reshape(n_steps, B, M), 0, -1) for k, v in raw.items()}
-            tr["psi"] = np.arctan2(tr["s"], tr["c"])
-        else:
-            Z = out
-        if progress is not None:
-            progress(n_steps)
-    else:
-        eng = CasadiEngine(layout, n_threads=n_threads)
-        Z = eng.run(Z0, Pm, n_steps, progress=progress)
-    wall = time.perf_counter() - t0
-    metrics = _finalize(layout, Z, B, M, cfg.dt)
-    return BatchResult(gains=G, scenarios=tuple(sc.name for sc in scs), metrics=metrics,
-                       engine=engine, wall_time=wall, n_steps=n_steps, traces=tr)
+    if engine == "casadi" and traces:
+        raise InputError("the compiled engine records no traces; use engine='numpy'")
+    if engine == "auto" and traces:
+        engine = "numpy"
+    sim = Simulator(scenarios, config, engine=engine, lidar=lidar, n_threads=n_threads, seed=seed)
+    return sim.run(gains, overrides=overrides, traces=traces, progress=progress)

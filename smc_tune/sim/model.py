@@ -79,6 +79,8 @@ class Structure:
     steps_per_scan: int
     arc_terms: int
     """Taylor terms of the arc functions (0: libm sin/cos), from the largest turn per period."""
+    blend: float = 0.0
+    """> 0: the smooth avoidance blend of :func:`~smc_tune.controller.law_update` (gradients only)."""
 
     @classmethod
     def of(cls, cfg: SimConfig, n_box: int, n_circle: int) -> "Structure":
@@ -406,7 +408,8 @@ def core_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None, c
     mem = {n: st[n] for n in LAW_MEMORY}
     u_cmd, w_cmd, mem_new, info = law_update(
         ops, P, mem, (ex, ey), (vd[0], vd[1]), (c, s), dt, feat,
-        sig=S.sig, invalid=S.invalid, avoidance=S.avoidance, inv_dt=P.inv_dt)
+        sig=S.sig, invalid=S.invalid, avoidance=S.avoidance, inv_dt=P.inv_dt,
+        blend=S.blend if S.blend > 0 else None)
 
     new = dict(st)
     # Command delay: a shift register of whole periods.

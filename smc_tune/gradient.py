@@ -1,0 +1,195 @@
+"""Gradient-based tuning: the closed loop as a CasADi graph, its exact gradient, IPOPT.
+
+The smooth surrogate is the simulator's own model code (:mod:`smc_tune.sim.model`)
+evaluated with the smooth CasADi back-end: ``sign`` becomes ``tanh(s / w)``,
+``min``/``max``/``abs`` their smooth versions, the avoidance switch a logistic
+blend of the two commands, and the LiDAR's nearest front return a smooth
+distance to each obstacle, gated to the front half-plane.  The objective is the
+ISE (plus the study's weighted terms), its gradient exact by reverse-mode
+automatic differentiation through the whole rollout.  IPOPT minimises it in
+the search coordinates (log-gains) with
+
+* the root condition as an explicit nonlinear inequality
+  ``4 lambda_d lambda_i - (1 - delta) lambda_p^2 <= 0``,
+* with obstacles, the smooth minimum clearance above the study's minimum,
+
+from several starts.  Every IPOPT answer is re-scored on the exact,
+non-smooth simulator, and that score is the one reported.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from .controller import BIG_RANGE
+from .ops import casadi_ops
+from .sim.model import Layout, Structure, core_step, obstacle_slots, _obstacle
+from .geometry import footprint_clearance, rect_sdf
+from .lidar import sensor_pose
+
+__all__ = ["SmoothProblem", "gradient_search"]
+
+
+def _smooth_features(ops, P, st, S, width):
+    """Smooth stand-in for (d_near, theta_near, invalid_any)."""
+    sx, sy = sensor_pose(st["x"], st["y"], st["c"], st["s"], P.lidar_off)
+    c, s = st["c"], st["s"]
+    d_best, th_best = None, None
+    for kind, i in obstacle_slots(S):
+        ob = _obstacle(P, kind, i)
+        dx, dy = ob.cx - sx, ob.cy - sy
+        if kind == "box":
+            lx = ob.c * (sx - ob.cx) + ob.s * (sy - ob.cy)
+            ly = -ob.s * (sx - ob.cx) + ob.c * (sy - ob.cy)
+            dist = rect_sdf(ops, lx, ly, ob.hx, ob.hy)
+        else:
+            dist = ops.sqrt(dx * dx + dy * dy) - ob.r
+        fwd = c * dx + s * dy
+        lat = c * dy - s * dx
+        # Gate: obstacles behind the sensor read far away.
+        front = 0.5 * (1.0 + ops.tanh(fwd / 0.05))
+        d = dist + (1.0 - front) * 1.0
+        theta = 180.0 / math.pi * ops.atan2(lat, fwd)
+        if d_best is None:
+            d_best, th_best = d, theta
+        else:
+            wgt = 0.5 * (1.0 + ops.tanh((d_best - d) / width))
+            d_best = ops.fmin(d_best, d)
+            th_best = wgt * theta + (1.0 - wgt) * th_best
+    if d_best is None:
+        zero = st["x"] * 0.0
+        return zero + BIG_RANGE, zero, zero
+    return d_best, th_best, d_best * 0.0
+
+
+class SmoothProblem:
+    """The smooth closed loop over a scenario set, as CasADi functions of search coordinates."""
+
+    def __init__(self, objective, *, smooth: float = 0.01, blend: float = 0.01):
+        import casadi as ca
+
+        self.objective = objective
+        sim = objective.sim
+        space = objective.space
+        cfg = sim.config
+        S0 = sim.layout.S
+        S = Structure(**{**vars(S0), "sig": "tanh", "blend": float(blend)})
+        L = Layout(S)
+        ops = casadi_ops(smooth=smooth)
+        y = ca.MX.sym("y", space.dim)
+        # Physical values of the search coordinates.
+        lp, li, ld, k = (ca.exp(y[j]) for j in range(4))
+        rule = {n: space.bounds[n][0] + (space.bounds[n][1] - space.bounds[n][0]) * y[j]
+                for j, n in enumerate(space.rule_names, start=4)}
+        # Per-scenario parameter columns, with the searched entries replaced symbolically.
+        base = L.param_matrix(np.ones((1, 4)), cfg, sim.scenarios)  # (n_params, M)
+        Z0 = L.initial_state(sim.scenarios, 1)
+        from .sim.model import TUNABLE
+
+        phi_eff = smooth if S0.sig == "sign" else None
+        xs, ps = ca.SX.sym("x", L.n_state + 1), ca.SX.sym("p", L.n_params)
+        st = {n: xs[i] for i, n in enumerate(L.state)}
+        P = L.unpack_params([ps[i] for i in range(L.n_params)])
+        if phi_eff is not None:
+            P.phi = phi_eff
+        feat = _smooth_features(ops, P, st, S, max(smooth, 1e-3))
+        new, aux = core_step(ops, P, st, feat, S)
+        # Smooth running minimum of the clearance.
+        clr = None
+        for kind, i in obstacle_slots(S):
+            d = footprint_clearance(ops, P.footprint, st["x"], st["y"], st["c"], st["s"],
+                                    _obstacle(P, kind, i), kind, S.footprint)
+            clr = d if clr is None else ops.fmin(clr, d)
+        cm = xs[L.n_state]
+        act = aux[0]
+        cm_new = cm if clr is None else ops.fmin(cm, act * clr + (1.0 - act) * cm)
+        step = ca.Function("smooth_step", [xs, ps], [ca.vertcat(*L.pack_state(new), cm_new)])
+        N = sim.n_steps
+        F = step.fold(N)
+        costs, clears = [], []
+        spec = objective.spec
+        for m in range(len(sim.scenarios)):
+            col = [ca.MX(float(v)) for v in base[:, m]]
+            for name, val in (("lp", lp), ("li", li), ("ld", ld), ("k", k),
+                              ("ki", li / lp), ("kd", ld / lp)):
+                col[L.pi[name]] = val
+            for n, val in rule.items():
+                col[L.pi[TUNABLE[n]]] = val
+            if "r_o" in rule and "release" not in rule:
+                col[L.pi["release"]] = rule["r_o"]
+            z0 = ca.vertcat(ca.DM(Z0[:, 0 if m == 0 else m]), ca.DM(1.0))
+            zN = F(z0, ca.vertcat(*col))
+            stN = {n: zN[i] for i, n in enumerate(L.state)}
+            cost = stN["ise_x"] + stN["ise_y"]
+            for name, w in spec.weights.items():
+                if name == "effort":
+                    cost = cost + w * stN["effort"]
+                elif name == "chattering":
+                    cost = cost + w * (stN["tv_u"] + stN["tv_w"])
+                elif name == "time_avoiding":
+                    cost = cost + w * stN["t_avoid"]
+                elif name == "iae":
+                    cost = cost + w * stN["iae"]
+                elif name == "itae":
+                    cost = cost + w * stN["itae"]
+            costs.append(cost)
+            clears.append(zN[L.n_state] if S.n_box + S.n_circle else None)
+        cvec = ca.vertcat(*costs)
+        if spec.aggregate == "mean" or len(costs) == 1:
+            J = ca.sum1(cvec) / len(costs)
+        else:  # worst case and CVaR: a smooth maximum
+            tau = 0.05
+            J = tau * ca.log(ca.sum1(ca.exp((cvec - ca.mmax(cvec)) / tau))) + ca.mmax(cvec)
+        g = [4 * ld * li - (1 - space.margin) * lp ** 2]
+        self.has_clearance = any(c is not None for c in clears)
+        for cl in clears:
+            if cl is not None:
+                g.append(spec.min_clearance - cl)
+        self.y, self.J, self.g = y, J, ca.vertcat(*g)
+        self.f = ca.Function("J", [y], [J])
+        self.grad = ca.Function("dJ", [y], [ca.gradient(J, y)])
+
+    def solver(self, max_iter: int = 60):
+        import casadi as ca
+
+        nlp = {"x": self.y, "f": self.J, "g": self.g}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": int(max_iter),
+                "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6,
+                "ipopt.acceptable_tol": 1e-4, "ipopt.sb": "yes"}
+        return ca.nlpsol("smc_ipopt", "ipopt", nlp, opts)
+
+
+def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01, blend: float = 0.01,
+                    max_iter: int = 60, rescore_every: int = 0):
+    """The ``casadi`` method of :func:`smc_tune.optimize.minimize`."""
+    objective = tracker.objective
+    space = objective.space
+    prob = SmoothProblem(objective, smooth=smooth, blend=blend)
+    solver = prob.solver(max_iter)
+    rng = np.random.default_rng(seed)
+    y0 = space.project(np.asarray(y0, dtype=float))
+    inits = [y0]
+    for _ in range(int(starts) - 1):
+        inits.append(space.project(rng.uniform(space.lower, space.upper)))
+    n_g = prob.g.shape[0]
+    messages = []
+    from .optimize import BudgetExhausted
+
+    for y_init in inits:
+        try:
+            sol = solver(x0=y_init, lbx=space.lower, ubx=space.upper, lbg=-np.inf * np.ones(n_g),
+                         ubg=np.zeros(n_g))
+            y_star = np.asarray(sol["x"], dtype=float).ravel()
+            status = solver.stats().get("return_status", "")
+        except RuntimeError as exc:  # IPOPT failed on this start: keep the start itself
+            y_star, status = y_init, f"failed: {exc}"
+        messages.append(status)
+        try:
+            # The exact simulator's score is what counts.
+            tracker.evaluate(space.project(y_star)[None, :])
+        except BudgetExhausted:
+            return "budget", "; ".join(messages)
+    return "starts done", "; ".join(messages)

@@ -1,0 +1,236 @@
+"""Gain searches behind one front door: ``minimize(objective, y0, method=...)``.
+
+Methods (a registry, scipy-style): ``nelder-mead`` (scipy.optimize),
+``cma-es`` (pycma, whole populations per batched simulator call, optional
+IPOP/BIPOP restarts) and ``casadi`` (exact gradients of a smooth closed loop by
+automatic differentiation, IPOPT, multi-start; see :mod:`smc_tune.gradient`).
+Every method works in the coordinates of :class:`~smc_tune.space.SearchSpace`,
+sees infeasible candidates repaired by projection, and returns an immutable
+:class:`OptimizeResult` whose gains satisfy the bounds and the root condition.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controller import GAIN_NAMES
+from .objective import Evaluation, Objective
+
+__all__ = ["minimize", "OptimizeResult", "METHODS", "BudgetExhausted"]
+
+
+class BudgetExhausted(Exception):
+    """Raised inside a method when the evaluation budget is spent."""
+
+
+@dataclass(frozen=True)
+class OptimizeResult:
+    """Outcome of one search (immutable)."""
+
+    method: str  #: registry name
+    seed: int  #: seed of the method's randomness
+    x: dict  #: best feasible candidate (physical units), or the least bad one if none is feasible
+    y: np.ndarray  #: its search coordinates
+    fun: float  #: its objective J (unpenalized)
+    feasible: bool  #: whether any evaluated candidate was feasible
+    reason: str  #: why the returned candidate is infeasible ('' if feasible)
+    n_evaluations: int  #: simulator evaluations charged to the budget (cached ones included)
+    wall_time: float  #: [s]
+    stop_reason: str  #: why the method stopped
+    root_margin: float  #: 1 - 4 lambda_d lambda_i / lambda_p^2 of the result
+    history: list = field(default_factory=list)  #: (evaluations, best feasible J so far) pairs
+    message: str = ""  #: extra information from the back-end
+
+    def gains(self) -> list:
+        return [self.x[n] for n in GAIN_NAMES]
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "seed": self.seed, "x": self.x, "y": list(map(float, self.y)),
+                "fun": self.fun, "feasible": self.feasible, "reason": self.reason,
+                "n_evaluations": self.n_evaluations, "wall_time": self.wall_time,
+                "stop_reason": self.stop_reason, "root_margin": self.root_margin,
+                "history": [list(h) for h in self.history], "message": self.message}
+
+
+class Tracker:
+    """Counts evaluations, keeps the best, journals, and replays a journal on resume."""
+
+    def __init__(self, objective: Objective, budget: int, journal=None, cache: dict | None = None):
+        self.objective = objective
+        self.budget = int(budget)
+        self.journal = journal
+        self.cache = cache or {}
+        self.n = 0
+        self.best_feasible = None  # (value, y, x, reason)
+        self.best_any = None  # (penalized, y, x, reason, value)
+        self.history = []
+
+    @staticmethod
+    def key(y) -> str:
+        return ",".join(f"{v:.12e}" for v in np.asarray(y, dtype=float))
+
+    def evaluate(self, Y) -> np.ndarray:
+        """Penalized values of the rows of Y; raises BudgetExhausted past the budget."""
+        Y = np.atleast_2d(np.asarray(Y, dtype=float))
+        if self.n >= self.budget:
+            raise BudgetExhausted()
+        Y = Y[: self.budget - self.n]
+        out = np.empty(len(Y))
+        todo = []
+        for i, y in enumerate(Y):
+            hit = self.cache.get(self.key(y))
+            if hit is not None:
+                out[i] = hit["penalized"]
+                self._record(y, hit["y_eval"], hit["x"], hit["value"], hit["penalized"], hit["feasible"],
+                             hit["reason"], journal=False)
+            else:
+                todo.append(i)
+        if todo:
+            ev: Evaluation = self.objective.evaluate(Y[todo])
+            for j, i in enumerate(todo):
+                out[i] = ev.penalized[j]
+                self._record(Y[i], ev.y[j], ev.x[j], float(ev.value[j]), float(ev.penalized[j]),
+                             bool(ev.feasible[j]), ev.reason[j], journal=True)
+        return out
+
+    def _record(self, y_asked, y_eval, x, value, penalized, feasible, reason, journal):
+        self.n += 1
+        if feasible and (self.best_feasible is None or value < self.best_feasible[0]):
+            self.best_feasible = (value, np.array(y_eval), np.array(x), "")
+        if self.best_any is None or penalized < self.best_any[0]:
+            self.best_any = (penalized, np.array(y_eval), np.array(x), reason, value)
+        best = self.best_feasible[0] if self.best_feasible else math.nan
+        self.history.append((self.n, best))
+        if journal and self.journal is not None:
+            self.journal({"eval": self.n, "y_asked": list(map(float, y_asked)),
+                          "y": list(map(float, y_eval)), "x": list(map(float, x)), "value": value,
+                          "penalized": penalized, "feasible": feasible, "reason": reason})
+
+    def result(self, method, seed, t0, stop_reason, message="") -> OptimizeResult:
+        space = self.objective.space
+        if self.best_feasible is not None:
+            value, y, x, reason = self.best_feasible
+            feasible = True
+        elif self.best_any is not None:
+            _, y, x, reason, value = self.best_any
+            feasible = False
+        else:
+            raise RuntimeError("no evaluation was made")
+        xd = {n: float(v) for n, v in zip(space.names, x)}
+        # Thin the history to the points where the best improved (and the last one).
+        hist, last = [], None
+        for n, b in self.history:
+            if b != last or n == self.history[-1][0]:
+                hist.append((n, None if math.isnan(b) else float(b)))
+                last = b
+        return OptimizeResult(method=method, seed=seed, x=xd, y=np.array(y), fun=float(value),
+                              feasible=feasible, reason=reason, n_evaluations=self.n,
+                              wall_time=time.perf_counter() - t0, stop_reason=stop_reason,
+                              root_margin=float(space.root_margin(np.array(x))), history=hist,
+                              message=message)
+
+
+# ---------------------------------------------------------------------------
+# Methods
+# ---------------------------------------------------------------------------
+
+def _nelder_mead(tracker: Tracker, y0, seed, *, step=0.5, xatol=1e-4, fatol=1e-7):
+    """scipy's Nelder-Mead in search coordinates (deterministic: the seed is unused)."""
+    from scipy.optimize import minimize as sp_minimize
+
+    space = tracker.objective.space
+    y0 = space.project(np.asarray(y0, dtype=float))
+    simplex = [y0]
+    for j in range(space.dim):
+        v = y0.copy()
+        v[j] += step if j < 4 else 0.25
+        simplex.append(v)
+    try:
+        res = sp_minimize(lambda y: float(tracker.evaluate(y)[0]), y0, method="Nelder-Mead",
+                          options={"maxfev": tracker.budget, "xatol": xatol, "fatol": fatol,
+                                   "initial_simplex": np.array(simplex), "adaptive": space.dim > 4})
+        return "converged" if res.success else res.message, str(res.message)
+    except BudgetExhausted:
+        return "budget", ""
+
+
+def _cma_es(tracker: Tracker, y0, seed, *, sigma0=0.5, popsize=None, restarts=0, bipop=False,
+            incpopsize=2, tolfun=1e-9):
+    """pycma: ask/tell with each population scored in one batched simulator call."""
+    import cma
+
+    space = tracker.objective.space
+    y0 = space.project(np.asarray(y0, dtype=float))
+    opts = {"seed": int(seed) + 1, "bounds": [list(space.lower), list(space.upper)],
+            "maxfevals": tracker.budget, "verbose": -9, "tolfun": tolfun, "tolx": 1e-8,
+            "CMA_stds": [1.0] * 4 + [0.5] * (space.dim - 4)}
+    if popsize:
+        opts["popsize"] = int(popsize)
+
+    def batch(X):
+        return list(tracker.evaluate(np.array(X)))
+
+    try:
+        _, es = cma.fmin2(None, list(y0), float(sigma0), opts, parallel_objective=batch,
+                          restarts=int(restarts), bipop=bool(bipop), incpopsize=incpopsize)
+        stop = ", ".join(f"{k}" for k in es.stop()) or "stopped"
+        return stop, ""
+    except BudgetExhausted:
+        return "budget", ""
+
+
+def _casadi(tracker: Tracker, y0, seed, **options):
+    """Exact gradients by AD of a smooth closed loop, IPOPT, multi-start (see smc_tune.gradient)."""
+    from .gradient import gradient_search
+
+    return gradient_search(tracker, y0, seed, **options)
+
+
+#: name -> (function, accepted options)
+METHODS = {
+    "nelder-mead": (_nelder_mead, {"step", "xatol", "fatol"}),
+    "cma-es": (_cma_es, {"sigma0", "popsize", "restarts", "bipop", "incpopsize", "tolfun"}),
+    "casadi": (_casadi, {"starts", "smooth", "blend", "max_iter", "rescore_every"}),
+}
+
+
+def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 500, seed: int = 0,
+             options: dict | None = None, journal=None, cache: dict | None = None) -> OptimizeResult:
+    """Search the objective from ``y0`` (search coordinates) with a registered method.
+
+    Parameters
+    ----------
+    objective : Objective
+    y0 : array (dim,)
+        Start point in search coordinates (repaired by projection if infeasible).
+    method : str
+        A key of :data:`METHODS`.
+    budget : int
+        Simulator evaluations at most.
+    seed : int
+        Seed of the method's randomness.
+    options : dict
+        Method options; an unknown one is an error that names it.
+    journal : callable, optional
+        Called with a dict per new evaluation.
+    cache : dict, optional
+        ``Tracker.key(y) -> journal record``: evaluations replayed instead of simulated.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown optimizer {method!r}; known: {', '.join(METHODS)}")
+    fn, accepted = METHODS[method]
+    options = dict(options or {})
+    unknown = sorted(set(options) - accepted)
+    if unknown:
+        raise ValueError(f"optimizer {method!r} does not take option(s) {', '.join(unknown)}; "
+                         f"it takes: {', '.join(sorted(accepted))}")
+    if budget < 1:
+        raise ValueError("budget must be >= 1")
+    tracker = Tracker(objective, budget, journal=journal, cache=cache)
+    t0 = time.perf_counter()
+    stop, msg = fn(tracker, np.asarray(y0, dtype=float), int(seed), **options)
+    return tracker.result(method, int(seed), t0, stop, msg)

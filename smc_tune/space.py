@@ -1,0 +1,176 @@
+"""The search space: the four gains (and optionally avoidance-rule settings) under the root condition.
+
+Coordinates
+-----------
+Optimizers work in ``y``: the logarithms of the four gains, then each rule
+setting scaled to [0, 1] over its bounds.  In ``y`` the feasible set
+
+    log(lo) <= log(lambda) <= log(hi),   0 <= rule <= 1,
+    log lambda_d + log lambda_i - 2 log lambda_p <= log((1 - delta) / 4)
+
+is a convex polyhedron: the root condition ``lambda_p^2 > 4 lambda_d lambda_i``
+with margin ``delta`` is one linear inequality.  (In the gains themselves it is
+*not* convex: ``(1, 4, 0)`` and ``(1, 0, 4)`` are feasible, their midpoint is
+not; so the Euclidean projection is taken in ``y``, where it is a convex QP.)
+
+Constraint convention: ``g(x) <= 0`` is feasible, everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controller import GAIN_NAMES, Gains
+
+__all__ = ["SearchSpace", "Candidate"]
+
+RULE_NAMES = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "phi")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A point of the search space in physical units."""
+
+    gains: Gains
+    rule: dict = field(default_factory=dict)  #: rule setting name -> value
+
+    def as_dict(self) -> dict:
+        d = {n: getattr(self.gains, n) for n in GAIN_NAMES}
+        d.update(self.rule)
+        return d
+
+
+class SearchSpace:
+    """Bounds, root-condition margin and coordinates of a search.
+
+    Parameters
+    ----------
+    bounds : dict
+        ``name -> (lo, hi)`` for the four gains (all ``lo > 0``) and any rule
+        settings of :data:`RULE_NAMES` to search.
+    margin : float
+        ``delta`` in ``4 lambda_d lambda_i <= (1 - delta) lambda_p^2``, in [0, 1).
+    """
+
+    def __init__(self, bounds: dict, margin: float = 0.05):
+        missing = [n for n in GAIN_NAMES if n not in bounds]
+        if missing:
+            raise ValueError(f"search bounds missing for {', '.join(missing)}")
+        unknown = [n for n in bounds if n not in GAIN_NAMES and n not in RULE_NAMES]
+        if unknown:
+            raise ValueError(f"unknown search parameter(s): {', '.join(unknown)}")
+        for n, (lo, hi) in bounds.items():
+            if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi:
+                raise ValueError(f"search.{n}: bounds must satisfy lo < hi, got [{lo}, {hi}]")
+            if n in GAIN_NAMES and lo <= 0:
+                raise ValueError(f"search.{n}: the lower bound must be > 0 (the search is in log-gains)")
+        if not 0 <= margin < 1:
+            raise ValueError(f"root margin must be in [0, 1), got {margin}")
+        self.bounds = {n: (float(lo), float(hi)) for n, (lo, hi) in bounds.items()}
+        self.margin = float(margin)
+        self.rule_names = tuple(n for n in RULE_NAMES if n in bounds)
+        self.names = GAIN_NAMES + self.rule_names
+        self.lower = np.array([self._to_y1(n, self.bounds[n][0]) for n in self.names])
+        self.upper = np.array([self._to_y1(n, self.bounds[n][1]) for n in self.names])
+        self._proj = None
+
+    # -- coordinates ---------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        return len(self.names)
+
+    def _to_y1(self, name, v):
+        if name in GAIN_NAMES:
+            return math.log(v)
+        lo, hi = self.bounds[name]
+        return (v - lo) / (hi - lo)
+
+    def to_y(self, cand) -> np.ndarray:
+        """Coordinates of a :class:`Candidate`, :class:`Gains` or physical vector."""
+        if isinstance(cand, Gains):
+            cand = Candidate(cand)
+        if isinstance(cand, Candidate):
+            d = cand.as_dict()
+            return np.array([self._to_y1(n, d[n]) for n in self.names])
+        x = np.asarray(cand, dtype=float)
+        return np.array([self._to_y1(n, v) for n, v in zip(self.names, x)])
+
+    def to_x(self, y) -> np.ndarray:
+        """Physical values ``[lambda_p, lambda_i, lambda_d, k, rule...]`` of coordinates ``y`` (..., dim)."""
+        y = np.asarray(y, dtype=float)
+        x = np.empty_like(y)
+        x[..., :4] = np.exp(y[..., :4])
+        for j, n in enumerate(self.rule_names, start=4):
+            lo, hi = self.bounds[n]
+            x[..., j] = lo + (hi - lo) * y[..., j]
+        return x
+
+    def candidate(self, y) -> Candidate:
+        x = self.to_x(y)
+        return Candidate(Gains(*x[:4]), {n: float(v) for n, v in zip(self.rule_names, x[4:])})
+
+    # -- constraints -----------------------------------------------------------
+    def root_constraint(self, y) -> np.ndarray:
+        """``g(y) <= 0`` form of the root condition with margin (in log coordinates)."""
+        y = np.asarray(y, dtype=float)
+        return y[..., 2] + y[..., 1] - 2 * y[..., 0] - math.log((1 - self.margin) / 4)
+
+    def root_margin(self, x) -> np.ndarray:
+        """``1 - 4 lambda_d lambda_i / lambda_p^2`` of physical vectors (..., dim)."""
+        x = np.asarray(x, dtype=float)
+        return 1 - 4 * x[..., 2] * x[..., 1] / x[..., 0] ** 2
+
+    def is_feasible(self, y, tol: float = 1e-9) -> np.ndarray:
+        y = np.asarray(y, dtype=float)
+        inb = np.all((y >= self.lower - tol) & (y <= self.upper + tol), axis=-1)
+        return inb & (self.root_constraint(y) <= tol)
+
+    # -- projection (cvxpy) -----------------------------------------------------
+    def project(self, y) -> np.ndarray:
+        """Euclidean projection of ``y`` (dim,) or (n, dim) onto the feasible polyhedron.
+
+        Solved as a QP with cvxpy (compiled once per space, re-solved with a
+        parameter per point).  Feasible points are returned unchanged.
+        """
+        Y = np.atleast_2d(np.asarray(y, dtype=float))
+        out = Y.copy()
+        for i, row in enumerate(Y):
+            if self.is_feasible(row, tol=0.0):
+                continue
+            out[i] = self._solve(row)
+        return out if np.ndim(y) == 2 else out[0]
+
+    def _solve(self, row):
+        import cvxpy as cp
+
+        if self._proj is None:
+            v = cp.Variable(self.dim)
+            p = cp.Parameter(self.dim)
+            cons = [v >= self.lower, v <= self.upper,
+                    v[2] + v[1] - 2 * v[0] <= math.log((1 - self.margin) / 4)]
+            prob = cp.Problem(cp.Minimize(cp.sum_squares(v - p)), cons)
+            self._proj = (prob, v, p)
+        prob, v, p = self._proj
+        p.value = row
+        prob.solve(solver=cp.CLARABEL)
+        if v.value is None:
+            raise RuntimeError(f"projection failed: {prob.status}")
+        z = np.asarray(v.value, dtype=float)
+        # Tighten onto the set against the solver's tolerance.
+        z = np.clip(z, self.lower, self.upper)
+        excess = self.root_constraint(z)
+        if excess > 0:
+            z[0] += excess / 2 + 1e-12
+            z = np.clip(z, self.lower, self.upper)
+        return z
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_proj"] = None  # cvxpy problems stay in their process
+        return d
+
+    def describe(self) -> dict:
+        return {"bounds": {n: list(b) for n, b in self.bounds.items()}, "root_margin": self.margin}
