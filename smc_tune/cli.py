@@ -14,13 +14,14 @@ from .errors import InputError
 
 __all__ = ["main"]
 
-COMMANDS = ("simulate", "scenarios")
+COMMANDS = ("simulate", "scenarios", "study", "validate")
 
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="smc-tune",
         description="Tune the sliding-mode controller of a TurtleBot3 Burger in simulation.",
+        epilog="'smc-tune STUDY.yaml' is short for 'smc-tune study STUDY.yaml'.",
     )
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -35,6 +36,16 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print one JSON object of metrics")
 
     sub.add_parser("scenarios", help="list the shipped scenarios")
+
+    s = sub.add_parser("study", help="run a study (also: smc-tune STUDY.yaml)",
+                       description="Run a study file and write results/<name>/.")
+    s.add_argument("study", help="study YAML file")
+    s.add_argument("--resume", action="store_true", help="continue from the journal of an interrupted run")
+    s.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    s.add_argument("--out", default=None, help="results folder (default: results/<study name>)")
+    s = sub.add_parser("validate", help="check a study file without running it",
+                       description="Validate a study file; nothing is written.")
+    s.add_argument("study", help="study YAML file")
 
     return ap
 
@@ -87,15 +98,36 @@ def _cmd_scenarios(a) -> int:
     return 0
 
 
+def _cmd_study(a) -> int:
+    from .study import run_study
+
+    run_study(a.study, resume=a.resume, quiet=a.quiet, out=a.out)
+    return 0
+
+
+def _cmd_validate(a) -> int:
+    from .study import load_study
+
+    st = load_study(a.study)
+    sp = st.spec
+    print(f"{a.study}: valid study '{sp.name}': {len(sp.optimizers)} optimizer(s), "
+          f"{len(sp.scenarios.train)} training and {len(sp.scenarios.test)} held-out scenario(s), "
+          f"{len(sp.sweeps)} sweep(s)")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of ``smc-tune``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] not in COMMANDS and not argv[0].startswith("-"):
+        argv = ["study"] + argv
     ap = _parser()
     a = ap.parse_args(argv)
     if a.command is None:
         ap.print_help()
         return 2
-    handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios}[a.command]
+    handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "study": _cmd_study,
+               "validate": _cmd_validate}[a.command]
     try:
         return handler(a)
     except InputError as exc:

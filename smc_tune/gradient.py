@@ -20,7 +20,6 @@ non-smooth simulator, and that score is the one reported.
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 
