@@ -1,0 +1,87 @@
+"""One shared suite, run against every optimizer."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from smc_tune.objective import Objective
+from smc_tune.optimize import METHODS, minimize
+from smc_tune.space import SearchSpace
+
+BOUNDS = {"lambda_p": (0.2, 5.0), "lambda_i": (0.05, 3.0), "lambda_d": (1e-6, 0.5), "k": (1e-4, 0.2)}
+SCEN = ["point_regulation"]
+BUDGETS = {"nelder-mead": 60, "cma-es": 60, "casadi": 2}
+OPTIONS = {"nelder-mead": {}, "cma-es": {"popsize": 6}, "casadi": {"starts": 2, "max_iter": 15}}
+
+
+def _problem():
+    sp = SearchSpace(BOUNDS, 0.1)
+    y0 = np.log([1.0, 1.0, 0.2, 0.01])  # breaks the root condition: 4*0.2 > 0.9
+    return sp, Objective(sp, SCEN), y0
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_bounds_root_condition_and_improvement(method):
+    sp, obj, y0 = _problem()
+    res = minimize(obj, y0, method, budget=BUDGETS[method], seed=3, options=OPTIONS[method])
+    x = np.array([res.x[n] for n in sp.names])
+    assert np.all(x >= np.exp(sp.lower) * (1 - 1e-9)) and np.all(x <= np.exp(sp.upper) * (1 + 1e-9))
+    assert res.root_margin >= 0.1 - 1e-9  # the study's margin is kept
+    assert res.feasible
+    f0 = obj.evaluate([sp.project(y0)]).value[0]
+    assert res.fun < f0
+    assert res.n_evaluations <= BUDGETS[method]
+    # The reported value is the exact simulator's.
+    assert obj.evaluate_x([x]).value[0] == pytest.approx(res.fun, rel=1e-12)
+
+
+SCRIPT = """
+import json, numpy as np
+from smc_tune.objective import Objective
+from smc_tune.optimize import minimize
+from smc_tune.space import SearchSpace
+sp = SearchSpace({bounds!r}, 0.1)
+obj = Objective(sp, {scen!r})
+r = minimize(obj, np.log([1.0, 1.0, 0.2, 0.01]), {method!r}, budget={budget}, seed=7, options={opts!r})
+print(json.dumps({{"x": r.x, "fun": r.fun, "n": r.n_evaluations}}))
+"""
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_same_seed_reproduces_in_a_fresh_process(method):
+    code = SCRIPT.format(bounds=BOUNDS, scen=SCEN, method=method, budget=BUDGETS[method],
+                         opts=OPTIONS[method])
+    outs = [json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                      check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
+    assert outs[0] == outs[1]
+
+
+def test_unknown_method_and_option_are_named():
+    sp, obj, y0 = _problem()
+    with pytest.raises(ValueError, match="unknown optimizer 'bfgs'"):
+        minimize(obj, y0, "bfgs")
+    with pytest.raises(ValueError, match="does not take option.*popsiz"):
+        minimize(obj, y0, "cma-es", options={"popsiz": 4})
+
+
+def test_cma_es_restarts_are_available():
+    sp, obj, y0 = _problem()
+    res = minimize(obj, y0, "cma-es", budget=80, seed=1, options={"popsize": 4, "restarts": 2,
+                                                                   "bipop": True})
+    assert res.feasible and res.n_evaluations <= 80
+
+
+def test_gradient_matches_finite_differences():
+    from smc_tune.gradient import SmoothProblem
+
+    sp = SearchSpace({**BOUNDS, "r_o": (0.12, 0.5)}, 0.05)
+    for scen in (["paper_circle_free"], ["paper_circle"]):
+        prob = SmoothProblem(Objective(sp, scen))
+        y = np.r_[np.log([1.0, 0.5, 1e-5, 0.01]), 0.3]
+        g = np.asarray(prob.grad(y)).ravel()
+        h = 1e-6
+        fd = np.array([(float(prob.f(y + h * e)) - float(prob.f(y - h * e))) / (2 * h) for e in np.eye(5)])
+        np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)

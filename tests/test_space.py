@@ -1,0 +1,74 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from smc_tune.controller import Gains
+from smc_tune.space import SearchSpace
+
+WIDE = {"lambda_p": (1e-3, 1e3), "lambda_i": (1e-3, 1e3), "lambda_d": (1e-9, 1e3), "k": (1e-4, 1.0)}
+
+
+def test_feasible_points_are_unchanged():
+    sp = SearchSpace(WIDE, 0.05)
+    y = sp.to_y(Gains(1.0, 0.5, 0.01, 0.1))
+    np.testing.assert_array_equal(sp.project(y), y)
+
+
+@given(lp=st.floats(-2, 2), li=st.floats(-2, 2), ld=st.floats(-2, 2), lk=st.floats(-3, -1),
+       delta=st.sampled_from([0.0, 0.05, 0.3]))
+@settings(max_examples=60, deadline=None)
+def test_projection_onto_the_root_half_space_matches_its_closed_form(lp, li, ld, lk, delta):
+    # With the bounds inactive the feasible set is the half-space a.y <= b, a = (-2, 1, 1, 0):
+    # the projection is y - max(0, a.y - b) a / |a|^2.
+    sp = SearchSpace(WIDE, delta)
+    y = np.array([lp, li, ld, lk])
+    a = np.array([-2.0, 1.0, 1.0, 0.0])
+    b = math.log((1 - delta) / 4)
+    expected = y - max(0.0, a @ y - b) * a / (a @ a)
+    got = sp.project(y)
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+    assert sp.root_constraint(got) <= 1e-9
+    x = sp.to_x(got)
+    assert x[0] ** 2 >= 4 * x[1] * x[2] * (1 - delta) - 1e-9
+
+
+def test_projection_with_active_bounds_matches_scipy():
+    from scipy.optimize import minimize as sp_min
+
+    b = {"lambda_p": (0.5, 2.0), "lambda_i": (0.1, 5.0), "lambda_d": (0.01, 1.0), "k": (1e-3, 0.5)}
+    sp = SearchSpace(b, 0.1)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        y = rng.uniform(sp.lower - 1, sp.upper + 1)
+        got = sp.project(y)
+        cons = [{"type": "ineq", "fun": lambda v: -sp.root_constraint(v)}]
+        ref = sp_min(lambda v: np.sum((v - y) ** 2), np.clip(y, sp.lower, sp.upper), method="SLSQP",
+                     bounds=list(zip(sp.lower, sp.upper)), constraints=cons, options={"ftol": 1e-12}).x
+        np.testing.assert_allclose(got, ref, atol=1e-5)
+        assert sp.is_feasible(got, tol=1e-9)
+
+
+def test_the_root_condition_is_not_convex_in_the_gains():
+    # Why the projection is done in log-gains: in the gains the set is not convex.
+    sp = SearchSpace(WIDE, 0.0)
+    a, b = np.array([1.0, 4.0, 1e-6, 0.1]), np.array([1.0, 1e-6, 4.0, 0.1])
+    mid = (a + b) / 2
+    assert sp.root_margin(a) > 0 and sp.root_margin(b) > 0 and sp.root_margin(mid) < 0
+
+
+def test_bad_bounds_are_named():
+    with pytest.raises(ValueError, match="lambda_d"):
+        SearchSpace({**WIDE, "lambda_d": (1.0, 0.1)})
+    with pytest.raises(ValueError, match="lower bound must be > 0"):
+        SearchSpace({**WIDE, "k": (0.0, 1.0)})
+    with pytest.raises(ValueError, match="unknown search parameter"):
+        SearchSpace({**WIDE, "gamma": (0.0, 1.0)})
+
+
+def test_rule_settings_are_scaled_to_the_unit_interval():
+    sp = SearchSpace({**WIDE, "r_o": (0.12, 0.52)})
+    y = sp.to_y([1.0, 0.5, 0.01, 0.1, 0.32])
+    assert y[4] == pytest.approx(0.5)
+    np.testing.assert_allclose(sp.to_x(y), [1.0, 0.5, 0.01, 0.1, 0.32])

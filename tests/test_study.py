@@ -1,0 +1,141 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from smc_tune.errors import InputError
+from smc_tune.study import load_study, run_study
+
+SMALL = {
+    "name": "tiny",
+    "seed": 1,
+    "n_jobs": 2,
+    "scenarios": {"train": ["point_regulation"], "test": ["paper_circle_free"]},
+    "search": {"rule": {"r_o": [0.12, 0.4]}},
+    "optimizers": [
+        {"method": "nelder-mead", "budget": 30},
+        {"method": "cma-es", "budget": 36, "options": {"popsize": 6}},
+        {"method": "casadi", "budget": 2, "options": {"starts": 2, "max_iter": 10}},
+        {"name": "cma-rule", "method": "cma-es", "budget": 24, "tune_rule": True, "options": {"popsize": 6}},
+    ],
+    "sweeps": [{"name": "g", "kind": "grid", "params": {"lambda_p": [0.5, 2], "lambda_i": [0.1, 1]}, "n": 3},
+               {"name": "l", "kind": "lhs", "params": {"k": [0.001, 0.1]}, "n": 5}],
+}
+
+
+def _write(tmp_path, data, name="s.yaml"):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
+def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
+    p = _write(tmp_path, SMALL)
+    out = tmp_path / "res"
+    s = run_study(p, quiet=True, out=out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["study"] == "tiny" and summary["file_sha256"]
+    names = [o["name"] for o in summary["optimizers"]]
+    assert names == ["nelder-mead", "cma-es", "casadi", "cma-rule"]
+    for o in summary["optimizers"]:
+        lines = (out / "journal" / f"{o['name']}.jsonl").read_text().splitlines()
+        assert len(lines) == o["n_evaluations"]
+        assert o["root_margin"] >= 0.05 - 1e-9
+        assert set(o["train"]["scenarios"]) == {"point_regulation"}
+        assert set(o["test"]["scenarios"]) == {"paper_circle_free"}
+        assert o["train"]["objective"] <= summary["baseline"]["train"]["objective"] * 1.5
+    assert "r_o" in summary["optimizers"][3]["rule"]
+    grid = (out / "sweeps" / "g.csv").read_text().splitlines()
+    assert len(grid) == 1 + 9 and grid[0].startswith("lambda_p,lambda_i,lambda_d,k,objective")
+    assert len((out / "sweeps" / "l.csv").read_text().splitlines()) == 1 + 5
+    assert s["comparison"]["paper_gains_literal_rule"] == "baseline"
+
+
+def test_results_do_not_depend_on_n_jobs(tmp_path):
+    one = run_study(_write(tmp_path, {**SMALL, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
+    two = run_study(_write(tmp_path, {**SMALL, "n_jobs": 2}, "b.yaml"), quiet=True, out=tmp_path / "b")
+    for a, b in zip(one["optimizers"], two["optimizers"]):
+        assert a["gains"] == b["gains"] and a["train"]["objective"] == b["train"]["objective"]
+
+
+@pytest.mark.parametrize("patch,needle", [
+    ({"colour": "red"}, "colour: unknown key"),
+    ({"n_jobs": "two"}, "n_jobs"),
+    ({"search": {"bounds": {"lambda_p": [5, 1], "lambda_i": [0.1, 1], "lambda_d": [1e-6, 1], "k": [1e-3, 1]}}},
+     "inverted bounds"),
+    ({"start": [1.0, 1.0, 1.0, 0.1], "repair_start": False}, "breaks the root condition"),
+    ({"scenarios": {"train": ["nowhere"]}}, "scenarios.train.0: unknown scenario 'nowhere'"),
+    ({"optimizers": [{"method": "simplex"}]}, "unknown optimizer 'simplex'"),
+    ({"scenarios": {"train": ["missing/file.yaml"]}}, "file not found"),
+])
+def test_bad_studies_fail_cleanly_and_write_nothing(tmp_path, patch, needle):
+    p = _write(tmp_path, {**SMALL, **patch})
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", str(p)], capture_output=True, text=True,
+                          cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "results").exists()
+    with pytest.raises(InputError):
+        load_study(p)
+
+
+def test_errors_name_the_line(tmp_path):
+    p = tmp_path / "s.yaml"
+    p.write_text("name: x\nscenarios:\n  train: [point_regulation]\noptimizers:\n"
+                 "  - method: cma-es\n    budget: -3\n")
+    with pytest.raises(InputError, match=r"s.yaml:6: optimizers.0.budget: Input should be greater"):
+        load_study(p)
+
+
+def test_missing_study_file(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "validate", str(tmp_path / "no.yaml")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "file not found" in proc.stderr
+
+
+def test_validate_reports_a_valid_study():
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "validate", "studies/paper_circle.yaml"],
+                          capture_output=True, text=True, cwd=Path(__file__).parent.parent)
+    assert proc.returncode == 0 and "valid study 'paper_circle'" in proc.stdout
+
+
+def test_an_interrupted_study_resumes_from_its_journal(tmp_path):
+    data = {**SMALL, "n_jobs": 1, "sweeps": [],
+            "optimizers": [{"method": "cma-es", "budget": 240, "options": {"popsize": 6}}]}
+    p = _write(tmp_path, data)
+    out = tmp_path / "res"
+    ref = run_study(_write(tmp_path, data, "ref.yaml"), quiet=True, out=tmp_path / "ref")
+    proc = subprocess.Popen([sys.executable, "-m", "smc_tune.cli", str(p), "--quiet", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    journal = out / "journal" / "cma-es.jsonl"
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        if journal.exists() and len(journal.read_text().splitlines()) >= 30:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    kept = len(journal.read_text().splitlines())
+    assert 30 <= kept < 240
+    res = run_study(p, quiet=True, out=out, resume=True)
+    o = res["optimizers"][0]
+    assert o["replayed"] >= kept - 1
+    assert o["gains"] == ref["optimizers"][0]["gains"]
+    assert len(journal.read_text().splitlines()) == o["n_evaluations"] == 240
+
+
+@pytest.mark.slow
+def test_dask_backend_gives_the_same_results(tmp_path):
+    pytest.importorskip("distributed")
+    data = {**SMALL, "sweeps": [], "optimizers": SMALL["optimizers"][:2]}
+    a = run_study(_write(tmp_path, {**data, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
+    b = run_study(_write(tmp_path, {**data, "backend": "dask"}, "b.yaml"), quiet=True, out=tmp_path / "b")
+    for x, y in zip(a["optimizers"], b["optimizers"]):
+        assert x["gains"] == y["gains"]
