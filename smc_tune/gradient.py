@@ -151,23 +151,34 @@ class SmoothProblem:
         self.f = ca.Function("J", [y], [J])
         self.grad = ca.Function("dJ", [y], [ca.gradient(J, y)])
 
-    def solver(self, max_iter: int = 60):
+    def solver(self, max_iter: int = 60, jit: bool = True):
         import casadi as ca
 
         nlp = {"x": self.y, "f": self.J, "g": self.g}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": int(max_iter),
                 "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6,
                 "ipopt.acceptable_tol": 1e-4, "ipopt.sb": "yes"}
+        if jit:
+            from .sim.engines import _compiler
+
+            # The NLP's functions (objective, constraints and their derivatives) compiled to C:
+            # about 6x faster than CasADi's virtual machine, for ~1 s of compilation.
+            opts.update({"jit": True, "compiler": "shell",
+                         "jit_options": {"compiler": _compiler(), "flags": ["-O2", "-ffp-contract=off"],
+                                         "verbose": False}})
         return ca.nlpsol("smc_ipopt", "ipopt", nlp, opts)
 
 
 def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01, blend: float = 0.01,
-                    max_iter: int = 60, rescore_every: int = 0):
+                    max_iter: int = 60, jit: bool = True):
     """The ``casadi`` method of :func:`smc_tune.optimize.minimize`."""
     objective = tracker.objective
     space = objective.space
     prob = SmoothProblem(objective, smooth=smooth, blend=blend)
-    solver = prob.solver(max_iter)
+    try:
+        solver = prob.solver(max_iter, jit=jit)
+    except RuntimeError:  # no working C compiler: CasADi's virtual machine
+        solver = prob.solver(max_iter, jit=False)
     rng = np.random.default_rng(seed)
     y0 = space.project(np.asarray(y0, dtype=float))
     inits = [y0]

@@ -194,7 +194,7 @@ def _casadi(tracker: Tracker, y0, seed, **options):
 METHODS = {
     "nelder-mead": (_nelder_mead, {"step", "xatol", "fatol"}),
     "cma-es": (_cma_es, {"sigma0", "popsize", "restarts", "bipop", "incpopsize", "tolfun"}),
-    "casadi": (_casadi, {"starts", "smooth", "blend", "max_iter", "rescore_every"}),
+    "casadi": (_casadi, {"starts", "smooth", "blend", "max_iter", "jit"}),
 }
 
 

@@ -36,6 +36,6 @@ optimizers:
   - {name: cma-es-literal, method: cma-es, budget: 480, options: {popsize: 12, sigma0: 0.5}}
   - {method: nelder-mead, budget: 400, tune_rule: true}
   - {method: cma-es, budget: 960, tune_rule: true, options: {popsize: 16, sigma0: 0.5}}
-  - {method: casadi, budget: 4, tune_rule: true, options: {starts: 4, max_iter: 40}}
+  - {method: casadi, budget: 4, tune_rule: true, options: {starts: 4, max_iter: 60}}
 sweeps:
   - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 24}
