@@ -14,7 +14,7 @@ from .errors import InputError
 
 __all__ = ["main"]
 
-COMMANDS = ("simulate", "scenarios", "study", "validate")
+COMMANDS = ("simulate", "scenarios", "study", "validate", "report", "export")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -43,6 +43,16 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true", help="continue from the journal of an interrupted run")
     s.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     s.add_argument("--out", default=None, help="results folder (default: results/<study name>)")
+    s = sub.add_parser("report", help="write report.md and report.html of a results folder",
+                       description="Write report.md, report.html and figures from results/<study>/.")
+    s.add_argument("results", help="a study's results folder")
+    s = sub.add_parser("export", help="export tuned gains for deployment",
+                       description="Export a study's tuned gains as a ROS 2 parameter file or JSON.")
+    s.add_argument("results", help="a study's results folder")
+    s.add_argument("--optimizer", default=None, help="which result (default: the best feasible)")
+    s.add_argument("--format", choices=("ros2", "json"), default="ros2")
+    s.add_argument("--node", default="smc_controller", help="ROS 2 node name (default smc_controller)")
+    s.add_argument("--out", default=None, help="output file (default: results/<study>/gains.yaml|json)")
     s = sub.add_parser("validate", help="check a study file without running it",
                        description="Validate a study file; nothing is written.")
     s.add_argument("study", help="study YAML file")
@@ -105,6 +115,20 @@ def _cmd_study(a) -> int:
     return 0
 
 
+def _cmd_report(a) -> int:
+    from .report import write_report
+
+    print(write_report(a.results))
+    return 0
+
+
+def _cmd_export(a) -> int:
+    from .export import export_result
+
+    print(export_result(a.results, optimizer=a.optimizer, fmt=a.format, node=a.node, out=a.out))
+    return 0
+
+
 def _cmd_validate(a) -> int:
     from .study import load_study
 
@@ -127,7 +151,7 @@ def main(argv=None) -> int:
         ap.print_help()
         return 2
     handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "study": _cmd_study,
-               "validate": _cmd_validate}[a.command]
+               "validate": _cmd_validate, "report": _cmd_report, "export": _cmd_export}[a.command]
     try:
         return handler(a)
     except InputError as exc:

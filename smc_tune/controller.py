@@ -477,6 +477,20 @@ class SMCController:
         self._P = law_params(gains, self.settings)
         self.reset()
 
+    @classmethod
+    def from_file(cls, path, reference: Reference | None = None) -> "SMCController":
+        """Build the controller from an exported gains file (ROS 2 YAML or JSON).
+
+        Without ``reference`` the exported one (the study's first training
+        scenario) is used.
+        """
+        from .export import load_gains, read_parameters, reference_of  # local: export imports this module
+
+        gains, settings = load_gains(path, with_settings=True)
+        if reference is None:
+            reference = reference_of(read_parameters(path))
+        return cls(gains, settings, reference=reference)
+
     def reset(self) -> None:
         """Forget the integral, the derivative history and the avoidance state."""
         self._mem = law_memory(())

@@ -42,7 +42,8 @@ class OptimizeResult:
     wall_time: float  #: [s]
     stop_reason: str  #: why the method stopped
     root_margin: float  #: 1 - 4 lambda_d lambda_i / lambda_p^2 of the result
-    history: list = field(default_factory=list)  #: (evaluations, best feasible J so far) pairs
+    history: list = field(default_factory=list)
+    """(evaluations, best feasible J so far, its physical vector) at every improvement."""
     message: str = ""  #: extra information from the back-end
 
     def gains(self) -> list:
@@ -78,7 +79,11 @@ class Tracker:
         Y = np.atleast_2d(np.asarray(Y, dtype=float))
         if self.n >= self.budget:
             raise BudgetExhausted()
-        Y = Y[: self.budget - self.n]
+        short = len(Y) > self.budget - self.n
+        if short:
+            # Spend what is left on the first candidates, then stop: a method never
+            # receives fewer values than it asked for.
+            Y = Y[: self.budget - self.n]
         out = np.empty(len(Y))
         todo = []
         for i, y in enumerate(Y):
@@ -95,6 +100,8 @@ class Tracker:
                 out[i] = ev.penalized[j]
                 self._record(Y[i], ev.y[j], ev.x[j], float(ev.value[j]), float(ev.penalized[j]),
                              bool(ev.feasible[j]), ev.reason[j], journal=True)
+        if short:
+            raise BudgetExhausted()
         return out
 
     def _record(self, y_asked, y_eval, x, value, penalized, feasible, reason, journal):
@@ -104,7 +111,10 @@ class Tracker:
         if self.best_any is None or penalized < self.best_any[0]:
             self.best_any = (penalized, np.array(y_eval), np.array(x), reason, value)
         best = self.best_feasible[0] if self.best_feasible else math.nan
-        self.history.append((self.n, best))
+        prev = self.history[-1][1] if self.history else None
+        if prev is None or (best != prev and not (math.isnan(best) and math.isnan(prev))):
+            x_best = list(map(float, self.best_feasible[2])) if self.best_feasible else None
+            self.history.append((self.n, best, x_best))
         if journal and self.journal is not None:
             self.journal({"eval": self.n, "y_asked": list(map(float, y_asked)),
                           "y": list(map(float, y_eval)), "x": list(map(float, x)), "value": value,
@@ -121,12 +131,10 @@ class Tracker:
         else:
             raise RuntimeError("no evaluation was made")
         xd = {n: float(v) for n, v in zip(space.names, x)}
-        # Thin the history to the points where the best improved (and the last one).
-        hist, last = [], None
-        for n, b in self.history:
-            if b != last or n == self.history[-1][0]:
-                hist.append((n, None if math.isnan(b) else float(b)))
-                last = b
+        # The history holds the evaluations at which the best feasible value improved.
+        hist = [(n, None if math.isnan(b) else float(b), x) for n, b, x in self.history]
+        if hist and hist[-1][0] != self.n:
+            hist.append((self.n, hist[-1][1], hist[-1][2]))
         return OptimizeResult(method=method, seed=seed, x=xd, y=np.array(y), fun=float(value),
                               feasible=feasible, reason=reason, n_evaluations=self.n,
                               wall_time=time.perf_counter() - t0, stop_reason=stop_reason,

@@ -106,6 +106,10 @@ class SearchSpace:
         for j, n in enumerate(self.rule_names, start=4):
             lo, hi = self.bounds[n]
             x[..., j] = lo + (hi - lo) * y[..., j]
+        if "release" in self.rule_names and "r_o" in self.rule_names:
+            # The rule never releases closer than it triggers: report the effective value.
+            jr, jo = self.names.index("release"), self.names.index("r_o")
+            x[..., jr] = np.maximum(x[..., jr], x[..., jo])
         return x
 
     def candidate(self, y) -> Candidate:

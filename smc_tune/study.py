@@ -154,6 +154,17 @@ class SweepSpec(_Strict):
 GainVec = tuple[float, float, float, float]
 
 
+class AnalysisSpec(_Strict):
+    """What is computed after the searches (all on by default)."""
+
+    traces: bool = True  #: per-step traces of the baseline and every result on the training scenarios
+    bound: bool = True  #: optimal-control ISE bound of every obstacle-free scenario
+    sensitivity: bool = True  #: quadratic model and tolerance box around the best gains
+    sensitivity_loss: float = Field(0.05, gt=0, lt=1)  #: loss the tolerance box may cost
+    export: bool = True  #: gains.yaml (ROS 2) and gains.json of the best feasible gains
+    report: bool = True  #: report.md, report.html and figures
+
+
 class StudySpec(_Strict):
     """The study file's schema."""
 
@@ -172,6 +183,7 @@ class StudySpec(_Strict):
     repair_start: bool = True  #: project an infeasible start onto the feasible set (else: an error)
     optimizers: list[OptimizerSpec] = Field(min_length=1)
     sweeps: list[SweepSpec] = []
+    analysis: AnalysisSpec = AnalysisSpec()
 
     @model_validator(mode="after")
     def _unique(self):
@@ -578,12 +590,103 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         "baseline": baseline, "optimizers": summary_opts, "sweeps": sweeps,
         "comparison": _comparison(baseline, summary_opts),
     }
+    _write_summary(out, summary)
+    _analyse(study, out, summary, quiet)
+    summary["wall_time_total"] = time.perf_counter() - t0
+    _write_summary(out, summary)
+    if spec.analysis.export and any(o["train"]["feasible"] for o in summary_opts):
+        from .export import export_result
+
+        export_result(out, fmt="ros2")
+        export_result(out, fmt="json")
+    if spec.analysis.report:
+        from .report import write_report
+
+        write_report(out)
+    if not quiet:
+        print(format_summary(summary))
+        print(f"results in {out}/" + (" (report.md, report.html)" if spec.analysis.report else ""))
+    return summary
+
+
+def _write_summary(out: Path, summary: dict) -> None:
     tmp = out / "summary.json.part"
     tmp.write_text(json.dumps(_jsonable(summary), indent=2))
     os.replace(tmp, out / "summary.json")
-    if not quiet:
-        print(format_summary(summary))
-    return summary
+
+
+TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u", "w", "mode", "d_near",
+                 "clearance")
+
+
+def _rows_to_run(study: Study, summary: dict):
+    """(name, gains row, overrides) of the baseline and every optimizer result."""
+    base = study.baseline_gains().as_array()
+    out = [("baseline", base, None)]
+    for o in summary["optimizers"]:
+        g = np.array([o["gains"][n] for n in GAIN_NAMES])
+        ov = {k: [v] for k, v in o["rule"].items()} or None
+        out.append((o["name"], g, ov))
+    return out
+
+
+def _analyse(study: Study, out: Path, summary: dict, quiet: bool) -> None:
+    from .sim import Simulator
+
+    spec = study.spec
+    an = spec.analysis
+    cfg = spec.sim_config()
+    runs = _rows_to_run(study, summary)
+    feas = [o for o in summary["optimizers"] if o["train"]["feasible"]]
+    best = min(feas, key=lambda o: o["train"]["objective"]) if feas else None
+    summary["best"] = best["name"] if best else None
+    if an.traces:
+        tdir = out / "traces"
+        tdir.mkdir(exist_ok=True)
+        for sc_name in spec.scenarios.train:
+            sim = Simulator([sc_name], cfg, engine="numpy", seed=spec.seed)
+            for name, g, ov in runs:
+                tr = sim.run(g[None, :], overrides=ov, traces=True).traces
+                cols = {k: tr[k][0, 0] for k in TRACE_COLUMNS}
+                with (tdir / f"{name}__{sim.names[0]}.csv").open("w", newline="") as fh:
+                    w = csv.writer(fh)
+                    w.writerow(TRACE_COLUMNS)
+                    for i in range(len(cols["t"])):
+                        w.writerow([f"{cols[k][i]:.6g}" for k in TRACE_COLUMNS])
+        summary["traces"] = {"dir": "traces", "columns": list(TRACE_COLUMNS),
+                             "scenarios": [load_scenario(s).name for s in spec.scenarios.train]}
+    if an.bound:
+        from .analysis import guess_from_traces, ocp_bound
+
+        bounds = {}
+        for sc_name in list(spec.scenarios.train) + list(spec.scenarios.test):
+            sc = load_scenario(sc_name)
+            if sc.obstacle_list() or sc.name in bounds:
+                continue
+            sim = Simulator([sc], cfg, engine="numpy", seed=spec.seed)
+            results = []
+            laws = {}
+            for name, g, ov in runs:
+                tr = sim.run(g[None, :], overrides=ov, traces=True)
+                laws[name] = float(tr.metrics["ise"][0, 0])
+                if name in ("baseline", summary["best"]):
+                    guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
+                    results.append(ocp_bound(sc, cfg, guess=guess))
+            ok = [r for r in results if r["status"] == "optimal"] or results
+            b = min(ok, key=lambda r: r["ise"])
+            best_law = min(laws.values())
+            bounds[sc.name] = {"ise": b["ise"], "status": b["status"], "laws": laws,
+                               "best_law": min(laws, key=laws.get), "ratio": best_law / b["ise"],
+                               "limits": b["limits"]}
+        summary["bounds"] = bounds
+    if an.sensitivity and best is not None:
+        from .analysis import sensitivity
+
+        obj = _objective(study, best["tune_rule"], spec.scenarios.train)
+        x = np.array([best["gains"][n] for n in GAIN_NAMES] + [best["rule"][n] for n in obj.space.rule_names])
+        sens = sensitivity(obj, x, loss=an.sensitivity_loss, seed=spec.seed)
+        sens["around"] = best["name"]
+        summary["sensitivity"] = sens
 
 
 def _comparison(baseline: dict, opts: list) -> dict:

@@ -28,6 +28,7 @@ search:
   root_margin: 0.05
   rule:
     r_o: [0.12, 0.5]        # trigger distance [m]
+    release: [0.12, 0.6]    # hysteresis: leave avoidance beyond this [m] (never below r_o)
     u_avoid: [0.0, 0.1]     # [m/s]
     w_avoid: [0.2, 2.84]    # [rad/s]
 baseline: paper
@@ -35,7 +36,7 @@ start: paper_start
 optimizers:
   - {name: cma-es-literal, method: cma-es, budget: 480, options: {popsize: 12, sigma0: 0.5}}
   - {method: nelder-mead, budget: 400, tune_rule: true}
-  - {method: cma-es, budget: 960, tune_rule: true, options: {popsize: 16, sigma0: 0.5}}
+  - {method: cma-es, budget: 2000, tune_rule: true, options: {popsize: 16, sigma0: 0.5}}
   - {method: casadi, budget: 4, tune_rule: true, options: {starts: 4, max_iter: 60}}
 sweeps:
   - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 24}

@@ -72,3 +72,9 @@ def test_rule_settings_are_scaled_to_the_unit_interval():
     y = sp.to_y([1.0, 0.5, 0.01, 0.1, 0.32])
     assert y[4] == pytest.approx(0.5)
     np.testing.assert_allclose(sp.to_x(y), [1.0, 0.5, 0.01, 0.1, 0.32])
+
+
+def test_release_is_never_below_r_o():
+    sp = SearchSpace({**WIDE, "r_o": (0.12, 0.5), "release": (0.12, 0.6)})
+    x = sp.to_x(np.r_[np.log([1.0, 0.5, 0.01, 0.1]), 0.9, 0.0])
+    assert x[5] == pytest.approx(x[4]) and x[4] == pytest.approx(0.12 + 0.9 * 0.38)

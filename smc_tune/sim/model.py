@@ -370,6 +370,8 @@ def record_clearance(ops, new: dict, aux, clearances, trace=None) -> dict:
     """Fold this step's clearances into the collision metrics."""
     act, t, x, y = aux
     if not clearances:
+        if trace is not None:
+            trace.setdefault("clearance", []).append(x * 0.0 + BIG_RANGE)
         return new
     clr = clearances[0]
     for d in clearances[1:]:

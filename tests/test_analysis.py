@@ -1,0 +1,50 @@
+import math
+
+import numpy as np
+import pytest
+
+from smc_tune.analysis import _fit_quadratic, _largest_box, guess_from_traces, ocp_bound
+from smc_tune.scenario import load_scenario
+from smc_tune.sim import SimConfig, simulate
+
+
+def test_quadratic_fit_recovers_a_known_psd_model():
+    rng = np.random.default_rng(0)
+    H = np.array([[4.0, 1.0, 0, 0], [1.0, 2.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 0.0]])
+    g = np.array([0.1, -0.2, 0.0, 0.3])
+    D = rng.uniform(-0.3, 0.3, (60, 4))
+    J = 2.0 + D @ g + 0.5 * np.einsum("ni,ij,nj->n", D, H, D)
+    c, g2, H2, r2 = _fit_quadratic(D, J)
+    assert c == pytest.approx(2.0, abs=1e-5)
+    np.testing.assert_allclose(g2, g, atol=1e-4)
+    np.testing.assert_allclose(H2, H, atol=1e-3)
+    assert r2 > 0.999999
+
+
+def test_largest_box_of_a_diagonal_quadratic_has_a_closed_form():
+    # max sum(log r) s.t. sum(h_i r_i^2)/2 <= budget  =>  r_i^2 = 2 budget / (d h_i).
+    h = np.array([4.0, 1.0, 0.25, 9.0])
+    budget = 0.1
+    r = _largest_box(np.zeros(4), np.diag(h), budget, r_cap=10.0)
+    np.testing.assert_allclose(r, np.sqrt(2 * budget / (4 * h)), rtol=1e-4)
+
+
+def test_ocp_bound_is_below_every_law_and_its_commands_are_admissible():
+    sc = load_scenario("point_regulation")
+    cfg = SimConfig()
+    res = simulate([[1.0, 0.5, 1e-6, 0.01], [3.0, 2.0, 0.01, 0.05]], [sc], cfg, engine="numpy", traces=True)
+    tr = {k: v[0, 0] for k, v in res.traces.items()}
+    b = ocp_bound(sc, cfg, guess=guess_from_traces(tr))
+    assert b["status"] == "optimal"
+    assert b["ise"] <= res.metrics["ise"].min() + 1e-9
+    # A lower bound from geometry: the tracked point moves at most 0.22 m/s toward the goal,
+    # so |e(t)| >= |e0| - 0.22 t.  ISE >= sum over samples of that, squared.
+    e0 = math.hypot(1.0 - 0.1, 0.5)
+    t = np.arange(300) * 0.1
+    floor = np.sum(np.maximum(e0 - 0.22 * t, 0.0) ** 2) * 0.1
+    assert b["ise"] >= floor * 0.9
+
+
+def test_ocp_bound_rejects_obstacles():
+    with pytest.raises(ValueError, match="obstacles"):
+        ocp_bound(load_scenario("paper_circle"), SimConfig())

@@ -1,0 +1,41 @@
+import json
+import subprocess
+import sys
+
+import yaml
+
+from smc_tune.study import run_study
+
+
+def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
+    study = {
+        "name": "rep", "seed": 0, "n_jobs": 1,
+        "scenarios": {"train": ["line_obstacle"], "test": ["point_regulation"]},
+        "search": {"rule": {"r_o": [0.12, 0.4]}},
+        "optimizers": [{"name": "lit", "method": "cma-es", "budget": 30, "options": {"popsize": 6}},
+                       {"method": "cma-es", "budget": 60, "tune_rule": True, "options": {"popsize": 6}}],
+        "sweeps": [{"name": "pi", "kind": "grid", "params": {"lambda_p": [0.5, 2.0], "lambda_i": [0.1, 1.0]},
+                    "n": 4}],
+    }
+    sp = tmp_path / "s.yaml"
+    sp.write_text(yaml.safe_dump(study))
+    out = tmp_path / "res"
+    s = run_study(sp, quiet=True, out=out)
+    md = (out / "report.md").read_text()
+    for needle in ("## Gains", "## Per scenario: training", "## Per scenario: held out", "## Convergence",
+                   "## Landscape", "## Optimal-control bound", "root margin", "figures/trajectory.png"):
+        assert needle in md, needle
+    for fig in ("trajectory", "u", "w", "ex", "ey", "convergence", "landscape_pi"):
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64," in html and "src='figures/" not in html
+    # The bound covers the obstacle-free held-out scenario and sits below the laws.
+    b = s["bounds"]["point_regulation"]
+    assert b["ise"] <= min(b["laws"].values()) + 1e-9
+    assert s["sensitivity"]["ok"] in (True, False)
+    # The report command rewrites it from the results alone.
+    (out / "report.md").unlink()
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "report", str(out)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0 and (out / "report.md").exists()
+    assert json.loads((out / "summary.json").read_text())["study"] == "rep"
