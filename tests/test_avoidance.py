@@ -175,3 +175,30 @@ def test_rule_parameters_can_vary_per_rollout():
     from smc_tune.errors import InputError
     with pytest.raises(InputError, match="unknown tunable"):
         simulate(G, ["paper_circle"], overrides={"colour": [1, 2]})
+
+
+def test_tuned_rule_keeps_a_positive_clearance_from_both_boxes():
+    # Tuning the rule beside the gains (CMA-ES, a small budget) gives a collision-free paper run.
+    from smc_tune.objective import CostSpec, Objective
+    from smc_tune.optimize import minimize
+    from smc_tune.sim import simulate
+    from smc_tune.space import SearchSpace
+
+    sp = SearchSpace({"lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0),
+                      "k": (1e-4, 0.5), "r_o": (0.12, 0.5), "w_avoid": (0.2, 2.84)}, 0.05)
+    obj = Objective(sp, ["paper_circle"], spec=CostSpec(min_clearance=0.01))
+    y0 = np.r_[np.log([1.0, 0.5, 1e-6, 0.01]), sp.to_y([1, 1, 1, 1, 0.15, 0.5])[4:]]
+    res = minimize(obj, y0, "cma-es", budget=300, seed=0, options={"popsize": 10})
+    assert res.feasible
+    x = res.x
+    r = simulate([[x["lambda_p"], x["lambda_i"], x["lambda_d"], x["k"]]], ["paper_circle"],
+                 overrides={"r_o": [x["r_o"]], "w_avoid": [x["w_avoid"]]}, engine="numpy", traces=True)
+    assert r.metrics["collided"][0, 0] == 0.0
+    # Both boxes: the clearance to each, from the traces of the footprint.
+    from smc_tune.scenario import load_scenario
+    boxes = load_scenario("paper_circle").obstacle_list()
+    tr = {k: v[0, 0] for k, v in r.traces.items()}
+    for b in boxes:
+        d = [footprint_clearance(NP, FP, tr["x"][i], tr["y"][i], tr["c"][i], tr["s"][i], _box_ns(b), "box",
+                                 "rect") for i in range(len(tr["t"]))]
+        assert min(d) > 0.0

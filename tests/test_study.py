@@ -138,3 +138,20 @@ def test_dask_backend_gives_the_same_results(tmp_path):
     b = run_study(_write(tmp_path, {**data, "backend": "dask"}, "b.yaml"), quiet=True, out=tmp_path / "b")
     for x, y in zip(a["optimizers"], b["optimizers"]):
         assert x["gains"] == y["gains"]
+
+
+def test_a_study_with_no_feasible_candidate_says_so(tmp_path):
+    data = {"name": "nofeas", "n_jobs": 1, "scenarios": {"train": ["paper_circle"]},
+            "objective": {"min_clearance": 0.5},
+            "optimizers": [{"method": "cma-es", "budget": 12, "options": {"popsize": 6}}],
+            "analysis": {"bound": False, "sensitivity": False}}
+    out = tmp_path / "res"
+    s = run_study(_write(tmp_path, data), quiet=True, out=out)
+    o = s["optimizers"][0]
+    assert not o["feasible_found"] and o["verdict"].startswith("no feasible candidate found in 12 evaluations")
+    assert s["best"] is None
+    assert not (out / "gains.yaml").exists()  # nothing exported as "tuned"
+    assert "No optimizer found feasible gains" in (out / "report.md").read_text()
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "export", str(out)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 2 and "no optimizer found feasible gains" in proc.stderr

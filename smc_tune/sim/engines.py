@@ -24,7 +24,7 @@ import numpy as np
 from ..controller import scan_features
 from ..lidar import raycast, sensor_pose
 from ..ops import NP
-from .model import (FAR_FEATURES, Layout, clearance_bound, control_step,
+from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, clearance_bound, control_step,
                     core_step, obstacle_clearance, obstacle_features, obstacle_seen, obstacle_slots,
                     scan_step)
 
@@ -198,7 +198,8 @@ class CasadiEngine:
                 exact = ca.Function.conditional(f"smc_scansw{j}", [far], exact)
             scan_sw.append(exact)
             c_exact = fn(f"smc_clr{j}", [xs, ps], [obstacle_clearance(ops, P, st, kind, i, S)])
-            c_far = fn(f"smc_clrfar{j}", [xs, ps], [clearance_bound(ops, P, st, kind, i, S)])
+            # Far: the clearance is at least CLEARANCE_CAP, which is all a metric keeps of it.
+            c_far = fn(f"smc_clrfar{j}", [xs, ps], [ca.SX(CLEARANCE_CAP)])
             clr_sw.append(ca.Function.conditional(f"smc_clrsw{j}", [c_far], c_exact))
         seen = fn("smc_seen", [xs, ps], [ops.as_float(obstacle_seen(ops, P, st, k, i)) for k, i in slots]
                   or [ca.SX(0)])

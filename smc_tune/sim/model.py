@@ -332,12 +332,12 @@ def scan_step(ops, P, st, S: Structure, per_obstacle=None):
     return finish_features(ops, acc, P.L, st["x"])
 
 
-def robot_radius(ops, P, S: Structure):
-    """Radius of the circle about the axle that holds the footprint [m]."""
+def robot_circle(ops, P, st, S: Structure):
+    """Centre and radius of the smallest circle about the footprint's centre that holds it."""
     if S.footprint == "circle":
-        return P.fp_radius
-    ax = ops.fabs(P.fp_off) + P.fp_hl
-    return ops.sqrt(ax * ax + P.fp_hw * P.fp_hw)
+        return st["x"], st["y"], P.fp_radius
+    return (st["x"] + P.fp_off * st["c"], st["y"] + P.fp_off * st["s"],
+            ops.sqrt(P.fp_hl * P.fp_hl + P.fp_hw * P.fp_hw))
 
 
 def obstacle_clearance(ops, P, st, kind, i, S: Structure):
@@ -349,8 +349,9 @@ def obstacle_clearance(ops, P, st, kind, i, S: Structure):
 def clearance_bound(ops, P, st, kind, i, S: Structure):
     """Lower bound on the clearance from bounding circles [m] (cheap)."""
     ob = _obstacle(P, kind, i)
-    dx, dy = st["x"] - ob.cx, st["y"] - ob.cy
-    return ops.sqrt(dx * dx + dy * dy) - robot_radius(ops, P, S) - _obstacle_radius(ops, ob, kind)
+    cx, cy, r = robot_circle(ops, P, st, S)
+    dx, dy = cx - ob.cx, cy - ob.cy
+    return ops.sqrt(dx * dx + dy * dy) - r - _obstacle_radius(ops, ob, kind)
 
 
 def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None,
