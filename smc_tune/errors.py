@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
-__all__ = ["InputError", "format_validation_error", "yaml_line"]
+from pathlib import Path
+
+__all__ = ["InputError", "format_validation_error", "yaml_line", "read_text"]
 
 
 class InputError(ValueError):
     """Bad input from the user: a file, a field, a value.  Its message is shown as is."""
+
+
+def read_text(path) -> str:
+    """A file's text, or an :class:`InputError` that names the file and what is wrong."""
+    try:
+        return Path(path).read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file") from None
 
 
 def yaml_line(node, loc) -> int | None:

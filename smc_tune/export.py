@@ -27,7 +27,7 @@ import yaml
 
 from . import __version__
 from .controller import AvoidanceSettings, ControllerSettings, Gains
-from .errors import InputError
+from .errors import InputError, read_text
 
 __all__ = ["PARAMETERS", "parameters_of", "write_ros2", "write_json", "load_gains", "export_result"]
 
@@ -168,10 +168,7 @@ def _check_types(flat: dict, source) -> None:
 def read_parameters(path) -> dict:
     """The flat parameters of an exported file (ROS 2 YAML or JSON)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
+    text = read_text(path)
     if path.suffix == ".json":
         try:
             flat = json.loads(text)["parameters"]

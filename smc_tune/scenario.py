@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .errors import InputError, format_validation_error
+from .errors import InputError, format_validation_error, read_text
 from .geometry import Box, Circle
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "SCENARIO_DIR"]
@@ -237,12 +237,7 @@ def list_scenarios() -> list[str]:
 
 
 def _read_yaml(path: Path):
-    try:
-        text = Path(path).read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    text = read_text(path)
     try:
         return yaml.compose(text), yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from . import __version__
 from .baseline import paper_gains, paper_start_point
 from .controller import GAIN_NAMES, ControllerSettings, Gains
-from .errors import InputError, format_validation_error, yaml_line
+from .errors import InputError, format_validation_error, read_text, yaml_line
 from .lidar import LidarConfig
 from .objective import CostSpec, Objective
 from .optimize import METHODS, Tracker, minimize
@@ -54,6 +54,19 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
+    """Names known, ``lo < hi``, and ``lo > 0`` where the search is in logarithms."""
+    unknown = [k for k in v if k not in allowed]
+    if unknown:
+        raise ValueError(f"unknown {what} {', '.join(unknown)}; known: {', '.join(allowed)}")
+    for k, (lo, hi) in v.items():
+        if not lo < hi:
+            raise ValueError(f"{k}: inverted bounds [{lo}, {hi}]")
+        if positive and lo <= 0:
+            raise ValueError(f"{k}: the lower bound must be > 0 (the search is in log-gains)")
+    return v
 
 
 class ConfigSpec(_Strict):
@@ -75,30 +88,16 @@ class SearchSpec(_Strict):
 
     @field_validator("bounds")
     @classmethod
-    def _gain_names(cls, v):
-        unknown = [k for k in v if k not in GAIN_NAMES]
-        if unknown:
-            raise ValueError(f"unknown gain(s) {', '.join(unknown)}; the gains are {', '.join(GAIN_NAMES)}")
+    def _gain_bounds(cls, v):
         missing = [k for k in GAIN_NAMES if k not in v]
         if missing:
             raise ValueError(f"bounds missing for {', '.join(missing)}")
-        for k, (lo, hi) in v.items():
-            if not lo < hi:
-                raise ValueError(f"{k}: inverted bounds [{lo}, {hi}]")
-            if lo <= 0:
-                raise ValueError(f"{k}: the lower bound must be > 0 (the search is in log-gains)")
-        return v
+        return _check_bounds(v, GAIN_NAMES, "gain(s)", positive=True)
 
     @field_validator("rule")
     @classmethod
-    def _rule_names(cls, v):
-        unknown = [k for k in v if k not in RULE_NAMES]
-        if unknown:
-            raise ValueError(f"unknown rule setting(s) {', '.join(unknown)}; known: {', '.join(RULE_NAMES)}")
-        for k, (lo, hi) in v.items():
-            if not lo < hi:
-                raise ValueError(f"{k}: inverted bounds [{lo}, {hi}]")
-        return v
+    def _rule_bounds(cls, v):
+        return _check_bounds(v, RULE_NAMES, "rule setting(s)", positive=False)
 
 
 class OptimizerSpec(_Strict):
@@ -142,13 +141,7 @@ class SweepSpec(_Strict):
     def _gains_only(cls, v):
         if not v:
             raise ValueError("a sweep needs at least one gain")
-        unknown = [k for k in v if k not in GAIN_NAMES]
-        if unknown:
-            raise ValueError(f"unknown gain(s) {', '.join(unknown)}; the gains are {', '.join(GAIN_NAMES)}")
-        for k, (lo, hi) in v.items():
-            if not 0 < lo < hi:
-                raise ValueError(f"{k}: bounds must satisfy 0 < lo < hi, got [{lo}, {hi}]")
-        return v
+        return _check_bounds(v, GAIN_NAMES, "gain(s)", positive=True)
 
 
 GainVec = tuple[float, float, float, float]
@@ -253,12 +246,7 @@ def _fail(path, node, loc, msg):
 def load_study(path) -> Study:
     """Read and validate a study file; raises :class:`InputError` naming the field and line."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    text = read_text(path)
     try:
         node = yaml.compose(text)
         data = yaml.safe_load(text)

@@ -24,7 +24,7 @@ import numpy as np
 from ..controller import scan_features
 from ..lidar import raycast, sensor_pose
 from ..ops import NP
-from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, clearance_bound, control_step,
+from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, control_step,
                     core_step, obstacle_clearance, obstacle_features, obstacle_seen, obstacle_slots,
                     scan_step)
 
