@@ -414,13 +414,13 @@ def _sweep_chunk(study: Study, X: np.ndarray) -> dict:
 # Runner
 # ---------------------------------------------------------------------------
 
-def _parallel(study: Study, tasks, quiet: bool):
+def _parallel(study: Study, tasks, quiet: bool, desc: str = "search"):
     """Run ``(label, fn, args)`` tasks with joblib, with a progress bar over finished tasks."""
     from joblib import Parallel, delayed, parallel_backend
     from tqdm import tqdm
 
     n_jobs = min(study.spec.n_jobs, max(1, len(tasks)))
-    bar = tqdm(total=len(tasks), desc=f"{study.name}", unit="task", disable=quiet, file=sys.stderr)
+    bar = tqdm(total=len(tasks), desc=f"{study.name} {desc}", unit="task", disable=quiet, file=sys.stderr)
     results = [None] * len(tasks)
 
     def consume(gen):
@@ -618,63 +618,88 @@ def _rows_to_run(study: Study, summary: dict):
     return out
 
 
-def _analyse(study: Study, out: Path, summary: dict, quiet: bool) -> None:
+def _traces_task(study: Study, sc_name: str, runs) -> dict:
     from .sim import Simulator
 
+    sim = Simulator([sc_name], study.spec.sim_config(), engine="numpy", seed=study.spec.seed)
+    out = {}
+    for name, g, ov in runs:
+        tr = sim.run(g[None, :], overrides=ov, traces=True).traces
+        out[name] = {k: tr[k][0, 0] for k in TRACE_COLUMNS}
+    return {"scenario": sim.names[0], "traces": out}
+
+
+def _bound_task(study: Study, sc_name: str, runs, best_name) -> dict:
+    from .analysis import guess_from_traces, ocp_bound
+    from .sim import Simulator
+
+    cfg = study.spec.sim_config()
+    sc = load_scenario(sc_name)
+    sim = Simulator([sc], cfg, engine="numpy", seed=study.spec.seed)
+    results, laws = [], {}
+    for name, g, ov in runs:
+        tr = sim.run(g[None, :], overrides=ov, traces=True)
+        laws[name] = float(tr.metrics["ise"][0, 0])
+        if name in ("baseline", best_name):
+            guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
+            results.append(ocp_bound(sc, cfg, guess=guess))
+    ok = [r for r in results if r["status"] == "optimal"] or results
+    b = min(ok, key=lambda r: r["ise"])
+    return {"scenario": sc.name, "ise": b["ise"], "status": b["status"], "laws": laws,
+            "best_law": min(laws, key=laws.get), "ratio": min(laws.values()) / b["ise"] if b["ise"] > 0
+            else math.inf, "limits": b["limits"]}
+
+
+def _sensitivity_task(study: Study, best: dict) -> dict:
+    from .analysis import sensitivity
+
+    obj = _objective(study, best["tune_rule"], study.spec.scenarios.train)
+    x = np.array([best["gains"][n] for n in GAIN_NAMES] + [best["rule"][n] for n in obj.space.rule_names])
+    sens = sensitivity(obj, x, loss=study.spec.analysis.sensitivity_loss, seed=study.spec.seed)
+    sens["around"] = best["name"]
+    return sens
+
+
+def _analyse(study: Study, out: Path, summary: dict, quiet: bool) -> None:
+    """Traces, optimal-control bounds and sensitivity, as parallel tasks."""
     spec = study.spec
     an = spec.analysis
-    cfg = spec.sim_config()
     runs = _rows_to_run(study, summary)
     feas = [o for o in summary["optimizers"] if o["train"]["feasible"]]
     best = min(feas, key=lambda o: o["train"]["objective"]) if feas else None
     summary["best"] = best["name"] if best else None
+    tasks = []
     if an.traces:
-        tdir = out / "traces"
-        tdir.mkdir(exist_ok=True)
-        for sc_name in spec.scenarios.train:
-            sim = Simulator([sc_name], cfg, engine="numpy", seed=spec.seed)
-            for name, g, ov in runs:
-                tr = sim.run(g[None, :], overrides=ov, traces=True).traces
-                cols = {k: tr[k][0, 0] for k in TRACE_COLUMNS}
-                with (tdir / f"{name}__{sim.names[0]}.csv").open("w", newline="") as fh:
+        tasks += [("traces", _traces_task, (study, sc, runs)) for sc in spec.scenarios.train]
+    if an.bound:
+        seen = set()
+        for sc_name in list(spec.scenarios.train) + list(spec.scenarios.test):
+            sc = load_scenario(sc_name)
+            if not sc.obstacle_list() and sc.name not in seen:
+                seen.add(sc.name)
+                tasks.append(("bound", _bound_task, (study, sc_name, runs, summary["best"])))
+    if an.sensitivity and best is not None:
+        tasks.append(("sensitivity", _sensitivity_task, (study, best)))
+    results = _parallel(study, tasks, quiet, desc="analysis") if tasks else []
+    bounds = {}
+    for (kind, _, _), res in zip(tasks, results):
+        if kind == "traces":
+            tdir = out / "traces"
+            tdir.mkdir(exist_ok=True)
+            for name, cols in res["traces"].items():
+                with (tdir / f"{name}__{res['scenario']}.csv").open("w", newline="") as fh:
                     w = csv.writer(fh)
                     w.writerow(TRACE_COLUMNS)
                     for i in range(len(cols["t"])):
                         w.writerow([f"{cols[k][i]:.6g}" for k in TRACE_COLUMNS])
-        summary["traces"] = {"dir": "traces", "columns": list(TRACE_COLUMNS),
-                             "scenarios": [load_scenario(s).name for s in spec.scenarios.train]}
-    if an.bound:
-        from .analysis import guess_from_traces, ocp_bound
-
-        bounds = {}
-        for sc_name in list(spec.scenarios.train) + list(spec.scenarios.test):
-            sc = load_scenario(sc_name)
-            if sc.obstacle_list() or sc.name in bounds:
-                continue
-            sim = Simulator([sc], cfg, engine="numpy", seed=spec.seed)
-            results = []
-            laws = {}
-            for name, g, ov in runs:
-                tr = sim.run(g[None, :], overrides=ov, traces=True)
-                laws[name] = float(tr.metrics["ise"][0, 0])
-                if name in ("baseline", summary["best"]):
-                    guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
-                    results.append(ocp_bound(sc, cfg, guess=guess))
-            ok = [r for r in results if r["status"] == "optimal"] or results
-            b = min(ok, key=lambda r: r["ise"])
-            best_law = min(laws.values())
-            bounds[sc.name] = {"ise": b["ise"], "status": b["status"], "laws": laws,
-                               "best_law": min(laws, key=laws.get), "ratio": best_law / b["ise"],
-                               "limits": b["limits"]}
+            summary["traces"] = {"dir": "traces", "columns": list(TRACE_COLUMNS),
+                                 "scenarios": [load_scenario(s).name for s in spec.scenarios.train]}
+        elif kind == "bound":
+            bounds[res.pop("scenario")] = res
+        else:
+            summary["sensitivity"] = res
+    if bounds:
         summary["bounds"] = bounds
-    if an.sensitivity and best is not None:
-        from .analysis import sensitivity
-
-        obj = _objective(study, best["tune_rule"], spec.scenarios.train)
-        x = np.array([best["gains"][n] for n in GAIN_NAMES] + [best["rule"][n] for n in obj.space.rule_names])
-        sens = sensitivity(obj, x, loss=an.sensitivity_loss, seed=spec.seed)
-        sens["around"] = best["name"]
-        summary["sensitivity"] = sens
 
 
 def _comparison(baseline: dict, opts: list) -> dict:
