@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 
-from .errors import InputError
+from .errors import InputError, Interrupted
 
 __all__ = ["main"]
 
@@ -154,6 +154,9 @@ def main(argv=None) -> int:
                "validate": _cmd_validate, "report": _cmd_report, "export": _cmd_export}[a.command]
     try:
         return handler(a)
+    except Interrupted as exc:
+        print(f"smc-tune: {exc}", file=sys.stderr)
+        return 130
     except InputError as exc:
         print(f"smc-tune: error: {exc}", file=sys.stderr)
         return 2

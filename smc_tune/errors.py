@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["InputError", "format_validation_error", "yaml_line", "read_text"]
+__all__ = ["InputError", "Interrupted", "format_validation_error", "yaml_line", "read_text"]
 
 
 class InputError(ValueError):
     """Bad input from the user: a file, a field, a value.  Its message is shown as is."""
+
+
+class Interrupted(InputError):
+    """The user interrupted a long run (Ctrl-C); the message says what was kept."""
 
 
 def read_text(path) -> str:

@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from . import __version__
 from .baseline import paper_gains, paper_start_point
 from .controller import GAIN_NAMES, ControllerSettings, Gains
-from .errors import InputError, format_validation_error, read_text, yaml_line
+from .errors import InputError, Interrupted, format_validation_error, read_text, yaml_line
 from .lidar import LidarConfig
 from .objective import CostSpec, Objective
 from .optimize import METHODS, Tracker, minimize
@@ -516,8 +516,8 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         results = _parallel(study, tasks, quiet)
     except KeyboardInterrupt:
         n = sum(len(_read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
-        raise InputError(f"interrupted: {n} evaluations are journaled in {out / 'journal'}; "
-                         f"continue with --resume") from None
+        raise Interrupted(f"interrupted: {n} evaluations are journaled in {out / 'journal'}; "
+                          f"continue with --resume") from None
     opt_results = results[: len(spec.optimizers)]
     sweep_results = results[len(spec.optimizers):]
 
