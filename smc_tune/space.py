@@ -159,7 +159,8 @@ class SearchSpace:
             self._proj = (prob, v, p)
         prob, v, p = self._proj
         p.value = row
-        prob.solve(solver=cp.CLARABEL)
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12,
+                   tol_ktratio=1e-10)
         if v.value is None:
             raise RuntimeError(f"projection failed: {prob.status}")
         z = np.asarray(v.value, dtype=float)
