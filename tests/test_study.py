@@ -106,8 +106,10 @@ def test_validate_reports_a_valid_study():
 
 
 def test_an_interrupted_study_resumes_from_its_journal(tmp_path):
-    data = {**SMALL, "n_jobs": 1, "sweeps": [],
-            "optimizers": [{"method": "cma-es", "budget": 240, "options": {"popsize": 6}}]}
+    budget = 3000  # long enough that the kill below lands mid-run
+    data = {**SMALL, "n_jobs": 1, "sweeps": [], "analysis": {"report": False, "bound": False,
+                                                            "sensitivity": False, "traces": False},
+            "optimizers": [{"method": "cma-es", "budget": budget, "options": {"popsize": 6}}]}
     p = _write(tmp_path, data)
     out = tmp_path / "res"
     ref = run_study(_write(tmp_path, data, "ref.yaml"), quiet=True, out=tmp_path / "ref")
@@ -122,12 +124,13 @@ def test_an_interrupted_study_resumes_from_its_journal(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     kept = len(journal.read_text().splitlines())
-    assert 30 <= kept < 240
+    n_ref = ref["optimizers"][0]["n_evaluations"]
+    assert 30 <= kept < n_ref
     res = run_study(p, quiet=True, out=out, resume=True)
     o = res["optimizers"][0]
     assert o["replayed"] >= kept - 1
     assert o["gains"] == ref["optimizers"][0]["gains"]
-    assert len(journal.read_text().splitlines()) == o["n_evaluations"] == 240
+    assert len(journal.read_text().splitlines()) == o["n_evaluations"] == n_ref
 
 
 @pytest.mark.slow

@@ -126,23 +126,25 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def _inline_minmax(path: Path) -> None:
-    """Make CasADi's fmin/fmax helpers a plain comparison.
+def _inline_helpers(path: Path) -> None:
+    """Let the C compiler inline CasADi's scalar helpers.
 
-    The generated helpers call libm's ``fmin``/``fmax``, which the compiler
-    cannot inline without ``-ffinite-math-only`` (that flag would also remove
-    the divergence checks).  They are a large share of the kernel's time.  On
-    finite numbers both forms give the same result.
+    The generated helpers (``casadi_sq``, ``casadi_fabs``, ``casadi_sign``,
+    ``casadi_fmin``/``fmax``, ``casadi_copy``) are external functions, so
+    every use in the kernel is a call through the PLT, and ``fmin``/``fmax``
+    call libm (not inlinable without ``-ffinite-math-only``, which would also
+    remove the divergence checks).  Made ``static inline``, with min/max as a
+    plain comparison (the same result on finite numbers), they cost a fraction.
     """
     src = path.read_text()
     for fn, op in (("fmax", ">"), ("fmin", "<")):
-        old = f"  return {fn}(x, y);"
-        if old not in src:
-            continue
-        src = src.replace(old, f"  return x{op}y ? x : y;")
-    src = src.replace("casadi_real casadi_fmax(", "static inline casadi_real casadi_fmax(")
-    src = src.replace("casadi_real casadi_fmin(", "static inline casadi_real casadi_fmin(")
-    path.write_text(src)
+        src = src.replace(f"  return {fn}(x, y);", f"  return x{op}y ? x : y;")
+    lines = []
+    for line in src.splitlines():
+        if line.startswith(("casadi_real casadi_", "void casadi_")):
+            line = "static inline " + line
+        lines.append(line)
+    path.write_text("\n".join(lines) + "\n")
 
 
 def _compiler() -> str:
@@ -252,7 +254,7 @@ class CasadiEngine:
                     cg = ca.CodeGenerator(cfile, {"with_header": False})
                     cg.add(wrapped)
                     cg.generate(tmp + os.sep)
-                    _inline_minmax(Path(tmp) / cfile)
+                    _inline_helpers(Path(tmp) / cfile)
                     tmp_so = Path(tmp) / f"{name}.so"
                     cmd = [_compiler(), *_CFLAGS, "-o", str(tmp_so), str(Path(tmp) / cfile), "-lm"]
                     proc = subprocess.run(cmd, capture_output=True, text=True)
