@@ -23,7 +23,7 @@ import numpy as np
 from .controller import ControllerSettings
 from .ops import SCALAR
 from .scenario import load_scenario
-from .sim import SimConfig, simulate
+from .sim import SimConfig, Simulator, simulate
 from .sim.model import Layout, Structure, control_step, scan_step
 
 PAPER_GAINS = (1.0, 0.5, 1e-6, 0.02)
@@ -62,15 +62,15 @@ def run(sizes=(1, 64, 1024), rate=100.0, repeats=3, numpy_max=1024, threads=2, o
     rows = [{"engine": "python-scalar", "rollouts": 1, "steps_per_s": ref, "ratio": 1.0,
              "ms_per_rollout": 1e3 * t_ref / n_ref * steps_per}]
     rng = np.random.default_rng(0)
-    # Warm-up (and compile) the kernel.
-    simulate([PAPER_GAINS], [sc], cfg, engine="casadi", n_threads=threads)
+    # A prepared simulator, as the optimizers use it; the first call compiles (or loads) the kernel.
+    sim = Simulator([sc], cfg, engine="casadi", n_threads=threads)
+    sim.run([PAPER_GAINS])
     for R in sizes:
         G = np.tile(PAPER_GAINS, (R, 1)) * rng.uniform(0.8, 1.2, size=(R, 4))
         G[:, 2] = 1e-6
         best = math.inf
         for _ in range(repeats):
-            res = simulate(G, [sc], cfg, engine="casadi", n_threads=threads)
-            best = min(best, res.wall_time)
+            best = min(best, sim.run(G).wall_time)
         rows.append({"engine": f"casadi ({threads} threads)", "rollouts": R,
                      "steps_per_s": R * steps_per / best, "ratio": R * steps_per / best / ref,
                      "ms_per_rollout": 1e3 * best / R})

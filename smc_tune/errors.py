@@ -55,12 +55,16 @@ def yaml_line(node, loc) -> int | None:
     return line
 
 
+_TAGS = ("box", "circle", "point", "line", "figure_eight")
+
+
 def format_validation_error(exc, source: str, node=None) -> str:
     """One message naming every rejected field (dotted path, YAML line, reason)."""
     parts = []
     for err in exc.errors():
-        loc = [p for p in err["loc"] if not (isinstance(p, str) and p in ("box", "circle", "point", "line", "figure_eight", "function-after[_check(), Scenario]"))]
-        loc = [p for p in loc if not (isinstance(p, str) and p.startswith(("function-", "tagged-union")))]
+        # Drop the discriminator tags and validator names pydantic adds to the location.
+        loc = [p for p in err["loc"] if not (isinstance(p, str) and (
+            p in _TAGS or p.startswith(("function-", "tagged-union"))))]
         dotted = ".".join(str(p) for p in loc) or "(top level)"
         line = yaml_line(node, loc) if node is not None else None
         where = f"{source}:{line}" if line else source

@@ -79,7 +79,8 @@ def _footprint(ax, x, y, psi, cfg, color, lw=0.8):
     c, s = math.cos(psi), math.sin(psi)
     cx, cy = x + rb["rect_offset"] * c, y + rb["rect_offset"] * s
     hl, hw = rb["length"] / 2, rb["width"] / 2
-    pts = [(cx + a * hl * c - b * hw * s, cy + a * hl * s + b * hw * c) for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    pts = [(cx + a * hl * c - b * hw * s, cy + a * hl * s + b * hw * c)
+           for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
     ax.add_patch(Polygon(pts, closed=True, fill=False, ec=color, lw=lw))
 
 

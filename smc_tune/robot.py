@@ -81,7 +81,8 @@ def actuate(ops, R, u, w, *, quantize: bool):
     Order: truncation to 0.01 steps (if ``quantize``), clip of (u, w) to the
     limit set, mapping to wheel speeds, clip of each wheel on its own, back
     to (u, w).  ``R`` is a namespace with ``u_max``, ``w_max``, ``wheel_max``
-    and ``track`` (numbers or symbols; use a huge number for 'no limit').
+    and ``track`` (numbers or symbols; use a huge number for 'no limit'), and
+    optionally ``half_track`` and ``inv_track`` precomputed.
     """
     if quantize:
         # int32(v * 100) truncates toward zero.
@@ -89,10 +90,13 @@ def actuate(ops, R, u, w, *, quantize: bool):
         w = ops.sign(w) * ops.floor(ops.fabs(w) * 100.0 + 1e-9) / 100.0
     u = ops.fmin(ops.fmax(u, -R.u_max), R.u_max)
     w = ops.fmin(ops.fmax(w, -R.w_max), R.w_max)
-    half = 0.5 * R.track
+    half = getattr(R, "half_track", None)
+    inv = getattr(R, "inv_track", None)
+    if half is None:
+        half, inv = 0.5 * R.track, 1.0 / R.track
     vr = ops.fmin(ops.fmax(u + half * w, -R.wheel_max), R.wheel_max)
     vl = ops.fmin(ops.fmax(u - half * w, -R.wheel_max), R.wheel_max)
-    return 0.5 * (vr + vl), (vr - vl) / R.track
+    return 0.5 * (vr + vl), (vr - vl) * inv
 
 
 def arc_series_terms(max_th: float) -> int:

@@ -56,7 +56,8 @@ def test_the_example_node_declares_the_package_list():
     tree = ast.parse(src)
     imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "smc_tune.export"]
     assert any(a.name == "PARAMETERS" for n in imports for a in n.names)
-    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "declare_parameter"]
+    calls = [n for n in ast.walk(tree)
+             if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "declare_parameter"]
     assert len(calls) == 1  # one call, inside the loop over PARAMETERS
     loops = [n for n in ast.walk(tree) if isinstance(n, ast.For) and getattr(n.iter, "id", "") == "PARAMETERS"]
     assert loops

@@ -3,13 +3,13 @@
 # study: paper_circle
 # study_file_sha256: 3f3e51c8684f220ce70d240115f5249319b94f23aaaa0f5ed2d763126e5f345a
 # toolkit_version: 0.1.0
-# date: 2026-12-13T03:23:18+00:00
+# date: 2026-12-13T03:28:41+00:00
 # optimizer: cma-es
 # method: cma-es
 # seed: 0
 # train_scenarios: paper_circle
 # test_scenarios: paper_circle_free,random_obstacles,line_obstacle,figure_eight,point_regulation
-# train_objective: 3.313940836860113
+# train_objective: 3.3139408368601124
 # test_objective: 1.661799037952316
 # reference: of the first training scenario: paper_circle
 smc_controller:

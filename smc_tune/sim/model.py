@@ -79,6 +79,8 @@ class Structure:
     steps_per_scan: int
     arc_terms: int
     """Taylor terms of the arc functions (0: libm sin/cos), from the largest turn per period."""
+    lag: bool = False
+    """First-order actuator lag on (robot.lag_tau > 0)."""
     blend: float = 0.0
     """> 0: the smooth avoidance blend of :func:`~smc_tune.controller.law_update` (gradients only)."""
 
@@ -89,17 +91,19 @@ class Structure:
                    avoidance=cs.avoidance.enabled, quantize=cfg.robot.quantize,
                    delay=int(cfg.robot.delay_steps), footprint=cfg.robot.footprint,
                    steps_per_scan=cfg.steps_per_scan,
-                   arc_terms=arc_series_terms(max_turn(cfg.robot, cfg.dt)))
+                   arc_terms=arc_series_terms(max_turn(cfg.robot, cfg.dt)),
+                   lag=cfg.robot.lag_tau > 0)
 
 
 LAW_PARAMS = ("lp", "li", "ld", "k", "ki", "kd", "inv_a", "a", "phi", "u_max", "w_max", "deriv_alpha", "anti_windup",
               "r_o", "release", "hold", "u_avoid", "w_avoid", "turn_away")
-ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "track", "lag_alpha")
-MISC_PARAMS = ("dt", "inv_dt", "t_end", "settle", "fp_radius", "fp_hl", "fp_hw", "fp_off", "lidar_off",
+ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "track", "half_track", "inv_track", "lag_alpha")
+MISC_PARAMS = ("dt", "inv_dt", "t_end", "t_stop", "settle", "settle_from", "fp_radius", "fp_hl", "fp_hw", "fp_off",
+               "fp_rb", "lidar_off",
                "l_inc", "l_half", "l_rmin", "l_rmax", "l_nsector")
 # Reference per axis: p0 + v t + A cos(w t + f); the oscillator's one-step rotation (rc, rs).
 REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A", "Aw", "rc", "rs"))
-BOX_FIELDS = ("cx", "cy", "hx", "hy", "c", "s")
+BOX_FIELDS = ("cx", "cy", "hx", "hy", "c", "s", "rb")  # rb: radius of the bounding circle
 
 #: Settings a search may vary per candidate (name in studies -> parameter name).
 TUNABLE = {
@@ -191,20 +195,25 @@ class Layout:
         dt = cfg.dt
         L = sector_numbers(ld, min(av.sector_deg, 360.0))
         common = dict(
-            lp=1.0, li=1.0, ld=0.0, k=0.0, ki=1.0, kd=0.0, inv_a=1.0 / cs.a, a=cs.a, phi=cs.phi, u_max=cs.u_max, w_max=cs.w_max,
+            lp=1.0, li=1.0, ld=0.0, k=0.0, ki=1.0, kd=0.0, inv_a=1.0 / cs.a, a=cs.a, phi=cs.phi,
+            u_max=cs.u_max, w_max=cs.w_max,
             deriv_alpha=(1.0 if cs.derivative_filter_tau == 0 else dt / (cs.derivative_filter_tau + dt)),
             anti_windup=float(cs.anti_windup), r_o=av.r_o, release=av.release_distance,
             hold=av.hold_time, u_avoid=av.u_avoid, w_avoid=av.w_avoid,
             turn_away=float(av.turn == "away"),
             ru_max=min(rb.u_max, HUGE), rw_max=min(rb.w_max, HUGE),
             wheel_max=HUGE if rb.wheel_max is None else rb.wheel_max, track=rb.track,
+            half_track=rb.track / 2, inv_track=1.0 / rb.track,
             lag_alpha=rb.lag_alpha(dt), dt=dt, inv_dt=1.0 / dt, fp_radius=rb.radius, fp_hl=rb.length / 2,
-            fp_hw=rb.width / 2, fp_off=rb.rect_offset, lidar_off=ld.offset_x, l_inc=L.inc,
+            fp_hw=rb.width / 2, fp_off=rb.rect_offset, fp_rb=math.hypot(rb.length / 2, rb.width / 2),
+            lidar_off=ld.offset_x, l_inc=L.inc,
             l_half=L.half, l_rmin=L.rmin, l_rmax=L.rmax, l_nsector=L.n_sector,
         )
         out = np.zeros((self.n_params, len(scenarios)))
         for m, sc in enumerate(scenarios):
-            vals = dict(common, t_end=sc.duration, settle=sc.settle_time)
+            # Samples at t < t_stop count (t = k dt: the duration's last sample is excluded).
+            vals = dict(common, t_end=sc.duration, t_stop=sc.duration - 0.5 * dt, settle=sc.settle_time,
+                        settle_from=sc.settle_time - 1e-9)
             C = sc.ref_coefficients
             for ax, row in zip("xy", C):
                 p0, v, A, w, _ = row
@@ -218,9 +227,9 @@ class Layout:
                 if i < len(boxes):
                     b = boxes[i]
                     v6 = (b.center[0], b.center[1], b.size[0] / 2, b.size[1] / 2,
-                          math.cos(b.yaw), math.sin(b.yaw))
+                          math.cos(b.yaw), math.sin(b.yaw), math.hypot(b.size[0] / 2, b.size[1] / 2))
                 else:
-                    v6 = (FAR + 10.0 * i, FAR, 0.01, 0.01, 1.0, 0.0)
+                    v6 = (FAR + 10.0 * i, FAR, 0.01, 0.01, 1.0, 0.0, math.hypot(0.01, 0.01))
                 vals.update({f"box{i}_{f}": v for f, v in zip(BOX_FIELDS, v6)})
             for i in range(self.S.n_circle):
                 if i < len(circles):
@@ -260,7 +269,8 @@ class Layout:
         P.circles = [SimpleNamespace(**{f: getattr(P, f"circ{i}_{f}") for f in CIRCLE_FIELDS})
                      for i in range(self.S.n_circle)]
         P.footprint = SimpleNamespace(radius=P.fp_radius, hl=P.fp_hl, hw=P.fp_hw, off=P.fp_off)
-        P.robot = SimpleNamespace(u_max=P.ru_max, w_max=P.rw_max, wheel_max=P.wheel_max, track=P.track)
+        P.robot = SimpleNamespace(u_max=P.ru_max, w_max=P.rw_max, wheel_max=P.wheel_max, track=P.track,
+                                  half_track=P.half_track, inv_track=P.inv_track)
         P.L = SimpleNamespace(inc=P.l_inc, half=P.l_half, rmin=P.l_rmin, rmax=P.l_rmax,
                               n_sector=P.l_nsector)
         return P
@@ -289,7 +299,7 @@ def _obstacle(P, kind, i):
 
 
 def _obstacle_radius(ops, ob, kind):
-    return ops.sqrt(ob.hx * ob.hx + ob.hy * ob.hy) if kind == "box" else ob.r
+    return ob.rb if kind == "box" else ob.r
 
 
 def obstacle_features(ops, P, st, kind, i):
@@ -336,8 +346,7 @@ def robot_circle(ops, P, st, S: Structure):
     """Centre and radius of the smallest circle about the footprint's centre that holds it."""
     if S.footprint == "circle":
         return st["x"], st["y"], P.fp_radius
-    return (st["x"] + P.fp_off * st["c"], st["y"] + P.fp_off * st["s"],
-            ops.sqrt(P.fp_hl * P.fp_hl + P.fp_hw * P.fp_hw))
+    return st["x"] + P.fp_off * st["c"], st["y"] + P.fp_off * st["s"], P.fp_rb
 
 
 def obstacle_clearance(ops, P, st, kind, i, S: Structure):
@@ -346,12 +355,13 @@ def obstacle_clearance(ops, P, st, kind, i, S: Structure):
                                _obstacle(P, kind, i), kind, S.footprint)
 
 
-def clearance_bound(ops, P, st, kind, i, S: Structure):
-    """Lower bound on the clearance from bounding circles [m] (cheap)."""
+def may_be_near(ops, P, st, kind, i, S: Structure):
+    """False only if the bounding circles show a clearance of at least CLEARANCE_CAP (no sqrt)."""
     ob = _obstacle(P, kind, i)
     cx, cy, r = robot_circle(ops, P, st, S)
     dx, dy = cx - ob.cx, cy - ob.cy
-    return ops.sqrt(dx * dx + dy * dy) - r - _obstacle_radius(ops, ob, kind)
+    reach = CLEARANCE_CAP + r + _obstacle_radius(ops, ob, kind)
+    return dx * dx + dy * dy < reach * reach
 
 
 def control_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None,
@@ -424,45 +434,41 @@ def core_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None, c
     else:
         u_app, w_app = u_cmd, w_cmd
     u_a, w_a = actuate(ops, P.robot, u_app, w_app, quantize=S.quantize)
-    ul = st["ul"] + P.lag_alpha * (u_a - st["ul"])
-    wl = st["wl"] + P.lag_alpha * (w_a - st["wl"])
+    if S.lag:
+        ul = st["ul"] + P.lag_alpha * (u_a - st["ul"])
+        wl = st["wl"] + P.lag_alpha * (w_a - st["wl"])
+    else:
+        ul, wl = u_a, w_a
     xn, yn, cn, sn = integrate_arc(ops, x, y, c, s, ul, wl, dt, terms=S.arc_terms)
 
-    # Divergence: a non-finite pose, velocity or integral freezes the rollout
-    # where it was and is flagged, so no NaN reaches a metric.
-    act = ops.as_float(t < P.t_end - 0.5 * dt)
-    ok = ops.and_(ops.isfinite(xn + yn + cn + sn + ul + wl + mem_new["ix"] + mem_new["iy"]),
-                  st["diverged"] < 0.5)
-    okf = ops.as_float(ok)
-    for name, val in (("x", xn), ("y", yn), ("c", cn), ("s", sn), ("ul", ul), ("wl", wl),
-                      ("ix", mem_new["ix"]), ("iy", mem_new["iy"])):
-        new[name] = ops.where(ok, val, st[name])
-    for name in LAW_MEMORY:
-        if name not in ("ix", "iy"):
-            new[name] = mem_new[name]
-    ul, wl = new["ul"], new["wl"]
-    newly_div = act * (1.0 - okf) * (1.0 - st["diverged"])
-    new["t_div"] = st["t_div"] + newly_div * t
-    new["diverged"] = ops.fmax(st["diverged"], act * (1.0 - okf))
+    # Divergence: the first non-finite pose, velocity or integral is flagged with
+    # its time (the metrics of such a rollout are made finite when they are read).
+    act = ops.as_float(t < P.t_stop)
+    new.update({"x": xn, "y": yn, "c": cn, "s": sn, "ul": ul, "wl": wl})
+    new.update(mem_new)
+    bad = act * (1.0 - ops.as_float(ops.isfinite(xn + yn + cn + sn + ul + wl + mem_new["ix"] + mem_new["iy"])))
+    new["t_div"] = st["t_div"] + bad * (1.0 - st["diverged"]) * t
+    new["diverged"] = ops.fmax(st["diverged"], bad)
 
     # Metrics of the sample at t (the command then acts over [t, t + dt)).
     e2 = ex * ex + ey * ey
     en = ops.sqrt(e2)
-    new["ise_x"] = st["ise_x"] + act * ex * ex * dt
-    new["ise_y"] = st["ise_y"] + act * ey * ey * dt
-    new["iae"] = st["iae"] + act * en * dt
-    new["itae"] = st["itae"] + act * t * en * dt
+    wdt = act * dt  # weight of this sample in the time integrals
+    new["ise_x"] = st["ise_x"] + wdt * (ex * ex)
+    new["ise_y"] = st["ise_y"] + wdt * (ey * ey)
+    new["iae"] = st["iae"] + wdt * en
+    new["itae"] = st["itae"] + wdt * (t * en)
     new["emax"] = ops.fmax(st["emax"], act * en)
-    settled = act * ops.as_float(t >= P.settle - 1e-9)
-    new["ss_sq"] = st["ss_sq"] + settled * e2 * dt
-    new["ss_t"] = st["ss_t"] + settled * dt
-    new["effort"] = st["effort"] + act * (ul * ul + wl * wl) * dt
+    sdt = wdt * ops.as_float(t >= P.settle_from)
+    new["ss_sq"] = st["ss_sq"] + sdt * e2
+    new["ss_t"] = st["ss_t"] + sdt
+    new["effort"] = st["effort"] + wdt * (ul * ul + wl * wl)
     started = act * ops.as_float(st["k"] > 0.5)
     new["tv_u"] = st["tv_u"] + started * ops.fabs(ul - st["up"])
     new["tv_w"] = st["tv_w"] + started * ops.fabs(wl - st["wp"])
     new["up"], new["wp"] = ul, wl
     avoiding = mem_new["mode"]
-    new["t_avoid"] = st["t_avoid"] + act * avoiding * dt
+    new["t_avoid"] = st["t_avoid"] + wdt * avoiding
     new["n_avoid"] = st["n_avoid"] + act * avoiding * (1.0 - st["mode"])
 
     # Oscillators advance by one period.
@@ -482,5 +488,5 @@ def core_step(ops, P, st: dict, feat, S: Structure, trace: dict | None = None, c
     aux = (act, t, x, y)
     new = record_clearance(ops, new, aux, list(clearances), trace)
     for j, (kind, i) in enumerate(obstacle_slots(S)):
-        new[f"near{j}"] = ops.as_float(clearance_bound(ops, P, new, kind, i, S) < CLEARANCE_CAP)
+        new[f"near{j}"] = ops.as_float(may_be_near(ops, P, new, kind, i, S))
     return new, aux
