@@ -285,10 +285,17 @@ class CasadiEngine:
         per_chunk = CHUNK_PERIODS * S.steps_per_scan
         n_chunks = max(1, math.ceil(n_steps / per_chunk))
         R = Z0.shape[1]
-        z = np.vstack([Z0, Pm])
-        fn = self._mapped_fn(R)
+        # Zero-copy evaluation: CasADi's (n_z x R) column-major matrix is numpy's
+        # C-ordered (R, n_z) array, one rollout per row.  (Converting numpy arrays
+        # to DM and back would cost more than the simulation itself.)
+        z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
+        out = np.empty_like(z)
+        buf, run = self._mapped_fn(R).buffer()
         for _ in range(n_chunks):
-            z = np.asarray(fn(z))
+            buf.set_arg(0, memoryview(z))
+            buf.set_res(0, memoryview(out))
+            run()
+            z, out = out, z
             if progress is not None:
                 progress(per_chunk)
-        return z[: self.layout.n_state]
+        return z[:, : self.layout.n_state].T.copy()
