@@ -152,21 +152,42 @@ class SmoothProblem:
         self.grad = ca.Function("dJ", [y], [ca.gradient(J, y)])
 
     def solver(self, max_iter: int = 60, jit: bool = True):
+        """IPOPT on the smooth problem.
+
+        With ``jit`` the NLP's functions (objective, constraints and their
+        derivatives) are compiled to C -- about 6x faster than CasADi's virtual
+        machine -- and cached on disk under a hash of the whole problem, so a
+        study that is run again, or its other processes, load them instead.
+        """
+        import hashlib
+
         import casadi as ca
 
         nlp = {"x": self.y, "f": self.J, "g": self.g}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": int(max_iter),
                 "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6,
                 "ipopt.acceptable_tol": 1e-4, "ipopt.sb": "yes"}
-        if jit:
-            from .sim.engines import _compiler
+        solver = ca.nlpsol("smc_ipopt", "ipopt", nlp, opts)
+        if not jit:
+            return solver
+        from .sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
 
-            # The NLP's functions (objective, constraints and their derivatives) compiled to C:
-            # about 6x faster than CasADi's virtual machine, for ~1 s of compilation.
-            opts.update({"jit": True, "compiler": "shell",
-                         "jit_options": {"compiler": _compiler(), "flags": ["-O2", "-ffp-contract=off"],
-                                         "verbose": False}})
-        return ca.nlpsol("smc_ipopt", "ipopt", nlp, opts)
+        key = hashlib.sha256(solver.serialize().encode() + ca.__version__.encode()).hexdigest()[:20]
+        so = kernel_cache_dir() / f"nlp_{key}.so"
+
+        def generate(tmp):
+            # What Function.generate_dependencies writes, into a folder of our own.
+            name = f"nlp_{key}"
+            cg = ca.CodeGenerator(name + ".c", {"with_header": False})
+            for fn in ("nlp", "nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_grad"):
+                if fn == "nlp" or solver.has_function(fn):
+                    cg.add(solver.oracle() if fn == "nlp" else solver.get_function(fn))
+            cg.generate(str(tmp) + "/")
+            _inline_helpers(tmp / (name + ".c"))
+            return tmp / (name + ".c")
+
+        compile_cached(generate, so, _CFLAGS, "the gradient NLP")
+        return ca.nlpsol("smc_ipopt", "ipopt", str(so), opts)
 
 
 def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01, blend: float = 0.01,

@@ -414,8 +414,20 @@ def _sweep_chunk(study: Study, X: np.ndarray) -> dict:
 # Runner
 # ---------------------------------------------------------------------------
 
-def _parallel(study: Study, tasks, quiet: bool, desc: str = "search"):
-    """Run ``(label, fn, args)`` tasks with joblib, with a progress bar over finished tasks."""
+def _task_cost(o: OptimizerSpec) -> float:
+    """Rough cost of an optimizer task in simulator evaluations (for scheduling only)."""
+    if o.method == "casadi":
+        # An IPOPT start costs about as much as 600 evaluations of the exact simulator.
+        return 600.0 * o.options.get("starts", 3)
+    return float(o.budget)
+
+
+def _parallel(study: Study, tasks, quiet: bool, desc: str = "search", costs=None):
+    """Run ``(label, fn, args)`` tasks with joblib, with a progress bar over finished tasks.
+
+    Tasks are dispatched longest first (``costs``), so that a long task does not
+    start last and leave the other workers idle; results come back in task order.
+    """
     from joblib import Parallel, delayed, parallel_backend
     from tqdm import tqdm
 
@@ -429,7 +441,8 @@ def _parallel(study: Study, tasks, quiet: bool, desc: str = "search"):
             bar.update(1)
             bar.set_postfix_str(tasks[i][0])
 
-    calls = (delayed(_indexed)(i, fn, *args) for i, (label, fn, args) in enumerate(tasks))
+    order = sorted(range(len(tasks)), key=lambda i: -(costs[i] if costs else 0.0))
+    calls = (delayed(_indexed)(i, tasks[i][1], *tasks[i][2]) for i in order)
     try:
         if study.spec.backend == "dask":
             from distributed import Client, LocalCluster
@@ -449,7 +462,7 @@ def _parallel(study: Study, tasks, quiet: bool, desc: str = "search"):
                 if cluster is not None:
                     cluster.close()
         elif n_jobs == 1:
-            consume(_indexed(i, fn, *args) for i, (label, fn, args) in enumerate(tasks))
+            consume(_indexed(i, tasks[i][1], *tasks[i][2]) for i in order)
         else:
             consume(Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(calls))
     finally:
@@ -505,6 +518,7 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
     t0 = time.perf_counter()
 
     tasks = [(o.label, _run_optimizer, (study, o, out, resume)) for o in spec.optimizers]
+    costs = [_task_cost(o) for o in spec.optimizers]
     sweep_slices = []
     for sw in spec.sweeps:
         X = _sweep_points(study, sw)
@@ -512,8 +526,9 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         for ch in chunks:
             sweep_slices.append((sw, ch))
             tasks.append((f"sweep {sw.name}", _sweep_chunk, (study, X[ch])))
+            costs.append(len(ch))
     try:
-        results = _parallel(study, tasks, quiet)
+        results = _parallel(study, tasks, quiet, costs=costs)
     except KeyboardInterrupt:
         n = sum(len(_read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
         raise Interrupted(f"interrupted: {n} evaluations are journaled in {out / 'journal'}; "

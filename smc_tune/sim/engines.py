@@ -147,6 +147,28 @@ def _inline_helpers(path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def compile_cached(generate, so: Path, flags, what: str) -> Path:
+    """Generate C with ``generate(tmpdir) -> c_file`` and compile it to ``so`` unless it exists.
+
+    The shared library is published atomically, so processes that compile the
+    same thing at once never load half a file.
+    """
+    if so.exists():
+        return so
+    so.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfile = generate(Path(tmp))
+        tmp_so = Path(tmp) / (so.stem + ".so")
+        cmd = [_compiler(), *flags, "-o", str(tmp_so), str(cfile), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling {what} failed:\n" + proc.stderr[-2000:])
+        part = so.with_suffix(f".{os.getpid()}.part")
+        shutil.copyfile(tmp_so, part)
+        os.replace(part, so)
+    return so
+
+
 def _compiler() -> str:
     for cc in (os.environ.get("CC"), "cc", "gcc", "clang"):
         if cc and shutil.which(cc):
@@ -241,29 +263,21 @@ class CasadiEngine:
         with _lock:
             if key in _loaded:
                 return _loaded[key]
-            cache = kernel_cache_dir()
-            so = cache / f"smc_{key}.so"
+            so = kernel_cache_dir() / f"smc_{key}.so"
             if not so.exists():
-                cache.mkdir(parents=True, exist_ok=True)
                 chunk = self._build_chunk(ca)
                 name = f"smc_{key}"
                 z = ca.MX.sym("z", chunk.size1_in(0))
                 wrapped = ca.Function(name, [z], [chunk(z)])
-                with tempfile.TemporaryDirectory() as tmp:
+                def generate(tmp: Path) -> Path:
                     cfile = f"{name}.c"
                     cg = ca.CodeGenerator(cfile, {"with_header": False})
                     cg.add(wrapped)
-                    cg.generate(tmp + os.sep)
-                    _inline_helpers(Path(tmp) / cfile)
-                    tmp_so = Path(tmp) / f"{name}.so"
-                    cmd = [_compiler(), *_CFLAGS, "-o", str(tmp_so), str(Path(tmp) / cfile), "-lm"]
-                    proc = subprocess.run(cmd, capture_output=True, text=True)
-                    if proc.returncode != 0:
-                        raise RuntimeError("compiling the simulator kernel failed:\n" + proc.stderr[-2000:])
-                    # Atomic publish: concurrent processes never see half a file.
-                    part = so.with_suffix(f".{os.getpid()}.part")
-                    shutil.copyfile(tmp_so, part)
-                    os.replace(part, so)
+                    cg.generate(str(tmp) + os.sep)
+                    _inline_helpers(tmp / cfile)
+                    return tmp / cfile
+
+                compile_cached(generate, so, _CFLAGS, "the simulator kernel")
             fn = ca.external(f"smc_{key}", str(so))
             _loaded[key] = fn
             return fn
