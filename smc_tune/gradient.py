@@ -167,7 +167,8 @@ class SmoothProblem:
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": int(max_iter),
                 "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6,
                 "ipopt.acceptable_tol": 1e-4, "ipopt.sb": "yes",
-                # IPOPT backs off from a trial point where the rollout overflows; no need to say so.
+                # IPOPT backs off from a trial point where an unstable rollout overflows
+                # (a NaN there is expected); no need to print it.
                 "show_eval_warnings": False}
         solver = ca.nlpsol("smc_ipopt", "ipopt", nlp, opts)
         if not jit:

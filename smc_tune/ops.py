@@ -92,10 +92,9 @@ def casadi_ops(smooth: float | None = None) -> SimpleNamespace:
         w = float(smooth)
         ops.name = "casadi-smooth"
         ops.sign = lambda x: ca.tanh(x / w)
-        # hypot: no overflow where a law's intermediate value grows huge.
-        ops.fabs = lambda x: ca.hypot(x, w)
-        ops.fmin = lambda a, b: 0.5 * (a + b - ca.hypot(a - b, w))
-        ops.fmax = lambda a, b: 0.5 * (a + b + ca.hypot(a - b, w))
+        ops.fabs = lambda x: ca.sqrt(x * x + w * w)
+        ops.fmin = lambda a, b: 0.5 * (a + b - ca.sqrt((a - b) ** 2 + w * w))
+        ops.fmax = lambda a, b: 0.5 * (a + b + ca.sqrt((a - b) ** 2 + w * w))
     return ops
 
 
