@@ -70,12 +70,15 @@ def _cmd_simulate(a) -> int:
     gains = paper_gains() if a.gains is None else _parse_gains(a.gains)
     sc = load_scenario(a.scenario)
     cfg = SimConfig()
-    if a.rate is not None:
-        cfg = SimConfig(robot=cfg.robot, lidar=cfg.lidar,
-                        controller=replace(cfg.controller, control_rate=a.rate))
-    if a.footprint is not None:
-        cfg = SimConfig(robot=replace(cfg.robot, footprint=a.footprint), lidar=cfg.lidar,
-                        controller=cfg.controller)
+    try:
+        if a.rate is not None:
+            cfg = SimConfig(robot=cfg.robot, lidar=cfg.lidar,
+                            controller=replace(cfg.controller, control_rate=a.rate))
+        if a.footprint is not None:
+            cfg = SimConfig(robot=replace(cfg.robot, footprint=a.footprint), lidar=cfg.lidar,
+                            controller=cfg.controller)
+    except ValueError as exc:
+        raise InputError(f"--rate: {exc}") from None
     res = simulate([gains], [sc], cfg, engine=a.engine)
     row = res.to_json_dict()
     if a.json:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["InputError", "Interrupted", "format_validation_error", "yaml_line", "read_text"]
+__all__ = ["InputError", "Interrupted", "format_validation_error", "yaml_line", "yaml_error", "read_text"]
 
 
 class InputError(ValueError):
@@ -13,6 +13,14 @@ class InputError(ValueError):
 
 class Interrupted(InputError):
     """The user interrupted a long run (Ctrl-C); the message says what was kept."""
+
+
+def yaml_error(path, exc) -> InputError:
+    """One line for a PyYAML error: file, line, what the parser expected."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
+    what = " ".join(str(getattr(exc, "problem", None) or exc).split())
+    return InputError(f"{where}: not valid YAML: {what}")
 
 
 def read_text(path) -> str:

@@ -27,7 +27,7 @@ import yaml
 
 from . import __version__
 from .controller import AvoidanceSettings, ControllerSettings, Gains
-from .errors import InputError, read_text
+from .errors import InputError, read_text, yaml_error
 
 __all__ = ["PARAMETERS", "parameters_of", "write_ros2", "write_json", "load_gains", "export_result"]
 
@@ -178,7 +178,7 @@ def read_parameters(path) -> dict:
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
-            raise InputError(f"{path}: not valid YAML: {exc}") from None
+            raise yaml_error(path, exc) from None
         if not isinstance(data, dict) or len(data) != 1:
             raise InputError(f"{path}: expected one node with ros__parameters")
         (node,) = data.values()

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .controller import GAIN_NAMES
 from .objective import Evaluation, Objective
@@ -146,7 +147,7 @@ class Tracker:
 # Methods
 # ---------------------------------------------------------------------------
 
-def _nelder_mead(tracker: Tracker, y0, seed, *, step=0.5, xatol=1e-4, fatol=1e-7):
+def _nelder_mead(tracker: Tracker, y0, seed, *, step, xatol, fatol):
     """scipy's Nelder-Mead in search coordinates (deterministic: the seed is unused)."""
     from scipy.optimize import minimize as sp_minimize
 
@@ -166,8 +167,7 @@ def _nelder_mead(tracker: Tracker, y0, seed, *, step=0.5, xatol=1e-4, fatol=1e-7
         return "budget", ""
 
 
-def _cma_es(tracker: Tracker, y0, seed, *, sigma0=0.5, popsize=None, restarts=0, bipop=False,
-            incpopsize=2, tolfun=1e-9):
+def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun):
     """pycma: ask/tell with each population scored in one batched simulator call."""
     import cma
 
@@ -198,12 +198,54 @@ def _casadi(tracker: Tracker, y0, seed, **options):
     return gradient_search(tracker, y0, seed, **options)
 
 
-#: name -> (function, accepted options)
+class _Options(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class NelderMeadOptions(_Options):
+    step: float = Field(0.5, gt=0)  #: initial simplex edge in log-gains
+    xatol: float = Field(1e-4, gt=0)
+    fatol: float = Field(1e-7, gt=0)
+
+
+class CMAOptions(_Options):
+    sigma0: float = Field(0.5, gt=0)  #: initial step size in search coordinates
+    popsize: int | None = Field(None, ge=2)  #: default: pycma's 4 + 3 ln(dim)
+    restarts: int = Field(0, ge=0)  #: IPOP restarts (doubling the population)
+    bipop: bool = False  #: BIPOP: alternate large and small populations over the restarts
+    incpopsize: float = Field(2.0, ge=1)
+    tolfun: float = Field(1e-9, gt=0)
+
+
+class CasadiOptions(_Options):
+    starts: int = Field(3, ge=1)  #: IPOP starts: x0, then random points (from the seed)
+    smooth: float = Field(0.01, gt=0)  #: width of the smooth sign/min/max
+    blend: float = Field(0.01, gt=0)  #: width of the avoidance blend [m]
+    max_iter: int = Field(60, ge=1)  #: IPOPT iterations per start
+    jit: bool = True  #: compile the NLP to C (cached)
+
+
+#: name -> (function, options schema)
 METHODS = {
-    "nelder-mead": (_nelder_mead, {"step", "xatol", "fatol"}),
-    "cma-es": (_cma_es, {"sigma0", "popsize", "restarts", "bipop", "incpopsize", "tolfun"}),
-    "casadi": (_casadi, {"starts", "smooth", "blend", "max_iter", "jit"}),
+    "nelder-mead": (_nelder_mead, NelderMeadOptions),
+    "cma-es": (_cma_es, CMAOptions),
+    "casadi": (_casadi, CasadiOptions),
 }
+
+
+def check_options(method: str, options: dict) -> dict:
+    """Validated options of a method (defaults filled in); ValueError names a bad or unknown one."""
+    schema = METHODS[method][1]
+    accepted = set(schema.model_fields)
+    unknown = sorted(set(options) - accepted)
+    if unknown:
+        raise ValueError(f"optimizer {method!r} does not take option(s) {', '.join(unknown)}; "
+                         f"it takes: {', '.join(sorted(accepted))}")
+    try:
+        return schema.model_validate(options).model_dump()
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ValueError(f"optimizer {method!r}: option {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
 
 
 def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 500, seed: int = 0,
@@ -230,12 +272,8 @@ def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 
     """
     if method not in METHODS:
         raise ValueError(f"unknown optimizer {method!r}; known: {', '.join(METHODS)}")
-    fn, accepted = METHODS[method]
-    options = dict(options or {})
-    unknown = sorted(set(options) - accepted)
-    if unknown:
-        raise ValueError(f"optimizer {method!r} does not take option(s) {', '.join(unknown)}; "
-                         f"it takes: {', '.join(sorted(accepted))}")
+    fn = METHODS[method][0]
+    options = check_options(method, dict(options or {}))
     if budget < 1:
         raise ValueError("budget must be >= 1")
     tracker = Tracker(objective, budget, journal=journal, cache=cache)

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .errors import InputError, format_validation_error, read_text
+from .errors import InputError, format_validation_error, read_text, yaml_error
 from .geometry import Box, Circle
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "SCENARIO_DIR"]
@@ -241,7 +241,7 @@ def _read_yaml(path: Path):
     try:
         return yaml.compose(text), yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML: {exc}") from None
+        raise yaml_error(path, exc) from None
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -256,7 +256,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if isinstance(name_or_path, Scenario):
         return name_or_path
     s = str(name_or_path)
-    if s.endswith((".yaml", ".yml")) or "/" in s:
+    if s.endswith((".yaml", ".yml")) or "/" in s or Path(s).is_file():
         path = Path(s)
     else:
         path = SCENARIO_DIR / f"{s}.yaml"

@@ -38,10 +38,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from . import __version__
 from .baseline import paper_gains, paper_start_point
 from .controller import GAIN_NAMES, ControllerSettings, Gains
-from .errors import InputError, Interrupted, format_validation_error, read_text, yaml_line
+from .errors import InputError, Interrupted, format_validation_error, read_text, yaml_error, yaml_line
 from .lidar import LidarConfig
 from .objective import CostSpec, Objective
-from .optimize import METHODS, Tracker, minimize
+from .optimize import METHODS, Tracker, check_options, minimize
 from .robot import RobotConfig
 from .scenario import load_scenario
 from .sim.model import SimConfig
@@ -117,11 +117,7 @@ class OptimizerSpec(_Strict):
 
     @model_validator(mode="after")
     def _options(self):
-        accepted = METHODS[self.method][1]
-        unknown = sorted(set(self.options) - accepted)
-        if unknown:
-            raise ValueError(f"optimizer {self.method!r} does not take option(s) {', '.join(unknown)}; "
-                             f"it takes: {', '.join(sorted(accepted))}")
+        check_options(self.method, self.options)
         return self
 
     @property
@@ -251,7 +247,7 @@ def load_study(path) -> Study:
         node = yaml.compose(text)
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML: {exc}") from None
+        raise yaml_error(path, exc) from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: a study must be a mapping of fields")
     try:
@@ -269,6 +265,10 @@ def load_study(path) -> Study:
             except InputError as exc:
                 _fail(path, node, ["scenarios", part, i], str(exc))
             getattr(spec.scenarios, part)[i] = ref
+    try:
+        spec.sim_config()
+    except ValueError as exc:
+        _fail(path, node, ["config"], str(exc))
     study = Study(spec=spec, path=path, text=text)
     for tune in (False, True):
         if tune and not spec.search.rule:

@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -25,9 +26,12 @@ def test_simulate_table(capsys):
     (["simulate", "--gains", "1,0.5,10,0.1"], "root condition"),
     (["simulate", "--scenario", "nowhere"], "unknown scenario"),
     (["simulate", "--scenario", "missing/file.yaml"], "file not found"),
+    (["simulate", "--rate", "7"], "whole multiple"),
+    (["simulate", "--scenario", "README.md"], "README.md:14: not valid YAML"),
 ])
 def test_bad_input_is_one_message_and_exit_2(args, needle):
-    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", *args], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", *args], capture_output=True, text=True,
+                          cwd=Path(__file__).parent.parent)
     assert proc.returncode == 2
     assert needle in proc.stderr
     assert "Traceback" not in proc.stderr

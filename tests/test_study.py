@@ -72,6 +72,9 @@ def test_results_do_not_depend_on_n_jobs(tmp_path):
     ({"scenarios": {"train": ["nowhere"]}}, "scenarios.train.0: unknown scenario 'nowhere'"),
     ({"optimizers": [{"method": "simplex"}]}, "unknown optimizer 'simplex'"),
     ({"scenarios": {"train": ["missing/file.yaml"]}}, "file not found"),
+    ({"optimizers": [{"method": "cma-es", "options": {"popsize": 0}}]}, "option popsize"),
+    ({"optimizers": [{"method": "casadi", "options": {"starts": "many"}}]}, "option starts"),
+    ({"config": {"controller": {"control_rate": 7.0}}}, "whole multiple of lidar.scan_rate"),
 ])
 def test_bad_studies_fail_cleanly_and_write_nothing(tmp_path, patch, needle):
     p = _write(tmp_path, {**SMALL, **patch})
