@@ -163,6 +163,3 @@ class Objective:
     def __call__(self, y) -> float:
         """Penalized value of one coordinate vector (scipy-style)."""
         return float(self.evaluate(y).penalized[0])
-
-    def __getstate__(self):
-        return dict(self.__dict__)

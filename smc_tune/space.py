@@ -176,6 +176,3 @@ class SearchSpace:
         d = dict(self.__dict__)
         d["_proj"] = None  # cvxpy problems stay in their process
         return d
-
-    def describe(self) -> dict:
-        return {"bounds": {n: list(b) for n, b in self.bounds.items()}, "root_margin": self.margin}
