@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 3f3e51c8684f220ce70d240115f5249319b94f23aaaa0f5ed2d763126e5f345a
 # toolkit_version: 0.1.0
-# date: 2026-12-13T03:50:46+00:00
+# date: 2026-12-13T03:55:20+00:00
 # optimizer: cma-es
 # method: cma-es
 # seed: 0

@@ -24,7 +24,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_update
+from ..controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update
 from ..geometry import footprint_clearance
 from ..lidar import (LidarConfig, box_features, circle_features, combine_features, finish_features,
                      sector_numbers, sensor_pose)
@@ -194,13 +194,11 @@ class Layout:
         av = cs.avoidance
         dt = cfg.dt
         L = sector_numbers(ld, min(av.sector_deg, 360.0))
+        # The law's parameters as the deployable controller computes them (gains
+        # are filled in per row by param_matrix).
+        unit = SimpleNamespace(lambda_p=1.0, lambda_i=1.0, lambda_d=0.0, k=0.0)
         common = dict(
-            lp=1.0, li=1.0, ld=0.0, k=0.0, ki=1.0, kd=0.0, inv_a=1.0 / cs.a, a=cs.a, phi=cs.phi,
-            u_max=cs.u_max, w_max=cs.w_max,
-            deriv_alpha=(1.0 if cs.derivative_filter_tau == 0 else dt / (cs.derivative_filter_tau + dt)),
-            anti_windup=float(cs.anti_windup), r_o=av.r_o, release=av.release_distance,
-            hold=av.hold_time, u_avoid=av.u_avoid, w_avoid=av.w_avoid,
-            turn_away=float(av.turn == "away"),
+            **vars(law_params(unit, cs)),
             ru_max=min(rb.u_max, HUGE), rw_max=min(rb.w_max, HUGE),
             wheel_max=HUGE if rb.wheel_max is None else rb.wheel_max, track=rb.track,
             half_track=rb.track / 2, inv_track=1.0 / rb.track,
