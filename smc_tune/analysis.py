@@ -32,9 +32,12 @@ def ocp_bound(scenario, cfg, *, guess=None, max_iter: int = 500) -> dict:
     control period and the poses; the dynamics are the simulator's exact arc
     step; the admissible set is the one the actuation pipeline can produce:
     ``|u| <= u_max``, ``|w| <= w_max`` (the tighter of the controller's and the
-    robot's limit set) and each wheel ``|u +- w L/2| <= wheel_max``.  A command
-    delay is kept (the first commands are zero); actuator lag and 0.01
-    quantisation are dropped, which only loosens the bound: it stays a lower bound.
+    plant's limit set) and each wheel ``|u +- w L/2| <= wheel_max``.  The
+    velocities are held over control periods and the ISE is summed at the
+    control instants.  The first command latency's worth of periods is kept
+    (the first commands are zero); wheel lag, 0.01 quantisation, slip, timing
+    and sensor effects are dropped, which only loosens the bound: it stays a
+    lower bound of what any controller can do on the plant's limits.
 
     Returns ``{"ise": ..., "status": ..., "n_steps": ...}``.
     """
@@ -42,15 +45,17 @@ def ocp_bound(scenario, cfg, *, guess=None, max_iter: int = 500) -> dict:
 
     if scenario.obstacle_list():
         raise ValueError(f"scenario {scenario.name} has obstacles: the bound is for obstacle-free scenarios")
-    cs, rb = cfg.controller, cfg.robot
+    cs, rb, pl = cfg.controller, cfg.robot, cfg.plant
     dt = cfg.dt
     N = int(round(scenario.duration * cs.control_rate))
-    u_max = min(cs.u_max, rb.u_max)
-    w_max = min(cs.w_max, rb.w_max)
-    V = rb.wheel_max if rb.wheel_max is not None else math.inf
+    u_max = min(cs.u_max, pl.u_max)
+    w_max = min(cs.w_max, pl.w_max)
+    V = pl.wheel_max if pl.wheel_max is not None else math.inf
     half = rb.track / 2
     a = cs.a
-    terms = arc_series_terms(max_turn(rb, dt))
+    terms = arc_series_terms(max_turn(w_max, pl.wheel_max, rb.track, dt))
+    # Periods before the first command can reach the wheels.
+    delay = math.ceil(pl.cmd_latency / dt - 1e-9)
     ops = casadi_ops()
     t = np.arange(N) * dt
     hd, _ = scenario.reference_at(t)
@@ -68,8 +73,8 @@ def ocp_bound(scenario, cfg, *, guess=None, max_iter: int = 500) -> dict:
     if math.isfinite(V):
         opti.subject_to(opti.bounded(-V, U[0, :] + half * U[1, :], V))
         opti.subject_to(opti.bounded(-V, U[0, :] - half * U[1, :], V))
-    if rb.delay_steps:
-        opti.subject_to(U[:, : rb.delay_steps] == 0)
+    if delay:
+        opti.subject_to(U[:, :delay] == 0)
     ex = ca.DM(hd[0]).T - (X[0, :N] + a * X[2, :N])
     ey = ca.DM(hd[1]).T - (X[1, :N] + a * X[3, :N])
     opti.minimize(ca.sumsqr(ex) * dt + ca.sumsqr(ey) * dt)
@@ -200,7 +205,8 @@ def sensitivity(objective, x_best, *, radius: float = 0.2, n_samples: int = 48, 
                 for j, n in enumerate(GAIN_NAMES)},
         "box_capped": [bool(v >= r_cap - 1e-6) for v in r],
         "predicted_max_loss": float(pred.max() / J0 - 1),
-        "simulated_max_loss": float(evc.value.max() / J0 - 1),
+        # Over the corners that have a score (a corner that touches an obstacle has none).
+        "simulated_max_loss": (float(np.max(evc.value[evc.feasible]) / J0 - 1) if evc.feasible.any() else None),
         "corners_feasible": int(evc.feasible.sum()),
         "corners": len(corners),
     }

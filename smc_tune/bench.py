@@ -1,12 +1,12 @@
 """Benchmarks: simulator throughput, and whole studies on one and two cores.
 
-Run ``python -m smc_tune.bench`` (``--help`` for options) for robot-steps per
-second on ``paper_circle`` at 100 Hz, ``python -m smc_tune.bench study`` for the
-shipped studies at n_jobs = 1 and 2.  It prints, for
-B*M = 1, 64 and 1024 rollouts of 9,000 steps each, the throughput of the
-compiled engine and of the numpy engine, next to a plain-Python scalar loop of
-the same law (the deployable :class:`~smc_tune.controller.SMCController` and
-the same robot model, one rollout), and the ratios to that reference.
+Run ``python -m smc_tune.bench`` (``--help`` for options) for the simulator's
+throughput on ``paper_circle``, ``python -m smc_tune.bench study`` for the
+shipped studies at n_jobs = 1 and 2.  For 1, 64 and 1,024 rollouts it prints
+the compiled engine on the ``ideal`` plant at 100 Hz control (9,000 steps) and
+on the ``burger`` profile with range noise (10 Hz control on a 100 Hz physics
+grid, 9,000 steps) side by side, the numpy engine, and a plain-Python loop of
+the same model code on floats (the reference of the ratios).
 """
 
 from __future__ import annotations
@@ -24,67 +24,108 @@ from .controller import ControllerSettings
 from .ops import SCALAR
 from .scenario import load_scenario
 from .sim import SimConfig, Simulator, simulate
-from .sim.model import Layout, Structure, control_step, scan_step
+from .plant import load_profile
+from .sim.model import Layout, Structure, physics_step
 
 PAPER_GAINS = (1.0, 0.5, 1e-6, 0.02)
 
 
 def scalar_loop(scenario, cfg: SimConfig, gains, seconds: float | None = None) -> tuple[int, float]:
-    """Plain-Python reference: the same model code on Python floats, one step at a time.
+    """Plain-Python reference: the same model code on Python floats, one physics step at a time.
 
     Returns ``(steps, wall seconds)``.
     """
     n_box = sum(o.kind == "box" for o in scenario.obstacle_list())
     n_circ = len(scenario.obstacle_list()) - n_box
-    S = Structure.of(cfg, n_box, n_circ)
-    L = Layout(S)
+    L = Layout(Structure.of(cfg, n_box, n_circ))
     P = L.unpack_params([float(v) for v in L.param_matrix([gains], cfg, [scenario])[:, 0]])
-    st = {k: float(v) for k, v in L.unpack_state(L.initial_state([scenario], 1)[:, 0]).items()}
-    n = int(round(scenario.duration * cfg.controller.control_rate))
+    st = {k: float(v) for k, v in L.unpack_state(L.initial_state([scenario], 1, cfg)[:, 0]).items()}
+    n = int(round(scenario.duration * cfg.physics_rate))
     if seconds is not None:
-        n = min(n, int(seconds * cfg.controller.control_rate))
-    feat = None
+        n = min(n, int(seconds * cfg.physics_rate))
     t0 = time.perf_counter()
-    for k in range(n):
-        if k % S.steps_per_scan == 0:
-            feat = scan_step(SCALAR, P, st, S)
-        st = control_step(SCALAR, P, st, feat, S)
+    for _ in range(n):
+        st = physics_step(SCALAR, P, st, L.S)
     return n, time.perf_counter() - t0
 
 
-def run(sizes=(1, 64, 1024), rate=100.0, repeats=3, numpy_max=1024, threads=2, out=sys.stdout):
-    sc = load_scenario("paper_circle")
-    cfg = SimConfig(controller=ControllerSettings(control_rate=rate))
-    steps_per = int(round(sc.duration * rate))
-    # Reference: plain-Python scalar loop.
-    n_ref, t_ref = scalar_loop(sc, cfg, PAPER_GAINS, seconds=20.0)
+def _gains(R, rng):
+    G = np.tile(PAPER_GAINS, (R, 1)) * rng.uniform(0.8, 1.2, size=(R, 4))
+    G[:, 2] = 1e-6
+    return G
+
+
+def run(sizes=(1, 64, 1024), repeats=3, numpy_max=64, threads=2, out=sys.stdout,
+        scenarios=("paper_circle", "paper_circle_free")):
+    """Throughput on the 90 s paper circle, with its two boxes and without.
+
+    Rows: the ``ideal`` plant with 100 Hz control (9,000 steps per rollout, the
+    reference configuration), and the ``burger`` profile with range noise (10 Hz
+    control on its 100 Hz physics grid), side by side; the plain-Python loop of
+    the ideal configuration is the reference of the ratios.  A rollout that
+    touches a box stops there (the paper's gains do at about 21 s, and the
+    compiled engine skips the rest); without the boxes every rollout runs the
+    whole 90 s.
+    """
+    configs = {
+        "ideal, 100 Hz control": SimConfig(controller=ControllerSettings(control_rate=100.0),
+                                           plant=load_profile("ideal")),
+        "burger (noise), 10 Hz": SimConfig(plant=load_profile("burger")),
+    }
+    ref_cfg = configs["ideal, 100 Hz control"]
+    sc0 = load_scenario(scenarios[0])
+    steps_per = int(round(sc0.duration * ref_cfg.physics_rate))
+    n_ref, t_ref = scalar_loop(sc0, ref_cfg, PAPER_GAINS, seconds=20.0)
     ref = n_ref / t_ref
-    rows = [{"engine": "python-scalar", "rollouts": 1, "steps_per_s": ref, "ratio": 1.0,
-             "ms_per_rollout": 1e3 * t_ref / n_ref * steps_per}]
+    rows = [{"engine": "python-scalar", "scenario": sc0.name, "plant": "ideal, 100 Hz control", "rollouts": 1,
+             "steps_per_s": ref, "rollouts_per_s": ref / steps_per, "ratio": 1.0,
+             "ms_per_rollout": 1e3 * steps_per / ref}]
     rng = np.random.default_rng(0)
-    # A prepared simulator, as the optimizers use it; the first call compiles (or loads) the kernel.
-    sim = Simulator([sc], cfg, engine="casadi", n_threads=threads)
-    sim.run([PAPER_GAINS])
-    for R in sizes:
-        G = np.tile(PAPER_GAINS, (R, 1)) * rng.uniform(0.8, 1.2, size=(R, 4))
-        G[:, 2] = 1e-6
-        best = math.inf
-        for _ in range(repeats):
-            best = min(best, sim.run(G).wall_time)
-        rows.append({"engine": f"casadi ({threads} threads)", "rollouts": R,
-                     "steps_per_s": R * steps_per / best, "ratio": R * steps_per / best / ref,
-                     "ms_per_rollout": 1e3 * best / R})
-        if R <= numpy_max:
-            res = simulate(G, [sc], cfg, engine="numpy")
-            rows.append({"engine": "numpy", "rollouts": R, "steps_per_s": R * steps_per / res.wall_time,
-                         "ratio": R * steps_per / res.wall_time / ref,
-                         "ms_per_rollout": 1e3 * res.wall_time / R})
-    print(f"paper_circle with obstacles, {rate:g} Hz, {steps_per} steps per rollout", file=out)
-    print(f"{'engine':<22}{'rollouts':>9}{'M steps/s':>12}{'x scalar':>10}{'ms/rollout':>12}", file=out)
+    for sc_name in scenarios:
+        sc = load_scenario(sc_name)
+        for name, cfg in configs.items():
+            # A prepared simulator, as the optimizers use it; the first call compiles (or loads) the kernel.
+            sim = Simulator([sc], cfg, engine="casadi", n_threads=threads)
+            sim.run([PAPER_GAINS])
+            steps = int(round(sc.duration * cfg.physics_rate))
+            for R in sizes:
+                G = _gains(R, rng)
+                best = min(sim.run(G).wall_time for _ in range(repeats))
+                rows.append({"engine": f"casadi ({threads} threads)", "scenario": sc.name, "plant": name,
+                             "rollouts": R, "steps_per_s": R * steps / best, "rollouts_per_s": R / best,
+                             "ratio": R * steps / best / ref, "ms_per_rollout": 1e3 * best / R})
+            for R in sizes:
+                if R <= numpy_max and name.startswith("ideal") and sc_name == scenarios[0]:
+                    res = simulate(_gains(R, rng), [sc], cfg, engine="numpy")
+                    rows.append({"engine": "numpy", "scenario": sc.name, "plant": name, "rollouts": R,
+                                 "steps_per_s": R * steps / res.wall_time, "rollouts_per_s": R / res.wall_time,
+                                 "ratio": R * steps / res.wall_time / ref,
+                                 "ms_per_rollout": 1e3 * res.wall_time / R})
+    ideal = {(r["scenario"], r["rollouts"]): r["rollouts_per_s"] for r in rows
+             if r["engine"].startswith("casadi") and r["plant"].startswith("ideal")}
     for r in rows:
-        print(f"{r['engine']:<22}{r['rollouts']:>9}{r['steps_per_s'] / 1e6:>12.3f}"
-              f"{r['ratio']:>10.1f}{r['ms_per_rollout']:>12.3f}", file=out)
+        r["vs_ideal"] = (r["rollouts_per_s"] / ideal[r["scenario"], r["rollouts"]]
+                         if r["engine"].startswith("casadi") else None)
+    print(f"90 s paper circle, {steps_per} steps per rollout; 'x scalar': against the plain-Python loop of the "
+          f"ideal plant at 100 Hz; 'vs ideal': rollouts/s against the ideal plant's on the same scenario", file=out)
+    print(f"{'engine':<20}{'scenario':<19}{'plant':<24}{'rollouts':>9}{'M steps/s':>11}{'rollouts/s':>12}"
+          f"{'x scalar':>10}{'ms/rollout':>12}{'vs ideal':>10}", file=out)
+    for r in rows:
+        vs = f"{r['vs_ideal']:>10.2f}" if r["vs_ideal"] is not None else f"{'':>10}"
+        print(f"{r['engine']:<20}{r['scenario']:<19}{r['plant']:<24}{r['rollouts']:>9}"
+              f"{r['steps_per_s'] / 1e6:>11.3f}{r['rollouts_per_s']:>12.1f}{r['ratio']:>10.1f}"
+              f"{r['ms_per_rollout']:>12.3f}{vs}", file=out)
+    same = _engines_agree(configs["burger (noise), 10 Hz"], sc0)
+    print(f"burger: compiled and numpy engines bit-identical on every metric: {same}", file=out)
     return rows
+
+
+def _engines_agree(cfg, sc) -> bool:
+    short = sc.model_copy(update={"duration": 25.0})
+    G = _gains(3, np.random.default_rng(1))
+    a = simulate(G, [short], cfg, engine="numpy").metrics
+    b = simulate(G, [short], cfg, engine="casadi").metrics
+    return all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
 
 
 def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout):
@@ -138,7 +179,6 @@ def main(argv=None) -> int:
     ap.add_argument("what", nargs="?", choices=("sim", "study"), default="sim",
                     help="'sim': simulator throughput (default); 'study': the shipped studies at n_jobs 1 and 2")
     ap.add_argument("--sizes", default="1,64,1024", help="rollout counts, comma-separated")
-    ap.add_argument("--rate", type=float, default=100.0, help="control rate [Hz]")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
@@ -149,7 +189,7 @@ def main(argv=None) -> int:
             print(json.dumps(rows, indent=2))
         return 0
     sizes = tuple(int(s) for s in a.sizes.split(","))
-    rows = run(sizes, a.rate, a.repeats, threads=a.threads,
+    rows = run(sizes, a.repeats, threads=a.threads,
                out=sys.stderr if a.json else sys.stdout)
     if a.json:
         print(json.dumps(rows, indent=2))

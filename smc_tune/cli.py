@@ -14,7 +14,7 @@ from .errors import InputError, Interrupted
 
 __all__ = ["main"]
 
-COMMANDS = ("simulate", "scenarios", "study", "validate", "report", "export")
+COMMANDS = ("simulate", "scenarios", "profiles", "study", "validate", "report", "export")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -31,11 +31,15 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--gains", default=None,
                     help="lambda_p,lambda_i,lambda_d,k (default: the paper's baseline)")
     sp.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
+    sp.add_argument("--profile", default="burger",
+                    help="plant profile: a shipped name (burger, ideal) or a YAML path (default burger)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the random effects (noise, slip, jitter)")
     sp.add_argument("--engine", choices=("auto", "numpy", "casadi"), default="auto")
     sp.add_argument("--footprint", choices=("rect", "circle"), default=None)
     sp.add_argument("--json", action="store_true", help="print one JSON object of metrics")
 
     sub.add_parser("scenarios", help="list the shipped scenarios")
+    sub.add_parser("profiles", help="list the shipped plant profiles")
 
     s = sub.add_parser("study", help="run a study (also: smc-tune STUDY.yaml)",
                        description="Run a study file and write results/<name>/.")
@@ -64,30 +68,33 @@ def _cmd_simulate(a) -> int:
     from dataclasses import replace
 
     from .baseline import paper_gains
+    from .plant import load_profile
     from .scenario import load_scenario
     from .sim import SimConfig, metric_docs, simulate
 
     gains = paper_gains() if a.gains is None else _parse_gains(a.gains)
     sc = load_scenario(a.scenario)
-    cfg = SimConfig()
+    plant = load_profile(a.profile)
+    cfg = SimConfig(plant=plant)
     try:
         if a.rate is not None:
-            cfg = SimConfig(robot=cfg.robot, lidar=cfg.lidar,
-                            controller=replace(cfg.controller, control_rate=a.rate))
+            cfg = replace(cfg, controller=replace(cfg.controller, control_rate=a.rate))
         if a.footprint is not None:
-            cfg = SimConfig(robot=replace(cfg.robot, footprint=a.footprint), lidar=cfg.lidar,
-                            controller=cfg.controller)
+            cfg = replace(cfg, robot=replace(cfg.robot, footprint=a.footprint))
     except ValueError as exc:
         raise InputError(f"--rate: {exc}") from None
-    res = simulate([gains], [sc], cfg, engine=a.engine)
+    res = simulate([gains], [sc], cfg, engine=a.engine, seed=a.seed)
     row = res.to_json_dict()
     if a.json:
         print(json.dumps(row))
         return 0
     g = gains
-    print(f"scenario {sc.name}: lambda_p={g.lambda_p:g} lambda_i={g.lambda_i:g} "
-          f"lambda_d={g.lambda_d:g} k={g.k:g}  ({res.engine}, {res.n_steps} steps, "
+    print(f"scenario {sc.name}, plant {a.profile}: lambda_p={g.lambda_p:g} lambda_i={g.lambda_i:g} "
+          f"lambda_d={g.lambda_d:g} k={g.k:g}  ({res.engine}, {res.n_steps} physics steps, "
           f"{res.wall_time * 1e3:.1f} ms)")
+    if row["collided"]:
+        print(f"  contact at {row['collision_time']:.2f} s (x={row['collision_x']:.3f}, y={row['collision_y']:.3f}):"
+              f" the robot stops there, so the run has no tracking score")
     for k, v in row.items():
         val = "-" if v is None else f"{v:.6g}"
         print(f"  {k:<16} {val:>12}   {metric_docs[k]}")
@@ -108,6 +115,14 @@ def _cmd_scenarios(a) -> int:
 
     for name in list_scenarios():
         print(f"{name:<20} {load_scenario(name).description}")
+    return 0
+
+
+def _cmd_profiles(a) -> int:
+    from .plant import list_profiles, read_profile
+
+    for name in list_profiles():
+        print(f"{name:<12} {read_profile(name).description}")
     return 0
 
 
@@ -153,7 +168,8 @@ def main(argv=None) -> int:
     if a.command is None:
         ap.print_help()
         return 2
-    handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "study": _cmd_study,
+    handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "profiles": _cmd_profiles,
+               "study": _cmd_study,
                "validate": _cmd_validate, "report": _cmd_report, "export": _cmd_export}[a.command]
     try:
         return handler(a)

@@ -25,7 +25,10 @@ import numpy as np
 
 from .controller import BIG_RANGE
 from .ops import casadi_ops
-from .sim.model import Layout, Structure, core_step, obstacle_slots, _obstacle
+from dataclasses import replace
+
+from .sim.model import (Layout, Structure, _obstacle, control_event, control_now, obstacle_slots,
+                        odometry_publish, plant_step)
 from .geometry import footprint_clearance, rect_sdf
 from .lidar import sensor_pose
 
@@ -64,6 +67,24 @@ def _smooth_features(ops, P, st, S, width):
     return d_best, th_best, d_best * 0.0
 
 
+def surrogate_plant(plant):
+    """The plant of the smooth surrogate: on the control grid, without quantisation, sensor timing or noise.
+
+    Latency (rounded to the control grid by the queue), lag, limits, slip and
+    scale errors stay.
+    """
+    return replace(plant, physics_rate=None, odom_rate=None, odom_latency=0.0, quantize=False,
+                   scan_rolling=False, scan_latency=0.0, scan_phase=0.0, scan_drop=0.0, control_jitter=0.0,
+                   noise_sigma=0.0)
+
+
+def _smooth_step(ops, P, st, S, feat):
+    """One control period of the surrogate: the simulator's own odometry, law and plant steps."""
+    st1 = odometry_publish(ops, P, st, S)
+    ruled = control_event(ops, P, st1, S, scan=feat)
+    return plant_step(ops, P, ruled, S, clearances=[])
+
+
 class SmoothProblem:
     """The smooth closed loop over a scenario set, as CasADi functions of search coordinates."""
 
@@ -73,9 +94,10 @@ class SmoothProblem:
         self.objective = objective
         sim = objective.sim
         space = objective.space
-        cfg = sim.config
-        S0 = sim.layout.S
-        S = Structure(**{**vars(S0), "sig": "tanh", "blend": float(blend)})
+        cfg = sim.config.with_plant(surrogate_plant(sim.config.plant))
+        plants = [surrogate_plant(p) for p in sim.plants] if sim.plants else None
+        S0 = Structure.of(cfg, sim.layout.S.n_box, sim.layout.S.n_circle, plants)
+        S = replace(S0, sig="tanh", blend=float(blend), quantize=False)
         L = Layout(S)
         ops = casadi_ops(smooth=smooth)
         y = ca.MX.sym("y", space.dim)
@@ -84,8 +106,9 @@ class SmoothProblem:
         rule = {n: space.bounds[n][0] + (space.bounds[n][1] - space.bounds[n][0]) * y[j]
                 for j, n in enumerate(space.rule_names, start=4)}
         # Per-scenario parameter columns, with the searched entries replaced symbolically.
-        base = L.param_matrix(np.ones((1, 4)), cfg, sim.scenarios)  # (n_params, M)
-        Z0 = L.initial_state(sim.scenarios, 1)
+        base = L.param_matrix(np.ones((1, 4)), cfg, sim.scenarios, plants=plants, keys=sim.keys,
+                              seed=sim.seed)  # (n_params, M)
+        Z0 = L.initial_state(sim.scenarios, 1, cfg, plants)
         from .sim.model import TUNABLE
 
         phi_eff = smooth if S0.sig == "sign" else None
@@ -95,7 +118,7 @@ class SmoothProblem:
         if phi_eff is not None:
             P.phi = phi_eff
         feat = _smooth_features(ops, P, st, S, max(smooth, 1e-3))
-        new, aux = core_step(ops, P, st, feat, S)
+        new = _smooth_step(ops, P, st, S, feat)
         # Smooth running minimum of the clearance.
         clr = None
         for kind, i in obstacle_slots(S):
@@ -103,10 +126,10 @@ class SmoothProblem:
                                     _obstacle(P, kind, i), kind, S.footprint)
             clr = d if clr is None else ops.fmin(clr, d)
         cm = xs[L.n_state]
-        act = aux[0]
+        act = ops.as_float(st["kp"] * P.dtp < P.t_stop)
         cm_new = cm if clr is None else ops.fmin(cm, act * clr + (1.0 - act) * cm)
         step = ca.Function("smooth_step", [xs, ps], [ca.vertcat(*L.pack_state(new), cm_new)])
-        N = sim.n_steps
+        N = max(int(round(sc.duration * cfg.controller.control_rate)) for sc in sim.scenarios)
         F = step.fold(N)
         costs, clears = [], []
         spec = objective.spec

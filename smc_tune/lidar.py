@@ -29,30 +29,24 @@ import numpy as np
 
 from .controller import BIG_RANGE
 
-__all__ = ["LidarConfig", "raycast", "geometric_features", "sensor_pose"]
+__all__ = ["LidarConfig", "raycast", "geometric_features", "sensor_pose", "beam_range", "beam_features"]
 
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """The LDS-01 as mounted on the Burger."""
+    """The LDS-01's geometry as mounted on the Burger (its timing and noise: :class:`smc_tune.plant.PlantConfig`)."""
 
     n_beams: int = 360  #: beams per scan
     angle_increment_deg: float = 1.0  #: [deg]
     range_min: float = 0.12  #: returns closer than this are published as 0.0 [m]
     range_max: float = 3.5  #: [m]
     offset_x: float = -0.032  #: sensor ahead of the axle centre [m] (negative: behind)
-    scan_rate: float = 5.0  #: full scans per second [Hz]; the scan is held between
-    noise_sigma: float = 0.0  #: Gaussian range noise [m] (Gazebo's model: 0.01)
 
     def __post_init__(self):
         if self.n_beams <= 0 or self.angle_increment_deg <= 0:
             raise ValueError("lidar.n_beams and lidar.angle_increment_deg must be > 0")
         if not 0 < self.range_min < self.range_max:
             raise ValueError("lidar needs 0 < range_min < range_max")
-        if self.scan_rate <= 0:
-            raise ValueError(f"lidar.scan_rate must be > 0, got {self.scan_rate}")
-        if self.noise_sigma < 0:
-            raise ValueError(f"lidar.noise_sigma must be >= 0, got {self.noise_sigma}")
 
     def beam_angles_deg(self) -> np.ndarray:
         """Beam bearings relative to the heading, in [0, 360) [deg]."""
@@ -125,6 +119,53 @@ def raycast(sx, sy, psi, obstacles, cfg: LidarConfig, noise=None):
     return np.where(valid, r, 0.0)
 
 
+def beam_range(ops, sx, sy, dx, dy, ob, kind: str):
+    """First-hit range [m] of the beam from ``(sx, sy)`` along the unit vector ``(dx, dy)``.
+
+    ``ob`` is a namespace (``cx, cy, hx, hy, c, s`` for a box, ``cx, cy, r`` for
+    a circle); returns :data:`BIG_RANGE` when the beam misses.  Branch-free (an
+    ``ops`` back-end), the same slab and quadratic tests as :func:`raycast`.
+    """
+    mx, my = sx - ob.cx, sy - ob.cy
+    if kind == "circle":
+        b = dx * mx + dy * my
+        cc = mx * mx + my * my - ob.r * ob.r
+        disc = b * b - cc
+        q = -b + ops.sqrt(ops.fmax(disc, 0.0))
+        hit = ops.and_(ops.and_(disc >= 0.0, q > 0.0), cc > 0.0)
+        t = cc / ops.where(hit, q, 1.0)
+        return ops.where(hit, t, BIG_RANGE)
+    lx, ly = ob.c * mx + ob.s * my, -ob.s * mx + ob.c * my
+    ux, uy = ob.c * dx + ob.s * dy, -ob.s * dx + ob.c * dy
+    # A direction parallel to a slab is given a tiny slope: the slab is then all
+    # of the line (inside) or none of it (outside), as the exact test says.
+    ix = 1.0 / ops.where(ops.fabs(ux) < 1e-200, 1e-200, ux)
+    iy = 1.0 / ops.where(ops.fabs(uy) < 1e-200, 1e-200, uy)
+    t1x, t2x = (-ob.hx - lx) * ix, (ob.hx - lx) * ix
+    t1y, t2y = (-ob.hy - ly) * iy, (ob.hy - ly) * iy
+    tmin = ops.fmax(ops.fmin(t1x, t2x), ops.fmin(t1y, t2y))
+    tmax = ops.fmin(ops.fmax(t1x, t2x), ops.fmax(t1y, t2y))
+    hit = ops.and_(tmin <= tmax, tmin >= 0.0)
+    return ops.where(hit, tmin, BIG_RANGE)
+
+
+def beam_features(ops, r_true, noise, rel_deg, in_window, L):
+    """One beam as a primitive's features ``(d, theta, blind, count)`` (see :func:`combine_features`).
+
+    ``r_true``: its noise-free first-hit range (``BIG_RANGE``: none);
+    ``noise``: the range noise [m] added before the driver's validity test;
+    ``rel_deg``: its bearing; ``in_window``: whether it belongs to the scan.
+    A beam that hits nothing stays without a return whatever the noise.
+    """
+    r = r_true + noise
+    hit = r_true < BIG_RANGE
+    valid = ops.and_(ops.and_(in_window, hit), ops.and_(r >= L.rmin, r <= L.rmax))
+    d = ops.where(valid, r, BIG_RANGE)
+    theta = ops.where(valid, rel_deg, 0.0)
+    blind = ops.as_float(ops.and_(in_window, ops.and_(hit, r < L.rmin)))
+    return d, theta, blind, ops.as_float(valid)
+
+
 # --------------------------------------------------------------------------
 # Exact geometric query (ops back-end)
 # --------------------------------------------------------------------------
@@ -140,13 +181,14 @@ def _primitive(ops, phi, lo, hi, dmin, dmax, rfun, visible, L):
     primitive relative to ``phi`` [deg]; ``dmin``: |delta| below which a beam
     reads under range_min (0: none); ``dmax``: |delta| beyond which it reads
     over range_max (negative: no beam within range); ``rfun(delta_deg)``;
-    ``visible``: mask; ``L``: sector/beam numbers.
+    ``visible``: mask; ``L``: the window ``[L.lo, L.hi]`` of beam bearings
+    [deg] (at most 180 wide, ``phi`` recentred on it) and the beam numbers.
 
     Returns ``d_near, theta_near, blind_any, count``.
     """
     inc = L.inc
-    Lw = ops.fmax(phi + lo, -L.half)
-    Uw = ops.fmin(phi + hi, L.half)
+    Lw = ops.fmax(phi + lo, L.lo)
+    Uw = ops.fmin(phi + hi, L.hi)
     # Right of phi: first beam at or after phi + dmin.
     aR = ops.fmax(Lw, phi + dmin)
     bR = ops.fmin(Uw, phi + dmax)
@@ -174,9 +216,22 @@ def _primitive(ops, phi, lo, hi, dmin, dmax, rfun, visible, L):
     return d_near, theta, ops.as_float(blind), count
 
 
-def _rel_bearing(ops, c, s, dx, dy):
-    """Bearing of world direction (dx, dy) relative to the heading (c, s) [deg]."""
-    return _deg(ops.atan2(c * dy - s * dx, c * dx + s * dy))
+def _rel_bearing(ops, c, s, dx, dy, L=None):
+    """Bearing of world direction (dx, dy) relative to the heading (c, s) [deg].
+
+    With a window ``L``, the bearing is shifted by a whole turn to lie within
+    180 degrees of the window's centre.
+    """
+    phi = _deg(ops.atan2(c * dy - s * dx, c * dx + s * dy))
+    if L is None:
+        return phi
+    centre = 0.5 * (L.lo + L.hi)
+    return phi + 360.0 * ops.floor((centre - phi) / 360.0 + 0.5)
+
+
+def wrap_bearing(ops, theta):
+    """A bearing in degrees mapped to (-180, 180]."""
+    return theta - 360.0 * ops.as_float(theta > 180.0) + 360.0 * ops.as_float(theta <= -180.0)
 
 
 def box_features(ops, sx, sy, c, s, b, L):
@@ -190,9 +245,10 @@ def box_features(ops, sx, sy, c, s, b, L):
         p = nx * (sx - b.cx) + ny * (sy - b.cy) - hn
         visible = p > 1e-12
         ps = ops.where(visible, p, 1.0)
+        visible = ops.and_(visible, L.valid)
         # Tangential coordinate of the sensor along t = (-ny, nx).
         tau = -ny * (sx - b.cx) + nx * (sy - b.cy)
-        phi = _rel_bearing(ops, c, s, -nx, -ny)
+        phi = _rel_bearing(ops, c, s, -nx, -ny, L)
         lo = _deg(ops.atan2(tau - ht, ps))
         hi = _deg(ops.atan2(tau + ht, ps))
         dmin = ops.where(ps < L.rmin, _deg(ops.acos(ops.fmin(ps / L.rmin, 1.0))), 0.0)
@@ -211,6 +267,7 @@ def circle_features(ops, sx, sy, c, s, ci, L):
     D = ops.sqrt(dx * dx + dy * dy)
     visible = D > ci.r + 1e-12
     Ds = ops.where(visible, D, ci.r + 1.0)
+    visible_w = ops.and_(visible, L.valid)
     D2s = Ds * Ds
     r2 = ci.r * ci.r
     tan2 = D2s - r2  # squared tangent length
@@ -225,14 +282,14 @@ def circle_features(ops, sx, sy, c, s, ci, L):
 
     dmin = ops.where(Ds - ci.r < L.rmin, thresh(L.rmin, w + 1e-6), 0.0)
     dmax = ops.where(Ds - ci.r <= L.rmax, thresh(L.rmax, w), -1.0)
-    phi = _rel_bearing(ops, c, s, dx, dy)
+    phi = _rel_bearing(ops, c, s, dx, dy, L)
 
     def rfun(delta):
         dr = delta * (math.pi / 180.0)
         sn = ops.sin(dr)
         return Ds * ops.cos(dr) - ops.sqrt(ops.fmax(r2 - D2s * sn * sn, 0.0))
 
-    return _primitive(ops, phi, -w, w, dmin, dmax, rfun, visible, L)
+    return _primitive(ops, phi, -w, w, dmin, dmax, rfun, visible_w, L)
 
 
 def combine_features(ops, acc, feat):
@@ -251,6 +308,8 @@ def finish_features(ops, acc, L, like):
         return zero + BIG_RANGE, zero, zero + 1.0
     d_near, theta, blind, count = acc
     no_return = ops.as_float(count < L.n_sector - 0.5)
+    # Bearing in (-180, 180], 0 when no beam returned (as scan_features gives it).
+    theta = ops.where(d_near < BIG_RANGE, wrap_bearing(ops, theta), 0.0)
     return d_near, theta, ops.fmax(blind, no_return)
 
 
@@ -262,8 +321,9 @@ def geometric_features(ops, sx, sy, c, s, boxes, circles, L):
     sx, sy : sensor position [m]; ``c, s``: heading as (cos, sin).
     boxes : list of namespaces ``cx, cy, hx, hy, c, s`` (numbers or symbols)
     circles : list of namespaces ``cx, cy, r``
-    L : namespace with ``inc`` (beam increment) and ``half`` (half the sector)
-        [deg], ``rmin``, ``rmax`` [m] and ``n_sector`` (beams in the sector).
+    L : namespace from :func:`sector_numbers`: ``inc`` (beam increment), the
+        window ``lo, hi`` [deg] (at most 180 wide), ``valid``, ``rmin``,
+        ``rmax`` [m] and ``n_sector`` (beams in the sector).
 
     Returns
     -------
@@ -278,10 +338,28 @@ def geometric_features(ops, sx, sy, c, s, boxes, circles, L):
     return finish_features(ops, acc, L, sx)
 
 
-def sector_numbers(cfg: LidarConfig, sector_deg: float) -> SimpleNamespace:
-    """The sector/beam numbers :func:`geometric_features` needs."""
+def sector_beams(cfg: LidarConfig, sector_deg: float) -> int:
+    """How many beams of a scan lie in the front sector."""
     half = sector_deg / 2.0
     inc = cfg.angle_increment_deg
-    n_sector = 2 * math.floor(half / inc + 1e-9) + 1
-    return SimpleNamespace(inc=inc, half=half, rmin=cfg.range_min, rmax=cfg.range_max,
-                           n_sector=float(n_sector))
+    if half >= 180.0 - 1e-9:
+        return cfg.n_beams
+    return 2 * math.floor(half / inc + 1e-9) + 1
+
+
+def snapshot_windows(cfg: LidarConfig, sector_deg: float) -> list:
+    """The sector as windows of at most 180 degrees ``[(lo, hi), ...]`` of beam bearings [deg]."""
+    half = sector_deg / 2.0
+    inc = cfg.angle_increment_deg
+    if half <= 90.0:
+        return [(-half, half)]
+    return [(-min(half, 180.0 - inc), -inc), (0.0, min(half, 180.0))]
+
+
+def sector_numbers(cfg: LidarConfig, sector_deg: float, window=None) -> SimpleNamespace:
+    """The window/beam numbers :func:`geometric_features` needs (default window: the whole sector)."""
+    if window is None:
+        (window,) = snapshot_windows(cfg, min(sector_deg, 180.0))
+    return SimpleNamespace(inc=cfg.angle_increment_deg, lo=window[0], hi=window[1], valid=True,
+                           rmin=cfg.range_min, rmax=cfg.range_max,
+                           n_sector=float(sector_beams(cfg, sector_deg)))

@@ -3,9 +3,12 @@
 ``J(candidate) = aggregate_m cost_m`` with ``cost_m = ISE_m + sum_i w_i metric_{i,m}``
 and the aggregate over scenarios ``mean``, ``worst`` (max) or ``cvar`` (the mean
 of the worst ``1 - alpha`` fraction).  A candidate is *infeasible* if a rollout
-collided, diverged, or kept less than ``min_clearance`` from an obstacle; the
-optimizers then see ``J + penalty * (1 + violation)``: large, finite, and still
-ordered by how badly the constraint is broken.  Never inf or NaN.
+collided, diverged, or kept less than ``min_clearance`` from an obstacle.  A
+rollout that touched an obstacle stopped there and has no tracking score, so
+neither has the candidate (``value`` is NaN); the optimizers see
+``penalty * (1 + violation)`` (plus J where it exists): large, finite, and still
+ordered by how badly the constraint is broken -- a contact counts 1 plus the
+share of the scenario it cut off, so a later contact is less bad.  Never inf or NaN.
 
 Objectives are picklable top-level classes so that they cross process
 boundaries (joblib, Dask).
@@ -96,10 +99,11 @@ class Objective:
 
     def __init__(self, space: SearchSpace, scenarios, config: SimConfig | None = None,
                  spec: CostSpec | None = None, *, n_threads: int = 1, seed: int = 0,
-                 engine: str = "auto"):
+                 engine: str = "auto", plants=None, keys=None):
         self.space = space
         self.spec = spec or CostSpec()
-        self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine)
+        self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine, plants=plants,
+                             keys=keys)
         self.n_evaluations = 0
 
     @property
@@ -124,9 +128,12 @@ class Objective:
         clear = m["min_clearance"].min(axis=1)
         short = clear < self.spec.min_clearance
         feasible = ~(collided | diverged | short)
+        durations = np.array([sc.duration for sc in self.sim.scenarios])
+        cut = np.where(m["collided"] > 0.5, 1.0 + 1.0 - np.nan_to_num(m["collision_time"]) / durations, 0.0)
         violation = (np.maximum(self.spec.min_clearance - clear, 0.0)
-                     + m["collided"].sum(axis=1) + m["diverged"].sum(axis=1))
-        pen = np.where(feasible, J, J + self.spec.penalty * (1.0 + violation))
+                     + cut.sum(axis=1) + m["diverged"].sum(axis=1))
+        J_known = np.where(np.isfinite(J), J, 0.0)
+        pen = np.where(feasible, J, J_known + self.spec.penalty * (1.0 + violation))
         pen = np.where(np.isfinite(pen), pen, self.spec.penalty * 1e3)
         reasons = []
         names = self.scenario_names

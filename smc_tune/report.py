@@ -152,7 +152,8 @@ def _fig_convergence(path, summary):
         n, b = zip(*h)
         ax.step(n, b, where="post", label=o["name"])
     bj = summary["baseline"]["train"]["objective"]
-    ax.axhline(bj, color="k", ls=":", lw=1, label="baseline (paper)")
+    if bj is not None and summary["baseline"]["train"]["feasible"]:  # a colliding baseline has no score
+        ax.axhline(bj, color="k", ls=":", lw=1, label="baseline (paper)")
     ax.set_xlabel("evaluations")
     ax.set_ylabel("best feasible training objective")
     ax.set_yscale("log")
@@ -280,7 +281,25 @@ def _inline(text: str) -> str:
 
 
 def _rows(summary):
-    return [summary["baseline"]] + summary["optimizers"]
+    extra = [summary["baseline_ideal"]] if summary.get("baseline_ideal") else []
+    return [summary["baseline"]] + extra + summary["optimizers"]
+
+
+def _contact(part: dict) -> str | None:
+    """'contact at 20.7 s on paper_circle' for the first scenario a run touched, else None."""
+    for sc, m in part.get("scenarios", {}).items():
+        if m.get("collided", 0) > 0.5:
+            return f"contact at {m['collision_time']:.1f} s on {sc}"
+    return None
+
+
+def _fmt_j(part: dict | None) -> str:
+    """An objective, or the contact that leaves a run without one."""
+    if part is None:
+        return "-"
+    if part.get("objective") is None:
+        return _contact(part) or "-"
+    return _fmt(part["objective"])
 
 
 def write_report(results_dir) -> Path:
@@ -314,8 +333,16 @@ def write_report(results_dir) -> Path:
     doc.h(2, "Verdict")
     lines = []
     bt = base["train"]
-    lines.append(f"**Paper's gains, literal rule**: training objective {_fmt(bt['objective'])}; "
+    plant = Path(str(summary.get("config", {}).get("profile", "ideal"))).stem
+    doc.p(f"Plant: the `{plant}` profile (smc_tune/profiles); a run that touches an obstacle stops there and "
+          "has a contact, not a score, so no percentage is given against it.")
+    lines.append(f"**Paper's gains, literal rule**: training objective {_fmt_j(bt)}; "
                  + ("collision-free." if bt["feasible"] else f"infeasible: {bt['reason']}."))
+    bi = summary.get("baseline_ideal")
+    if bi:
+        lines.append(f"**Paper's gains on the ideal plant** (the paper's reading): training objective "
+                     f"{_fmt_j(bi['train'])}; "
+                     + ("collision-free." if bi["train"]["feasible"] else f"infeasible: {bi['train']['reason']}."))
     comp = summary.get("comparison", {})
     for key, label in (("tuned_gains_literal_rule", "Tuned gains, literal rule"),
                        ("tuned_gains_tuned_rule", "Tuned gains, tuned rule")):
@@ -323,7 +350,7 @@ def write_report(results_dir) -> Path:
             r = next(o for o in summary["optimizers"] if o["name"] == comp[key])
             t = r["train"]
             clear = min(sc["min_clearance"] for sc in t["scenarios"].values())
-            lines.append(f"**{label}** (`{r['name']}`): training objective {_fmt(t['objective'])}; "
+            lines.append(f"**{label}** (`{r['name']}`): training objective {_fmt_j(t)}; "
                          + (f"collision-free, minimum clearance {clear:.3f} m." if t["feasible"]
                             else f"still infeasible: {t['reason']}."))
     if best is None:
@@ -339,18 +366,18 @@ def write_report(results_dir) -> Path:
     trs = []
     for r in rows:
         tj = r["train"]["objective"]
-        te = r.get("test", {}).get("objective")
-        imp = "-" if r is base else f"{100 * (bt['objective'] - tj) / bt['objective']:+.1f} %"
+        comparable = (r is not base and bt["feasible"] and r["train"]["feasible"]
+                      and tj is not None and bt["objective"] is not None)
+        imp = f"{100 * (bt['objective'] - tj) / bt['objective']:+.1f} %" if comparable else "-"
         trs.append([r["name"], *[_fmt(r["gains"][g]) for g in GAINS],
                     *[_fmt(r.get("rule", {}).get(k)) for k in rule_keys], _fmt(r["root_margin"], 3),
-                    _fmt(tj), _fmt(te), imp, r.get("n_evaluations", "-"),
-                    _fmt(r.get("wall_time")) if r is not base else "-",
+                    _fmt_j(r["train"]), _fmt_j(r.get("test")), imp, r.get("n_evaluations", "-"),
+                    _fmt(r.get("wall_time")) if "wall_time" in r else "-",
                     "yes" if r["train"]["feasible"] else "**no**"])
     doc.table(head, trs)
     doc.p("Improvement is the reduction of the training objective relative to the paper's gains "
-          "(positive: better); a collision-free result may well have a larger ISE than gains that drive "
-          "through an obstacle. Rule settings left blank are the study's (the paper's literal rule). "
-          "Held-out collisions are in the per-scenario tables.")
+          "(positive: better), given only when both are collision-free. Rule settings left blank are the "
+          "study's (the paper's literal rule). Held-out collisions are in the per-scenario tables.")
 
     # -- per scenario --------------------------------------------------------------------------
     for part in ("train", "test"):
@@ -366,7 +393,8 @@ def write_report(results_dir) -> Path:
                 continue
             for sc, m in r[part]["scenarios"].items():
                 col = f"at {m['collision_time']:.1f} s" if m["collided"] > 0.5 else "none"
-                trs.append([r["name"], sc, _fmt(m["ise"]), _fmt(m["iae"]), _fmt(m["max_error"], 3),
+                ise = "contact" if m["collided"] > 0.5 else _fmt(m["ise"])
+                trs.append([r["name"], sc, ise, _fmt(m["iae"]), _fmt(m["max_error"], 3),
                             _fmt(m["ss_rms"], 3), _fmt(m["effort"]), _fmt(m["chattering"]), col,
                             _fmt(m["min_clearance"], 3)])
         doc.table(head, trs)
@@ -434,10 +462,13 @@ def write_report(results_dir) -> Path:
             trs = [[SYMBOL[n], _fmt(lo), _fmt(hi), f"±{100 * (math.exp(sens['box_log_halfwidth'][n]) - 1):.0f} %"]
                    for n, (lo, hi) in sens["box"].items()]
             doc.table(["gain", "low", "high", "tolerance"], trs)
+            sim_loss = sens.get("simulated_max_loss")
+            worst = (f"the feasible ones lose at most {100 * sim_loss:.1f} %" if sim_loss is not None
+                     else "none is feasible")
             doc.p(f"Tolerance box for at most {100 * sens['loss']:.0f} % loss: the model predicts "
                   f"{100 * sens['predicted_max_loss']:.1f} % at its worst corner; simulating the "
-                  f"{sens['corners']} corners gives {100 * sens['simulated_max_loss']:.1f} % "
-                  f"({sens['corners_feasible']} of {sens['corners']} corners feasible).")
+                  f"{sens['corners']} corners, {sens['corners_feasible']} of {sens['corners']} are feasible and "
+                  f"{worst}.")
     md = doc.markdown()
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(doc.html(out, f"smc_tune study {name}"))

@@ -12,32 +12,15 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-__all__ = ["RobotConfig", "LIMIT_SETS", "actuate", "integrate_arc"]
-
-#: Command limits ``(u_max [m/s], w_max [rad/s])`` of the three published sets.
-LIMIT_SETS = {
-    # Specification / teleop (the paper's Table 1).
-    "spec": (0.22, 2.84),
-    # OpenCR firmware clamp: r * 2 pi * 61/60 and that over half the track.
-    "firmware": (0.033 * 2 * math.pi * 61 / 60, 0.033 * 2 * math.pi * 61 / 60 / 0.080),
-}
+__all__ = ["RobotConfig", "actuate", "integrate_arc", "wheel_speeds"]
 
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """Kinematics, limits and actuator of the Burger."""
+    """Geometry of the Burger: wheels and collision footprint (the realism is :class:`smc_tune.plant.PlantConfig`)."""
 
     wheel_radius: float = 0.033  #: [m]
     track: float = 0.160  #: wheel separation [m]
-    limits: Literal["spec", "firmware", "none"] = "spec"
-    """Which command limit set clips (u, w): ``spec`` (0.22 m/s, 2.84 rad/s, the
-    paper's Table 1), ``firmware`` (0.2108 m/s, 2.635 rad/s) or ``none``."""
-    wheel_max: float | None = 0.267
-    """Each wheel's speed is clipped on its own to this [m/s] (the firmware's
-    LIMIT_X_MAX_VELOCITY; curvature is not preserved); ``None``: no clip."""
-    quantize: bool = False  #: truncate u and w to 0.01 steps (int32(v*100) on the wire)
-    lag_tau: float = 0.0  #: first-order actuator lag time constant [s]; 0 = none
-    delay_steps: int = 0  #: command delay in whole control periods
     footprint: Literal["rect", "circle"] = "rect"
     """Collision shape: the 0.138 x 0.178 m rectangle (``rect``) or a circle."""
     radius: float = 0.105  #: radius of the circular footprint [m]
@@ -46,43 +29,21 @@ class RobotConfig:
     rect_offset: float = -0.032  #: rectangle centre ahead of the axle [m] (negative: behind)
 
     def __post_init__(self):
-        if self.limits not in ("spec", "firmware", "none"):
-            raise ValueError(f"robot.limits must be 'spec', 'firmware' or 'none', got {self.limits!r}")
         if self.footprint not in ("rect", "circle"):
             raise ValueError(f"robot.footprint must be 'rect' or 'circle', got {self.footprint!r}")
         for name in ("wheel_radius", "track", "radius", "length", "width"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"robot.{name} must be > 0, got {getattr(self, name)}")
-        if self.wheel_max is not None and self.wheel_max <= 0:
-            raise ValueError(f"robot.wheel_max must be > 0 or null, got {self.wheel_max}")
-        if self.lag_tau < 0:
-            raise ValueError(f"robot.lag_tau must be >= 0, got {self.lag_tau}")
-        if int(self.delay_steps) != self.delay_steps or self.delay_steps < 0:
-            raise ValueError(f"robot.delay_steps must be a whole number >= 0, got {self.delay_steps}")
-
-    @property
-    def u_max(self) -> float:
-        """Linear-velocity clip [m/s] (inf for ``limits='none'``)."""
-        return LIMIT_SETS[self.limits][0] if self.limits != "none" else math.inf
-
-    @property
-    def w_max(self) -> float:
-        """Angular-velocity clip [rad/s] (inf for ``limits='none'``)."""
-        return LIMIT_SETS[self.limits][1] if self.limits != "none" else math.inf
-
-    def lag_alpha(self, dt: float) -> float:
-        """Per-period gain of the discrete first-order lag (1 = no lag)."""
-        return 1.0 if self.lag_tau == 0 else 1.0 - math.exp(-dt / self.lag_tau)
 
 
-def actuate(ops, R, u, w, *, quantize: bool):
-    """Map a command to the velocities the wheels produce.
+def wheel_speeds(ops, R, u, w, *, quantize: bool):
+    """Wheel speed targets ``(v_right, v_left)`` [m/s] the firmware makes of a command.
 
     Order: truncation to 0.01 steps (if ``quantize``), clip of (u, w) to the
-    limit set, mapping to wheel speeds, clip of each wheel on its own, back
-    to (u, w).  ``R`` is a namespace with ``u_max``, ``w_max``, ``wheel_max``
-    and ``track`` (numbers or symbols; use a huge number for 'no limit'), and
-    optionally ``half_track`` and ``inv_track`` precomputed.
+    limit set, mapping to wheel speeds, clip of each wheel on its own.  ``R``
+    is a namespace with ``u_max``, ``w_max``, ``wheel_max`` and ``track``
+    (numbers or symbols; use a huge number for 'no limit'), and optionally
+    ``half_track`` precomputed.
     """
     if quantize:
         # int32(v * 100) truncates toward zero.
@@ -91,11 +52,19 @@ def actuate(ops, R, u, w, *, quantize: bool):
     u = ops.fmin(ops.fmax(u, -R.u_max), R.u_max)
     w = ops.fmin(ops.fmax(w, -R.w_max), R.w_max)
     half = getattr(R, "half_track", None)
-    inv = getattr(R, "inv_track", None)
     if half is None:
-        half, inv = 0.5 * R.track, 1.0 / R.track
+        half = 0.5 * R.track
     vr = ops.fmin(ops.fmax(u + half * w, -R.wheel_max), R.wheel_max)
     vl = ops.fmin(ops.fmax(u - half * w, -R.wheel_max), R.wheel_max)
+    return vr, vl
+
+
+def actuate(ops, R, u, w, *, quantize: bool):
+    """The velocities ``(u, w)`` the wheels produce for a command (:func:`wheel_speeds`, back to u, w)."""
+    vr, vl = wheel_speeds(ops, R, u, w, quantize=quantize)
+    inv = getattr(R, "inv_track", None)
+    if inv is None:
+        inv = 1.0 / R.track
     return 0.5 * (vr + vl), (vr - vl) * inv
 
 
@@ -158,7 +127,7 @@ def integrate_arc(ops, x, y, c, s, u, w, dt, *, terms: int = 0):
     return x_new, y_new, c_new, s_new
 
 
-def max_turn(R, dt: float) -> float:
-    """Largest |w| dt the actuation can produce in one period [rad]."""
-    w = min(R.w_max, (2.0 * R.wheel_max / R.track) if R.wheel_max is not None else math.inf)
+def max_turn(w_max: float, wheel_max: float | None, track: float, dt: float) -> float:
+    """Largest |w| dt the actuation can produce in one step of ``dt`` [s] [rad]."""
+    w = min(w_max, (2.0 * wheel_max / track) if wheel_max is not None else math.inf)
     return w * dt

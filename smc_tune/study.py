@@ -27,9 +27,9 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import yaml
@@ -42,6 +42,7 @@ from .errors import InputError, Interrupted, format_validation_error, read_text,
 from .lidar import LidarConfig
 from .objective import CostSpec, Objective
 from .optimize import METHODS, Tracker, check_options, minimize
+from .plant import PLANT_FIELDS, PlantConfig, load_profile
 from .robot import RobotConfig
 from .scenario import load_scenario
 from .sim.model import SimConfig
@@ -70,9 +71,19 @@ def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
 
 
 class ConfigSpec(_Strict):
+    profile: str = "burger"  #: plant profile: a shipped name (smc_tune/profiles) or a YAML path
+    plant: dict[str, Any] = {}  #: fields of the profile's PlantConfig to change
     robot: RobotConfig = RobotConfig()
     lidar: LidarConfig = LidarConfig()
     controller: ControllerSettings = ControllerSettings()
+
+    @field_validator("plant")
+    @classmethod
+    def _plant_fields(cls, v):
+        unknown = [k for k in v if k not in PLANT_FIELDS]
+        if unknown:
+            raise ValueError(f"unknown plant field(s) {', '.join(unknown)}; known: {', '.join(PLANT_FIELDS)}")
+        return v
 
 
 class ScenarioSets(_Strict):
@@ -184,9 +195,14 @@ class StudySpec(_Strict):
             raise ValueError("an optimizer has tune_rule: true but search.rule names no setting")
         return self
 
-    def sim_config(self) -> SimConfig:
+    def plant(self) -> PlantConfig:
+        """The profile with the study's changes (raises ``ValueError``, or InputError for the profile)."""
+        return replace(load_profile(self.config.profile), **self.config.plant)
+
+    def sim_config(self, plant: PlantConfig | None = None) -> SimConfig:
         c = self.config
-        return SimConfig(robot=c.robot, lidar=c.lidar, controller=c.controller)
+        return SimConfig(robot=c.robot, lidar=c.lidar, controller=c.controller,
+                         plant=self.plant() if plant is None else plant)
 
 
 @dataclass
@@ -265,6 +281,17 @@ def load_study(path) -> Study:
             except InputError as exc:
                 _fail(path, node, ["scenarios", part, i], str(exc))
             getattr(spec.scenarios, part)[i] = ref
+    prof = spec.config.profile
+    if not os.path.isabs(prof) and ("/" in prof or prof.endswith((".yaml", ".yml"))):
+        spec.config.profile = str(path.parent / prof)
+    try:
+        load_profile(spec.config.profile)
+    except InputError as exc:
+        _fail(path, node, ["config", "profile"], str(exc))
+    try:
+        spec.plant()
+    except (ValueError, TypeError) as exc:
+        _fail(path, node, ["config", "plant"], str(exc))
     try:
         spec.sim_config()
     except ValueError as exc:
@@ -302,8 +329,8 @@ def load_study(path) -> Study:
 # Tasks (top-level functions: they cross process boundaries)
 # ---------------------------------------------------------------------------
 
-def _objective(study: Study, tune_rule: bool, scenarios) -> Objective:
-    return Objective(study.space(tune_rule), scenarios, study.spec.sim_config(), study.spec.objective,
+def _objective(study: Study, tune_rule: bool, scenarios, plant=None) -> Objective:
+    return Objective(study.space(tune_rule), scenarios, study.spec.sim_config(plant), study.spec.objective,
                      n_threads=1, seed=study.spec.seed)
 
 
@@ -397,8 +424,8 @@ def _sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
     return X
 
 
-def _score_rows(study: Study, X: np.ndarray, scenarios, tune_rule: bool) -> dict:
-    obj = _objective(study, tune_rule, scenarios)
+def _score_rows(study: Study, X: np.ndarray, scenarios, tune_rule: bool, plant=None) -> dict:
+    obj = _objective(study, tune_rule, scenarios, plant)
     ev = obj.evaluate_x(X)
     return {"value": ev.value.tolist(), "penalized": ev.penalized.tolist(),
             "feasible": ev.feasible.tolist(), "reason": ev.reason,
@@ -581,6 +608,15 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
 
     wall = time.perf_counter() - t0
     baseline = _entry("baseline", base_x, base_train, base_test, {"source": str(spec.baseline)})
+    # The paper's reading of its own gains: the baseline again on the ideal plant.
+    ideal = load_profile("ideal")
+    baseline_ideal = None
+    if spec.plant() != ideal:
+        bi_train = _score_rows(study, base.as_array()[None, :], spec.scenarios.train, False, ideal)
+        bi_test = (_score_rows(study, base.as_array()[None, :], spec.scenarios.test, False, ideal)
+                   if has_test else None)
+        baseline_ideal = _entry("baseline (ideal plant)", base_x, bi_train, bi_test,
+                                {"source": str(spec.baseline), "profile": "ideal"})
     summary = {
         "study": spec.name, "description": spec.description, "file": str(study.path),
         "file_sha256": study.file_hash, "toolkit_version": __version__,
@@ -588,9 +624,10 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         "seed": spec.seed, "n_jobs": spec.n_jobs, "backend": spec.backend, "wall_time": wall,
         "scenarios": {"train": list(spec.scenarios.train), "test": list(spec.scenarios.test)},
         "objective": asdict(spec.objective), "search": spec.search.model_dump(mode="json"),
-        "config": {"robot": asdict(spec.config.robot), "lidar": asdict(spec.config.lidar),
+        "config": {"profile": spec.config.profile, "plant": asdict(spec.plant()),
+                   "robot": asdict(spec.config.robot), "lidar": asdict(spec.config.lidar),
                    "controller": asdict(spec.config.controller)},
-        "baseline": baseline, "optimizers": summary_opts, "sweeps": sweeps,
+        "baseline": baseline, "baseline_ideal": baseline_ideal, "optimizers": summary_opts, "sweeps": sweeps,
         "comparison": _comparison(baseline, summary_opts),
     }
     _write_summary(out, summary)
@@ -636,7 +673,7 @@ def _rows_to_run(study: Study, summary: dict):
 def _traces_task(study: Study, sc_name: str, runs) -> dict:
     from .sim import Simulator
 
-    sim = Simulator([sc_name], study.spec.sim_config(), engine="numpy", seed=study.spec.seed)
+    sim = Simulator([sc_name], study.spec.sim_config(), seed=study.spec.seed)
     out = {}
     for name, g, ov in runs:
         tr = sim.run(g[None, :], overrides=ov, traces=True).traces
@@ -650,7 +687,7 @@ def _bound_task(study: Study, sc_name: str, runs, best_name) -> dict:
 
     cfg = study.spec.sim_config()
     sc = load_scenario(sc_name)
-    sim = Simulator([sc], cfg, engine="numpy", seed=study.spec.seed)
+    sim = Simulator([sc], cfg, seed=study.spec.seed)
     results, laws = [], {}
     for name, g, ov in runs:
         tr = sim.run(g[None, :], overrides=ov, traces=True)
@@ -735,17 +772,27 @@ def _comparison(baseline: dict, opts: list) -> dict:
     return rows
 
 
+def _fmt_j(v, width: int = 10) -> str:
+    """An objective, or 'contact' where a run touched an obstacle (it has no score)."""
+    if v is None or not math.isfinite(v):
+        return f"{'contact':>{width}}"
+    return f"{v:>{width}.4f}"
+
+
 def format_summary(summary: dict) -> str:
     """A plain-text table of a summary."""
-    lines = [f"study {summary['study']}: {summary['wall_time']:.1f} s on {summary['n_jobs']} job(s)"]
-    head = f"{'':<22}{'train J':>10}{'test J':>10}{'evals':>7}{'time s':>8}{'margin':>8}  collision-free / verdict"
+    lines = [f"study {summary['study']}: {summary['wall_time']:.1f} s on {summary['n_jobs']} job(s), "
+             f"plant {Path(str(summary['config'].get('profile', 'ideal'))).stem}"]
+    head = f"{'':<24}{'train J':>10}{'test J':>10}{'evals':>7}{'time s':>8}{'margin':>8}  collision-free / verdict"
     lines.append(head)
     rows = [summary["baseline"]] + summary["optimizers"]
+    if summary.get("baseline_ideal"):
+        rows.insert(1, summary["baseline_ideal"])
     for r in rows:
-        te = r.get("test", {}).get("objective")
-        tj = f"{te:>10.4f}" if te is not None else f"{'-':>10}"
+        te = r.get("test", {}).get("objective") if "test" in r else None
+        tj = _fmt_j(te) if "test" in r else f"{'-':>10}"
         ok = "yes" if r["train"]["feasible"] else f"no: {r['train']['reason']}"
-        lines.append(f"{r['name']:<22}{r['train']['objective']:>10.4f}{tj}"
+        lines.append(f"{r['name']:<24}{_fmt_j(r['train']['objective'])}{tj}"
                      f"{r.get('n_evaluations', 0):>7}{r.get('wall_time', 0.0):>8.1f}"
                      f"{r['root_margin']:>8.3f}  {ok}")
     return "\n".join(lines)

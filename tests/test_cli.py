@@ -9,10 +9,21 @@ from smc_tune.cli import main
 
 
 def test_simulate_json_prints_the_metrics(capsys):
-    assert main(["simulate", "--scenario", "paper_circle_free", "--gains", "1,0.5,1e-6,0.01", "--json"]) == 0
+    args = ["simulate", "--scenario", "paper_circle_free", "--gains", "1,0.5,1e-6,0.01", "--json"]
+    assert main(args + ["--profile", "ideal"]) == 0
     row = json.loads(capsys.readouterr().out)
-    assert row["ise"] == pytest.approx(2.0207, rel=1e-3)
+    assert row["ise"] == pytest.approx(2.0207, rel=1e-3)  # the paper's reading
     assert row["collision_time"] is None
+    assert main(args) == 0  # the default plant is the burger profile: latency, lag, limits cost tracking
+    burger = json.loads(capsys.readouterr().out)
+    assert burger["ise"] > row["ise"] and burger["ise_odom"] != burger["ise"]
+
+
+def test_simulate_reports_a_contact_instead_of_a_score(capsys):
+    assert main(["simulate", "--scenario", "paper_circle", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["collided"] == 1.0 and 19.5 < row["collision_time"] < 22.5
+    assert row["ise"] is None and row["chattering"] is None
 
 
 def test_simulate_table(capsys):

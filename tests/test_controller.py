@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from smc_tune.controller import AvoidanceSettings, ControllerSettings, Gains, SMCController, scan_features
-from smc_tune.robot import RobotConfig
+from smc_tune.plant import PlantConfig
 from smc_tune.scenario import scenario_from_dict
 from smc_tune.sim import SimConfig, simulate
 
-UNLIMITED = SimConfig(robot=RobotConfig(limits="none", wheel_max=None),
+UNLIMITED = SimConfig(plant=PlantConfig(limits="none", wheel_max=None),
                       controller=ControllerSettings(control_rate=100.0, u_max=1e6, w_max=1e6,
                                                     avoidance=AvoidanceSettings(enabled=False)))
 
@@ -58,14 +58,14 @@ def test_deployable_controller_gives_the_simulators_commands():
     sc = load_scenario("paper_circle")
     cfg = SimConfig()
     g = Gains(1.0, 0.5, 1e-6, 0.01)
-    res = simulate([g], [sc], cfg, engine="numpy", lidar="raycast", traces=True)
+    res = simulate([g], [sc], cfg, engine="numpy", traces=True)
     tr = {k: v[0, 0] for k, v in res.traces.items()}
     ctrl = SMCController(g, cfg.controller, reference=sc.reference_fn())
     lid = LidarConfig()
     scan = None
     n_avoid = 0
     for k in range(len(tr["t"])):
-        if k % cfg.steps_per_scan == 0:
+        if k % round(cfg.controller.control_rate / cfg.plant.scan_rate) == 0:
             sx, sy = sensor_pose(tr["x"][k], tr["y"][k], tr["c"][k], tr["s"][k], lid.offset_x)
             scan = raycast([sx], [sy], [tr["psi"][k]], sc.obstacle_list(), lid)[0]
         u, w = ctrl.step(tr["t"][k], (tr["x"][k], tr["y"][k], tr["psi"][k]), scan)

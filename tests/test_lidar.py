@@ -119,8 +119,7 @@ def test_obstacle_behind_is_not_seen_in_the_front_sector():
 def test_avoidance_switches_on_exactly_when_the_box_enters_r_o():
     from smc_tune.sim import simulate
 
-    res = simulate([[1.0, 0.5, 1e-6, 0.01]], ["line_obstacle"], engine="numpy", lidar="raycast",
-                   traces=True)
+    res = simulate([[1.0, 0.5, 1e-6, 0.01]], ["line_obstacle"], engine="numpy", traces=True)
     tr = {k: v[0, 0] for k, v in res.traces.items()}
     mode, d = tr["mode"], tr["d_near"]
     k_on = int(np.flatnonzero(mode > 0.5)[0])
@@ -137,16 +136,47 @@ def test_avoidance_switches_on_exactly_when_the_box_enters_r_o():
     assert true - 1e-12 <= d[k_on] <= true / math.cos(math.radians(0.5)) + 1e-12
 
 
-@pytest.mark.parametrize("scenario", ["paper_circle", "random_obstacles", "line_obstacle"])
-def test_geometric_query_gives_the_beams_decisions_along_trajectories(scenario):
-    from smc_tune.sim import simulate
+@pytest.mark.parametrize("scenario,profile", [("paper_circle", "ideal"), ("random_obstacles", "ideal"),
+                                              ("line_obstacle", "ideal"), ("paper_circle", "rolling")])
+def test_geometric_query_gives_the_beams_decisions_along_trajectories(scenario, profile):
+    # The beams cast one by one (the path range noise takes, in the compiled kernel) against the
+    # exact geometric query: the same decisions, on snapshot and on rolling scans.
+    from smc_tune.plant import load_profile
+    from smc_tune.scenario import load_scenario
+    from smc_tune.sim import SimConfig, simulate
 
+    plant = load_profile("burger").replace(noise_sigma=0.0) if profile == "rolling" else load_profile("ideal")
+    cfg = SimConfig(plant=plant)
+    sc = load_scenario(scenario).model_copy(update={"duration": 40.0})
     G = [[1.0, 0.5, 1e-6, 0.01], [2.0, 1.0, 0.05, 0.05]]
-    a = simulate(G, [scenario], engine="numpy", lidar="raycast", traces=True)
-    b = simulate(G, [scenario], engine="numpy", lidar="geometric", traces=True)
+    a = simulate(G, [sc], cfg, lidar="raycast", traces=True)
+    b = simulate(G, [sc], cfg, lidar="geometric", traces=True)
     np.testing.assert_array_equal(a.traces["mode"], b.traces["mode"])
     # Ranges agree where decisions are made.  (Farther away they may differ where one
     # obstacle hides another from the sensor, which the geometric query does not model.)
     near = np.minimum(a.traces["d_near"], b.traces["d_near"]) < 0.5
     np.testing.assert_allclose(a.traces["d_near"][near], b.traces["d_near"][near], rtol=1e-9)
-    np.testing.assert_allclose(a.metrics["ise"], b.metrics["ise"], rtol=1e-12)
+    for k in ("ise", "collision_time", "min_clearance"):
+        np.testing.assert_allclose(a.metrics[k], b.metrics[k], rtol=1e-12)
+
+
+@given(sx=st.floats(-0.5, 0.5), sy=st.floats(-0.5, 0.5), ang=st.floats(-math.pi, math.pi),
+       w=st.floats(0.03, 0.4), h=st.floats(0.03, 0.4), yaw=st.floats(0, math.pi), r=st.floats(0.02, 0.3))
+@settings(max_examples=300, deadline=None)
+def test_one_beam_range_equals_the_vectorised_ray_caster(sx, sy, ang, w, h, yaw, r):
+    # lidar.beam_range (written once for numpy and the compiled kernel) against lidar.raycast.
+    from types import SimpleNamespace
+
+    from smc_tune.lidar import beam_range
+
+    lid = LidarConfig(n_beams=1, range_min=1e-9, range_max=1e3)
+    box, circ = Box((0.2, 0.1), (w, h), yaw), Circle((-0.1, 0.3), r)
+    nb = SimpleNamespace(cx=0.2, cy=0.1, hx=w / 2, hy=h / 2, c=math.cos(yaw), s=math.sin(yaw))
+    nc = SimpleNamespace(cx=-0.1, cy=0.3, r=r)
+    for ob, ns in ((box, nb), (circ, nc)):
+        ref = raycast([sx], [sy], [ang], [ob], lid)[0, 0]
+        got = beam_range(NP, sx, sy, math.cos(ang), math.sin(ang), ns, ob.kind)
+        if ref == 0.0:  # no hit, or the sensor inside the obstacle
+            assert got == BIG_RANGE or got < 1e-9
+        else:
+            assert got == pytest.approx(ref, rel=1e-12, abs=1e-12)

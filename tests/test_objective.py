@@ -35,7 +35,11 @@ def test_collisions_are_infeasible_with_a_finite_penalty_and_a_reason():
     ev = obj.evaluate_x([[1.0, 0.5, 1e-6, 0.01]])
     assert not ev.feasible[0]
     assert "collision on paper_circle at 20." in ev.reason[0]
-    assert np.isfinite(ev.penalized[0]) and ev.penalized[0] > ev.value[0] + 500.0
+    # The run stopped at the contact: no score, a finite penalty ordered by how much of the run it cut off.
+    assert np.isnan(ev.value[0])
+    t_col = ev.per_scenario["collision_time"][0, 0]
+    assert ev.penalized[0] == pytest.approx(500.0 * (1.0 + 1.0 + (1.0 - t_col / 90.0)
+                                                     + max(0.0, -ev.per_scenario["min_clearance"][0, 0])))
 
 
 def test_min_clearance_is_a_hard_constraint():

@@ -4,7 +4,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from smc_tune.ops import NP
-from smc_tune.robot import LIMIT_SETS, RobotConfig, actuate, arc_series_terms, integrate_arc
+from smc_tune.plant import LIMIT_SETS, PlantConfig
+from smc_tune.robot import RobotConfig, actuate, arc_series_terms, integrate_arc
 
 
 @given(u=st.floats(-0.3, 0.3), w=st.floats(-3.0, 3.0), psi=st.floats(-math.pi, math.pi),
@@ -41,13 +42,13 @@ def test_limit_sets_follow_the_facts():
     assert LIMIT_SETS["firmware"][1] == pytest.approx(2.635, abs=1e-3)
 
 
-def _R(cfg):
+def _R(cfg, track=0.160):
     from types import SimpleNamespace
-    return SimpleNamespace(u_max=cfg.u_max, w_max=cfg.w_max, wheel_max=cfg.wheel_max, track=cfg.track)
+    return SimpleNamespace(u_max=cfg.u_max, w_max=cfg.w_max, wheel_max=cfg.wheel_max, track=track)
 
 
 def test_each_wheel_is_clipped_on_its_own():
-    cfg = RobotConfig()
+    cfg = PlantConfig()
     u, w = actuate(NP, _R(cfg), 0.22, 2.84, quantize=False)
     vr = min(0.22 + 0.08 * 2.84, 0.267)
     vl = 0.22 - 0.08 * 2.84
@@ -58,7 +59,7 @@ def test_each_wheel_is_clipped_on_its_own():
 
 
 def test_command_clip_and_quantisation():
-    cfg = RobotConfig(quantize=True)
+    cfg = PlantConfig(quantize=True)
     u, w = actuate(NP, _R(cfg), 0.0579, -0.0579, quantize=True)
     assert (u, w) == pytest.approx((0.05, -0.05))
     u, w = actuate(NP, _R(cfg), 1.0, 0.0, quantize=False)
@@ -68,5 +69,13 @@ def test_command_clip_and_quantisation():
 def test_robot_config_rejects_bad_values():
     with pytest.raises(ValueError, match="footprint"):
         RobotConfig(footprint="square")
-    with pytest.raises(ValueError, match="delay_steps"):
-        RobotConfig(delay_steps=1.5)
+    with pytest.raises(ValueError, match="wheel_radius"):
+        RobotConfig(wheel_radius=0.0)
+
+
+@pytest.mark.parametrize("field,value", [("cmd_latency", -0.1), ("cmd_latency", 2.0), ("scan_drop", 1.0),
+                                         ("scan_phase", 0.2), ("wheel_scale_left", 3.0), ("limits", "fast"),
+                                         ("noise_sigma", float("nan")), ("physics_rate", 0.0)])
+def test_plant_config_rejects_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        PlantConfig(**{field: value})

@@ -1,3 +1,4 @@
+import math
 import numpy as np
 import pytest
 
@@ -57,16 +58,20 @@ def test_random_obstacles_come_from_the_seed():
 
 @pytest.fixture(scope="module")
 def paper_run():
-    return simulate([paper_gains()], ["paper_circle"], engine="numpy", traces=True)
+    # The paper's reading: the ideal plant (the default of SimConfig).
+    return simulate([paper_gains()], ["paper_circle", "paper_circle_free"], traces=True)
 
 
 def test_paper_obstacles_are_met_when_the_paper_says(paper_run):
+    sc = load_scenario("paper_circle")
+    # The reference passes each box at its polar angle / omega: 19-31 s and 57-66 s in the paper.
+    times = sorted(math.atan2(b.center[1] - 0.5, b.center[0] - 0.5) % (2 * math.pi) / 0.1
+                   for b in sc.obstacle_list())
+    assert 19 < times[0] < 22 and 57 < times[1] < 62
     tr = paper_run.traces
     t, mode = tr["t"][0, 0], tr["mode"][0, 0]
     starts = t[np.flatnonzero(np.diff(mode) > 0.5) + 1]
-    assert np.any((starts > 18) & (starts < 22))   # obstacle 1, 19-31 s in the paper
-    assert np.any((starts > 55) & (starts < 60))   # obstacle 2, 57-66 s
-    assert not np.any(mode[(t > 35) & (t < 54)])   # nothing in between
+    assert np.any((starts > 18) & (starts < 22))   # the rule meets obstacle 1 when the paper says
 
 
 def test_paper_gains_track_like_section_4(paper_run):
@@ -78,15 +83,24 @@ def test_paper_gains_track_like_section_4(paper_run):
     assert e[aligned].max() < 0.05                             # section 5: within 0.05 m
     w = tr["w"][0, 0][aligned]
     assert 0.1 <= np.median(w) <= 0.15                         # Fig. 6: 0.1-0.15 rad/s
-    # The robot gets past both boxes and back onto the circle.
-    assert e[(t > 45) & (t < 55)].max() < 0.05
-    assert e[(t > 72) & (t < 80)].max() < 0.05   # (at ~82 s the circle meets box 1 again)
+    # Without the boxes the law keeps the tracked point within 0.05 m of the circle.
+    e_free = np.hypot(tr["ex"][0, 1], tr["ey"][0, 1])
+    assert e_free[t >= 9].max() < 0.05
+
+
+def test_a_contact_stops_the_robot_where_it_touched(paper_run):
+    m = paper_run.row(0, 0)
+    tr = paper_run.traces
+    t = tr["t"][0, 0]
+    after = t > m["collision_time"]
+    assert np.all(tr["x"][0, 0][after] == m["collision_x"]) and np.all(tr["y"][0, 0][after] == m["collision_y"])
+    assert np.isnan(m["ise"]) and np.isnan(m["chattering"])  # a contact, not a tracking score
 
 
 def test_the_literal_rule_collides_in_the_faithful_model(paper_run):
     # A finding, kept visible: with the LDS-01's 0.12 m blind zone and R_o = 0.15 m the
     # literal rule turns too slowly and the footprint touches the first box at ~20-22 s.
-    m = paper_run.row()
+    m = paper_run.row(0, 0)
     assert m["collided"] == 1.0
     assert 19.5 < m["collision_time"] < 22.5
     assert m["min_clearance"] < 0

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from smc_tune.controller import AvoidanceSettings, ControllerSettings
+from smc_tune.plant import PlantConfig, load_profile
 from smc_tune.robot import RobotConfig
 from smc_tune.scenario import list_scenarios, load_scenario
 from smc_tune.sim import DIVERGED_VALUE, METRICS, SimConfig, simulate
@@ -14,8 +15,9 @@ G = np.array([[1.0, 0.5, 1e-6, 0.01], [2.0, 0.8, 0.05, 0.05], [0.7, 0.3, 0.1, 0.
 
 
 def _close(a, b):
+    # The engines agree to the last bit (NaN: a contact, in both).
     for k in METRICS:
-        np.testing.assert_allclose(a.metrics[k], b.metrics[k], rtol=1e-9, atol=1e-9, err_msg=k)
+        np.testing.assert_array_equal(a.metrics[k], b.metrics[k], err_msg=k)
 
 
 def test_batch_equals_rollouts_one_by_one():
@@ -29,15 +31,31 @@ def test_batch_equals_rollouts_one_by_one():
                                            atol=1e-12, err_msg=k)
 
 
+BURGER = load_profile("burger")
 CONFIGS = {
     "paper": SimConfig(),
-    "delay_lag_quantised": SimConfig(robot=RobotConfig(delay_steps=2, lag_tau=0.15, quantize=True,
-                                                       limits="firmware", footprint="circle")),
+    "latency_lag_quantised": SimConfig(plant=PlantConfig(cmd_latency=0.2, lag_tau=0.15, quantize=True,
+                                                         limits="firmware"),
+                                       robot=RobotConfig(footprint="circle")),
     "sat_hysteresis_away": SimConfig(controller=ControllerSettings(
         sig="sat", phi=0.02, anti_windup=True, derivative_filter_tau=0.2,
         avoidance=AvoidanceSettings(release=0.3, hold_time=1.0, turn="away"))),
     "tanh_too_close": SimConfig(controller=ControllerSettings(
         sig="tanh", avoidance=AvoidanceSettings(invalid="too_close"))),
+    "wide_sector_noise_snapshot": SimConfig(plant=PlantConfig(noise_sigma=0.02, scan_drop=0.2, scan_phase=0.1),
+                                            controller=ControllerSettings(avoidance=AvoidanceSettings(
+                                                sector_deg=270.0, turn="away"))),
+}
+# The full realism of the burger profile, and every option it leaves at rest, on short runs (the numpy
+# engine steps at 100 Hz).
+REALISTIC = {
+    "burger": SimConfig(plant=BURGER),
+    "burger_every_option": SimConfig(
+        plant=BURGER.replace(scan_phase=0.07, scan_drop=0.3, slip_left=0.05, slip_right=-0.03,
+                             wheel_scale_left=1.02, wheel_scale_right=0.97, track_scale=1.04,
+                             cmd_latency=0.13, odom_latency=0.06, scan_latency=0.21, control_jitter=0.008),
+        controller=ControllerSettings(avoidance=AvoidanceSettings(sector_deg=360.0, invalid="too_close",
+                                                                  turn="away", hold_time=0.5))),
 }
 
 
@@ -45,10 +63,23 @@ CONFIGS = {
 def test_compiled_engine_equals_numpy(name):
     cfg = CONFIGS[name]
     scs = list_scenarios()
+    if cfg.plant.noise_sigma > 0:  # the numpy engine casts every beam: keep it short
+        scs = [load_scenario(n).model_copy(update={"duration": 30.0, "settle_time": 10.0}) for n in scs]
     a = simulate(G, scs, cfg, engine="numpy")
     b = simulate(G, scs, cfg, engine="casadi")
     _close(a, b)
     assert b.engine == "casadi"
+
+
+@pytest.mark.parametrize("name", list(REALISTIC))
+def test_compiled_engine_equals_numpy_with_every_realism_option(name):
+    cfg = REALISTIC[name]
+    scs = [load_scenario(n).model_copy(update={"duration": 24.0})
+           for n in ("paper_circle", "line_obstacle", "random_obstacles")]
+    a = simulate(G, scs, cfg, engine="numpy", seed=5)
+    b = simulate(G, scs, cfg, engine="casadi", seed=5)
+    _close(a, b)
+    assert np.any((a.metrics["collided"] > 0.5) | (a.metrics["n_avoid"] > 0))
 
 
 def test_compiled_engine_at_100_hz_and_threads():
@@ -60,16 +91,16 @@ def test_compiled_engine_at_100_hz_and_threads():
     _close(b, c)
 
 
-def test_same_call_same_numbers_with_noise():
-    from smc_tune.lidar import LidarConfig
-
-    cfg = SimConfig(lidar=LidarConfig(noise_sigma=0.01))
-    a = simulate(G, ["paper_circle"], cfg, seed=3)
-    b = simulate(G, ["paper_circle"], cfg, seed=3)
-    assert a.engine == "numpy"
+def test_same_seed_same_numbers_other_seed_other_draws():
+    cfg = SimConfig(plant=BURGER)
+    a = simulate(G, ["paper_circle_free"], cfg, seed=3)
+    b = simulate(G, ["paper_circle_free"], cfg, seed=3)
     _close(a, b)
-    c = simulate(G, ["paper_circle"], cfg, seed=4)
-    assert not np.allclose(a.metrics["tv_w"], c.metrics["tv_w"])
+    c = simulate(G, ["paper_circle_free"], cfg, seed=4)
+    assert not np.allclose(a.metrics["ise"], c.metrics["ise"], rtol=1e-9, atol=0)
+    # Every gain vector meets the same draws (common random numbers): the draws follow the case, not the row.
+    d = simulate(G[::-1], ["paper_circle_free"], cfg, seed=3)
+    np.testing.assert_array_equal(d.metrics["ise"][::-1], a.metrics["ise"])
 
 
 def test_divergence_is_flagged_and_finite():
@@ -80,10 +111,10 @@ def test_divergence_is_flagged_and_finite():
     Z0 = L.initial_state([sc], 1)
     Z0[L.si["x"]] = math.nan
     Pm = L.param_matrix(G[:1], cfg, [sc])
-    Z = NumpyEngine(L).run(Z0, Pm, 50, cfg=cfg, scenarios=[sc], scen_index=np.zeros(1, int))
+    Z = NumpyEngine(L).run(Z0, Pm, 50)
     from smc_tune.sim import _finalize
 
-    m = _finalize(L, Z, 1, 1, cfg.dt)
+    m = _finalize(L, Z, 1, 1)
     assert m["diverged"][0, 0] == 1.0
     assert m["divergence_time"][0, 0] == 0.0
     for k in ("ise", "iae", "effort", "chattering"):
@@ -92,7 +123,7 @@ def test_divergence_is_flagged_and_finite():
 
 
 def test_traces_have_the_documented_shape():
-    r = simulate(G[:2], ["paper_circle", "point_regulation"], engine="numpy", traces=True)
+    r = simulate(G[:2], ["paper_circle", "point_regulation"], traces=True)
     assert r.traces["x"].shape == (2, 2, 900)
     # point_regulation lasts 30 s: metrics stop there even though the batch ran 90 s.
     t = r.traces["t"][0, 1]
@@ -105,5 +136,19 @@ def test_bad_engine_requests_are_clear():
 
     with pytest.raises(InputError, match="engine"):
         simulate(G, ["paper_circle"], engine="gpu")
-    with pytest.raises(InputError, match="traces"):
-        simulate(G, ["paper_circle"], engine="casadi", traces=True)
+    with pytest.raises(InputError, match="lidar"):
+        simulate(G, ["paper_circle"], lidar="sonar")
+    with pytest.raises(InputError, match="noise"):
+        simulate(G, ["paper_circle"], SimConfig(plant=BURGER), lidar="geometric")
+    with pytest.raises(InputError, match="plants"):
+        simulate(G, ["paper_circle"], plants=[BURGER, BURGER])
+
+
+def test_traces_of_both_engines_agree():
+    sc = load_scenario("paper_circle").model_copy(update={"duration": 25.0})
+    cfg = SimConfig(plant=BURGER)
+    a = simulate(G[:1], [sc], cfg, engine="numpy", traces=True)
+    b = simulate(G[:1], [sc], cfg, traces=True)
+    for k in a.traces:
+        if k != "d_near":  # beyond the reach of the rule the compiled engine does not compute it
+            np.testing.assert_array_equal(a.traces[k], b.traces[k], err_msg=k)

@@ -74,7 +74,11 @@ def test_results_do_not_depend_on_n_jobs(tmp_path):
     ({"scenarios": {"train": ["missing/file.yaml"]}}, "file not found"),
     ({"optimizers": [{"method": "cma-es", "options": {"popsize": 0}}]}, "option popsize"),
     ({"optimizers": [{"method": "casadi", "options": {"starts": "many"}}]}, "option starts"),
-    ({"config": {"controller": {"control_rate": 7.0}}}, "whole multiple of lidar.scan_rate"),
+    ({"config": {"controller": {"control_rate": 7.0}}}, "whole multiple of controller.control_rate"),
+    ({"config": {"profile": "ideal", "controller": {"control_rate": 7.0}}}, "whole multiple of plant.scan_rate"),
+    ({"config": {"profile": "moon"}}, "unknown plant profile 'moon'"),
+    ({"config": {"plant": {"cmd_latncy": 0.1}}}, "unknown plant field(s) cmd_latncy"),
+    ({"config": {"plant": {"cmd_latency": -1.0}}}, "plant.cmd_latency must be in"),
 ])
 def test_bad_studies_fail_cleanly_and_write_nothing(tmp_path, patch, needle):
     p = _write(tmp_path, {**SMALL, **patch})

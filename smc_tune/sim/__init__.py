@@ -27,7 +27,8 @@ __all__ = ["simulate", "Simulator", "DIVERGED_VALUE", "BatchResult", "SimConfig"
 
 #: What each metric means (units in brackets).
 metric_docs = {
-    "ise": "integral square error int |e|^2 dt [m^2 s]",
+    "ise": "integral square error int |e|^2 dt of the true pose [m^2 s] (NaN: the run touched an obstacle)",
+    "ise_odom": "the same ISE of the odometry pose, what the robot believes [m^2 s]",
     "ise_x": "int e_x^2 dt [m^2 s]",
     "ise_y": "int e_y^2 dt [m^2 s]",
     "iae": "int |e| dt [m s]",
@@ -38,7 +39,7 @@ metric_docs = {
     "tv_u": "total variation of the applied u [m/s]",
     "tv_w": "total variation of the applied w [rad/s]",
     "chattering": "tv_u + tv_w",
-    "collided": "1 if the footprint touched an obstacle",
+    "collided": "1 if the footprint touched an obstacle (the run stops there; tracking metrics are NaN)",
     "collision_time": "time of the first contact [s] (NaN: none)",
     "collision_x": "axle x at the first contact [m] (NaN: none)",
     "collision_y": "axle y at the first contact [m] (NaN: none)",
@@ -46,7 +47,7 @@ metric_docs = {
                      f"and reported as {CLEARANCE_CAP} when farther (or no obstacle)",
     "time_avoiding": "time the avoidance rule was in command [s]",
     "n_avoid": "number of avoidance episodes",
-    "diverged": "1 if the state became non-finite (the rollout was frozen there)",
+    "diverged": "1 if the state became non-finite (the rollout is frozen there)",
     "divergence_time": "time of divergence [s] (NaN: none)",
 }
 
@@ -68,8 +69,9 @@ class BatchResult:
     wall_time : float
         Seconds spent in the engine.
     n_steps : int
-        Control periods simulated per rollout (the longest scenario).
-    traces : dict of str -> ndarray (B, M, n_steps), or None
+        Physics steps simulated per rollout (the longest case).
+    traces : dict of str -> ndarray (B, M, n_control), or None
+        Sampled at the control instants.
     """
 
     gains: np.ndarray
@@ -89,11 +91,17 @@ class BatchResult:
         return {k: (None if not math.isfinite(v) else v) for k, v in self.row(b, m).items()}
 
 
-def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, t_scale: float) -> dict:
+#: Metrics that score the tracking; a rollout that touched an obstacle has none (NaN).
+TRACKING_METRICS = ("ise", "ise_x", "ise_y", "ise_odom", "iae", "itae", "max_error", "ss_rms", "effort", "tv_u",
+                    "tv_w", "chattering")
+
+
+def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int) -> dict:
     st = {n: Z[i].reshape(B, M) for i, n in enumerate(layout.state)}
     out = {}
     out["ise_x"], out["ise_y"] = st["ise_x"], st["ise_y"]
     out["ise"] = st["ise_x"] + st["ise_y"]
+    out["ise_odom"] = st["ise_ox"] + st["ise_oy"] if layout.S.odometry else out["ise"]
     out["iae"], out["itae"], out["max_error"] = st["iae"], st["itae"], st["emax"]
     out["ss_rms"] = np.sqrt(st["ss_sq"] / np.maximum(st["ss_t"], 1e-300))
     out["effort"], out["tv_u"], out["tv_w"] = st["effort"], st["tv_u"], st["tv_w"]
@@ -114,9 +122,10 @@ def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, t_scale: float) -> 
     for k, v in out.items():
         if k in ("collision_time", "collision_x", "collision_y", "divergence_time"):
             continue
-        bad = div & ~np.isfinite(v)
-        v[bad] = DIVERGED_VALUE
         v[~np.isfinite(v)] = DIVERGED_VALUE
+    # A rollout that touched an obstacle stopped there: it has a contact, not a tracking score.
+    for k in TRACKING_METRICS:
+        out[k][col & ~div] = np.nan
     return out
 
 
@@ -132,102 +141,107 @@ def _as_gain_matrix(gains) -> np.ndarray:
     return G
 
 
-def geometric_lidar_ok(cfg: SimConfig) -> bool:
-    """Whether the exact geometric LiDAR query covers this configuration."""
-    return cfg.lidar.noise_sigma == 0 and cfg.controller.avoidance.sector_deg <= 180.0
-
-
 class Simulator:
-    """A prepared batch simulator for a fixed configuration and scenario list.
+    """A prepared batch simulator for a fixed configuration and list of cases.
 
     Repeated calls (an optimizer's evaluations) skip the set-up that
     :func:`simulate` does each time: scenarios are loaded, the layout and the
     compiled kernel are made once.
 
-    Parameters are those of :func:`simulate`.
+    Parameters are those of :func:`simulate`; besides, ``plants`` gives each
+    scenario (each case) its own :class:`~smc_tune.plant.PlantConfig` (default:
+    ``config.plant`` for all) and ``keys`` the key of its random draws
+    (default: its position), so that every gain vector meets the same draws.
     """
 
     def __init__(self, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
-                 lidar: str = "auto", n_threads: int = 2, seed: int = 0):
+                 n_threads: int = 2, seed: int = 0, plants=None, keys=None, lidar: str = "auto"):
         cfg = config or SimConfig()
         scs = [load_scenario(s) for s in (scenarios if isinstance(scenarios, (list, tuple)) else [scenarios])]
         if not scs:
             raise InputError("no scenarios to simulate")
+        if plants is not None and len(plants) != len(scs):
+            raise InputError(f"{len(plants)} plants for {len(scs)} scenarios: give one per scenario")
+        if keys is not None and len(keys) != len(scs):
+            raise InputError(f"{len(keys)} random keys for {len(scs)} scenarios: give one per scenario")
+        if not (isinstance(seed, (int, np.integer)) and 0 <= seed < 2**26):
+            raise InputError(f"seed must be a whole number in [0, 2**26), got {seed!r}")
         n_box = max(sum(o.kind == "box" for o in sc.obstacle_list()) for sc in scs)
         n_circ = max(sum(o.kind == "circle" for o in sc.obstacle_list()) for sc in scs)
-        self.config, self.scenarios, self.seed = cfg, scs, seed
-        self.layout = Layout(Structure.of(cfg, n_box, n_circ))
-        self.n_steps = max(int(round(sc.duration * cfg.controller.control_rate)) for sc in scs)
-        geo_ok = geometric_lidar_ok(cfg)
-        if lidar == "auto":
-            lidar = "geometric" if geo_ok else "raycast"
-        if lidar not in ("geometric", "raycast"):
-            raise InputError(f"lidar must be 'auto', 'geometric' or 'raycast', got {lidar!r}")
-        if lidar == "geometric" and not geo_ok:
-            raise InputError("the geometric LiDAR query needs noise_sigma = 0 and a sector <= 180 deg; "
-                             "use lidar='raycast'")
+        self.config, self.scenarios, self.seed = cfg, scs, int(seed)
+        self.plants = list(plants) if plants is not None else None
+        self.keys = list(keys) if keys is not None else None
+        try:
+            self.layout = Layout(Structure.of(cfg, n_box, n_circ, self.plants, lidar=lidar))
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        pl = self.plants or [cfg.plant]
+        rates = [p.physics_hz(cfg.controller.control_rate) for p in pl] * (len(scs) if not self.plants else 1)
+        self.n_steps = max(int(round(sc.duration * f)) for sc, f in zip(scs, rates))
+        self.physics_rates = sorted(set(rates))
         if engine == "auto":
-            engine = "casadi" if lidar == "geometric" else "numpy"
+            engine = "casadi"
         if engine not in ("numpy", "casadi"):
             raise InputError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
-        if engine == "casadi" and lidar != "geometric":
-            raise InputError("the compiled engine sees obstacles geometrically; use engine='numpy'")
-        self.engine_name, self.lidar = engine, lidar
+        self.engine_name = engine
         self.n_threads = n_threads
-        self._engine = None
+        self._engine = self._traced = None
 
     @property
     def names(self) -> tuple:
         return tuple(sc.name for sc in self.scenarios)
 
     def _get_engine(self, traces: bool):
-        if traces or self.engine_name == "numpy":
-            return NumpyEngine(self.layout, lidar=self.lidar)
+        if self.engine_name == "numpy":
+            return NumpyEngine(self.layout)
+        if traces:
+            if self._traced is None:
+                self._traced = CasadiEngine(self.layout, n_threads=self.n_threads, chunk_steps=1)
+            return self._traced
         if self._engine is None:
             self._engine = CasadiEngine(self.layout, n_threads=self.n_threads)
         return self._engine
 
     def run(self, gains, *, overrides: dict | None = None, traces: bool = False,
             progress=None) -> BatchResult:
-        """Simulate gain rows ``(B, 4)`` on every scenario."""
+        """Simulate gain rows ``(B, 4)`` on every case (with ``traces``: sampled at the control instants)."""
         G = _as_gain_matrix(gains)
         B, M = G.shape[0], len(self.scenarios)
         L = self.layout
         try:
-            Pm = L.param_matrix(G, self.config, self.scenarios, overrides)
+            Pm = L.param_matrix(G, self.config, self.scenarios, overrides, plants=self.plants, keys=self.keys,
+                                seed=self.seed)
         except ValueError as exc:
             raise InputError(str(exc)) from None
-        Z0 = L.initial_state(self.scenarios, B)
+        Z0 = L.initial_state(self.scenarios, B, self.config, self.plants)
         t0 = time.perf_counter()
         eng = self._get_engine(traces)
         tr = None
-        if isinstance(eng, NumpyEngine):
-            out = eng.run(Z0, Pm, self.n_steps, cfg=self.config, scenarios=self.scenarios,
-                          scen_index=np.tile(np.arange(M), B), noise_seed=self.seed, traces=traces)
+        try:
             if traces:
-                Z, raw = out
-                n = self.n_steps
+                Z, raw = (eng.run(Z0, Pm, self.n_steps, traces=True) if isinstance(eng, NumpyEngine)
+                          else eng.run_traced(Z0, Pm, self.n_steps))
+                n = next(iter(raw.values())).shape[0]
                 tr = {k: np.moveaxis(v.reshape(n, B, M), 0, -1) for k, v in raw.items()}
                 tr["psi"] = np.arctan2(tr["s"], tr["c"])
             else:
-                Z = out
-            if progress is not None:
-                progress(self.n_steps)
-        else:
-            Z = eng.run(Z0, Pm, self.n_steps, progress=progress)
+                Z = eng.run(Z0, Pm, self.n_steps, progress=progress)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
         wall = time.perf_counter() - t0
-        return BatchResult(gains=G, scenarios=self.names, metrics=_finalize(L, Z, B, M, self.config.dt),
+        return BatchResult(gains=G, scenarios=self.names, metrics=_finalize(L, Z, B, M),
                            engine=eng.name, wall_time=wall, n_steps=self.n_steps, traces=tr)
 
     def __getstate__(self):
         d = dict(self.__dict__)
-        d["_engine"] = None  # compiled functions are reloaded (from the disk cache) per process
+        d["_engine"] = d["_traced"] = None  # compiled functions are reloaded (from the disk cache) per process
         return d
 
 
 def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
-             lidar: str = "auto", traces: bool = False, seed: int = 0, n_threads: int = 2,
-             progress=None, overrides: dict | None = None) -> BatchResult:
+             traces: bool = False, seed: int = 0, n_threads: int = 2,
+             progress=None, overrides: dict | None = None, plants=None, keys=None,
+             lidar: str = "auto") -> BatchResult:
     """Roll out every gain vector on every scenario.
 
     Parameters
@@ -238,16 +252,21 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
         reports what happens).
     scenarios : list of Scenario or names/paths
     config : SimConfig, optional
-        Robot, LiDAR and controller settings (defaults: the paper's).
+        Robot, LiDAR, controller and plant settings (defaults: the paper's, on the ``ideal`` plant).
     engine : {'auto', 'numpy', 'casadi'}
-        ``auto`` takes the compiled engine when it covers the request (no
-        traces, no range noise, sector <= 180 deg), else numpy.
-    lidar : {'auto', 'geometric', 'raycast'}
-        How the numpy engine sees obstacles (the compiled one is always geometric).
+        ``auto`` takes the compiled engine, or numpy for traces.  Both run every
+        realism option and agree to the last bit.
     traces : bool
-        Record per-step traces (numpy engine).
+        Record traces at the control instants (numpy engine).
     seed : int
-        Seed of every random effect (range noise); the same call gives the same numbers.
+        Seed of every random effect (range noise, dropped scans, jitter, slip), a
+        whole number below 2**26; the same call gives the same numbers.
+    plants, keys : lists, optional
+        Per scenario: its plant (:class:`~smc_tune.plant.PlantConfig`) and the
+        key of its random draws; see :class:`Simulator`.
+    lidar : {'auto', 'geometric', 'raycast'}
+        How obstacles are seen: the exact geometric query, or every beam cast
+        one by one (range noise needs it; ``auto`` picks).  They agree.
     n_threads : int
         Threads of the compiled engine.
     progress : callable, optional
@@ -260,9 +279,6 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
     -------
     BatchResult
     """
-    if engine == "casadi" and traces:
-        raise InputError("the compiled engine records no traces; use engine='numpy'")
-    if engine == "auto" and traces:
-        engine = "numpy"
-    sim = Simulator(scenarios, config, engine=engine, lidar=lidar, n_threads=n_threads, seed=seed)
+    sim = Simulator(scenarios, config, engine=engine, n_threads=n_threads, seed=seed, plants=plants, keys=keys,
+                    lidar=lidar)
     return sim.run(gains, overrides=overrides, traces=traces, progress=progress)

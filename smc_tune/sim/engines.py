@@ -21,83 +21,79 @@ from pathlib import Path
 
 import numpy as np
 
-from ..controller import scan_features
-from ..lidar import raycast, sensor_pose
 from ..ops import NP
-from .model import (CLEARANCE_CAP, FAR_FEATURES, Layout, control_step,
-                    core_step, obstacle_clearance, obstacle_features, obstacle_seen, obstacle_slots,
-                    scan_step)
+from .model import (CLEARANCE_CAP, FAR_FEATURES, TRACE_KEYS, Layout, trace_row, control_event, control_now, obstacle_clearance,
+                    obstacle_seen, obstacle_slots, obstacle_window_features, physics_step, plant_step,
+                    in_wedge, odometry_publish, raycast_beam, raycast_start, rolling_window,
+                    scan_accumulate, scan_now, scan_publish, scan_publish_now,
+                    window_raycast)
+from ..lidar import combine_features
 
 __all__ = ["NumpyEngine", "CasadiEngine", "kernel_cache_dir"]
 
-#: Periods (scans) advanced per call of the compiled kernel.
-CHUNK_PERIODS = 50
+#: Physics steps advanced per call of the compiled kernel, and per iteration of its loop.
+CHUNK_STEPS = 500
+UNROLL = 10
+
+
+def _traced(step, layout: Layout, Pm, Z0, n_steps: int):
+    """Run ``step(Z) -> Z`` (one physics step) ``n_steps`` times; trace rows at the control instants."""
+    P = layout.unpack_params(Pm)
+    S = layout.S
+    n_ctrl = int(round(float(Pm[layout.pi["n_ctrl"], 0])))
+    if not np.all(Pm[layout.pi["n_ctrl"]] == n_ctrl):
+        raise ValueError("traces need one control period (in physics steps) for every rollout")
+    rows = {k: [] for k in TRACE_KEYS}
+    Z = Z0
+    for k in range(n_steps):
+        before = Z
+        Z = step(Z)
+        if k % n_ctrl == 0:
+            row = trace_row(P, S, layout.unpack_state(before), layout.unpack_state(Z))
+            for key in TRACE_KEYS:
+                rows[key].append(row[key])
+    return Z, {k: np.array(v) for k, v in rows.items()}
 
 
 class NumpyEngine:
-    """Vectorised numpy rollouts (reference engine)."""
+    """Vectorised numpy rollouts (reference engine): every part of every step, on every rollout."""
 
     name = "numpy"
 
-    def __init__(self, layout: Layout, lidar: str = "geometric"):
+    def __init__(self, layout: Layout):
         self.layout = layout
-        self.lidar = lidar
 
-    def run(self, Z0, Pm, n_steps, *, cfg, scenarios, scen_index, noise_seed=0, traces=False):
-        """Advance the state columns ``Z0`` by ``n_steps`` control periods.
+    def _step(self, P, Z):
+        L = self.layout
+        st = L.unpack_state(Z)
+        # The law only where some rollout is at a control instant (the same result, faster).
+        skip_law = not np.any(control_now(NP, P, st))
+        skip_scan = not (L.S.avoidance and np.any(scan_now(NP, P, st, L.S)))
+        return np.array(L.pack_state(physics_step(NP, P, st, L.S, skip_law=skip_law, skip_scan=skip_scan)))
 
-        Returns the final state (and, with ``traces``, a dict of (n_steps, R) arrays).
+    def run(self, Z0, Pm, n_steps, *, traces=False, progress=None):
+        """Advance the state columns ``Z0`` by ``n_steps`` physics steps.
+
+        Returns the final state (and, with ``traces``, a dict of (n_control, R)
+        arrays sampled at the control instants: see :func:`.model.trace_row`).
         """
-        L, S = self.layout, self.layout.S
-        P = L.unpack_params(Pm)
-        st = L.unpack_state(np.array(Z0, dtype=float))
-        trace = {} if traces else None
-        n_sub = S.steps_per_scan
-        rngs = [np.random.default_rng([int(noise_seed), m]) for m in range(len(scenarios))]
-        groups = [np.flatnonzero(scen_index == m) for m in range(len(scenarios))]
-        feat = None
+        P = self.layout.unpack_params(Pm)
+        Z = np.array(Z0, dtype=float)
         with np.errstate(all="ignore"):
+            if traces:
+                return _traced(lambda z: self._step(P, z), self.layout, Pm, Z, n_steps)
             for k in range(n_steps):
-                if k % n_sub == 0:
-                    if self.lidar == "raycast" and S.avoidance:
-                        feat = self._raycast_features(st, P, cfg, scenarios, groups, rngs)
-                    else:
-                        feat = scan_step(NP, P, st, S)
-                st = control_step(NP, P, st, feat, S, trace)
-        Z = np.array(L.pack_state(st))
-        if traces:
-            return Z, {k: np.array(v) for k, v in trace.items()}
+                Z = self._step(P, Z)
+                if progress is not None and (k + 1) % CHUNK_STEPS == 0:
+                    progress(CHUNK_STEPS)
         return Z
-
-    @staticmethod
-    def _raycast_features(st, P, cfg, scenarios, groups, rngs):
-        lid = cfg.lidar
-        sx, sy = sensor_pose(st["x"], st["y"], st["c"], st["s"], P.lidar_off)
-        psi = np.arctan2(st["s"], st["c"])
-        R = st["x"].shape[0]
-        d = np.empty(R)
-        th = np.empty(R)
-        inv = np.empty(R)
-        for m, rows in enumerate(groups):
-            if rows.size == 0:
-                continue
-            noise = None
-            if lid.noise_sigma > 0:
-                # One draw per scenario and scan, shared by every gain vector
-                # (common random numbers: candidates are compared on equal terms).
-                noise = lid.noise_sigma * rngs[m].standard_normal(lid.n_beams)[None, :]
-            ranges = raycast(sx[rows], sy[rows], psi[rows], scenarios[m].obstacle_list(), lid, noise)
-            d[rows], th[rows], inv[rows] = scan_features(
-                ranges, cfg.controller.avoidance, angle_increment=math.radians(lid.angle_increment_deg),
-                range_min=lid.range_min, range_max=lid.range_max)
-        return d, th, inv
 
 
 # ---------------------------------------------------------------------------
 # Compiled engine
 # ---------------------------------------------------------------------------
 
-_SOURCES = ("ops.py", "controller.py", "robot.py", "geometry.py", "lidar.py", "sim/model.py",
+_SOURCES = ("ops.py", "rng.py", "controller.py", "robot.py", "plant.py", "geometry.py", "lidar.py", "sim/model.py",
             "sim/engines.py")
 _CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fPIC",
            "-shared")  # no FMA contraction: the same IEEE arithmetic as numpy, to the last bit
@@ -182,21 +178,27 @@ class CasadiEngine:
 
     name = "casadi"
 
-    def __init__(self, layout: Layout, n_threads: int = 2):
+    def __init__(self, layout: Layout, n_threads: int = 2, chunk_steps: int = CHUNK_STEPS):
         self.layout = layout
         self.n_threads = max(1, int(n_threads))
+        self.chunk_steps = int(chunk_steps)
+        self.unroll = UNROLL if self.chunk_steps % UNROLL == 0 else 1
         self._chunk = self._load()
         self._mapped: dict = {}
 
     # -- building -------------------------------------------------------------
     def _build_chunk(self, ca):
-        """The kernel: ``CHUNK_PERIODS`` scan periods of the closed loop.
+        """The kernel: ``CHUNK_STEPS`` physics steps of the closed loop.
 
-        Per-obstacle work sits behind switches (compiled to ``if``): the exact
-        LiDAR features of an obstacle only when it is within the release
-        distance of the sensor, its exact clearance only when the bounding
+        The expensive parts sit behind switches (compiled to ``if``): the law
+        runs only at control instants, a finished scan is queued only when one
+        is finished; an obstacle's exact LiDAR features are computed only when
+        this step takes beams, the obstacle is within the release distance of
+        the sensor (plus the noise bound) and, for a rolling scan, inside the
+        wedge of this step's beams; its exact clearance only when the bounding
         circles are closer than :data:`CLEARANCE_CAP`.  Skipped work cannot
-        change a decision or a reported number (see :mod:`.model`).
+        change a decision or a reported number.  Each switched part returns
+        only the entries it changes; one function assembles the new state.
         """
         from ..ops import casadi_ops
 
@@ -207,53 +209,135 @@ class CasadiEngine:
         st = {n: xs[i] for i, n in enumerate(L.state)}
         P = L.unpack_params([ps[i] for i in range(nP)])
         slots = obstacle_slots(S)
-        fsym = ca.SX.sym("f", 4 * len(slots))
+        n_slot = len(slots)
 
         def fn(name, ins, outs):
             return ca.Function(name, ins, [ca.vertcat(*outs)])
 
-        per_obs = [tuple(fsym[4 * j + q] for q in range(4)) for j in range(len(slots))]
-        comb = fn("smc_features", [fsym, ps], scan_step(ops, P, st, S, per_obstacle=per_obs))
-        scan_sw, clr_sw = [], []
+        def changed(new):
+            return [k for k in L.state if new[k] is not st[k]]
+
+        windows = [None] if S.rolling else list(S.windows)
+        now = scan_now(ops, P, st, S)
+        if S.rolling:
+            now = ops.and_(now, rolling_window(ops, P, st).valid)
+        seen = [obstacle_seen(ops, P, st, k, i) for k, i in slots]
+        if S.rolling:
+            seen = [ops.and_(q, in_wedge(ops, P, st, k, i)) for q, (k, i) in zip(seen, slots)]
+        gate = S.invalid == "ignore"
+        far4 = [ca.SX(v) for v in FAR_FEATURES]
+        parts, flag_exprs = [], []
+        if S.avoidance and slots:  # without obstacles every beam misses: the features are constant
+            for wi, w in enumerate(windows):
+                if S.raycast:
+                    sflags = ca.SX.sym("seen", max(1, n_slot))
+                    use = [sflags[q] > 0.5 for q in range(n_slot)] if gate else [True] * n_slot
+                    start = fn(f"smc_raystart{wi}", [xs, ps, sflags], raycast_start(ops, P, st, S, use, w))
+                    csym_b = ca.SX.sym("carry", start.size1_out(0))
+                    beam = fn(f"smc_beam{wi}", [csym_b],
+                              raycast_beam(ops, [csym_b[q] for q in range(csym_b.numel())], S))
+                    beams = beam.fold(S.beam_slots)  # a loop in C, one beam per iteration
+                    mz, mp, ms = ca.MX.sym("z", nS), ca.MX.sym("p", nP), ca.MX.sym("s", max(1, n_slot))
+                    exact = ca.Function(f"smc_ray{wi}", [mz, mp, ms], [beams(start(mz, mp, ms))[:4]])
+                    far_r = fn(f"smc_rayfar{wi}", [xs, ps, sflags], far4)
+                    any_seen = seen[0] if seen else None
+                    for q in seen[1:]:
+                        any_seen = ops.or_(any_seen, q)
+                    flag = ops.and_(now, any_seen) if (gate and seen) else now
+                    flag_exprs.append(ops.as_float(flag))
+                    parts.append(("ray", ca.Function.conditional(f"smc_raysw{wi}", [far_r], exact)))
+                else:
+                    far = fn(f"smc_far{wi}", [xs, ps], far4)
+                    for j, (kind, i) in enumerate(slots):
+                        exact = fn(f"smc_scan{wi}_{j}", [xs, ps],
+                                   obstacle_window_features(ops, P, st, S, kind, i, w))
+                        flag_exprs.append(ops.as_float(ops.and_(now, seen[j]) if gate else now))
+                        parts.append(("geo", ca.Function.conditional(f"smc_scansw{wi}_{j}", [far], exact)))
+        ctrl_flag = ops.as_float(control_now(ops, P, st))
+        pub_flag = ops.as_float(scan_publish_now(ops, P, st, S)) if S.avoidance else ca.SX(0)
+        seen_f = [ops.as_float(q) for q in seen] or [ca.SX(0)]
+        flags = fn("smc_flags", [xs, ps], [ctrl_flag, pub_flag] + flag_exprs + seen_f)
+        n_flag = 2 + len(flag_exprs)
+
+        # Combined features of this step's beams.
+        fsym = ca.SX.sym("f", 4 * max(1, len(parts)))
+        acc = None
+        for q in range(len(parts)):
+            acc = combine_features(ops, acc, tuple(fsym[4 * q + r] for r in range(4)))
+        acc = acc if acc is not None else tuple(far4)
+
+        # Finished scan -> its queue entries only.
+        published = scan_publish(ops, P, st, S, acc) if S.avoidance else dict(st)
+        pub_keys = changed(published)
+        pub_fn = fn("smc_publish", [xs, ps, fsym], [published[k] for k in pub_keys] or [ca.SX(0)])
+        pub_id = fn("smc_publish_id", [xs, ps, fsym], [st[k] for k in pub_keys] or [ca.SX(0)])
+        pub_sw = ca.Function.conditional("smc_publishsw", [pub_id], pub_fn)
+
+        # The law, on the state with the newly queued scan -> the entries it changes only.
+        qsym = ca.SX.sym("q", max(1, len(pub_keys)))
+        st_q = dict(st)
+        st_q.update({k: qsym[i] for i, k in enumerate(pub_keys)})
+        st_qo = odometry_publish(ops, P, st_q, S)  # the law reads odometry published at its instant
+        ruled = control_event(ops, P, st_qo, S)
+        law_keys = [k for k in L.state if ruled[k] is not st_qo[k]]
+        law_fn = fn("smc_law", [xs, ps, qsym], [ruled[k] for k in law_keys])
+        law_id = fn("smc_law_id", [xs, ps, qsym], [st_qo[k] for k in law_keys])
+        law_sw = ca.Function.conditional("smc_lawsw", [law_id], law_fn)
+
+        clr_sw = []
         for j, (kind, i) in enumerate(slots):
-            exact = fn(f"smc_scan{j}", [xs, ps], obstacle_features(ops, P, st, kind, i))
-            if S.invalid == "ignore":
-                far = fn(f"smc_scanfar{j}", [xs, ps], [ca.SX(v) for v in FAR_FEATURES])
-                exact = ca.Function.conditional(f"smc_scansw{j}", [far], exact)
-            scan_sw.append(exact)
             c_exact = fn(f"smc_clr{j}", [xs, ps], [obstacle_clearance(ops, P, st, kind, i, S)])
             # Far: the clearance is at least CLEARANCE_CAP, which is all a metric keeps of it.
             c_far = fn(f"smc_clrfar{j}", [xs, ps], [ca.SX(CLEARANCE_CAP)])
             clr_sw.append(ca.Function.conditional(f"smc_clrsw{j}", [c_far], c_exact))
-        seen = fn("smc_seen", [xs, ps], [ops.as_float(obstacle_seen(ops, P, st, k, i)) for k, i in slots]
-                  or [ca.SX(0)])
-        feat_sym = ca.SX.sym("feat", 3)
-        csym = ca.SX.sym("clr", len(slots))
-        new, _ = core_step(ops, P, st, tuple(feat_sym[q] for q in range(3)), S,
-                           clearances=[csym[j] for j in range(len(slots))])
-        core = ca.Function("smc_core", [xs, ps, feat_sym, csym], [ca.vertcat(*L.pack_state(new))])
-        near_idx = [L.si[f"near{j}"] for j in range(len(slots))]
 
-        z = ca.MX.sym("z", nS + nP)
-        zs, p = z[:nS], z[nS:]
-        if S.avoidance and slots:
-            flags = seen(zs, p)
+        # Everything else, and the new state, in one function.
+        lsym = ca.SX.sym("l", len(law_keys))
+        csym = ca.SX.sym("clr", max(1, n_slot))
+        st_f = dict(st_q)
+        st_f.update({k: lsym[i] for i, k in enumerate(law_keys)})
+        st_f = scan_accumulate(ops, P, odometry_publish(ops, P, st_f, S), S, acc)
+        st_f = plant_step(ops, P, st_f, S, clearances=[csym[j] for j in range(n_slot)])
+        final = fn("smc_final", [xs, ps, fsym, qsym, lsym, csym], L.pack_state(st_f))
+        near_idx = [L.si[f"near{j}"] for j in range(n_slot)]
+
+        z1 = ca.MX.sym("z1", nS)
+        p = ca.MX.sym("p", nP)
+        zs = z1
+        for _ in range(1):
+            fl = flags(zs, p)
             feats = []
-            for j, sw in enumerate(scan_sw):
-                feats.append(sw(flags[j], zs, p) if S.invalid == "ignore" else sw(zs, p))
-            feat = comb(ca.vertcat(*feats), p)
-        else:
-            feat = comb(ca.MX.zeros(4 * len(slots)), p)
-        for _ in range(S.steps_per_scan):
-            # Exact clearance only for the slots flagged near at this pose.
+            for kind, sw in parts:
+                q = 2 + len(feats)
+                if kind == "ray":
+                    feats.append(sw(fl[q], zs, p, fl[n_flag:n_flag + max(1, n_slot)]))
+                else:
+                    feats.append(sw(fl[q], zs, p))
+            fv = ca.vertcat(*feats) if feats else ca.MX.zeros(4)
+            qv = pub_sw(fl[1], zs, p, fv)
+            lv = law_sw(fl[0], zs, p, qv)
             clr = [sw(zs[near_idx[j]], zs, p) for j, sw in enumerate(clr_sw)]
-            zs = core(zs, p, feat, ca.vertcat(*clr) if clr else ca.MX(0, 1))
-        period = ca.Function("smc_period", [z], [ca.vertcat(zs, p)])
-        return period.fold(CHUNK_PERIODS)
+            zs = final(zs, p, fv, qv, lv, ca.vertcat(*clr) if clr else ca.MX.zeros(1))
+        one = ca.Function("smc_one", [z1, p], [zs])
+        if self.chunk_steps > 1:
+            # A rollout that touched an obstacle, diverged or ended is frozen: its metrics are final, so
+            # its steps are skipped.  (The one-step kernel of the traces runs every step, as numpy does.)
+            dead = ops.or_(ops.or_(st["collided"] > 0.5, st["diverged"] > 0.5),
+                           st["kp"] * P.dtp >= P.t_stop)
+            alive = fn("smc_alive", [xs, ps], [ops.as_float(ops.not_(dead))])
+            ident = ca.Function("smc_frozen", [z1, p], [z1])
+            one_sw = ca.Function.conditional("smc_onesw", [ident], one)
+        z = ca.MX.sym("z", nS + nP)
+        zs, pp = z[:nS], z[nS:]
+        for _ in range(self.unroll):
+            zs = one_sw(alive(zs, pp), zs, pp) if self.chunk_steps > 1 else one(zs, pp)
+        step = ca.Function("smc_steps", [z], [ca.vertcat(zs, pp)])
+        n = self.chunk_steps // self.unroll
+        return step.fold(n) if n > 1 else step
 
     def _key(self) -> str:
         S = self.layout.S
-        spec = repr(sorted(vars(S).items())) + str(CHUNK_PERIODS)
+        spec = repr(sorted(vars(S).items())) + f"{self.chunk_steps}/{self.unroll}"
         return hashlib.sha256((spec + _source_hash()).encode()).hexdigest()[:20]
 
     def _load(self):
@@ -291,12 +375,11 @@ class CasadiEngine:
         return fn
 
     def run(self, Z0, Pm, n_steps, *, progress=None, **_):
-        """Advance the state columns ``Z0`` by at least ``n_steps`` periods.
+        """Advance the state columns ``Z0`` by at least ``n_steps`` physics steps.
 
         Steps past a scenario's duration are masked out of every metric.
         """
-        S = self.layout.S
-        per_chunk = CHUNK_PERIODS * S.steps_per_scan
+        per_chunk = self.chunk_steps
         n_chunks = max(1, math.ceil(n_steps / per_chunk))
         R = Z0.shape[1]
         # Zero-copy evaluation: CasADi's (n_z x R) column-major matrix is numpy's
@@ -313,3 +396,20 @@ class CasadiEngine:
             if progress is not None:
                 progress(per_chunk)
         return z[:, : self.layout.n_state].T.copy()
+
+    def run_traced(self, Z0, Pm, n_steps):
+        """Like :meth:`run` (with a one-step kernel), plus traces at the control instants."""
+        R = Z0.shape[1]
+        nS = self.layout.n_state
+        buf, run = self._mapped_fn(R).buffer()
+        z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
+        out = np.empty_like(z)
+
+        def step(Z):
+            z[:, :nS] = Z.T
+            buf.set_arg(0, memoryview(z))
+            buf.set_res(0, memoryview(out))
+            run()
+            return out[:, :nS].T.copy()
+
+        return _traced(step, self.layout, Pm, np.array(Z0, dtype=float), n_steps)
