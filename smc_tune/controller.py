@@ -265,9 +265,9 @@ def _sig(ops, s, kind: str, phi):
     if kind == "sign":
         return ops.sign(s)
     if kind == "sat":
-        return ops.fmin(ops.fmax(s * (1.0 / phi), -1.0), 1.0)
+        return ops.fmin(ops.fmax(s / phi, -1.0), 1.0)
     if kind == "tanh":
-        return ops.tanh(s * (1.0 / phi))
+        return ops.tanh(s / phi)
     raise ValueError(f"unknown switching function {kind!r}")
 
 
@@ -313,18 +313,21 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     ex, ey = e
     c, s_ = cs
     nk = mem["nk"]
-    if inv_dt is None:
-        inv_dt = 1.0 / dt
+    # (Divide when 1/dt is not given: CasADi turns x * (1/dt) into x / dt, and the
+    # engines must do the same arithmetic.)
+    def rate(x):
+        return x * inv_dt if inv_dt is not None else x / dt
+
     alpha = P.deriv_alpha
 
     # Derivatives of the measured error: backward differences, optional filter,
     # zero until enough samples exist.
     have1 = ops.as_float(nk >= 1)
     have2 = ops.as_float(nk >= 2)
-    dex = have1 * (mem["dpx"] + alpha * ((ex - mem["epx"]) * inv_dt - mem["dpx"]))
-    dey = have1 * (mem["dpy"] + alpha * ((ey - mem["epy"]) * inv_dt - mem["dpy"]))
-    ddex = have2 * (mem["ddx"] + alpha * ((dex - mem["dpx"]) * inv_dt - mem["ddx"]))
-    ddey = have2 * (mem["ddy"] + alpha * ((dey - mem["dpy"]) * inv_dt - mem["ddy"]))
+    dex = have1 * (mem["dpx"] + alpha * (rate(ex - mem["epx"]) - mem["dpx"]))
+    dey = have1 * (mem["dpy"] + alpha * (rate(ey - mem["epy"]) - mem["dpy"]))
+    ddex = have2 * (mem["ddx"] + alpha * (rate(dex - mem["dpx"]) - mem["ddx"]))
+    ddey = have2 * (mem["ddy"] + alpha * (rate(dey - mem["dpy"]) - mem["ddy"]))
 
     # Avoidance decision (section 3.2) with optional hysteresis and hold time.
     mode = mem["mode"]

@@ -139,10 +139,11 @@ def beam_range(ops, sx, sy, dx, dy, ob, kind: str):
     ux, uy = ob.c * dx + ob.s * dy, -ob.s * dx + ob.c * dy
     # A direction parallel to a slab is given a tiny slope: the slab is then all
     # of the line (inside) or none of it (outside), as the exact test says.
-    ix = 1.0 / ops.where(ops.fabs(ux) < 1e-200, 1e-200, ux)
-    iy = 1.0 / ops.where(ops.fabs(uy) < 1e-200, 1e-200, uy)
-    t1x, t2x = (-ob.hx - lx) * ix, (ob.hx - lx) * ix
-    t1y, t2y = (-ob.hy - ly) * iy, (ob.hy - ly) * iy
+    # (Divisions, not products with 1/u: CasADi rewrites x * (1/u) as x / u.)
+    ux = ops.where(ops.fabs(ux) < 1e-200, 1e-200, ux)
+    uy = ops.where(ops.fabs(uy) < 1e-200, 1e-200, uy)
+    t1x, t2x = (-ob.hx - lx) / ux, (ob.hx - lx) / ux
+    t1y, t2y = (-ob.hy - ly) / uy, (ob.hy - ly) / uy
     tmin = ops.fmax(ops.fmin(t1x, t2x), ops.fmin(t1y, t2y))
     tmax = ops.fmin(ops.fmax(t1x, t2x), ops.fmax(t1y, t2y))
     hit = ops.and_(tmin <= tmax, tmin >= 0.0)

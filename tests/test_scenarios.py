@@ -104,3 +104,15 @@ def test_the_literal_rule_collides_in_the_faithful_model(paper_run):
     assert m["collided"] == 1.0
     assert 19.5 < m["collision_time"] < 22.5
     assert m["min_clearance"] < 0
+
+
+@pytest.mark.parametrize("name", list_scenarios())
+def test_every_shipped_scenario_starts_off_its_reference_and_tests_the_law(name):
+    sc = load_scenario(name)
+    hd, _ = sc.reference_at(0.0)
+    a = 0.1
+    e0 = math.hypot(hd[0] - (sc.start.x + a * math.cos(sc.start.psi)), hd[1] - (sc.start.y + a * math.sin(sc.start.psi)))
+    assert e0 >= 0.25
+    m = simulate([paper_gains()], [sc]).row()
+    # The initial error alone, decaying at the law's rate li/lp = 0.5 1/s, costs about e0^2 / (2 * 0.5).
+    assert m["collided"] == 1.0 or m["ise"] > 0.3 * e0 ** 2

@@ -830,7 +830,7 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
     ex, ey = hd[0] - (xo + P.a * co), hd[1] - (yo + P.a * so)
     if S.jitter:
         dt = ops.where(k < 0.5, P.dt, tau - st["t_prev"])
-        inv_dt = 1.0 / dt
+        inv_dt = None  # the law divides by dt
     else:
         dt, inv_dt = P.dt, P.inv_dt
     mem = {n: st[n] for n in LAW_MEMORY}
