@@ -134,7 +134,7 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
 
     import yaml
 
-    from .study import run_study
+    from .study import _fmt_j, run_study
 
     rows = []
     for path in paths:
@@ -162,10 +162,10 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
         print(f"  {'':<16}{'train J':>10}{'test J':>10}{'evals':>7}{'time s':>8}  vs best", file=out)
         for o in [s["baseline"]] + s["optimizers"]:
             j = o["train"]["objective"]
-            te = o.get("test", {}).get("objective")
             gap = f"{100 * (j - best) / best:+.1f} %" if best and o["train"]["feasible"] else \
                 ("infeasible" if not o["train"]["feasible"] else "")
-            print(f"  {o['name']:<16}{j:>10.4f}{(te if te is not None else float('nan')):>10.4f}"
+            te = _fmt_j(o["test"]["objective"]) if "test" in o else f"{'-':>10}"
+            print(f"  {o['name']:<16}{_fmt_j(j)}{te}"
                   f"{o.get('n_evaluations', 0):>7}{o.get('wall_time', 0):>8.2f}  {gap}", file=out)
         same = all(a["gains"] == b["gains"] for a, b in zip(summaries[1]["optimizers"], s["optimizers"]))
         print(f"  identical results for n_jobs 1 and 2: {same}", file=out)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from .errors import InputError, Interrupted
 
@@ -152,7 +153,8 @@ def _cmd_validate(a) -> int:
 
     st = load_study(a.study)
     sp = st.spec
-    print(f"{a.study}: valid study '{sp.name}': {len(sp.optimizers)} optimizer(s), "
+    print(f"{a.study}: valid study '{sp.name}' on the {Path(sp.config.profile).stem!r} plant: "
+          f"{len(sp.optimizers)} optimizer(s), "
           f"{len(sp.scenarios.train)} training and {len(sp.scenarios.test)} held-out scenario(s), "
           f"{len(sp.sweeps)} sweep(s)")
     return 0

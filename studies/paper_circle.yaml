@@ -1,4 +1,7 @@
-# The paper's experiment (section 4 of Riera et al. 2024), tuned automatically.
+# The paper's experiment (section 4 of Riera et al. 2024), tuned automatically on the realistic
+# plant: the `burger` profile (smc_tune/profiles/burger.yaml: firmware limits, 0.01 truncation,
+# 20 Hz odometry, rolling 5 Hz LiDAR scans, latencies, wheel lag, LDS-01 noise).  The report also
+# shows the paper's gains on the `ideal` plant, the paper's own reading.
 #
 # Baseline: the paper's hand-tuned gains (1, 0.5, 1e-6) with k = 0.01 (see
 # smc_tune/data/paper_baseline.yaml) and the literal avoidance rule.
@@ -12,6 +15,8 @@ name: paper_circle
 description: "The paper's circle with two boxes: gains (and the avoidance rule) tuned against the ISE"
 seed: 0
 n_jobs: 2
+config:
+  profile: burger
 scenarios:
   train: [paper_circle]
   test: [paper_circle_free, random_obstacles, line_obstacle, figure_eight, point_regulation]

@@ -152,3 +152,12 @@ def test_traces_of_both_engines_agree():
     for k in a.traces:
         if k != "d_near":  # beyond the reach of the rule the compiled engine does not compute it
             np.testing.assert_array_equal(a.traces[k], b.traces[k], err_msg=k)
+
+
+def test_a_scenario_meets_the_same_draws_in_any_batch():
+    # Draws are keyed on the scenario (a hash of its name), not on its position in the batch.
+    cfg = SimConfig(plant=BURGER)
+    alone = simulate(G[:1], ["figure_eight"], cfg, seed=2)
+    among = simulate(G[:1], ["paper_circle_free", "point_regulation", "figure_eight"], cfg, seed=2)
+    for k in METRICS:
+        np.testing.assert_array_equal(alone.metrics[k][:, 0], among.metrics[k][:, 2], err_msg=k)

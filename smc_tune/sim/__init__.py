@@ -151,7 +151,7 @@ class Simulator:
     Parameters are those of :func:`simulate`; besides, ``plants`` gives each
     scenario (each case) its own :class:`~smc_tune.plant.PlantConfig` (default:
     ``config.plant`` for all) and ``keys`` the key of its random draws
-    (default: its position), so that every gain vector meets the same draws.
+    (default: a hash of its name), so that every gain vector meets the same draws.
     """
 
     def __init__(self, scenarios, config: SimConfig | None = None, *, engine: str = "auto",

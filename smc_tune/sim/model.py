@@ -38,6 +38,7 @@ window and clearance) only where they can change something.
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
@@ -334,7 +335,7 @@ class Layout:
 
         Column ``b*M + m`` holds gains ``b`` on case ``m`` (scenario ``m`` under
         plant ``plants[m]``, default ``cfg.plant``; random draws keyed on
-        ``keys[m]``, default ``m``, so every gain vector meets the same draws).
+        ``keys[m]``, default :func:`scenario_key`, so every gain vector meets the same draws).
         ``overrides`` maps names of :data:`TUNABLE` settings to arrays of B
         values (one per gain row), for searches over the avoidance rule.
         ``seed`` (a whole number below 2**26) seeds every random effect.
@@ -382,7 +383,7 @@ class Layout:
             dtp = 1.0 / f
             n_scan = _whole(f / pl.scan_rate)
             vals = dict(common, **plant_values(pl, f, rb.track, ld.n_beams))
-            rkey = float(m if keys is None else keys[m])
+            rkey = float(scenario_key(sc) if keys is None else keys[m])
             vals.update({f"h_{n}": float(rng.key(NP, float(seed), rkey, rng.STREAMS[n]))
                          for n in ("noise", "drop", "jitter", "slip_r", "slip_l")})
             vals.update(n_ctrl=float(_whole(f / cs.control_rate)),
@@ -473,6 +474,14 @@ class Layout:
 
     def pack_state(self, st: dict) -> list:
         return [st[n] for n in self.state]
+
+
+def scenario_key(sc) -> int:
+    """The default key of a scenario's random draws: a stable hash of its name (below 2**26).
+
+    So a scenario meets the same draws whatever batch or position it is simulated in.
+    """
+    return zlib.crc32(sc.name.encode()) % (1 << 26)
 
 
 def plant_values(pl: PlantConfig, f: float, track: float, n_beams: int) -> dict:
