@@ -385,8 +385,8 @@ def write_report(results_dir) -> Path:
         if not names:
             continue
         doc.h(2, f"Per scenario: {'training' if part == 'train' else 'held out'}")
-        head = ["", "scenario", "ISE", "IAE", "max err [m]", "steady err [m]", "effort", "chattering",
-                "collision", "min clearance [m]"]
+        head = ["", "scenario", "ISE", "ISE (odometry)", "IAE", "max err [m]", "steady err [m]", "effort",
+                "chattering", "collision", "min clearance [m]"]
         trs = []
         for r in rows:
             if part not in r:
@@ -394,11 +394,12 @@ def write_report(results_dir) -> Path:
             for sc, m in r[part]["scenarios"].items():
                 col = f"at {m['collision_time']:.1f} s" if m["collided"] > 0.5 else "none"
                 ise = "contact" if m["collided"] > 0.5 else _fmt(m["ise"])
-                trs.append([r["name"], sc, ise, _fmt(m["iae"]), _fmt(m["max_error"], 3),
+                trs.append([r["name"], sc, ise, _fmt(m.get("ise_odom")), _fmt(m["iae"]), _fmt(m["max_error"], 3),
                             _fmt(m["ss_rms"], 3), _fmt(m["effort"]), _fmt(m["chattering"]), col,
                             _fmt(m["min_clearance"], 3)])
         doc.table(head, trs)
-    doc.p("Clearances are exact below 0.15 m and shown as 0.15 m above it.")
+    doc.p("ISE is that of the true pose (what a motion-capture system would score); ISE (odometry) is what the "
+          "robot believes. Clearances are exact below 0.15 m and shown as 0.15 m above it.")
 
     # -- figures ---------------------------------------------------------------------------------
     traces = summary.get("traces")
