@@ -36,7 +36,7 @@ def k_sweep(ks=(0.0, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1), scenario="paper_circl
 
     g = paper_gains()
     G = np.array([[g.lambda_p, g.lambda_i, g.lambda_d, k] for k in ks])
-    r = simulate(G, [scenario], engine="numpy", traces=True)
+    r = simulate(G, [scenario], traces=True)
     tr = r.traces
     t = tr["t"][0, 0]
     m = (t >= 9) & (t < 19)

@@ -108,7 +108,7 @@ def test_divergence_is_flagged_and_finite():
     cfg = SimConfig()
     S = Structure.of(cfg, 0, 0)
     L = Layout(S)
-    Z0 = L.initial_state([sc], 1)
+    Z0 = L.initial_state([sc], 1, cfg)
     Z0[L.si["x"]] = math.nan
     Pm = L.param_matrix(G[:1], cfg, [sc])
     Z = NumpyEngine(L).run(Z0, Pm, 50)
@@ -161,3 +161,22 @@ def test_a_scenario_meets_the_same_draws_in_any_batch():
     among = simulate(G[:1], ["paper_circle_free", "point_regulation", "figure_eight"], cfg, seed=2)
     for k in METRICS:
         np.testing.assert_array_equal(alone.metrics[k][:, 0], among.metrics[k][:, 2], err_msg=k)
+
+
+def test_plant_variations_are_per_rollout_parameters_of_one_kernel():
+    # A batch mixing plants (latency, lag, noise, slip, scale, limits, scan phase) gives each rollout what
+    # the same plant gives alone: every numeric plant setting is data of the one compiled kernel.
+    from smc_tune.sim import Simulator
+
+    plants = [BURGER,
+              BURGER.replace(cmd_latency=0.12, lag_tau=0.02, noise_sigma=0.03, scan_phase=0.13),
+              BURGER.replace(slip_left=0.04, wheel_scale_right=1.03, track_scale=0.97, limits="spec"),
+              BURGER.replace(odom_latency=0.07, control_jitter=0.005, scan_drop=0.25, wheel_max=None)]
+    sc = load_scenario("paper_circle").model_copy(update={"duration": 30.0})
+    mixed = Simulator([sc] * 4, SimConfig(plant=BURGER), plants=plants, keys=[9] * 4)
+    both = mixed.run(G[:2])
+    assert mixed._engine is not None and mixed.layout.S.q_cmd == 4  # one kernel, queues for the slowest
+    for m, p in enumerate(plants):
+        alone = simulate(G[:2], [sc], SimConfig(plant=p), keys=[9])
+        for k in METRICS:
+            np.testing.assert_array_equal(both.metrics[k][:, m], alone.metrics[k][:, 0], err_msg=f"{k} {m}")

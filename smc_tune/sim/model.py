@@ -417,12 +417,12 @@ class Layout:
             out[:, m] = [vals[n] for n in self.params]
         return out
 
-    def initial_state(self, scenarios: list, B: int, cfg: SimConfig | None = None, plants=None) -> np.ndarray:
-        """Initial states of the rollouts ``B gains x cases``, shape (n_state, B*M)."""
+    def initial_state(self, scenarios: list, B: int, cfg: SimConfig, plants=None) -> np.ndarray:
+        """Initial states of the rollouts ``B gains x cases``, shape (n_state, B*M) (``plants`` as in
+        :meth:`param_matrix`: the scan phase sets where the first rotation stands)."""
         M = len(scenarios)
         z = np.zeros((self.n_state, M))
         si, S = self.si, self.S
-        cfg = cfg or SimConfig()
         for m, sc in enumerate(scenarios):
             pl = plants[m] if plants is not None else cfg.plant
             f = pl.physics_hz(cfg.controller.control_rate)
