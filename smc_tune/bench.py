@@ -17,14 +17,16 @@ import math
 import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from .controller import ControllerSettings
+from .errors import InputError
 from .ops import SCALAR
+from .plant import load_profile
 from .scenario import load_scenario
 from .sim import SimConfig, Simulator, simulate
-from .plant import load_profile
 from .sim.model import Layout, Structure, physics_step
 
 PAPER_GAINS = (1.0, 0.5, 1e-6, 0.02)
@@ -56,7 +58,7 @@ def _gains(R, rng):
 
 
 def run(sizes=(1, 64, 1024), repeats=3, numpy_max=64, threads=2, out=sys.stdout,
-        scenarios=("paper_circle", "paper_circle_free")):
+        scenarios=("paper_circle", "paper_circle_free"), profile="burger"):
     """Throughput on the 90 s paper circle, with its two boxes and without.
 
     Rows: the ``ideal`` plant with 100 Hz control (9,000 steps per rollout, the
@@ -70,8 +72,9 @@ def run(sizes=(1, 64, 1024), repeats=3, numpy_max=64, threads=2, out=sys.stdout,
     configs = {
         "ideal, 100 Hz control": SimConfig(controller=ControllerSettings(control_rate=100.0),
                                            plant=load_profile("ideal")),
-        "burger (noise), 10 Hz": SimConfig(plant=load_profile("burger")),
+        f"{Path(profile).stem}, 10 Hz": SimConfig(plant=load_profile(profile)),
     }
+    realistic = list(configs)[1]
     ref_cfg = configs["ideal, 100 Hz control"]
     sc0 = load_scenario(scenarios[0])
     steps_per = int(round(sc0.duration * ref_cfg.physics_rate))
@@ -115,8 +118,8 @@ def run(sizes=(1, 64, 1024), repeats=3, numpy_max=64, threads=2, out=sys.stdout,
         print(f"{r['engine']:<20}{r['scenario']:<19}{r['plant']:<24}{r['rollouts']:>9}"
               f"{r['steps_per_s'] / 1e6:>11.3f}{r['rollouts_per_s']:>12.1f}{r['ratio']:>10.1f}"
               f"{r['ms_per_rollout']:>12.3f}{vs}", file=out)
-    same = _engines_agree(configs["burger (noise), 10 Hz"], sc0)
-    print(f"burger: compiled and numpy engines bit-identical on every metric: {same}", file=out)
+    same = _engines_agree(configs[realistic], sc0)
+    print(f"{realistic}: compiled and numpy engines bit-identical on every metric: {same}", file=out)
     return rows
 
 
@@ -181,6 +184,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="1,64,1024", help="rollout counts, comma-separated")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--profile", default="burger",
+                    help="plant profile of the realistic rows, set beside the ideal plant (default burger)")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     a = ap.parse_args(argv)
     if a.what == "study":
@@ -189,7 +194,11 @@ def main(argv=None) -> int:
             print(json.dumps(rows, indent=2))
         return 0
     sizes = tuple(int(s) for s in a.sizes.split(","))
-    rows = run(sizes, a.repeats, threads=a.threads,
+    try:
+        load_profile(a.profile)
+    except InputError as exc:
+        ap.error(str(exc))
+    rows = run(sizes, a.repeats, threads=a.threads, profile=a.profile,
                out=sys.stderr if a.json else sys.stdout)
     if a.json:
         print(json.dumps(rows, indent=2))
