@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 from typing import Callable, Literal
 
@@ -44,6 +44,8 @@ from .ops import NP
 
 __all__ = [
     "Gains",
+    "with_rule",
+    "RULE_FIELDS",
     "AvoidanceSettings",
     "ControllerSettings",
     "SMCController",
@@ -254,6 +256,38 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
         r_o=av.r_o, release=av.release_distance, hold=av.hold_time,
         u_avoid=av.u_avoid, w_avoid=av.w_avoid, turn_away=float(av.turn == "away"),
     )
+
+
+#: Rule settings a study may set per result: searched ones (numbers) and a variant's (any type).
+RULE_FIELDS = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "turn", "enabled", "phi")
+
+
+def with_rule(settings: ControllerSettings, rule: dict | None) -> ControllerSettings:
+    """``settings`` with a result's rule settings (``r_o``, ``release``, ``turn``, ..., and ``phi``).
+
+    The release distance is never below R_o, as in the simulator's per-candidate
+    overrides: a searched R_o beyond a fixed release moves the release with it,
+    and with no release given the rule's hysteresis stays what ``settings`` says.
+
+    >>> s = with_rule(ControllerSettings(), {"r_o": 0.3, "turn": "away"})
+    >>> s.avoidance.r_o, s.avoidance.release_distance, s.avoidance.turn
+    (0.3, 0.3, 'away')
+    """
+    if not rule:
+        return settings
+    unknown = [k for k in rule if k not in RULE_FIELDS]
+    if unknown:
+        raise ValueError(f"unknown rule setting(s) {', '.join(unknown)}; known: {', '.join(RULE_FIELDS)}")
+    av = settings.avoidance
+    ch = {k: v for k, v in rule.items() if k not in ("phi",)}
+    r_o = ch.get("r_o", av.r_o)
+    if "release" in ch:
+        if ch["release"] is not None:
+            ch["release"] = max(float(ch["release"]), r_o)
+    elif av.release is not None:
+        ch["release"] = max(av.release, r_o)
+    out = replace(settings, avoidance=replace(av, **ch))
+    return replace(out, phi=rule["phi"]) if "phi" in rule else out
 
 
 def _filter_alpha(settings: ControllerSettings) -> float:

@@ -138,14 +138,23 @@ def write_ros2(path, flat: dict, *, node: str = "smc_controller", provenance: di
             "# load with: ros2 run <pkg> <node> --ros-args --params-file " + path.name]
     for k, v in (provenance or {}).items():
         head.append(f"# {k}: {v}")
-    path.write_text("\n".join(head) + "\n" + body)
+    _atomic_write(path, "\n".join(head) + "\n" + body)
     return path
 
 
 def write_json(path, flat: dict, *, provenance: dict | None = None) -> Path:
     path = Path(path)
-    path.write_text(json.dumps({"parameters": flat, "provenance": provenance or {}}, indent=2) + "\n")
+    _atomic_write(path, json.dumps({"parameters": flat, "provenance": provenance or {}}, indent=2) + "\n")
     return path
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    """Write whole or not at all (a temporary file renamed over the target)."""
+    import os
+
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _check_types(flat: dict, source) -> None:
@@ -232,54 +241,71 @@ def reference_of(flat: dict):
     return ref
 
 
-def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2",
-                  node: str = "smc_controller", out=None) -> Path:
-    """Export a study's tuned gains (the best feasible optimizer by default)."""
-    from .scenario import load_scenario
+def _find_row(summary: dict, name: str):
+    rows = summary["optimizers"] + summary.get("combinations", [])
+    for r in rows:
+        if r["name"] == name:
+            return r
+    raise InputError(f"no result {name!r} in the summary; there are: {', '.join(r['name'] for r in rows)}")
 
+
+def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2",
+                  node: str = "smc_controller", out=None, force: bool = False) -> Path:
+    """Export a study's tuned gains: the best result that passes validation, by default.
+
+    A result that fails the study's gate (its validation set, or its training set
+    when the study has none) is refused with an :class:`InputError` naming why,
+    unless ``force``; the file then says so in its provenance.
+    """
     results_dir = Path(results_dir)
     spath = results_dir / "summary.json"
     try:
         summary = json.loads(spath.read_text())
     except FileNotFoundError:
         raise InputError(f"{results_dir}: no summary.json (run the study first)") from None
-    opts = summary["optimizers"]
-    if optimizer is not None:
-        chosen = [o for o in opts if o["name"] == optimizer]
-        if not chosen:
-            raise InputError(f"no optimizer {optimizer!r} in {spath}; there are: "
-                             f"{', '.join(o['name'] for o in opts)}")
-        row = chosen[0]
-    else:
-        feas = [o for o in opts if o["train"]["feasible"]]
-        if not feas:
-            raise InputError(f"{spath}: no optimizer found feasible gains; pass --optimizer to export "
-                             f"one anyway")
-        row = min(feas, key=lambda o: o["train"]["objective"])
+    except json.JSONDecodeError:
+        raise InputError(f"{spath}: not a valid summary (run the study again)") from None
     if fmt not in ("ros2", "json"):
         raise InputError(f"--format must be ros2 or json, got {fmt!r}")
-    cfg = summary["config"]["controller"]
-    av = dict(cfg["avoidance"])
-    rule = row.get("rule", {})
-    for k in ("r_o", "u_avoid", "w_avoid", "release", "hold_time"):
-        if k in rule:
-            av[k] = rule[k]
-    if "r_o" in rule and "release" not in rule and cfg["avoidance"]["release"] is None:
-        av["release"] = None
-    settings = ControllerSettings(**{**cfg, "phi": rule.get("phi", cfg["phi"]),
-                                     "avoidance": AvoidanceSettings(**av)})
+    gate_set = summary.get("gate_set", "validation")
+    if optimizer is not None:
+        row = _find_row(summary, optimizer)
+    elif summary.get("best"):
+        row = _find_row(summary, summary["best"])
+    else:
+        opts = summary["optimizers"]
+        if not force:
+            why = "; ".join(f"{o['name']}: {o['gate']['reason']}" for o in opts)
+            raise InputError(f"{spath}: no result passes the {gate_set} set, so nothing is exported ({why}); "
+                             f"--force exports the least bad one anyway")
+        row = min(opts, key=lambda o: (o["gate"]["passed"] is False,
+                                       *[p["n_collided"] for p in (o.get(gate_set) or {}).values()]))
+    passed = bool(row.get("gate", {}).get("passed"))
+    if not passed and not force:
+        raise InputError(f"{row['name']} fails the {gate_set} set ({row['gate']['reason']}): it is not exported; "
+                         f"--force exports it anyway")
+    from .controller import with_rule
+
+    cfg = dict(summary["config"]["controller"])
+    cfg["avoidance"] = AvoidanceSettings(**cfg["avoidance"])
+    settings = with_rule(ControllerSettings(**cfg), row.get("rule") or {})
     gains = Gains(**row["gains"])
-    ref = load_scenario(summary["scenarios"]["train"][0]).ref_coefficients
+    ref = summary["reference"]["coefficients"]
     flat = parameters_of(gains, settings, ref)
+
+    def counts(set_name):
+        return ", ".join(f"{lb} {p['collisions']}" for lb, p in (row.get(set_name) or {}).items()) or "-"
+
     prov = {"study": summary["study"], "study_file_sha256": summary["file_sha256"],
             "toolkit_version": __version__,
             "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "optimizer": row["name"], "method": row.get("method", ""), "seed": row.get("seed", ""),
-            "train_scenarios": ",".join(summary["scenarios"]["train"]),
-            "test_scenarios": ",".join(summary["scenarios"]["test"]),
-            "train_objective": row["train"]["objective"],
-            "test_objective": row.get("test", {}).get("objective"),
-            "reference": "of the first training scenario: " + summary["scenarios"]["train"][0]}
+            "result": row["name"], "method": row.get("method", ""), "seed": row.get("seed", ""),
+            "run": row.get("run", ""), "plant_profile": Path(str(summary["config"].get("profile", ""))).stem,
+            "train_contacts": counts("train"), "validation_contacts": counts("validation"),
+            "test_contacts": counts("test"),
+            "gate": (f"passes {gate_set}" if passed else f"FAILS {gate_set}, exported with --force: "
+                     f"{row['gate']['reason']}"),
+            "reference": "of the training scenario: " + summary["reference"]["scenario"]}
     if out is None:
         out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")
     if fmt == "ros2":

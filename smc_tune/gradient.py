@@ -249,4 +249,22 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
             tracker.evaluate(space.project(y_star)[None, :])
         except BudgetExhausted:
             return "budget", "; ".join(messages)
-    return "starts done", "; ".join(messages)
+    return convergence_verdict(messages), "; ".join(messages)
+
+
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def convergence_verdict(statuses) -> str:
+    """'converged (n/n starts)', or how many IPOPT starts stopped short and why.
+
+    >>> convergence_verdict(["Solve_Succeeded", "Maximum_Iterations_Exceeded"])
+    'not converged: 1/2 IPOPT starts stopped on Maximum_Iterations_Exceeded (raise max_iter)'
+    """
+    n = len(statuses)
+    bad = [s for s in statuses if s not in CONVERGED]
+    if not bad:
+        return f"converged ({n}/{n} starts)"
+    kinds = ", ".join(sorted(set(bad)))
+    hint = " (raise max_iter)" if "Maximum_Iterations_Exceeded" in bad else ""
+    return f"not converged: {len(bad)}/{n} IPOPT starts stopped on {kinds}{hint}"

@@ -1,14 +1,22 @@
-"""Objectives: rollouts over a scenario set turned into one number per candidate.
+"""Objectives: rollouts over a set of cases turned into one number per candidate.
 
 ``J(candidate) = aggregate_m cost_m`` with ``cost_m = ISE_m + sum_i w_i metric_{i,m}``
-and the aggregate over scenarios ``mean``, ``worst`` (max) or ``cvar`` (the mean
-of the worst ``1 - alpha`` fraction).  A candidate is *infeasible* if a rollout
-collided, diverged, or kept less than ``min_clearance`` from an obstacle.  A
-rollout that touched an obstacle stopped there and has no tracking score, so
-neither has the candidate (``value`` is NaN); the optimizers see
-``penalty * (1 + violation)`` (plus J where it exists): large, finite, and still
-ordered by how badly the constraint is broken -- a contact counts 1 plus the
-share of the scenario it cut off, so a later contact is less bad.  Never inf or NaN.
+over the cases ``m`` of a set (scenarios, or members of a family, each with its
+plant and random draws), and the aggregate ``mean``, ``worst`` (max) or ``cvar``
+(the mean of the worst ``1 - alpha`` fraction).
+
+Feasibility is a **chance constraint** over the set: at most ``epsilon`` of the
+cases may touch an obstacle (default 0: none), no case may diverge, the
+``clearance_quantile`` of the clearances of the collision-free cases must be at
+least ``min_clearance``, and, where set, the smoothness limits hold: the total
+variation of ``w`` per second driven (``max_tv_w_rate``) and the avoidance
+episodes per obstacle met (``max_avoid_per_obstacle``), so that a rule that
+toggles at every scan does not win.  A case that touched an obstacle stopped
+there and has no tracking score: ``J`` aggregates the collision-free cases only
+and is NaN when there are none.  The optimizers see ``penalty * (1 + violation)``
+(plus J where it exists) for an infeasible candidate: large, finite, and still
+ordered by how badly the constraints are broken -- a contact counts 1 plus the
+share of the case it cut off, so a later contact is less bad.  Never inf or NaN.
 
 Objectives are picklable top-level classes so that they cross process
 boundaries (joblib, Dask).
@@ -24,9 +32,11 @@ import numpy as np
 from .sim import SimConfig, Simulator
 from .space import SearchSpace
 
-__all__ = ["CostSpec", "Objective", "Evaluation", "aggregate"]
+__all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge", "case_costs", "derived_metrics",
+           "set_statistics", "quantile"]
 
-WEIGHTABLE = ("effort", "chattering", "time_avoiding", "iae", "itae", "ss_rms")
+#: Metrics an objective may weight (``tv_w_rate`` and ``avoid_per_obstacle`` are derived per case).
+WEIGHTABLE = ("effort", "chattering", "time_avoiding", "iae", "itae", "ss_rms", "tv_w_rate", "avoid_per_obstacle")
 
 
 @dataclass(frozen=True)
@@ -37,8 +47,15 @@ class CostSpec:
     weights: dict = field(default_factory=dict)  #: extra metric -> weight
     aggregate: str = "mean"  #: 'mean', 'worst' or 'cvar'
     alpha: float = 0.8  #: CVaR level: the mean of the worst (1 - alpha) share of scenarios
-    min_clearance: float = 0.0  #: hard constraint on the footprint clearance [m]
+    min_clearance: float = 0.0  #: the clearance quantile must be at least this [m]
     penalty: float = 1.0e3  #: added to J for an infeasible candidate
+    epsilon: float = 0.0  #: largest share of cases allowed to touch an obstacle (chance constraint)
+    clearance_quantile: float = 0.0  #: which quantile of the clearances is held to min_clearance (0: the least)
+    max_tv_w_rate: float | None = None  #: total variation of w per second driven, mean over cases [rad/s^2]
+    max_avoid_per_obstacle: float | None = None  #: avoidance episodes per obstacle, mean over cases
+    search_margin: float = 0.0
+    """Clearance [m] the search demands beyond ``min_clearance`` on the training set only, so that what
+    it finds keeps ``min_clearance`` on cases it has not seen (validation and test are judged without it)."""
 
     def __post_init__(self):
         if self.aggregate not in ("mean", "worst", "cvar"):
@@ -50,6 +67,26 @@ class CostSpec:
                 raise ValueError(f"objective.weights: unknown metric {k!r}; known: {', '.join(WEIGHTABLE)}")
         if self.penalty <= 0:
             raise ValueError("objective.penalty must be > 0")
+        if not 0 <= self.epsilon < 1:
+            raise ValueError(f"objective.epsilon must be in [0, 1), got {self.epsilon}")
+        if not 0 <= self.clearance_quantile < 1:
+            raise ValueError(f"objective.clearance_quantile must be in [0, 1), got {self.clearance_quantile}")
+        if self.search_margin < 0:
+            raise ValueError(f"objective.search_margin must be >= 0, got {self.search_margin}")
+        for n in ("max_tv_w_rate", "max_avoid_per_obstacle"):
+            v = getattr(self, n)
+            if v is not None and v <= 0:
+                raise ValueError(f"objective.{n} must be > 0, got {v}")
+
+    def for_search(self) -> "CostSpec":
+        """The spec the optimizers see: ``min_clearance`` raised by ``search_margin``."""
+        from dataclasses import replace
+
+        return replace(self, min_clearance=self.min_clearance + self.search_margin, search_margin=0.0)
+
+    def allowed_contacts(self, n_cases: int) -> int:
+        """Cases of ``n_cases`` that may touch an obstacle: ``floor(epsilon * n)``."""
+        return int(math.floor(self.epsilon * n_cases + 1e-9))
 
 
 def aggregate(costs: np.ndarray, how: str, alpha: float = 0.8) -> np.ndarray:
@@ -60,13 +97,89 @@ def aggregate(costs: np.ndarray, how: str, alpha: float = 0.8) -> np.ndarray:
     >>> aggregate(np.array([[1.0, 3.0]]), "mean")
     array([2.])
     """
-    if how == "mean":
-        return costs.mean(axis=1)
-    if how == "worst":
-        return costs.max(axis=1)
-    M = costs.shape[1]
-    n_tail = max(1, int(math.ceil((1 - alpha) * M - 1e-12)))
-    return np.sort(costs, axis=1)[:, -n_tail:].mean(axis=1)
+    costs = np.atleast_2d(np.asarray(costs, dtype=float))
+    if not np.isnan(costs).any():
+        if how == "mean":
+            return costs.mean(axis=1)
+        if how == "worst":
+            return costs.max(axis=1)
+        M = costs.shape[1]
+        n_tail = max(1, int(math.ceil((1 - alpha) * M - 1e-12)))
+        return np.sort(costs, axis=1)[:, -n_tail:].mean(axis=1)
+    # NaN marks a case with no score (a contact): aggregate the others, NaN if none.
+    out = np.full(costs.shape[0], np.nan)
+    for b, row in enumerate(costs):
+        ok = row[~np.isnan(row)]
+        if ok.size:
+            out[b] = aggregate(ok[None, :], how, alpha)[0]
+    return out
+
+
+def quantile(values, q: float) -> float:
+    """The ``q`` quantile of a sample as an order statistic (``inverted_cdf``): a value of the sample.
+
+    ``q = 0`` is the minimum; NaN entries are left out; NaN for an empty sample.
+
+    >>> quantile([3.0, 1.0, 2.0, 4.0], 0.05), quantile([3.0, 1.0, 2.0, 4.0], 0.5)
+    (1.0, 2.0)
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[~np.isnan(v)]
+    if v.size == 0:
+        return math.nan
+    if q <= 0:
+        return float(v.min())
+    return float(np.quantile(v, q, method="inverted_cdf"))
+
+
+def derived_metrics(metrics: dict, durations, n_obstacles) -> dict:
+    """Per-case smoothness metrics: ``tv_w_rate`` [rad/s^2] and ``avoid_per_obstacle``.
+
+    ``tv_w_rate`` is the total variation of the applied w over the time driven
+    (up to the contact for a colliding case); ``avoid_per_obstacle`` counts
+    avoidance episodes per obstacle of the case (NaN without obstacles).
+    """
+    dur = np.asarray(durations, dtype=float)[None, :]
+    driven = np.where(metrics["collided"] > 0.5, np.nan_to_num(metrics["collision_time"], nan=0.0), dur)
+    driven = np.maximum(driven, 1e-9)
+    nob = np.asarray(n_obstacles, dtype=float)[None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_obs = np.where(nob > 0, metrics["n_avoid"] / np.where(nob > 0, nob, 1.0), np.nan)
+    return {"tv_w_rate": metrics["tv_w"] / driven, "chattering_rate": metrics["chattering"] / driven,
+            "avoid_per_obstacle": per_obs * np.ones_like(metrics["n_avoid"])}
+
+
+def _nanmean_rows(a) -> np.ndarray:
+    out = np.full(a.shape[0], np.nan)
+    for b, row in enumerate(a):
+        ok = row[~np.isnan(row)]
+        if ok.size:
+            out[b] = ok.mean()
+    return out
+
+
+def set_statistics(metrics: dict, spec: "CostSpec", costs=None) -> dict:
+    """What a set of cases says of each candidate (rows of ``metrics``, (B, M) arrays).
+
+    Keys (each (B,)): ``n_cases``, ``n_collided``, ``n_diverged``, ``collision_rate``,
+    ``mean``, ``cvar``, ``worst`` (of the cost over the collision-free cases),
+    ``clearance_q`` (the spec's quantile of the collision-free clearances),
+    ``clearance_p5`` (their 5th percentile), ``tv_w_rate``, ``chattering_rate`` and
+    ``avoid_per_obstacle`` (means over cases).
+    """
+    c = metrics[spec.cost] if costs is None else costs
+    B, M = c.shape
+    col = metrics["collided"] > 0.5
+    clear = np.where(col, np.nan, metrics["min_clearance"])
+    return {
+        "n_cases": np.full(B, M), "n_collided": col.sum(axis=1), "n_diverged": (metrics["diverged"] > 0.5).sum(axis=1),
+        "collision_rate": col.mean(axis=1),
+        "mean": aggregate(c, "mean"), "cvar": aggregate(c, "cvar", spec.alpha), "worst": aggregate(c, "worst"),
+        "clearance_q": np.array([quantile(r, spec.clearance_quantile) for r in clear]),
+        "clearance_p5": np.array([quantile(r, 0.05) for r in clear]),
+        "tv_w_rate": _nanmean_rows(metrics["tv_w_rate"]), "chattering_rate": _nanmean_rows(metrics["chattering_rate"]),
+        "avoid_per_obstacle": _nanmean_rows(metrics["avoid_per_obstacle"]),
+    }
 
 
 @dataclass(frozen=True)
@@ -82,8 +195,95 @@ class Evaluation:
     per_scenario: dict  #: metric -> (n, M)
 
 
+@dataclass(frozen=True)
+class Verdict:
+    """What the constraints and the aggregate say of candidates, from their rollouts' metrics."""
+
+    value: np.ndarray  #: J (unpenalized; NaN when no case is collision-free), (n,)
+    penalized: np.ndarray  #: what optimizers see, (n,)
+    feasible: np.ndarray  #: (n,) bool
+    reason: list  #: '' or why infeasible, per candidate
+    stats: dict  #: :func:`set_statistics`
+    metrics: dict  #: the simulator's metrics with the derived ones, (n, M) each
+
+
+def case_costs(metrics: dict, spec: CostSpec) -> np.ndarray:
+    """``cost_m = metric_m + sum_i w_i metric_{i,m}`` per rollout, (n, M)."""
+    c = np.array(metrics[spec.cost], dtype=float)
+    for k, w in spec.weights.items():
+        c = c + w * metrics[k]
+    return c
+
+
+def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
+    """Aggregate, chance constraint, clearance quantile and smoothness of (n, M) rollout metrics."""
+    m = {k: np.array(v, dtype=float) for k, v in metrics.items()}
+    m.update(derived_metrics(m, [sc.duration for sc in scenarios], [len(sc.obstacle_list()) for sc in scenarios]))
+    sp = spec
+    costs = case_costs(m, sp)
+    J = aggregate(costs, sp.aggregate, sp.alpha)
+    st = set_statistics(m, sp, costs)
+    n, M = costs.shape
+    allowed = sp.allowed_contacts(M)
+    n_col = st["n_collided"]
+    clear_q = st["clearance_q"]
+    short = np.where(np.isnan(clear_q), n_col > 0, clear_q < sp.min_clearance)
+    tvw = np.nan_to_num(st["tv_w_rate"], nan=0.0)
+    apo = np.nan_to_num(st["avoid_per_obstacle"], nan=0.0)
+    rough = np.zeros(n)
+    if sp.max_tv_w_rate is not None:
+        rough += np.maximum(tvw / sp.max_tv_w_rate - 1.0, 0.0)
+    if sp.max_avoid_per_obstacle is not None:
+        rough += np.maximum(apo / sp.max_avoid_per_obstacle - 1.0, 0.0)
+    feasible = ~((n_col > allowed) | (st["n_diverged"] > 0) | short | (rough > 0))
+    durations = np.array([sc.duration for sc in scenarios])
+    cut = np.where(m["collided"] > 0.5, 1.0 + 1.0 - np.nan_to_num(m["collision_time"]) / durations, 0.0)
+    # Contacts beyond the allowed number count; the least bad ones (the latest) are forgiven.
+    cut_sorted = np.sort(cut, axis=1)  # a contact's cut is >= 1, a collision-free case's 0
+    cut_excess = np.array([row[M - (int(k) - allowed):].sum() if k > allowed else 0.0
+                           for row, k in zip(cut_sorted, n_col)])
+    violation = (np.maximum(sp.min_clearance - np.nan_to_num(clear_q, nan=0.0), 0.0) * short
+                 + cut_excess + m["diverged"].sum(axis=1) + rough)
+    J_known = np.where(np.isfinite(J), J, 0.0)
+    pen = np.where(feasible, J, J_known + sp.penalty * (1.0 + violation))
+    pen = np.where(np.isfinite(pen), pen, sp.penalty * 1e3)
+    names = [sc.name for sc in scenarios]
+    reasons = [_reason(m, st, sp, names, b, allowed, rough[b] > 0) if not feasible[b] else "" for b in range(n)]
+    return Verdict(value=J, penalized=pen, feasible=feasible, reason=reasons, stats=st, metrics=m)
+
+
+def _reason(m, st, sp: CostSpec, names, b, allowed, rough) -> str:
+    M = len(names)
+    why = []
+    div = [mm for mm in range(M) if m["diverged"][b, mm] > 0.5]
+    if div:
+        why.append(f"diverged on {len(div)}/{M} (first {names[div[0]]} at {m['divergence_time'][b, div[0]]:.1f} s)")
+    col = [mm for mm in range(M) if m["collided"][b, mm] > 0.5]
+    if len(col) > allowed:
+        mm = col[0]
+        where = (f"{names[mm]} at {m['collision_time'][b, mm]:.1f} s "
+                 f"(x={m['collision_x'][b, mm]:.3f}, y={m['collision_y'][b, mm]:.3f})")
+        why.append(f"collision on {where}" if M == 1 else
+                   f"contact in {len(col)}/{M} cases (allowed {allowed}; first: {where})")
+    q = st["clearance_q"][b]
+    if not math.isnan(q) and q < sp.min_clearance:
+        what = "clearance" if sp.clearance_quantile == 0 else f"{sp.clearance_quantile:g}-quantile of the clearance"
+        where = ""
+        if sp.clearance_quantile == 0:
+            clr = np.where(m["collided"][b] > 0.5, np.inf, m["min_clearance"][b])
+            where = f" on {names[int(np.argmin(clr))]}"
+        why.append(f"{what} {q:.3f} m < {sp.min_clearance} m{where}")
+    if rough:
+        if sp.max_tv_w_rate is not None and st["tv_w_rate"][b] > sp.max_tv_w_rate:
+            why.append(f"w varies {st['tv_w_rate'][b]:.2f} rad/s per s > {sp.max_tv_w_rate}")
+        if sp.max_avoid_per_obstacle is not None and st["avoid_per_obstacle"][b] > sp.max_avoid_per_obstacle:
+            why.append(f"{st['avoid_per_obstacle'][b]:.1f} avoidance episodes per obstacle > "
+                       f"{sp.max_avoid_per_obstacle}")
+    return "; ".join(why)
+
+
 class Objective:
-    """``J`` over a scenario set, on the batch simulator.
+    """``J`` over a set of cases, on the batch simulator.
 
     Parameters
     ----------
@@ -91,10 +291,10 @@ class Objective:
     scenarios : list of scenario names/paths/objects
     config : SimConfig
     spec : CostSpec
-    fixed_rule : dict, optional
-        Rule settings applied to every candidate (not searched).
     n_threads : int
         Threads of the compiled engine.
+    plants, keys : lists, optional
+        Per case: its plant and the key of its random draws (see :class:`~smc_tune.sim.Simulator`).
     """
 
     def __init__(self, space: SearchSpace, scenarios, config: SimConfig | None = None,
@@ -106,53 +306,26 @@ class Objective:
                              keys=keys)
         self.n_evaluations = 0
 
+    @classmethod
+    def from_cases(cls, space: SearchSpace, cases, config: SimConfig, spec: CostSpec | None = None, **kw):
+        """An objective over :class:`~smc_tune.family.Case` objects (their scenarios, plants and keys)."""
+        return cls(space, [c.scenario for c in cases], config, spec, plants=[c.plant for c in cases],
+                   keys=[c.key for c in cases], **kw)
+
     @property
     def scenario_names(self) -> tuple:
         return self.sim.names
-
-    def costs(self, metrics: dict) -> np.ndarray:
-        c = metrics[self.spec.cost].copy()
-        for k, w in self.spec.weights.items():
-            c = c + w * metrics[k]
-        return c
 
     def evaluate_x(self, x) -> Evaluation:
         """Score physical vectors ``x`` (n, dim) as they are (no repair)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         overrides = {n: x[:, j] for j, n in enumerate(self.space.rule_names, start=4)} or None
         res = self.sim.run(x[:, :4], overrides=overrides)
-        m = res.metrics
-        J = aggregate(self.costs(m), self.spec.aggregate, self.spec.alpha)
-        collided = m["collided"].max(axis=1) > 0.5
-        diverged = m["diverged"].max(axis=1) > 0.5
-        clear = m["min_clearance"].min(axis=1)
-        short = clear < self.spec.min_clearance
-        feasible = ~(collided | diverged | short)
-        durations = np.array([sc.duration for sc in self.sim.scenarios])
-        cut = np.where(m["collided"] > 0.5, 1.0 + 1.0 - np.nan_to_num(m["collision_time"]) / durations, 0.0)
-        violation = (np.maximum(self.spec.min_clearance - clear, 0.0)
-                     + cut.sum(axis=1) + m["diverged"].sum(axis=1))
-        J_known = np.where(np.isfinite(J), J, 0.0)
-        pen = np.where(feasible, J, J_known + self.spec.penalty * (1.0 + violation))
-        pen = np.where(np.isfinite(pen), pen, self.spec.penalty * 1e3)
-        reasons = []
-        names = self.scenario_names
-        for b in range(x.shape[0]):
-            why = []
-            for mm, nm in enumerate(names):
-                if m["diverged"][b, mm] > 0.5:
-                    why.append(f"diverged on {nm} at {m['divergence_time'][b, mm]:.1f} s")
-                elif m["collided"][b, mm] > 0.5:
-                    why.append(f"collision on {nm} at {m['collision_time'][b, mm]:.1f} s "
-                               f"(x={m['collision_x'][b, mm]:.3f}, y={m['collision_y'][b, mm]:.3f})")
-                elif m["min_clearance"][b, mm] < self.spec.min_clearance:
-                    why.append(f"clearance {m['min_clearance'][b, mm]:.3f} m < "
-                               f"{self.spec.min_clearance} m on {nm}")
-            reasons.append("; ".join(why))
+        v = judge(res.metrics, self.spec, self.sim.scenarios)
         self.n_evaluations += x.shape[0]
         y = np.array([self.space.to_y(row) for row in x])
-        return Evaluation(y=y, x=x, value=J, penalized=pen, feasible=feasible, reason=reasons,
-                          per_scenario={k: v.copy() for k, v in m.items()})
+        return Evaluation(y=y, x=x, value=v.value, penalized=v.penalized, feasible=v.feasible, reason=v.reason,
+                          per_scenario=v.metrics)
 
     def evaluate(self, y) -> Evaluation:
         """Score coordinates ``y`` (n, dim): infeasible ones are repaired by projection first.

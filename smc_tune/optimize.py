@@ -167,8 +167,13 @@ def _nelder_mead(tracker: Tracker, y0, seed, *, step, xatol, fatol):
         return "budget", ""
 
 
-def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun):
-    """pycma: ask/tell with each population scored in one batched simulator call."""
+def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun, stagnation):
+    """pycma: ask/tell with each population scored in one batched simulator call.
+
+    With ``stagnation`` the IPOP restarts (population times ``incpopsize`` each)
+    go on until a restart improves the best value by less than that share, or
+    the cap (``restarts``, the budget) is reached; the stop reason says which.
+    """
     import cma
 
     space = tracker.objective.space
@@ -183,10 +188,26 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
         return list(tracker.evaluate(np.array(X)))
 
     try:
-        _, es = cma.fmin2(None, list(y0), float(sigma0), opts, parallel_objective=batch,
-                          restarts=int(restarts), bipop=bool(bipop), incpopsize=incpopsize)
-        stop = ", ".join(f"{k}" for k in es.stop()) or "stopped"
-        return stop, ""
+        if stagnation is None or bipop:
+            _, es = cma.fmin2(None, list(y0), float(sigma0), opts, parallel_objective=batch,
+                              restarts=int(restarts), bipop=bool(bipop), incpopsize=incpopsize)
+            stop = ", ".join(f"{k}" for k in es.stop()) or "stopped"
+            return stop, ""
+        best = math.inf
+        pop = int(popsize or cma.CMAOptions().eval("popsize", loc={"N": space.dim}))  # pycma's default
+        for r in range(int(restarts) + 1):
+            es = cma.CMAEvolutionStrategy(list(y0), float(sigma0),
+                                          {**opts, "popsize": pop, "seed": int(seed) + 1 + 1000 * r})
+            while not es.stop():
+                X = es.ask()
+                es.tell(X, batch(X))
+            new = min(best, float(es.result.fbest))
+            if r > 0 and best - new <= stagnation * abs(best):
+                return (f"converged: restart {r} (population {pop}) improved the best by less than "
+                        f"{stagnation:g}"), ""
+            best = new
+            pop = int(math.ceil(pop * incpopsize))
+        return f"restart cap ({restarts}) reached", ""
     except BudgetExhausted:
         return "budget", ""
 
@@ -215,6 +236,8 @@ class CMAOptions(_Options):
     bipop: bool = False  #: BIPOP: alternate large and small populations over the restarts
     incpopsize: float = Field(2.0, ge=1)
     tolfun: float = Field(1e-9, gt=0)
+    stagnation: float | None = Field(None, gt=0, lt=1)
+    """Restart (IPOP) until a restart improves the best by less than this share; None: all ``restarts``."""
 
 
 class CasadiOptions(_Options):

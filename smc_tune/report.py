@@ -151,8 +151,11 @@ def _fig_convergence(path, summary):
             continue
         n, b = zip(*h)
         ax.step(n, b, where="post", label=o["name"])
-    bj = summary["baseline"]["train"]["objective"]
-    if bj is not None and summary["baseline"]["train"]["feasible"]:  # a colliding baseline has no score
+    from .study.selection import set_objective
+
+    bt = summary["baseline"].get("train") or {}
+    bj = set_objective(bt)
+    if math.isfinite(bj) and all(p["feasible"] for p in bt.values()):  # a colliding baseline has no score
         ax.axhline(bj, color="k", ls=":", lw=1, label="baseline (paper)")
     ax.set_xlabel("evaluations")
     ax.set_ylabel("best feasible training objective")
@@ -281,169 +284,312 @@ def _inline(text: str) -> str:
 
 
 def _rows(summary):
-    extra = [summary["baseline_ideal"]] if summary.get("baseline_ideal") else []
-    return [summary["baseline"]] + extra + summary["optimizers"]
+    from .study.selection import all_rows
+
+    return all_rows(summary)
 
 
-def _contact(part: dict) -> str | None:
-    """'contact at 20.7 s on paper_circle' for the first scenario a run touched, else None."""
-    for sc, m in part.get("scenarios", {}).items():
-        if m.get("collided", 0) > 0.5:
-            return f"contact at {m['collision_time']:.1f} s on {sc}"
-    return None
+def _num(v, nd=3):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
 
 
-def _fmt_j(part: dict | None) -> str:
-    """An objective, or the contact that leaves a run without one."""
-    if part is None:
+def _ci(d, nd=3):
+    if not d or d.get("value") is None:
         return "-"
-    if part.get("objective") is None:
-        return _contact(part) or "-"
-    return _fmt(part["objective"])
+    c = d.get("ci95")
+    return f"{d['value']:+.{nd}f}" + (f" [{c[0]:+.{nd}f}, {c[1]:+.{nd}f}]" if c else "")
+
+
+def _part_j(p):
+    """Mean ISE over the collision-free cases, or that every case touched."""
+    if p is None:
+        return "-"
+    if p.get("mean") is None or not math.isfinite(p["mean"]):
+        return f"contact in {p['collisions']}"
+    return _fmt(p["mean"])
+
+
+def _fig_overlay(path, out, summary, files, scenario_of):
+    """Held-out runs of a family drawn over each other, contacts marked."""
+    plt = _plt()
+    rows = sorted({f["row"] for f in files})
+    fig, axes = plt.subplots(1, len(rows), figsize=(5.4 * len(rows), 5.2), squeeze=False)
+    colors = {"baseline": "#d62728"}
+    for ax, row in zip(axes[0], rows):
+        n_hit = 0
+        mine = [f for f in files if f["row"] == row]
+        for f in mine:
+            tr = _read_csv(out / summary["traces"]["dir"] / f["file"])
+            sc = scenario_of(f["case"])
+            if sc is not None:
+                for ob in sc.obstacle_list():
+                    from matplotlib.patches import Circle, Polygon
+
+                    if ob.kind == "box":
+                        ax.add_patch(Polygon(ob.corners(), closed=True, fc="#8d6e63", ec="none", alpha=0.25))
+                    else:
+                        ax.add_patch(Circle(ob.center, ob.radius, fc="#8d6e63", ec="none", alpha=0.25))
+            hit = np.flatnonzero(tr["clearance"] < 0)
+            end = hit[0] + 1 if hit.size else len(tr["t"])
+            ax.plot(tr["hx"][:end], tr["hy"][:end], color=colors.get(row, "#1f77b4"), lw=0.7, alpha=0.7)
+            if hit.size:
+                n_hit += 1
+                ax.plot(tr["x"][hit[0]], tr["y"][hit[0]], "kx", ms=7, mew=2)
+        ax.plot(tr["hdx"], tr["hdy"], "k--", lw=0.8)
+        ax.set_aspect("equal")
+        ax.set_title(f"{row}: {n_hit}/{len(mine)} runs touch (x)", fontsize=9)
+        ax.set_xlabel("x [m]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("y [m]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def _fig_spread(path, summary):
+    """Training J of every run (seed x variant) of each optimizer, and the one chosen on validation."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 3.4))
+    for i, o in enumerate(summary["optimizers"]):
+        for r in o.get("runs", []):
+            ok = r["feasible"] and r["fun"] is not None
+            mark = "o" if r["gate"]["passed"] else "x"
+            ax.plot(i + (0.12 if r.get("variant") == "away" else 0.0), r["fun"] if ok else np.nan, mark,
+                    color="#1f77b4" if r["name"] != o.get("run") else "#2ca02c", ms=7)
+            if not ok:
+                ax.annotate("no feasible", (i, 0), fontsize=7)
+    ax.set_xticks(range(len(summary["optimizers"])), [o["name"] for o in summary["optimizers"]], fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("training J of each run")
+    ax.set_title("Seed spread (o: passes validation, x: fails; green: the run shown)", fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def write_report(results_dir) -> Path:
     """Write ``report.md``, ``report.html`` and the figures of a results folder."""
-    from .scenario import load_scenario
+    from .scenario import load_scenario, scenario_from_dict  # noqa: F401
 
     out = Path(results_dir)
     try:
         summary = json.loads((out / "summary.json").read_text())
     except FileNotFoundError:
         raise InputError(f"{out}: no summary.json (run the study first)") from None
+    except json.JSONDecodeError:
+        raise InputError(f"{out}/summary.json: not a valid summary (run the study again)") from None
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
+    for old in fig_dir.glob("*.png"):
+        old.unlink()
     doc = _Doc()
     name = summary["study"]
     base = summary["baseline"]
     rows = _rows(summary)
     best_name = summary.get("best")
     best = next((o for o in summary["optimizers"] if o["name"] == best_name), None)
+    sets = summary["sets"]
+    gate_set = summary.get("gate_set", "validation")
+    plant = Path(str(summary.get("config", {}).get("profile", "ideal"))).stem
+    ob = summary["objective"]
 
     doc.h(1, f"smc_tune study: {name}")
     doc.p(summary.get("description", ""))
-    doc.p(f"Training scenarios: `{', '.join(summary['scenarios']['train'])}`; held out: "
-          f"`{', '.join(summary['scenarios']['test']) or 'none'}`. Objective: {summary['objective']['cost']} "
-          f"({summary['objective']['aggregate']} over scenarios), infeasible if the footprint touches an "
-          f"obstacle or keeps less than {summary['objective']['min_clearance']} m. Study file sha256 "
+    desc = []
+    for s in ("train", "validation", "test"):
+        parts = sets.get(s, {}).get("parts", [])
+        if parts:
+            desc.append(f"**{s}**: " + "; ".join(f"{p['label']}, {p['n']} case(s)" for p in parts))
+    doc.p(" · ".join(desc))
+    doc.p(f"Plant: the `{plant}` profile, with each family's variations drawn per case. Objective: "
+          f"{ob['cost']} ({ob['aggregate']} over the collision-free cases of a set). Feasible: at most "
+          f"{ob.get('epsilon', 0):g} of the cases touch an obstacle, the "
+          f"{ob.get('clearance_quantile', 0):g}-quantile of the clearance at least {ob['min_clearance']} m"
+          + (f", w's total variation at most {ob['max_tv_w_rate']} rad/s per second" if ob.get("max_tv_w_rate") else "")
+          + (f", at most {ob['max_avoid_per_obstacle']} avoidance episodes per obstacle"
+             if ob.get("max_avoid_per_obstacle") else "")
+          + f". The best result is chosen on the {gate_set} set among the results that pass it; the test set is "
+          "reported only. A run that touches an obstacle stops there: it has a contact, not a score, so no "
+          "percentage is ever given against it. Study file sha256 "
           f"`{summary['file_sha256'][:12]}`, smc_tune {summary['toolkit_version']}, {summary['date']}, "
           f"{summary['n_jobs']} job(s), {summary.get('wall_time_total', summary['wall_time']):.1f} s.")
 
     # -- verdict -----------------------------------------------------------------------------
     doc.h(2, "Verdict")
-    lines = []
-    bt = base["train"]
-    plant = Path(str(summary.get("config", {}).get("profile", "ideal"))).stem
-    doc.p(f"Plant: the `{plant}` profile (smc_tune/profiles); a run that touches an obstacle stops there and "
-          "has a contact, not a score, so no percentage is given against it.")
-    lines.append(f"**Paper's gains, literal rule**: training objective {_fmt_j(bt)}; "
-                 + ("collision-free." if bt["feasible"] else f"infeasible: {bt['reason']}."))
-    bi = summary.get("baseline_ideal")
-    if bi:
-        lines.append(f"**Paper's gains on the ideal plant** (the paper's reading): training objective "
-                     f"{_fmt_j(bi['train'])}; "
-                     + ("collision-free." if bi["train"]["feasible"] else f"infeasible: {bi['train']['reason']}."))
-    comp = summary.get("comparison", {})
-    for key, label in (("tuned_gains_literal_rule", "Tuned gains, literal rule"),
-                       ("tuned_gains_tuned_rule", "Tuned gains, tuned rule")):
-        if key in comp:
-            r = next(o for o in summary["optimizers"] if o["name"] == comp[key])
-            t = r["train"]
-            clear = min(sc["min_clearance"] for sc in t["scenarios"].values())
-            lines.append(f"**{label}** (`{r['name']}`): training objective {_fmt_j(t)}; "
-                         + (f"collision-free, minimum clearance {clear:.3f} m." if t["feasible"]
-                            else f"still infeasible: {t['reason']}."))
-    if best is None:
-        lines.append("**No optimizer found feasible gains**: nothing is reported as tuned.")
-    for ln in lines:
-        doc.p(ln)
+    tparts = sets.get("test", {}).get("parts", [])
+    t0 = tparts[0]["label"] if tparts else None
 
-    # -- gains table ---------------------------------------------------------------------------
-    doc.h(2, "Gains")
-    rule_keys = sorted({k for r in rows for k in r.get("rule", {})})
-    head = ["", *[SYMBOL[g] for g in GAINS], *[SYMBOL.get(k, k) for k in rule_keys], "root margin",
-            "train J", "test J", "vs paper (train)", "evaluations", "time [s]", "feasible"]
+    def said(r):
+        g = r.get("gate", {})
+        tp = (r.get("test") or {}).get(t0) if t0 else None
+        held = (f"on the test part {t0}: contacts {tp['collisions']}, mean ISE {_part_j(tp)}, 5th-percentile "
+                f"clearance {_num(tp.get('clearance_p5'))} m" if tp else "no test set")
+        return (f"**{r['name']}**: " + ("passes" if g.get("passed") else "**fails**") + f" {gate_set}"
+                + ("" if g.get("passed") else f" ({g.get('reason')})") + f"; {held}.")
+
+    for r in rows:
+        doc.p(said(r))
+    if best is None:
+        doc.p(f"**No result passes the {gate_set} set: nothing was exported.** `smc-tune export --force` writes "
+              "the least bad one anyway, marked as failing in its provenance.")
+    else:
+        doc.p(f"**Exported: {best['name']}** (run `{best.get('run', best['name'])}`), chosen on {gate_set}.")
+
+    # -- the table of every row ----------------------------------------------------------------
+    doc.h(2, "Every row on every set")
+    head = ["", "set", "part", "contacts", "mean ISE", "CVaR ISE", "p5 clearance [m]", "chattering [/s]",
+            "avoid / obstacle", "feasible"]
     trs = []
     for r in rows:
-        tj = r["train"]["objective"]
-        comparable = (r is not base and bt["feasible"] and r["train"]["feasible"]
-                      and tj is not None and bt["objective"] is not None)
-        imp = f"{100 * (bt['objective'] - tj) / bt['objective']:+.1f} %" if comparable else "-"
-        trs.append([r["name"], *[_fmt(r["gains"][g]) for g in GAINS],
-                    *[_fmt(r.get("rule", {}).get(k)) for k in rule_keys], _fmt(r["root_margin"], 3),
-                    _fmt_j(r["train"]), _fmt_j(r.get("test")), imp, r.get("n_evaluations", "-"),
-                    _fmt(r.get("wall_time")) if "wall_time" in r else "-",
-                    "yes" if r["train"]["feasible"] else "**no**"])
+        for s in ("train", "validation", "test"):
+            for label, p in (r.get(s) or {}).items():
+                trs.append([r["name"], s, label, p["collisions"], _part_j(p),
+                            _fmt(p.get("cvar")) if p.get("cvar") is not None else "-",
+                            _num(p.get("clearance_p5")), _num(p.get("chattering_rate"), 2),
+                            _num(p.get("avoid_per_obstacle"), 2), "yes" if p["feasible"] else "**no**"])
     doc.table(head, trs)
-    doc.p("Improvement is the reduction of the training objective relative to the paper's gains "
-          "(positive: better), given only when both are collision-free. Rule settings left blank are the "
-          "study's (the paper's literal rule). Held-out collisions are in the per-scenario tables.")
+    doc.p("Mean and CVaR ISE are over the cases that did not touch an obstacle (CVaR: the mean of the worst "
+          f"{100 * (1 - ob['alpha']):.0f} %); clearances are exact below 0.15 m and shown as 0.15 m above it; "
+          "chattering is the total variation of u and w per second driven.")
 
-    # -- per scenario --------------------------------------------------------------------------
-    for part in ("train", "test"):
-        names = summary["scenarios"][part]
-        if not names:
-            continue
-        doc.h(2, f"Per scenario: {'training' if part == 'train' else 'held out'}")
-        head = ["", "scenario", "ISE", "ISE (odometry)", "IAE", "max err [m]", "steady err [m]", "effort",
-                "chattering", "collision", "min clearance [m]"]
-        trs = []
-        for r in rows:
-            if part not in r:
-                continue
-            for sc, m in r[part]["scenarios"].items():
-                col = f"at {m['collision_time']:.1f} s" if m["collided"] > 0.5 else "none"
-                ise = "contact" if m["collided"] > 0.5 else _fmt(m["ise"])
-                trs.append([r["name"], sc, ise, _fmt(m.get("ise_odom")), _fmt(m["iae"]), _fmt(m["max_error"], 3),
-                            _fmt(m["ss_rms"], 3), _fmt(m["effort"]), _fmt(m["chattering"]), col,
-                            _fmt(m["min_clearance"], 3)])
-        doc.table(head, trs)
-    doc.p("ISE is that of the true pose (what a motion-capture system would score); ISE (odometry) is what the "
-          "robot believes. Clearances are exact below 0.15 m and shown as 0.15 m above it.")
+    # -- intervals ------------------------------------------------------------------------------
+    doc.h(2, "Against the paper's gains: paired bootstrap 95 % intervals")
+    trs = []
+    for r in rows:
+        for s, parts in (r.get("vs_baseline") or {}).items():
+            for label, d in parts.items():
+                ise = d["ise"]
+                ise_s = _ci(ise) if ise.get("value") is not None else \
+                    f"- (only {ise['n']} case(s) where neither touches)"
+                trs.append([r["name"], s, label, _ci(d["collision_rate"], 2), ise_s, _ci(d["row_ise"])])
+    if trs:
+        doc.table(["", "set", "part", "contact rate - paper's", "ISE - paper's (both collision-free)",
+                   "own mean ISE"], trs)
+        doc.p("Intervals from scipy.stats.bootstrap (paired over the cases, percentile method, "
+              f"{summary.get('search', {}) and ''}resamples as set in the study). The ISE difference exists only on "
+              "cases where neither run touched an obstacle.")
+
+    # -- gains -----------------------------------------------------------------------------------
+    doc.h(2, "Gains and rule")
+    rule_keys = sorted({k for r in rows for k in r.get("rule", {})})
+    head = ["", *[SYMBOL[g] for g in GAINS], *[SYMBOL.get(k, k) for k in rule_keys], "root margin",
+            "evaluations", "time [s]", "stop"]
+    trs = []
+    for r in rows:
+        trs.append([r["name"], *[_fmt(r["gains"][g]) for g in GAINS],
+                    *[(r.get("rule", {}).get(k) if isinstance(r.get("rule", {}).get(k), str)
+                       else _fmt(r.get("rule", {}).get(k))) for k in rule_keys],
+                    _fmt(r["root_margin"], 3), r.get("n_evaluations", "-"),
+                    _fmt(r.get("wall_time")) if "wall_time" in r else "-", r.get("stop_reason", "-")])
+    doc.table(head, trs)
+    doc.p("Rule settings left blank are the study's (the paper's literal rule: turn left, no hysteresis).")
+
+    # -- seeds -------------------------------------------------------------------------------------
+    spread_rows = []
+    for o in summary["optimizers"]:
+        sp = o.get("spread", {})
+        for r in o.get("runs", []):
+            gp = r.get(gate_set, {})
+            spread_rows.append([o["name"], r["name"], r.get("seed"), r.get("variant") or "-",
+                                _fmt(r["fun"]) if r["feasible"] else "none feasible",
+                                ", ".join(f"{p['collisions']}" for p in gp.values()),
+                                "pass" if r["gate"]["passed"] else "fail", r.get("stop_reason", ""),
+                                "**shown**" if r["name"] == o.get("run") else ""])
+    if spread_rows:
+        doc.h(2, "Every run: seeds and rule variants")
+        doc.table(["optimizer", "run", "seed", "variant", "train J", f"{gate_set} contacts", "gate", "stop", ""],
+                  spread_rows)
+        for o in summary["optimizers"]:
+            sp = o.get("spread", {})
+            if sp.get("n_feasible"):
+                doc.p(f"`{o['name']}`: {sp['n_runs']} run(s), {sp['n_feasible']} feasible on train; training J best "
+                      f"{_fmt(sp['best'])}, median {_fmt(sp['median'])}, worst {_fmt(sp['worst'])}.")
+        _fig_spread(fig_dir / "seed_spread.png", summary)
+        doc.img("figures/seed_spread.png", "Training J of every run of each optimizer.")
 
     # -- figures ---------------------------------------------------------------------------------
     traces = summary.get("traces")
-    if traces and best is not None:
-        sc_name = traces["scenarios"][0]
-        sc = load_scenario(summary["scenarios"]["train"][0])
-        tb = _read_csv(out / traces["dir"] / f"baseline__{sc_name}.csv")
-        tt = _read_csv(out / traces["dir"] / f"{best['name']}__{sc_name}.csv")
-        names = ("paper gains", f"tuned ({best['name']})")
-        doc.h(2, f"Baseline against the best tuned gains on {sc_name}")
-        _fig_trajectory(fig_dir / "trajectory.png", sc, tb, tt, names, summary)
-        doc.img("figures/trajectory.png", "Trajectory of the tracked point with obstacles and the footprint "
-                "(cf. the paper's Fig. 4); a thick outline marks a contact.")
-        for key, ylabel, title, fig in (("u", "u [m/s]", "Linear velocity (cf. Fig. 5)", "u"),
-                                        ("w", "w [rad/s]", "Angular velocity (cf. Fig. 6)", "w"),
-                                        ("ex", "x-error [m]", "Position error in x (cf. Fig. 7)", "ex"),
-                                        ("ey", "y-error [m]", "Position error in y (cf. Fig. 8)", "ey")):
-            _fig_signal(fig_dir / f"{fig}.png", key, ylabel, title, tb, tt, names)
-            doc.img(f"figures/{fig}.png", f"{title}; shaded: the avoidance rule in command.")
+    cases_by_name = {}
+
+    def scenario_of(case_name):
+        if case_name in cases_by_name:
+            return cases_by_name[case_name]
+        sc = None
+        try:
+            sc = _case_scenario(summary, case_name)
+        except Exception:  # noqa: BLE001 - a figure without obstacles is still a figure
+            sc = None
+        cases_by_name[case_name] = sc
+        return sc
+
+    if traces:
+        files = traces["files"]
+        obstacle_cases = []
+        for f in files:
+            if f["case"] not in obstacle_cases and (scenario_of(f["case"]) is not None
+                                                    and scenario_of(f["case"]).obstacle_list()):
+                obstacle_cases.append(f["case"])
+        singles = [c for c in obstacle_cases if not any(f["case"] == c and f["set"] == "test" and "[" in c
+                                                        for f in files)][:4]
+        fam_test = [c for c in obstacle_cases if c not in singles][:2]
+        shown_best = best["name"] if best else None
+        for k, case in enumerate(singles + fam_test):
+            sc = scenario_of(case)
+            byrow = {f["row"]: f for f in files if f["case"] == case}
+            if "baseline" not in byrow or shown_best not in byrow:
+                continue
+            tb = _read_csv(out / traces["dir"] / byrow["baseline"]["file"])
+            tt = _read_csv(out / traces["dir"] / byrow[shown_best]["file"])
+            names = ("paper gains", f"tuned ({shown_best})")
+            fn = f"trajectory_{k}.png"
+            _fig_trajectory(fig_dir / fn, sc, tb, tt, names, summary)
+            if k == 0:
+                doc.h(2, "Trajectories on obstacle cases")
+            doc.img(f"figures/{fn}", f"{case}: tracked point with obstacles and the footprint; a thick outline "
+                    "marks a contact.")
+            if k == 0:
+                for key, ylabel, title, fig in (("u", "u [m/s]", "Linear velocity (cf. Fig. 5)", "u"),
+                                                ("w", "w [rad/s]", "Angular velocity (cf. Fig. 6)", "w"),
+                                                ("ex", "x-error [m]", "Position error in x (cf. Fig. 7)", "ex"),
+                                                ("ey", "y-error [m]", "Position error in y (cf. Fig. 8)", "ey")):
+                    _fig_signal(fig_dir / f"{fig}.png", key, ylabel, f"{title}, {case}", tb, tt, names)
+                    doc.img(f"figures/{fig}.png", f"{title} on {case}; shaded: the avoidance rule in command.")
+        fam = [f for f in files if f["set"] == "test" and "[" in f["case"]]
+        if fam:
+            doc.h(2, "Held-out family runs")
+            _fig_overlay(fig_dir / "family_overlay.png", out, summary, fam, scenario_of)
+            n = len({f["case"] for f in fam})
+            doc.img("figures/family_overlay.png", f"The first {n} test cases of {fam[0]['part']}, each with its "
+                    "own boxes (shaded) and plant; x marks a contact, where the run stops.")
     doc.h(2, "Convergence")
     _fig_convergence(fig_dir / "convergence.png", summary)
-    doc.img("figures/convergence.png", "Best feasible training objective against evaluations, per optimizer.")
+    doc.img("figures/convergence.png", "Best feasible training objective against evaluations, for the run shown "
+            "of each optimizer.")
     for sw_name, sw in summary.get("sweeps", {}).items():
         if len(sw["params"]) == 2:
             doc.h(2, f"Landscape: {' x '.join(SYMBOL.get(p, p) for p in sw['params'])}")
             fname = f"landscape_{sw_name}.png"
             _fig_landscape(fig_dir / fname, out, summary, sw_name, sw)
-            doc.img(f"figures/{fname}", "Objective over the sweep with the optimizers' best-so-far paths "
-                    "(projected: the optimizers also move the other gains).")
+            doc.img(f"figures/{fname}", f"Training objective over the sweep under the rule of "
+                    f"{sw.get('rule_of', 'literal')}, with the optimizers' best-so-far paths (projected: the "
+                    "optimizers also move the other gains).")
 
     # -- bound ----------------------------------------------------------------------------------
     if summary.get("bounds"):
         doc.h(2, "Optimal-control bound (obstacle-free scenarios)")
         doc.p("The lowest ISE found by optimising the command sequence itself (CasADi/IPOPT, multiple "
-              "shooting on the simulator's exact arc step, the same start, reference and limits), warm-"
-              "started from the baseline's and the best law's runs. The problem is not convex, so this is "
-              "the best sequence found, a benchmark no feedback law of this family can be expected to beat.")
+              "shooting on the simulator's exact arc step, the same start, reference and limits). The "
+              "headroom is that of the law tuned on that scenario itself (CMA-ES on its gains), not of gains "
+              "tuned for obstacles.")
         trs = []
         for sc, b in summary["bounds"].items():
             ratio = f"{b['ratio']:.3f}" if b["ise"] > 1e-6 else "- (tracked exactly from the start)"
             trs.append([sc, _fmt(b["ise"]), b["status"], f"{b['best_law']} ({_fmt(b['laws'][b['best_law']])})",
-                        _fmt(b["laws"].get("baseline")), ratio])
-        doc.table(["scenario", "bound ISE", "IPOPT", "best law (ISE)", "paper gains ISE", "best law / bound"],
-                  trs)
+                        _fmt(b["laws"].get("baseline")), _fmt(b["laws"].get(best_name)) if best_name else "-",
+                        ratio])
+        doc.table(["scenario", "bound ISE", "IPOPT", "law tuned there (ISE)", "paper gains ISE",
+                   "exported gains ISE", "tuned law / bound"], trs)
 
     # -- sensitivity ------------------------------------------------------------------------------
     sens = summary.get("sensitivity")
@@ -474,3 +620,22 @@ def write_report(results_dir) -> Path:
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(doc.html(out, f"smc_tune study {name}"))
     return out / "report.md"
+
+
+def _case_scenario(summary: dict, case_name: str):
+    """The scenario of a case, redrawn from the summary's family and set description."""
+    from .family import FamilySpec, draw_member
+    from .plant import PlantConfig
+    from .scenario import load_scenario
+
+    if "[" not in case_name:
+        for s in ("train", "validation", "test"):
+            for p in summary["sets"].get(s, {}).get("parts", []):
+                for sc in p.get("scenarios", []) or []:
+                    if load_scenario(sc).name == case_name:
+                        return load_scenario(sc)
+        return load_scenario(case_name)
+    fam_name, rest = case_name.split("[", 1)
+    seed, index = (int(v) for v in rest.rstrip("]").split(":"))
+    fam = FamilySpec.model_validate(summary["families"][fam_name])
+    return draw_member(fam, seed, index, PlantConfig(), name=fam_name).scenario

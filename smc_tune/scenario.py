@@ -16,6 +16,7 @@ simulator kernel serves every scenario.
 from __future__ import annotations
 
 import math
+import zlib
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -28,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from .errors import InputError, format_validation_error, read_text, yaml_error
 from .geometry import Box, Circle
 
-__all__ = ["Scenario", "load_scenario", "list_scenarios", "SCENARIO_DIR"]
+__all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
 
 SCENARIO_DIR = resources.files("smc_tune") / "scenarios"
 
@@ -218,6 +219,14 @@ class Scenario(_Strict):
             raise ValueError(f"scenario {self.name}: could not place {ro.count} random obstacles "
                              f"{ro.min_spacing} m apart")
         return out
+
+
+def scenario_key(sc) -> int:
+    """The default key of a scenario's random draws: a stable hash of its name (below 2**26).
+
+    So a scenario meets the same draws whatever batch or position it is simulated in.
+    """
+    return zlib.crc32(sc.name.encode()) % (1 << 26)
 
 
 class _ReferenceFn:

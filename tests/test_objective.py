@@ -38,8 +38,7 @@ def test_collisions_are_infeasible_with_a_finite_penalty_and_a_reason():
     # The run stopped at the contact: no score, a finite penalty ordered by how much of the run it cut off.
     assert np.isnan(ev.value[0])
     t_col = ev.per_scenario["collision_time"][0, 0]
-    assert ev.penalized[0] == pytest.approx(500.0 * (1.0 + 1.0 + (1.0 - t_col / 90.0)
-                                                     + max(0.0, -ev.per_scenario["min_clearance"][0, 0])))
+    assert ev.penalized[0] == pytest.approx(500.0 * (1.0 + 1.0 + (1.0 - t_col / 90.0)))
 
 
 def test_min_clearance_is_a_hard_constraint():

@@ -43,12 +43,17 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     names = [o["name"] for o in summary["optimizers"]]
     assert names == ["nelder-mead", "cma-es", "casadi", "cma-rule"]
     for o in summary["optimizers"]:
-        lines = (out / "journal" / f"{o['name']}.jsonl").read_text().splitlines()
+        lines = (out / "journal" / f"{o['run']}.jsonl").read_text().splitlines()
         assert len(lines) == o["n_evaluations"]
         assert o["root_margin"] >= 0.05 - 1e-9
-        assert set(o["train"]["scenarios"]) == {"point_regulation"}
-        assert set(o["test"]["scenarios"]) == {"paper_circle_free"}
-        assert o["train"]["objective"] <= summary["baseline"]["train"]["objective"] * 1.5
+        (tr,) = o["train"].values()
+        (te,) = o["test"].values()
+        assert tr["case_names"] == ["point_regulation"] and te["case_names"] == ["paper_circle_free"]
+        assert tr["collisions"] == "0/1" and o["gate"] == {"on": "train", "passed": True, "reason": ""}
+        (bt,) = summary["baseline"]["train"].values()
+        assert tr["objective"] <= bt["objective"] * 1.5
+        # The summary's objective is the optimizer's own (exact re-score of the same cases and draws).
+        assert tr["objective"] == pytest.approx(o["fun"], rel=1e-12)
     assert "r_o" in summary["optimizers"][3]["rule"]
     grid = (out / "sweeps" / "g.csv").read_text().splitlines()
     assert len(grid) == 1 + 9 and grid[0].startswith("lambda_p,lambda_i,lambda_d,k,objective")
@@ -60,7 +65,7 @@ def test_results_do_not_depend_on_n_jobs(tmp_path):
     one = run_study(_write(tmp_path, {**SMALL, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
     two = run_study(_write(tmp_path, {**SMALL, "n_jobs": 2}, "b.yaml"), quiet=True, out=tmp_path / "b")
     for a, b in zip(one["optimizers"], two["optimizers"]):
-        assert a["gains"] == b["gains"] and a["train"]["objective"] == b["train"]["objective"]
+        assert a["gains"] == b["gains"] and a["train"] == b["train"] and a["test"] == b["test"]
 
 
 @pytest.mark.parametrize("patch,needle", [
@@ -123,7 +128,7 @@ def test_an_interrupted_study_resumes_from_its_journal(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "smc_tune.cli", str(p), "--quiet", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     journal = out / "journal" / "cma-es.jsonl"
-    deadline = time.time() + 60
+    deadline = time.time() + 90
     while time.time() < deadline:
         if journal.exists() and len(journal.read_text().splitlines()) >= 30:
             break
@@ -158,13 +163,19 @@ def test_a_study_with_no_feasible_candidate_says_so(tmp_path):
     out = tmp_path / "res"
     s = run_study(_write(tmp_path, data), quiet=True, out=out)
     o = s["optimizers"][0]
-    assert not o["feasible_found"] and o["verdict"].startswith("no feasible candidate found in 12 evaluations")
+    assert not o["feasible"] and o["verdict"].startswith("fails train")
     assert s["best"] is None
     assert not (out / "gains.yaml").exists()  # nothing exported as "tuned"
-    assert "No optimizer found feasible gains" in (out / "report.md").read_text()
+    assert "No result passes the train set" in (out / "report.md").read_text()
     proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "export", str(out)], capture_output=True,
                           text=True)
-    assert proc.returncode == 2 and "no optimizer found feasible gains" in proc.stderr
+    assert proc.returncode == 2 and "no result passes the train set" in proc.stderr
+    assert "--force" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (out / "gains.yaml").exists()
+    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "export", str(out), "--force"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "# gate: FAILS train, exported with --force" in (out / "gains.yaml").read_text()
 
 
 def test_ctrl_c_keeps_the_journal_and_says_how_to_resume(tmp_path):

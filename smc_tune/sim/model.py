@@ -38,7 +38,6 @@ window and clearance) only where they can change something.
 from __future__ import annotations
 
 import math
-import zlib
 from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
@@ -52,6 +51,7 @@ from ..lidar import (LidarConfig, beam_features, beam_range, box_features, circl
                      finish_features, sector_beams, sensor_pose, snapshot_windows)
 from ..plant import PlantConfig
 from ..robot import RobotConfig, arc_series_terms, integrate_arc, max_turn, wheel_speeds
+from ..scenario import scenario_key
 
 __all__ = ["SimConfig", "Structure", "Layout", "METRICS", "sensor_events", "control_event", "plant_step"]
 
@@ -475,13 +475,6 @@ class Layout:
     def pack_state(self, st: dict) -> list:
         return [st[n] for n in self.state]
 
-
-def scenario_key(sc) -> int:
-    """The default key of a scenario's random draws: a stable hash of its name (below 2**26).
-
-    So a scenario meets the same draws whatever batch or position it is simulated in.
-    """
-    return zlib.crc32(sc.name.encode()) % (1 << 26)
 
 
 def plant_values(pl: PlantConfig, f: float, track: float, n_beams: int) -> dict:

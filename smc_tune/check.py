@@ -1,0 +1,124 @@
+"""Re-checking an exported controller from the command line, on cases it was not tuned on.
+
+``smc-tune check results/NAME`` reads the exported ``gains.yaml`` (gains, rule
+and settings) and the study's ``summary.json`` (its plant profile, families and
+constraints), draws a **fresh** set of the study's held-out family (a seed none
+of the study's sets used), simulates the exported controller there and says
+plainly whether it holds: no more contacts than the study allows, the clearance
+quantile at least ``min_clearance``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .family import FamilySpec, draw_cases, fixed_cases
+from .objective import CostSpec, judge
+from .plant import PlantConfig
+from .sim import SimConfig, Simulator
+
+__all__ = ["check_result", "CheckResult", "simulate_cases", "family_from"]
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    holds: bool
+    n_cases: int
+    n_collided: int
+    clearance_q: float
+    clearance_p5: float
+    mean_ise: float
+    reason: str
+    family: str
+    seed: int
+
+    def text(self, min_clearance: float, q: float) -> str:
+        head = "HOLDS" if self.holds else "DOES NOT HOLD"
+        ise = "no collision-free case" if not np.isfinite(self.mean_ise) else f"{self.mean_ise:.4f}"
+        return (f"{head} on {self.n_cases} fresh cases of {self.family} (seed {self.seed}): contacts "
+                f"{self.n_collided}/{self.n_cases}, {q:g}-quantile of the clearance {self.clearance_q:.3f} m "
+                f"(needs {min_clearance} m), 5th-percentile clearance {self.clearance_p5:.3f} m, mean ISE {ise}"
+                + ("" if self.holds else f"\n  why: {self.reason}"))
+
+
+def _summary(results_dir: Path) -> dict:
+    try:
+        return json.loads((results_dir / "summary.json").read_text())
+    except FileNotFoundError:
+        raise InputError(f"{results_dir}: no summary.json (run the study first)") from None
+    except json.JSONDecodeError:
+        raise InputError(f"{results_dir}/summary.json: not a valid summary (run the study again)") from None
+
+
+def family_from(summary: dict, name: str | None = None):
+    """``(name, FamilySpec, seeds used)`` of a study: the named family or its first held-out one."""
+    fams = summary.get("families") or {}
+    used = {p["seed"] for s in ("train", "validation", "test") for p in summary["sets"].get(s, {}).get("parts", [])
+            if "seed" in p}
+    if name is None:
+        for s in ("test", "validation", "train"):
+            for p in summary["sets"].get(s, {}).get("parts", []):
+                if "family" in p:
+                    name = p["family"]
+                    break
+            if name:
+                break
+    if name is None:
+        return None, None, used
+    if name not in fams:
+        raise InputError(f"no family {name!r} in the study; it has: {', '.join(fams) or 'none'}")
+    return name, FamilySpec.model_validate(fams[name]), used
+
+
+def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0):
+    """Metrics of one controller on cases (each with its plant and draws)."""
+    cfg = replace(config, controller=settings)
+    sim = Simulator([c.scenario for c in cases], cfg, seed=seed, plants=[c.plant for c in cases],
+                    keys=[c.key for c in cases])
+    return sim, sim.run(np.asarray(gains, dtype=float)[None, :])
+
+
+def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_file=None,
+                 family: str | None = None) -> tuple:
+    """Re-score the exported controller on a fresh family set; returns ``(CheckResult, CostSpec)``."""
+    from .export import load_gains
+    from .lidar import LidarConfig
+    from .robot import RobotConfig
+
+    results_dir = Path(results_dir)
+    summary = _summary(results_dir)
+    gf = Path(gains_file) if gains_file else results_dir / "gains.yaml"
+    if not gf.exists():
+        raise InputError(f"{gf}: no exported gains (the study exported none: its best failed validation; "
+                         f"'smc-tune export --force' writes one)")
+    gains, settings = load_gains(gf, with_settings=True)
+    name, fam, used = family_from(summary, family)
+    cfgd = summary["config"]
+    plant = PlantConfig(**cfgd["plant"])
+    if seed is None:
+        seed = max(used, default=0) + 1000  # a seed no set of the study used
+    elif seed in used:
+        raise InputError(f"--seed {seed} is one the study's sets used ({sorted(used)}): give a fresh one")
+    if fam is None:
+        names = [sc for s in ("test", "validation", "train") for p in summary["sets"].get(s, {}).get("parts", [])
+                 for sc in p.get("scenarios", [])]
+        cases = fixed_cases(names, plant)
+        name = "the study's fixed scenarios"
+    else:
+        if n < 1:
+            raise InputError("--n must be at least 1")
+        cases = draw_cases(fam, n, seed, plant, name=name)
+    config = SimConfig(robot=RobotConfig(**cfgd["robot"]), lidar=LidarConfig(**cfgd["lidar"]), plant=plant)
+    sim, res = simulate_cases(gains.as_array(), settings, cases, config, seed=seed)
+    spec = CostSpec(**{k: v for k, v in summary["objective"].items()})
+    v = judge(res.metrics, spec, sim.scenarios)
+    st = v.stats
+    out = CheckResult(holds=bool(v.feasible[0]), n_cases=len(cases), n_collided=int(st["n_collided"][0]),
+                      clearance_q=float(st["clearance_q"][0]), clearance_p5=float(st["clearance_p5"][0]),
+                      mean_ise=float(st["mean"][0]), reason=v.reason[0], family=name, seed=seed)
+    return out, spec

@@ -1,0 +1,284 @@
+"""Seeded families of cases: obstacle layouts, start poses and plants drawn around a scenario.
+
+A tuned result counts only when it holds on what it was not tuned on.  A
+**family** describes the variations a user expects on the robot; a **set**
+(``train``, ``validation``, ``test``) is ``n`` members of a family drawn from
+its own seed.  Member ``i`` of seed ``s`` is drawn from
+``numpy.random.default_rng([s, i])`` alone, so it is the same in any set size
+and on any machine, and two seeds give independent members::
+
+    >>> from smc_tune.family import FamilySpec, draw_cases
+    >>> from smc_tune.plant import load_profile
+    >>> fam = FamilySpec.model_validate({"base": "paper_circle",
+    ...     "obstacles": {"count": [2, 3], "size": [0.08, 0.12]}})
+    >>> cases = draw_cases(fam, 4, seed=1, plant=load_profile("burger"))
+    >>> [len(c.scenario.obstacle_list()) >= 2 for c in cases]
+    [True, True, True, True]
+
+A **case** is a scenario (its own obstacles and start), the plant it runs on
+and the key of its random draws (noise, slip, jitter, dropped scans).  A fixed
+scenario is a family of one: its case is the scenario under the profile.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from .errors import InputError
+from .plant import PlantConfig
+from .scenario import Scenario, load_scenario, scenario_from_dict, scenario_key
+
+__all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "KEY_RANGE"]
+
+KEY_RANGE = 1 << 26
+"""Random keys of cases are whole numbers below this (the simulator's exact hash)."""
+
+Range = tuple[float, float]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _ordered(v, what):
+    lo, hi = v
+    if lo > hi:
+        raise ValueError(f"{what}: inverted range [{lo}, {hi}]")
+    return v
+
+
+class ObstacleGenerator(_Strict):
+    """Obstacles placed along the reference path.
+
+    Each obstacle is met at a time drawn uniformly in ``window`` (fractions of
+    the duration), sits at the reference point of that time moved sideways by
+    a uniform ``lateral`` offset (signed, [m]), and keeps ``min_gap`` from
+    every other obstacle and ``clear_of_start`` from the start pose (edge to
+    axle, bounding circles: a conservative test).
+    """
+
+    count: tuple[int, int] = (2, 2)  #: inclusive range of the number of obstacles
+    kind: Literal["box", "circle", "mixed"] = "box"  #: boxes, cylinders, or each drawn at even odds
+    size: Range = (0.10, 0.10)  #: box side or cylinder diameter [m], uniform
+    window: Range = (0.15, 0.9)  #: fraction of the duration in which they are met
+    lateral: Range = (-0.05, 0.05)  #: offset from the path, along its left normal [m]
+    min_gap: float = Field(0.3, ge=0)  #: smallest edge-to-edge distance between obstacles [m]
+    clear_of_start: float = Field(0.25, ge=0)  #: smallest distance from the start axle to an obstacle edge [m]
+
+    @field_validator("count")
+    @classmethod
+    def _count(cls, v):
+        if v[0] < 0 or v[1] > 16:
+            raise ValueError("count must lie in [0, 16]")
+        return _ordered(v, "count")
+
+    @field_validator("size")
+    @classmethod
+    def _size(cls, v):
+        if v[0] <= 0:
+            raise ValueError("sizes must be > 0")
+        return _ordered(v, "size")
+
+    @field_validator("window")
+    @classmethod
+    def _window(cls, v):
+        if not 0 <= v[0] <= v[1] <= 1:
+            raise ValueError("window must satisfy 0 <= lo <= hi <= 1")
+        return v
+
+    @field_validator("lateral")
+    @classmethod
+    def _lateral(cls, v):
+        return _ordered(v, "lateral")
+
+
+class StartSpread(_Strict):
+    """Offsets added to the base scenario's start pose, each uniform in its range."""
+
+    x: Range = (0.0, 0.0)  #: [m]
+    y: Range = (0.0, 0.0)  #: [m]
+    psi: Range = (0.0, 0.0)  #: [rad]
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        for n in ("x", "y", "psi"):
+            _ordered(getattr(self, n), n)
+        return self
+
+
+class Uniform(_Strict):
+    uniform: Range
+
+    def draw(self, rng):
+        lo, hi = _ordered(self.uniform, "uniform")
+        return float(rng.uniform(lo, hi))
+
+
+class Normal(_Strict):
+    normal: Range  #: (mean, standard deviation)
+    clip: Range | None = None  #: drawn values are clipped into this range
+
+    def draw(self, rng):
+        mu, sd = self.normal
+        if sd < 0:
+            raise ValueError("normal: the standard deviation must be >= 0")
+        v = float(rng.normal(mu, sd))
+        return v if self.clip is None else float(np.clip(v, *self.clip))
+
+
+class Choice(_Strict):
+    choice: list[Union[float, str]] = Field(min_length=1)
+
+    def draw(self, rng):
+        return self.choice[int(rng.integers(len(self.choice)))]
+
+
+Variation = Union[Range, Uniform, Normal, Choice]
+
+#: Plant fields that change the compiled kernel's structure and so cannot vary within a batch.
+STRUCTURAL = ("scan_rolling",)
+
+
+class FamilySpec(_Strict):
+    """A family of cases around a base scenario (see the module docstring)."""
+
+    base: str  #: scenario name or path
+    description: str = ""
+    obstacles: ObstacleGenerator | None = None  #: None: the base scenario's own obstacles
+    keep_base_obstacles: bool = False  #: with a generator: keep the base's obstacles too
+    start: StartSpread = StartSpread()
+    plant: dict[str, Variation] = {}
+    """Plant fields drawn per case: ``[lo, hi]`` (uniform), ``{normal: [mean, sd], clip: [lo, hi]}``,
+    or ``{choice: [...]}``; the others keep the profile's value."""
+
+    @field_validator("plant")
+    @classmethod
+    def _plant_fields(cls, v):
+        known = [f.name for f in fields(PlantConfig)]
+        unknown = [k for k in v if k not in known]
+        if unknown:
+            raise ValueError(f"unknown plant field(s) {', '.join(unknown)}; known: {', '.join(known)}")
+        fixed = [k for k in v if k in STRUCTURAL]
+        if fixed:
+            raise ValueError(f"{', '.join(fixed)} cannot vary within a family (it changes the kernel)")
+        for k, var in v.items():
+            if isinstance(var, tuple):
+                _ordered(var, k)
+        return v
+
+    @property
+    def varies(self) -> bool:
+        """Whether members differ at all (else the family is one case)."""
+        s = self.start
+        return bool(self.obstacles is not None or self.plant
+                    or any(lo != hi for lo, hi in (s.x, s.y, s.psi)))
+
+    def base_scenario(self) -> Scenario:
+        return load_scenario(self.base)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One rollout's world: a scenario, the plant it runs on and the key of its random draws."""
+
+    scenario: Scenario
+    plant: PlantConfig
+    key: int
+    family: str = ""  #: name of the family (or the scenario for a fixed one)
+    index: int = 0  #: member index in its set
+
+
+def case_key(seed: int, index: int) -> int:
+    """Key of member ``index`` of seed ``seed``: a whole number below :data:`KEY_RANGE`."""
+    return int(np.random.SeedSequence([int(seed), int(index), 0x5EED]).generate_state(1)[0] % KEY_RANGE)
+
+
+def _radius(kind: str, size: float) -> float:
+    """Bounding-circle radius of an obstacle."""
+    return size / math.sqrt(2.0) if kind == "box" else size / 2.0
+
+
+def _layout(gen: ObstacleGenerator, sc: Scenario, rng, fixed) -> list[dict]:
+    """Obstacle specs (scenario-file mappings) of one member."""
+    n = int(rng.integers(gen.count[0], gen.count[1] + 1))
+    placed = [(np.array(o.center, dtype=float), (math.hypot(*o.size) / 2 if o.kind == "box" else o.radius))
+              for o in fixed]
+    start = np.array([sc.start.x, sc.start.y])
+    out = []
+    for _ in range(n):
+        for _try in range(500):
+            kind = gen.kind if gen.kind != "mixed" else ("box" if rng.uniform() < 0.5 else "circle")
+            size = float(rng.uniform(*gen.size))
+            t = float(rng.uniform(*gen.window)) * sc.duration
+            yaw = float(rng.uniform(0.0, math.pi / 2))
+            lat = float(rng.uniform(*gen.lateral))
+            hd, vd = sc.reference_at(t)
+            speed = math.hypot(vd[0], vd[1])
+            nrm = np.array([-vd[1], vd[0]]) / speed if speed > 1e-12 else np.array([0.0, 1.0])
+            c = hd + lat * nrm
+            r = _radius(kind, size)
+            if np.hypot(*(c - start)) - r < gen.clear_of_start:
+                continue
+            if any(np.hypot(*(c - q)) - r - rq < gen.min_gap for q, rq in placed):
+                continue
+            placed.append((c, r))
+            if kind == "box":
+                out.append({"kind": "box", "center": [float(c[0]), float(c[1])], "size": [size, size], "yaw": yaw})
+            else:
+                out.append({"kind": "circle", "center": [float(c[0]), float(c[1])], "radius": size / 2})
+            break
+        else:
+            raise InputError(f"family around {sc.name}: could not place {n} obstacles {gen.min_gap} m apart "
+                             f"and {gen.clear_of_start} m clear of the start (loosen min_gap, window or count)")
+    return out
+
+
+def draw_member(fam: FamilySpec, seed: int, index: int, plant: PlantConfig, name: str = "") -> Case:
+    """Member ``index`` of the family under seed ``seed`` (independent of the set size)."""
+    base = fam.base_scenario()
+    label = name or base.name
+    ss = np.random.SeedSequence([int(seed), int(index)])
+    r_obs, r_start, r_plant = (np.random.default_rng(s) for s in ss.spawn(3))
+    data = base.model_dump(mode="json")
+    data["name"] = f"{label}[{seed}:{index}]"
+    if fam.obstacles is not None:
+        fixed = base.obstacle_list() if fam.keep_base_obstacles else []
+        data["obstacles"] = ((data["obstacles"] if fam.keep_base_obstacles else [])
+                             + _layout(fam.obstacles, base, r_obs, fixed))
+        if not fam.keep_base_obstacles:
+            data["random_obstacles"] = None
+    st = fam.start
+    data["start"] = {"x": base.start.x + float(r_start.uniform(*st.x)),
+                     "y": base.start.y + float(r_start.uniform(*st.y)),
+                     "psi": base.start.psi + float(r_start.uniform(*st.psi))}
+    sc = scenario_from_dict(data, source=f"family {label}")
+    changes = {}
+    for k in sorted(fam.plant):  # sorted: the draws do not depend on the order in the file
+        var = fam.plant[k]
+        changes[k] = float(r_plant.uniform(*var)) if isinstance(var, tuple) else var.draw(r_plant)
+    try:
+        pl = replace(plant, **changes)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"family {label}: member {index} of seed {seed}: plant {exc}") from None
+    return Case(scenario=sc, plant=pl, key=case_key(seed, index), family=label, index=index)
+
+
+def draw_cases(fam: FamilySpec, n: int, seed: int, plant: PlantConfig, name: str = "") -> list[Case]:
+    """Members ``0 .. n-1`` of the family under ``seed``."""
+    if n < 1:
+        raise InputError("a set needs at least one member")
+    return [draw_member(fam, seed, i, plant, name) for i in range(n)]
+
+
+def fixed_cases(scenarios, plant: PlantConfig) -> list[Case]:
+    """Fixed scenarios as families of one, on the profile's plant, keyed on their names."""
+    out = []
+    for i, s in enumerate(scenarios):
+        sc = load_scenario(s)
+        out.append(Case(scenario=sc, plant=plant, key=scenario_key(sc), family=sc.name, index=i))
+    return out

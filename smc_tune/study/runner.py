@@ -1,0 +1,402 @@
+"""The study runner: searches, validation, the gate, held-out scoring, analyses, then the files."""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import math
+import os
+import re
+import shutil
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..controller import GAIN_NAMES
+from ..errors import Interrupted
+from ..plant import load_profile
+from . import tasks as T
+from .journal import read_journal
+from .schema import SET_NAMES, Study, SweepSpec, load_study
+from .selection import (bootstrap_differences, choose, format_summary, gate, seed_spread, select_runs,
+                        set_objective)
+
+__all__ = ["run_study"]
+
+
+def _task_cost(o, n_cases: int) -> float:
+    """Rough cost of an optimizer task in rollouts (for scheduling only)."""
+    if o.method == "casadi":
+        # An IPOPT start costs about as much as 600 evaluations of the exact simulator.
+        return 600.0 * o.options.get("starts", 3) * n_cases
+    return float(o.budget) * n_cases
+
+
+def _jsonable(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating,)):
+        return _jsonable(float(v))
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    return v
+
+
+def _write_summary(out: Path, summary: dict) -> None:
+    tmp = out / "summary.json.part"
+    tmp.write_text(json.dumps(_jsonable(summary), indent=1))
+    os.replace(tmp, out / "summary.json")
+
+
+def _row(name, kind, gains, rule, extra=None) -> dict:
+    lp, li, ld = gains["lambda_p"], gains["lambda_i"], gains["lambda_d"]
+    r = {"name": name, "kind": kind, "gains": dict(gains), "rule": dict(rule or {}),
+         "root_margin": 1 - 4 * ld * li / lp**2}
+    r.update(extra or {})
+    return r
+
+
+def _g(row) -> np.ndarray:
+    return np.array([row["gains"][n] for n in GAIN_NAMES])
+
+
+def _score_tasks(study, rows, set_name, parts, chunk: int):
+    """Scoring tasks of rows on a set, a chunk of rows each."""
+    spec = [(r["name"], _g(r), r["rule"]) for r in rows]
+    return [(f"score {set_name}", T.score_rows, (study, spec[i:i + chunk], parts))
+            for i in range(0, len(spec), chunk)]
+
+
+def _merge(results, rows, set_name):
+    by = {}
+    for res in results:
+        by.update(res)
+    for r in rows:
+        r[set_name] = by[r["name"]]
+
+
+def _sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
+    base = study.baseline_gains().as_array()
+    names = list(sw.params)
+    lo = np.array([sw.params[n][0] for n in names])
+    hi = np.array([sw.params[n][1] for n in names])
+    if sw.log:
+        lo, hi = np.log(lo), np.log(hi)
+    d = len(names)
+    if sw.kind == "grid":
+        axes = [np.linspace(lo[j], hi[j], sw.n) for j in range(d)]
+        U = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+    elif sw.kind == "random":
+        U = np.random.default_rng(study.spec.seed).uniform(lo, hi, size=(sw.n, d))
+    else:
+        from scipy.stats import qmc
+
+        U = qmc.scale(qmc.LatinHypercube(d=d, seed=study.spec.seed).random(sw.n), lo, hi)
+    V = np.exp(U) if sw.log else U
+    X = np.tile(base, (len(V), 1))
+    for j, n in enumerate(names):
+        X[:, GAIN_NAMES.index(n)] = V[:, j]
+    return X
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.#-]+", "_", name).strip("_")
+
+
+def _set_info(study, sets) -> dict:
+    out = {}
+    for s in SET_NAMES:
+        parts = []
+        for part, (label, cases) in zip(getattr(study.spec.sets, s), sets[s]):
+            d = {"label": label, "n": len(cases), "cases": [c.scenario.name for c in cases]}
+            d.update(part.model_dump(mode="json"))
+            parts.append(d)
+        out[s] = {"parts": parts}
+    return out
+
+
+def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> dict:
+    """Run a study file and write its results folder; returns the summary."""
+    study = load_study(path)
+    spec = study.spec
+    out = Path(out) if out else Path("results") / spec.name
+    if not resume and out.exists():
+        shutil.rmtree(out / "journal", ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    sets = study.sets
+    train_cases = [c for _, cs in sets["train"] for c in cs]
+    gate_set = "validation" if sets["validation"] else "train"
+
+    # 1. Searches: every optimizer under every rule variant and seed.
+    tasks, costs, runs_of = [], [], []
+    for o in spec.optimizers:
+        first = spec.seed if o.seed is None else o.seed
+        for vname, fixed in study.variants(o):
+            for s in range(first, first + o.seeds):
+                tasks.append((T.run_name(o.label, vname, s, o.seeds), T.run_optimizer,
+                              (study, o, vname, fixed, s, train_cases, out, resume)))
+                costs.append(_task_cost(o, len(train_cases)))
+                runs_of.append(o)
+    try:
+        results = T.parallel(study, tasks, quiet, costs=costs)
+    except KeyboardInterrupt:
+        n = sum(len(read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
+        raise Interrupted(f"interrupted: {n} evaluations are journaled in {out / 'journal'}; "
+                          f"continue with --resume") from None
+    t_search = time.perf_counter() - t0
+
+    # 2. Validation of every run (and the baseline), and the laws tuned on each obstacle-free case.
+    base = study.baseline_gains()
+    base_g = {n: getattr(base, n) for n in GAIN_NAMES}
+    baseline = _row("baseline", "baseline", base_g, {}, {"source": str(spec.baseline)})
+    runs = []
+    for r in results:
+        extra = {k: r[k] for k in ("method", "seed", "n_evaluations", "wall_time", "stop_reason", "history",
+                                   "message", "replayed", "tune_rule", "label", "variant", "fun", "feasible")}
+        runs.append(_row(r["name"], "run", r["gains"], r["rule"], extra))
+    ideal = load_profile("ideal")
+    baseline_ideal = None
+    if spec.plant() != ideal:
+        baseline_ideal = _row("baseline (ideal plant)", "baseline", base_g, {},
+                              {"source": str(spec.baseline), "profile": "ideal"})
+    free_cases = []
+    if spec.analysis.bound:
+        seen = set()
+        for s in SET_NAMES:
+            for _, cs in sets[s]:
+                for c in cs:
+                    if not c.scenario.obstacle_list() and c.scenario.name not in seen:
+                        seen.add(c.scenario.name)
+                        free_cases.append(c)
+    chunk = max(1, math.ceil(len(runs) / max(1, 2 * spec.n_jobs)))
+    p2 = []
+    if sets["validation"]:
+        p2 += _score_tasks(study, [baseline] + runs, "validation", sets["validation"], chunk)
+    p2 += _score_tasks(study, [baseline] + runs, "train", sets["train"], chunk)
+    n_score = len(p2)
+    p2 += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, 1200, spec.seed)) for c in free_cases]
+    res2 = T.parallel(study, p2, quiet, desc="validation")
+    for set_name in (["validation"] if sets["validation"] else []) + ["train"]:
+        idx = [i for i, t in enumerate(p2[:n_score]) if t[0] == f"score {set_name}"]
+        _merge([res2[i] for i in idx], [baseline] + runs, set_name)
+    own = {c.scenario.name: res2[n_score + i] for i, c in enumerate(free_cases)}
+    for r in [baseline] + runs:
+        r["gate"] = gate(r, gate_set)
+
+    # Per optimizer: its runs, the one shown (chosen on validation), the seed spread.
+    optimizers = []
+    for o in spec.optimizers:
+        mine = [r for r in runs if r["label"] == o.label]
+        pick = dict(select_runs(mine, gate_set))
+        pick["name"] = o.label
+        pick["run"] = next(r["name"] for r in mine if r is select_runs(mine, gate_set))
+        pick["kind"] = "optimizer"
+        pick["spread"] = seed_spread(mine)
+        pick["n_evaluations"] = sum(r["n_evaluations"] for r in mine)
+        pick["wall_time"] = sum(r["wall_time"] for r in mine)
+        pick["runs"] = [{k: r.get(k) for k in ("name", "seed", "variant", "fun", "feasible", "n_evaluations",
+                                               "wall_time", "stop_reason", "rule", "gains")}
+                        | {"gate": r["gate"], gate_set: {lb: {k: p[k] for k in ("objective", "collisions",
+                                                                                  "clearance_p5", "feasible")}
+                                                         for lb, p in r[gate_set].items()}}
+                        for r in mine]
+        pick["verdict"] = ("passes " + gate_set if pick["gate"]["passed"] else
+                           f"fails {gate_set}: {pick['gate']['reason']}")
+        optimizers.append(pick)
+    best = choose(optimizers, gate_set)
+
+    # The four rows of the avoidance question, from the best result's gains and rule.
+    combos = []
+    if best is not None and best["rule"]:
+        combos.append(_row("paper gains + tuned rule", "combination", base_g, best["rule"],
+                           {"from": best["name"]}))
+        combos.append(_row("tuned gains + literal rule", "combination", best["gains"], {},
+                           {"from": best["name"]}))
+
+    # 3. Held-out scoring, sweeps, traces, bounds, sensitivity.
+    shown = [baseline] + combos + optimizers
+    p3 = []
+    for set_name in (["test"] if sets["test"] else []):
+        p3 += _score_tasks(study, shown, set_name, sets[set_name], max(1, math.ceil(len(shown) / 2)))
+    if combos:
+        p3 += _score_tasks(study, combos, "validation", sets["validation"], len(combos)) if sets["validation"] else []
+        p3 += _score_tasks(study, combos, "train", sets["train"], len(combos))
+    n_sc = len(p3)
+    if baseline_ideal is not None:
+        ideal_sets = {s: [(lb, [replace(c, plant=replace(ideal)) for c in cs]) for lb, cs in sets[s]]
+                      for s in SET_NAMES}
+        for s in SET_NAMES:
+            if ideal_sets[s]:
+                p3.append((f"ideal {s}", T.score_rows,
+                           (study, [(baseline_ideal["name"], _g(baseline_ideal), {})], ideal_sets[s])))
+    n_ideal = len(p3) - n_sc
+    sweep_slices = []
+    best_rule = best["rule"] if best is not None else {}
+    for sw in spec.sweeps:
+        X = _sweep_points(study, sw)
+        rule = best_rule if sw.rule == "best" else {}
+        chunks = np.array_split(np.arange(len(X)), max(1, min(len(X), 2 * spec.n_jobs)))
+        for ch in chunks:
+            sweep_slices.append((sw, ch, rule))
+            p3.append((f"sweep {sw.name}", T.sweep_chunk, (study, X[ch], train_cases, rule)))
+    n_sw = len(p3)
+    trace_runs = [("baseline", _g(baseline), {})]
+    if best is not None:
+        trace_runs.append((best["name"], _g(best), best["rule"]))
+    trace_cases = []
+    if spec.analysis.traces:
+        seen = set()
+        for s in SET_NAMES:
+            for label, cs in sets[s]:
+                fam = any(c.family != c.scenario.name for c in cs)
+                pick = cs[: (spec.analysis.overlay if s == "test" else 1)] if fam else cs
+                for c in pick:
+                    if c.scenario.name not in seen:
+                        seen.add(c.scenario.name)
+                        trace_cases.append((s, label, c))
+        groups = {}
+        for item in trace_cases:  # one task per obstacle-slot structure (a batched traced call each)
+            groups.setdefault(len(item[2].scenario.obstacle_list()) > 0, []).append(item)
+        trace_groups = list(groups.values())
+        p3 += [("traces", T.traces_task, (study, [c for _, _, c in g], trace_runs)) for g in trace_groups]
+    n_tr = len(p3)
+    if spec.analysis.bound:
+        for c in free_cases:
+            runs_b = list(trace_runs)
+            if own[c.scenario.name]["gains"] is not None:
+                runs_b.append((f"tuned on {c.scenario.name}", np.array(own[c.scenario.name]["gains"]), {}))
+            p3.append(("bound", T.bound_task, (study, c, runs_b, best["name"] if best else None)))
+    n_b = len(p3)
+    if spec.analysis.sensitivity and best is not None:
+        p3.append(("sensitivity", T.sensitivity_task, (study, best, train_cases)))
+    res3 = T.parallel(study, p3, quiet, desc="held-out") if p3 else []
+
+    if sets["test"]:
+        _merge([res3[i] for i, t in enumerate(p3[:n_sc]) if t[0] == "score test"], shown, "test")
+    for s in ("validation", "train"):
+        got = [res3[i] for i, t in enumerate(p3[:n_sc]) if t[0] == f"score {s}"]
+        if got:
+            _merge(got, combos, s)
+    for r in combos:
+        r["gate"] = gate(r, gate_set)
+    if baseline_ideal is not None:
+        for i in range(n_sc, n_sc + n_ideal):
+            s = p3[i][0].split()[1]
+            baseline_ideal[s] = res3[i][baseline_ideal["name"]]
+        baseline_ideal["gate"] = gate(baseline_ideal, gate_set)
+    # Intervals against the baseline on every held-out (and validation) part.
+    for r in combos + optimizers:
+        r["vs_baseline"] = {}
+        for s in ("validation", "test"):
+            for label, part in (r.get(s) or {}).items():
+                r["vs_baseline"].setdefault(s, {})[label] = bootstrap_differences(
+                    part, baseline[s][label], spec.analysis.bootstrap, spec.seed)
+
+    sweeps = {}
+    for sw in spec.sweeps:
+        X = _sweep_points(study, sw)
+        vals = np.full(len(X), np.nan)
+        feas = np.zeros(len(X), bool)
+        rule = None
+        for (s2, ch, rl), res in zip(sweep_slices, res3[n_sc + n_ideal:n_sw]):
+            if s2 is sw:
+                vals[ch] = res["value"]
+                feas[ch] = res["feasible"]
+                rule = rl
+        path_csv = out / "sweeps" / f"{sw.name}.csv"
+        path_csv.parent.mkdir(parents=True, exist_ok=True)
+        with path_csv.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(list(GAIN_NAMES) + ["objective", "feasible", "root_condition"])
+            for xrow, v, f in zip(X, vals, feas):
+                root = bool(xrow[0] ** 2 > 4 * xrow[2] * xrow[1])
+                w.writerow([f"{q:.10g}" for q in xrow] + [f"{v:.10g}", int(f), int(root)])
+        sweeps[sw.name] = {"file": str(path_csv.relative_to(out)), "params": list(sw.params),
+                           "points": len(X), "kind": sw.kind, "log": sw.log, "rule": rule or {},
+                           "rule_of": (best["name"] if (rule and best) else "literal")}
+
+    traces = None
+    if trace_cases:
+        tdir = out / "traces"
+        shutil.rmtree(tdir, ignore_errors=True)
+        tdir.mkdir()
+        files = []
+        flat = [(item, r) for g, rs in zip(trace_groups, res3[n_sw:n_tr]) for item, r in zip(g, rs)]
+        for (s, label, c), res in flat:
+            for name, cols in res["traces"].items():
+                fn = f"{_safe(name)}__{_safe(res['scenario'])}.csv"
+                with (tdir / fn).open("w", newline="") as fh:
+                    w = csv.writer(fh)
+                    w.writerow(T.TRACE_COLUMNS)
+                    for i in range(len(cols["t"])):
+                        w.writerow([f"{cols[k][i]:.6g}" for k in T.TRACE_COLUMNS])
+                files.append({"row": name, "case": res["scenario"], "set": s, "part": label, "file": fn})
+        traces = {"dir": "traces", "columns": list(T.TRACE_COLUMNS), "files": files}
+    bounds = {}
+    for res in res3[n_tr:n_b]:
+        bounds[res.pop("scenario")] = res
+    for name, o in own.items():
+        if name in bounds:
+            bounds[name]["own_tuning"] = o
+    sensitivity = res3[n_b] if len(res3) > n_b else None
+    if sensitivity is not None:
+        sensitivity = dict(sensitivity)
+
+    wall = time.perf_counter() - t0
+    ref_sc = train_cases[0].scenario
+    summary = {
+        "study": spec.name, "description": spec.description, "file": str(study.path),
+        "file_sha256": study.file_hash, "toolkit_version": __version__,
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "seed": spec.seed, "n_jobs": spec.n_jobs, "backend": spec.backend, "wall_time": wall,
+        "search_time": t_search,
+        "sets": _set_info(study, sets), "gate_set": gate_set,
+        "families": {k: v.model_dump(mode="json") for k, v in spec.families.items()},
+        "reference": {"scenario": ref_sc.name, "coefficients": ref_sc.ref_coefficients.tolist()},
+        "objective": asdict(spec.objective), "search": spec.search.model_dump(mode="json"),
+        "config": {"profile": spec.config.profile, "plant": asdict(spec.plant()),
+                   "robot": asdict(spec.config.robot), "lidar": asdict(spec.config.lidar),
+                   "controller": asdict(spec.config.controller)},
+        "baseline": baseline, "baseline_ideal": baseline_ideal, "combinations": combos,
+        "optimizers": optimizers, "sweeps": sweeps, "best": best["name"] if best else None,
+        "comparison": {"paper_gains_literal_rule": "baseline",
+                       **({"paper_gains_tuned_rule": "paper gains + tuned rule",
+                           "tuned_gains_literal_rule": "tuned gains + literal rule"} if combos else {}),
+                       **({"tuned_gains_tuned_rule": best["name"]} if best else {})},
+    }
+    if traces:
+        summary["traces"] = traces
+    if bounds:
+        summary["bounds"] = bounds
+    if sensitivity is not None:
+        summary["sensitivity"] = sensitivity
+    summary["wall_time_total"] = time.perf_counter() - t0
+    _write_summary(out, summary)
+    for stale in ("gains.yaml", "gains.json"):
+        (out / stale).unlink(missing_ok=True)  # never leave an older export beside a new summary
+    if spec.analysis.export and best is not None:
+        from ..export import export_result
+
+        export_result(out, fmt="ros2")
+        export_result(out, fmt="json")
+    if spec.analysis.report:
+        from ..report import write_report
+
+        write_report(out)
+    if not quiet:
+        print(format_summary(summary))
+        print(f"results in {out}/" + (" (report.md, report.html)" if spec.analysis.report else ""))
+    return summary

@@ -1,0 +1,453 @@
+"""The study file's schema and its loading: every field validated, every error with its line."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, replace
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ..baseline import paper_gains, paper_start_point
+from ..controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
+from ..errors import InputError, format_validation_error, read_text, yaml_error, yaml_line
+from ..family import FamilySpec
+from ..lidar import LidarConfig
+from ..objective import CostSpec
+from ..optimize import METHODS, check_options
+from ..plant import PLANT_FIELDS, PlantConfig, load_profile
+from ..robot import RobotConfig
+from ..scenario import load_scenario
+from ..sim.model import SimConfig
+from ..space import RULE_NAMES, SearchSpace
+
+__all__ = ["StudySpec", "Study", "load_study", "SET_NAMES"]
+
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+SET_NAMES = ("train", "validation", "test")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
+    """Names known, ``lo < hi``, and ``lo > 0`` where the search is in logarithms."""
+    unknown = [k for k in v if k not in allowed]
+    if unknown:
+        raise ValueError(f"unknown {what} {', '.join(unknown)}; known: {', '.join(allowed)}")
+    for k, (lo, hi) in v.items():
+        if not lo < hi:
+            raise ValueError(f"{k}: inverted bounds [{lo}, {hi}]")
+        if positive and lo <= 0:
+            raise ValueError(f"{k}: the lower bound must be > 0 (the search is in log-gains)")
+    return v
+
+
+class ConfigSpec(_Strict):
+    profile: str = "burger"  #: plant profile: a shipped name (smc_tune/profiles) or a YAML path
+    plant: dict[str, Any] = {}  #: fields of the profile's PlantConfig to change
+    robot: RobotConfig = RobotConfig()
+    lidar: LidarConfig = LidarConfig()
+    controller: ControllerSettings = ControllerSettings()
+
+    @field_validator("plant")
+    @classmethod
+    def _plant_fields(cls, v):
+        unknown = [k for k in v if k not in PLANT_FIELDS]
+        if unknown:
+            raise ValueError(f"unknown plant field(s) {', '.join(unknown)}; known: {', '.join(PLANT_FIELDS)}")
+        return v
+
+
+class FamilyPart(_Strict):
+    """``n`` members of a named family drawn from ``seed``."""
+
+    family: str
+    n: int = Field(ge=1, le=100_000)
+    seed: int = Field(ge=0)
+
+    @property
+    def label(self) -> str:
+        return f"{self.family} (seed {self.seed})"
+
+
+class ScenarioPart(_Strict):
+    """Fixed scenarios (each a family of one) on the study's plant."""
+
+    scenarios: list[str] = Field(min_length=1)
+
+    @property
+    def label(self) -> str:
+        return ", ".join(Path(s).stem for s in self.scenarios) if len(self.scenarios) <= 2 else "fixed scenarios"
+
+
+Part = Union[FamilyPart, ScenarioPart]
+
+
+def _as_list(v):
+    if v is None:
+        return []
+    return v if isinstance(v, list) else [v]
+
+
+class SetsSpec(_Strict):
+    """The three disjoint sets: ``train`` (what the search sees), ``validation`` (what selects and
+    gates the export) and ``test`` (reported only).  Each is one part or a list of parts."""
+
+    train: list[Part] = Field(min_length=1)
+    validation: list[Part] = []
+    test: list[Part] = []
+
+    _wrap = field_validator("train", "validation", "test", mode="before")(lambda cls, v: _as_list(v))
+
+    @model_validator(mode="after")
+    def _labels(self):
+        for name in SET_NAMES:
+            labels = [p.label for p in getattr(self, name)]
+            dup = sorted({x for x in labels if labels.count(x) > 1})
+            if dup:
+                raise ValueError(f"{name}: parts repeated: {', '.join(dup)}")
+        return self
+
+
+class VariantSpec(_Strict):
+    """A categorical variant of the avoidance rule: fixed settings a task searches the rest under."""
+
+    name: str = Field(pattern=NAME_PATTERN)
+    turn: Literal["left", "away"] | None = None
+    hold_time: float | None = Field(None, ge=0)  #: fixed minimum episode [s] (not searched)
+    hysteresis: bool | None = None  #: false: release at R_o (no hysteresis, ``release`` not searched)
+
+    def fixed(self) -> dict:
+        """The rule settings this variant fixes."""
+        out = {}
+        if self.turn is not None:
+            out["turn"] = self.turn
+        if self.hold_time is not None:
+            out["hold_time"] = self.hold_time
+        if self.hysteresis is False:
+            out["release"] = None
+        return out
+
+
+class SearchSpec(_Strict):
+    bounds: dict[str, tuple[float, float]] = {
+        "lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0), "k": (1e-4, 0.5)}
+    root_margin: float = Field(0.05, ge=0, lt=1)  #: delta in 4 ld li <= (1 - delta) lp^2
+    rule: dict[str, tuple[float, float]] = {}  #: avoidance settings searched when an optimizer has tune_rule
+    variants: list[VariantSpec] = []  #: categorical rule variants: one task each per tune_rule optimizer
+
+    @field_validator("bounds")
+    @classmethod
+    def _gain_bounds(cls, v):
+        missing = [k for k in GAIN_NAMES if k not in v]
+        if missing:
+            raise ValueError(f"bounds missing for {', '.join(missing)}")
+        return _check_bounds(v, GAIN_NAMES, "gain(s)", positive=True)
+
+    @field_validator("rule")
+    @classmethod
+    def _rule_bounds(cls, v):
+        return _check_bounds(v, RULE_NAMES, "rule setting(s)", positive=False)
+
+    @model_validator(mode="after")
+    def _unique_variants(self):
+        names = [v.name for v in self.variants]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"variant names must be unique; repeated: {', '.join(dup)}")
+        return self
+
+
+class OptimizerSpec(_Strict):
+    method: str  #: a key of smc_tune.optimize.METHODS
+    name: str | None = Field(None, pattern=NAME_PATTERN)  #: label (default: the method)
+    budget: int = Field(500, ge=1)  #: simulator evaluations at most (a cap: methods may stop on convergence)
+    seed: int | None = None  #: first seed (default: the study's seed)
+    seeds: int = Field(1, ge=1, le=64)  #: independent runs, seeds seed, seed+1, ...
+    tune_rule: bool = False  #: also search the rule settings of search.rule (under each variant)
+    options: dict = {}
+
+    @field_validator("method")
+    @classmethod
+    def _known(cls, v):
+        if v not in METHODS:
+            raise ValueError(f"unknown optimizer {v!r}; known: {', '.join(METHODS)}")
+        return v
+
+    @model_validator(mode="after")
+    def _options(self):
+        check_options(self.method, self.options)
+        return self
+
+    @property
+    def label(self) -> str:
+        return self.name or self.method
+
+
+class SweepSpec(_Strict):
+    name: str = Field(pattern=NAME_PATTERN)
+    kind: Literal["grid", "random", "lhs"] = "grid"
+    params: dict[str, tuple[float, float]]  #: the gains swept (the others stay at the baseline)
+    n: int = Field(15, ge=2, le=10000)  #: points per axis (grid) or in all (random, lhs)
+    log: bool = True  #: sample the logarithms of the gains
+    rule: Literal["literal", "best"] = "best"  #: sweep under the literal rule or the best result's rule
+
+    @field_validator("params")
+    @classmethod
+    def _gains_only(cls, v):
+        if not v:
+            raise ValueError("a sweep needs at least one gain")
+        return _check_bounds(v, GAIN_NAMES, "gain(s)", positive=True)
+
+
+GainVec = tuple[float, float, float, float]
+
+
+class AnalysisSpec(_Strict):
+    """What is computed after the searches (all on by default)."""
+
+    traces: bool = True  #: per-step traces of the baseline and the best on the obstacle cases
+    overlay: int = Field(12, ge=0, le=200)  #: held-out runs drawn in the family overlay figure
+    bound: bool = True  #: optimal-control ISE bound of every obstacle-free scenario
+    sensitivity: bool = True  #: quadratic model and tolerance box around the best gains
+    sensitivity_loss: float = Field(0.05, gt=0, lt=1)  #: loss the tolerance box may cost
+    bootstrap: int = Field(2000, ge=0, le=100_000)  #: resamples of the 95 % intervals (0: none)
+    export: bool = True  #: gains.yaml (ROS 2) and gains.json of the best result that passes validation
+    report: bool = True  #: report.md, report.html and figures
+
+
+class StudySpec(_Strict):
+    """The study file's schema."""
+
+    name: str = Field(pattern=NAME_PATTERN)
+    description: str = ""
+    seed: int = 0
+    n_jobs: int = Field(2, ge=1, le=256)
+    backend: Literal["loky", "dask"] = "loky"
+    dask_scheduler: str | None = None  #: address of a Dask scheduler (backend: dask); none: a local cluster
+    config: ConfigSpec = ConfigSpec()
+    families: dict[str, FamilySpec] = {}
+    sets: SetsSpec
+    objective: CostSpec = CostSpec()
+    search: SearchSpec = SearchSpec()
+    baseline: Literal["paper"] | GainVec = "paper"
+    start: Literal["paper", "paper_start"] | GainVec = "paper_start"
+    repair_start: bool = True  #: project an infeasible start onto the feasible set (else: an error)
+    optimizers: list[OptimizerSpec] = Field(min_length=1)
+    sweeps: list[SweepSpec] = []
+    analysis: AnalysisSpec = AnalysisSpec()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _scenarios_are_sets(cls, data):
+        """``scenarios: {train: [...], test: [...]}`` (fixed lists) is short for sets of fixed scenarios."""
+        if isinstance(data, dict) and "scenarios" in data:
+            if "sets" in data:
+                raise ValueError("give either sets or scenarios, not both")
+            data = dict(data)
+            sc = data.pop("scenarios")
+            if not isinstance(sc, dict):
+                raise ValueError("scenarios must map train/validation/test to lists of scenarios")
+            data["sets"] = {k: ({"scenarios": v} if isinstance(v, list) and v else v) for k, v in sc.items()
+                            if v not in ([], None)}
+        return data
+
+    @model_validator(mode="after")
+    def _unique(self):
+        labels = [o.label for o in self.optimizers]
+        dup = sorted({n for n in labels if labels.count(n) > 1})
+        if dup:
+            raise ValueError(f"optimizer names must be unique (set name:); repeated: {', '.join(dup)}")
+        if any(o.tune_rule for o in self.optimizers) and not self.search.rule:
+            raise ValueError("an optimizer has tune_rule: true but search.rule names no setting")
+        return self
+
+    def plant(self) -> PlantConfig:
+        """The profile with the study's changes (raises ``ValueError``, or InputError for the profile)."""
+        return replace(load_profile(self.config.profile), **self.config.plant)
+
+    def sim_config(self, plant: PlantConfig | None = None, rule: dict | None = None) -> SimConfig:
+        from ..controller import with_rule
+
+        c = self.config
+        return SimConfig(robot=c.robot, lidar=c.lidar, controller=with_rule(c.controller, rule),
+                         plant=self.plant() if plant is None else plant)
+
+
+@dataclass
+class Study:
+    """A validated study, ready to run."""
+
+    spec: StudySpec
+    path: Path
+    text: str
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def optimizers(self):
+        return self.spec.optimizers
+
+    @property
+    def file_hash(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def space(self, tune_rule: bool, fixed: dict | None = None) -> SearchSpace:
+        """Gains, and with ``tune_rule`` the searched rule settings less those a variant fixes."""
+        b = dict(self.spec.search.bounds)
+        if tune_rule:
+            b.update({k: v for k, v in self.spec.search.rule.items() if k not in (fixed or {})})
+        return SearchSpace(b, self.spec.search.root_margin)
+
+    def variants(self, opt: OptimizerSpec) -> list:
+        """``(name, fixed settings)`` of the rule variants an optimizer runs under."""
+        if not opt.tune_rule or not self.spec.search.variants:
+            return [("", {})]
+        return [(v.name, v.fixed()) for v in self.spec.search.variants]
+
+    def baseline_gains(self) -> Gains:
+        b = self.spec.baseline
+        return paper_gains() if b == "paper" else Gains(*b)
+
+    def start_gains(self) -> np.ndarray:
+        s = self.spec.start
+        if s == "paper":
+            return paper_gains().as_array()
+        if s == "paper_start":
+            return paper_start_point().as_array()
+        return np.array(s, dtype=float)
+
+    @cached_property
+    def sets(self) -> dict:
+        """``set name -> [(part label, [Case, ...]), ...]`` (drawn once, here)."""
+        from .families import draw_sets
+
+        return draw_sets(self)
+
+
+def _fail(path, node, loc, msg):
+    line = yaml_line(node, loc)
+    where = f"{path}:{line}" if line else str(path)
+    dotted = ".".join(str(p) for p in loc)
+    raise InputError(f"{where}: {dotted}: {msg}")
+
+
+def _resolve(path: Path, name: str) -> str:
+    if not os.path.isabs(name) and ("/" in name or name.endswith((".yaml", ".yml"))):
+        return str(path.parent / name)
+    return name
+
+
+def load_study(path) -> Study:
+    """Read and validate a study file; raises :class:`InputError` naming the field and line."""
+    path = Path(path)
+    text = read_text(path)
+    try:
+        node = yaml.compose(text)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise yaml_error(path, exc) from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: a study must be a mapping of fields")
+    legacy = "scenarios" in data and "sets" not in data
+    try:
+        spec = StudySpec.model_validate(data)
+    except ValidationError as exc:
+        raise InputError(format_validation_error(exc, str(path), node)) from None
+    except ValueError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+    def where(set_name, i, *rest):
+        if legacy:
+            return ["scenarios", set_name, *rest]
+        return ["sets", set_name, i, *rest]
+
+    # Checks that need the rest of the toolkit.
+    prof = spec.config.profile
+    spec.config.profile = _resolve(path, prof)
+    try:
+        load_profile(spec.config.profile)
+    except InputError as exc:
+        _fail(path, node, ["config", "profile"], str(exc))
+    try:
+        spec.plant()
+    except (ValueError, TypeError) as exc:
+        _fail(path, node, ["config", "plant"], str(exc))
+    try:
+        spec.sim_config()
+    except ValueError as exc:
+        _fail(path, node, ["config"], str(exc))
+    for fname, fam in list(spec.families.items()):
+        base = _resolve(path, fam.base)
+        try:
+            load_scenario(base)
+        except InputError as exc:
+            _fail(path, node, ["families", fname, "base"], str(exc))
+        spec.families[fname] = fam.model_copy(update={"base": base})
+    seen = {}
+    for set_name in SET_NAMES:
+        for i, part in enumerate(getattr(spec.sets, set_name)):
+            if isinstance(part, FamilyPart):
+                if part.family not in spec.families:
+                    _fail(path, node, where(set_name, i, "family"),
+                          f"unknown family {part.family!r}; the study's families: "
+                          f"{', '.join(spec.families) or 'none'}")
+                key = (part.family, part.seed)
+                if key in seen and seen[key] != set_name:
+                    _fail(path, node, where(set_name, i, "seed"),
+                          f"seed {part.seed} of family {part.family} is also used by the {seen[key]} set: "
+                          f"the sets must be disjoint (give each its own seed)")
+                seen[key] = set_name
+            else:
+                for j, name in enumerate(part.scenarios):
+                    ref = _resolve(path, name)
+                    try:
+                        load_scenario(ref)
+                    except InputError as exc:
+                        _fail(path, node, where(set_name, i, "scenarios", j) if not legacy
+                              else ["scenarios", set_name, j], str(exc))
+                    part.scenarios[j] = ref
+    study = Study(spec=spec, path=path, text=text)
+    try:
+        study.sets  # draws every member: a layout that cannot be placed is an input error
+    except InputError as exc:
+        _fail(path, node, ["families"], str(exc))
+    except ValueError as exc:
+        _fail(path, node, ["families"], str(exc))
+    for opt in spec.optimizers:
+        for vname, fixed in study.variants(opt):
+            try:
+                study.space(opt.tune_rule, fixed)
+                if fixed:
+                    AvoidanceSettings(**{**vars(spec.config.controller.avoidance),
+                                         **{k: v for k, v in fixed.items()}})
+            except ValueError as exc:
+                _fail(path, node, ["search"], str(exc))
+    x0 = study.start_gains()
+    lp, li, ld, k = x0
+    if not lp**2 > 4 * ld * li and not spec.repair_start:
+        _fail(path, node, ["start"], f"start {list(x0)} breaks the root condition lambda_p^2 > "
+              f"4 lambda_d lambda_i ({lp**2:g} <= {4 * ld * li:g}) and repair_start is false")
+    if min(x0) <= 0:
+        _fail(path, node, ["start"], "start gains must be > 0 (the search is in log-gains)")
+    if spec.baseline != "paper":
+        try:
+            Gains(*spec.baseline)
+        except ValueError as exc:
+            _fail(path, node, ["baseline"], str(exc))
+    if spec.backend == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            _fail(path, node, ["backend"], "backend 'dask' needs dask.distributed "
+                  "(pip install 'smc-tune[dask]')")
+    return study

@@ -1,0 +1,169 @@
+"""Selection, the validation gate, intervals against the baseline, and the plain-text summary.
+
+The best result is chosen on the **validation** set among the results that pass
+it (every validation part feasible under the study's constraints); the test
+set is reported only.  A colliding run has a contact, never a score: every
+comparison is made on the runs that have one, and collision counts are given
+as ``k/N``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["gate", "choose", "select_runs", "bootstrap_differences", "format_summary", "fmt_j", "set_objective"]
+
+
+def set_objective(scores: dict | None) -> float:
+    """Mean of a set's part objectives (NaN if a part has none)."""
+    if not scores:
+        return math.nan
+    vals = [p["objective"] for p in scores.values()]
+    return float(np.mean(vals)) if all(v is not None and math.isfinite(v) for v in vals) else math.nan
+
+
+def gate(row: dict, on: str) -> dict:
+    """Whether a row passes the set ``on`` (every part feasible), and why not."""
+    parts = row.get(on) or {}
+    bad = [f"{label}: {p['reason']}" for label, p in parts.items() if not p["feasible"]]
+    return {"on": on, "passed": bool(parts) and not bad, "reason": "; ".join(bad)}
+
+
+def _key(row: dict, on: str):
+    v = set_objective(row.get(on))
+    return (0 if row["gate"]["passed"] else 1, v if math.isfinite(v) else math.inf)
+
+
+def select_runs(runs: list, on: str) -> dict:
+    """The run of an optimizer to show: the lowest ``on`` objective among those that pass, else the least bad."""
+    return min(runs, key=lambda r: _key(r, on))
+
+
+def choose(rows: list, on: str):
+    """The best row that passes the gate on ``on`` (None if none does)."""
+    ok = [r for r in rows if r["gate"]["passed"] and math.isfinite(set_objective(r.get(on)))]
+    return min(ok, key=lambda r: set_objective(r[on])) if ok else None
+
+
+def seed_spread(runs: list) -> dict:
+    """Best, median and worst training J over an optimizer's runs (feasible ones), and the count."""
+    vals = sorted(r["fun"] for r in runs if r["feasible"] and r["fun"] is not None and math.isfinite(r["fun"]))
+    if not vals:
+        return {"n_runs": len(runs), "n_feasible": 0}
+    return {"n_runs": len(runs), "n_feasible": len(vals), "best": vals[0], "median": float(np.median(vals)),
+            "worst": vals[-1], "spread": vals[-1] - vals[0]}
+
+
+def bootstrap_differences(row_part: dict, base_part: dict, n_resamples: int, seed: int) -> dict:
+    """95 % paired bootstrap intervals (scipy.stats.bootstrap, percentile) on one part's cases.
+
+    * ``collision_rate``: row minus baseline, over all cases;
+    * ``ise``: row minus baseline over the cases where neither touched an obstacle
+      (None, with the count, when there are fewer than two such cases);
+    * ``row_ise``: the row's own mean ISE over its collision-free cases.
+    """
+    from scipy.stats import bootstrap
+
+    rc = np.asarray(row_part["cases"]["collided"]) > 0.5
+    bc = np.asarray(base_part["cases"]["collided"]) > 0.5
+    ri = np.asarray(row_part["cases"]["ise"], dtype=float)
+    bi = np.asarray(base_part["cases"]["ise"], dtype=float)
+    rng = np.random.default_rng(seed)
+
+    def ci(samples, paired):
+        if n_resamples <= 0 or len(samples[0]) < 2:
+            return None
+        if all(np.ptp(s) == 0 for s in samples):
+            d = float(np.mean(samples[0]) - (np.mean(samples[1]) if len(samples) > 1 else 0.0))
+            return [d, d]
+        stat = (lambda a, b, axis: np.mean(a, axis=axis) - np.mean(b, axis=axis)) if len(samples) == 2 \
+            else (lambda a, axis: np.mean(a, axis=axis))
+        r = bootstrap(tuple(samples), stat, paired=paired, vectorized=True, n_resamples=n_resamples,
+                      confidence_level=0.95, method="percentile", random_state=rng)
+        return [float(r.confidence_interval.low), float(r.confidence_interval.high)]
+
+    out = {"collision_rate": {"value": float(rc.mean() - bc.mean()),
+                              "ci95": ci([rc.astype(float), bc.astype(float)], True)}}
+    both = ~rc & ~bc
+    n_both = int(both.sum())
+    if n_both >= 2:
+        out["ise"] = {"value": float(np.mean(ri[both] - bi[both])), "n": n_both,
+                      "ci95": ci([ri[both], bi[both]], True)}
+    else:
+        out["ise"] = {"value": None, "n": n_both, "ci95": None}
+    ok = ~rc
+    out["row_ise"] = ({"value": float(ri[ok].mean()), "n": int(ok.sum()), "ci95": ci([ri[ok]], False)}
+                      if ok.sum() >= 1 else {"value": None, "n": 0, "ci95": None})
+    return out
+
+
+def fmt_j(v, width: int = 10) -> str:
+    """An objective, or 'contact' where a run touched an obstacle (it has no score)."""
+    if v is None or not math.isfinite(v):
+        return f"{'contact':>{width}}"
+    return f"{v:>{width}.4f}"
+
+
+def _cell(part: dict | None, width: int = 18) -> str:
+    if part is None:
+        return f"{'-':>{width}}"
+    j = part["objective"]
+    js = "contact" if j is None or not math.isfinite(j) else f"{j:.3f}"
+    return f"{js + ' ' + part['collisions']:>{width}}"
+
+
+def all_rows(summary: dict) -> list:
+    rows = [summary["baseline"]]
+    if summary.get("baseline_ideal"):
+        rows.append(summary["baseline_ideal"])
+    rows += summary.get("combinations", [])
+    rows += summary["optimizers"]
+    return rows
+
+
+def format_summary(summary: dict) -> str:
+    """A plain-text table of a summary: objective and contacts ``k/N`` per set, the gate, the best."""
+    sets = summary["sets"]
+    first = {s: (sets[s]["parts"][0]["label"] if sets.get(s) and sets[s]["parts"] else None)
+             for s in ("train", "validation", "test")}
+    lines = [f"study {summary['study']}: {summary['wall_time']:.1f} s on {summary['n_jobs']} job(s), "
+             f"plant {Path(str(summary['config'].get('profile', 'ideal'))).stem}",
+             "J (mean ISE over the collision-free cases) and contacts k/N; " +
+             "; ".join(f"{s}: {first[s]} ({sets[s]['parts'][0]['n']} cases)" for s in first if first[s])]
+    head = f"{'':<26}" + "".join(f"{s + ' J, contacts':>20}" for s in first if first[s]) + \
+        f"{'p5 clear':>10}{'evals':>7}  gate"
+    lines.append(head)
+    for r in all_rows(summary):
+        cells = "".join("  " + _cell((r.get(s) or {}).get(first[s])) for s in first if first[s])
+        tp = (r.get("test") or {}).get(first["test"]) if first["test"] else None
+        p5 = tp.get("clearance_p5") if tp else None
+        p5s = f"{p5:>10.3f}" if p5 is not None and math.isfinite(p5) else f"{'-':>10}"
+        g = r.get("gate", {})
+        verdict = "pass" if g.get("passed") else f"FAIL ({g.get('on', '?')}: {g.get('reason', '')})"
+        lines.append(f"{r['name']:<26}{cells}{p5s}{r.get('n_evaluations', 0):>7}  {verdict}")
+    extra = []
+    for s in ("validation", "test"):
+        for p in (sets.get(s) or {}).get("parts", [])[1:]:
+            cells = ", ".join(f"{r['name']} {_cell((r.get(s) or {}).get(p['label']), 0).strip()}"
+                              for r in all_rows(summary))
+            extra.append(f"  {s} {p['label']}: {cells}")
+    if extra:
+        lines.append("other parts:")
+        lines += extra
+    for o in summary["optimizers"]:
+        sp = o.get("spread", {})
+        if sp.get("n_runs", 1) > 1:
+            tail = (f"best {sp['best']:.4f}, median {sp['median']:.4f}, worst {sp['worst']:.4f}"
+                    if sp.get("n_feasible") else "none feasible")
+            lines.append(f"  {o['label']}: {sp['n_runs']} runs (seeds x variants), {sp.get('n_feasible', 0)} "
+                         f"feasible on train; train J {tail}; stop: {o.get('stop_reason', '')}")
+    best = summary.get("best")
+    if best:
+        lines.append(f"best (chosen on {summary['gate_set']}): {best}; exported")
+    else:
+        lines.append(f"no result passes the {summary['gate_set']} gate: nothing exported "
+                     f"(smc-tune export --force writes one anyway)")
+    return "\n".join(lines)

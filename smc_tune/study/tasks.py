@@ -1,0 +1,223 @@
+"""Tasks and their parallel execution (joblib processes, or a Dask cluster).
+
+Every task is a top-level function of picklable arguments and deterministic
+given its seed, so ``n_jobs`` changes the wall time only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import numpy as np
+
+from ..controller import GAIN_NAMES
+from ..objective import CostSpec, Objective, judge
+from ..optimize import minimize
+from .journal import Journal, read_journal
+
+__all__ = ["parallel", "run_optimizer", "score_rows", "sweep_chunk", "traces_task", "bound_task",
+           "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
+
+#: Per-case metrics kept in the summary (lists over the cases of a part).
+CASE_METRICS = ("ise", "ise_odom", "iae", "max_error", "ss_rms", "effort", "chattering", "chattering_rate",
+                "tv_w_rate", "n_avoid", "time_avoiding", "collided", "collision_time", "collision_x",
+                "collision_y", "min_clearance", "diverged")
+
+TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u", "w", "mode", "d_near",
+                 "clearance")
+
+
+def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None):
+    """Run ``(label, fn, args)`` tasks with joblib, with a progress bar over finished tasks.
+
+    Tasks are dispatched longest first (``costs``), so that a long task does not
+    start last and leave the other workers idle; results come back in task order.
+    """
+    from joblib import Parallel, delayed, parallel_backend
+    from tqdm import tqdm
+
+    n_jobs = min(study.spec.n_jobs, max(1, len(tasks)))
+    bar = tqdm(total=len(tasks), desc=f"{study.name} {desc}", unit="task", disable=quiet, file=sys.stderr)
+    results = [None] * len(tasks)
+
+    def consume(gen):
+        for i, r in gen:
+            results[i] = r
+            bar.update(1)
+            bar.set_postfix_str(tasks[i][0])
+
+    order = sorted(range(len(tasks)), key=lambda i: -(costs[i] if costs else 0.0))
+    calls = (delayed(_indexed)(i, tasks[i][1], *tasks[i][2]) for i in order)
+    try:
+        if study.spec.backend == "dask":
+            from distributed import Client, LocalCluster
+
+            if study.spec.dask_scheduler:
+                client = Client(study.spec.dask_scheduler)
+                cluster = None
+            else:
+                cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+                client = Client(cluster)
+            try:
+                with parallel_backend("dask"):
+                    consume(Parallel(n_jobs=n_jobs, return_as="generator_unordered")(calls))
+            finally:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+        elif n_jobs == 1:
+            consume(_indexed(i, tasks[i][1], *tasks[i][2]) for i in order)
+        else:
+            consume(Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(calls))
+    finally:
+        bar.close()
+    return results
+
+
+def _indexed(i, fn, *args):
+    return i, fn(*args)
+
+
+def _objective(study, space, cases, rule=None, spec: CostSpec | None = None) -> Objective:
+    return Objective.from_cases(space, cases, study.spec.sim_config(rule=rule), spec or study.spec.objective,
+                                n_threads=1, seed=study.spec.seed)
+
+
+def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
+    """``cma-es``, ``cma-es[away]``, ``cma-es[away]#3`` (the seed shown when there are several)."""
+    return label + (f"[{variant}]" if variant else "") + (f"#{seed}" if n_seeds > 1 else "")
+
+
+def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool) -> dict:
+    """One search: an optimizer under one rule variant and one seed, on the training cases."""
+    space = study.space(opt.tune_rule, fixed)
+    obj = _objective(study, space, cases, fixed, study.spec.objective.for_search())
+    x0 = study.start_gains()
+    y0 = np.log(x0)
+    if opt.tune_rule:
+        cs = study.spec.sim_config(rule=fixed).controller
+        av = cs.avoidance
+        current = {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time,
+                   "u_avoid": av.u_avoid, "w_avoid": av.w_avoid, "phi": cs.phi}
+        y0 = np.concatenate([y0, [space._to_y1(n, current[n]) for n in space.rule_names]])
+        y0[4:] = np.clip(y0[4:], 0.0, 1.0)
+    name = run_name(opt.label, variant, seed, opt.seeds)
+    path = out / "journal" / f"{name}.jsonl"
+    cache = read_journal(path) if resume else {}
+    journal = Journal(path, resume)
+    try:
+        res = minimize(obj, y0, opt.method, budget=opt.budget, seed=seed, options=opt.options,
+                       journal=journal, cache=cache)
+    finally:
+        journal.close()
+    d = res.to_dict()
+    searched = {k: v for k, v in d["x"].items() if k not in GAIN_NAMES}
+    d.update(replayed=len(cache), name=name, label=opt.label, variant=variant, tune_rule=opt.tune_rule,
+             rule={**fixed, **searched}, gains={n: d["x"][n] for n in GAIN_NAMES})
+    return d
+
+
+def _part_result(v, b: int, lo: int, hi: int, names) -> dict:
+    st = {k: (float(a[b]) if np.ndim(a) else float(a)) for k, a in v.stats.items()}
+    cases = {k: [float(x) for x in v.metrics[k][b, lo:hi]] for k in CASE_METRICS if k in v.metrics}
+    return {"objective": float(v.value[b]), "feasible": bool(v.feasible[b]), "reason": v.reason[b],
+            "collisions": f"{int(st['n_collided'])}/{int(st['n_cases'])}", **st,
+            "case_names": list(names), "cases": cases}
+
+
+def score_rows(study, rows, parts, spec: CostSpec | None = None) -> dict:
+    """Score ``(name, gains, rule)`` rows on ``[(label, cases), ...]``: ``{name: {label: result}}``.
+
+    Each part is judged on its own (the study's objective and constraints over
+    its cases); rows that share a rule share one batched simulator call.
+    """
+    from ..sim import Simulator
+
+    spec = spec or study.spec.objective
+    cases = [c for _, cs in parts for c in cs]
+    bounds, at = [], 0
+    for label, cs in parts:
+        bounds.append((label, at, at + len(cs)))
+        at += len(cs)
+    groups: dict = {}
+    for name, g, rule in rows:
+        groups.setdefault(json.dumps(rule or {}, sort_keys=True), []).append((name, np.asarray(g, dtype=float)))
+    out = {}
+    for key, members in groups.items():
+        rule = json.loads(key)
+        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule), n_threads=1,
+                        seed=study.spec.seed, plants=[c.plant for c in cases], keys=[c.key for c in cases])
+        res = sim.run(np.array([g for _, g in members]))
+        for label, lo, hi in bounds:
+            sl = {k: v[:, lo:hi] for k, v in res.metrics.items()}
+            v = judge(sl, spec, sim.scenarios[lo:hi])
+            for b, (name, _) in enumerate(members):
+                out.setdefault(name, {})[label] = _part_result(v, b, 0, hi - lo, sim.names[lo:hi])
+    return out
+
+
+def sweep_chunk(study, X: np.ndarray, cases, rule) -> dict:
+    """Objective and feasibility of gain rows on the training cases under a fixed rule."""
+    obj = _objective(study, study.space(False), cases, rule)
+    ev = obj.evaluate_x(X)
+    return {"value": ev.value.tolist(), "feasible": ev.feasible.tolist()}
+
+
+def traces_task(study, cases, runs) -> list:
+    """Per-control-step traces of ``(name, gains, rule)`` runs on cases: one batched call per rule."""
+    from ..sim import Simulator
+
+    out = [{"scenario": c.scenario.name, "traces": {}} for c in cases]
+    for name, g, rule in runs:
+        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule), seed=study.spec.seed,
+                        plants=[c.plant for c in cases], keys=[c.key for c in cases])
+        tr = sim.run(np.asarray(g, dtype=float)[None, :], traces=True).traces
+        for m in range(len(cases)):
+            out[m]["traces"][name] = {k: tr[k][0, m] for k in TRACE_COLUMNS}
+    return out
+
+
+def bound_task(study, case, runs, best_name) -> dict:
+    """Optimal-control ISE bound of an obstacle-free case, and the laws' ISE there."""
+    from ..analysis import guess_from_traces, ocp_bound
+    from ..sim import Simulator
+
+    results, laws = [], {}
+    cfg0 = study.spec.sim_config(plant=case.plant)
+    for name, g, rule in runs:
+        cfg = study.spec.sim_config(plant=case.plant, rule=rule)
+        sim = Simulator([case.scenario], cfg, seed=study.spec.seed, plants=[case.plant], keys=[case.key])
+        tr = sim.run(np.asarray(g, dtype=float)[None, :], traces=True)
+        laws[name] = float(tr.metrics["ise"][0, 0])
+        if name in ("baseline", best_name) or name.startswith("tuned on "):
+            guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
+            results.append(ocp_bound(case.scenario, cfg0, guess=guess))
+    ok = [r for r in results if r["status"] == "optimal"] or results
+    b = min(ok, key=lambda r: r["ise"])
+    own = [n for n in laws if n.startswith("tuned on ")]
+    law = own[0] if own else min(laws, key=laws.get)
+    return {"scenario": case.scenario.name, "ise": b["ise"], "status": b["status"], "laws": laws,
+            "best_law": law, "ratio": laws[law] / b["ise"] if b["ise"] > 0 else math.inf, "limits": b["limits"]}
+
+
+def tune_on_case(study, case, budget: int, seed: int) -> dict:
+    """The law's own best on one obstacle-free case (CMA-ES over the gains), for the headroom."""
+    obj = _objective(study, study.space(False), [case])
+    res = minimize(obj, np.log(study.start_gains()), "cma-es", budget=budget, seed=seed,
+                   options={"popsize": 12, "sigma0": 0.5, "restarts": 2, "stagnation": 1e-3})
+    return {"gains": [res.x[n] for n in GAIN_NAMES], "fun": res.fun, "stop_reason": res.stop_reason}
+
+
+def sensitivity_task(study, best: dict, cases) -> dict:
+    from ..analysis import sensitivity
+
+    fixed = {k: v for k, v in best["rule"].items() if k not in study.spec.search.rule or not best["tune_rule"]}
+    space = study.space(best["tune_rule"], fixed)
+    obj = _objective(study, space, cases, fixed)
+    x = np.array([best["gains"][n] for n in GAIN_NAMES] + [best["rule"][n] for n in space.rule_names])
+    sens = sensitivity(obj, x, loss=study.spec.analysis.sensitivity_loss, seed=study.spec.seed)
+    sens["around"] = best["name"]
+    return sens

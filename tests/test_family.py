@@ -1,0 +1,209 @@
+"""Families, chance constraints, CVaR, the validation gate, and re-checking from the command line."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings, strategies as st
+
+from smc_tune.errors import InputError
+from smc_tune.family import FamilySpec, case_key, draw_cases, draw_member
+from smc_tune.geometry import footprint_clearance
+from smc_tune.objective import CostSpec, aggregate, judge, quantile
+from smc_tune.ops import NP
+from smc_tune.plant import load_profile
+from smc_tune.robot import RobotConfig
+from smc_tune.scenario import load_scenario
+from smc_tune.study import load_study
+
+FAM = {"base": "paper_circle",
+       "obstacles": {"count": [2, 3], "kind": "mixed", "size": [0.08, 0.14], "lateral": [-0.05, 0.05],
+                     "min_gap": 0.3, "clear_of_start": 0.3},
+       "start": {"x": [-0.05, 0.05], "y": [-0.05, 0.05], "psi": [-0.3, 0.3]},
+       "plant": {"cmd_latency": [0.02, 0.06], "lag_tau": {"normal": [0.05, 0.01], "clip": [0.02, 0.09]},
+                 "limits": {"choice": ["spec", "firmware"]}}}
+BURGER = load_profile("burger")
+
+
+def _radius(o):
+    return math.hypot(*o.size) / 2 if o.kind == "box" else o.radius
+
+
+def test_same_seed_same_draws_and_members_do_not_depend_on_the_set_size():
+    fam = FamilySpec.model_validate(FAM)
+    a = draw_cases(fam, 5, 7, BURGER)
+    b = draw_cases(fam, 9, 7, BURGER)[:5]
+    assert [c.scenario.model_dump() for c in a] == [c.scenario.model_dump() for c in b]
+    assert [c.plant for c in a] == [c.plant for c in b] and [c.key for c in a] == [c.key for c in b]
+    assert draw_member(fam, 7, 3, BURGER).scenario.model_dump() == a[3].scenario.model_dump()
+
+
+def test_disjoint_seeds_give_disjoint_sets():
+    fam = FamilySpec.model_validate(FAM)
+    sets = [draw_cases(fam, 40, s, BURGER) for s in (1, 2, 3)]
+    layouts = [{tuple(np.round(o.center, 9)) for c in cs for o in c.scenario.obstacle_list()} for cs in sets]
+    keys = [{c.key for c in cs} for cs in sets]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert not layouts[i] & layouts[j] and not keys[i] & keys[j]
+    # The plant varies within its ranges, the unvaried fields keep the profile's values.
+    lat = np.array([c.plant.cmd_latency for c in sets[0]])
+    assert 0.02 <= lat.min() < lat.max() <= 0.06 and lat.std() > 0.005
+    assert {c.plant.limits for c in sets[0]} == {"spec", "firmware"}
+    assert all(0.02 <= c.plant.lag_tau <= 0.09 and c.plant.odom_rate == BURGER.odom_rate for c in sets[0])
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), index=st.integers(0, 1000))
+def test_a_layout_never_overlaps_the_start_pose_or_another_obstacle(seed, index):
+    fam = FamilySpec.model_validate(FAM)
+    sc = draw_member(fam, seed, index, BURGER).scenario
+    obs = sc.obstacle_list()
+    assert 2 <= len(obs) <= 3
+    rb = RobotConfig()
+    c, s = math.cos(sc.start.psi), math.sin(sc.start.psi)
+    for o in obs:
+        # The robot's footprint at its start keeps clear of every obstacle (exact footprint distance) ...
+        d = footprint_clearance(NP, _fp(rb), sc.start.x, sc.start.y, c, s, _as_params(o), o.kind, rb.footprint)
+        reach = math.hypot(abs(rb.rect_offset) + rb.length / 2, rb.width / 2)  # axle to the farthest corner
+        assert d > 0.3 - reach - 1e-9 and d > 0
+    for i, a in enumerate(obs):
+        for b in obs[i + 1:]:
+            gap = math.dist(a.center, b.center) - _radius(a) - _radius(b)
+            assert gap >= 0.3 - 1e-9
+
+
+def _fp(rb):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(radius=rb.radius, hl=rb.length / 2, hw=rb.width / 2, off=rb.rect_offset,
+                           rb=math.hypot(rb.length / 2, rb.width / 2))
+
+
+def _as_params(o):
+    from types import SimpleNamespace
+
+    if o.kind == "box":
+        return SimpleNamespace(cx=o.center[0], cy=o.center[1], hx=o.size[0] / 2, hy=o.size[1] / 2,
+                               c=math.cos(o.yaw), s=math.sin(o.yaw), rb=math.hypot(*o.size) / 2)
+    return SimpleNamespace(cx=o.center[0], cy=o.center[1], r=o.radius)
+
+
+def test_obstacles_sit_on_the_reference_within_the_lateral_range():
+    fam = FamilySpec.model_validate({"base": "paper_circle", "obstacles": {"count": [3, 3],
+                                                                          "lateral": [0.02, 0.04]}})
+    for cs in draw_cases(fam, 10, 3, BURGER):
+        for o in cs.scenario.obstacle_list():
+            r = math.dist(o.center, (0.5, 0.5))  # the circle of radius 0.5 about (0.5, 0.5)
+            assert 0.5 - 0.04 - 1e-9 <= r <= 0.5 - 0.02 + 1e-9  # left normal of a ccw circle: inwards
+
+
+def test_a_family_that_cannot_be_placed_is_an_input_error():
+    fam = FamilySpec.model_validate({"base": "paper_circle", "obstacles": {"count": [12, 12], "min_gap": 0.5}})
+    with pytest.raises(InputError, match="could not place 12 obstacles"):
+        draw_member(fam, 0, 0, BURGER)
+
+
+def test_structural_plant_fields_cannot_vary():
+    with pytest.raises(ValueError, match="scan_rolling cannot vary"):
+        FamilySpec.model_validate({"base": "paper_circle", "plant": {"scan_rolling": {"choice": [0.0, 1.0]}}})
+
+
+def test_case_keys_are_in_range_and_spread():
+    keys = {case_key(s, i) for s in range(5) for i in range(200)}
+    assert len(keys) == 1000 and max(keys) < 2**26
+
+
+# -- objectives over a set ------------------------------------------------------------------
+
+def _metrics(collided, ise=None, clear=None):
+    collided = np.asarray(collided, dtype=float)[None, :]
+    M = collided.shape[1]
+    ise = np.ones((1, M)) if ise is None else np.asarray(ise, dtype=float)[None, :]
+    clear = np.full((1, M), 0.1) if clear is None else np.asarray(clear, dtype=float)[None, :]
+    nan = np.full((1, M), np.nan)
+    return {"ise": np.where(collided > 0.5, np.nan, ise), "collided": collided, "diverged": np.zeros((1, M)),
+            "collision_time": np.where(collided > 0.5, 30.0, nan), "collision_x": np.zeros((1, M)),
+            "collision_y": np.zeros((1, M)), "divergence_time": nan, "min_clearance": clear,
+            "tv_w": np.full((1, M), 9.0), "chattering": np.full((1, M), 18.0), "n_avoid": np.full((1, M), 4.0)}
+
+
+@pytest.mark.parametrize("N", [10, 16, 50])
+def test_chance_constraint_one_contact_in_n(N):
+    scs = [load_scenario("paper_circle")] * N
+    m = _metrics([1.0] + [0.0] * (N - 1))
+    assert not judge(m, CostSpec(epsilon=0.0), scs).feasible[0]
+    assert not judge(m, CostSpec(epsilon=0.999 / N), scs).feasible[0]
+    v = judge(m, CostSpec(epsilon=1.0 / N), scs)
+    assert v.feasible[0] and v.value[0] == 1.0  # the mean over the collision-free cases
+    assert judge(_metrics([1.0, 1.0] + [0.0] * (N - 2)), CostSpec(epsilon=1.0 / N), scs).reason[0].startswith(
+        f"contact in 2/{N} cases (allowed 1")
+
+
+def test_clearance_quantile_and_smoothness_constraints():
+    scs = [load_scenario("paper_circle")] * 20
+    clear = np.linspace(0.0, 0.19, 20)  # 0.00, 0.01, ..., 0.19
+    m = _metrics([0.0] * 20, clear=clear)
+    # The 0.1-quantile (inverted cdf) of 20 values is the 2nd smallest: 0.01.
+    assert quantile(clear, 0.1) == pytest.approx(0.01)
+    assert judge(m, CostSpec(min_clearance=0.01, clearance_quantile=0.1), scs).feasible[0]
+    assert not judge(m, CostSpec(min_clearance=0.011, clearance_quantile=0.1), scs).feasible[0]
+    # tv_w 9 rad/s over 90 s = 0.1 rad/s per s; 4 episodes over 2 boxes = 2 per obstacle.
+    v = judge(m, CostSpec(max_tv_w_rate=0.1001, max_avoid_per_obstacle=2.0), scs)
+    assert v.feasible[0] and v.stats["tv_w_rate"][0] == pytest.approx(0.1)
+    assert v.stats["avoid_per_obstacle"][0] == pytest.approx(2.0)
+    v = judge(m, CostSpec(max_tv_w_rate=0.09, max_avoid_per_obstacle=1.5), scs)
+    assert not v.feasible[0] and "w varies" in v.reason[0] and "episodes per obstacle" in v.reason[0]
+
+
+def test_cvar_matches_its_closed_form():
+    # On the sample 1..100, CVaR_alpha is the mean of the worst (1 - alpha) share: 91..100 -> 95.5 at 0.9.
+    x = np.arange(1.0, 101.0)[None, :]
+    rng = np.random.default_rng(0)
+    x = x[:, rng.permutation(100)]
+    for alpha in (0.5, 0.8, 0.9, 0.95, 0.99):
+        k = round((1 - alpha) * 100)
+        assert aggregate(x, "cvar", alpha)[0] == pytest.approx((100 + (100 - k + 1)) / 2)
+    assert aggregate(x, "worst")[0] == 100 and aggregate(x, "mean")[0] == 50.5
+    # NaN (a contact) is left out of every aggregate.
+    y = np.array([[1.0, np.nan, 3.0]])
+    assert aggregate(y, "mean")[0] == 2.0 and aggregate(y, "worst")[0] == 3.0
+
+
+# -- the study's sets --------------------------------------------------------------------
+
+def _study(tmp_path, **patch):
+    data = {"name": "fam", "seed": 0, "n_jobs": 1,
+            "families": {"boxes": FAM},
+            "sets": {"train": {"family": "boxes", "n": 3, "seed": 1},
+                     "validation": {"family": "boxes", "n": 4, "seed": 2},
+                     "test": [{"family": "boxes", "n": 5, "seed": 3}, {"scenarios": ["paper_circle_free"]}]},
+            "optimizers": [{"method": "cma-es", "budget": 6, "options": {"popsize": 6}}]}
+    data.update(patch)
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
+def test_study_sets_are_drawn_from_their_own_seeds(tmp_path):
+    st_ = load_study(_study(tmp_path))
+    sizes = {k: [len(cs) for _, cs in v] for k, v in st_.sets.items()}
+    assert sizes == {"train": [3], "validation": [4], "test": [5, 1]}
+    names = {k: {c.scenario.name for _, cs in v for c in cs} for k, v in st_.sets.items()}
+    assert names["train"] == {f"boxes[1:{i}]" for i in range(3)}
+    assert not names["train"] & names["validation"] and not names["validation"] & names["test"]
+
+
+def test_a_seed_shared_by_two_sets_is_refused_with_its_line(tmp_path):
+    p = _study(tmp_path, sets={"train": {"family": "boxes", "n": 3, "seed": 1},
+                               "test": {"family": "boxes", "n": 5, "seed": 1}})
+    with pytest.raises(InputError, match=r"s.yaml:\d+: sets.test.0.seed: seed 1 of family boxes is also used by "
+                                         r"the train set"):
+        load_study(p)
+    p = _study(tmp_path, sets={"train": {"family": "nope", "n": 3, "seed": 1}})
+    with pytest.raises(InputError, match="unknown family 'nope'"):
+        load_study(p)
