@@ -132,12 +132,12 @@ def _engines_agree(cfg, sc) -> bool:
 
 
 def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout):
-    """Each study with n_jobs = 1 and 2: wall times, speed-up, and the optimizers' figures."""
+    """Each study with n_jobs = 1 and 2: wall times, speed-up, and every row's contacts and ISE per set."""
     import tempfile
 
     import yaml
 
-    from .study import _fmt_j, run_study
+    from .study import format_summary, load_study, run_study
 
     rows = []
     for path in paths:
@@ -147,11 +147,10 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
         for n_jobs in (1, 2):
             with tempfile.TemporaryDirectory() as tmp:
                 p = os.path.join(tmp, "study.yaml")
-                d = dict(data, n_jobs=n_jobs)
-                d["scenarios"] = {k: [s if "/" not in s else os.path.abspath(s) for s in v]
-                                  for k, v in data["scenarios"].items()}
+                d = _absolute_paths(dict(data, n_jobs=n_jobs), os.path.dirname(os.path.abspath(path)))
                 with open(p, "w") as fh:
                     yaml.safe_dump(d, fh)
+                load_study(p)
                 t0 = time.perf_counter()
                 summaries[n_jobs] = run_study(p, quiet=True, out=os.path.join(tmp, "out"))
                 walls[n_jobs] = time.perf_counter() - t0
@@ -160,21 +159,34 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
             sw["points"] for sw in s["sweeps"].values())
         print(f"\n{data['name']}: {n_eval} evaluations; n_jobs=1 {walls[1]:.2f} s, n_jobs=2 {walls[2]:.2f} s, "
               f"speed-up {walls[1] / walls[2]:.2f}", file=out)
-        feas = [o["train"]["objective"] for o in s["optimizers"] if o["train"]["feasible"]]
-        best = min(feas) if feas else None
-        print(f"  {'':<16}{'train J':>10}{'test J':>10}{'evals':>7}{'time s':>8}  vs best", file=out)
-        for o in [s["baseline"]] + s["optimizers"]:
-            j = o["train"]["objective"]
-            gap = f"{100 * (j - best) / best:+.1f} %" if best and o["train"]["feasible"] else \
-                ("infeasible" if not o["train"]["feasible"] else "")
-            te = _fmt_j(o["test"]["objective"]) if "test" in o else f"{'-':>10}"
-            print(f"  {o['name']:<16}{_fmt_j(j)}{te}"
-                  f"{o.get('n_evaluations', 0):>7}{o.get('wall_time', 0):>8.2f}  {gap}", file=out)
-        same = all(a["gains"] == b["gains"] for a, b in zip(summaries[1]["optimizers"], s["optimizers"]))
+        print(format_summary(s), file=out)
+        same = all(json.dumps(a.get("test"), sort_keys=True) == json.dumps(b.get("test"), sort_keys=True)
+                   and a["gains"] == b["gains"] for a, b in zip(summaries[1]["optimizers"], s["optimizers"]))
         print(f"  identical results for n_jobs 1 and 2: {same}", file=out)
         rows.append({"study": data["name"], "wall_1": walls[1], "wall_2": walls[2],
                      "speedup": walls[1] / walls[2], "identical": same})
     return rows
+
+
+def _absolute_paths(d: dict, root: str) -> dict:
+    """A study's relative file references made absolute (it is run from a temporary folder)."""
+    def fix(s):
+        return os.path.join(root, s) if isinstance(s, str) and ("/" in s or s.endswith((".yaml", ".yml"))) \
+            and not os.path.isabs(s) else s
+
+    if "scenarios" in d:
+        d["scenarios"] = {k: [fix(s) for s in v] for k, v in d["scenarios"].items()}
+    if "sets" in d:
+        sets = {}
+        for k, v in d["sets"].items():
+            parts = v if isinstance(v, list) else [v]
+            sets[k] = [dict(p, scenarios=[fix(s) for s in p["scenarios"]]) if "scenarios" in p else p for p in parts]
+        d["sets"] = sets
+    for f in d.get("families", {}).values():
+        f["base"] = fix(f["base"])
+    if "config" in d and "profile" in d["config"]:
+        d["config"] = dict(d["config"], profile=fix(d["config"]["profile"]))
+    return d
 
 
 def main(argv=None) -> int:

@@ -221,6 +221,10 @@ def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
     m.update(derived_metrics(m, [sc.duration for sc in scenarios], [len(sc.obstacle_list()) for sc in scenarios]))
     sp = spec
     costs = case_costs(m, sp)
+    if "stopped" in m:  # rollouts a search ended early (the candidate was already infeasible): no score
+        stopped = m["stopped"] > 0.5
+        costs = np.where(stopped, np.nan, costs)
+        m["min_clearance"] = np.where(stopped, np.nan, m["min_clearance"])
     J = aggregate(costs, sp.aggregate, sp.alpha)
     st = set_statistics(m, sp, costs)
     n, M = costs.shape
@@ -295,13 +299,19 @@ class Objective:
         Threads of the compiled engine.
     plants, keys : lists, optional
         Per case: its plant and the key of its random draws (see :class:`~smc_tune.sim.Simulator`).
+    stop_early : bool
+        End a candidate's remaining rollouts once it has more contacts than the
+        chance constraint allows (it is infeasible whatever they do): its value
+        is then NaN and its penalty counts the contacts found so far.  Feasible
+        candidates are never affected.  For searches; re-scoring keeps it off.
     """
 
     def __init__(self, space: SearchSpace, scenarios, config: SimConfig | None = None,
                  spec: CostSpec | None = None, *, n_threads: int = 1, seed: int = 0,
-                 engine: str = "auto", plants=None, keys=None):
+                 engine: str = "auto", plants=None, keys=None, stop_early: bool = False):
         self.space = space
         self.spec = spec or CostSpec()
+        self.stop_early = stop_early
         self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine, plants=plants,
                              keys=keys)
         self.n_evaluations = 0
@@ -320,7 +330,8 @@ class Objective:
         """Score physical vectors ``x`` (n, dim) as they are (no repair)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         overrides = {n: x[:, j] for j, n in enumerate(self.space.rule_names, start=4)} or None
-        res = self.sim.run(x[:, :4], overrides=overrides)
+        stop = self.spec.allowed_contacts(len(self.sim.scenarios)) if self.stop_early else None
+        res = self.sim.run(x[:, :4], overrides=overrides, stop_after_contacts=stop)
         v = judge(res.metrics, self.spec, self.sim.scenarios)
         self.n_evaluations += x.shape[0]
         y = np.array([self.space.to_y(row) for row in x])

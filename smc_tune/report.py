@@ -359,7 +359,8 @@ def _fig_spread(path, summary):
             if not ok:
                 ax.annotate("no feasible", (i, 0), fontsize=7)
     ax.set_xticks(range(len(summary["optimizers"])), [o["name"] for o in summary["optimizers"]], fontsize=8)
-    ax.set_yscale("log")
+    if any(r["feasible"] and r["fun"] for o in summary["optimizers"] for r in o.get("runs", [])):
+        ax.set_yscale("log")
     ax.set_ylabel("training J of each run")
     ax.set_title("Seed spread (o: passes validation, x: fails; green: the run shown)", fontsize=9)
     ax.grid(alpha=0.3, which="both")

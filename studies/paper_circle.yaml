@@ -1,29 +1,59 @@
-# The paper's experiment (section 4 of Riera et al. 2024), tuned automatically on the realistic
-# plant: the `burger` profile (smc_tune/profiles/burger.yaml: firmware limits, 0.01 truncation,
-# 20 Hz odometry, rolling 5 Hz LiDAR scans, latencies, wheel lag, LDS-01 noise).  The report also
-# shows the paper's gains on the `ideal` plant, the paper's own reading.
+# The paper's experiment (section 4 of Riera et al. 2024), tuned so that it holds on the robot:
+# over a family of layouts around the paper's circle and boxes, on the realistic `burger` plant
+# (smc_tune/profiles/burger.yaml: 100 Hz physics, firmware limits, 0.01 truncation, 20 Hz odometry,
+# rolling 5 Hz LiDAR scans, latencies, wheel lag, LDS-01 noise), with every case's plant drawn
+# around that profile.
 #
-# Baseline: the paper's hand-tuned gains (1, 0.5, 1e-6) with k = 0.01 (see
-# smc_tune/data/paper_baseline.yaml) and the literal avoidance rule.
-# Start: the paper's starting point (1, 1, 0.1), k = 0.01.
+# Three disjoint sets of the family, each from its own seed:
+#   train        8 layouts and the obstacle-free circle: what the optimizers see (every candidate
+#                meets the same draws)
+#   validation  40 layouts: chooses the best result and gates what is exported
+#   test       200 layouts: reported only (plus the paper's own scenario and the other shipped ones)
 #
-# Three rows answer the question of the avoidance issue:
-#   baseline               the paper's gains, literal rule      (collides at ~20 s)
-#   cma-es-literal         tuned gains, literal rule            (said plainly whether it still collides)
-#   nelder-mead / cma-es / casadi   tuned gains + tuned rule    (collision-free, with clearance)
+# Rows of the report: the paper's gains with the literal rule (the baseline, also on the ideal
+# plant), the paper's gains with the tuned rule, the tuned gains with the literal rule, and the
+# tuned gains with the tuned rule.  The rule's turn direction is categorical: each rule-tuning
+# optimizer runs once per variant (turn left as in the paper, or away from the nearest return).
 name: paper_circle
-description: "The paper's circle with two boxes: gains (and the avoidance rule) tuned against the ISE"
+description: "The paper's circle with 2-3 boxes near the path, on the burger plant: gains and rule tuned to hold on held-out layouts"
 seed: 0
 n_jobs: 2
 config:
   profile: burger
-scenarios:
-  train: [paper_circle]
-  test: [paper_circle_free, random_obstacles, line_obstacle, figure_eight, point_regulation]
+families:
+  circle_boxes:
+    base: paper_circle                  # the paper's reference, duration and start
+    description: "2-3 boxes of 8-12 cm on the paper's circle, start and plant varied"
+    obstacles: {count: [2, 3], kind: box, size: [0.08, 0.12], window: [0.15, 0.9], lateral: [-0.04, 0.04],
+                min_gap: 0.35, clear_of_start: 0.3}
+    start: {x: [-0.03, 0.03], y: [-0.03, 0.03], psi: [-0.2, 0.2]}
+    plant:                              # drawn per case, around the burger profile (estimates)
+      cmd_latency: [0.02, 0.05]         # [s]
+      lag_tau: [0.03, 0.07]             # [s]
+      scan_latency: [0.01, 0.04]        # [s]
+      noise_sigma: [0.005, 0.015]       # [m] LDS-01 accuracy band
+      wheel_scale_left: [0.98, 1.02]    # tyre wear, pressure
+      wheel_scale_right: [0.98, 1.02]
+      track_scale: [0.97, 1.03]
+sets:
+  train:
+    - {family: circle_boxes, n: 8, seed: 1}
+    - {scenarios: [paper_circle_free]}   # tracking without obstacles counts too
+  validation: {family: circle_boxes, n: 40, seed: 2}
+  test:
+    - {family: circle_boxes, n: 200, seed: 3}
+    - {scenarios: [paper_circle]}
+    - {scenarios: [paper_circle_free]}
+    - {scenarios: [random_obstacles, line_obstacle, figure_eight, point_regulation]}
 objective:
   cost: ise
   aggregate: mean
-  min_clearance: 0.02       # [m] hard constraint besides "no collision"
+  epsilon: 0.0              # no contact allowed in any case of a set
+  min_clearance: 0.02       # [m] ...
+  clearance_quantile: 0.05  # ... held by the 5th percentile of the clearances
+  search_margin: 0.02       # the search asks 2 cm more on its 8 layouts, to keep 2 cm on unseen ones
+  max_tv_w_rate: 0.10       # [rad/s per s] w's total variation per second driven, mean over cases
+  max_avoid_per_obstacle: 3 # a rule that toggles at every scan is not a winner
 search:
   bounds:
     lambda_p: [0.05, 20.0]
@@ -36,12 +66,17 @@ search:
     release: [0.12, 0.6]    # hysteresis: leave avoidance beyond this [m] (never below r_o)
     u_avoid: [0.0, 0.1]     # [m/s]
     w_avoid: [0.2, 2.84]    # [rad/s]
+  variants:
+    - {name: left, turn: left}
+    - {name: away, turn: away}
 baseline: paper
 start: paper_start
 optimizers:
-  - {name: cma-es-literal, method: cma-es, budget: 480, options: {popsize: 12, sigma0: 0.5}}
-  - {method: nelder-mead, budget: 400, tune_rule: true}
-  - {method: cma-es, budget: 2000, tune_rule: true, options: {popsize: 16, sigma0: 0.5}}
-  - {method: casadi, budget: 4, tune_rule: true, options: {starts: 4, max_iter: 60}}
+  - {name: cma-es-literal, method: cma-es, budget: 160, options: {popsize: 12, restarts: 3, stagnation: 0.01}}
+  - {method: nelder-mead, budget: 240, tune_rule: true, variants: [away]}
+  - {method: cma-es, budget: 1000, seeds: 2, tune_rule: true,
+     options: {popsize: 12, restarts: 4, stagnation: 0.01}}
 sweeps:
-  - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 24}
+  - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 8, rule: best}
+analysis:
+  overlay: 12

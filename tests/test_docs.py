@@ -5,7 +5,8 @@ import importlib
 
 import pytest
 
-MODULES = ["smc_tune.controller", "smc_tune.scenario", "smc_tune.sim"]
+MODULES = ["smc_tune.controller", "smc_tune.scenario", "smc_tune.sim", "smc_tune.family", "smc_tune.objective",
+           "smc_tune.gradient"]
 
 
 @pytest.mark.parametrize("name", MODULES)

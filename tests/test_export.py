@@ -106,6 +106,7 @@ def test_cli_export_from_a_study(tmp_path):
     assert proc.returncode == 0, proc.stderr
     prov = json.loads((tmp_path / "g.json").read_text())["provenance"]
     assert prov["study"] == "ex" and prov["study_file_sha256"] == s["file_sha256"]
-    assert prov["optimizer"] == "cma-es" and prov["seed"] == 0
+    assert prov["result"] == "cma-es" and prov["seed"] == 0
+    assert prov["gate"] == "passes train" and prov["train_contacts"] == "point_regulation 0/1"
     g = load_gains(tmp_path / "g.json")
     assert g.lambda_p == pytest.approx(s["optimizers"][0]["gains"]["lambda_p"])

@@ -207,3 +207,32 @@ def test_a_seed_shared_by_two_sets_is_refused_with_its_line(tmp_path):
     p = _study(tmp_path, sets={"train": {"family": "nope", "n": 3, "seed": 1}})
     with pytest.raises(InputError, match="unknown family 'nope'"):
         load_study(p)
+
+
+# -- a search stops a candidate's rollouts once it is infeasible ------------------------------
+
+@pytest.mark.parametrize("engine", ["numpy", "casadi"])
+def test_stop_after_contacts_leaves_feasible_rows_alone_and_is_batch_independent(engine):
+    from smc_tune.sim import SimConfig, Simulator
+
+    cfg = SimConfig(plant=load_profile("ideal"))  # 10 Hz physics: a 500-step chunk is 50 s
+    scs = ["paper_circle", "paper_circle_free", "point_regulation"]
+    sim = Simulator(scs, cfg, engine=engine, n_threads=1)
+    paper = [1.0, 0.5, 1e-6, 0.01]
+    other = [0.7, 0.3, 1e-5, 0.02]
+    full = sim.run([paper, other]).metrics
+    cut = sim.run([paper, other], stop_after_contacts=0).metrics
+    assert full["collided"][0].tolist() == [1.0, 0.0, 0.0]  # the paper's gains touch box 1 at ~20.7 s
+    # Its other cases end at the first chunk boundary after the contact (50 s), not at 90 s ...
+    assert cut["stopped"][0].tolist() == [0.0, 1.0, 1.0]
+    assert cut["ise"][0, 1] < full["ise"][0, 1]
+    # ... and the contact itself is unchanged.
+    assert cut["collision_time"][0, 0] == full["collision_time"][0, 0]
+    # A row with no contact is untouched, whatever it is batched with.
+    if full["collided"][1].max() < 0.5:
+        assert cut["stopped"][1].tolist() == [0.0, 0.0, 0.0]
+        alone = sim.run([other], stop_after_contacts=0).metrics
+        for k in ("ise", "min_clearance", "chattering"):
+            assert np.array_equal(cut[k][1], full[k][1]) and np.array_equal(alone[k][0], full[k][1])
+    # One contact allowed: nothing is stopped.
+    assert sim.run([paper], stop_after_contacts=1).metrics["stopped"].sum() == 0

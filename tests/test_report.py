@@ -22,16 +22,20 @@ def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
     out = tmp_path / "res"
     s = run_study(sp, quiet=True, out=out)
     md = (out / "report.md").read_text()
-    for needle in ("## Gains", "## Per scenario: training", "## Per scenario: held out", "## Convergence",
-                   "## Landscape", "## Optimal-control bound", "root margin", "figures/trajectory.png"):
+    for needle in ("## Gains and rule", "## Every row on every set", "## Verdict", "## Convergence",
+                   "## Landscape", "## Optimal-control bound", "root margin", "figures/trajectory_0.png",
+                   "paper gains + tuned rule", "tuned gains + literal rule", "paired bootstrap"):
         assert needle in md, needle
-    for fig in ("trajectory", "u", "w", "ex", "ey", "convergence", "landscape_pi"):
+    for fig in ("trajectory_0", "u", "w", "ex", "ey", "convergence", "landscape_pi"):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "src='figures/" not in html
     # The bound covers the obstacle-free held-out scenario and sits below the laws.
     b = s["bounds"]["point_regulation"]
     assert b["ise"] <= min(b["laws"].values()) + 1e-9
+    # The headroom is that of the law tuned on that scenario itself.
+    assert b["best_law"] == "tuned on point_regulation"
+    assert b["laws"]["tuned on point_regulation"] <= b["laws"]["baseline"] + 1e-9
     assert s["sensitivity"]["ok"] in (True, False)
     # The report command rewrites it from the results alone.
     (out / "report.md").unlink()

@@ -65,7 +65,9 @@ def test_results_do_not_depend_on_n_jobs(tmp_path):
     one = run_study(_write(tmp_path, {**SMALL, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
     two = run_study(_write(tmp_path, {**SMALL, "n_jobs": 2}, "b.yaml"), quiet=True, out=tmp_path / "b")
     for a, b in zip(one["optimizers"], two["optimizers"]):
-        assert a["gains"] == b["gains"] and a["train"] == b["train"] and a["test"] == b["test"]
+        assert a["gains"] == b["gains"]
+        for part in ("train", "test"):  # NaN-aware: the summaries as JSON text
+            assert json.dumps(a[part], sort_keys=True) == json.dumps(b[part], sort_keys=True)
 
 
 @pytest.mark.parametrize("patch,needle", [

@@ -203,8 +203,15 @@ class Simulator:
         return self._engine
 
     def run(self, gains, *, overrides: dict | None = None, traces: bool = False,
-            progress=None) -> BatchResult:
-        """Simulate gain rows ``(B, 4)`` on every case (with ``traces``: sampled at the control instants)."""
+            progress=None, stop_after_contacts: int | None = None) -> BatchResult:
+        """Simulate gain rows ``(B, 4)`` on every case (with ``traces``: sampled at the control instants).
+
+        With ``stop_after_contacts = k``, once a gain row has touched obstacles in
+        more than ``k`` cases its other rollouts end (checked every 500 physics
+        steps, so the outcome depends on that row alone): a search that only
+        needs to know the row is infeasible saves their cost.  Those rollouts are
+        marked in the metric ``stopped`` and their metrics are partial.
+        """
         G = _as_gain_matrix(gains)
         B, M = G.shape[0], len(self.scenarios)
         L = self.layout
@@ -225,11 +232,15 @@ class Simulator:
                 tr = {k: np.moveaxis(v.reshape(n, B, M), 0, -1) for k, v in raw.items()}
                 tr["psi"] = np.arctan2(tr["s"], tr["c"])
             else:
-                Z = eng.run(Z0, Pm, self.n_steps, progress=progress)
+                groups = None if stop_after_contacts is None else (B, M, int(stop_after_contacts))
+                Z = eng.run(Z0, Pm, self.n_steps, progress=progress, stop_groups=groups)
         except ValueError as exc:
             raise InputError(str(exc)) from None
         wall = time.perf_counter() - t0
-        return BatchResult(gains=G, scenarios=self.names, metrics=_finalize(L, Z, B, M),
+        metrics = _finalize(L, Z, B, M)
+        if stop_after_contacts is not None and not traces:
+            metrics["stopped"] = eng.stopped.reshape(B, M).astype(float)
+        return BatchResult(gains=G, scenarios=self.names, metrics=metrics,
                            engine=eng.name, wall_time=wall, n_steps=self.n_steps, traces=tr)
 
     def __getstate__(self):

@@ -71,22 +71,51 @@ class NumpyEngine:
         skip_scan = not (L.S.avoidance and np.any(scan_now(NP, P, st, L.S)))
         return np.array(L.pack_state(physics_step(NP, P, st, L.S, skip_law=skip_law, skip_scan=skip_scan)))
 
-    def run(self, Z0, Pm, n_steps, *, traces=False, progress=None):
+    def run(self, Z0, Pm, n_steps, *, traces=False, progress=None, stop_groups=None):
         """Advance the state columns ``Z0`` by ``n_steps`` physics steps.
 
         Returns the final state (and, with ``traces``, a dict of (n_control, R)
         arrays sampled at the control instants: see :func:`.model.trace_row`).
+        With ``stop_groups`` see :func:`stop_contacted_groups`.
         """
+        Pm = np.array(Pm, dtype=float)
         P = self.layout.unpack_params(Pm)
         Z = np.array(Z0, dtype=float)
+        self.stopped = np.zeros(Z.shape[1], bool)
         with np.errstate(all="ignore"):
             if traces:
                 return _traced(lambda z: self._step(P, z), self.layout, Pm, Z, n_steps)
             for k in range(n_steps):
                 Z = self._step(P, Z)
-                if progress is not None and (k + 1) % CHUNK_STEPS == 0:
-                    progress(CHUNK_STEPS)
+                if (k + 1) % CHUNK_STEPS == 0:
+                    if progress is not None:
+                        progress(CHUNK_STEPS)
+                    if stop_groups is not None and stop_contacted_groups(
+                            self.layout, Z, Pm[self.layout.pi["t_stop"]], stop_groups, self.stopped):
+                        P = self.layout.unpack_params(Pm)
         return Z
+
+
+def stop_contacted_groups(layout, Z, t_stop, groups, stopped) -> bool:
+    """Stop the rest of a candidate's rollouts once it has more contacts than allowed.
+
+    ``groups = (B, M, allowed)``: rollout ``b*M + m`` is candidate ``b`` on case
+    ``m``.  A candidate with more than ``allowed`` contacts is infeasible
+    whatever its other cases do, so their rollouts end here (``t_stop`` set in
+    the past: frozen, as a contact freezes a rollout) and are marked in
+    ``stopped``.  Called between chunks of ``CHUNK_STEPS`` steps, so the outcome
+    depends on the candidate alone, never on the batch.  Returns whether any
+    rollout was stopped now.
+    """
+    B, M, allowed = groups
+    col = Z[layout.si["collided"]] > 0.5
+    over = col.reshape(B, M).sum(axis=1) > allowed
+    rows = np.repeat(over, M) & ~col & ~stopped
+    if not rows.any():
+        return False
+    t_stop[rows] = -1.0
+    stopped |= rows
+    return True
 
 
 # ---------------------------------------------------------------------------
@@ -374,10 +403,11 @@ class CasadiEngine:
             self._mapped[R] = fn
         return fn
 
-    def run(self, Z0, Pm, n_steps, *, progress=None, **_):
+    def run(self, Z0, Pm, n_steps, *, progress=None, stop_groups=None, **_):
         """Advance the state columns ``Z0`` by at least ``n_steps`` physics steps.
 
-        Steps past a scenario's duration are masked out of every metric.
+        Steps past a scenario's duration are masked out of every metric.  With
+        ``stop_groups`` see :func:`stop_contacted_groups` (the same chunks as numpy's).
         """
         per_chunk = self.chunk_steps
         n_chunks = max(1, math.ceil(n_steps / per_chunk))
@@ -388,6 +418,8 @@ class CasadiEngine:
         z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
         out = np.empty_like(z)
         buf, run = self._mapped_fn(R).buffer()
+        nS = self.layout.n_state
+        self.stopped = np.zeros(R, bool)
         for _ in range(n_chunks):
             buf.set_arg(0, memoryview(z))
             buf.set_res(0, memoryview(out))
@@ -395,7 +427,10 @@ class CasadiEngine:
             z, out = out, z
             if progress is not None:
                 progress(per_chunk)
-        return z[:, : self.layout.n_state].T.copy()
+            if stop_groups is not None:
+                stop_contacted_groups(self.layout, z[:, :nS].T, z[:, nS + self.layout.pi["t_stop"]],
+                                      stop_groups, self.stopped)
+        return z[:, :nS].T.copy()
 
     def run_traced(self, Z0, Pm, n_steps):
         """Like :meth:`run` (with a one-step kernel), plus traces at the control instants."""

@@ -172,6 +172,7 @@ class OptimizerSpec(_Strict):
     seed: int | None = None  #: first seed (default: the study's seed)
     seeds: int = Field(1, ge=1, le=64)  #: independent runs, seeds seed, seed+1, ...
     tune_rule: bool = False  #: also search the rule settings of search.rule (under each variant)
+    variants: list[str] | None = None  #: which of search.variants it runs under (default: all)
     options: dict = {}
 
     @field_validator("method")
@@ -267,6 +268,12 @@ class StudySpec(_Strict):
             raise ValueError(f"optimizer names must be unique (set name:); repeated: {', '.join(dup)}")
         if any(o.tune_rule for o in self.optimizers) and not self.search.rule:
             raise ValueError("an optimizer has tune_rule: true but search.rule names no setting")
+        known = [v.name for v in self.search.variants]
+        for o in self.optimizers:
+            bad = [v for v in (o.variants or []) if v not in known]
+            if bad:
+                raise ValueError(f"optimizer {o.label}: unknown variant(s) {', '.join(bad)}; "
+                                 f"search.variants has: {', '.join(known) or 'none'}")
         return self
 
     def plant(self) -> PlantConfig:
@@ -312,7 +319,8 @@ class Study:
         """``(name, fixed settings)`` of the rule variants an optimizer runs under."""
         if not opt.tune_rule or not self.spec.search.variants:
             return [("", {})]
-        return [(v.name, v.fixed()) for v in self.spec.search.variants]
+        return [(v.name, v.fixed()) for v in self.spec.search.variants
+                if opt.variants is None or v.name in opt.variants]
 
     def baseline_gains(self) -> Gains:
         b = self.spec.baseline
