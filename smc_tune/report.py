@@ -489,18 +489,22 @@ def write_report(results_dir) -> Path:
     # -- seeds -------------------------------------------------------------------------------------
     spread_rows = []
     for o in summary["optimizers"]:
-        sp = o.get("spread", {})
         for r in o.get("runs", []):
             gp = r.get(gate_set, {})
+            fin = r.get("final_fun", r["fun"])
+            fin_ok = r.get("final_feasible", r["feasible"])
             spread_rows.append([o["name"], r["name"], r.get("seed"), r.get("variant") or "-",
-                                _fmt(r["fun"]) if r["feasible"] else "none feasible",
+                                _fmt(fin) if fin_ok and fin is not None else "none feasible",
+                                f"{r.get('n_eval', '-')} ({_fmt(r['fun']) if r['fun'] is not None else '-'})",
                                 ", ".join(f"{p['collisions']}" for p in gp.values()),
                                 "pass" if r["gate"]["passed"] else "fail", r.get("stop_reason", ""),
                                 "**shown**" if r["name"] == o.get("run") else ""])
     if spread_rows:
         doc.h(2, "Every run: seeds and rule variants")
-        doc.table(["optimizer", "run", "seed", "variant", "train J", f"{gate_set} contacts", "gate", "stop", ""],
-                  spread_rows)
+        doc.table(["optimizer", "run", "seed", "variant", "final train J", "candidate chosen: evaluation (train J)",
+                   f"{gate_set} contacts", "gate", "stop", ""], spread_rows)
+        doc.p(f"Per run, {gate_set} chooses among its last improvements (a later one may fit the training cases "
+              "more closely than it holds elsewhere); the spread is that of the runs' final training J.")
         for o in summary["optimizers"]:
             sp = o.get("spread", {})
             if sp.get("n_feasible"):

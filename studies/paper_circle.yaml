@@ -5,7 +5,7 @@
 # around that profile.
 #
 # Three disjoint sets of the family, each from its own seed:
-#   train        8 layouts and the obstacle-free circle: what the optimizers see (every candidate
+#   train       12 layouts and the obstacle-free circle: what the optimizers see (every candidate
 #                meets the same draws)
 #   validation  40 layouts: chooses the best result and gates what is exported
 #   test       200 layouts: reported only (plus the paper's own scenario and the other shipped ones)
@@ -37,7 +37,7 @@ families:
       track_scale: [0.97, 1.03]
 sets:
   train:
-    - {family: circle_boxes, n: 8, seed: 1}
+    - {family: circle_boxes, n: 12, seed: 1}
     - {scenarios: [paper_circle_free]}   # tracking without obstacles counts too
   validation: {family: circle_boxes, n: 40, seed: 2}
   test:
@@ -51,8 +51,8 @@ objective:
   epsilon: 0.0              # no contact allowed in any case of a set
   min_clearance: 0.02       # [m] ...
   clearance_quantile: 0.05  # ... held by the 5th percentile of the clearances
-  search_margin: 0.02       # the search asks 2 cm more on its 8 layouts, to keep 2 cm on unseen ones
-  max_tv_w_rate: 0.10       # [rad/s per s] w's total variation per second driven, mean over cases
+  search_margin: 0.03       # the search asks 3 cm more on its 12 layouts, to keep 2 cm on unseen ones
+  max_tv_w_rate: 0.12       # [rad/s per s] w's total variation per second driven, mean over cases
   max_avoid_per_obstacle: 3 # a rule that toggles at every scan is not a winner
 search:
   bounds:
@@ -74,7 +74,7 @@ start: paper_start
 optimizers:
   - {name: cma-es-literal, method: cma-es, budget: 160, options: {popsize: 12, restarts: 3, stagnation: 0.01}}
   - {method: nelder-mead, budget: 240, tune_rule: true, variants: [away]}
-  - {method: cma-es, budget: 1000, seeds: 2, tune_rule: true,
+  - {method: cma-es, budget: 800, seeds: 2, tune_rule: true,
      options: {popsize: 12, restarts: 4, stagnation: 0.01}}
 sweeps:
   - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 8, rule: best}

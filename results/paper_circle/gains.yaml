@@ -1,23 +1,25 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 run <pkg> <node> --ros-args --params-file gains.yaml
 # study: paper_circle
-# study_file_sha256: 7414850cfea8badbd67fa41db0cad057c7cea0e59e9b976df4b7d9f42b9848e7
+# study_file_sha256: 7f00fd363c20d6ec3f5dfe36d2d4ff17a913d4af544c95dd094b236c1c4a4a1f
 # toolkit_version: 0.1.0
-# date: 2026-12-13T12:20:47+00:00
-# optimizer: cma-es
+# date: 2026-12-16T11:54:13+00:00
+# result: cma-es
 # method: cma-es
-# seed: 0
-# train_scenarios: paper_circle
-# test_scenarios: paper_circle_free,random_obstacles,line_obstacle,figure_eight,point_regulation
-# train_objective: 3.561784761808881
-# test_objective: None
-# reference: of the first training scenario: paper_circle
+# seed: 1
+# run: cma-es[away]#1
+# plant_profile: burger
+# train_contacts: circle_boxes (seed 1) 0/12, paper_circle_free 0/1
+# validation_contacts: circle_boxes (seed 2) 0/40
+# test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4
+# gate: passes validation
+# reference: of the training scenario: circle_boxes[1:0]
 smc_controller:
   ros__parameters:
-    lambda_p: 1.8557259891530347
-    lambda_i: 2.0186858352015666
-    lambda_d: 0.13836016539428883
-    k: 0.009220874841815068
+    lambda_p: 17.891484298166354
+    lambda_i: 0.4721142472514339
+    lambda_d: 0.005663324326454968
+    k: 0.00014097340699161315
     a: 0.1
     sig: sign
     phi: 0.05
@@ -28,14 +30,14 @@ smc_controller:
     anti_windup: false
     avoidance:
       enabled: true
-      r_o: 0.36281617837409574
-      u_avoid: 0.06353344259527716
-      w_avoid: 0.38813170442914335
+      r_o: 0.343320448205109
+      u_avoid: 5.888844710637694e-05
+      w_avoid: 0.20010177897517664
       sector_deg: 180.0
       invalid: ignore
-      release: 0.4432392939419875
+      release: 0.5205297641414846
       hold_time: 0.0
-      turn: left
+      turn: away
     reference:
       x: [0.5, 0.0, 0.5, 0.1, 0.0]
       y: [0.5, 0.0, 0.5, 0.1, -1.5707963267948966]

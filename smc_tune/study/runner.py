@@ -162,11 +162,17 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
     base = study.baseline_gains()
     base_g = {n: getattr(base, n) for n in GAIN_NAMES}
     baseline = _row("baseline", "baseline", base_g, {}, {"source": str(spec.baseline)})
-    runs = []
+    cand_rows = []  # every run's last improvements: validation chooses among them
     for r in results:
         extra = {k: r[k] for k in ("method", "seed", "n_evaluations", "wall_time", "stop_reason", "history",
-                                   "message", "replayed", "tune_rule", "label", "variant", "fun", "feasible")}
-        runs.append(_row(r["name"], "run", r["gains"], r["rule"], extra))
+                                   "message", "replayed", "tune_rule", "label", "variant")}
+        extra.update(run_name=r["name"], final_fun=r["fun"], final_feasible=r["feasible"])
+        cands = r["candidates"] or [{"n_eval": r["n_evaluations"], "fun": r["fun"], "gains": r["gains"],
+                                     "rule": r["rule"]}]
+        for c in cands:
+            cand_rows.append(_row(f"{r['name']}@{c['n_eval']}", "candidate", c["gains"], c["rule"],
+                                  {**extra, "n_eval": c["n_eval"], "fun": c["fun"],
+                                   "feasible": bool(r["candidates"]) or r["feasible"]}))
     ideal = load_profile("ideal")
     baseline_ideal = None
     if spec.plant() != ideal:
@@ -181,20 +187,29 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
                     if not c.scenario.obstacle_list() and c.scenario.name not in seen:
                         seen.add(c.scenario.name)
                         free_cases.append(c)
-    chunk = max(1, math.ceil(len(runs) / max(1, 2 * spec.n_jobs)))
+    chunk = max(1, math.ceil(len(cand_rows) / max(1, 2 * spec.n_jobs)))
     p2 = []
     if sets["validation"]:
-        p2 += _score_tasks(study, [baseline] + runs, "validation", sets["validation"], chunk)
-    p2 += _score_tasks(study, [baseline] + runs, "train", sets["train"], chunk)
+        p2 += _score_tasks(study, [baseline] + cand_rows, "validation", sets["validation"], chunk)
+    p2 += _score_tasks(study, [baseline] + cand_rows, "train", sets["train"], chunk)
     n_score = len(p2)
     p2 += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, 1200, spec.seed)) for c in free_cases]
     res2 = T.parallel(study, p2, quiet, desc="validation")
     for set_name in (["validation"] if sets["validation"] else []) + ["train"]:
         idx = [i for i, t in enumerate(p2[:n_score]) if t[0] == f"score {set_name}"]
-        _merge([res2[i] for i in idx], [baseline] + runs, set_name)
+        _merge([res2[i] for i in idx], [baseline] + cand_rows, set_name)
     own = {c.scenario.name: res2[n_score + i] for i, c in enumerate(free_cases)}
-    for r in [baseline] + runs:
+    for r in [baseline] + cand_rows:
         r["gate"] = gate(r, gate_set)
+    runs = []  # per run: the candidate that passes with the lowest validation objective
+    for name in dict.fromkeys(r["run_name"] for r in cand_rows):
+        mine = [r for r in cand_rows if r["run_name"] == name]
+        rep = dict(select_runs(mine, gate_set))
+        rep["candidate"] = rep.pop("name")
+        rep["name"] = name
+        rep["candidates"] = [{"n_eval": r["n_eval"], "fun": r["fun"], "gate": r["gate"],
+                              gate_set: {lb: p["collisions"] for lb, p in r[gate_set].items()}} for r in mine]
+        runs.append(rep)
 
     # Per optimizer: its runs, the one shown (chosen on validation), the seed spread.
     optimizers = []
@@ -208,7 +223,8 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         pick["n_evaluations"] = sum(r["n_evaluations"] for r in mine)
         pick["wall_time"] = sum(r["wall_time"] for r in mine)
         pick["runs"] = [{k: r.get(k) for k in ("name", "seed", "variant", "fun", "feasible", "n_evaluations",
-                                               "wall_time", "stop_reason", "rule", "gains")}
+                                               "wall_time", "stop_reason", "rule", "gains", "final_fun",
+                                               "final_feasible", "candidate", "n_eval", "candidates")}
                         | {"gate": r["gate"], gate_set: {lb: {k: p[k] for k in ("objective", "collisions",
                                                                                   "clearance_p5", "feasible")}
                                                          for lb, p in r[gate_set].items()}}

@@ -216,6 +216,8 @@ class AnalysisSpec(_Strict):
 
     traces: bool = True  #: per-step traces of the baseline and the best on the obstacle cases
     overlay: int = Field(12, ge=0, le=200)  #: held-out runs drawn in the family overlay figure
+    candidates: int = Field(5, ge=1, le=50)
+    """Per run, how many of its last improvements validation chooses among (the last one included)."""
     bound: bool = True  #: optimal-control ISE bound of every obstacle-free scenario
     sensitivity: bool = True  #: quadratic model and tolerance box around the best gains
     sensitivity_loss: float = Field(0.05, gt=0, lt=1)  #: loss the tolerance box may cost

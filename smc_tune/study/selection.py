@@ -49,8 +49,11 @@ def choose(rows: list, on: str):
 
 
 def seed_spread(runs: list) -> dict:
-    """Best, median and worst training J over an optimizer's runs (feasible ones), and the count."""
-    vals = sorted(r["fun"] for r in runs if r["feasible"] and r["fun"] is not None and math.isfinite(r["fun"]))
+    """Best, median and worst training J at the end of an optimizer's runs (feasible ones), and the count."""
+    def final(r):
+        return (r.get("final_fun", r["fun"]), r.get("final_feasible", r["feasible"]))
+
+    vals = sorted(f for f, ok in map(final, runs) if ok and f is not None and math.isfinite(f))
     if not vals:
         return {"n_runs": len(runs), "n_feasible": 0}
     return {"n_runs": len(runs), "n_feasible": len(vals), "best": vals[0], "median": float(np.median(vals)),

@@ -117,6 +117,18 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     searched = {k: v for k, v in d["x"].items() if k not in GAIN_NAMES}
     d.update(replayed=len(cache), name=name, label=opt.label, variant=variant, tune_rule=opt.tune_rule,
              rule={**fixed, **searched}, gains={n: d["x"][n] for n in GAIN_NAMES})
+    # The last improvements of the search, for validation to choose among (a later one may fit the
+    # training cases more closely than it holds on others).
+    cands = []
+    for n_eval, fun, x in reversed(d["history"]):
+        if x is None or fun is None or any(c["n_eval"] == n_eval or c["x"] == x for c in cands):
+            continue
+        xd = dict(zip(space.names, x))
+        cands.append({"n_eval": n_eval, "fun": fun, "x": x, "gains": {g: xd[g] for g in GAIN_NAMES},
+                      "rule": {**fixed, **{k: v for k, v in xd.items() if k not in GAIN_NAMES}}})
+        if len(cands) >= study.spec.analysis.candidates:
+            break
+    d["candidates"] = cands
     return d
 
 
