@@ -5,7 +5,7 @@ from __future__ import annotations
 from ..family import draw_cases, fixed_cases
 from .schema import SET_NAMES, FamilyPart
 
-__all__ = ["draw_sets", "set_scenarios"]
+__all__ = ["draw_sets"]
 
 
 def draw_sets(study) -> dict:
@@ -22,13 +22,4 @@ def draw_sets(study) -> dict:
                 cases = fixed_cases(part.scenarios, plant)
             parts.append((part.label, cases))
         out[name] = parts
-    return out
-
-
-def set_scenarios(study, name: str) -> list:
-    """The scenario names of a set's fixed parts (for the summary)."""
-    out = []
-    for part in getattr(study.spec.sets, name):
-        if not isinstance(part, FamilyPart):
-            out += list(part.scenarios)
     return out

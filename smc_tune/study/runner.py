@@ -72,6 +72,20 @@ def _g(row) -> np.ndarray:
     return np.array([row["gains"][n] for n in GAIN_NAMES])
 
 
+def _cost(task) -> float:
+    """Rough cost of a task in rollouts (for scheduling only: the longest start first)."""
+    label, _, args = task
+    if label.startswith(("score", "ideal")):
+        return len(args[1]) * sum(len(cs) for _, cs in args[2])
+    if label.startswith("sweep"):
+        return len(args[1]) * len(args[2])
+    if label == "traces":
+        return 40.0 * len(args[1]) * len(args[2])  # the one-step traced kernel is slow
+    if label.startswith("tune on"):
+        return 300.0
+    return 3000.0  # bound (IPOPT) and sensitivity: the long ones
+
+
 def _score_tasks(study, rows, set_name, parts, chunk: int):
     """Scoring tasks of rows on a set, a chunk of rows each."""
     spec = [(r["name"], _g(r), r["rule"]) for r in rows]
@@ -194,7 +208,9 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
     p2 += _score_tasks(study, [baseline] + cand_rows, "train", sets["train"], chunk)
     n_score = len(p2)
     p2 += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, 1200, spec.seed)) for c in free_cases]
-    res2 = T.parallel(study, p2, quiet, desc="validation")
+    t1 = time.perf_counter()
+    res2 = T.parallel(study, p2, quiet, desc="validation", costs=[_cost(t) for t in p2])
+    t_validation = time.perf_counter() - t1
     for set_name in (["validation"] if sets["validation"] else []) + ["train"]:
         idx = [i for i, t in enumerate(p2[:n_score]) if t[0] == f"score {set_name}"]
         _merge([res2[i] for i in idx], [baseline] + cand_rows, set_name)
@@ -246,7 +262,7 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
     shown = [baseline] + combos + optimizers
     p3 = []
     for set_name in (["test"] if sets["test"] else []):
-        p3 += _score_tasks(study, shown, set_name, sets[set_name], max(1, math.ceil(len(shown) / 2)))
+        p3 += _score_tasks(study, shown, set_name, sets[set_name], 1)
     if combos:
         p3 += _score_tasks(study, combos, "validation", sets["validation"], len(combos)) if sets["validation"] else []
         p3 += _score_tasks(study, combos, "train", sets["train"], len(combos))
@@ -298,7 +314,9 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
     n_b = len(p3)
     if spec.analysis.sensitivity and best is not None:
         p3.append(("sensitivity", T.sensitivity_task, (study, best, train_cases)))
-    res3 = T.parallel(study, p3, quiet, desc="held-out") if p3 else []
+    t1 = time.perf_counter()
+    res3 = T.parallel(study, p3, quiet, desc="held-out", costs=[_cost(t) for t in p3]) if p3 else []
+    t_heldout = time.perf_counter() - t1
 
     if sets["test"]:
         _merge([res3[i] for i, t in enumerate(p3[:n_sc]) if t[0] == "score test"], shown, "test")
@@ -378,7 +396,8 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         "file_sha256": study.file_hash, "toolkit_version": __version__,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "seed": spec.seed, "n_jobs": spec.n_jobs, "backend": spec.backend, "wall_time": wall,
-        "search_time": t_search,
+        "search_time": t_search, "phase_times": {"search": t_search, "validation": t_validation,
+                                                  "held_out_and_analyses": t_heldout},
         "sets": _set_info(study, sets), "gate_set": gate_set,
         "families": {k: v.model_dump(mode="json") for k, v in spec.families.items()},
         "reference": {"scenario": ref_sc.name, "coefficients": ref_sc.ref_coefficients.tolist()},
