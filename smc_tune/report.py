@@ -293,11 +293,12 @@ def _num(v, nd=3):
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
 
 
-def _ci(d, nd=3):
+def _ci(d, nd=3, signed=True):
     if not d or d.get("value") is None:
         return "-"
     c = d.get("ci95")
-    return f"{d['value']:+.{nd}f}" + (f" [{c[0]:+.{nd}f}, {c[1]:+.{nd}f}]" if c else "")
+    f = "+" if signed else ""
+    return f"{d['value']:{f}.{nd}f}" + (f" [{c[0]:{f}.{nd}f}, {c[1]:{f}.{nd}f}]" if c else "")
 
 
 def _part_j(p):
@@ -463,13 +464,13 @@ def write_report(results_dir) -> Path:
                 ise = d["ise"]
                 ise_s = _ci(ise) if ise.get("value") is not None else \
                     f"- (only {ise['n']} case(s) where neither touches)"
-                trs.append([r["name"], s, label, _ci(d["collision_rate"], 2), ise_s, _ci(d["row_ise"])])
+                trs.append([r["name"], s, label, _ci(d["collision_rate"], 2), ise_s, _ci(d["row_ise"], signed=False)])
     if trs:
         doc.table(["", "set", "part", "contact rate - paper's", "ISE - paper's (both collision-free)",
                    "own mean ISE"], trs)
         doc.p("Intervals from scipy.stats.bootstrap (paired over the cases, percentile method, "
-              f"{summary.get('search', {}) and ''}resamples as set in the study). The ISE difference exists only on "
-              "cases where neither run touched an obstacle.")
+              "`analysis.bootstrap` resamples). The ISE difference exists only on cases where neither run touched "
+              "an obstacle; a part of one case has no interval.")
 
     # -- gains -----------------------------------------------------------------------------------
     doc.h(2, "Gains and rule")
