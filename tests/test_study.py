@@ -61,9 +61,24 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     assert s["comparison"]["paper_gains_literal_rule"] == "baseline"
 
 
+# Seeds and rule variants on the ideal plant (cheap), with a validation set: the whole summary must agree.
+SEEDED = {**SMALL, "config": {"profile": "ideal"}, "sweeps": [],
+          "sets": {"train": {"scenarios": ["point_regulation"]}, "validation": {"scenarios": ["line_obstacle"]},
+                   "test": {"scenarios": ["paper_circle_free"]}},
+          "search": {"rule": {"r_o": [0.12, 0.4]},
+                     "variants": [{"name": "left", "turn": "left"}, {"name": "away", "turn": "away"}]},
+          "optimizers": [SMALL["optimizers"][0],
+                         {"method": "cma-es", "budget": 24, "seeds": 2, "tune_rule": True,
+                          "options": {"popsize": 6, "restarts": 1, "stagnation": 0.01}}],
+          "analysis": {"bound": False, "sensitivity": False, "bootstrap": 100}}
+SEEDED.pop("scenarios")
+
+
 def test_results_do_not_depend_on_n_jobs(tmp_path):
-    one = run_study(_write(tmp_path, {**SMALL, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
-    two = run_study(_write(tmp_path, {**SMALL, "n_jobs": 2}, "b.yaml"), quiet=True, out=tmp_path / "b")
+    one = run_study(_write(tmp_path, {**SEEDED, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
+    two = run_study(_write(tmp_path, {**SEEDED, "n_jobs": 2}, "b.yaml"), quiet=True, out=tmp_path / "b")
+    assert len(two["optimizers"][1]["runs"]) == 4  # 2 seeds x 2 variants
+    assert two["best"] == one["best"]
     for a, b in zip(one["optimizers"], two["optimizers"]):
         assert a["gains"] == b["gains"]
         for part in ("train", "test"):  # NaN-aware: the summaries as JSON text
@@ -150,7 +165,7 @@ def test_an_interrupted_study_resumes_from_its_journal(tmp_path):
 @pytest.mark.slow
 def test_dask_backend_gives_the_same_results(tmp_path):
     pytest.importorskip("distributed")
-    data = {**SMALL, "sweeps": [], "optimizers": SMALL["optimizers"][:2]}
+    data = {**SEEDED, "optimizers": SEEDED["optimizers"][:1] + [SMALL["optimizers"][1]]}
     a = run_study(_write(tmp_path, {**data, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
     b = run_study(_write(tmp_path, {**data, "backend": "dask"}, "b.yaml"), quiet=True, out=tmp_path / "b")
     for x, y in zip(a["optimizers"], b["optimizers"]):
