@@ -48,7 +48,7 @@ class _Strict(BaseModel):
 def _ordered(v, what):
     lo, hi = v
     if lo > hi:
-        raise ValueError(f"{what}: inverted range [{lo}, {hi}]")
+        raise ValueError(f"{what + ': ' if what else ''}inverted range [{lo}, {hi}]")
     return v
 
 
@@ -75,14 +75,14 @@ class ObstacleGenerator(_Strict):
     def _count(cls, v):
         if v[0] < 0 or v[1] > 16:
             raise ValueError("count must lie in [0, 16]")
-        return _ordered(v, "count")
+        return _ordered(v, "")
 
     @field_validator("size")
     @classmethod
     def _size(cls, v):
         if v[0] <= 0:
             raise ValueError("sizes must be > 0")
-        return _ordered(v, "size")
+        return _ordered(v, "")
 
     @field_validator("window")
     @classmethod
@@ -94,7 +94,7 @@ class ObstacleGenerator(_Strict):
     @field_validator("lateral")
     @classmethod
     def _lateral(cls, v):
-        return _ordered(v, "lateral")
+        return _ordered(v, "")
 
 
 class StartSpread(_Strict):
