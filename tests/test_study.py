@@ -196,18 +196,21 @@ def test_a_study_with_no_feasible_candidate_says_so(tmp_path):
 
 
 def test_ctrl_c_keeps_the_journal_and_says_how_to_resume(tmp_path):
-    data = {**SMALL, "n_jobs": 1, "sweeps": [],
+    # (No IPOPT after the search: IPOPT takes SIGINT for itself, see the bound of the analyses.)
+    data = {**SMALL, "n_jobs": 1, "sweeps": [], "analysis": {"bound": False, "sensitivity": False},
             "optimizers": [{"method": "cma-es", "budget": 2000, "options": {"popsize": 6}}]}
     p = _write(tmp_path, data)
     out = tmp_path / "res"
     proc = subprocess.Popen([sys.executable, "-m", "smc_tune.cli", str(p), "--quiet", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     journal = out / "journal" / "cma-es.jsonl"
-    deadline = time.time() + 60
-    while time.time() < deadline and not (journal.exists() and len(journal.read_text().splitlines()) > 20):
-        time.sleep(0.05)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None and not (
+            journal.exists() and len(journal.read_text().splitlines()) > 20):
+        time.sleep(0.02)
+    assert proc.poll() is None, f"the study ended before it could be interrupted: {proc.communicate()}"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    assert proc.returncode == 130, err
     assert "journaled" in err and "--resume" in err and "Traceback" not in err
     assert len(journal.read_text().splitlines()) > 20
