@@ -23,14 +23,14 @@ scenario is a family of one: its case is the scenario under the profile.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Literal, Union
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .errors import InputError
-from .plant import PlantConfig
+from .plant import PlantConfig, check_plant_fields
 from .scenario import Scenario, load_scenario, scenario_from_dict, scenario_key
 
 __all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "KEY_RANGE"]
@@ -159,10 +159,7 @@ class FamilySpec(_Strict):
     @field_validator("plant")
     @classmethod
     def _plant_fields(cls, v):
-        known = [f.name for f in fields(PlantConfig)]
-        unknown = [k for k in v if k not in known]
-        if unknown:
-            raise ValueError(f"unknown plant field(s) {', '.join(unknown)}; known: {', '.join(known)}")
+        check_plant_fields(v)
         fixed = [k for k in v if k in STRUCTURAL]
         if fixed:
             raise ValueError(f"{', '.join(fixed)} cannot vary within a family (it changes the kernel)")

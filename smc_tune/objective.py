@@ -146,7 +146,7 @@ def derived_metrics(metrics: dict, durations, n_obstacles) -> dict:
     with np.errstate(invalid="ignore", divide="ignore"):
         per_obs = np.where(nob > 0, metrics["n_avoid"] / np.where(nob > 0, nob, 1.0), np.nan)
     return {"tv_w_rate": metrics["tv_w"] / driven, "chattering_rate": metrics["chattering"] / driven,
-            "avoid_per_obstacle": per_obs * np.ones_like(metrics["n_avoid"])}
+            "avoid_per_obstacle": per_obs}
 
 
 def _nanmean_rows(a) -> np.ndarray:

@@ -167,6 +167,13 @@ class PlantConfig:
 PLANT_FIELDS = tuple(f.name for f in fields(PlantConfig))
 
 
+def check_plant_fields(names) -> None:
+    """ValueError naming the entries of ``names`` that are not PlantConfig fields."""
+    unknown = [k for k in names if k not in PLANT_FIELDS]
+    if unknown:
+        raise ValueError(f"unknown plant field(s) {', '.join(unknown)}; known: {', '.join(PLANT_FIELDS)}")
+
+
 class Profile(BaseModel):
     """A profile file: a named :class:`PlantConfig` with the source of each number."""
 

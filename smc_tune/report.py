@@ -372,8 +372,6 @@ def _fig_spread(path, summary):
 
 def write_report(results_dir) -> Path:
     """Write ``report.md``, ``report.html`` and the figures of a results folder."""
-    from .scenario import load_scenario, scenario_from_dict  # noqa: F401
-
     out = Path(results_dir)
     try:
         summary = json.loads((out / "summary.json").read_text())

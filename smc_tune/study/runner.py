@@ -22,8 +22,7 @@ from ..plant import load_profile
 from . import tasks as T
 from .journal import read_journal
 from .schema import SET_NAMES, Study, SweepSpec, load_study
-from .selection import (bootstrap_differences, choose, format_summary, gate, seed_spread, select_runs,
-                        set_objective)
+from .selection import bootstrap_differences, choose, format_summary, gate, seed_spread, select_runs
 
 __all__ = ["run_study"]
 
@@ -231,9 +230,10 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
     optimizers = []
     for o in spec.optimizers:
         mine = [r for r in runs if r["label"] == o.label]
-        pick = dict(select_runs(mine, gate_set))
+        chosen = select_runs(mine, gate_set)
+        pick = dict(chosen)
         pick["name"] = o.label
-        pick["run"] = next(r["name"] for r in mine if r is select_runs(mine, gate_set))
+        pick["run"] = chosen["name"]
         pick["kind"] = "optimizer"
         pick["spread"] = seed_spread(mine)
         pick["n_evaluations"] = sum(r["n_evaluations"] for r in mine)

@@ -20,7 +20,7 @@ from ..family import FamilySpec
 from ..lidar import LidarConfig
 from ..objective import CostSpec
 from ..optimize import METHODS, check_options
-from ..plant import PLANT_FIELDS, PlantConfig, load_profile
+from ..plant import PlantConfig, check_plant_fields, load_profile
 from ..robot import RobotConfig
 from ..scenario import load_scenario
 from ..sim.model import SimConfig
@@ -59,9 +59,7 @@ class ConfigSpec(_Strict):
     @field_validator("plant")
     @classmethod
     def _plant_fields(cls, v):
-        unknown = [k for k in v if k not in PLANT_FIELDS]
-        if unknown:
-            raise ValueError(f"unknown plant field(s) {', '.join(unknown)}; known: {', '.join(PLANT_FIELDS)}")
+        check_plant_fields(v)
         return v
 
 

@@ -132,9 +132,10 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     return d
 
 
-def _part_result(v, b: int, lo: int, hi: int, names) -> dict:
-    st = {k: (float(a[b]) if np.ndim(a) else float(a)) for k, a in v.stats.items()}
-    cases = {k: [float(x) for x in v.metrics[k][b, lo:hi]] for k in CASE_METRICS if k in v.metrics}
+def _part_result(v, b: int, names) -> dict:
+    """Row ``b`` of a verdict on one part: its statistics and per-case metrics."""
+    st = {k: float(a[b]) for k, a in v.stats.items()}
+    cases = {k: [float(x) for x in v.metrics[k][b]] for k in CASE_METRICS if k in v.metrics}
     return {"objective": float(v.value[b]), "feasible": bool(v.feasible[b]), "reason": v.reason[b],
             "collisions": f"{int(st['n_collided'])}/{int(st['n_cases'])}", **st,
             "case_names": list(names), "cases": cases}
@@ -167,7 +168,7 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None) -> dict:
             sl = {k: v[:, lo:hi] for k, v in res.metrics.items()}
             v = judge(sl, spec, sim.scenarios[lo:hi])
             for b, (name, _) in enumerate(members):
-                out.setdefault(name, {})[label] = _part_result(v, b, 0, hi - lo, sim.names[lo:hi])
+                out.setdefault(name, {})[label] = _part_result(v, b, sim.names[lo:hi])
     return out
 
 
