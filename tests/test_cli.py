@@ -27,7 +27,8 @@ def test_simulate_reports_a_contact_instead_of_a_score(capsys):
 
 
 def test_simulate_table(capsys):
-    assert main(["simulate", "--scenario", "point_regulation", "--engine", "numpy"]) == 0
+    # The numpy engine on the ideal plant (the burger profile's 100 Hz rolling scans are slow in numpy).
+    assert main(["simulate", "--scenario", "point_regulation", "--engine", "numpy", "--profile", "ideal"]) == 0
     out = capsys.readouterr().out
     assert "ise" in out and "point_regulation" in out
 

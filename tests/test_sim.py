@@ -6,7 +6,7 @@ import pytest
 from smc_tune.controller import AvoidanceSettings, ControllerSettings
 from smc_tune.plant import PlantConfig, load_profile
 from smc_tune.robot import RobotConfig
-from smc_tune.scenario import list_scenarios, load_scenario
+from smc_tune.scenario import list_scenarios, load_scenario, scenario_from_dict
 from smc_tune.sim import DIVERGED_VALUE, METRICS, SimConfig, simulate
 from smc_tune.sim.engines import NumpyEngine
 from smc_tune.sim.model import Layout, Structure
@@ -20,8 +20,22 @@ def _close(a, b):
         np.testing.assert_array_equal(a.metrics[k], b.metrics[k], err_msg=k)
 
 
+def _early(kind: str, duration: float = 12.0):
+    """``line_obstacle`` with its obstacle (a box, or a cylinder) met within the first 12 s: short runs that
+    still take avoidance decisions and touch (the numpy engine steps every beam, so its runs are kept short)."""
+    d = load_scenario("line_obstacle").model_dump(mode="json")
+    ob = ({"kind": "box", "center": [0.42, 0.0], "size": [0.1, 0.1], "yaw": 0.3} if kind == "box"
+          else {"kind": "circle", "center": [0.42, 0.02], "radius": 0.05})
+    d.update(name=f"line_{kind}_early", duration=duration, obstacles=[ob])
+    return scenario_from_dict(d)
+
+
+def _short(name: str, duration: float = 12.0):
+    return load_scenario(name).model_copy(update={"duration": duration, "settle_time": min(10.0, duration / 2)})
+
+
 def test_batch_equals_rollouts_one_by_one():
-    scs = ["paper_circle", "line_obstacle"]
+    scs = [_short("paper_circle", 25.0), _short("line_obstacle", 25.0)]  # the paper's gains touch at 20.7 s
     batch = simulate(G, scs, engine="numpy")
     for b in range(len(G)):
         for m, sc in enumerate(scs):
@@ -63,8 +77,8 @@ REALISTIC = {
 def test_compiled_engine_equals_numpy(name):
     cfg = CONFIGS[name]
     scs = list_scenarios()
-    if cfg.plant.noise_sigma > 0:  # the numpy engine casts every beam: keep it short
-        scs = [load_scenario(n).model_copy(update={"duration": 30.0, "settle_time": 10.0}) for n in scs]
+    if cfg.plant.noise_sigma > 0:  # the numpy engine casts every beam: short runs that meet obstacles early
+        scs = [_early("box"), _early("circle"), _short("figure_eight"), _short("point_regulation")]
     a = simulate(G, scs, cfg, engine="numpy")
     b = simulate(G, scs, cfg, engine="casadi")
     _close(a, b)
@@ -74,8 +88,7 @@ def test_compiled_engine_equals_numpy(name):
 @pytest.mark.parametrize("name", list(REALISTIC))
 def test_compiled_engine_equals_numpy_with_every_realism_option(name):
     cfg = REALISTIC[name]
-    scs = [load_scenario(n).model_copy(update={"duration": 24.0})
-           for n in ("paper_circle", "line_obstacle", "random_obstacles")]
+    scs = [_short("random_obstacles"), _early("box"), _early("circle")]
     a = simulate(G, scs, cfg, engine="numpy", seed=5)
     b = simulate(G, scs, cfg, engine="casadi", seed=5)
     _close(a, b)
@@ -84,9 +97,10 @@ def test_compiled_engine_equals_numpy_with_every_realism_option(name):
 
 def test_compiled_engine_at_100_hz_and_threads():
     cfg = SimConfig(controller=ControllerSettings(control_rate=100.0))
-    a = simulate(G, ["paper_circle"], cfg, engine="numpy")
-    b = simulate(G, ["paper_circle"], cfg, engine="casadi", n_threads=2)
-    c = simulate(G, ["paper_circle"], cfg, engine="casadi", n_threads=1)
+    sc = _short("paper_circle", 30.0)  # the first box is met at 19-31 s
+    a = simulate(G, [sc], cfg, engine="numpy")
+    b = simulate(G, [sc], cfg, engine="casadi", n_threads=2)
+    c = simulate(G, [sc], cfg, engine="casadi", n_threads=1)
     _close(a, b)
     _close(b, c)
 
@@ -145,7 +159,7 @@ def test_bad_engine_requests_are_clear():
 
 
 def test_traces_of_both_engines_agree():
-    sc = load_scenario("paper_circle").model_copy(update={"duration": 25.0})
+    sc = _early("box")
     cfg = SimConfig(plant=BURGER)
     a = simulate(G[:1], [sc], cfg, engine="numpy", traces=True)
     b = simulate(G[:1], [sc], cfg, traces=True)

@@ -723,9 +723,47 @@ def window_raycast(ops, P, st, S, seen, w=None):
     read as misses).  The compiled engine runs :func:`raycast_beam` as a loop.
     """
     carry = raycast_start(ops, P, st, S, seen, w)
+    if ops is NP:
+        return _window_raycast_np(carry, S)
     for _ in range(S.beam_slots):
         carry = raycast_beam(ops, carry, S)
     return tuple(carry[:4])
+
+
+def _window_raycast_np(carry: list, S: Structure):
+    """:func:`raycast_beam` over the window's beams at once (numpy): the same operations on each beam in
+    the same order (the directions turned one increment at a time, the features merged beam by beam), so
+    the result is the same to the last bit; only the ranges and the noise are computed for all beams in
+    one array operation."""
+    ops = NP
+    v = dict(zip(_carry_names(S), carry))
+    n = S.beam_slots
+    dx, dy = [v["dx"]], [v["dy"]]
+    for _ in range(n - 1):
+        dx, dy = dx + [dx[-1] * v["rot_c"] - dy[-1] * v["rot_s"]], dy + [dy[-1] * v["rot_c"] + dx[-1] * v["rot_s"]]
+    shape = (n,) + np.shape(v["sx"])
+    DX = np.broadcast_to(np.array(dx), shape)
+    DY = np.broadcast_to(np.array(dy), shape)
+    r = None
+    for q, (kind, _) in enumerate(obstacle_slots(S)):
+        fields = BOX_FIELDS[:6] if kind == "box" else CIRCLE_FIELDS
+        ob = SimpleNamespace(**{f: v[f"o{q}_{f}"] for f in fields})
+        rq = ops.where(v[f"seen{q}"] > 0.5, beam_range(ops, v["sx"], v["sy"], DX, DY, ob, kind), BIG_RANGE)
+        r = rq if r is None else ops.fmin(r, rq)
+    if r is None:
+        r = np.broadcast_to(v["sx"] * 0.0 + BIG_RANGE, shape)
+    j = v["j"] + np.arange(n, dtype=float).reshape((n,) + (1,) * (len(shape) - 1))
+    ang = j * v["inc"]
+    rel = ang - 360.0 * ops.as_float(ang > 180.0)
+    inside = ops.and_(j <= v["j1"] + 0.5, ops.fabs(rel) <= v["half"] + 1e-9)
+    index = j + v["n_beams"] * ops.as_float(j < 0.0)
+    noise = v["sigma"] * rng.normal(ops, None, None, index, state=v["g"])
+    L = SimpleNamespace(rmin=v["rmin"], rmax=v["rmax"])
+    feats = [np.broadcast_to(f, shape) for f in beam_features(ops, r, noise, rel, inside, L)]
+    acc = (v["d"], v["th"], v["b"], v["n"])
+    for k in range(n):
+        acc = combine_features(ops, acc, tuple(f[k] for f in feats))
+    return acc
 
 
 def scan_publish_now(ops, P, st, S: Structure):
@@ -1042,7 +1080,7 @@ def physics_step(ops, P, st: dict, S: Structure, skip_law: bool = False, skip_sc
 
 #: Columns of a trace, sampled at the control instants.
 TRACE_KEYS = ("t", "x", "y", "c", "s", "hx", "hy", "hdx", "hdy", "ex", "ey", "u", "w", "u_cmd", "w_cmd",
-              "mode", "sx", "sy", "d_near", "clearance", "xo", "yo")
+              "mode", "sx", "sy", "d_near", "clearance", "xo", "yo", "co", "so", "tau")
 
 
 def trace_row(P, S: Structure, before: dict, after: dict) -> dict:
@@ -1059,12 +1097,12 @@ def trace_row(P, S: Structure, before: dict, after: dict) -> dict:
           for ax in "xy"]
     hx, hy = x + P.a * c, y + P.a * s
     clr = [obstacle_clearance(ops, P, before, kind, i, S) for kind, i in obstacle_slots(S)]
-    xo, yo, _, _ = odometry_pose(before, S)
+    xo, yo, co, so = odometry_pose(before, S)
     row = {"t": t, "x": x, "y": y, "c": c, "s": s, "hx": hx, "hy": hy, "hdx": hd[0], "hdy": hd[1],
            "ex": hd[0] - hx, "ey": hd[1] - hy, "u": after["up"], "w": after["wp"],
            "u_cmd": after["u_cmd"], "w_cmd": after["w_cmd"], "mode": after["mode"],
            "sx": P.lp * after["epx"] + P.li * after["ix"] + P.ld * after["dpx"],
            "sy": P.lp * after["epy"] + P.li * after["iy"] + P.ld * after["dpy"],
            "d_near": after["d_seen"], "clearance": np.minimum.reduce(clr) if clr else x * 0.0 + BIG_RANGE,
-           "xo": xo, "yo": yo}
+           "xo": xo, "yo": yo, "co": co, "so": so, "tau": after["t_prev"]}
     return {k: np.array(np.broadcast_to(v, np.shape(x)), dtype=float) for k, v in row.items()}
