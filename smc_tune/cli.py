@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -17,7 +18,8 @@ from .errors import InputError, Interrupted
 
 __all__ = ["main"]
 
-COMMANDS = ("simulate", "scenarios", "profiles", "study", "validate", "report", "export", "check")
+COMMANDS = ("simulate", "scenarios", "profiles", "study", "validate", "report", "export", "check", "calibrate",
+            "record", "compare")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -77,6 +79,43 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=None, help="seed of the fresh set (default: one the study never used)")
     s.add_argument("--gains-file", default=None, help="gains file to check (default: results/<study>/gains.yaml)")
     s.add_argument("--family", default=None, help="which of the study's families (default: its held-out one)")
+    s = sub.add_parser("calibrate", help="fit a plant profile to a ROS 2 recording (rosbag2)",
+                       description="Fit the plant parameters a rosbag2 recording of the robot determines "
+                                   "(command latency, wheel lag, limits, truncation, wheel and track scales, "
+                                   "slip, odometry and scan timing, range noise) and write a profile.")
+    s.add_argument("bag", help="the bag folder (sqlite3 or MCAP storage)")
+    s.add_argument("--out", required=True, help="profile file to write, e.g. profiles/myrobot.yaml")
+    s.add_argument("--base", default="burger", help="profile whose values the bag cannot determine (default burger)")
+    _topic_args(s)
+    s.add_argument("--boot", type=int, default=200, help="bootstrap resamples for the intervals (default 200)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    s = sub.add_parser("record", help="write simulated runs as ROS 2 recordings (rosbag2)",
+                       description="Simulate a controller and write the run as a rosbag2 folder with the "
+                                   "robot's topics (/cmd_vel, /odom, /tf, /scan), the ground truth, the "
+                                   "reference (nav_msgs/Path) and the obstacles (MarkerArray).")
+    s.add_argument("results", nargs="?", default=None,
+                   help="a study's results folder: one bag per row of its summary, on a held-out case")
+    s.add_argument("--out", required=True, help="bag folder to write (with a results folder: a folder of bags)")
+    s.add_argument("--gains-file", default=None, help="exported gains file (gains, rule and settings)")
+    s.add_argument("--gains", default=None, help="lambda_p,lambda_i,lambda_d,k (default: the paper's)")
+    s.add_argument("--scenario", default="paper_circle", help="shipped scenario name or YAML path")
+    s.add_argument("--case", type=int, default=0,
+                   help="with a results folder: which member of its test family (default 0)")
+    s.add_argument("--profile", default="burger", help="plant profile name or file (default burger)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the plant's random draws")
+    s.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    s = sub.add_parser("compare", help="how well a profile predicts a recording",
+                       description="Replay a recording's commands through a profile's plant (open loop) and, "
+                                   "with --gains-file and --scenario, the controller in the loop from the "
+                                   "recorded start; report and plot the prediction error of the pose.")
+    s.add_argument("bag", help="the bag folder")
+    s.add_argument("--profile", required=True, help="plant profile name or file (e.g. a calibrated one)")
+    s.add_argument("--gains-file", default=None, help="the controller of a closed-loop recording")
+    s.add_argument("--scenario", default=None, help="the scenario of a closed-loop recording")
+    s.add_argument("--seed", type=int, default=0, help="seed of the closed-loop simulation's draws")
+    s.add_argument("--out", default=None, help="folder for report.md, compare.png, compare.json "
+                                               "(default: compare-<bag name>)")
+    _topic_args(s)
     s = sub.add_parser("validate", help="check a study file without running it",
                        description="Validate a study file; nothing is written.")
     s.add_argument("study", help="study YAML file")
@@ -229,6 +268,153 @@ def _cmd_report(a) -> int:
     return 0
 
 
+def _topic_args(s) -> None:
+    s.add_argument("--cmd-topic", default="/cmd_vel", help="geometry_msgs Twist or TwistStamped (default /cmd_vel)")
+    s.add_argument("--odom-topic", default="/odom", help="nav_msgs/Odometry (default /odom)")
+    s.add_argument("--scan-topic", default="/scan", help="sensor_msgs/LaserScan (default /scan)")
+    s.add_argument("--truth-topic", default=None,
+                   help="ground-truth pose: PoseStamped, Odometry or /tf (default: none)")
+    s.add_argument("--truth-frame", default=None, help="with --truth-topic /tf: the robot's child frame")
+
+
+def _read_bag(a):
+    from .bag import read_bag
+
+    return read_bag(a.bag, cmd_topic=a.cmd_topic, odom_topic=a.odom_topic, scan_topic=a.scan_topic,
+                    truth_topic=a.truth_topic, truth_frame=a.truth_frame)
+
+
+def _cmd_calibrate(a) -> int:
+    from .calibrate import calibrate, write_profile
+    from .plant import load_profile
+
+    if a.boot < 20:
+        raise InputError("--boot must be at least 20")
+    out = Path(a.out)
+    if out.suffix not in (".yaml", ".yml"):
+        raise InputError(f"--out {out}: a profile file ends in .yaml")
+    base = load_profile(a.base)
+    rec = _read_bag(a)
+    cal = calibrate(rec, base, n_boot=a.boot, seed=a.seed)
+    path = write_profile(cal, out)
+    print(f"{a.bag}: {rec.duration:.1f} s, {len(rec.cmd['t'])} commands, {len(rec.odom['t'])} odometry messages"
+          + (f", {len(rec.scan['t'])} scans" if rec.scan is not None else "")
+          + (", ground truth" if rec.truth is not None else ""))
+    for k, e in cal.estimates.items():
+        print(f"  {k:<18} {e.text()}")
+    und = cal.undetermined
+    if und:
+        print(f"not determined by this bag (kept at the {a.base} profile's values): {', '.join(und)}")
+    print(f"profile written to {path} (use it as config.profile: {path} in a study, or --profile {path})")
+    return 0
+
+
+def _cmd_record(a) -> int:
+    from .controller import ControllerSettings
+    from .plant import load_profile
+    from .record import record_run
+    from .scenario import load_scenario
+    from .sim import SimConfig
+
+    if a.results is not None:
+        return _record_results(a)
+    if a.gains is not None and a.gains_file is not None:
+        raise InputError("give --gains or --gains-file, not both")
+    settings = ControllerSettings()
+    if a.gains_file is not None:
+        from .export import load_gains
+
+        gains, settings = load_gains(a.gains_file, with_settings=True)
+    else:
+        from .baseline import paper_gains
+
+        gains = paper_gains() if a.gains is None else _parse_gains(a.gains)
+    plant = load_profile(a.profile)
+    sc = load_scenario(a.scenario)
+    path, run = record_run(a.out, gains.as_array(), sc, SimConfig(plant=plant, controller=settings), seed=a.seed,
+                           storage=a.storage)
+    _say_recorded(path, sc.name, run)
+    return 0
+
+
+def _say_recorded(path, case, run) -> None:
+    m = run.metrics
+    what = (f"contact at {m['collision_time']:.1f} s" if m["collided"] > 0.5 else f"ISE {m['ise']:.4g}")
+    print(f"{path}: {case}, {run.t[-1]:.1f} s ({what}); play it with `ros2 bag play {path}` or open it in Foxglove")
+
+
+def _record_results(a) -> int:
+    """One bag per row of a study's summary, on member ``--case`` of its test family."""
+    from dataclasses import replace as _replace
+
+    from .check import _summary, family_from
+    from .controller import ControllerSettings, with_rule
+    from .family import draw_member
+    from .lidar import LidarConfig
+    from .plant import PlantConfig
+    from .record import record_run
+    from .robot import RobotConfig
+    from .sim import SimConfig
+    from .study.selection import all_rows
+
+    res = Path(a.results)
+    summary = _summary(res)
+    name, fam, _ = family_from(summary)
+    cfgd = summary["config"]
+    plant = PlantConfig(**cfgd["plant"])
+    if fam is None:
+        raise InputError(f"{res}: the study has no family to take a case from; record one scenario with --scenario")
+    seed_part = next(p["seed"] for s in ("test", "validation", "train")
+                     for p in summary["sets"].get(s, {}).get("parts", []) if p.get("family") == name)
+    if a.case < 0:
+        raise InputError("--case must be 0 or more")
+    case = draw_member(fam, seed_part, a.case, plant, name=name)
+    from .controller import AvoidanceSettings
+
+    c = dict(cfgd["controller"])
+    base = ControllerSettings(**{**c, "avoidance": AvoidanceSettings(**c["avoidance"])})
+    out = Path(a.out)
+    if out.exists():
+        raise InputError(f"{out} exists already: bags are never overwritten (remove it or choose another --out)")
+    done = []
+    for row in all_rows(summary):
+        if row.get("gains") is None or row is summary.get("baseline_ideal"):
+            continue  # (the baseline on the ideal plant is the baseline's gains on another plant)
+        g = np.array([row["gains"][k] for k in ("lambda_p", "lambda_i", "lambda_d", "k")])
+        cfg = SimConfig(robot=RobotConfig(**cfgd["robot"]), lidar=LidarConfig(**cfgd["lidar"]), plant=case.plant,
+                        controller=with_rule(base, row.get("rule") or {}))
+        safe = re.sub(r"[^A-Za-z0-9._-]+", "_", row["name"]).strip("_")
+        path, run = record_run(out / safe, g, case.scenario, cfg, seed=int(summary["seed"]), plant=case.plant,
+                               key=case.key, storage=a.storage)
+        _say_recorded(path, case.scenario.name, run)
+        done.append(path)
+    if not done:
+        raise InputError(f"{res}: the summary has no row with gains")
+    return 0
+
+
+def _cmd_compare(a) -> int:
+    from .compare import compare, summary_text, write_compare
+    from .plant import load_profile
+
+    plant = load_profile(a.profile)
+    closed = None
+    if (a.gains_file is None) != (a.scenario is None):
+        raise InputError("a closed-loop comparison needs both --gains-file and --scenario")
+    if a.gains_file is not None:
+        from .export import load_gains
+        from .scenario import load_scenario
+
+        gains, settings = load_gains(a.gains_file, with_settings=True)
+        closed = (gains.as_array(), settings, load_scenario(a.scenario), a.seed)
+    rec = _read_bag(a)
+    res = compare(rec, plant, profile_name=str(a.profile), closed_loop=closed)
+    out = write_compare(res, rec, a.out or f"compare-{Path(a.bag).resolve().name}")
+    print(summary_text(res))
+    print(f"\nwritten: {out}/report.md, compare.png, compare.json")
+    return 0
+
+
 def _cmd_export(a) -> int:
     from .export import export_result
 
@@ -271,7 +457,8 @@ def main(argv=None) -> int:
     handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "profiles": _cmd_profiles,
                "study": _cmd_study,
                "validate": _cmd_validate, "report": _cmd_report, "export": _cmd_export,
-               "check": _cmd_check}[a.command]
+               "check": _cmd_check, "calibrate": _cmd_calibrate, "record": _cmd_record,
+               "compare": _cmd_compare}[a.command]
     try:
         return handler(a)
     except Interrupted as exc:

@@ -184,6 +184,8 @@ class Profile(BaseModel):
     plant: PlantConfig = PlantConfig()
     sources: dict[str, str] = {}
     """Where each number comes from (``field -> text``); 'estimate: ...' where nothing is published."""
+    calibration: dict = {}
+    """Provenance of a calibrated profile (``smc-tune calibrate``): the bag, its hash, the fit's figures."""
 
     @model_validator(mode="after")
     def _sources_known(self):

@@ -203,8 +203,9 @@ class Simulator:
         return self._engine
 
     def run(self, gains, *, overrides: dict | None = None, traces: bool = False,
-            progress=None, stop_after_contacts: int | None = None) -> BatchResult:
-        """Simulate gain rows ``(B, 4)`` on every case (with ``traces``: sampled at the control instants).
+            progress=None, stop_after_contacts: int | None = None, trace_every_step: bool = False) -> BatchResult:
+        """Simulate gain rows ``(B, 4)`` on every case (with ``traces``: sampled at the control instants, or
+        at every physics step with ``trace_every_step``, as :mod:`smc_tune.rosbag` records a run).
 
         With ``stop_after_contacts = k``, once a gain row has touched obstacles in
         more than ``k`` cases its other rollouts end (checked every 500 physics
@@ -226,11 +227,13 @@ class Simulator:
         tr = None
         try:
             if traces:
-                Z, raw = (eng.run(Z0, Pm, self.n_steps, traces=True) if isinstance(eng, NumpyEngine)
-                          else eng.run_traced(Z0, Pm, self.n_steps))
+                every = 1 if trace_every_step else None
+                Z, raw = (eng.run(Z0, Pm, self.n_steps, traces=True, every=every) if isinstance(eng, NumpyEngine)
+                          else eng.run_traced(Z0, Pm, self.n_steps, every))
                 n = next(iter(raw.values())).shape[0]
                 tr = {k: np.moveaxis(v.reshape(n, B, M), 0, -1) for k, v in raw.items()}
                 tr["psi"] = np.arctan2(tr["s"], tr["c"])
+                tr["psio"] = np.arctan2(tr["so"], tr["co"])
             else:
                 groups = None if stop_after_contacts is None else (B, M, int(stop_after_contacts))
                 Z = eng.run(Z0, Pm, self.n_steps, progress=progress, stop_groups=groups)

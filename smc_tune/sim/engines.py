@@ -36,23 +36,26 @@ CHUNK_STEPS = 500
 UNROLL = 10
 
 
-def _traced(step, layout: Layout, Pm, Z0, n_steps: int):
-    """Run ``step(Z) -> Z`` (one physics step) ``n_steps`` times; trace rows at the control instants."""
+def _traced(step, layout: Layout, Pm, Z0, n_steps: int, every: int | None = None):
+    """Run ``step(Z) -> Z`` (one physics step) ``n_steps`` times; trace rows at the control instants
+    (or every ``every`` physics steps)."""
     P = layout.unpack_params(Pm)
     S = layout.S
     n_ctrl = int(round(float(Pm[layout.pi["n_ctrl"], 0])))
     if not np.all(Pm[layout.pi["n_ctrl"]] == n_ctrl):
         raise ValueError("traces need one control period (in physics steps) for every rollout")
-    rows = {k: [] for k in TRACE_KEYS}
+    befores, afters = [], []
     Z = Z0
     for k in range(n_steps):
         before = Z
         Z = step(Z)
-        if k % n_ctrl == 0:
-            row = trace_row(P, S, layout.unpack_state(before), layout.unpack_state(Z))
-            for key in TRACE_KEYS:
-                rows[key].append(row[key])
-    return Z, {k: np.array(v) for k, v in rows.items()}
+        if k % (every or n_ctrl) == 0:
+            befores.append(before)
+            afters.append(Z)
+    # The rows of every sampled step at once: (state, time, rollout) arrays, the same elementwise numbers.
+    row = trace_row(P, S, layout.unpack_state(np.stack(befores, axis=1)),
+                    layout.unpack_state(np.stack(afters, axis=1)))
+    return Z, {k: row[k] for k in TRACE_KEYS}
 
 
 class NumpyEngine:
@@ -71,7 +74,7 @@ class NumpyEngine:
         skip_scan = not (L.S.avoidance and np.any(scan_now(NP, P, st, L.S)))
         return np.array(L.pack_state(physics_step(NP, P, st, L.S, skip_law=skip_law, skip_scan=skip_scan)))
 
-    def run(self, Z0, Pm, n_steps, *, traces=False, progress=None, stop_groups=None):
+    def run(self, Z0, Pm, n_steps, *, traces=False, progress=None, stop_groups=None, every=None):
         """Advance the state columns ``Z0`` by ``n_steps`` physics steps.
 
         Returns the final state (and, with ``traces``, a dict of (n_control, R)
@@ -84,7 +87,7 @@ class NumpyEngine:
         self.stopped = np.zeros(Z.shape[1], bool)
         with np.errstate(all="ignore"):
             if traces:
-                return _traced(lambda z: self._step(P, z), self.layout, Pm, Z, n_steps)
+                return _traced(lambda z: self._step(P, z), self.layout, Pm, Z, n_steps, every)
             for k in range(n_steps):
                 Z = self._step(P, Z)
                 if (k + 1) % CHUNK_STEPS == 0:
@@ -432,7 +435,7 @@ class CasadiEngine:
                                       stop_groups, self.stopped)
         return z[:, :nS].T.copy()
 
-    def run_traced(self, Z0, Pm, n_steps):
+    def run_traced(self, Z0, Pm, n_steps, every=None):
         """Like :meth:`run` (with a one-step kernel), plus traces at the control instants."""
         R = Z0.shape[1]
         nS = self.layout.n_state
@@ -447,4 +450,4 @@ class CasadiEngine:
             run()
             return out[:, :nS].T.copy()
 
-        return _traced(step, self.layout, Pm, np.array(Z0, dtype=float), n_steps)
+        return _traced(step, self.layout, Pm, np.array(Z0, dtype=float), n_steps, every)

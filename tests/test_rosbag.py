@@ -1,0 +1,224 @@
+"""ROS 2 recordings: record, read back, calibrate, compare (bags written by the simulator with known plants)."""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smc_tune.bag import read_bag, write_bag, Messages
+from smc_tune.calibrate import _arc_increments, calibrate
+from smc_tune.cli import main
+from smc_tune.compare import compare, relative_errors
+from smc_tune.controller import ControllerSettings
+from smc_tune.errors import InputError
+from smc_tune.plant import load_profile, read_profile
+from smc_tune.record import record_run
+from smc_tune.scenario import load_scenario, scenario_from_dict
+from smc_tune.sim import SimConfig, simulate
+from smc_tune.sim.openloop import replay
+
+BASE = load_profile("burger")
+GAINS = [1.0, 0.5, 1e-6, 0.02]
+# The robot of the motion bag: other latency, lag and wheels than the burger profile (with its random slip,
+# jitter, scan loss and noise).
+MOVING = BASE.replace(cmd_latency=0.062, lag_tau=0.04, wheel_scale_left=1.012, wheel_scale_right=0.991,
+                      track_scale=1.025, noise_sigma=0.012)
+STILL = BASE.replace(cmd_latency=0.045, lag_tau=0.07, noise_sigma=0.009)
+
+
+def _stand_still():
+    # Regulation to a point with a small switching gain: the truncated commands reach 0 and the robot stands
+    # still facing a box.
+    d = load_scenario("point_regulation").model_dump(mode="json")
+    d.update(name="stand_still", obstacles=[{"kind": "box", "center": [1.4, 1.0], "size": [0.3, 0.3], "yaw": 0.0}])
+    return scenario_from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bags")
+    fig8 = load_scenario("figure_eight").model_copy(update={"duration": 40.0})
+    moving, run_m = record_run(root / "moving", GAINS, fig8, SimConfig(plant=MOVING), seed=1, storage="sqlite3")
+    still, run_s = record_run(root / "still", [1.0, 0.5, 1e-6, 0.005], _stand_still(), SimConfig(plant=STILL),
+                              seed=2, storage="mcap")
+    return {"moving": (moving, run_m, fig8), "still": (still, run_s, _stand_still())}
+
+
+def test_both_storage_formats_are_written(bags):
+    assert list(bags["moving"][0].glob("*.db3")) and list(bags["still"][0].glob("*.mcap"))
+    assert read_bag(bags["moving"][0]).storage == "sqlite3"
+    assert read_bag(bags["still"][0]).storage == "mcap"
+
+
+def test_record_reads_back_as_simulate(bags):
+    path, run, sc = bags["moving"]
+    rec = read_bag(path, truth_topic="/ground_truth")
+    res = simulate([GAINS], [sc], SimConfig(plant=MOVING), seed=1, traces=True)
+    # The ground truth is the simulated pose at every physics step; the odometry at 20 Hz.
+    assert len(rec.truth["t"]) == len(run.t)
+    np.testing.assert_allclose(rec.truth["x"], run.x, atol=1e-12)
+    np.testing.assert_allclose(rec.truth["y"], run.y, atol=1e-12)
+    tr = res.traces
+    step = int(round(run.physics_rate / 10.0))
+    np.testing.assert_allclose(run.x[::step][:tr["x"].shape[-1]], tr["x"][0, 0], atol=1e-12)
+    np.testing.assert_allclose(rec.odom["x"], run.xo[::5], atol=1e-12)
+    np.testing.assert_allclose(rec.odom["stamp"], run.t[::5], atol=1e-8)
+    np.testing.assert_allclose(rec.odom["t"] - rec.odom["stamp"], MOVING.odom_latency, atol=1e-8)
+    assert len(rec.cmd["t"]) == len(run.t[::step])
+    # The ISE of the recorded ground truth against the reference (rectangle rule on the physics grid, as
+    # the simulator accumulates it) is the simulator's ISE.
+    ref = np.array([sc.reference_at(t)[0] for t in rec.truth["stamp"]])
+    a = SimConfig().controller.a
+    hx = rec.truth["x"] + a * np.cos(rec.truth["psi"])
+    hy = rec.truth["y"] + a * np.sin(rec.truth["psi"])
+    ise = np.sum((ref[:, 0] - hx) ** 2 + (ref[:, 1] - hy) ** 2) / run.physics_rate
+    assert ise == pytest.approx(res.metrics["ise"][0, 0], rel=1e-9)
+    # Scans: one per rotation (5 Hz) less the lost ones, stamped at its end, 360 beams, 0.0 where nothing returns.
+    assert rec.scan["ranges"].shape[1] == 360 and rec.scan["time_increment"] > 0
+    assert len(rec.scan["t"]) <= 5 * 40
+    np.testing.assert_allclose(rec.scan["t"] - rec.scan["stamp"], MOVING.scan_latency, atol=1e-8)
+
+
+def test_calibration_recovers_latency_lag_and_wheels(bags):
+    rec = read_bag(bags["moving"][0], truth_topic="/ground_truth")
+    cal = calibrate(rec, BASE, n_boot=60)
+    e = cal.estimates
+    assert abs(e["cmd_latency"].value - MOVING.cmd_latency) <= 0.010
+    assert abs(e["lag_tau"].value / MOVING.lag_tau - 1) <= 0.20
+    for k in ("wheel_scale_left", "wheel_scale_right", "track_scale"):
+        assert abs(e[k].value / getattr(MOVING, k) - 1) <= 0.01, k
+        assert e[k].lo <= e[k].value <= e[k].hi
+    assert e["slip_sigma"].value == pytest.approx(MOVING.slip_sigma, rel=0.3)
+    assert e["odom_rate"].value == pytest.approx(20.0) and e["scan_rate"].value == pytest.approx(5.0)
+    assert e["odom_latency"].value == pytest.approx(MOVING.odom_latency, abs=1e-6)
+    assert e["scan_latency"].value == pytest.approx(MOVING.scan_latency, abs=1e-6)
+    assert e["limits"].value == "firmware" and e["quantize"].value is True
+    # The robot never stood still: the noise is not determined, and says so.
+    assert "noise_sigma" in cal.undetermined and "stand still" in cal.undetermined["noise_sigma"]
+
+
+def test_calibration_recovers_range_noise_when_standing_still(bags):
+    rec = read_bag(bags["still"][0])
+    cal = calibrate(rec, BASE, n_boot=60)
+    e = cal.estimates
+    assert abs(e["noise_sigma"].value / STILL.noise_sigma - 1) <= 0.20
+    assert abs(e["cmd_latency"].value - STILL.cmd_latency) <= 0.010
+    # No ground truth: the wheels are not determined and keep the base profile's values.
+    assert "wheel_scale_left" in cal.undetermined and "ground-truth" in cal.undetermined["wheel_scale_left"]
+    assert cal.plant().wheel_scale_left == BASE.wheel_scale_left
+
+
+def test_calibrate_command_writes_a_profile_a_simulation_can_name(bags, tmp_path, capsys):
+    out = tmp_path / "profiles" / "myrobot.yaml"
+    assert main(["calibrate", str(bags["moving"][0]), "--out", str(out), "--truth-topic", "/ground_truth",
+                 "--boot", "30"]) == 0
+    text = capsys.readouterr().out
+    assert "not determined by this bag" in text and "noise_sigma" in text
+    prof = read_profile(out)
+    assert prof.calibration["bag_sha256"] == read_bag(bags["moving"][0]).sha256
+    assert "noise_sigma" in prof.calibration["not_determined"]
+    assert abs(prof.plant.track_scale - MOVING.track_scale) < 0.01
+    assert prof.sources["cmd_latency"].startswith("fit to moving")
+    assert main(["simulate", "--scenario", "point_regulation", "--profile", str(out)]) == 0
+
+
+def test_compare_predicts_the_recording_with_the_right_plant_and_not_with_a_wrong_one(bags, tmp_path, capsys):
+    path, run, sc = bags["moving"]
+    rec = read_bag(path, truth_topic="/ground_truth")
+    right = compare(rec, MOVING, closed_loop=(GAINS, ControllerSettings(), sc, 1))
+    wrong = compare(rec, BASE)
+    ol = right["open_loop"]
+    # The open-loop replay (a separate implementation of the plant) reproduces the simulator's odometry.
+    assert ol["odometry"]["max"] < 0.005 and ol["truth"]["max"] < 0.01
+    assert right["closed_loop"]["drift"]["max"] < 0.005  # the same kernel, seed and draws from the same start
+    # The burger profile's nominal wheels drift from the ground truth (2.5 % track error).
+    assert wrong["open_loop"]["truth"]["max"] > 0.05 and not wrong["open_loop"]["truth"]["whole_run"]
+    r = wrong["open_loop"]["rpe_truth"]
+    assert r[10.0]["median"] > r[1.0]["median"]
+    out = tmp_path / "cmp"
+    assert main(["compare", str(path), "--profile", "burger", "--truth-topic", "/ground_truth",
+                 "--out", str(out)]) == 0
+    assert (out / "compare.png").stat().st_size > 10_000 and "ground truth" in (out / "report.md").read_text()
+
+
+def test_replay_of_a_constant_arc_matches_the_closed_form():
+    # u, w constant from t = 0 on the ideal plant: the exact arc.
+    pl = load_profile("ideal").replace(physics_rate=100.0)
+    u, w = 0.1, 0.5
+    r = replay([0.0], [u], [w], pl, start=(0.0, 0.0, 0.0), t_end=4.0)
+    t = r.t - r.t[0]
+    np.testing.assert_allclose(r.psi, w * t, atol=1e-12)
+    np.testing.assert_allclose(r.x, u / w * np.sin(w * t), atol=1e-12)
+    np.testing.assert_allclose(r.y, u / w * (1 - np.cos(w * t)), atol=1e-12)
+    # The arc between two poses of a circle is its length, whatever the chord.
+    ds, dpsi = _arc_increments(r.x[::50], r.y[::50], r.psi[::50])
+    np.testing.assert_allclose(ds, u * 0.5, rtol=1e-9)
+    np.testing.assert_allclose(dpsi, w * 0.5, rtol=1e-9)
+
+
+def test_relative_error_is_zero_for_a_perfect_prediction_and_the_offset_otherwise():
+    t = np.linspace(0, 20, 401)
+    m = (0.1 * t, np.zeros_like(t), np.zeros_like(t))
+    assert all(v["median"] == 0 for v in relative_errors(t, m, m).values())
+    slow = (0.09 * t, np.zeros_like(t), np.zeros_like(t))  # 10 % short: 1 cm per second of horizon
+    r = relative_errors(t, m, slow)
+    for h, v in r.items():
+        assert v["median"] == pytest.approx(0.01 * h, rel=1e-9)
+
+
+def _bag(tmp_path, name, streams, storage="mcap"):
+    return write_bag(tmp_path / name, streams, storage=storage)
+
+
+def _streams_without(what):
+    M = Messages()
+    t = np.arange(0, 5, 0.05)
+    out = [("/cmd_vel", "geometry_msgs/msg/Twist", [(float(x), M.twist(0.1, 0.0)) for x in t]),
+           ("/odom", "nav_msgs/msg/Odometry", [(float(x), M.odometry(float(x), 0.1 * x, 0, 0, 0.1, 0)) for x in t])]
+    if what == "odom":
+        return out[:1]
+    if what == "type":
+        return [("/cmd_vel", "nav_msgs/msg/Odometry", out[1][2]), out[1]]
+    return out
+
+
+@pytest.mark.parametrize("kind,needle", [("odom", "no odom topic /odom"), ("type", "/cmd_vel is nav_msgs/msg/Odometry"),
+                                         ("truncated", "truncated or corrupt"), ("notabag", "not a rosbag2")])
+def test_bad_bags_are_one_message_exit_2_and_nothing_written(tmp_path, kind, needle):
+    if kind == "notabag":
+        bag = tmp_path / "empty"
+        bag.mkdir()
+    else:
+        bag = _bag(tmp_path, "b", _streams_without(kind if kind != "truncated" else ""))
+        if kind == "truncated":
+            f = next(bag.glob("*.mcap"))
+            data = f.read_bytes()
+            f.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "p.yaml"
+    for args in (["calibrate", str(bag), "--out", str(out)], ["compare", str(bag), "--profile", "burger",
+                                                               "--out", str(tmp_path / "cmp")]):
+        proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", *args], capture_output=True, text=True)
+        assert proc.returncode == 2, proc.stderr
+        assert needle in proc.stderr and "Traceback" not in proc.stderr
+        assert proc.stderr.count("\n") == 1
+    assert not out.exists() and not (tmp_path / "cmp").exists()
+
+
+def test_a_bag_is_never_overwritten(tmp_path, bags):
+    with pytest.raises(InputError, match="exists already"):
+        write_bag(bags["still"][0], [], storage="mcap")
+    assert read_bag(bags["still"][0]).storage == "mcap"
+
+
+def test_record_command_writes_one_bag_per_row_of_a_results_folder(tmp_path, capsys):
+    out = tmp_path / "bags"
+    res = Path(__file__).parent.parent / "results" / "paper_circle"
+    assert main(["record", str(res), "--out", str(out), "--case", "1"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert "baseline" in names and "cma-es" in names and not any("ideal" in n for n in names)
+    rec = read_bag(out / "cma-es")
+    assert rec.topics["/obstacles"] == "visualization_msgs/msg/MarkerArray"
+    assert rec.topics["/reference"] == "nav_msgs/msg/Path"
