@@ -222,3 +222,36 @@ def test_record_command_writes_one_bag_per_row_of_a_results_folder(tmp_path, cap
     rec = read_bag(out / "cma-es")
     assert rec.topics["/obstacles"] == "visualization_msgs/msg/MarkerArray"
     assert rec.topics["/reference"] == "nav_msgs/msg/Path"
+
+
+@pytest.mark.parametrize("truth", ["pose", "tf"])
+def test_twist_stamped_commands_and_pose_or_tf_ground_truth_are_read(tmp_path, truth):
+    M = Messages()
+    T = M.T
+    t = np.arange(0.0, 3.0, 0.1)
+    cmd = [(float(x), T["geometry_msgs/msg/TwistStamped"](header=M.header(float(x), "base_link"),
+                                                           twist=M.twist(0.1, 0.2))) for x in t]
+    odom = [(float(x) + 0.01, M.odometry(float(x), 0.1 * x, 0.0, 0.2 * x, 0.1, 0.2)) for x in t]
+    if truth == "pose":
+        gt = [(float(x), T["geometry_msgs/msg/PoseStamped"](header=M.header(float(x), "world"),
+                                                            pose=M.pose(0.1 * x, 1.0, 0.2 * x))) for x in t]
+        streams = [("/cmd_vel", "geometry_msgs/msg/TwistStamped", cmd), ("/odom", "nav_msgs/msg/Odometry", odom),
+                   ("/mocap", "geometry_msgs/msg/PoseStamped", gt)]
+        kw = {"truth_topic": "/mocap"}
+    else:
+        gt = [(float(x), M.tf(float(x), 0.1 * x, 1.0, 0.2 * x, frame="world", child="burger")) for x in t]
+        other = [(float(x), M.tf(float(x), 5.0, 5.0, 0.0, frame="world", child="other")) for x in t]
+        streams = [("/cmd_vel", "geometry_msgs/msg/TwistStamped", cmd), ("/odom", "nav_msgs/msg/Odometry", odom),
+                   ("/tf", "tf2_msgs/msg/TFMessage", gt + other)]
+        kw = {"truth_topic": "/tf", "truth_frame": "burger"}
+    bag = write_bag(tmp_path / "b", streams, storage="sqlite3")
+    rec = read_bag(bag, scan_topic=None, **kw)
+    np.testing.assert_allclose(rec.cmd["u"], 0.1)
+    np.testing.assert_allclose(rec.cmd["w"], 0.2)
+    np.testing.assert_allclose(rec.truth["x"], 0.1 * t, atol=1e-12)
+    np.testing.assert_allclose(rec.truth["y"], 1.0)
+    np.testing.assert_allclose(rec.truth["psi"], 0.2 * t, atol=1e-12)
+    np.testing.assert_allclose(rec.odom["t"] - rec.odom["stamp"], 0.01, atol=1e-9)
+    if truth == "tf":
+        with pytest.raises(InputError, match="--truth-frame"):
+            read_bag(bag, scan_topic=None, truth_topic="/tf")
