@@ -3,37 +3,53 @@
 
     ros2 run <your_pkg> smc_controller_node --ros-args --params-file results/paper_circle/gains.yaml
 
-It subscribes to ``odom`` (nav_msgs/Odometry) and ``scan`` (sensor_msgs/LaserScan)
-and publishes ``cmd_vel`` (geometry_msgs/Twist) at the exported control rate.  It
-declares exactly the parameters smc_tune exports: the names and types come from
-``smc_tune.export.PARAMETERS``, the same list the exporter writes from.
+It subscribes to ``odom`` (nav_msgs/Odometry) and ``scan`` (sensor_msgs/LaserScan, with the
+sensor-data QoS profile the LDS-01 driver publishes with) and publishes ``cmd_vel``
+(geometry_msgs/Twist) at the exported control rate.  It declares exactly the parameters
+smc_tune exports (names and types from ``smc_tune.export.PARAMETERS``; the exporter writes them
+for ``/**``, any node name), plus its safety parameters:
 
-The law is :class:`smc_tune.SMCController` (numpy only).  The reference is the
-exported one, ``h_d(t) = c0 + c1 t + c2 cos(c3 t + c4)`` per axis, with t from the
-first odometry message.
+``safety.max_odom_age`` (0.25 s), ``safety.max_scan_age`` (0.5 s)
+    older inputs stop the robot, with a throttled warning;
+``safety.drive_blind`` (false)
+    move before the first scan arrives (otherwise the robot waits for one);
+``safety.anchor_reference`` (true)
+    the exported reference assumes the robot starts at ``reference.start``; it is moved
+    rigidly to the robot's pose at the first command, whatever the odometry frame.
+
+The decisions are :class:`smc_tune.deploy.SafeController`'s (plain Python, tested without ROS);
+this file is only the ROS shell.  On shutdown a zero command is sent, whatever happens.
 """
-
-import math
 
 import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 
 from smc_tune import AvoidanceSettings, ControllerSettings, Gains, SMCController
+from smc_tune.bag import _yaw
+from smc_tune.deploy import SafeController, SafetyConfig
 from smc_tune.export import PARAMETERS, reference_of
 
 # ROS 2 needs a typed default for every declared parameter.
 _DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}
+SAFETY = (("safety.max_odom_age", 0.25), ("safety.max_scan_age", 0.5), ("safety.drive_blind", False),
+          ("safety.anchor_reference", True))
 
 
 class SMCControllerNode(Node):
     def __init__(self):
-        super().__init__("smc_controller")
+        super().__init__("smc_controller", automatically_declare_parameters_from_overrides=False)
         for name, typ, description in PARAMETERS:
-            self.declare_parameter(name, _DEFAULTS[typ])
+            self.declare_parameter(name, [0.0, 0.0, 0.0] if name == "reference.start" else _DEFAULTS[typ])
+        for name, default in SAFETY:
+            self.declare_parameter(name, default)
         p = {name: self.get_parameter(name).value for name, _, _ in PARAMETERS}
+        if p["control_rate"] <= 0.0:
+            raise SystemExit("smc_controller: no parameters loaded: start it with --ros-args --params-file "
+                             "gains.yaml (the file smc-tune export wrote)")
         av = AvoidanceSettings(
             enabled=p["avoidance.enabled"], r_o=p["avoidance.r_o"], u_avoid=p["avoidance.u_avoid"],
             w_avoid=p["avoidance.w_avoid"], sector_deg=p["avoidance.sector_deg"],
@@ -44,38 +60,30 @@ class SMCControllerNode(Node):
             w_max=p["w_max"], derivative_filter_tau=p["derivative_filter_tau"],
             anti_windup=p["anti_windup"], avoidance=av)
         gains = Gains(p["lambda_p"], p["lambda_i"], p["lambda_d"], p["k"])
-        self.ctrl = SMCController(gains, settings, reference=reference_of(p))
-        self.pose = None
-        self.scan = None
-        self.t0 = None
+        safety = SafetyConfig(**{n.split(".")[1]: self.get_parameter(n).value for n, _ in SAFETY})
+        self.safe = SafeController(SMCController(gains, settings, reference=reference_of(p)),
+                                   start=p["reference.start"], safety=safety)
         self.pub = self.create_publisher(Twist, "cmd_vel", 10)
         self.create_subscription(Odometry, "odom", self.on_odom, 10)
-        self.create_subscription(LaserScan, "scan", self.on_scan, 10)
+        self.create_subscription(LaserScan, "scan", self.on_scan, qos_profile_sensor_data)
         self.create_timer(1.0 / settings.control_rate, self.on_timer)
-        self.get_logger().info(f"running {self.ctrl!r}")
+        self.get_logger().info(f"running {self.safe.ctrl!r}")
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def on_odom(self, msg: Odometry):
-        q = msg.pose.pose.orientation
-        psi = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-        self.pose = (msg.pose.pose.position.x, msg.pose.pose.position.y, psi)
+        p = msg.pose.pose
+        self.safe.on_odom(self.now(), (p.position.x, p.position.y, _yaw(p.orientation)))
 
     def on_scan(self, msg: LaserScan):
-        self.scan = msg
+        self.safe.on_scan(self.now(), msg.ranges, angle_min=msg.angle_min, angle_increment=msg.angle_increment,
+                          range_min=msg.range_min, range_max=msg.range_max)
 
     def on_timer(self):
-        if self.pose is None:
-            return
-        now = self.get_clock().now().nanoseconds * 1e-9
-        if self.t0 is None:
-            self.t0 = now
-        kw = {}
-        ranges = None
-        if self.scan is not None:
-            s = self.scan
-            ranges = list(s.ranges)
-            kw = {"angle_min": s.angle_min, "angle_increment": s.angle_increment,
-                  "range_min": s.range_min, "range_max": s.range_max}
-        u, w = self.ctrl.step(now - self.t0, self.pose, ranges, **kw)
+        u, w, reason = self.safe.command(self.now())
+        if reason is not None:
+            self.get_logger().warning(reason, throttle_duration_sec=2.0)
         cmd = Twist()
         cmd.linear.x = float(u)
         cmd.angular.z = float(w)
@@ -84,13 +92,21 @@ class SMCControllerNode(Node):
 
 def main():
     rclpy.init()
-    node = SMCControllerNode()
+    node = None
     try:
+        node = SMCControllerNode()
         rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
     finally:
-        node.pub.publish(Twist())  # stop the robot
-        node.destroy_node()
-        rclpy.shutdown()
+        if node is not None:
+            try:
+                node.pub.publish(Twist())  # stop the robot
+            except Exception:  # the context may be gone already: nothing more can be sent
+                pass
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -67,7 +68,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("results", help="a study's results folder")
     s.add_argument("--optimizer", default=None, help="which result (default: the best feasible)")
     s.add_argument("--format", choices=("ros2", "json"), default="ros2")
-    s.add_argument("--node", default="smc_controller", help="ROS 2 node name (default smc_controller)")
+    s.add_argument("--node", default="/**",
+                   help="ROS 2 node name the parameters are for (default /**: any node, whatever its name)")
     s.add_argument("--out", default=None, help="output file (default: results/<study>/gains.yaml|json)")
     s.add_argument("--force", action="store_true",
                    help="export a result that fails the study's validation set (marked so in the file)")
@@ -459,17 +461,37 @@ def main(argv=None) -> int:
                "validate": _cmd_validate, "report": _cmd_report, "export": _cmd_export,
                "check": _cmd_check, "calibrate": _cmd_calibrate, "record": _cmd_record,
                "compare": _cmd_compare}[a.command]
+    import signal
+
+    from . import errors
+
+    def on_term(signum, frame):  # SIGTERM ends a run as Ctrl-C does: journal kept, message, resume hint
+        errors.received_signal = "SIGTERM"
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, on_term)
+    except ValueError:  # not the main thread (an embedding program): leave its handlers alone
+        pass
+    code_of = lambda: 143 if errors.received_signal == "SIGTERM" else 130
     try:
         return handler(a)
     except Interrupted as exc:
         print(f"smc-tune: {exc}", file=sys.stderr)
-        return 130
+        return code_of()
     except InputError as exc:
         print(f"smc-tune: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("smc-tune: interrupted", file=sys.stderr)
-        return 130
+        print("smc-tune: " + ("terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"),
+              file=sys.stderr)
+        return code_of()
+    except BrokenPipeError:  # output piped into `head`: stop quietly
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
 
 
 if __name__ == "__main__":

@@ -158,8 +158,15 @@ class AvoidanceSettings:
     from the side of the nearest return, chosen when the episode starts."""
 
     def __post_init__(self):
+        _finite(self, "avoidance", ("r_o", "u_avoid", "w_avoid", "sector_deg", "release", "hold_time"))
+        if not isinstance(self.enabled, (bool, np.bool_)):
+            raise ValueError(f"avoidance.enabled must be true or false, got {self.enabled!r}")
         if self.r_o <= 0:
             raise ValueError(f"avoidance.r_o must be > 0, got {self.r_o}")
+        if not 0 <= self.u_avoid <= 0.22:
+            raise ValueError(f"avoidance.u_avoid must be in [0, 0.22] m/s, got {self.u_avoid}")
+        if not 0 < self.w_avoid <= 2.84:
+            raise ValueError(f"avoidance.w_avoid must be in (0, 2.84] rad/s, got {self.w_avoid}")
         if not 0 < self.sector_deg <= 360:
             raise ValueError(f"avoidance.sector_deg must be in (0, 360], got {self.sector_deg}")
         if self.release is not None and self.release < self.r_o:
@@ -179,6 +186,18 @@ class AvoidanceSettings:
         return self.r_o if self.release is None else self.release
 
 
+def _finite(obj, prefix: str, names) -> None:
+    """Every named field a finite real number (or None where allowed): a NaN never reaches the law."""
+    for n in names:
+        v = getattr(obj, n)
+        if v is None and n == "release":
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{prefix}.{n} must be a number, got {v!r}")
+        if not math.isfinite(float(v)):
+            raise ValueError(f"{prefix}.{n} must be finite, got {float(v)}")
+
+
 @dataclass(frozen=True)
 class ControllerSettings:
     """Everything besides the gains that decides the law's output."""
@@ -196,6 +215,9 @@ class ControllerSettings:
     def __post_init__(self):
         if isinstance(self.avoidance, dict):
             object.__setattr__(self, "avoidance", AvoidanceSettings(**self.avoidance))
+        _finite(self, "controller", ("a", "phi", "control_rate", "u_max", "w_max", "derivative_filter_tau"))
+        if not isinstance(self.anti_windup, (bool, np.bool_)):
+            raise ValueError(f"controller.anti_windup must be true or false, got {self.anti_windup!r}")
         if self.a <= 0:
             raise ValueError(f"controller.a must be > 0, got {self.a}")
         if self.sig not in ("sign", "sat", "tanh"):
@@ -567,6 +589,10 @@ class SMCController:
             reference = self.reference(t)
         hd, hd_dot = reference
         x, y, psi = (float(v) for v in pose)
+        vals = (float(t), x, y, psi, float(hd[0]), float(hd[1]), float(hd_dot[0]), float(hd_dot[1]))
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"step() needs finite time, pose and reference, got t={t}, pose={tuple(pose)}, "
+                             f"reference={tuple(hd)}, {tuple(hd_dot)}")
         c, s = math.cos(psi), math.sin(psi)
         a = self.settings.a
         e = (float(hd[0]) - (x + a * c), float(hd[1]) - (y + a * s))
@@ -577,6 +603,12 @@ class SMCController:
         if scan is None or not av.enabled:
             feat = (np.float64(BIG_RANGE), np.float64(0.0), np.float64(0.0))
         else:
+            inc = scan_fields.get("angle_increment")
+            n_expect = (round(2 * math.pi / inc) if inc else 360)
+            if len(scan) != n_expect:
+                raise ValueError(f"the scan has {len(scan)} ranges; with angle_increment "
+                                 f"{inc if inc else math.radians(1.0):.6g} rad a full turn has {n_expect} "
+                                 f"(pass the LaserScan's angle_increment for another LiDAR)")
             feat = scan_features(scan, av, **scan_fields)
         u, w, mem, info = law_update(
             NP, self._P, self._mem, e, (float(hd_dot[0]), float(hd_dot[1])), (c, s), dt,

@@ -12,7 +12,11 @@ class InputError(ValueError):
 
 
 class Interrupted(InputError):
-    """The user interrupted a long run (Ctrl-C); the message says what was kept."""
+    """The user interrupted a long run (Ctrl-C, or SIGTERM); the message says what was kept."""
+
+
+#: The signal that interrupted this process ("SIGINT" or "SIGTERM"), set by the command line's handler.
+received_signal = "SIGINT"
 
 
 def yaml_error(path, exc) -> InputError:

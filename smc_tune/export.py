@@ -4,9 +4,10 @@ The parameters a deployment needs are listed once, in :data:`PARAMETERS`;
 the exporter writes exactly those, the example node in ``examples/`` declares
 exactly those, and :func:`load_gains` reads them back.
 
-ROS 2 parameter files (rclpy/rclcpp)::
+ROS 2 parameter files (rclpy/rclcpp); ``/**`` applies them to the node whatever its name
+(``--node NAME`` writes a named one)::
 
-    smc_controller:
+    /**:
       ros__parameters:
         lambda_p: 1.0
         avoidance:
@@ -56,11 +57,14 @@ PARAMETERS = (
     ("avoidance.turn", str, "turn direction: left or away"),
     ("reference.x", list, "x_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.y", list, "y_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
+    ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
 )
+#: Parameters an older export may lack, and the value they then take.
+OPTIONAL = {"reference.start": [0.0, 0.0, 0.0]}
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
 
 
-def parameters_of(gains: Gains, settings: ControllerSettings, reference=None) -> dict:
+def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0)) -> dict:
     """Flat ``dotted name -> value`` of everything in :data:`PARAMETERS`."""
     av = settings.avoidance
     flat = {"lambda_p": gains.lambda_p, "lambda_i": gains.lambda_i, "lambda_d": gains.lambda_d,
@@ -74,6 +78,7 @@ def parameters_of(gains: Gains, settings: ControllerSettings, reference=None) ->
     ref = reference if reference is not None else [[0.0] * 5, [0.0] * 5]
     flat["reference.x"] = [float(v) for v in ref[0]]
     flat["reference.y"] = [float(v) for v in ref[1]]
+    flat["reference.start"] = [float(v) for v in start]
     out = {}
     for name, typ, _ in PARAMETERS:
         v = flat[name]
@@ -129,7 +134,7 @@ _RosDumper.add_representer(float, _float_repr)
 _RosDumper.add_representer(list, _list_repr)
 
 
-def write_ros2(path, flat: dict, *, node: str = "smc_controller", provenance: dict | None = None) -> Path:
+def write_ros2(path, flat: dict, *, node: str = "/**", provenance: dict | None = None) -> Path:
     """Write a ROS 2 parameter file (``--ros-args --params-file``)."""
     path = Path(path)
     body = yaml.dump({node: {"ros__parameters": _nest(flat)}}, Dumper=_RosDumper, sort_keys=False,
@@ -169,6 +174,18 @@ def _check_types(flat: dict, source) -> None:
             raise InputError(f"{source}: parameter {name} must be true or false, got {v!r}")
         if typ is str and not isinstance(v, str):
             raise InputError(f"{source}: parameter {name} must be a string, got {v!r}")
+    for n, v in OPTIONAL.items():
+        flat.setdefault(n, list(v))
+    for n in ("reference.x", "reference.y", "reference.start"):
+        v = flat.get(n)
+        want = 3 if n == "reference.start" else 5
+        if v is not None and (not isinstance(v, list) or len(v) != want
+                              or not all(isinstance(q, (int, float)) and not isinstance(q, bool)
+                                         and math.isfinite(q) for q in v)):
+            raise InputError(f"{source}: parameter {n} must be a list of {want} finite numbers, got {v!r}")
+    for name, v in flat.items():
+        if PARAMETER_TYPES.get(name) is float and not math.isfinite(v):
+            raise InputError(f"{source}: parameter {name} must be finite, got {v}")
     missing = [n for n in PARAMETER_TYPES if n not in flat]
     if missing:
         raise InputError(f"{source}: missing parameter(s) {', '.join(missing)}")
@@ -250,7 +267,7 @@ def _find_row(summary: dict, name: str):
 
 
 def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2",
-                  node: str = "smc_controller", out=None, force: bool = False) -> Path:
+                  node: str = "/**", out=None, force: bool = False) -> Path:
     """Export a study's tuned gains: the best result that passes validation, by default.
 
     A result that fails the study's gate (its validation set, or its training set
@@ -291,7 +308,7 @@ def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2
     settings = with_rule(ControllerSettings(**cfg), row.get("rule") or {})
     gains = Gains(**row["gains"])
     ref = summary["reference"]["coefficients"]
-    flat = parameters_of(gains, settings, ref)
+    flat = parameters_of(gains, settings, ref, summary["reference"].get("start", OPTIONAL["reference.start"]))
 
     def counts(set_name):
         return ", ".join(f"{lb} {p['collisions']}" for lb, p in (row.get(set_name) or {}).items()) or "-"

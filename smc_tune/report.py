@@ -10,6 +10,7 @@ import base64
 import csv
 import html
 import json
+import os
 import math
 from pathlib import Path
 
@@ -621,8 +622,10 @@ def write_report(results_dir) -> Path:
                   f"{sens['corners']} corners, {sens['corners_feasible']} of {sens['corners']} are feasible and "
                   f"{worst}.")
     md = doc.markdown()
-    (out / "report.md").write_text(md)
-    (out / "report.html").write_text(doc.html(out, f"smc_tune study {name}"))
+    for fn, text in (("report.md", md), ("report.html", doc.html(out, f"smc_tune study {name}"))):
+        tmp = out / (fn + ".part")  # written whole, then renamed: never half a report
+        tmp.write_text(text)
+        os.replace(tmp, out / fn)
     return out / "report.md"
 
 

@@ -58,9 +58,11 @@ def test_the_example_node_declares_the_package_list():
     assert any(a.name == "PARAMETERS" for n in imports for a in n.names)
     calls = [n for n in ast.walk(tree)
              if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "declare_parameter"]
-    assert len(calls) == 1  # one call, inside the loop over PARAMETERS
-    loops = [n for n in ast.walk(tree) if isinstance(n, ast.For) and getattr(n.iter, "id", "") == "PARAMETERS"]
-    assert loops
+    assert len(calls) == 2  # one inside the loop over PARAMETERS, one inside the loop over its safety parameters
+    loops = {getattr(n.iter, "id", "") for n in ast.walk(tree) if isinstance(n, ast.For)}
+    assert {"PARAMETERS", "SAFETY"} <= loops
+    # Its decisions are the tested SafeController's; scans come with the sensor-data QoS of the LDS-01 driver.
+    assert "SafeController(" in src and "qos_profile_sensor_data)" in src
     # Every parameter the node reads is one the exporter writes.
     used = {n.slice.value for n in ast.walk(tree) if isinstance(n, ast.Subscript)
             and getattr(n.value, "id", "") == "p" and isinstance(n.slice, ast.Constant)}

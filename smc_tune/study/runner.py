@@ -9,6 +9,7 @@ import math
 import os
 import re
 import shutil
+import sys
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -17,10 +18,10 @@ import numpy as np
 
 from .. import __version__
 from ..controller import GAIN_NAMES
-from ..errors import Interrupted
+from ..errors import InputError, Interrupted
 from ..plant import load_profile
 from . import tasks as T
-from .journal import read_journal
+from .journal import Lock, check_identity, identity, read_journal, repair_journal, write_identity
 from .schema import SET_NAMES, Study, SweepSpec, load_study
 from .selection import bootstrap_differences, choose, format_summary, gate, seed_spread, select_runs
 
@@ -140,14 +141,85 @@ def _set_info(study, sets) -> dict:
     return out
 
 
+#: What a study writes into its results folder (a run without --resume removes all of it first).
+OUTPUTS = ("journal", "sweeps", "traces", "figures", "summary.json", "report.md", "report.html", "gains.yaml",
+           "gains.json")
+
+
+def study_identity(study: Study) -> dict:
+    """What the numbers of a study depend on, for the journal's fingerprint (see :mod:`.journal`)."""
+    spec = study.spec
+    settings = spec.model_dump(mode="json", exclude={"n_jobs", "backend", "dask_scheduler", "description"})
+    cases = [[c.key, c.scenario.model_dump(mode="json"), asdict(c.plant)] for s in SET_NAMES
+             for _, cs in study.sets[s] for c in cs]
+    return identity({"settings": settings, "plant": asdict(spec.plant()), "cases": cases, "version": __version__})
+
+
+def _nominal_start(study: Study, case) -> list:
+    """The start pose the reference assumes: a family's base start (its members' starts are spread)."""
+    fam = study.spec.families.get(case.family)
+    st = fam.base_scenario().start if fam is not None else case.scenario.start
+    return [float(st.x), float(st.y), float(st.psi)]
+
+
+def _fresh(out: Path) -> None:
+    """Remove a previous run's outputs, so that the folder never mixes two studies."""
+    for name in OUTPUTS:
+        p = out / name
+        try:
+            if p.is_dir():
+                shutil.rmtree(p)
+            else:
+                p.unlink(missing_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot clear {p} for the new run: {exc.strerror}") from None
+
+
 def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> dict:
-    """Run a study file and write its results folder; returns the summary."""
+    """Run a study file and write its results folder; returns the summary.
+
+    Without ``resume`` the folder's previous outputs are removed first; with it
+    the journal must be this study's (:func:`study_identity`).  A lock keeps a
+    second run out of the folder while this one runs.
+    """
     study = load_study(path)
     spec = study.spec
     out = Path(out) if out else Path("results") / spec.name
-    if not resume and out.exists():
-        shutil.rmtree(out / "journal", ignore_errors=True)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        lock = Lock(out)
+    except OSError as exc:
+        raise InputError(f"cannot create the results folder {out}: {exc.strerror}") from None
+    try:
+        return _run_locked(study, out, resume, quiet)
+    finally:
+        lock.release()
+        _shutdown_workers()
+
+
+def _shutdown_workers() -> None:
+    """Stop joblib's reusable worker pool (its processes and shared-memory folders) once a study ends."""
+    try:
+        from joblib.externals.loky import get_reusable_executor
+
+        get_reusable_executor().shutdown(wait=True, kill_workers=True)
+    except Exception:  # no pool was started, or it is gone already
+        pass
+
+
+def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
+    spec = study.spec
+    ident = study_identity(study)
+    if resume:
+        check_identity(out / "journal", ident)
+        for j in sorted((out / "journal").glob("*.jsonl")):
+            bad = repair_journal(j)
+            if bad:
+                shown = ", ".join(map(str, bad[:8])) + (" ..." if len(bad) > 8 else "")
+                print(f"smc-tune: {j}: {len(bad)} corrupt record(s) skipped (line {shown}); they are evaluated "
+                      f"again", file=sys.stderr)
+    else:
+        _fresh(out)
+    write_identity(out / "journal", ident)
     t0 = time.perf_counter()
     sets = study.sets
     train_cases = [c for _, cs in sets["train"] for c in cs]
@@ -167,7 +239,10 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         results = T.parallel(study, tasks, quiet, costs=costs)
     except KeyboardInterrupt:
         n = sum(len(read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
-        raise Interrupted(f"interrupted: {n} evaluations are journaled in {out / 'journal'}; "
+        from .. import errors
+
+        how = "terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"
+        raise Interrupted(f"{how}: {n} evaluations are journaled in {out / 'journal'}; "
                           f"continue with --resume") from None
     t_search = time.perf_counter() - t0
 
@@ -352,12 +427,14 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
                 rule = rl
         path_csv = out / "sweeps" / f"{sw.name}.csv"
         path_csv.parent.mkdir(parents=True, exist_ok=True)
-        with path_csv.open("w", newline="") as fh:
+        part = path_csv.with_name(path_csv.name + ".part")
+        with part.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(list(GAIN_NAMES) + ["objective", "feasible", "root_condition"])
             for xrow, v, f in zip(X, vals, feas):
                 root = bool(xrow[0] ** 2 > 4 * xrow[2] * xrow[1])
                 w.writerow([f"{q:.10g}" for q in xrow] + [f"{v:.10g}", int(f), int(root)])
+        os.replace(part, path_csv)
         sweeps[sw.name] = {"file": str(path_csv.relative_to(out)), "params": list(sw.params),
                            "points": len(X), "kind": sw.kind, "log": sw.log, "rule": rule or {},
                            "rule_of": (best["name"] if (rule and best) else "literal")}
@@ -372,11 +449,12 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         for (s, label, c), res in flat:
             for name, cols in res["traces"].items():
                 fn = f"{_safe(name)}__{_safe(res['scenario'])}.csv"
-                with (tdir / fn).open("w", newline="") as fh:
+                with (tdir / (fn + ".part")).open("w", newline="") as fh:
                     w = csv.writer(fh)
                     w.writerow(T.TRACE_COLUMNS)
                     for i in range(len(cols["t"])):
                         w.writerow([f"{cols[k][i]:.6g}" for k in T.TRACE_COLUMNS])
+                os.replace(tdir / (fn + ".part"), tdir / fn)
                 files.append({"row": name, "case": res["scenario"], "set": s, "part": label, "file": fn})
         traces = {"dir": "traces", "columns": list(T.TRACE_COLUMNS), "files": files}
     bounds = {}
@@ -400,7 +478,8 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
                                                   "held_out_and_analyses": t_heldout},
         "sets": _set_info(study, sets), "gate_set": gate_set,
         "families": {k: v.model_dump(mode="json") for k, v in spec.families.items()},
-        "reference": {"scenario": ref_sc.name, "coefficients": ref_sc.ref_coefficients.tolist()},
+        "reference": {"scenario": ref_sc.name, "coefficients": ref_sc.ref_coefficients.tolist(),
+                      "start": _nominal_start(study, train_cases[0])},
         "objective": asdict(spec.objective), "search": spec.search.model_dump(mode="json"),
         "config": {"profile": spec.config.profile, "plant": asdict(spec.plant()),
                    "robot": asdict(spec.config.robot), "lidar": asdict(spec.config.lidar),

@@ -81,9 +81,10 @@ def _indexed(i, fn, *args):
     return i, fn(*args)
 
 
-def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, stop_early=False) -> Objective:
+def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, stop_early=False,
+               n_threads: int = 1) -> Objective:
     return Objective.from_cases(space, cases, study.spec.sim_config(rule=rule), spec or study.spec.objective,
-                                n_threads=1, seed=study.spec.seed, stop_early=stop_early)
+                                n_threads=n_threads, seed=study.spec.seed, stop_early=stop_early)
 
 
 def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
@@ -94,7 +95,11 @@ def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
 def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool) -> dict:
     """One search: an optimizer under one rule variant and one seed, on the training cases."""
     space = study.space(opt.tune_rule, fixed)
-    obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True)
+    # A search's population batch is split over n_jobs kernel threads: while the other workers run searches
+    # too, the cores are shared; when this is the last search left, it uses them all (the numbers are the
+    # same for any thread count).
+    obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True,
+                     n_threads=study.spec.n_jobs if study.spec.backend == "loky" else 1)
     x0 = study.start_gains()
     y0 = np.log(x0)
     if opt.tune_rule:

@@ -1,0 +1,225 @@
+"""Nothing lost, nothing stale, nothing unsafe: journal integrity, fresh outputs, signals, a deployment that
+refuses poison and stops on stale inputs."""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from smc_tune.controller import AvoidanceSettings, ControllerSettings, SMCController
+from smc_tune.deploy import SafeController, SafetyConfig, anchored
+from smc_tune.errors import InputError
+from smc_tune.export import load_gains, read_parameters
+from smc_tune.study import run_study
+from smc_tune.study.journal import Lock, checksum, scan_journal
+
+# Cheap: the ideal plant, one training scenario, one optimizer.
+TINY = {"name": "tiny", "seed": 1, "n_jobs": 1, "config": {"profile": "ideal"},
+        "scenarios": {"train": ["point_regulation"], "test": ["paper_circle_free"]},
+        "optimizers": [{"method": "cma-es", "budget": 24, "options": {"popsize": 6}}],
+        "analysis": {"bound": False, "sensitivity": False, "report": False, "traces": False}}
+
+
+def _write(tmp_path, data, name="s.yaml"):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "smc_tune.cli", *map(str, args)], capture_output=True, text=True,
+                          **kw)
+
+
+def test_resume_refuses_the_journal_of_an_edited_study_and_says_what_changed(tmp_path):
+    out = tmp_path / "res"
+    run_study(_write(tmp_path, TINY), quiet=True, out=out)
+    edited = {**TINY, "objective": {"min_clearance": 0.06}}
+    with pytest.raises(InputError, match=r"min_clearance: 0\.0 -> 0\.06.*without --resume"):
+        run_study(_write(tmp_path, edited), quiet=True, out=out, resume=True)
+    proc = _cli(_write(tmp_path, edited), "--resume", "--quiet", "--out", out)
+    assert proc.returncode == 2 and "another version of this study" in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+    # The same study resumes (every evaluation replayed, the same result).
+    again = run_study(_write(tmp_path, TINY), quiet=True, out=out, resume=True)
+    assert again["optimizers"][0]["replayed"] == 24
+
+
+def test_a_tampered_record_is_skipped_reported_and_evaluated_again(tmp_path, capfd):
+    out = tmp_path / "res"
+    ref = run_study(_write(tmp_path, TINY), quiet=True, out=out)
+    j = out / "journal" / "cma-es.jsonl"
+    lines = j.read_text().splitlines()
+    rec = json.loads(lines[3])
+    rec["value"] = -1000.0  # an edit by hand: the checksum no longer matches
+    lines[3] = json.dumps(rec)
+    lines[5] = json.dumps({"n": 5, "y": [1.0]})  # valid JSON, missing keys
+    j.write_text("\n".join(lines) + "\n")
+    cache, bad = scan_journal(j)
+    assert bad == [4, 6] and len(cache) == 22
+    res = run_study(_write(tmp_path, TINY), quiet=True, out=out, resume=True)
+    err = capfd.readouterr().err
+    assert "2 corrupt record(s) skipped (line 4, 6)" in err
+    o, r = res["optimizers"][0], ref["optimizers"][0]
+    assert o["replayed"] == 22 and o["gains"] == r["gains"] and o["fun"] == r["fun"]
+    assert all(json.loads(l)["crc"] == checksum(json.loads(l)) for l in j.read_text().splitlines())
+
+
+def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
+    out = tmp_path / "res"
+    lock = Lock(out)
+    try:
+        proc = _cli(_write(tmp_path, TINY), "--quiet", "--out", out)
+        assert proc.returncode == 2 and "in use by another smc-tune run" in proc.stderr
+        assert "Traceback" not in proc.stderr
+        assert not (out / "summary.json").exists()
+    finally:
+        lock.release()
+    assert _cli(_write(tmp_path, TINY), "--quiet", "--out", out).returncode == 0  # released: it runs
+
+
+def test_a_rerun_that_finds_nothing_feasible_leaves_no_stale_export(tmp_path):
+    out = tmp_path / "res"
+    first = {**TINY, "sweeps": [{"name": "g", "kind": "grid", "params": {"lambda_p": [0.5, 2]}, "n": 3}]}
+    run_study(_write(tmp_path, first), quiet=True, out=out)
+    assert (out / "gains.yaml").exists() and (out / "sweeps" / "g.csv").exists()
+    (out / "notes.txt").write_text("mine")
+    none = {**TINY, "name": "nofeas", "objective": {"min_clearance": 5.0},
+            "scenarios": {"train": ["line_obstacle"], "test": ["paper_circle_free"]}}
+    s = run_study(_write(tmp_path, none), quiet=True, out=out)
+    assert s["best"] is None
+    assert not (out / "gains.yaml").exists() and not (out / "gains.json").exists()
+    assert not (out / "sweeps").exists()  # the previous study's sweep is gone too
+    assert (out / "notes.txt").read_text() == "mine"  # files smc-tune did not write are left alone
+    ident = json.loads((out / "journal" / "study.json").read_text())
+    assert ident["values"]["settings.name"] == "nofeas"
+
+
+def test_sigterm_ends_like_ctrl_c_with_exit_143(tmp_path):
+    data = {**TINY, "optimizers": [{"method": "cma-es", "budget": 3000, "options": {"popsize": 6}}]}
+    out = tmp_path / "res"
+    proc = subprocess.Popen([sys.executable, "-m", "smc_tune.cli", str(_write(tmp_path, data)), "--quiet",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = out / "journal" / "cma-es.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None and not (
+            journal.exists() and len(journal.read_text().splitlines()) > 20):
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "terminated (SIGTERM)" in err and "--resume" in err and "Traceback" not in err
+    res = run_study(_write(tmp_path, data), quiet=True, out=out, resume=True)
+    assert res["optimizers"][0]["replayed"] > 20
+
+
+# ---------------------------------------------------------------------------
+# The deployable controller
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("control_rate", ".nan", "parameter control_rate must be finite"),
+    ("u_max", ".inf", "parameter u_max must be finite"),
+    ("avoidance.r_o", ".nan", "avoidance.r_o must be finite"),
+    ("avoidance.u_avoid", "-0.1", "u_avoid must be in [0, 0.22]"),
+    ("avoidance.w_avoid", ".inf", "w_avoid must be finite"),
+    ("reference.x", "[0.5, 0.0, .nan, 0.1, 0.0]", "reference.x must be a list of 5 finite numbers"),
+])
+def test_a_poisoned_gains_file_is_refused_naming_the_field(tmp_path, field, value, needle):
+    src = Path(__file__).parent.parent / "results" / "paper_circle" / "gains.yaml"
+    text = src.read_text()
+    key = field.split(".")[-1]
+    lines = text.splitlines()
+    indent = "      " if "." in field else "    "
+    for i, l in enumerate(lines):
+        if l.startswith(f"{indent}{key}:"):
+            lines[i] = f"{indent}{key}: {value}"
+            break
+    else:
+        raise AssertionError(f"{field} not in the file")
+    bad = tmp_path / "gains.yaml"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises((InputError, ValueError), match=needle.replace("[", r"\[").replace("]", r"\]")):
+        SMCController.from_file(bad)
+    proc = _cli("simulate", "--gains-file", bad, "--scenario", "point_regulation")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_step_refuses_a_scan_of_the_wrong_length_and_a_non_finite_pose():
+    c = SMCController([1.0, 0.5, 1e-6, 0.01], reference=lambda t: ((1.0, 0.0), (0.0, 0.0)))
+    with pytest.raises(ValueError, match="10 ranges"):
+        c.step(0.0, (0.0, 0.0, 0.0), [1.0] * 10)
+    with pytest.raises(ValueError, match="finite"):
+        c.step(0.0, (0.0, math.nan, 0.0), [0.0] * 360)
+    # Another LiDAR: 720 beams at half a degree, told by the scan's own angle_increment.
+    u, w = c.step(0.0, (0.0, 0.0, 0.0), [0.0] * 720, angle_increment=math.radians(0.5))
+    assert u == pytest.approx(0.22)
+
+
+def _safe(**kw):
+    ctrl = SMCController([1.0, 0.5, 1e-6, 0.01], reference=lambda t: ((1.0 + 0.1 * t, 0.0), (0.1, 0.0)))
+    return SafeController(ctrl, start=(0.0, 0.0, 0.0), safety=SafetyConfig(**kw))
+
+
+def test_the_node_logic_stops_on_stale_or_missing_inputs():
+    s = _safe()
+    assert s.command(0.0)[2] == "no odometry yet"
+    s.on_odom(0.0, (0.0, 0.0, 0.0))
+    u, w, why = s.command(0.05)
+    assert (u, w) == (0.0, 0.0) and why.startswith("no scan yet")
+    s.on_scan(0.05, [0.0] * 360)
+    u, w, why = s.command(0.1)
+    assert why is None and u > 0
+    u, w, why = s.command(0.1 + 0.3)  # odometry 0.4 s old
+    assert (u, w) == (0.0, 0.0) and "odometry 0.40 s old" in why
+    s.on_odom(0.6, (0.01, 0.0, 0.0))
+    u, w, why = s.command(0.61)  # the scan is 0.56 s old
+    assert (u, w) == (0.0, 0.0) and "scan 0.56 s old" in why
+    s.on_scan(0.62, [0.0] * 10)  # a scan of another LiDAR without its fields: refused, stopped
+    u, w, why = s.command(0.63)
+    assert (u, w) == (0.0, 0.0) and "refused input" in why
+    s.on_odom(0.64, (math.nan, 0.0, 0.0))
+    s.on_scan(0.64, [0.0] * 360)
+    assert s.command(0.65)[2].startswith("non-finite odometry")
+    blind = _safe(drive_blind=True)
+    blind.on_odom(0.0, (0.0, 0.0, 0.0))
+    assert blind.command(0.0)[2] is None
+
+
+def test_the_reference_is_anchored_at_the_robots_pose_at_start():
+    # The reference assumes a start at (0, 0, 0); the robot's odometry says it is at (1, 2, pi/2).
+    ref = lambda t: ((0.5 + 0.1 * t, 0.0), (0.1, 0.0))
+    moved = anchored(ref, (0.0, 0.0, 0.0), (1.0, 2.0, math.pi / 2))
+    (hx, hy), (vx, vy) = moved(3.0)
+    assert (hx, hy) == pytest.approx((1.0, 2.0 + 0.8)) and (vx, vy) == pytest.approx((0.0, 0.1))
+    s = _safe()
+    s.on_odom(0.0, (1.0, 2.0, math.pi / 2))
+    s.on_scan(0.0, [0.0] * 360)
+    u, w, _ = s.command(0.0)
+    # The offset point is 0.9 m behind the anchored reference, straight ahead: drive straight at full speed.
+    assert u == pytest.approx(0.22) and abs(w) < 1e-9
+    off = _safe(anchor_reference=False)
+    off.on_odom(0.0, (1.0, 2.0, math.pi / 2))
+    off.on_scan(0.0, [0.0] * 360)
+    assert abs(off.command(0.0)[1]) > 0.1  # unanchored: the reference is behind, off to the side
+
+
+def test_exports_are_for_any_node_name_and_say_where_the_reference_starts(tmp_path):
+    from smc_tune.cli import main
+
+    out = tmp_path / "g.yaml"
+    assert main(["export", str(Path(__file__).parent.parent / "results" / "paper_circle"), "--out", str(out)]) == 0
+    data = yaml.safe_load(out.read_text())
+    assert list(data) == ["/**"]
+    flat = read_parameters(out)
+    assert flat["reference.start"] == [0.0, 0.0, 0.0]
+    g, st = load_gains(out, with_settings=True)
+    assert st.avoidance.turn in ("left", "away")
