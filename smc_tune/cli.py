@@ -185,7 +185,7 @@ def _simulate_family(a, gains, cfg) -> int:
     from pydantic import ValidationError
 
     from .check import family_from, simulate_cases
-    from .errors import format_validation_error, read_text
+    from .errors import format_validation_error, load_yaml
     from .family import FamilySpec, draw_cases
     from .objective import CostSpec, judge
 
@@ -197,12 +197,9 @@ def _simulate_family(a, gains, cfg) -> int:
         if fam is None:
             raise InputError(f"{p}: the study has no family")
     else:
-        text = read_text(p)
+        node, data = load_yaml(p)
         try:
-            node, data = yaml.compose(text), yaml.safe_load(text)
             fam = FamilySpec.model_validate(data)
-        except yaml.YAMLError as exc:
-            raise InputError(f"{p}: {exc}") from None
         except ValidationError as exc:
             raise InputError(format_validation_error(exc, str(p), node)) from None
         name = p.stem
@@ -486,12 +483,16 @@ def main(argv=None) -> int:
         print("smc-tune: " + ("terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"),
               file=sys.stderr)
         return code_of()
-    except BrokenPipeError:  # output piped into `head`: stop quietly
+    except BrokenPipeError:  # output piped into `head`: stop quietly (and let the exit's flush go nowhere)
         try:
-            sys.stdout = open(os.devnull, "w")
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         except OSError:
             pass
         return 0
+    except OSError as exc:  # a file-system error the command did not name itself: the file and the reason
+        where = exc.filename or "a file"
+        print(f"smc-tune: error: cannot use {where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -61,6 +61,9 @@ BIG_RANGE = 1.0e3
 GAIN_NAMES = ("lambda_p", "lambda_i", "lambda_d", "k")
 
 
+MAX_GAIN = 1e6  #: larger gains are typing errors, and overflow the law's arithmetic
+
+
 @dataclass(frozen=True)
 class Gains:
     """The four gains of the PID sliding surface and the switching term.
@@ -83,7 +86,9 @@ class Gains:
             if not isinstance(v, (int, float, np.floating, np.integer)) or isinstance(v, bool):
                 raise ValueError(f"gain {name} must be a number, got {v!r}")
             if not math.isfinite(float(v)):
-                raise ValueError(f"gain {name} must be finite, got {v!r}")
+                raise ValueError(f"gain {name} must be finite, got {float(v)}")
+            if abs(float(v)) > MAX_GAIN:
+                raise ValueError(f"gain {name} must be at most {MAX_GAIN:g} in size, got {float(v):g}")
             object.__setattr__(self, name, float(v))
         if self.lambda_p <= 0:
             raise ValueError(f"gain lambda_p must be > 0, got {self.lambda_p}")
@@ -120,7 +125,10 @@ class Gains:
     @classmethod
     def parse(cls, text: str) -> "Gains":
         """Parse ``"lambda_p,lambda_i,lambda_d,k"`` (as on the command line)."""
-        parts = [p for p in text.replace(" ", "").split(",") if p]
+        parts = text.replace(" ", "").split(",")
+        if "" in parts:
+            raise ValueError(f"gains: field {parts.index('') + 1} of {text!r} is empty "
+                             f"(4 comma-separated numbers lambda_p,lambda_i,lambda_d,k)")
         try:
             values = [float(p) for p in parts]
         except ValueError:

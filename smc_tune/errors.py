@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
-__all__ = ["InputError", "Interrupted", "format_validation_error", "yaml_line", "yaml_error", "read_text"]
+__all__ = ["InputError", "Interrupted", "format_validation_error", "yaml_line", "yaml_error", "read_text",
+           "load_yaml"]
 
 
 class InputError(ValueError):
@@ -27,8 +29,30 @@ def yaml_error(path, exc) -> InputError:
     return InputError(f"{where}: not valid YAML: {what}")
 
 
+#: Largest input file read [bytes]: a study, scenario, profile or gains file is a few kB.
+MAX_FILE_BYTES = 1_000_000
+
+
 def read_text(path) -> str:
-    """A file's text, or an :class:`InputError` that names the file and what is wrong."""
+    """A file's text, or an :class:`InputError` that names the file and what is wrong.
+
+    Only regular files of at most :data:`MAX_FILE_BYTES` are read (a FIFO or a
+    device would block or never end)."""
+    import stat
+
+    try:
+        st = Path(path).stat()
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{path}: is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: not a regular file (a pipe or a device): give a file")
+    if st.st_size > MAX_FILE_BYTES:
+        raise InputError(f"{path}: {st.st_size / 1e6:.1f} MB is more than an input file may hold "
+                         f"(limit {MAX_FILE_BYTES / 1e6:.0f} MB)")
     try:
         return Path(path).read_text()
     except FileNotFoundError:
@@ -39,6 +63,19 @@ def read_text(path) -> str:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text file") from None
+
+
+def load_yaml(path, text: str | None = None):
+    """``(node, data)`` of a YAML file (the node tree gives lines for messages); one message on error."""
+    import yaml
+
+    text = read_text(path) if text is None else text
+    try:
+        return yaml.compose(text), yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise yaml_error(path, exc) from None
+    except RecursionError:
+        raise InputError(f"{path}: nested too deep to be a study, scenario or profile (a nesting limit)") from None
 
 
 def yaml_line(node, loc) -> int | None:
@@ -68,6 +105,7 @@ def yaml_line(node, loc) -> int | None:
 
 
 _TAGS = ("box", "circle", "point", "line", "figure_eight")
+_TYPE_NAMES = ("int", "float", "str", "bool", "none", "list", "dict", "tuple", "FamilyPart", "ScenarioPart")
 
 
 def format_validation_error(exc, source: str, node=None) -> str:
@@ -76,7 +114,7 @@ def format_validation_error(exc, source: str, node=None) -> str:
     for err in exc.errors():
         # Drop the discriminator tags and validator names pydantic adds to the location.
         loc = [p for p in err["loc"] if not (isinstance(p, str) and (
-            p in _TAGS or p.startswith(("function-", "tagged-union"))))]
+            p in _TAGS or p.startswith(("function-", "tagged-union")) or "[" in p or p in _TYPE_NAMES))]
         dotted = ".".join(str(p) for p in loc) or "(top level)"
         line = yaml_line(node, loc) if node is not None else None
         where = f"{source}:{line}" if line else source
@@ -87,5 +125,9 @@ def format_validation_error(exc, source: str, node=None) -> str:
             msg = "required field is missing"
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
-        parts.append(f"{where}: {dotted}: {msg}")
-    return "\n".join(parts)
+        msg = re.sub(r"np\.float64\(([^)]*)\)", r"\1", msg)
+        part = f"{where}: {dotted}: {msg}"
+        if part not in parts:
+            parts.append(part)
+    # One line: the first reasons (a union of part kinds reports one per kind).
+    return "; ".join(parts[:3]) + (f"; and {len(parts) - 3} more" if len(parts) > 3 else "")

@@ -158,8 +158,12 @@ def _atomic_write(path: Path, text: str) -> None:
     import os
 
     tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True) if tmp.parent.is_dir() else None
+        raise InputError(f"cannot write {path}: {exc.strerror}") from None
 
 
 def _check_types(flat: dict, source) -> None:

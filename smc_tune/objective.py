@@ -36,6 +36,8 @@ __all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge
            "set_statistics", "quantile"]
 
 #: Metrics an objective may weight (``tv_w_rate`` and ``avoid_per_obstacle`` are derived per case).
+#: Base costs a study can name (per-case metrics of the simulator).
+COSTS = ("ise", "ise_odom", "iae", "itae", "max_error", "ss_rms")
 WEIGHTABLE = ("effort", "chattering", "time_avoiding", "iae", "itae", "ss_rms", "tv_w_rate", "avoid_per_obstacle")
 
 
@@ -58,6 +60,22 @@ class CostSpec:
     it finds keeps ``min_clearance`` on cases it has not seen (validation and test are judged without it)."""
 
     def __post_init__(self):
+        for n in ("alpha", "min_clearance", "penalty", "epsilon", "clearance_quantile", "max_tv_w_rate",
+                  "max_avoid_per_obstacle", "search_margin"):
+            v = getattr(self, n)
+            if v is None and n.startswith("max_"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"objective.{n} must be a finite number, got {v!r}")
+        if self.cost not in COSTS:
+            raise ValueError(f"objective.cost: unknown cost {self.cost!r}; known: {', '.join(COSTS)}")
+        if not isinstance(self.weights, dict):
+            raise ValueError("objective.weights must map metric names to numbers")
+        for k, w in self.weights.items():
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
+                raise ValueError(f"objective.weights.{k} must be a finite number >= 0, got {w!r}")
+        if self.min_clearance < 0:
+            raise ValueError(f"objective.min_clearance must be >= 0 [m], got {self.min_clearance}")
         if self.aggregate not in ("mean", "worst", "cvar"):
             raise ValueError(f"objective.aggregate must be mean, worst or cvar, got {self.aggregate!r}")
         if not 0 <= self.alpha < 1:

@@ -46,7 +46,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import InputError, format_validation_error, read_text, yaml_error
+from .errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
 
 __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "list_profiles", "PROFILE_DIR", "Profile",
            "MAX_LATENCY"]
@@ -209,11 +209,7 @@ def read_profile(name_or_path) -> Profile:
         path = PROFILE_DIR / f"{s}.yaml"
         if not path.is_file():
             raise InputError(f"unknown plant profile {s!r}; shipped profiles: {', '.join(list_profiles())}")
-    text = read_text(path)
-    try:
-        node, data = yaml.compose(text), yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise yaml_error(path, exc) from None
+    node, data = load_yaml(path)
     if not isinstance(data, dict):
         raise InputError(f"{path}: a profile must be a mapping of fields")
     try:

@@ -25,6 +25,14 @@ SYMBOL = {"lambda_p": "λp", "lambda_i": "λi", "lambda_d": "λd", "k": "k", "r_
           "u_avoid": "u_avoid", "w_avoid": "w_avoid", "release": "release", "hold_time": "hold", "phi": "φ"}
 
 
+
+def _savefig(fig, path, dpi: int) -> None:
+    """Save a figure whole, then rename it into place (a killed run never leaves half a PNG)."""
+    path = Path(path)
+    tmp = path.with_name(".part-" + path.name)
+    fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+    os.replace(tmp, path)
+
 def _read_csv(path: Path) -> dict:
     with path.open() as fh:
         rows = list(csv.reader(fh))
@@ -122,7 +130,7 @@ def _fig_trajectory(path, scenario, base, tuned, names, summary):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _savefig(fig, path, 90)
     plt.close(fig)
 
 
@@ -139,7 +147,7 @@ def _fig_signal(path, key, ylabel, title, base, tuned, names):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=4, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _savefig(fig, path, 90)
     plt.close(fig)
 
 
@@ -165,7 +173,7 @@ def _fig_convergence(path, summary):
     ax.legend(fontsize=8)
     ax.set_title("Convergence (feasible candidates only)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _savefig(fig, path, 90)
     plt.close(fig)
 
 
@@ -209,7 +217,7 @@ def _fig_landscape(path, out, summary, sweep_name, sweep):
     ax.set_title(f"Sweep '{sweep_name}' (other gains at the paper's values)", fontsize=10)
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _savefig(fig, path, 90)
     plt.close(fig)
 
 
@@ -344,7 +352,7 @@ def _fig_overlay(path, out, summary, files, scenario_of):
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("y [m]")
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    _savefig(fig, path, 80)
     plt.close(fig)
 
 
@@ -367,7 +375,7 @@ def _fig_spread(path, summary):
     ax.set_title("Seed spread (o: passes validation, x: fails; green: the run shown)", fontsize=9)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _savefig(fig, path, 90)
     plt.close(fig)
 
 

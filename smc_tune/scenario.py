@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .errors import InputError, format_validation_error, read_text, yaml_error
+from .errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
 from .geometry import Box, Circle
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
@@ -148,7 +148,7 @@ class Scenario(_Strict):
 
     name: str
     description: str = ""
-    duration: float = Field(gt=0)  #: [s]
+    duration: float = Field(gt=0, le=3600)  #: [s] (an hour at most)
     start: Pose = Pose()
     reference: ReferenceSpec
     obstacles: list[ObstacleSpec] = []
@@ -246,11 +246,7 @@ def list_scenarios() -> list[str]:
 
 
 def _read_yaml(path: Path):
-    text = read_text(path)
-    try:
-        return yaml.compose(text), yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise yaml_error(path, exc) from None
+    return load_yaml(path)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

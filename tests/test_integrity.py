@@ -3,6 +3,7 @@ refuses poison and stops on stale inputs."""
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -103,7 +104,8 @@ def test_a_rerun_that_finds_nothing_feasible_leaves_no_stale_export(tmp_path):
 
 
 def test_sigterm_ends_like_ctrl_c_with_exit_143(tmp_path):
-    data = {**TINY, "optimizers": [{"method": "cma-es", "budget": 3000, "options": {"popsize": 6}}]}
+    data = {**TINY, "n_jobs": 2, "optimizers": [{"method": "cma-es", "budget": 3000, "options": {"popsize": 6}},
+                                                 {"method": "nelder-mead", "budget": 3000}]}
     out = tmp_path / "res"
     proc = subprocess.Popen([sys.executable, "-m", "smc_tune.cli", str(_write(tmp_path, data)), "--quiet",
                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -117,6 +119,11 @@ def test_sigterm_ends_like_ctrl_c_with_exit_143(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
     assert "terminated (SIGTERM)" in err and "--resume" in err and "Traceback" not in err
+    # The worker pool is gone with it: no shared-memory folder or semaphore of that run is left behind.
+    shm = Path("/dev/shm")
+    if shm.is_dir():
+        time.sleep(0.5)
+        assert not [n for n in os.listdir(shm) if str(proc.pid) in n]
     res = run_study(_write(tmp_path, data), quiet=True, out=out, resume=True)
     assert res["optimizers"][0]["replayed"] > 20
 

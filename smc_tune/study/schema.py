@@ -7,7 +7,7 @@ import os
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import get_args, Any, Literal, Union
 
 import numpy as np
 import yaml
@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ..baseline import paper_gains, paper_start_point
 from ..controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
-from ..errors import InputError, format_validation_error, read_text, yaml_error, yaml_line
+from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_error, yaml_line
 from ..family import FamilySpec
 from ..lidar import LidarConfig
 from ..objective import CostSpec
@@ -32,8 +32,27 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 SET_NAMES = ("train", "validation", "test")
 
 
+#: Seeds are whole numbers in [0, 2**26) (the simulator's counter-based draws take them exactly).
+MAX_SEED = 2**26
+#: Physics steps of one rollout at most (90 s at 100 Hz is 9,000).
+MAX_STEPS = 2_000_000
+#: Points of one sweep at most.
+MAX_SWEEP_POINTS = 1_000_000
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, v, info):
+        """``seed: true`` is not the number 1: a boolean where a number is expected is refused."""
+        if isinstance(v, bool):
+            ann = cls.model_fields[info.field_name].annotation
+            args = get_args(ann) or (ann,)
+            if bool not in args and (int in args or float in args):
+                raise ValueError(f"must be a number, got {str(v).lower()}")
+        return v
 
 
 def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
@@ -68,7 +87,7 @@ class FamilyPart(_Strict):
 
     family: str
     n: int = Field(ge=1, le=100_000)
-    seed: int = Field(ge=0)
+    seed: int = Field(ge=0, lt=MAX_SEED)
 
     @property
     def label(self) -> str:
@@ -117,7 +136,7 @@ class SetsSpec(_Strict):
 class VariantSpec(_Strict):
     """A categorical variant of the avoidance rule: fixed settings a task searches the rest under."""
 
-    name: str = Field(pattern=NAME_PATTERN)
+    name: str = Field(pattern=NAME_PATTERN, max_length=64)
     turn: Literal["left", "away"] | None = None
     hold_time: float | None = Field(None, ge=0)  #: fixed minimum episode [s] (not searched)
     hysteresis: bool | None = None  #: false: release at R_o (no hysteresis, ``release`` not searched)
@@ -152,7 +171,23 @@ class SearchSpec(_Strict):
     @field_validator("rule")
     @classmethod
     def _rule_bounds(cls, v):
-        return _check_bounds(v, RULE_NAMES, "rule setting(s)", positive=False)
+        v = _check_bounds(v, RULE_NAMES, "rule setting(s)", positive=False)
+        for k, (lo, hi) in v.items():
+            if k in ("r_o", "release", "w_avoid") and lo <= 0:
+                raise ValueError(f"{k}: the lower bound must be > 0 (a distance or a turn rate), got {lo}")
+            if lo < 0:
+                raise ValueError(f"{k}: the lower bound must be >= 0, got {lo}")
+        return v
+
+    @model_validator(mode="after")
+    def _root_feasible(self):
+        """Some point of the bounds meets the root condition with the margin (the projection needs one)."""
+        (_, lp), (li, _), (ld, _) = self.bounds["lambda_p"], self.bounds["lambda_i"], self.bounds["lambda_d"]
+        if not 4 * ld * li < (1 - self.root_margin) * lp**2:
+            raise ValueError(f"no point of the bounds meets the root condition lambda_p^2 > 4 lambda_d lambda_i "
+                             f"(with root_margin {self.root_margin}): even the largest lambda_p ({lp:g}) and the "
+                             f"smallest lambda_i, lambda_d ({li:g}, {ld:g}) break it; widen the bounds")
+        return self
 
     @model_validator(mode="after")
     def _unique_variants(self):
@@ -165,9 +200,9 @@ class SearchSpec(_Strict):
 
 class OptimizerSpec(_Strict):
     method: str  #: a key of smc_tune.optimize.METHODS
-    name: str | None = Field(None, pattern=NAME_PATTERN)  #: label (default: the method)
+    name: str | None = Field(None, pattern=NAME_PATTERN, max_length=64)  #: label (default: the method)
     budget: int = Field(500, ge=1)  #: simulator evaluations at most (a cap: methods may stop on convergence)
-    seed: int | None = None  #: first seed (default: the study's seed)
+    seed: int | None = Field(None, ge=0, lt=MAX_SEED)  #: first seed (default: the study's seed)
     seeds: int = Field(1, ge=1, le=64)  #: independent runs, seeds seed, seed+1, ...
     tune_rule: bool = False  #: also search the rule settings of search.rule (under each variant)
     variants: list[str] | None = None  #: which of search.variants it runs under (default: all)
@@ -191,7 +226,7 @@ class OptimizerSpec(_Strict):
 
 
 class SweepSpec(_Strict):
-    name: str = Field(pattern=NAME_PATTERN)
+    name: str = Field(pattern=NAME_PATTERN, max_length=64)
     kind: Literal["grid", "random", "lhs"] = "grid"
     params: dict[str, tuple[float, float]]  #: the gains swept (the others stay at the baseline)
     n: int = Field(15, ge=2, le=10000)  #: points per axis (grid) or in all (random, lhs)
@@ -204,6 +239,17 @@ class SweepSpec(_Strict):
         if not v:
             raise ValueError("a sweep needs at least one gain")
         return _check_bounds(v, GAIN_NAMES, "gain(s)", positive=True)
+
+    @property
+    def n_points(self) -> int:
+        return self.n ** len(self.params) if self.kind == "grid" else self.n
+
+    @model_validator(mode="after")
+    def _size(self):
+        if self.n_points > MAX_SWEEP_POINTS:
+            raise ValueError(f"{self.n_points:.3g} points (n ** gains for a grid) is more than a sweep may have "
+                             f"(limit {MAX_SWEEP_POINTS:,}): lower n")
+        return self
 
 
 GainVec = tuple[float, float, float, float]
@@ -227,9 +273,9 @@ class AnalysisSpec(_Strict):
 class StudySpec(_Strict):
     """The study file's schema."""
 
-    name: str = Field(pattern=NAME_PATTERN)
-    description: str = ""
-    seed: int = 0
+    name: str = Field(pattern=NAME_PATTERN, max_length=64)
+    description: str = Field("", max_length=10_000)
+    seed: int = Field(0, ge=0, lt=MAX_SEED)
     n_jobs: int = Field(2, ge=1, le=256)
     backend: Literal["loky", "dask"] = "loky"
     dask_scheduler: str | None = None  #: address of a Dask scheduler (backend: dask); none: a local cluster
@@ -359,11 +405,7 @@ def load_study(path) -> Study:
     """Read and validate a study file; raises :class:`InputError` naming the field and line."""
     path = Path(path)
     text = read_text(path)
-    try:
-        node = yaml.compose(text)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise yaml_error(path, exc) from None
+    node, data = load_yaml(path, text)
     if not isinstance(data, dict):
         raise InputError(f"{path}: a study must be a mapping of fields")
     legacy = "scenarios" in data and "sets" not in data
@@ -431,6 +473,15 @@ def load_study(path) -> Study:
         _fail(path, node, ["families"], str(exc))
     except ValueError as exc:
         _fail(path, node, ["families"], str(exc))
+    rate = spec.config.controller.control_rate
+    for s in SET_NAMES:  # resource limit: the length of one rollout
+        for _, cs in study.sets[s]:
+            for c in cs:
+                n = c.scenario.duration * c.plant.physics_hz(rate)
+                if n > MAX_STEPS:
+                    _fail(path, node, ["config", "controller", "control_rate"],
+                          f"a rollout of {c.scenario.name} would take {n:,.0f} physics steps (limit "
+                          f"{MAX_STEPS:,}): lower the control or physics rate, or the duration")
     for opt in spec.optimizers:
         for vname, fixed in study.variants(opt):
             try:
