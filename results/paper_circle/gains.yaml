@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 7f00fd363c20d6ec3f5dfe36d2d4ff17a913d4af544c95dd094b236c1c4a4a1f
 # toolkit_version: 0.1.0
-# date: 2026-12-16T11:54:13+00:00
+# date: 2026-12-16T14:46:14+00:00
 # result: cma-es
 # method: cma-es
 # seed: 1
@@ -14,7 +14,7 @@
 # test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4
 # gate: passes validation
 # reference: of the training scenario: circle_boxes[1:0]
-smc_controller:
+/**:
   ros__parameters:
     lambda_p: 17.891484298166354
     lambda_i: 0.4721142472514339
@@ -41,3 +41,4 @@ smc_controller:
     reference:
       x: [0.5, 0.0, 0.5, 0.1, 0.0]
       y: [0.5, 0.0, 0.5, 0.1, -1.5707963267948966]
+      start: [0.0, 0.0, 0.0]
