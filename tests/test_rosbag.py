@@ -1,5 +1,6 @@
 """ROS 2 recordings: record, read back, calibrate, compare (bags written by the simulator with known plants)."""
 
+import json
 import math
 import subprocess
 import sys
@@ -255,3 +256,23 @@ def test_twist_stamped_commands_and_pose_or_tf_ground_truth_are_read(tmp_path, t
     if truth == "tf":
         with pytest.raises(InputError, match="--truth-frame"):
             read_bag(bag, scan_topic=None, truth_topic="/tf")
+
+
+def test_record_command_of_a_gains_file_matches_simulate(tmp_path, capsys):
+    gains = Path(__file__).parent.parent / "results" / "paper_circle" / "gains.yaml"
+    out = tmp_path / "run"
+    assert main(["record", "--gains-file", str(gains), "--scenario", "point_regulation", "--profile", "ideal",
+                 "--out", str(out), "--storage", "sqlite3"]) == 0
+    assert "ros2 bag play" in capsys.readouterr().out
+    assert main(["simulate", "--gains-file", str(gains), "--scenario", "point_regulation", "--profile", "ideal",
+                 "--json"]) == 0
+    ise = json.loads(capsys.readouterr().out)["ise"]
+    rec = read_bag(out, truth_topic="/ground_truth")
+    sc = load_scenario("point_regulation")
+    ref = np.array([sc.reference_at(t)[0] for t in rec.truth["stamp"]])
+    a = SimConfig().controller.a
+    e2 = (ref[:, 0] - rec.truth["x"] - a * np.cos(rec.truth["psi"])) ** 2 + \
+         (ref[:, 1] - rec.truth["y"] - a * np.sin(rec.truth["psi"])) ** 2
+    dt = rec.truth["stamp"][1] - rec.truth["stamp"][0]
+    assert float(np.sum(e2) * dt) == pytest.approx(ise, rel=1e-6)
+    assert main(["record", "--gains-file", str(gains), "--out", str(out)]) == 2  # never overwritten
