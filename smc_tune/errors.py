@@ -65,13 +65,36 @@ def read_text(path) -> str:
         raise InputError(f"{path}: not a text file") from None
 
 
+MAX_KEYS = 10_000  #: mapping keys in one input file at most
+
+
+def _count_keys(node) -> int:
+    """Mapping keys in a composed YAML tree (iteratively: a deep tree cannot exhaust the stack here)."""
+    n, todo = 0, [node]
+    while todo:
+        nd = todo.pop()
+        v = getattr(nd, "value", None)
+        if isinstance(v, list):
+            for item in v:
+                if isinstance(item, tuple):
+                    n += 1
+                    todo.extend(item)
+                else:
+                    todo.append(item)
+    return n
+
+
 def load_yaml(path, text: str | None = None):
     """``(node, data)`` of a YAML file (the node tree gives lines for messages); one message on error."""
     import yaml
 
     text = read_text(path) if text is None else text
     try:
-        return yaml.compose(text), yaml.safe_load(text)
+        node = yaml.compose(text)
+        n_keys = _count_keys(node)
+        if n_keys > MAX_KEYS:
+            raise InputError(f"{path}: {n_keys:,} keys is more than an input file may hold (limit {MAX_KEYS:,})")
+        return node, yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise yaml_error(path, exc) from None
     except RecursionError:
@@ -111,7 +134,7 @@ _TYPE_NAMES = ("int", "float", "str", "bool", "none", "list", "dict", "tuple", "
 def format_validation_error(exc, source: str, node=None) -> str:
     """One message naming every rejected field (dotted path, YAML line, reason)."""
     parts = []
-    for err in exc.errors():
+    for err in exc.errors()[:3]:  # (the first reasons: locating each one in the file costs a walk of it)
         # Drop the discriminator tags and validator names pydantic adds to the location.
         loc = [p for p in err["loc"] if not (isinstance(p, str) and (
             p in _TAGS or p.startswith(("function-", "tagged-union")) or "[" in p or p in _TYPE_NAMES))]
@@ -130,4 +153,5 @@ def format_validation_error(exc, source: str, node=None) -> str:
         if part not in parts:
             parts.append(part)
     # One line: the first reasons (a union of part kinds reports one per kind).
-    return "; ".join(parts[:3]) + (f"; and {len(parts) - 3} more" if len(parts) > 3 else "")
+    more = exc.error_count() - 3
+    return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")

@@ -261,3 +261,18 @@ def test_a_malformed_gains_string_is_one_message(capsys, text, needle):
     code = main(["simulate", "--gains", text, "--scenario", "point_regulation", "--profile", "ideal"])
     out, err = capsys.readouterr()
     assert code == 2 and needle in err and err.count("\n") == 1 and not out, err
+
+
+def test_a_sweep_too_large_for_memory_and_a_file_of_too_many_keys_are_refused(tmp_path, capsys):
+    data = _set(BASE, "sweeps.0", {"name": "g", "kind": "grid", "n": 1000,
+                                   "params": {"lambda_p": [0.5, 2], "lambda_i": [0.1, 1]}})  # 1e6 points
+    data = _set(data, "sets.train", {"scenarios": ["point_regulation"] * 1 + ["paper_circle_free", "figure_eight"]})
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    assert main(["validate", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "GiB at once" in err and "sweeps.0.n" in err
+    p.write_text("name: x\n" + "".join(f"k{i}: {i}\n" for i in range(20_000)))  # 0.2 MB, 20,000 keys
+    t0 = time.perf_counter()
+    assert main(["validate", str(p)]) == 2
+    assert "20,001 keys" in capsys.readouterr().err and time.perf_counter() - t0 < 5.0

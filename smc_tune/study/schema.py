@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -38,6 +39,9 @@ MAX_SEED = 2**26
 MAX_STEPS = 2_000_000
 #: Points of one sweep at most.
 MAX_SWEEP_POINTS = 1_000_000
+#: Memory of one simulator batch at most, and what a rollout holds (state and parameters, twice) [bytes].
+MAX_BATCH_BYTES = 4 * 2**30
+STATE_BYTES = 2 * 8 * 400
 
 
 class _Strict(BaseModel):
@@ -473,6 +477,14 @@ def load_study(path) -> Study:
         _fail(path, node, ["families"], str(exc))
     except ValueError as exc:
         _fail(path, node, ["families"], str(exc))
+    n_train = sum(len(cs) for _, cs in study.sets["train"])
+    for i, sw in enumerate(spec.sweeps):  # resource limit: memory of a sweep's batch (a chunk per worker)
+        rows = math.ceil(sw.n_points / max(1, min(sw.n_points, 2 * spec.n_jobs)))
+        need = rows * n_train * STATE_BYTES
+        if need > MAX_BATCH_BYTES:
+            _fail(path, node, ["sweeps", i, "n"],
+                  f"{sw.n_points:,} points over {n_train} training case(s) need about {need / 2**30:.1f} GiB at once "
+                  f"(limit {MAX_BATCH_BYTES / 2**30:.0f} GiB): lower n")
     rate = spec.config.controller.control_rate
     for s in SET_NAMES:  # resource limit: the length of one rollout
         for _, cs in study.sets[s]:
