@@ -87,6 +87,14 @@ def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, sto
                                 n_threads=n_threads, seed=study.spec.seed, stop_early=stop_early)
 
 
+def _threads(study) -> int:
+    """Kernel threads of a long task (a search, a tuning, the sensitivity samples): its batches are split over
+    n_jobs threads.  While other workers run too the cores are shared; when it is the last task left, it uses
+    them all.  The numbers are the same for any thread count.  (On Dask, one thread: a cluster's workers are
+    its cores.)"""
+    return study.spec.n_jobs if study.spec.backend == "loky" else 1
+
+
 def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
     """``cma-es``, ``cma-es[away]``, ``cma-es[away]#3`` (the seed shown when there are several)."""
     return label + (f"[{variant}]" if variant else "") + (f"#{seed}" if n_seeds > 1 else "")
@@ -95,11 +103,8 @@ def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
 def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool) -> dict:
     """One search: an optimizer under one rule variant and one seed, on the training cases."""
     space = study.space(opt.tune_rule, fixed)
-    # A search's population batch is split over n_jobs kernel threads: while the other workers run searches
-    # too, the cores are shared; when this is the last search left, it uses them all (the numbers are the
-    # same for any thread count).
     obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True,
-                     n_threads=study.spec.n_jobs if study.spec.backend == "loky" else 1)
+                     n_threads=_threads(study))
     x0 = study.start_gains()
     y0 = np.log(x0)
     if opt.tune_rule:
@@ -223,7 +228,7 @@ def bound_task(study, case, runs, best_name) -> dict:
 
 def tune_on_case(study, case, budget: int, seed: int) -> dict:
     """The law's own best on one obstacle-free case (CMA-ES over the gains), for the headroom."""
-    obj = _objective(study, study.space(False), [case])
+    obj = _objective(study, study.space(False), [case], n_threads=_threads(study))
     res = minimize(obj, np.log(study.start_gains()), "cma-es", budget=budget, seed=seed,
                    options={"popsize": 12, "sigma0": 0.5, "restarts": 2, "stagnation": 1e-3})
     return {"gains": [res.x[n] for n in GAIN_NAMES], "fun": res.fun, "stop_reason": res.stop_reason}
@@ -234,7 +239,7 @@ def sensitivity_task(study, best: dict, cases) -> dict:
 
     fixed = {k: v for k, v in best["rule"].items() if k not in study.spec.search.rule or not best["tune_rule"]}
     space = study.space(best["tune_rule"], fixed)
-    obj = _objective(study, space, cases, fixed)
+    obj = _objective(study, space, cases, fixed, n_threads=_threads(study))
     x = np.array([best["gains"][n] for n in GAIN_NAMES] + [best["rule"][n] for n in space.rule_names])
     sens = sensitivity(obj, x, loss=study.spec.analysis.sensitivity_loss, seed=study.spec.seed)
     sens["around"] = best["name"]
