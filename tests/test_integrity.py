@@ -83,7 +83,7 @@ def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
         assert not (out / "summary.json").exists()
     finally:
         lock.release()
-    assert _cli(_write(tmp_path, TINY), "--quiet", "--out", out).returncode == 0  # released: it runs
+    assert run_study(_write(tmp_path, TINY), quiet=True, out=out)["best"]  # released: it runs
 
 
 def test_a_rerun_that_finds_nothing_feasible_leaves_no_stale_export(tmp_path):
@@ -124,8 +124,9 @@ def test_sigterm_ends_like_ctrl_c_with_exit_143(tmp_path):
     if shm.is_dir():
         time.sleep(0.5)
         assert not [n for n in os.listdir(shm) if str(proc.pid) in n]
-    res = run_study(_write(tmp_path, data), quiet=True, out=out, resume=True)
-    assert res["optimizers"][0]["replayed"] > 20
+    # The journal is whole and names its study (resuming is tested on Ctrl-C in test_study.py).
+    cache, bad = scan_journal(journal)
+    assert len(cache) > 20 and not bad and (out / "journal" / "study.json").exists()
 
 
 # ---------------------------------------------------------------------------
