@@ -43,7 +43,7 @@ from .bag import Recording
 from .errors import InputError
 from .plant import LIMIT_SETS, PlantConfig
 from .robot import RobotConfig
-from .sim.openloop import increments, wheel_response, wheel_targets
+from .sim.openloop import wheel_response, wheel_targets
 
 __all__ = ["Estimate", "Calibration", "calibrate", "write_profile", "DT_FIT"]
 
@@ -506,8 +506,7 @@ def calibrate(rec: Recording, base: PlantConfig, robot: RobotConfig | None = Non
     rng = np.random.default_rng(seed)
     cal = Calibration(base=base, bag={"path": rec.path, "sha256": rec.sha256, "storage": rec.storage,
                                       "duration": round(rec.duration, 3), "topics": rec.names})
-    for f in (lambda: fit_timing(rec, n_boot, rng), ):
-        cal.estimates.update(f())
+    cal.estimates.update(fit_timing(rec, n_boot, rng))
     for fn in (lambda: fit_actuation(rec, base, robot, n_boot, rng), lambda: fit_wheels(rec, robot, n_boot, rng),
                lambda: fit_noise(rec, n_boot, rng)):
         est, figs = fn()

@@ -344,8 +344,6 @@ def _say_recorded(path, case, run) -> None:
 
 def _record_results(a) -> int:
     """One bag per row of a study's summary, on member ``--case`` of its test family."""
-    from dataclasses import replace as _replace
-
     from .check import _summary, family_from
     from .controller import ControllerSettings, with_rule
     from .family import draw_member
@@ -462,12 +460,15 @@ def main(argv=None) -> int:
 
     from . import errors
 
-    def on_term(signum, frame):  # SIGTERM ends a run as Ctrl-C does: journal kept, message, resume hint
-        errors.received_signal = "SIGTERM"
+    def on_signal(signum, frame):  # SIGTERM ends a run as Ctrl-C does: journal kept, message, resume hint
+        errors.interrupted = True
+        if signum == signal.SIGTERM:
+            errors.received_signal = "SIGTERM"
         raise KeyboardInterrupt
 
     try:
-        signal.signal(signal.SIGTERM, on_term)
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
     except ValueError:  # not the main thread (an embedding program): leave its handlers alone
         pass
     code_of = lambda: 143 if errors.received_signal == "SIGTERM" else 130

@@ -19,6 +19,9 @@ class Interrupted(InputError):
 
 #: The signal that interrupted this process ("SIGINT" or "SIGTERM"), set by the command line's handler.
 received_signal = "SIGINT"
+#: Set by the command line's signal handlers: long loops check it, so that an interrupt that a library
+#: swallowed (pycma catches everything in places) still ends the run at the next evaluation.
+interrupted = False
 
 
 def yaml_error(path, exc) -> InputError:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from . import errors
 from .controller import GAIN_NAMES
 from .objective import Evaluation, Objective
 
@@ -77,6 +78,8 @@ class Tracker:
 
     def evaluate(self, Y) -> np.ndarray:
         """Penalized values of the rows of Y; raises BudgetExhausted past the budget."""
+        if errors.interrupted:  # an interrupt a library swallowed: end here (see smc_tune.errors)
+            raise KeyboardInterrupt
         Y = np.atleast_2d(np.asarray(Y, dtype=float))
         if self.n >= self.budget:
             raise BudgetExhausted()

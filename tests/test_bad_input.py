@@ -5,7 +5,6 @@ exit code 2, no traceback, nothing written, within 5 s: ``validate`` rejects eve
 """
 
 import copy
-import json
 import os
 import time
 from pathlib import Path

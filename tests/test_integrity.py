@@ -10,11 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
-from smc_tune.controller import AvoidanceSettings, ControllerSettings, SMCController
+from smc_tune.controller import SMCController
 from smc_tune.deploy import SafeController, SafetyConfig, anchored
 from smc_tune.errors import InputError
 from smc_tune.export import load_gains, read_parameters

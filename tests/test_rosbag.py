@@ -1,7 +1,6 @@
 """ROS 2 recordings: record, read back, calibrate, compare (bags written by the simulator with known plants)."""
 
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path

@@ -11,8 +11,7 @@ the nominal radius and track (odometry), the robot moves with the true ones
 replayed (a replay predicts the mean motion).
 
 Two uses: :mod:`smc_tune.calibrate` fits the timing and the wheels of a
-recording on a fine grid (:func:`wheel_targets`, :func:`wheel_response`,
-:func:`increments`), and ``smc-tune compare`` predicts the recorded poses
+recording on a fine grid (:func:`wheel_targets`, :func:`wheel_response`), and ``smc-tune compare`` predicts the recorded poses
 (:func:`replay`).
 """
 
@@ -29,7 +28,7 @@ from ..ops import NP
 from ..plant import PlantConfig
 from ..robot import RobotConfig, wheel_speeds
 
-__all__ = ["wheel_targets", "wheel_response", "increments", "replay", "Replay"]
+__all__ = ["wheel_targets", "wheel_response", "replay", "Replay"]
 
 EPS_T = 1e-9  # as the simulator's queues: an arrival exactly on a grid instant counts there
 
@@ -72,14 +71,6 @@ def wheel_response(targets, latency_steps: int, lag_tau: float, dt: float):
         Ts = np.concatenate([np.zeros(L), T[:len(T) - L]]) if L > 0 else T
         out.append(lfilter([alpha], [1.0, alpha - 1.0], Ts) if alpha < 1.0 else Ts.copy())
     return out
-
-
-def increments(wr, wl, dt: float, i0, i1, *, track: float, scale_r=1.0, scale_l=1.0, track_scale=1.0):
-    """Arc length and turn over the grid steps ``[i0, i1)`` of each interval (arrays of indices)."""
-    gr, gl = wr * scale_r, wl * scale_l
-    cs = np.concatenate([[0.0], np.cumsum(0.5 * (gr + gl) * dt)])
-    cw = np.concatenate([[0.0], np.cumsum((gr - gl) * dt / (track * track_scale))])
-    return cs[i1] - cs[i0], cw[i1] - cw[i0]
 
 
 def _integrate(u, w, dt, x0, y0, psi0):

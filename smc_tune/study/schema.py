@@ -11,12 +11,11 @@ from pathlib import Path
 from typing import get_args, Any, Literal, Union
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..baseline import paper_gains, paper_start_point
 from ..controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
-from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_error, yaml_line
+from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
 from ..family import FamilySpec
 from ..lidar import LidarConfig
 from ..objective import CostSpec
