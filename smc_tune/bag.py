@@ -132,7 +132,6 @@ def read_bag(path, *, cmd_topic: str = "/cmd_vel", odom_topic: str = "/odom", sc
                 "truth": conns(truth_topic, TRUTH_TYPES, "truth")}
         by_id = {id(c): k for k, cs in want.items() for c in cs}
         rows = {k: [] for k in want}
-        t_first = None
         try:
             for conn, t_ns, raw in reader.messages(connections=[c for cs in want.values() for c in cs]):
                 msg = reader.deserialize(raw, conn.msgtype)

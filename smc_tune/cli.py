@@ -128,21 +128,11 @@ def _parser() -> argparse.ArgumentParser:
 def _cmd_simulate(a) -> int:
     from dataclasses import replace
 
-    from .baseline import paper_gains
-    from .controller import ControllerSettings
     from .plant import load_profile
     from .scenario import load_scenario
     from .sim import SimConfig, metric_docs
 
-    if a.gains is not None and a.gains_file is not None:
-        raise InputError("give --gains or --gains-file, not both")
-    settings = ControllerSettings()
-    if a.gains_file is not None:
-        from .export import load_gains
-
-        gains, settings = load_gains(a.gains_file, with_settings=True)
-    else:
-        gains = paper_gains() if a.gains is None else _parse_gains(a.gains)
+    gains, settings = _controller_of(a)
     plant = load_profile(a.profile)
     try:
         if a.rate is not None:
@@ -228,6 +218,20 @@ def _simulate_family(a, gains, cfg) -> int:
     return 0
 
 
+def _controller_of(a):
+    """``(gains, settings)`` of ``--gains-file`` (its rule and settings too) or ``--gains`` (the paper's)."""
+    from .baseline import paper_gains
+    from .controller import ControllerSettings
+
+    if a.gains is not None and a.gains_file is not None:
+        raise InputError("give --gains or --gains-file, not both")
+    if a.gains_file is not None:
+        from .export import load_gains
+
+        return load_gains(a.gains_file, with_settings=True)
+    return (paper_gains() if a.gains is None else _parse_gains(a.gains)), ControllerSettings()
+
+
 def _parse_gains(text):
     from .controller import Gains
 
@@ -309,7 +313,6 @@ def _cmd_calibrate(a) -> int:
 
 
 def _cmd_record(a) -> int:
-    from .controller import ControllerSettings
     from .plant import load_profile
     from .record import record_run
     from .scenario import load_scenario
@@ -317,17 +320,7 @@ def _cmd_record(a) -> int:
 
     if a.results is not None:
         return _record_results(a)
-    if a.gains is not None and a.gains_file is not None:
-        raise InputError("give --gains or --gains-file, not both")
-    settings = ControllerSettings()
-    if a.gains_file is not None:
-        from .export import load_gains
-
-        gains, settings = load_gains(a.gains_file, with_settings=True)
-    else:
-        from .baseline import paper_gains
-
-        gains = paper_gains() if a.gains is None else _parse_gains(a.gains)
+    gains, settings = _controller_of(a)
     plant = load_profile(a.profile)
     sc = load_scenario(a.scenario)
     path, run = record_run(a.out, gains.as_array(), sc, SimConfig(plant=plant, controller=settings), seed=a.seed,

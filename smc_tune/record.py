@@ -42,23 +42,15 @@ from .bag import Messages, write_bag
 from .errors import InputError
 from .lidar import LidarConfig, raycast, sensor_pose
 from .sim import SimConfig, Simulator
+from .sim.openloop import Trajectory
 
 __all__ = ["RecordedRun", "simulate_run", "run_streams", "record_run"]
 
 
 @dataclass
-class RecordedRun:
+class RecordedRun(Trajectory):
     """A rollout at every physics step (1-D arrays over the steps up to its end)."""
 
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    psi: np.ndarray
-    xo: np.ndarray
-    yo: np.ndarray
-    psio: np.ndarray
-    u: np.ndarray  #: encoder velocities over the step
-    w: np.ndarray
     u_cmd: np.ndarray  #: the law's command (at control steps)
     w_cmd: np.ndarray
     tau: np.ndarray  #: send time of the command of a control step

@@ -686,31 +686,32 @@ def raycast_start(ops, P, st, S: Structure, seen, w=None) -> list:
     return [v[n] for n in _carry_names(S)]
 
 
-def raycast_beam(ops, carry: list, S: Structure) -> list:
-    """Cast one beam of the window and pass on to the next (bearing one increment further).
-
-    The beam's range is the nearest hit over the obstacles flagged as seen,
-    plus its range noise, keyed on (seed, rollout key, scan, beam index).
-    """
-    names = _carry_names(S)
-    v = dict(zip(names, carry))
+def _beams(ops, v: dict, dx, dy, j, S: Structure):
+    """Features ``(d, theta, blind, count)`` of beams along ``(dx, dy)`` with indices ``j`` in this step's
+    window (scalars, or arrays of beams that broadcast with the carry ``v``): each the nearest hit over the
+    obstacles flagged as seen, plus its range noise keyed on (seed, rollout key, scan, beam index)."""
     r = None
     for q, (kind, _) in enumerate(obstacle_slots(S)):
         fields = BOX_FIELDS[:6] if kind == "box" else CIRCLE_FIELDS
         ob = SimpleNamespace(**{f: v[f"o{q}_{f}"] for f in fields})
-        rq = ops.where(v[f"seen{q}"] > 0.5, beam_range(ops, v["sx"], v["sy"], v["dx"], v["dy"], ob, kind),
-                       BIG_RANGE)
+        rq = ops.where(v[f"seen{q}"] > 0.5, beam_range(ops, v["sx"], v["sy"], dx, dy, ob, kind), BIG_RANGE)
         r = rq if r is None else ops.fmin(r, rq)
     if r is None:
-        r = v["sx"] * 0.0 + BIG_RANGE
-    j = v["j"]
+        r = dx * 0.0 + BIG_RANGE
     ang = j * v["inc"]
     rel = ang - 360.0 * ops.as_float(ang > 180.0)
     inside = ops.and_(j <= v["j1"] + 0.5, ops.fabs(rel) <= v["half"] + 1e-9)
     index = j + v["n_beams"] * ops.as_float(j < 0.0)
     noise = v["sigma"] * rng.normal(ops, None, None, index, state=v["g"])
-    L = SimpleNamespace(rmin=v["rmin"], rmax=v["rmax"])
-    d, th, b, n = combine_features(ops, (v["d"], v["th"], v["b"], v["n"]), beam_features(ops, r, noise, rel, inside, L))
+    return beam_features(ops, r, noise, rel, inside, SimpleNamespace(rmin=v["rmin"], rmax=v["rmax"]))
+
+
+def raycast_beam(ops, carry: list, S: Structure) -> list:
+    """Cast one beam of the window and pass on to the next (bearing one increment further)."""
+    names = _carry_names(S)
+    v = dict(zip(names, carry))
+    j = v["j"]
+    d, th, b, n = combine_features(ops, (v["d"], v["th"], v["b"], v["n"]), _beams(ops, v, v["dx"], v["dy"], j, S))
     v.update(d=d, th=th, b=b, n=n, j=j + 1.0,
              dx=v["dx"] * v["rot_c"] - v["dy"] * v["rot_s"], dy=v["dy"] * v["rot_c"] + v["dx"] * v["rot_s"])
     return [v[k] for k in names]
@@ -731,38 +732,21 @@ def window_raycast(ops, P, st, S, seen, w=None):
 
 
 def _window_raycast_np(carry: list, S: Structure):
-    """:func:`raycast_beam` over the window's beams at once (numpy): the same operations on each beam in
-    the same order (the directions turned one increment at a time, the features merged beam by beam), so
-    the result is the same to the last bit; only the ranges and the noise are computed for all beams in
-    one array operation."""
-    ops = NP
+    """:func:`raycast_beam` over the window's beams at once (numpy): the directions turned one increment at
+    a time and the features merged beam by beam, as the loop does, so the result is the same to the last
+    bit; only the ranges and the noise (:func:`_beams`) are computed for all beams in one array operation."""
     v = dict(zip(_carry_names(S), carry))
     n = S.beam_slots
     dx, dy = [v["dx"]], [v["dy"]]
     for _ in range(n - 1):
         dx, dy = dx + [dx[-1] * v["rot_c"] - dy[-1] * v["rot_s"]], dy + [dy[-1] * v["rot_c"] + dx[-1] * v["rot_s"]]
     shape = (n,) + np.shape(v["sx"])
-    DX = np.broadcast_to(np.array(dx), shape)
-    DY = np.broadcast_to(np.array(dy), shape)
-    r = None
-    for q, (kind, _) in enumerate(obstacle_slots(S)):
-        fields = BOX_FIELDS[:6] if kind == "box" else CIRCLE_FIELDS
-        ob = SimpleNamespace(**{f: v[f"o{q}_{f}"] for f in fields})
-        rq = ops.where(v[f"seen{q}"] > 0.5, beam_range(ops, v["sx"], v["sy"], DX, DY, ob, kind), BIG_RANGE)
-        r = rq if r is None else ops.fmin(r, rq)
-    if r is None:
-        r = np.broadcast_to(v["sx"] * 0.0 + BIG_RANGE, shape)
     j = v["j"] + np.arange(n, dtype=float).reshape((n,) + (1,) * (len(shape) - 1))
-    ang = j * v["inc"]
-    rel = ang - 360.0 * ops.as_float(ang > 180.0)
-    inside = ops.and_(j <= v["j1"] + 0.5, ops.fabs(rel) <= v["half"] + 1e-9)
-    index = j + v["n_beams"] * ops.as_float(j < 0.0)
-    noise = v["sigma"] * rng.normal(ops, None, None, index, state=v["g"])
-    L = SimpleNamespace(rmin=v["rmin"], rmax=v["rmax"])
-    feats = [np.broadcast_to(f, shape) for f in beam_features(ops, r, noise, rel, inside, L)]
+    feats = [np.broadcast_to(f, shape) for f in _beams(NP, v, np.broadcast_to(np.array(dx), shape),
+                                                      np.broadcast_to(np.array(dy), shape), j, S)]
     acc = (v["d"], v["th"], v["b"], v["n"])
     for k in range(n):
-        acc = combine_features(ops, acc, tuple(f[k] for f in feats))
+        acc = combine_features(NP, acc, tuple(f[k] for f in feats))
     return acc
 
 

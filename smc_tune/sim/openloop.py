@@ -28,7 +28,7 @@ from ..ops import NP
 from ..plant import PlantConfig
 from ..robot import RobotConfig, wheel_speeds
 
-__all__ = ["wheel_targets", "wheel_response", "replay", "Replay"]
+__all__ = ["wheel_targets", "wheel_response", "replay", "Trajectory"]
 
 EPS_T = 1e-9  # as the simulator's queues: an arrival exactly on a grid instant counts there
 
@@ -89,7 +89,7 @@ def _integrate(u, w, dt, x0, y0, psi0):
 
 
 @dataclass
-class Replay:
+class Trajectory:
     """Poses on the grid ``t = t0 + i dt``: the true pose (``x, y, psi``) and the odometry's (``xo, yo, psio``)."""
 
     t: np.ndarray
@@ -112,7 +112,7 @@ class Replay:
 
 
 def replay(t_send, u, w, plant: PlantConfig, robot: RobotConfig | None = None, *, start=(0.0, 0.0, 0.0),
-           t0: float = 0.0, t_end: float | None = None, dt: float | None = None) -> Replay:
+           t0: float = 0.0, t_end: float | None = None, dt: float | None = None) -> Trajectory:
     """Commands sent at ``t_send`` (from ``t0``, the robot at rest at ``start``) through the plant.
 
     ``dt``: the grid (default the plant's physics step, as the simulator).
@@ -132,5 +132,5 @@ def replay(t_send, u, w, plant: PlantConfig, robot: RobotConfig | None = None, *
     x, y, psi = _integrate(ut, wt, dt, *start)
     xo, yo, psio = _integrate(ue, we, dt, *start)
     t = t0 + dt * np.arange(n + 1)
-    return Replay(t=t, x=x, y=y, psi=psi, xo=xo, yo=yo, psio=psio, u=np.append(ue, ue[-1:]),
+    return Trajectory(t=t, x=x, y=y, psi=psi, xo=xo, yo=yo, psio=psio, u=np.append(ue, ue[-1:]),
                   w=np.append(we, we[-1:]))

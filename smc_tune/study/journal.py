@@ -67,18 +67,15 @@ def read_journal(path: Path) -> dict:
 
 def repair_journal(path: Path) -> list:
     """Rewrite a journal with its sound records only (atomically); returns the skipped line numbers."""
-    cache, bad = scan_journal(path)
-    raw = path.read_bytes() if path.exists() else b""
+    if not path.exists():
+        return []
+    _, bad = scan_journal(path)
+    raw = path.read_bytes()
     if not bad and raw.endswith(b"\n") or not raw:
         return bad
-    keep = []
-    for line in raw.split(b"\n"):
-        try:
-            rec = json.loads(line)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            continue
-        if isinstance(rec, dict) and all(k in rec for k in RECORD_KEYS) and rec.get("crc") == checksum(rec):
-            keep.append(line)
+    lines = raw.split(b"\n")
+    drop = set(bad) | ({len(lines)} if lines[-1] else set())  # the bad ones, and a last line cut by a kill
+    keep = [l for i, l in enumerate(lines, start=1) if l.strip() and i not in drop]
     tmp = path.with_name(path.name + ".part")
     tmp.write_bytes(b"".join(l + b"\n" for l in keep))
     os.replace(tmp, path)
@@ -89,9 +86,8 @@ class Journal:
     """Append-only JSON lines with a checksum each, flushed to disk per evaluation."""
 
     def __init__(self, path: Path, resume: bool):
+        """``resume``: append (the runner has repaired the file first, :func:`repair_journal`)."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        if resume and path.exists():
-            repair_journal(path)  # a partial last line left by a kill, corrupt records: gone
         self.fh = path.open("a" if resume else "w")
 
     def __call__(self, rec: dict) -> None:
