@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sim import SimConfig, Simulator
+from .sim import SimConfig, Simulator, StopRule
 from .space import SearchSpace
 
 __all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge", "case_costs", "derived_metrics",
@@ -150,6 +150,11 @@ def quantile(values, q: float) -> float:
     return float(np.quantile(v, q, method="inverted_cdf"))
 
 
+def _order_statistic(n: int, q: float) -> int:
+    """Which order statistic (1-based) :func:`quantile` takes of ``n`` values."""
+    return 1 if q <= 0 else int(np.quantile(np.arange(1.0, n + 1.0), q, method="inverted_cdf"))
+
+
 def derived_metrics(metrics: dict, durations, n_obstacles) -> dict:
     """Per-case smoothness metrics: ``tv_w_rate`` [rad/s^2] and ``avoid_per_obstacle``.
 
@@ -239,10 +244,10 @@ def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
     m.update(derived_metrics(m, [sc.duration for sc in scenarios], [len(sc.obstacle_list()) for sc in scenarios]))
     sp = spec
     costs = case_costs(m, sp)
-    if "stopped" in m:  # rollouts a search ended early (the candidate was already infeasible): no score
-        stopped = m["stopped"] > 0.5
-        costs = np.where(stopped, np.nan, costs)
-        m["min_clearance"] = np.where(stopped, np.nan, m["min_clearance"])
+    # Rollouts a search ended early (the candidate was already certainly infeasible) have no score; their
+    # clearance so far bounds the whole run's from above, so it stays in the sample.
+    stopped = m["stopped"] > 0.5 if "stopped" in m else np.zeros(costs.shape, bool)
+    costs = np.where(stopped, np.nan, costs)
     J = aggregate(costs, sp.aggregate, sp.alpha)
     st = set_statistics(m, sp, costs)
     n, M = costs.shape
@@ -257,7 +262,7 @@ def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
         rough += np.maximum(tvw / sp.max_tv_w_rate - 1.0, 0.0)
     if sp.max_avoid_per_obstacle is not None:
         rough += np.maximum(apo / sp.max_avoid_per_obstacle - 1.0, 0.0)
-    feasible = ~((n_col > allowed) | (st["n_diverged"] > 0) | short | (rough > 0))
+    feasible = ~((n_col > allowed) | (st["n_diverged"] > 0) | short | (rough > 0) | stopped.any(axis=1))
     durations = np.array([sc.duration for sc in scenarios])
     cut = np.where(m["collided"] > 0.5, 1.0 + 1.0 - np.nan_to_num(m["collision_time"]) / durations, 0.0)
     # Contacts beyond the allowed number count; the least bad ones (the latest) are forgiven.
@@ -270,7 +275,8 @@ def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
     pen = np.where(feasible, J, J_known + sp.penalty * (1.0 + violation))
     pen = np.where(np.isfinite(pen), pen, sp.penalty * 1e3)
     names = [sc.name for sc in scenarios]
-    reasons = [_reason(m, st, sp, names, b, allowed, rough[b] > 0) if not feasible[b] else "" for b in range(n)]
+    reasons = [(_reason(m, st, sp, names, b, allowed, rough[b] > 0) or "certainly infeasible (rollouts ended early)")
+               if not feasible[b] else "" for b in range(n)]
     return Verdict(value=J, penalized=pen, feasible=feasible, reason=reasons, stats=st, metrics=m)
 
 
@@ -318,9 +324,10 @@ class Objective:
     plants, keys : lists, optional
         Per case: its plant and the key of its random draws (see :class:`~smc_tune.sim.Simulator`).
     stop_early : bool
-        End a candidate's remaining rollouts once it has more contacts than the
-        chance constraint allows (it is infeasible whatever they do): its value
-        is then NaN and its penalty counts the contacts found so far.  Feasible
+        End a candidate's remaining rollouts once it is certainly infeasible
+        (more contacts than the chance constraint allows, or a clearance or
+        smoothness limit already broken: :meth:`stop_rule`): its value is then
+        NaN and its penalty measures what was broken so far.  Feasible
         candidates are never affected.  For searches; re-scoring keeps it off.
     """
 
@@ -344,12 +351,24 @@ class Objective:
     def scenario_names(self) -> tuple:
         return self.sim.names
 
+    def stop_rule(self) -> StopRule:
+        """What makes a candidate certainly infeasible part-way (see :class:`~smc_tune.sim.StopRule`): the
+        same tests as :func:`judge`, on quantities that only grow or shrink as the rollouts go on."""
+        sp, scs = self.spec, self.sim.scenarios
+        M = len(scs)
+        allowed = sp.allowed_contacts(M)
+        # The sample of clearances has between M - allowed and M values; the quantile is the k-th smallest.
+        below = max(1, max(_order_statistic(n, sp.clearance_quantile) for n in range(max(1, M - allowed), M + 1)))
+        return StopRule(allowed=allowed, clearance=sp.min_clearance if sp.min_clearance > 0 else None, below=below,
+                        tv_w_rate=sp.max_tv_w_rate, avoid_per_obstacle=sp.max_avoid_per_obstacle,
+                        durations=tuple(sc.duration for sc in scs),
+                        n_obstacles=tuple(len(sc.obstacle_list()) for sc in scs))
+
     def evaluate_x(self, x) -> Evaluation:
         """Score physical vectors ``x`` (n, dim) as they are (no repair)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         overrides = {n: x[:, j] for j, n in enumerate(self.space.rule_names, start=4)} or None
-        stop = self.spec.allowed_contacts(len(self.sim.scenarios)) if self.stop_early else None
-        res = self.sim.run(x[:, :4], overrides=overrides, stop_after_contacts=stop)
+        res = self.sim.run(x[:, :4], overrides=overrides, stop=self.stop_rule() if self.stop_early else None)
         v = judge(res.metrics, self.spec, self.sim.scenarios)
         self.n_evaluations += x.shape[0]
         y = np.array([self.space.to_y(row) for row in x])

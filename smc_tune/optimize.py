@@ -186,6 +186,10 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
             "CMA_stds": [1.0] * 4 + [0.5] * (space.dim - 4)}
     if popsize:
         opts["popsize"] = int(popsize)
+    if space.categorical_indices:
+        # Mixed-integer: pycma rounds these coordinates and keeps their spread from collapsing, so that
+        # every choice (a turn direction) stays in play.
+        opts["integer_variables"] = space.categorical_indices
 
     def batch(X):
         return list(tracker.evaluate(np.array(X)))

@@ -33,6 +33,19 @@ def _savefig(fig, path, dpi: int) -> None:
     fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     os.replace(tmp, path)
 
+def _draw(figs, n_jobs: int) -> None:
+    """Draw ``(function, arguments)`` figures, on up to ``n_jobs`` processes (joblib; each figure is
+    independent of the others, so the order does not matter)."""
+    n = max(1, min(int(n_jobs or 1), len(figs), os.cpu_count() or 1))
+    if n == 1:
+        for fn, args in figs:
+            fn(*args)
+        return
+    from joblib import Parallel, delayed
+
+    Parallel(n_jobs=n, backend="loky")(delayed(fn)(*args) for fn, args in figs)
+
+
 def _read_csv(path: Path) -> dict:
     with path.open() as fh:
         rows = list(csv.reader(fh))
@@ -393,6 +406,7 @@ def write_report(results_dir) -> Path:
     for old in fig_dir.glob("*.png"):
         old.unlink()
     doc = _Doc()
+    figs = []  # (function, arguments) of every figure: drawn at the end, in parallel
     name = summary["study"]
     base = summary["baseline"]
     rows = _rows(summary)
@@ -518,7 +532,7 @@ def write_report(results_dir) -> Path:
             if sp.get("n_feasible"):
                 doc.p(f"`{o['name']}`: {sp['n_runs']} run(s), {sp['n_feasible']} feasible on train; training J best "
                       f"{_fmt(sp['best'])}, median {_fmt(sp['median'])}, worst {_fmt(sp['worst'])}.")
-        _fig_spread(fig_dir / "seed_spread.png", summary)
+        figs.append((_fig_spread, (fig_dir / "seed_spread.png", summary)))
         doc.img("figures/seed_spread.png", "Training J of every run of each optimizer.")
 
     # -- figures ---------------------------------------------------------------------------------
@@ -556,7 +570,7 @@ def write_report(results_dir) -> Path:
             tt = _read_csv(out / traces["dir"] / byrow[shown_best]["file"])
             names = ("paper gains", f"tuned ({shown_best})")
             fn = f"trajectory_{k}.png"
-            _fig_trajectory(fig_dir / fn, sc, tb, tt, names, summary)
+            figs.append((_fig_trajectory, (fig_dir / fn, sc, tb, tt, names, summary)))
             if k == 0:
                 doc.h(2, "Trajectories on obstacle cases")
             doc.img(f"figures/{fn}", f"{case}: tracked point with obstacles and the footprint; a thick outline "
@@ -566,24 +580,26 @@ def write_report(results_dir) -> Path:
                                                 ("w", "w [rad/s]", "Angular velocity (cf. Fig. 6)", "w"),
                                                 ("ex", "x-error [m]", "Position error in x (cf. Fig. 7)", "ex"),
                                                 ("ey", "y-error [m]", "Position error in y (cf. Fig. 8)", "ey")):
-                    _fig_signal(fig_dir / f"{fig}.png", key, ylabel, f"{title}, {case}", tb, tt, names)
+                    figs.append((_fig_signal, (fig_dir / f"{fig}.png", key, ylabel, f"{title}, {case}", tb, tt,
+                                               names)))
                     doc.img(f"figures/{fig}.png", f"{title} on {case}; shaded: the avoidance rule in command.")
         fam = [f for f in files if f["set"] == "test" and "[" in f["case"]]
         if fam:
             doc.h(2, "Held-out family runs")
-            _fig_overlay(fig_dir / "family_overlay.png", out, summary, fam, scenario_of)
+            fam_scenarios = {f["case"]: scenario_of(f["case"]) for f in fam}
+            figs.append((_fig_overlay, (fig_dir / "family_overlay.png", out, summary, fam, fam_scenarios.get)))
             n = len({f["case"] for f in fam})
             doc.img("figures/family_overlay.png", f"The first {n} test cases of {fam[0]['part']}, each with its "
                     "own boxes (shaded) and plant; x marks a contact, where the run stops.")
     doc.h(2, "Convergence")
-    _fig_convergence(fig_dir / "convergence.png", summary)
+    figs.append((_fig_convergence, (fig_dir / "convergence.png", summary)))
     doc.img("figures/convergence.png", "Best feasible training objective against evaluations, for the run shown "
             "of each optimizer.")
     for sw_name, sw in summary.get("sweeps", {}).items():
         if len(sw["params"]) == 2:
             doc.h(2, f"Landscape: {' x '.join(SYMBOL.get(p, p) for p in sw['params'])}")
             fname = f"landscape_{sw_name}.png"
-            _fig_landscape(fig_dir / fname, out, summary, sw_name, sw)
+            figs.append((_fig_landscape, (fig_dir / fname, out, summary, sw_name, sw)))
             doc.img(f"figures/{fname}", f"Training objective over the sweep under the rule of "
                     f"{sw.get('rule_of', 'literal')}, with the optimizers' best-so-far paths (projected: the "
                     "optimizers also move the other gains).")
@@ -629,6 +645,7 @@ def write_report(results_dir) -> Path:
                   f"{100 * sens['predicted_max_loss']:.1f} % at its worst corner; simulating the "
                   f"{sens['corners']} corners, {sens['corners_feasible']} of {sens['corners']} are feasible and "
                   f"{worst}.")
+    _draw(figs, summary.get("n_jobs", 1))
     md = doc.markdown()
     for fn, text in (("report.md", md), ("report.html", doc.html(out, f"smc_tune study {name}"))):
         tmp = out / (fn + ".part")  # written whole, then renamed: never half a report

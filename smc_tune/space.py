@@ -25,9 +25,11 @@ import numpy as np
 
 from .controller import GAIN_NAMES, Gains
 
-__all__ = ["SearchSpace", "Candidate"]
+__all__ = ["SearchSpace", "Candidate", "CATEGORIES"]
 
 RULE_NAMES = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "phi")
+#: Categorical rule settings a search may take as a coordinate, with their choices (the index is the value).
+CATEGORIES = {"turn": ("left", "away")}
 
 
 @dataclass(frozen=True)
@@ -53,9 +55,13 @@ class SearchSpace:
         settings of :data:`RULE_NAMES` to search.
     margin : float
         ``delta`` in ``4 lambda_d lambda_i <= (1 - delta) lambda_p^2``, in [0, 1).
+    categorical : tuple of str
+        Categorical settings of :data:`CATEGORIES` searched too (mixed-integer):
+        coordinate ``y`` in ``[0, n - 1]`` for ``n`` choices, rounded to the
+        index of a choice (``turn``: 0 left, 1 away).  They come last.
     """
 
-    def __init__(self, bounds: dict, margin: float = 0.05):
+    def __init__(self, bounds: dict, margin: float = 0.05, categorical: tuple = ()):
         missing = [n for n in GAIN_NAMES if n not in bounds]
         if missing:
             raise ValueError(f"search bounds missing for {', '.join(missing)}")
@@ -71,7 +77,12 @@ class SearchSpace:
             raise ValueError(f"root margin must be in [0, 1), got {margin}")
         self.bounds = {n: (float(lo), float(hi)) for n, (lo, hi) in bounds.items()}
         self.margin = float(margin)
-        self.rule_names = tuple(n for n in RULE_NAMES if n in bounds)
+        bad = [n for n in categorical if n not in CATEGORIES]
+        if bad:
+            raise ValueError(f"unknown categorical setting(s): {', '.join(bad)}; known: {', '.join(CATEGORIES)}")
+        self.categorical = tuple(n for n in CATEGORIES if n in categorical)
+        self.bounds.update({n: (0.0, float(len(CATEGORIES[n]) - 1)) for n in self.categorical})
+        self.rule_names = tuple(n for n in RULE_NAMES if n in bounds) + self.categorical
         self.names = GAIN_NAMES + self.rule_names
         self.lower = np.array([self._to_y1(n, self.bounds[n][0]) for n in self.names])
         self.upper = np.array([self._to_y1(n, self.bounds[n][1]) for n in self.names])
@@ -82,9 +93,16 @@ class SearchSpace:
     def dim(self) -> int:
         return len(self.names)
 
+    @property
+    def categorical_indices(self) -> list:
+        """Positions of the categorical coordinates in ``y``."""
+        return [self.names.index(n) for n in self.categorical]
+
     def _to_y1(self, name, v):
         if name in GAIN_NAMES:
             return math.log(v)
+        if name in self.categorical:
+            return float(CATEGORIES[name].index(v)) if isinstance(v, str) else float(v)
         lo, hi = self.bounds[name]
         return (v - lo) / (hi - lo)
 
@@ -105,16 +123,25 @@ class SearchSpace:
         x[..., :4] = np.exp(y[..., :4])
         for j, n in enumerate(self.rule_names, start=4):
             lo, hi = self.bounds[n]
-            x[..., j] = lo + (hi - lo) * y[..., j]
+            if n in self.categorical:
+                x[..., j] = np.clip(np.floor(y[..., j] + 0.5), lo, hi)  # the index of a choice
+            else:
+                x[..., j] = lo + (hi - lo) * y[..., j]
         if "release" in self.rule_names and "r_o" in self.rule_names:
             # The rule never releases closer than it triggers: report the effective value.
             jr, jo = self.names.index("release"), self.names.index("r_o")
             x[..., jr] = np.maximum(x[..., jr], x[..., jo])
         return x
 
+    def rule_of(self, values: dict) -> dict:
+        """Rule settings of ``{name: physical value}`` (gains left out): a categorical index becomes its
+        choice (``{"turn": 1.0}`` -> ``{"turn": "away"}``)."""
+        return {n: (CATEGORIES[n][int(round(v))] if n in self.categorical else float(v))
+                for n, v in values.items() if n in self.rule_names}
+
     def candidate(self, y) -> Candidate:
         x = self.to_x(y)
-        return Candidate(Gains(*x[:4]), {n: float(v) for n, v in zip(self.rule_names, x[4:])})
+        return Candidate(Gains(*x[:4]), self.rule_of(dict(zip(self.rule_names, x[4:]))))
 
     # -- constraints -----------------------------------------------------------
     def root_constraint(self, y) -> np.ndarray:

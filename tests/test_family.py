@@ -236,3 +236,71 @@ def test_stop_after_contacts_leaves_feasible_rows_alone_and_is_batch_independent
             assert np.array_equal(cut[k][1], full[k][1]) and np.array_equal(alone[k][0], full[k][1])
     # One contact allowed: nothing is stopped.
     assert sim.run([paper], stop_after_contacts=1).metrics["stopped"].sum() == 0
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=60), st.sampled_from([0.0, 0.05, 0.1, 0.25, 0.5]))
+@settings(max_examples=60, deadline=None)
+def test_the_order_statistic_is_the_one_the_quantile_takes(values, q):
+    from smc_tune.objective import _order_statistic
+
+    k = _order_statistic(len(values), q)
+    assert quantile(values, q) == sorted(values)[k - 1]
+
+
+def _stop_rule_runs(engine, spec):
+    """Three candidates on three cases, run whole and with the search's stop rule."""
+    from smc_tune.objective import Objective
+    from smc_tune.sim import SimConfig
+    from smc_tune.space import SearchSpace
+
+    cfg = SimConfig(plant=load_profile("ideal"))  # 10 Hz physics: a 500-step chunk is 50 s
+    space = SearchSpace({"lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0),
+                         "k": (1e-4, 0.5)})
+    X = np.array([[1.0, 0.5, 1e-6, 0.01], [0.7, 0.3, 1e-5, 0.02], [3.0, 0.5, 1e-4, 0.02]])
+    scs = ["paper_circle", "line_obstacle", "paper_circle_free"]
+    whole = Objective(space, scs, cfg, spec, engine=engine, n_threads=1).evaluate_x(X)
+    cut_obj = Objective(space, scs, cfg, spec, engine=engine, n_threads=1, stop_early=True)
+    return whole, cut_obj.evaluate_x(X), cut_obj
+
+
+@pytest.mark.parametrize("engine", ["numpy", "casadi"])
+def test_the_stop_rule_ends_only_candidates_that_are_infeasible_anyway(engine):
+    # Contacts allowed (epsilon 1/3), so that the clearance and smoothness tests do the deciding.
+    spec = CostSpec(epsilon=0.34, min_clearance=0.12, clearance_quantile=0.0, max_tv_w_rate=0.05,
+                    max_avoid_per_obstacle=2.0)
+    whole, cut, obj = _stop_rule_runs(engine, spec)
+    stopped = cut.per_scenario["stopped"] > 0.5
+    assert stopped.any(), "the case is meant to exercise the rule"
+    for b in range(3):
+        if stopped[b].any():
+            # A stopped candidate is infeasible in the whole run as well, and stays infeasible.
+            assert not whole.feasible[b] and not cut.feasible[b] and cut.reason[b]
+        else:
+            assert cut.feasible[b] == whole.feasible[b] and cut.value[b] == whole.value[b]
+            for k in ("ise", "min_clearance", "tv_w", "n_avoid"):
+                assert np.array_equal(cut.per_scenario[k][b], whole.per_scenario[k][b])
+    # What decided it is read from quantities that only grow or shrink: the partial values bound the whole.
+    m_cut, m_whole = cut.per_scenario, whole.per_scenario
+    ok = np.isfinite(m_whole["tv_w"])  # (a case with a contact has no tracking metrics)
+    assert ok.any() and np.all(m_cut["tv_w"][ok] <= m_whole["tv_w"][ok] + 1e-12)
+    assert np.all(m_cut["n_avoid"] <= m_whole["n_avoid"])
+    assert np.all(m_cut["min_clearance"] >= m_whole["min_clearance"] - 1e-12)
+    rule = obj.stop_rule()
+    assert (rule.allowed, rule.clearance, rule.below, rule.tv_w_rate) == (1, 0.12, 1, 0.05)
+
+
+def test_the_clearance_test_counts_the_order_statistic_and_the_contacts_still_allowed():
+    from smc_tune.sim import StopRule
+    from smc_tune.sim.model import Layout, Structure
+
+    L = Layout(Structure(n_box=1, n_circle=0, sig="sign", invalid="ignore", avoidance=True, footprint="rect",
+                         arc_terms=5))
+    Z = np.zeros((L.n_state, 4))
+    Z[L.si["clear_min"]] = [0.01, 0.5, 0.02, 0.5]  # one candidate, four cases: two came within 5 cm
+    rule = StopRule(allowed=0, clearance=0.05, below=2)
+    assert rule.decided(L, Z, 4).tolist() == [True]
+    assert StopRule(allowed=0, clearance=0.05, below=3).decided(L, Z, 4).tolist() == [False]
+    # One contact still allowed: a close case might end in that contact and leave the sample.
+    assert StopRule(allowed=1, clearance=0.05, below=2).decided(L, Z, 4).tolist() == [False]
+    Z[L.si["collided"], 1] = 1.0  # ... once it is used up, the two close cases decide it
+    assert StopRule(allowed=1, clearance=0.05, below=2).decided(L, Z, 4).tolist() == [True]

@@ -78,3 +78,19 @@ def test_release_is_never_below_r_o():
     sp = SearchSpace({**WIDE, "r_o": (0.12, 0.5), "release": (0.12, 0.6)})
     x = sp.to_x(np.r_[np.log([1.0, 0.5, 0.01, 0.1]), 0.9, 0.0])
     assert x[5] == pytest.approx(x[4]) and x[4] == pytest.approx(0.12 + 0.9 * 0.38)
+
+
+def test_a_categorical_coordinate_rounds_to_the_index_of_a_choice():
+    from smc_tune.space import Candidate
+
+    s = SearchSpace({**WIDE, "r_o": (0.12, 0.5)}, categorical=("turn",))
+    assert s.names[-1] == "turn" and s.categorical_indices == [5] and s.dim == 6
+    assert (s.lower[-1], s.upper[-1]) == (0.0, 1.0)
+    y = np.zeros((5, 6))
+    y[:, -1] = [-0.2, 0.49, 0.5, 0.9, 1.3]
+    assert s.to_x(y)[:, -1].tolist() == [0.0, 0.0, 1.0, 1.0, 1.0]
+    assert s.rule_of({"lambda_p": 1.0, "r_o": 0.2, "turn": 1.0}) == {"r_o": 0.2, "turn": "away"}
+    c = Candidate(Gains(1.0, 0.5, 1e-6, 0.02), {"r_o": 0.2, "turn": "left"})
+    assert s.to_y(c)[-1] == 0.0 and s.candidate(s.to_y(c)).rule == {"r_o": 0.2, "turn": "left"}
+    with pytest.raises(ValueError, match="unknown categorical"):
+        SearchSpace(WIDE, categorical=("colour",))

@@ -85,6 +85,21 @@ def test_results_do_not_depend_on_n_jobs(tmp_path):
             assert json.dumps(a[part], sort_keys=True) == json.dumps(b[part], sort_keys=True)
 
 
+def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
+    opt = {"method": "cma-es", "budget": 24, "seeds": 2, "tune_rule": True, "mixed": True,
+           "options": {"popsize": 6, "restarts": 1, "stagnation": 0.01}}
+    s = run_study(_write(tmp_path, {**SEEDED, "n_jobs": 1, "optimizers": [opt]}), quiet=True, out=tmp_path / "m")
+    runs = s["optimizers"][0]["runs"]
+    assert [r["name"] for r in runs] == ["cma-es#1", "cma-es#2"]  # one run per seed, not per variant
+    for r in runs:
+        assert r["rule"]["turn"] in ("left", "away") and set(r["rule"]) == {"turn", "r_o"}
+        recs = [json.loads(line) for line in (tmp_path / "m" / "journal" / f"{r['name']}.jsonl").open()]
+        turns = {rec["x"][-1] for rec in recs}
+        assert turns <= {0.0, 1.0} and len(recs) == 24
+    assert any(len({json.loads(line)["x"][-1] for line in (tmp_path / "m" / "journal" / f"{r['name']}.jsonl").open()})
+               == 2 for r in runs), "both directions are tried"
+
+
 @pytest.mark.parametrize("patch,needle", [
     ({"colour": "red"}, "colour: unknown key"),
     ({"n_jobs": "two"}, "n_jobs"),

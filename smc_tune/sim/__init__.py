@@ -17,13 +17,13 @@ import numpy as np
 from ..controller import Gains
 from ..errors import InputError
 from ..scenario import load_scenario
-from .engines import CasadiEngine, NumpyEngine
+from .engines import CasadiEngine, NumpyEngine, StopRule
 from .model import CLEARANCE_CAP, METRICS, Layout, SimConfig, Structure
 
 DIVERGED_VALUE = 1.0e12
 """Finite stand-in for a metric that a diverged rollout made non-finite."""
 
-__all__ = ["simulate", "Simulator", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs"]
+__all__ = ["simulate", "Simulator", "StopRule", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs"]
 
 #: What each metric means (units in brackets).
 metric_docs = {
@@ -203,15 +203,18 @@ class Simulator:
         return self._engine
 
     def run(self, gains, *, overrides: dict | None = None, traces: bool = False,
-            progress=None, stop_after_contacts: int | None = None, trace_every_step: bool = False) -> BatchResult:
+            progress=None, stop_after_contacts: int | None = None, stop: StopRule | None = None,
+            trace_every_step: bool = False) -> BatchResult:
         """Simulate gain rows ``(B, 4)`` on every case (with ``traces``: sampled at the control instants, or
         at every physics step with ``trace_every_step``, as :mod:`smc_tune.rosbag` records a run).
 
-        With ``stop_after_contacts = k``, once a gain row has touched obstacles in
-        more than ``k`` cases its other rollouts end (checked every 500 physics
-        steps, so the outcome depends on that row alone): a search that only
-        needs to know the row is infeasible saves their cost.  Those rollouts are
-        marked in the metric ``stopped`` and their metrics are partial.
+        With ``stop`` (a :class:`StopRule`), once a gain row is certainly
+        infeasible (more contacts than allowed, a clearance, smoothness or
+        divergence test already failed) its other rollouts end (checked every
+        500 physics steps, so the outcome depends on that row alone): a search
+        that only needs to know the row is infeasible saves their cost.  Those
+        rollouts are marked in the metric ``stopped`` and their metrics are
+        partial.  ``stop_after_contacts = k`` is ``StopRule(allowed=k)``.
         """
         G = _as_gain_matrix(gains)
         B, M = G.shape[0], len(self.scenarios)
@@ -235,13 +238,15 @@ class Simulator:
                 tr["psi"] = np.arctan2(tr["s"], tr["c"])
                 tr["psio"] = np.arctan2(tr["so"], tr["co"])
             else:
-                groups = None if stop_after_contacts is None else (B, M, int(stop_after_contacts))
+                if stop is None and stop_after_contacts is not None:
+                    stop = StopRule(allowed=int(stop_after_contacts))
+                groups = None if stop is None else (B, M, stop)
                 Z = eng.run(Z0, Pm, self.n_steps, progress=progress, stop_groups=groups)
         except ValueError as exc:
             raise InputError(str(exc)) from None
         wall = time.perf_counter() - t0
         metrics = _finalize(L, Z, B, M)
-        if stop_after_contacts is not None and not traces:
+        if stop is not None and not traces:
             metrics["stopped"] = eng.stopped.reshape(B, M).astype(float)
         return BatchResult(gains=G, scenarios=self.names, metrics=metrics,
                            engine=eng.name, wall_time=wall, n_steps=self.n_steps, traces=tr)

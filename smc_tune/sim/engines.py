@@ -17,6 +17,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ from .model import (CLEARANCE_CAP, FAR_FEATURES, TRACE_KEYS, Layout, trace_row, 
                     window_raycast)
 from ..lidar import combine_features
 
-__all__ = ["NumpyEngine", "CasadiEngine", "kernel_cache_dir"]
+__all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir"]
 
 #: Physics steps advanced per call of the compiled kernel, and per iteration of its loop.
 CHUNK_STEPS = 500
@@ -39,23 +40,32 @@ UNROLL = 10
 def _traced(step, layout: Layout, Pm, Z0, n_steps: int, every: int | None = None):
     """Run ``step(Z) -> Z`` (one physics step) ``n_steps`` times; trace rows at the control instants
     (or every ``every`` physics steps)."""
-    P = layout.unpack_params(Pm)
-    S = layout.S
-    n_ctrl = int(round(float(Pm[layout.pi["n_ctrl"], 0])))
-    if not np.all(Pm[layout.pi["n_ctrl"]] == n_ctrl):
-        raise ValueError("traces need one control period (in physics steps) for every rollout")
+    every = _trace_every(layout, Pm, every)
     befores, afters = [], []
     Z = Z0
     for k in range(n_steps):
         before = Z
         Z = step(Z)
-        if k % (every or n_ctrl) == 0:
+        if k % every == 0:
             befores.append(before)
             afters.append(Z)
-    # The rows of every sampled step at once: (state, time, rollout) arrays, the same elementwise numbers.
-    row = trace_row(P, S, layout.unpack_state(np.stack(befores, axis=1)),
+    return Z, _trace_rows(layout, Pm, befores, afters)
+
+
+def _trace_every(layout: Layout, Pm, every: int | None) -> int:
+    """Physics steps between trace rows: ``every``, or the control period (the same for every rollout)."""
+    n_ctrl = int(round(float(Pm[layout.pi["n_ctrl"], 0])))
+    if not np.all(Pm[layout.pi["n_ctrl"]] == n_ctrl):
+        raise ValueError("traces need one control period (in physics steps) for every rollout")
+    return every or n_ctrl
+
+
+def _trace_rows(layout: Layout, Pm, befores, afters) -> dict:
+    """The rows of every sampled step at once (states before and after it): (state, time, rollout) arrays,
+    the same elementwise numbers."""
+    row = trace_row(layout.unpack_params(Pm), layout.S, layout.unpack_state(np.stack(befores, axis=1)),
                     layout.unpack_state(np.stack(afters, axis=1)))
-    return Z, {k: row[k] for k in TRACE_KEYS}
+    return {k: row[k] for k in TRACE_KEYS}
 
 
 class NumpyEngine:
@@ -79,7 +89,7 @@ class NumpyEngine:
 
         Returns the final state (and, with ``traces``, a dict of (n_control, R)
         arrays sampled at the control instants: see :func:`.model.trace_row`).
-        With ``stop_groups`` see :func:`stop_contacted_groups`.
+        With ``stop_groups`` see :func:`stop_decided_groups`.
         """
         Pm = np.array(Pm, dtype=float)
         P = self.layout.unpack_params(Pm)
@@ -93,27 +103,81 @@ class NumpyEngine:
                 if (k + 1) % CHUNK_STEPS == 0:
                     if progress is not None:
                         progress(CHUNK_STEPS)
-                    if stop_groups is not None and stop_contacted_groups(
+                    if stop_groups is not None and stop_decided_groups(
                             self.layout, Z, Pm[self.layout.pi["t_stop"]], stop_groups, self.stopped):
                         P = self.layout.unpack_params(Pm)
         return Z
 
 
-def stop_contacted_groups(layout, Z, t_stop, groups, stopped) -> bool:
-    """Stop the rest of a candidate's rollouts once it has more contacts than allowed.
+@dataclass(frozen=True)
+class StopRule:
+    """When a candidate is certainly infeasible before its rollouts end, so that they may stop.
 
-    ``groups = (B, M, allowed)``: rollout ``b*M + m`` is candidate ``b`` on case
-    ``m``.  A candidate with more than ``allowed`` contacts is infeasible
-    whatever its other cases do, so their rollouts end here (``t_stop`` set in
-    the past: frozen, as a contact freezes a rollout) and are marked in
-    ``stopped``.  Called between chunks of ``CHUNK_STEPS`` steps, so the outcome
-    depends on the candidate alone, never on the batch.  Returns whether any
-    rollout was stopped now.
+    Every test reads quantities that only grow or only shrink as a rollout goes
+    on (contacts, divergence, the smallest clearance so far, the total variation
+    of w, the avoidance episodes), so what it decides from part of a run holds
+    for the whole run.  ``None`` disables a test.
+
+    Attributes
+    ----------
+    allowed : int
+        Contacts allowed (more: infeasible).
+    clearance : float, optional
+        The clearance quantile must be at least this [m] ...
+    below : int
+        ... so it fails once this many collision-free rollouts (beyond the
+        contacts still allowed) have come closer: the order statistic the
+        quantile takes is then below it.
+    tv_w_rate, avoid_per_obstacle : float, optional
+        Limits of the means over cases of ``tv_w / duration`` and ``n_avoid /
+        obstacles``; what has accumulated so far bounds them from below.
+    durations, n_obstacles : tuple
+        Per case.
     """
-    B, M, allowed = groups
+
+    allowed: int
+    clearance: float | None = None
+    below: int = 1
+    tv_w_rate: float | None = None
+    avoid_per_obstacle: float | None = None
+    durations: tuple = ()
+    n_obstacles: tuple = ()
+
+    def decided(self, layout, Z, M: int) -> np.ndarray:
+        """(B,) whether each candidate (rollouts ``b*M .. b*M + M - 1`` of the state columns ``Z``) is
+        certainly infeasible already."""
+        si = layout.si
+        col = (Z[si["collided"]] > 0.5).reshape(-1, M)
+        n_col = col.sum(axis=1)
+        out = (n_col > self.allowed) | ((Z[si["diverged"]] > 0.5).reshape(-1, M).sum(axis=1) > 0)
+        if self.clearance is not None:
+            close = ((Z[si["clear_min"]] < self.clearance).reshape(-1, M) & ~col).sum(axis=1)
+            out |= close - (self.allowed - n_col) >= self.below
+        if self.tv_w_rate is not None:
+            dur = np.maximum(np.asarray(self.durations, dtype=float), 1e-9)
+            low = (Z[si["tv_w"]].reshape(-1, M) / dur).mean(axis=1)
+            out |= low > self.tv_w_rate * (1.0 + 1e-9)
+        if self.avoid_per_obstacle is not None:
+            nob = np.asarray(self.n_obstacles, dtype=float)
+            if (nob > 0).any():
+                low = (Z[si["n_avoid"]].reshape(-1, M)[:, nob > 0] / nob[nob > 0]).mean(axis=1)
+                out |= low > self.avoid_per_obstacle * (1.0 + 1e-9)
+        return out
+
+
+def stop_decided_groups(layout, Z, t_stop, groups, stopped) -> bool:
+    """End the rest of a candidate's rollouts once it is certainly infeasible.
+
+    ``groups = (B, M, rule)``: rollout ``b*M + m`` is candidate ``b`` on case
+    ``m``, and ``rule`` a :class:`StopRule`.  Its other rollouts end here
+    (``t_stop`` set in the past: frozen, as a contact freezes a rollout) and are
+    marked in ``stopped``.  Called between chunks of ``CHUNK_STEPS`` steps, so
+    the outcome depends on the candidate alone, never on the batch.  Returns
+    whether any rollout was stopped now.
+    """
+    B, M, rule = groups
     col = Z[layout.si["collided"]] > 0.5
-    over = col.reshape(B, M).sum(axis=1) > allowed
-    rows = np.repeat(over, M) & ~col & ~stopped
+    rows = np.repeat(rule.decided(layout, Z, M), M) & ~col & ~stopped
     if not rows.any():
         return False
     t_stop[rows] = -1.0
@@ -410,7 +474,7 @@ class CasadiEngine:
         """Advance the state columns ``Z0`` by at least ``n_steps`` physics steps.
 
         Steps past a scenario's duration are masked out of every metric.  With
-        ``stop_groups`` see :func:`stop_contacted_groups` (the same chunks as numpy's).
+        ``stop_groups`` see :func:`stop_decided_groups` (the same chunks as numpy's).
         """
         per_chunk = self.chunk_steps
         n_chunks = max(1, math.ceil(n_steps / per_chunk))
@@ -431,23 +495,33 @@ class CasadiEngine:
             if progress is not None:
                 progress(per_chunk)
             if stop_groups is not None:
-                stop_contacted_groups(self.layout, z[:, :nS].T, z[:, nS + self.layout.pi["t_stop"]],
+                stop_decided_groups(self.layout, z[:, :nS].T, z[:, nS + self.layout.pi["t_stop"]],
                                       stop_groups, self.stopped)
         return z[:, :nS].T.copy()
 
     def run_traced(self, Z0, Pm, n_steps, every=None):
-        """Like :meth:`run` (with a one-step kernel), plus traces at the control instants."""
+        """Like :meth:`run` (with a one-step kernel), plus traces at the control instants.
+
+        Two buffers bound once, ``a -> b`` and ``b -> a``, alternate: a step costs
+        one call, and only the sampled steps are copied out."""
         R = Z0.shape[1]
         nS = self.layout.n_state
-        buf, run = self._mapped_fn(R).buffer()
-        z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
-        out = np.empty_like(z)
-
-        def step(Z):
-            z[:, :nS] = Z.T
-            buf.set_arg(0, memoryview(z))
-            buf.set_res(0, memoryview(out))
+        every = _trace_every(self.layout, Pm, every)
+        fn = self._mapped_fn(R)
+        a = np.ascontiguousarray(np.vstack([np.asarray(Z0, dtype=float), Pm]).T)
+        b = np.empty_like(a)
+        runs = []
+        for src, dst in ((a, b), (b, a)):
+            buf, run = fn.buffer()
+            buf.set_arg(0, memoryview(src))
+            buf.set_res(0, memoryview(dst))
+            runs.append((buf, run, src, dst))  # (the buffer object keeps the bindings alive)
+        befores, afters = [], []
+        for k in range(n_steps):
+            _, run, src, dst = runs[k % 2]
             run()
-            return out[:, :nS].T.copy()
-
-        return _traced(step, self.layout, Pm, np.array(Z0, dtype=float), n_steps, every)
+            if k % every == 0:
+                befores.append(src[:, :nS].T.copy())
+                afters.append(dst[:, :nS].T.copy())
+        last = runs[(n_steps - 1) % 2][3] if n_steps else a
+        return last[:, :nS].T.copy(), _trace_rows(self.layout, Pm, befores, afters)

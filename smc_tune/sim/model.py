@@ -263,6 +263,7 @@ TUNABLE = {
     "u_avoid": "u_avoid",    # [m/s]
     "w_avoid": "w_avoid",    # [rad/s]
     "phi": "phi",            # boundary layer of sat/tanh
+    "turn": "turn_away",     # 0: turn left (the paper), 1: away from the nearest return
 }
 
 #: Metrics accumulated in the state, in order.

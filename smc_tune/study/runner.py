@@ -225,42 +225,12 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
     train_cases = [c for _, cs in sets["train"] for c in cs]
     gate_set = "validation" if sets["validation"] else "train"
 
-    # 1. Searches: every optimizer under every rule variant and seed.
-    tasks, costs, runs_of = [], [], []
-    for o in spec.optimizers:
-        first = spec.seed if o.seed is None else o.seed
-        for vname, fixed in study.variants(o):
-            for s in range(first, first + o.seeds):
-                tasks.append((T.run_name(o.label, vname, s, o.seeds), T.run_optimizer,
-                              (study, o, vname, fixed, s, train_cases, out, resume)))
-                costs.append(_task_cost(o, len(train_cases)))
-                runs_of.append(o)
-    try:
-        results = T.parallel(study, tasks, quiet, costs=costs)
-    except KeyboardInterrupt:
-        n = sum(len(read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
-        from .. import errors
-
-        how = "terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"
-        raise Interrupted(f"{how}: {n} evaluations are journaled in {out / 'journal'}; "
-                          f"continue with --resume") from None
-    t_search = time.perf_counter() - t0
-
-    # 2. Validation of every run (and the baseline), and the laws tuned on each obstacle-free case.
+    # 1. Searches: every optimizer under every rule variant and seed; beside them, what does not depend on
+    #    their results (the baseline on every set, on the ideal plant too, and the laws tuned on each
+    #    obstacle-free case), so that no worker waits.
     base = study.baseline_gains()
     base_g = {n: getattr(base, n) for n in GAIN_NAMES}
     baseline = _row("baseline", "baseline", base_g, {}, {"source": str(spec.baseline)})
-    cand_rows = []  # every run's last improvements: validation chooses among them
-    for r in results:
-        extra = {k: r[k] for k in ("method", "seed", "n_evaluations", "wall_time", "stop_reason", "history",
-                                   "message", "replayed", "tune_rule", "label", "variant")}
-        extra.update(run_name=r["name"], final_fun=r["fun"], final_feasible=r["feasible"])
-        cands = r["candidates"] or [{"n_eval": r["n_evaluations"], "fun": r["fun"], "gains": r["gains"],
-                                     "rule": r["rule"]}]
-        for c in cands:
-            cand_rows.append(_row(f"{r['name']}@{c['n_eval']}", "candidate", c["gains"], c["rule"],
-                                  {**extra, "n_eval": c["n_eval"], "fun": c["fun"],
-                                   "feasible": bool(r["candidates"]) or r["feasible"]}))
     ideal = load_profile("ideal")
     baseline_ideal = None
     if spec.plant() != ideal:
@@ -275,20 +245,71 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                     if not c.scenario.obstacle_list() and c.scenario.name not in seen:
                         seen.add(c.scenario.name)
                         free_cases.append(c)
+    tasks, costs, runs_of = [], [], []
+    for o in spec.optimizers:
+        first = spec.seed if o.seed is None else o.seed
+        for vname, fixed in study.variants(o):
+            for s in range(first, first + o.seeds):
+                tasks.append((T.run_name(o.label, vname, s, o.seeds), T.run_optimizer,
+                              (study, o, vname, fixed, s, train_cases, out, resume)))
+                costs.append(_task_cost(o, len(train_cases)))
+                runs_of.append(o)
+    n_search = len(tasks)
+    ideal_sets = None
+    if baseline_ideal is not None:
+        ideal_sets = {s: [(lb, [replace(c, plant=replace(ideal)) for c in cs]) for lb, cs in sets[s]]
+                      for s in SET_NAMES}
+    side = [t for s in SET_NAMES if sets[s] for t in _score_tasks(study, [baseline], s, sets[s], 1)]
+    side += [(f"ideal {s}", T.score_rows, (study, [(baseline_ideal["name"], _g(baseline_ideal), {})], ideal_sets[s]))
+             for s in SET_NAMES if ideal_sets is not None and ideal_sets[s]]
+    side += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, 1200, spec.seed)) for c in free_cases]
+    tasks += side
+    costs += [_cost(t) for t in side]
+    try:
+        everything = T.parallel(study, tasks, quiet, costs=costs)
+    except KeyboardInterrupt:
+        n = sum(len(read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
+        from .. import errors
+
+        how = "terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"
+        raise Interrupted(f"{how}: {n} evaluations are journaled in {out / 'journal'}; "
+                          f"continue with --resume") from None
+    t_search = time.perf_counter() - t0
+    results, side_res = everything[:n_search], everything[n_search:]
+    for (label, _, _), res in zip(side, side_res):
+        kind, set_name = label.split(" ", 1)
+        if kind == "score":
+            baseline[set_name] = res[baseline["name"]]
+        elif kind == "ideal":
+            baseline_ideal[set_name] = res[baseline_ideal["name"]]
+    own = {c.scenario.name: res for c in free_cases
+           for (label, _, _), res in zip(side, side_res) if label == f"tune on {c.scenario.name}"}
+
+    # 2. Validation of every run's candidates.
+
+    # 2. Validation of every run (and the baseline), and the laws tuned on each obstacle-free case.
+    cand_rows = []  # every run's last improvements: validation chooses among them
+    for r in results:
+        extra = {k: r[k] for k in ("method", "seed", "n_evaluations", "wall_time", "stop_reason", "history",
+                                   "message", "replayed", "tune_rule", "label", "variant")}
+        extra.update(run_name=r["name"], final_fun=r["fun"], final_feasible=r["feasible"])
+        cands = r["candidates"] or [{"n_eval": r["n_evaluations"], "fun": r["fun"], "gains": r["gains"],
+                                     "rule": r["rule"]}]
+        for c in cands:
+            cand_rows.append(_row(f"{r['name']}@{c['n_eval']}", "candidate", c["gains"], c["rule"],
+                                  {**extra, "n_eval": c["n_eval"], "fun": c["fun"],
+                                   "feasible": bool(r["candidates"]) or r["feasible"]}))
     chunk = max(1, math.ceil(len(cand_rows) / max(1, 2 * spec.n_jobs)))
     p2 = []
     if sets["validation"]:
-        p2 += _score_tasks(study, [baseline] + cand_rows, "validation", sets["validation"], chunk)
-    p2 += _score_tasks(study, [baseline] + cand_rows, "train", sets["train"], chunk)
-    n_score = len(p2)
-    p2 += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, 1200, spec.seed)) for c in free_cases]
+        p2 += _score_tasks(study, cand_rows, "validation", sets["validation"], chunk)
+    p2 += _score_tasks(study, cand_rows, "train", sets["train"], chunk)
     t1 = time.perf_counter()
     res2 = T.parallel(study, p2, quiet, desc="validation", costs=[_cost(t) for t in p2])
     t_validation = time.perf_counter() - t1
     for set_name in (["validation"] if sets["validation"] else []) + ["train"]:
-        idx = [i for i, t in enumerate(p2[:n_score]) if t[0] == f"score {set_name}"]
-        _merge([res2[i] for i in idx], [baseline] + cand_rows, set_name)
-    own = {c.scenario.name: res2[n_score + i] for i, c in enumerate(free_cases)}
+        idx = [i for i, t in enumerate(p2) if t[0] == f"score {set_name}"]
+        _merge([res2[i] for i in idx], cand_rows, set_name)
     for r in [baseline] + cand_rows:
         r["gate"] = gate(r, gate_set)
     runs = []  # per run: the candidate that passes with the lowest validation objective
@@ -334,7 +355,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                            {"from": best["name"]}))
 
     # 3. Held-out scoring, sweeps, traces, bounds, sensitivity.
-    shown = [baseline] + combos + optimizers
+    shown = combos + optimizers  # (the baseline was scored beside the searches)
     p3 = []
     for set_name in (["test"] if sets["test"] else []):
         p3 += _score_tasks(study, shown, set_name, sets[set_name], 1)
@@ -342,14 +363,6 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         p3 += _score_tasks(study, combos, "validation", sets["validation"], len(combos)) if sets["validation"] else []
         p3 += _score_tasks(study, combos, "train", sets["train"], len(combos))
     n_sc = len(p3)
-    if baseline_ideal is not None:
-        ideal_sets = {s: [(lb, [replace(c, plant=replace(ideal)) for c in cs]) for lb, cs in sets[s]]
-                      for s in SET_NAMES}
-        for s in SET_NAMES:
-            if ideal_sets[s]:
-                p3.append((f"ideal {s}", T.score_rows,
-                           (study, [(baseline_ideal["name"], _g(baseline_ideal), {})], ideal_sets[s])))
-    n_ideal = len(p3) - n_sc
     sweep_slices = []
     best_rule = best["rule"] if best is not None else {}
     for sw in spec.sweeps:
@@ -402,9 +415,6 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
     for r in combos:
         r["gate"] = gate(r, gate_set)
     if baseline_ideal is not None:
-        for i in range(n_sc, n_sc + n_ideal):
-            s = p3[i][0].split()[1]
-            baseline_ideal[s] = res3[i][baseline_ideal["name"]]
         baseline_ideal["gate"] = gate(baseline_ideal, gate_set)
     # Intervals against the baseline on every held-out (and validation) part.
     for r in combos + optimizers:
@@ -420,7 +430,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         vals = np.full(len(X), np.nan)
         feas = np.zeros(len(X), bool)
         rule = None
-        for (s2, ch, rl), res in zip(sweep_slices, res3[n_sc + n_ideal:n_sw]):
+        for (s2, ch, rl), res in zip(sweep_slices, res3[n_sc:n_sw]):
             if s2 is sw:
                 vals[ch] = res["value"]
                 feas[ch] = res["feasible"]

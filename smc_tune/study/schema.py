@@ -209,6 +209,9 @@ class OptimizerSpec(_Strict):
     seeds: int = Field(1, ge=1, le=64)  #: independent runs, seeds seed, seed+1, ...
     tune_rule: bool = False  #: also search the rule settings of search.rule (under each variant)
     variants: list[str] | None = None  #: which of search.variants it runs under (default: all)
+    mixed: bool = False
+    """The variants' turn directions as a categorical coordinate of each run (mixed-integer CMA-ES: every
+    run searches both directions) instead of one run per variant."""
     options: dict = {}
 
     @field_validator("method")
@@ -323,6 +326,14 @@ class StudySpec(_Strict):
             if bad:
                 raise ValueError(f"optimizer {o.label}: unknown variant(s) {', '.join(bad)}; "
                                  f"search.variants has: {', '.join(known) or 'none'}")
+            if o.mixed:
+                mine = [v for v in self.search.variants if o.variants is None or v.name in o.variants]
+                if not o.tune_rule or o.method != "cma-es":
+                    raise ValueError(f"optimizer {o.label}: mixed: true needs method: cma-es and tune_rule: true")
+                if (len({v.turn for v in mine}) < 2 or any(v.turn is None for v in mine)
+                        or any(v.fixed().keys() - {"turn"} for v in mine)):
+                    raise ValueError(f"optimizer {o.label}: mixed: true needs variants that differ in turn only "
+                                     f"(left and away), got: {', '.join(v.name for v in mine) or 'none'}")
         return self
 
     def plant(self) -> PlantConfig:
@@ -357,16 +368,18 @@ class Study:
     def file_hash(self) -> str:
         return hashlib.sha256(self.text.encode()).hexdigest()
 
-    def space(self, tune_rule: bool, fixed: dict | None = None) -> SearchSpace:
-        """Gains, and with ``tune_rule`` the searched rule settings less those a variant fixes."""
+    def space(self, tune_rule: bool, fixed: dict | None = None, mixed: bool = False) -> SearchSpace:
+        """Gains, and with ``tune_rule`` the searched rule settings less those a variant fixes (with
+        ``mixed``, the turn direction as a categorical coordinate too)."""
         b = dict(self.spec.search.bounds)
         if tune_rule:
             b.update({k: v for k, v in self.spec.search.rule.items() if k not in (fixed or {})})
-        return SearchSpace(b, self.spec.search.root_margin)
+        return SearchSpace(b, self.spec.search.root_margin, categorical=("turn",) if mixed else ())
 
     def variants(self, opt: OptimizerSpec) -> list:
-        """``(name, fixed settings)`` of the rule variants an optimizer runs under."""
-        if not opt.tune_rule or not self.spec.search.variants:
+        """``(name, fixed settings)`` of the rule variants an optimizer runs under (one, fixing nothing,
+        for a ``mixed`` optimizer: its runs search the turn direction)."""
+        if not opt.tune_rule or not self.spec.search.variants or opt.mixed:
             return [("", {})]
         return [(v.name, v.fixed()) for v in self.spec.search.variants
                 if opt.variants is None or v.name in opt.variants]

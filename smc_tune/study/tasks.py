@@ -102,7 +102,7 @@ def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
 
 def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool) -> dict:
     """One search: an optimizer under one rule variant and one seed, on the training cases."""
-    space = study.space(opt.tune_rule, fixed)
+    space = study.space(opt.tune_rule, fixed, mixed=opt.mixed)
     obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True,
                      n_threads=_threads(study))
     x0 = study.start_gains()
@@ -110,8 +110,9 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     if opt.tune_rule:
         cs = study.spec.sim_config(rule=fixed).controller
         av = cs.avoidance
+        # A mixed search starts between the turn directions (the coordinate's middle).
         current = {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time,
-                   "u_avoid": av.u_avoid, "w_avoid": av.w_avoid, "phi": cs.phi}
+                   "u_avoid": av.u_avoid, "w_avoid": av.w_avoid, "phi": cs.phi, "turn": 0.5}
         y0 = np.concatenate([y0, [space._to_y1(n, current[n]) for n in space.rule_names]])
         y0[4:] = np.clip(y0[4:], 0.0, 1.0)
     name = run_name(opt.label, variant, seed, opt.seeds)
@@ -124,7 +125,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     finally:
         journal.close()
     d = res.to_dict()
-    searched = {k: v for k, v in d["x"].items() if k not in GAIN_NAMES}
+    searched = space.rule_of(d["x"])
     d.update(replayed=len(cache), name=name, label=opt.label, variant=variant, tune_rule=opt.tune_rule,
              rule={**fixed, **searched}, gains={n: d["x"][n] for n in GAIN_NAMES})
     # The last improvements of the search, for validation to choose among (a later one may fit the
@@ -135,7 +136,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
             continue
         xd = dict(zip(space.names, x))
         cands.append({"n_eval": n_eval, "fun": fun, "x": x, "gains": {g: xd[g] for g in GAIN_NAMES},
-                      "rule": {**fixed, **{k: v for k, v in xd.items() if k not in GAIN_NAMES}}})
+                      "rule": {**fixed, **space.rule_of(xd)}})
         if len(cands) >= study.spec.analysis.candidates:
             break
     d["candidates"] = cands
