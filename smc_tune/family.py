@@ -235,9 +235,12 @@ def _layout(gen: ObstacleGenerator, sc: Scenario, rng, fixed) -> list[dict]:
     return out
 
 
-def draw_member(fam: FamilySpec, seed: int, index: int, plant: PlantConfig, name: str = "") -> Case:
-    """Member ``index`` of the family under seed ``seed`` (independent of the set size)."""
-    base = fam.base_scenario()
+def draw_member(fam: FamilySpec, seed: int, index: int, plant: PlantConfig, name: str = "",
+                base: Scenario | None = None) -> Case:
+    """Member ``index`` of the family under seed ``seed`` (independent of the set size).
+
+    ``base``: the family's base scenario, when the caller has it loaded already."""
+    base = base if base is not None else fam.base_scenario()
     label = name or base.name
     ss = np.random.SeedSequence([int(seed), int(index)])
     r_obs, r_start, r_plant = (np.random.default_rng(s) for s in ss.spawn(3))
@@ -269,7 +272,8 @@ def draw_cases(fam: FamilySpec, n: int, seed: int, plant: PlantConfig, name: str
     """Members ``0 .. n-1`` of the family under ``seed``."""
     if n < 1:
         raise InputError("a set needs at least one member")
-    return [draw_member(fam, seed, i, plant, name) for i in range(n)]
+    base = fam.base_scenario()  # read once (a YAML file), not once per member
+    return [draw_member(fam, seed, i, plant, name, base) for i in range(n)]
 
 
 def fixed_cases(scenarios, plant: PlantConfig) -> list[Case]:

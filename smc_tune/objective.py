@@ -58,10 +58,14 @@ class CostSpec:
     search_margin: float = 0.0
     """Clearance [m] the search demands beyond ``min_clearance`` on the training set only, so that what
     it finds keeps ``min_clearance`` on cases it has not seen (validation and test are judged without it)."""
+    search_tighten: float = 0.0
+    """Share by which the search lowers the smoothness limits (``max_tv_w_rate``, ``max_avoid_per_obstacle``)
+    on the training set, for the same reason: a search ends on its constraints' edge, and what sits on the
+    edge of the training set is over it on some other set."""
 
     def __post_init__(self):
         for n in ("alpha", "min_clearance", "penalty", "epsilon", "clearance_quantile", "max_tv_w_rate",
-                  "max_avoid_per_obstacle", "search_margin"):
+                  "max_avoid_per_obstacle", "search_margin", "search_tighten"):
             v = getattr(self, n)
             if v is None and n.startswith("max_"):
                 continue
@@ -91,16 +95,24 @@ class CostSpec:
             raise ValueError(f"objective.clearance_quantile must be in [0, 1), got {self.clearance_quantile}")
         if self.search_margin < 0:
             raise ValueError(f"objective.search_margin must be >= 0, got {self.search_margin}")
+        if not 0 <= self.search_tighten < 1:
+            raise ValueError(f"objective.search_tighten must be in [0, 1), got {self.search_tighten}")
         for n in ("max_tv_w_rate", "max_avoid_per_obstacle"):
             v = getattr(self, n)
             if v is not None and v <= 0:
                 raise ValueError(f"objective.{n} must be > 0, got {v}")
 
     def for_search(self) -> "CostSpec":
-        """The spec the optimizers see: ``min_clearance`` raised by ``search_margin``."""
+        """The spec the optimizers see: ``min_clearance`` raised by ``search_margin``, the smoothness limits
+        lowered by ``search_tighten``."""
         from dataclasses import replace
 
-        return replace(self, min_clearance=self.min_clearance + self.search_margin, search_margin=0.0)
+        keep = 1.0 - self.search_tighten
+        return replace(self, min_clearance=self.min_clearance + self.search_margin, search_margin=0.0,
+                       max_tv_w_rate=None if self.max_tv_w_rate is None else self.max_tv_w_rate * keep,
+                       max_avoid_per_obstacle=(None if self.max_avoid_per_obstacle is None
+                                               else self.max_avoid_per_obstacle * keep),
+                       search_tighten=0.0)
 
     def allowed_contacts(self, n_cases: int) -> int:
         """Cases of ``n_cases`` that may touch an obstacle: ``floor(epsilon * n)``."""

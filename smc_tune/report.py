@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import functools
 import html
 import json
 import os
@@ -654,12 +655,20 @@ def write_report(results_dir) -> Path:
     return out / "report.md"
 
 
+@functools.lru_cache(maxsize=64)
+def _scenario(name_or_path: str):
+    """A scenario file read once per report (figures only read it)."""
+    from .scenario import load_scenario
+
+    return load_scenario(name_or_path)
+
+
 def _case_scenario(summary: dict, case_name: str):
     """The scenario of a case, redrawn from the summary's family and set description."""
     from .family import FamilySpec, draw_member
     from .plant import PlantConfig
-    from .scenario import load_scenario
 
+    load_scenario = _scenario
     if "[" not in case_name:
         for s in ("train", "validation", "test"):
             for p in summary["sets"].get(s, {}).get("parts", []):
@@ -670,4 +679,4 @@ def _case_scenario(summary: dict, case_name: str):
     fam_name, rest = case_name.split("[", 1)
     seed, index = (int(v) for v in rest.rstrip("]").split(":"))
     fam = FamilySpec.model_validate(summary["families"][fam_name])
-    return draw_member(fam, seed, index, PlantConfig(), name=fam_name).scenario
+    return draw_member(fam, seed, index, PlantConfig(), name=fam_name, base=_scenario(fam.base)).scenario

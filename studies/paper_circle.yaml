@@ -12,8 +12,11 @@
 #
 # Rows of the report: the paper's gains with the literal rule (the baseline, also on the ideal
 # plant), the paper's gains with the tuned rule, the tuned gains with the literal rule, and the
-# tuned gains with the tuned rule.  The rule's turn direction is categorical: each rule-tuning
-# optimizer runs once per variant (turn left as in the paper, or away from the nearest return).
+# tuned gains with the tuned rule.  The rule's turn direction is categorical: the main CMA-ES
+# searches it as a mixed-integer coordinate (turn left as in the paper, or away from the nearest
+# return), two seeds; Nelder-Mead runs under `away` only.  Budgets are what a 60-second study on
+# two cores affords (python -m smc_tune.bench study): the summary shows each run's stop reason and
+# the spread over the seeds.
 name: paper_circle
 description: "The paper's circle with 2-3 boxes near the path, on the burger plant: gains and rule tuned to hold on held-out layouts"
 seed: 0
@@ -54,6 +57,7 @@ objective:
   search_margin: 0.03       # the search asks 3 cm more on its 12 layouts, to keep 2 cm on unseen ones
   max_tv_w_rate: 0.12       # [rad/s per s] w's total variation per second driven, mean over cases
   max_avoid_per_obstacle: 3 # a rule that toggles at every scan is not a winner
+  search_tighten: 0.1       # the search keeps 10 % inside both smoothness limits on its 12 layouts
 search:
   bounds:
     lambda_p: [0.05, 20.0]
@@ -72,11 +76,14 @@ search:
 baseline: paper
 start: paper_start
 optimizers:
-  - {name: cma-es-literal, method: cma-es, budget: 160, options: {popsize: 12, restarts: 3, stagnation: 0.01}}
-  - {method: nelder-mead, budget: 240, tune_rule: true, variants: [away]}
-  - {method: cma-es, budget: 800, seeds: 2, tune_rule: true,
-     options: {popsize: 12, restarts: 4, stagnation: 0.01}}
+  - {name: cma-es-literal, method: cma-es, budget: 120, options: {popsize: 12, restarts: 3, stagnation: 0.01}}
+  - {method: nelder-mead, budget: 60, tune_rule: true, variants: [away]}
+  # sigma0 1.0: the paper's start is far from the feasible gains (its k chatters); a wide first
+  # population finds them in both seeds where 0.5 did in one of two (measured on seeds 0-3)
+  - {method: cma-es, budget: 500, seeds: 2, tune_rule: true, mixed: true,
+     options: {popsize: 12, sigma0: 1.0, restarts: 4, stagnation: 0.01}}
 sweeps:
-  - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 8, rule: best}
+  - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 6, rule: best}
 analysis:
   overlay: 12
+  own_budget: 400           # the law's own tuning per obstacle-free case (400 gives what 1200 gives, to 0.1 %)

@@ -80,6 +80,8 @@ STUDIES = [
     ("epsilon 2", "objective", {"epsilon": 2.0}, "epsilon"),
     ("unknown aggregate", "objective", {"aggregate": "median"}, "aggregate"),
     ("quantile 1.5", "objective", {"clearance_quantile": 1.5}, "clearance_quantile"),
+    ("search_tighten 1", "objective", {"search_tighten": 1.0}, "search_tighten"),
+    ("own_budget 0", "analysis", {"own_budget": 0}, "own_budget"),
     ("inverted bounds", "search.bounds", {"lambda_p": [2, 1], "lambda_i": [0.01, 1], "lambda_d": [1e-7, 1],
                                           "k": [1e-4, 0.5]}, "inverted"),
     ("zero lower bound", "search.bounds", {"lambda_p": [0, 1], "lambda_i": [0.01, 1], "lambda_d": [1e-7, 1],

@@ -58,3 +58,15 @@ def test_infeasible_candidates_are_repaired_before_simulation():
     ev = obj.evaluate([y_bad])
     assert sp.is_feasible(ev.y[0])
     assert ev.penalized[0] > ev.value[0]  # the repair distance is charged
+
+
+def test_the_search_keeps_inside_the_limits_by_its_margins():
+    sp = CostSpec(min_clearance=0.02, search_margin=0.03, max_tv_w_rate=0.12, max_avoid_per_obstacle=3.0,
+                  search_tighten=0.1)
+    f = sp.for_search()
+    assert f.min_clearance == pytest.approx(0.05)
+    assert f.max_tv_w_rate == pytest.approx(0.108) and f.max_avoid_per_obstacle == pytest.approx(2.7)
+    assert (f.search_margin, f.search_tighten) == (0.0, 0.0)  # applied once
+    assert CostSpec(search_tighten=0.5).for_search().max_tv_w_rate is None
+    with pytest.raises(ValueError, match="search_tighten"):
+        CostSpec(search_tighten=1.0)

@@ -59,6 +59,12 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     assert len(grid) == 1 + 9 and grid[0].startswith("lambda_p,lambda_i,lambda_d,k,objective")
     assert len((out / "sweeps" / "l.csv").read_text().splitlines()) == 1 + 5
     assert s["comparison"]["paper_gains_literal_rule"] == "baseline"
+    # Where the time went: every task of every phase, the searches among those of the first.
+    tt = s["task_times"]
+    assert set(tt) == {"search", "validation", "held_out_and_analyses"}
+    names = {t["task"] for t in tt["search"]}
+    assert {"nelder-mead", "cma-es", "casadi", "cma-rule"} <= names and "score test" in names
+    assert all(t["seconds"] >= 0 for ph in tt.values() for t in ph)
 
 
 # Seeds and rule variants on the ideal plant (cheap), with a validation set: the whole summary must agree.

@@ -82,7 +82,7 @@ def _cost(task) -> float:
     if label == "traces":
         return 40.0 * len(args[1]) * len(args[2])  # the one-step traced kernel is slow
     if label.startswith("tune on"):
-        return 300.0
+        return float(args[2])
     return 3000.0  # bound (IPOPT) and sensitivity: the long ones
 
 
@@ -246,6 +246,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                         seen.add(c.scenario.name)
                         free_cases.append(c)
     tasks, costs, runs_of = [], [], []
+    task_times: dict = {}  # phase -> [(task, seconds)]: where the time goes
     for o in spec.optimizers:
         first = spec.seed if o.seed is None else o.seed
         for vname, fixed in study.variants(o):
@@ -262,11 +263,11 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
     side = [t for s in SET_NAMES if sets[s] for t in _score_tasks(study, [baseline], s, sets[s], 1)]
     side += [(f"ideal {s}", T.score_rows, (study, [(baseline_ideal["name"], _g(baseline_ideal), {})], ideal_sets[s]))
              for s in SET_NAMES if ideal_sets is not None and ideal_sets[s]]
-    side += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, 1200, spec.seed)) for c in free_cases]
+    side += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, spec.analysis.own_budget, spec.seed)) for c in free_cases]
     tasks += side
     costs += [_cost(t) for t in side]
     try:
-        everything = T.parallel(study, tasks, quiet, costs=costs)
+        everything = T.parallel(study, tasks, quiet, costs=costs, times=task_times.setdefault("search", []))
     except KeyboardInterrupt:
         n = sum(len(read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
         from .. import errors
@@ -305,7 +306,8 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         p2 += _score_tasks(study, cand_rows, "validation", sets["validation"], chunk)
     p2 += _score_tasks(study, cand_rows, "train", sets["train"], chunk)
     t1 = time.perf_counter()
-    res2 = T.parallel(study, p2, quiet, desc="validation", costs=[_cost(t) for t in p2])
+    res2 = T.parallel(study, p2, quiet, desc="validation", costs=[_cost(t) for t in p2],
+                      times=task_times.setdefault("validation", []))
     t_validation = time.perf_counter() - t1
     for set_name in (["validation"] if sets["validation"] else []) + ["train"]:
         idx = [i for i, t in enumerate(p2) if t[0] == f"score {set_name}"]
@@ -403,7 +405,8 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
     if spec.analysis.sensitivity and best is not None:
         p3.append(("sensitivity", T.sensitivity_task, (study, best, train_cases)))
     t1 = time.perf_counter()
-    res3 = T.parallel(study, p3, quiet, desc="held-out", costs=[_cost(t) for t in p3]) if p3 else []
+    res3 = (T.parallel(study, p3, quiet, desc="held-out", costs=[_cost(t) for t in p3],
+                       times=task_times.setdefault("held_out_and_analyses", [])) if p3 else [])
     t_heldout = time.perf_counter() - t1
 
     if sets["test"]:
@@ -486,6 +489,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         "seed": spec.seed, "n_jobs": spec.n_jobs, "backend": spec.backend, "wall_time": wall,
         "search_time": t_search, "phase_times": {"search": t_search, "validation": t_validation,
                                                   "held_out_and_analyses": t_heldout},
+        "task_times": {ph: [{"task": t, "seconds": round(w, 3)} for t, w in v] for ph, v in task_times.items()},
         "sets": _set_info(study, sets), "gate_set": gate_set,
         "families": {k: v.model_dump(mode="json") for k, v in spec.families.items()},
         "reference": {"scenario": ref_sc.name, "coefficients": ref_sc.ref_coefficients.tolist(),

@@ -269,6 +269,9 @@ class AnalysisSpec(_Strict):
     candidates: int = Field(5, ge=1, le=50)
     """Per run, how many of its last improvements validation chooses among (the last one included)."""
     bound: bool = True  #: optimal-control ISE bound of every obstacle-free scenario
+    own_budget: int = Field(1200, ge=12, le=100_000)
+    """Evaluations of the law's own tuning on each obstacle-free scenario (CMA-ES), whose ISE the bound's
+    headroom is measured with."""
     sensitivity: bool = True  #: quadratic model and tolerance box around the best gains
     sensitivity_loss: float = Field(0.05, gt=0, lt=1)  #: loss the tolerance box may cost
     bootstrap: int = Field(2000, ge=0, le=100_000)  #: resamples of the 95 % intervals (0: none)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 
 import numpy as np
 
@@ -29,11 +30,12 @@ TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u"
                  "clearance")
 
 
-def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None):
+def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times: list | None = None):
     """Run ``(label, fn, args)`` tasks with joblib, with a progress bar over finished tasks.
 
     Tasks are dispatched longest first (``costs``), so that a long task does not
     start last and leave the other workers idle; results come back in task order.
+    ``times``, if given, receives ``(label, seconds)`` of each task as it ends.
     """
     from joblib import Parallel, delayed, parallel_backend
     from tqdm import tqdm
@@ -43,8 +45,10 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None):
     results = [None] * len(tasks)
 
     def consume(gen):
-        for i, r in gen:
+        for i, r, took in gen:
             results[i] = r
+            if times is not None:
+                times.append((tasks[i][0], took))
             bar.update(1)
             bar.set_postfix_str(tasks[i][0])
 
@@ -78,7 +82,9 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None):
 
 
 def _indexed(i, fn, *args):
-    return i, fn(*args)
+    t0 = time.perf_counter()
+    r = fn(*args)
+    return i, r, time.perf_counter() - t0
 
 
 def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, stop_early=False,
