@@ -131,8 +131,13 @@ def _engines_agree(cfg, sc) -> bool:
     return all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
 
 
-def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout):
-    """Each study with n_jobs = 1 and 2: wall times, speed-up, and every row's contacts and ISE per set."""
+def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout, repeats: int = 2):
+    """Each study with n_jobs = 1 and 2: wall times, speed-up, and every row's contacts and ISE per set.
+
+    The two settings alternate ``repeats`` times (1, 2, 1, 2, ...) and the fastest run of each counts: a
+    shared machine's speed drifts by tens of percent within minutes, which one run of each would
+    read as a speed-up (or a slow-down).
+    """
     import tempfile
 
     import yaml
@@ -142,9 +147,10 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     rows = []
     for path in paths:
         data = yaml.safe_load(open(path))
-        walls = {}
+        walls = {1: math.inf, 2: math.inf}
+        every = {1: [], 2: []}
         summaries = {}
-        for n_jobs in (1, 2):
+        for n_jobs in (1, 2) * max(1, repeats):
             with tempfile.TemporaryDirectory() as tmp:
                 p = os.path.join(tmp, "study.yaml")
                 d = _absolute_paths(dict(data, n_jobs=n_jobs), os.path.dirname(os.path.abspath(path)))
@@ -153,18 +159,20 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
                 load_study(p)
                 t0 = time.perf_counter()
                 summaries[n_jobs] = run_study(p, quiet=True, out=os.path.join(tmp, "out"))
-                walls[n_jobs] = time.perf_counter() - t0
+                every[n_jobs].append(time.perf_counter() - t0)
+                walls[n_jobs] = min(every[n_jobs])
         s = summaries[2]
         n_eval = sum(o["n_evaluations"] for o in s["optimizers"]) + sum(
             sw["points"] for sw in s["sweeps"].values())
+        runs = "; ".join(f"n_jobs={k}: " + ", ".join(f"{w:.1f}" for w in every[k]) + " s" for k in (1, 2))
         print(f"\n{data['name']}: {n_eval} evaluations; n_jobs=1 {walls[1]:.2f} s, n_jobs=2 {walls[2]:.2f} s, "
-              f"speed-up {walls[1] / walls[2]:.2f}", file=out)
+              f"speed-up {walls[1] / walls[2]:.2f} (fastest of each; every run: {runs})", file=out)
         print(format_summary(s), file=out)
         same = all(json.dumps(a.get("test"), sort_keys=True) == json.dumps(b.get("test"), sort_keys=True)
                    and a["gains"] == b["gains"] for a, b in zip(summaries[1]["optimizers"], s["optimizers"]))
         print(f"  identical results for n_jobs 1 and 2: {same}", file=out)
-        rows.append({"study": data["name"], "wall_1": walls[1], "wall_2": walls[2],
-                     "speedup": walls[1] / walls[2], "identical": same})
+        rows.append({"study": data["name"], "wall_1": walls[1], "wall_2": walls[2], "runs_1": every[1],
+                     "runs_2": every[2], "speedup": walls[1] / walls[2], "identical": same})
     return rows
 
 
@@ -194,14 +202,15 @@ def main(argv=None) -> int:
     ap.add_argument("what", nargs="?", choices=("sim", "study"), default="sim",
                     help="'sim': simulator throughput (default); 'study': the shipped studies at n_jobs 1 and 2")
     ap.add_argument("--sizes", default="1,64,1024", help="rollout counts, comma-separated")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="timed repeats (sim: of each batch, default 3; study: of each n_jobs, alternating, default 2)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--profile", default="burger",
                     help="plant profile of the realistic rows, set beside the ideal plant (default burger)")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     a = ap.parse_args(argv)
     if a.what == "study":
-        rows = run_studies()
+        rows = run_studies(repeats=a.repeats or 2)
         if a.json:
             print(json.dumps(rows, indent=2))
         return 0
@@ -210,7 +219,7 @@ def main(argv=None) -> int:
         load_profile(a.profile)
     except InputError as exc:
         ap.error(str(exc))
-    rows = run(sizes, a.repeats, threads=a.threads, profile=a.profile,
+    rows = run(sizes, a.repeats or 3, threads=a.threads, profile=a.profile,
                out=sys.stderr if a.json else sys.stdout)
     if a.json:
         print(json.dumps(rows, indent=2))

@@ -331,8 +331,10 @@ class Objective:
     scenarios : list of scenario names/paths/objects
     config : SimConfig
     spec : CostSpec
-    n_threads : int
-        Threads of the compiled engine.
+    n_threads : int or callable
+        Threads of the compiled engine, or a function returning them, asked
+        before every batch (a study gives a task the cores no other task is
+        using: see :func:`smc_tune.study.tasks.core_share`).
     plants, keys : lists, optional
         Per case: its plant and the key of its random draws (see :class:`~smc_tune.sim.Simulator`).
     stop_early : bool
@@ -344,11 +346,13 @@ class Objective:
     """
 
     def __init__(self, space: SearchSpace, scenarios, config: SimConfig | None = None,
-                 spec: CostSpec | None = None, *, n_threads: int = 1, seed: int = 0,
+                 spec: CostSpec | None = None, *, n_threads=1, seed: int = 0,
                  engine: str = "auto", plants=None, keys=None, stop_early: bool = False):
         self.space = space
         self.spec = spec or CostSpec()
         self.stop_early = stop_early
+        self.threads = n_threads if callable(n_threads) else None
+        n_threads = n_threads() if callable(n_threads) else n_threads
         self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine, plants=plants,
                              keys=keys)
         self.n_evaluations = 0
@@ -379,6 +383,8 @@ class Objective:
     def evaluate_x(self, x) -> Evaluation:
         """Score physical vectors ``x`` (n, dim) as they are (no repair)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
+        if self.threads is not None:
+            self.sim.set_threads(self.threads())
         overrides = {n: x[:, j] for j, n in enumerate(self.space.rule_names, start=4)} or None
         res = self.sim.run(x[:, :4], overrides=overrides, stop=self.stop_rule() if self.stop_early else None)
         v = judge(res.metrics, self.spec, self.sim.scenarios)

@@ -464,10 +464,11 @@ class CasadiEngine:
 
     # -- running --------------------------------------------------------------
     def _mapped_fn(self, R: int):
-        fn = self._mapped.get(R)
+        n = min(max(1, int(self.n_threads)), R)
+        fn = self._mapped.get((R, n))
         if fn is None:
-            fn = self._chunk if R == 1 else self._chunk.map(R, "thread", min(self.n_threads, R))
-            self._mapped[R] = fn
+            fn = self._chunk if R == 1 else self._chunk.map(R, "thread", n)
+            self._mapped[(R, n)] = fn
         return fn
 
     def run(self, Z0, Pm, n_steps, *, progress=None, stop_groups=None, **_):

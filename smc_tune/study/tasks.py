@@ -6,9 +6,13 @@ given its seed, so ``n_jobs`` changes the wall time only.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
+import shutil
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -18,7 +22,7 @@ from ..objective import CostSpec, Objective, judge
 from ..optimize import minimize
 from .journal import Journal, read_journal
 
-__all__ = ["parallel", "run_optimizer", "score_rows", "sweep_chunk", "traces_task", "bound_task",
+__all__ = ["parallel", "core_share", "run_optimizer", "score_rows", "sweep_chunk", "traces_task", "bound_task",
            "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
@@ -53,7 +57,9 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
             bar.set_postfix_str(tasks[i][0])
 
     order = sorted(range(len(tasks)), key=lambda i: -(costs[i] if costs else 0.0))
-    calls = (delayed(_indexed)(i, tasks[i][1], *tasks[i][2]) for i in order)
+    running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
+    share = (running, n_jobs) if running else None
+    calls = (delayed(_indexed)(i, share, tasks[i][1], *tasks[i][2]) for i in order)
     try:
         if study.spec.backend == "dask":
             from distributed import Client, LocalCluster
@@ -73,17 +79,33 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
                 if cluster is not None:
                     cluster.close()
         elif n_jobs == 1:
-            consume(_indexed(i, tasks[i][1], *tasks[i][2]) for i in order)
+            consume(_indexed(i, share, tasks[i][1], *tasks[i][2]) for i in order)
         else:
             consume(Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(calls))
     finally:
         bar.close()
+        if running:
+            shutil.rmtree(running, ignore_errors=True)
     return results
 
 
-def _indexed(i, fn, *args):
+def _indexed(i, share, fn, *args):
+    """Task ``i`` (timed), holding a file in the folder of running tasks while it runs."""
+    global _RUNNING
+    mark = None
+    if share is not None:
+        _RUNNING = share
+        mark = os.path.join(share[0], f"{os.getpid()}-{i}")
+        with contextlib.suppress(OSError):
+            open(mark, "w").close()
     t0 = time.perf_counter()
-    r = fn(*args)
+    try:
+        r = fn(*args)
+    finally:
+        if mark is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(mark)
+        _RUNNING = None
     return i, r, time.perf_counter() - t0
 
 
@@ -93,12 +115,32 @@ def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, sto
                                 n_threads=n_threads, seed=study.spec.seed, stop_early=stop_early)
 
 
-def _threads(study) -> int:
-    """Kernel threads of a long task (a search, a tuning, the sensitivity samples): its batches are split over
-    n_jobs threads.  While other workers run too the cores are shared; when it is the last task left, it uses
-    them all.  The numbers are the same for any thread count.  (On Dask, one thread: a cluster's workers are
-    its cores.)"""
-    return study.spec.n_jobs if study.spec.backend == "loky" else 1
+#: (folder of running tasks, n_jobs) in a worker of :func:`parallel` (local backend), else None.
+_RUNNING = None
+
+
+def core_share() -> int:
+    """Kernel threads for this task's next batch: the ``n_jobs`` cores shared by the tasks running now.
+
+    Every task of :func:`parallel` holds a file in a folder while it runs, so
+    while two tasks run on two cores each gets one thread (more would only
+    contend), and the last one left gets both.  The numbers are the same for
+    any thread count.
+    """
+    if _RUNNING is None:
+        return 1
+    folder, n_jobs = _RUNNING
+    try:
+        busy = len(os.listdir(folder))
+    except OSError:
+        busy = 1
+    return max(1, n_jobs // max(1, busy))
+
+
+def _threads(study):
+    """Kernel threads of a long task (a search, a tuning, the sensitivity samples): :func:`core_share`,
+    asked before each batch.  (On Dask, one thread: a cluster's workers are its cores.)"""
+    return core_share if study.spec.backend == "loky" else 1
 
 
 def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
