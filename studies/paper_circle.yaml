@@ -54,7 +54,7 @@ objective:
   epsilon: 0.0              # no contact allowed in any case of a set
   min_clearance: 0.02       # [m] ...
   clearance_quantile: 0.05  # ... held by the 5th percentile of the clearances
-  search_margin: 0.03       # the search asks 3 cm more on its 12 layouts, to keep 2 cm on unseen ones
+  search_margin: 0.04       # the search asks 4 cm more on its 12 layouts, to keep 2 cm on unseen ones
   max_tv_w_rate: 0.12       # [rad/s per s] w's total variation per second driven, mean over cases
   max_avoid_per_obstacle: 3 # a rule that toggles at every scan is not a winner
   search_tighten: 0.1       # the search keeps 10 % inside both smoothness limits on its 12 layouts
@@ -80,7 +80,7 @@ optimizers:
   - {method: nelder-mead, budget: 60, tune_rule: true, variants: [away]}
   # sigma0 1.0: the paper's start is far from the feasible gains (its k chatters); a wide first
   # population finds them in both seeds where 0.5 did in one of two (measured on seeds 0-3)
-  - {method: cma-es, budget: 500, seeds: 2, tune_rule: true, mixed: true,
+  - {method: cma-es, budget: 450, seeds: 2, tune_rule: true, mixed: true,
      options: {popsize: 12, sigma0: 1.0, restarts: 4, stagnation: 0.01}}
 sweeps:
   - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 6, rule: best}
