@@ -508,10 +508,7 @@ class CasadiEngine:
         R = Z0.shape[1]
         nS = self.layout.n_state
         every = _trace_every(self.layout, Pm, every)
-        # One step is too little work to share between threads (starting them would cost more).
-        fn = self._mapped.get(("serial", R))
-        if fn is None:
-            fn = self._mapped[("serial", R)] = self._chunk if R == 1 else self._chunk.map(R, "serial")
+        fn = self._mapped_fn(R)
         a = np.ascontiguousarray(np.vstack([np.asarray(Z0, dtype=float), Pm]).T)
         b = np.empty_like(a)
         runs = []

@@ -256,16 +256,20 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                 costs.append(_task_cost(o, len(train_cases)))
                 runs_of.append(o)
     n_search = len(tasks)
-    ideal_sets = None
-    if baseline_ideal is not None:
-        ideal_sets = {s: [(lb, [replace(c, plant=replace(ideal)) for c in cs]) for lb, cs in sets[s]]
-                      for s in SET_NAMES}
-    side = [t for s in SET_NAMES if sets[s] for t in _score_tasks(study, [baseline], s, sets[s], 1)]
-    side += [(f"ideal {s}", T.score_rows, (study, [(baseline_ideal["name"], _g(baseline_ideal), {})], ideal_sets[s]))
-             for s in SET_NAMES if ideal_sets is not None and ideal_sets[s]]
-    side += [(f"tune on {c.scenario.name}", T.tune_on_case, (study, c, spec.analysis.own_budget, spec.seed)) for c in free_cases]
-    tasks += side
-    costs += [_cost(t) for t in side]
+    side = []  # (task, where its result goes: (row, set name), or the name of an obstacle-free case)
+    for s in SET_NAMES:
+        if not sets[s]:
+            continue
+        side.append((_score_tasks(study, [baseline], s, sets[s], 1)[0], (baseline, s)))
+        if baseline_ideal is not None:
+            on_ideal = [(lb, [replace(c, plant=replace(ideal)) for c in cs]) for lb, cs in sets[s]]
+            side.append(((f"ideal {s}", T.score_rows,
+                          (study, [(baseline_ideal["name"], _g(baseline_ideal), {})], on_ideal)), (baseline_ideal, s)))
+    for c in free_cases:
+        side.append(((f"tune on {c.scenario.name}", T.tune_on_case, (study, c, spec.analysis.own_budget, spec.seed)),
+                     c.scenario.name))
+    tasks += [t for t, _ in side]
+    costs += [_cost(t) for t, _ in side]
     try:
         everything = T.parallel(study, tasks, quiet, costs=costs, times=task_times.setdefault("search", []))
     except KeyboardInterrupt:
@@ -276,19 +280,16 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         raise Interrupted(f"{how}: {n} evaluations are journaled in {out / 'journal'}; "
                           f"continue with --resume") from None
     t_search = time.perf_counter() - t0
-    results, side_res = everything[:n_search], everything[n_search:]
-    for (label, _, _), res in zip(side, side_res):
-        kind, set_name = label.split(" ", 1)
-        if kind == "score":
-            baseline[set_name] = res[baseline["name"]]
-        elif kind == "ideal":
-            baseline_ideal[set_name] = res[baseline_ideal["name"]]
-    own = {c.scenario.name: res for c in free_cases
-           for (label, _, _), res in zip(side, side_res) if label == f"tune on {c.scenario.name}"}
+    results = everything[:n_search]
+    own = {}  # the law tuned on each obstacle-free case
+    for (_, where), res in zip(side, everything[n_search:]):
+        if isinstance(where, tuple):
+            row, set_name = where
+            row[set_name] = res[row["name"]]
+        else:
+            own[where] = res
 
     # 2. Validation of every run's candidates.
-
-    # 2. Validation of every run (and the baseline), and the laws tuned on each obstacle-free case.
     cand_rows = []  # every run's last improvements: validation chooses among them
     for r in results:
         extra = {k: r[k] for k in ("method", "seed", "n_evaluations", "wall_time", "stop_reason", "history",
