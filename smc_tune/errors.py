@@ -87,21 +87,46 @@ def _count_keys(node) -> int:
     return n
 
 
+#: Deepest nesting of mappings and lists read (a study nests six deep).
+MAX_DEPTH = 64
+
+
+def _too_deep(text: str, loader) -> bool:
+    """Whether the YAML nests deeper than :data:`MAX_DEPTH` (read from the parser's events, which need
+    no recursion: libyaml's composer recurses in C, and a deep enough file would overflow its stack)."""
+    import yaml
+
+    depth = 0
+    for ev in yaml.parse(text, Loader=loader):
+        if isinstance(ev, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            if depth > MAX_DEPTH:
+                return True
+        elif isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+    return False
+
+
 def load_yaml(path, text: str | None = None):
     """``(node, data)`` of a YAML file (the node tree gives lines for messages); one message on error."""
     import yaml
 
     text = read_text(path) if text is None else text
+    # libyaml's parser where PyYAML was built with it (the same data and marks, several times faster).
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    deep = f"{path}: nested too deep to be a study, scenario or profile (a nesting limit of {MAX_DEPTH})"
     try:
-        node = yaml.compose(text)
+        if _too_deep(text, loader):
+            raise InputError(deep)
+        node = yaml.compose(text, Loader=loader)
         n_keys = _count_keys(node)
         if n_keys > MAX_KEYS:
             raise InputError(f"{path}: {n_keys:,} keys is more than an input file may hold (limit {MAX_KEYS:,})")
-        return node, yaml.safe_load(text)
+        return node, yaml.load(text, Loader=loader)
     except yaml.YAMLError as exc:
         raise yaml_error(path, exc) from None
     except RecursionError:
-        raise InputError(f"{path}: nested too deep to be a study, scenario or profile (a nesting limit)") from None
+        raise InputError(deep) from None
 
 
 def yaml_line(node, loc) -> int | None:

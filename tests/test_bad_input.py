@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from smc_tune.cli import main
+from smc_tune.errors import InputError
 
 ROOT = Path(__file__).parent.parent
 BASE = {"name": "tiny", "seed": 1, "n_jobs": 1, "config": {"profile": "ideal"},
@@ -157,6 +158,9 @@ RAW = [
     ("invalid YAML", "name: [unclosed\n", "not valid YAML"),
     ("empty file", "", "mapping"),
     ("deeply nested description", "name: x\ndescription: " + "[" * 20000 + "]" * 20000 + "\n", "nest"),
+    # (libyaml's composer recurses in C: half a million levels would overflow its stack, not raise)
+    ("nested half a million deep", "name: x\ndescription: " + "[" * 450_000 + "]" * 450_000 + "\n", "nest"),
+    ("nested in blocks", "name: x\ndescription:\n" + "".join("  " * i + f"k{i}:\n" for i in range(80)), "nest"),
     ("many unknown keys", "name: x\n" + "".join(f"k{i}: {i}\n" for i in range(200_000)), "MB"),
     ("a FIFO", None, "regular file"),
     ("a folder", "DIR", "folder"),
@@ -280,3 +284,14 @@ def test_a_sweep_too_large_for_memory_and_a_file_of_too_many_keys_are_refused(tm
     t0 = time.perf_counter()
     assert main(["validate", str(p)]) == 2
     assert "20,001 keys" in capsys.readouterr().err and time.perf_counter() - t0 < 5.0
+
+
+def test_the_nesting_limit_is_exact():
+    from smc_tune.errors import MAX_DEPTH, load_yaml
+
+    def flow(d):
+        return "a: " + "[" * (d - 1) + "]" * (d - 1) + "\n"  # the top mapping is one level
+
+    assert load_yaml("ok.yaml", flow(MAX_DEPTH))[1]["a"] is not None
+    with pytest.raises(InputError, match=f"nesting limit of {MAX_DEPTH}"):
+        load_yaml("deep.yaml", flow(MAX_DEPTH + 1))
