@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from smc_tune.controller import AvoidanceSettings, ControllerSettings
 from smc_tune.plant import PlantConfig, load_profile
@@ -194,3 +195,33 @@ def test_plant_variations_are_per_rollout_parameters_of_one_kernel():
         alone = simulate(G[:2], [sc], SimConfig(plant=p), keys=[9])
         for k in METRICS:
             np.testing.assert_array_equal(both.metrics[k][:, m], alone.metrics[k][:, 0], err_msg=f"{k} {m}")
+
+
+@given(st.lists(st.booleans(), min_size=1, max_size=300))
+@settings(max_examples=200, deadline=None)
+def test_the_balanced_order_spreads_running_rollouts_over_any_contiguous_block(alive):
+    from smc_tune.sim.engines import balanced_order
+
+    alive = np.array(alive)
+    order = balanced_order(alive, 2)
+    assert sorted(order.tolist()) == list(range(len(alive)))  # a permutation
+    R, A = len(alive), int(alive.sum())
+    got = np.cumsum(alive[order])  # running rows among the first L of the order
+    L = np.arange(1, R + 1)
+    assert np.all(np.abs(got - L * A / R) <= 1.0)
+    # Rows of each kind keep their relative order.
+    assert np.all(np.diff(order[alive[order]]) > 0) and np.all(np.diff(order[~alive[order]]) > 0)
+
+
+def test_rollouts_that_end_at_different_times_give_the_same_numbers_on_any_thread_count():
+    from smc_tune.sim import Simulator, StopRule
+
+    # Rows end early (contacts, a stopped candidate) and late: the rows are reordered between chunks.
+    cfg = SimConfig(plant=load_profile("ideal"))  # 10 Hz physics: a 500-step chunk is 50 s
+    scs = ["paper_circle", "paper_circle_free", "line_obstacle", "point_regulation"]
+    X = np.vstack([G, [[3.0, 0.5, 1e-4, 0.02], [0.7, 0.3, 1e-5, 0.02]]])
+    runs = [Simulator(scs, cfg, n_threads=n).run(X, stop=StopRule(allowed=0)).metrics for n in (1, 2, 3)]
+    assert runs[0]["stopped"].any() and (runs[0]["stopped"] < 0.5).any()
+    for other in runs[1:]:
+        for k in list(METRICS) + ["stopped"]:
+            np.testing.assert_array_equal(runs[0][k], other[k], err_msg=k)

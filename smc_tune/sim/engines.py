@@ -185,6 +185,29 @@ def stop_decided_groups(layout, Z, t_stop, groups, stopped) -> bool:
     return True
 
 
+def _running(layout, z) -> np.ndarray:
+    """(R,) whether each row of ``z`` (state then parameters) is still running: the kernel's ``alive``."""
+    si, pi, nS = layout.si, layout.pi, layout.n_state
+    dead = (z[:, si["collided"]] > 0.5) | (z[:, si["diverged"]] > 0.5)
+    dead |= z[:, si["kp"]] * z[:, nS + pi["dtp"]] >= z[:, nS + pi["t_stop"]]
+    return ~dead
+
+
+def balanced_order(alive, n_blocks: int) -> np.ndarray:
+    """A row order that gives each of ``n_blocks`` contiguous blocks its share of the running rows.
+
+    The running rows are spaced evenly over the order, and so are the others
+    (each keeps its relative order), so any contiguous block of the order holds
+    a proportional number of each, within one.
+    """
+    alive = np.asarray(alive, bool)
+    key = np.empty(len(alive))
+    for mask in (alive, ~alive):
+        n = int(mask.sum())
+        key[mask] = (np.arange(n) + 0.5) / max(n, 1)
+    return np.argsort(key, kind="stable")
+
+
 # ---------------------------------------------------------------------------
 # Compiled engine
 # ---------------------------------------------------------------------------
@@ -476,6 +499,13 @@ class CasadiEngine:
 
         Steps past a scenario's duration are masked out of every metric.  With
         ``stop_groups`` see :func:`stop_decided_groups` (the same chunks as numpy's).
+
+        CasADi's threaded map gives each thread a contiguous block of rows, and a
+        rollout that has ended (a contact, divergence, its duration, a stopped
+        candidate) costs next to nothing, so between chunks the rows are
+        reordered to spread the running ones evenly over the blocks
+        (:func:`balanced_order`).  Each rollout is computed alone: the order
+        changes the wall time only, never a number.
         """
         per_chunk = self.chunk_steps
         n_chunks = max(1, math.ceil(n_steps / per_chunk))
@@ -486,9 +516,18 @@ class CasadiEngine:
         z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
         out = np.empty_like(z)
         buf, run = self._mapped_fn(R).buffer()
-        nS = self.layout.n_state
+        n_blocks = min(max(1, int(self.n_threads)), R)
+        L = self.layout
+        nS = L.n_state
+        ids = np.arange(R)  # row i of z is rollout ids[i]
+        running = None
         self.stopped = np.zeros(R, bool)
         for _ in range(n_chunks):
+            if n_blocks > 1:
+                alive = _running(L, z)
+                if running is None or not np.array_equal(alive, running):
+                    order = balanced_order(alive, n_blocks)
+                    z, ids, running = z[order], ids[order], alive[order]
             buf.set_arg(0, memoryview(z))
             buf.set_res(0, memoryview(out))
             run()
@@ -496,9 +535,15 @@ class CasadiEngine:
             if progress is not None:
                 progress(per_chunk)
             if stop_groups is not None:
-                stop_decided_groups(self.layout, z[:, :nS].T, z[:, nS + self.layout.pi["t_stop"]],
-                                      stop_groups, self.stopped)
-        return z[:, :nS].T.copy()
+                inv = np.empty(R, int)
+                inv[ids] = np.arange(R)
+                col = nS + L.pi["t_stop"]
+                t_stop = z[inv, col]
+                if stop_decided_groups(L, z[inv, :nS].T, t_stop, stop_groups, self.stopped):
+                    z[inv, col] = t_stop
+        inv = np.empty(R, int)
+        inv[ids] = np.arange(R)
+        return z[inv, :nS].T.copy()
 
     def run_traced(self, Z0, Pm, n_steps, every=None):
         """Like :meth:`run` (with a one-step kernel), plus traces at the control instants.

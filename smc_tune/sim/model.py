@@ -378,15 +378,17 @@ class Layout:
             l_rmin=ld.range_min, l_rmax=ld.range_max, l_nsector=float(sector_beams(ld, sector)),
         )
         out = np.zeros((self.n_params, len(scenarios)))
+        # The states of every case's random streams, all cases at once (the hash is elementwise).
+        rkeys = np.array([float(scenario_key(sc) if keys is None else keys[m]) for m, sc in enumerate(scenarios)])
+        streams = {n: rng.key(NP, float(seed), rkeys, rng.STREAMS[n])
+                   for n in ("noise", "drop", "jitter", "slip_r", "slip_l")}
         for m, sc in enumerate(scenarios):
             pl = plants[m] if plants is not None else cfg.plant
             f = pl.physics_hz(cs.control_rate)
             dtp = 1.0 / f
             n_scan = _whole(f / pl.scan_rate)
             vals = dict(common, **plant_values(pl, f, rb.track, ld.n_beams))
-            rkey = float(scenario_key(sc) if keys is None else keys[m])
-            vals.update({f"h_{n}": float(rng.key(NP, float(seed), rkey, rng.STREAMS[n]))
-                         for n in ("noise", "drop", "jitter", "slip_r", "slip_l")})
+            vals.update({f"h_{n}": float(h[m]) for n, h in streams.items()})
             vals.update(n_ctrl=float(_whole(f / cs.control_rate)),
                         # Samples at t < t_stop count (the duration's last instant is excluded).
                         t_end=sc.duration, t_stop=sc.duration - 0.5 * dtp, settle_from=sc.settle_time - 1e-9,
