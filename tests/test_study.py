@@ -65,6 +65,12 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     names = {t["task"] for t in tt["search"]}
     assert {"nelder-mead", "cma-es", "casadi", "cma-rule"} <= names and "score test" in names
     assert all(t["seconds"] >= 0 for ph in tt.values() for t in ph)
+    # Each task's start (seconds after the study's start) is ordered with the phases: a timeline.
+    ends = {ph: max(t["start"] + t["seconds"] for t in v) for ph, v in tt.items()}
+    starts = {ph: min(t["start"] for t in v) for ph, v in tt.items()}
+    assert 0 <= starts["search"] and ends["search"] <= starts["validation"] + 0.01
+    assert ends["validation"] <= starts["held_out_and_analyses"] + 0.01
+    assert ends["held_out_and_analyses"] <= s["wall_time"] + 0.01
 
 
 # Seeds and rule variants on the ideal plant (cheap), with a validation set: the whole summary must agree.
@@ -87,8 +93,17 @@ def test_results_do_not_depend_on_n_jobs(tmp_path):
     assert two["best"] == one["best"]
     for a, b in zip(one["optimizers"], two["optimizers"]):
         assert a["gains"] == b["gains"]
-        for part in ("train", "test"):  # NaN-aware: the summaries as JSON text
+        for part in ("train", "test", "vs_baseline"):  # NaN-aware: the summaries as JSON text
             assert json.dumps(a[part], sort_keys=True) == json.dumps(b[part], sort_keys=True)
+    # The intervals the workers computed are those of the summary's own numbers (the baseline's too).
+    from smc_tune.study.selection import bootstrap_differences
+
+    for r in two["optimizers"] + two["combinations"]:
+        for s in ("validation", "test"):
+            for label, part in r[s].items():
+                want = bootstrap_differences(part, two["baseline"][s][label], 100, SEEDED["seed"])
+                assert r["vs_baseline"][s][label] == want
+                assert "vs_baseline" not in part
 
 
 def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
@@ -235,3 +250,28 @@ def test_ctrl_c_keeps_the_journal_and_says_how_to_resume(tmp_path):
     assert proc.returncode == 130, err
     assert "journaled" in err and "--resume" in err and "Traceback" not in err
     assert len(journal.read_text().splitlines()) > 20
+
+
+def test_bootstrap_intervals_agree_with_the_normal_theory_interval():
+    import numpy as np
+
+    from smc_tune.study.selection import bootstrap_differences
+
+    rng = np.random.default_rng(0)
+    n = 400
+    base_ise = rng.gamma(4.0, 10.0, n)
+    row_ise = base_ise - 3.0 + rng.normal(0.0, 5.0, n)
+    collided = np.zeros(n)
+    base = {"cases": {"collided": collided.tolist(), "ise": base_ise.tolist()}}
+    row = {"cases": {"collided": collided.tolist(), "ise": row_ise.tolist()}}
+    iv = bootstrap_differences(row, base, 4000, 0)
+    d = row_ise - base_ise
+    half = 1.96 * d.std(ddof=1) / np.sqrt(n)  # the paired mean difference's interval, large-sample theory
+    assert iv["ise"]["value"] == pytest.approx(d.mean()) and iv["ise"]["n"] == n
+    lo, hi = iv["ise"]["ci95"]
+    assert lo == pytest.approx(d.mean() - half, abs=0.1 * half) and hi == pytest.approx(d.mean() + half, abs=0.1 * half)
+    lo, hi = iv["row_ise"]["ci95"]
+    half = 1.96 * row_ise.std(ddof=1) / np.sqrt(n)
+    assert lo == pytest.approx(row_ise.mean() - half, abs=0.1 * half)
+    # No contacts in either: the collision rates' difference is exactly zero, with no spread.
+    assert iv["collision_rate"] == {"value": 0.0, "ci95": [0.0, 0.0]}

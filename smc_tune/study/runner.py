@@ -23,7 +23,7 @@ from ..plant import load_profile
 from . import tasks as T
 from .journal import Lock, check_identity, identity, read_journal, repair_journal, write_identity
 from .schema import SET_NAMES, Study, SweepSpec, load_study
-from .selection import bootstrap_differences, choose, format_summary, gate, seed_spread, select_runs
+from .selection import choose, format_summary, gate, seed_spread, select_runs
 
 __all__ = ["run_study"]
 
@@ -83,13 +83,16 @@ def _cost(task) -> float:
         return 40.0 * len(args[1]) * len(args[2])  # the one-step traced kernel is slow
     if label.startswith("tune on"):
         return float(args[2])
+    if label == "intervals":
+        return 1.0
     return 3000.0  # bound (IPOPT) and sensitivity: the long ones
 
 
-def _score_tasks(study, rows, set_name, parts, chunk: int):
-    """Scoring tasks of rows on a set, a chunk of rows each."""
+def _score_tasks(study, rows, set_name, parts, chunk: int, against: dict | None = None):
+    """Scoring tasks of rows on a set, a chunk of rows each (with ``against``, the baseline's results on
+    the set: the intervals against it are computed in the task)."""
     spec = [(r["name"], _g(r), r["rule"]) for r in rows]
-    return [(f"score {set_name}", T.score_rows, (study, spec[i:i + chunk], parts))
+    return [(f"score {set_name}", T.score_rows, (study, spec[i:i + chunk], parts, None, against))
             for i in range(0, len(spec), chunk)]
 
 
@@ -220,7 +223,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
     else:
         _fresh(out)
     write_identity(out / "journal", ident)
-    t0 = time.perf_counter()
+    t0, t0_clock = time.perf_counter(), time.time()
     sets = study.sets
     train_cases = [c for _, cs in sets["train"] for c in cs]
     gate_set = "validation" if sets["validation"] else "train"
@@ -246,7 +249,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                         seen.add(c.scenario.name)
                         free_cases.append(c)
     tasks, costs, runs_of = [], [], []
-    task_times: dict = {}  # phase -> [(task, seconds)]: where the time goes
+    task_times: dict = {}  # phase -> [(task, start, seconds)]: where the time goes
     for o in spec.optimizers:
         first = spec.seed if o.seed is None else o.seed
         for vname, fixed in study.variants(o):
@@ -360,11 +363,18 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
     # 3. Held-out scoring, sweeps, traces, bounds, sensitivity.
     shown = combos + optimizers  # (the baseline was scored beside the searches)
     p3 = []
+    # (Each score task of a held-out set computes its rows' intervals against the baseline.)
     for set_name in (["test"] if sets["test"] else []):
-        p3 += _score_tasks(study, shown, set_name, sets[set_name], 1)
+        p3 += _score_tasks(study, shown, set_name, sets[set_name], 1, baseline[set_name])
     if combos:
-        p3 += _score_tasks(study, combos, "validation", sets["validation"], len(combos)) if sets["validation"] else []
+        p3 += (_score_tasks(study, combos, "validation", sets["validation"], len(combos), baseline["validation"])
+               if sets["validation"] else [])
         p3 += _score_tasks(study, combos, "train", sets["train"], len(combos))
+    # The optimizers' validation results are in already: their intervals are a task of their own.
+    opt_val = [(r, label, part) for r in optimizers for label, part in (r.get("validation") or {}).items()]
+    if opt_val:
+        p3.append(("intervals", T.intervals, (study, [(part, baseline["validation"][label])
+                                                      for _, label, part in opt_val])))
     n_sc = len(p3)
     sweep_slices = []
     best_rule = best["rule"] if best is not None else {}
@@ -420,13 +430,15 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         r["gate"] = gate(r, gate_set)
     if baseline_ideal is not None:
         baseline_ideal["gate"] = gate(baseline_ideal, gate_set)
-    # Intervals against the baseline on every held-out (and validation) part.
+    # Intervals against the baseline on every held-out (and validation) part, computed in the tasks.
+    got = next((res3[i] for i, t in enumerate(p3[:n_sc]) if t[0] == "intervals"), [])
+    by_part = {(id(r), label): iv for (r, label, _), iv in zip(opt_val, got)}
     for r in combos + optimizers:
         r["vs_baseline"] = {}
         for s in ("validation", "test"):
             for label, part in (r.get(s) or {}).items():
-                r["vs_baseline"].setdefault(s, {})[label] = bootstrap_differences(
-                    part, baseline[s][label], spec.analysis.bootstrap, spec.seed)
+                iv = part.pop("vs_baseline", None)
+                r["vs_baseline"].setdefault(s, {})[label] = iv if iv is not None else by_part[(id(r), label)]
 
     sweeps = {}
     for sw in spec.sweeps:
@@ -459,15 +471,15 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         shutil.rmtree(tdir, ignore_errors=True)
         tdir.mkdir()
         files = []
+        row_fmt = ",".join(["%.6g"] * len(T.TRACE_COLUMNS)) + "\r\n"
         flat = [(item, r) for g, rs in zip(trace_groups, res3[n_sw:n_tr]) for item, r in zip(g, rs)]
         for (s, label, c), res in flat:
             for name, cols in res["traces"].items():
                 fn = f"{_safe(name)}__{_safe(res['scenario'])}.csv"
                 with (tdir / (fn + ".part")).open("w", newline="") as fh:
-                    w = csv.writer(fh)
-                    w.writerow(T.TRACE_COLUMNS)
-                    for i in range(len(cols["t"])):
-                        w.writerow([f"{cols[k][i]:.6g}" for k in T.TRACE_COLUMNS])
+                    csv.writer(fh).writerow(T.TRACE_COLUMNS)
+                    rows = np.column_stack([np.asarray(cols[k], dtype=float) for k in T.TRACE_COLUMNS]).tolist()
+                    fh.write("".join(row_fmt % tuple(r) for r in rows))  # (csv's own rows, 3x faster)
                 os.replace(tdir / (fn + ".part"), tdir / fn)
                 files.append({"row": name, "case": res["scenario"], "set": s, "part": label, "file": fn})
         traces = {"dir": "traces", "columns": list(T.TRACE_COLUMNS), "files": files}
@@ -490,7 +502,8 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         "seed": spec.seed, "n_jobs": spec.n_jobs, "backend": spec.backend, "wall_time": wall,
         "search_time": t_search, "phase_times": {"search": t_search, "validation": t_validation,
                                                   "held_out_and_analyses": t_heldout},
-        "task_times": {ph: [{"task": t, "seconds": round(w, 3)} for t, w in v] for ph, v in task_times.items()},
+        "task_times": {ph: [{"task": t, "start": round(st - t0_clock, 3), "seconds": round(w, 3)} for t, st, w in v]
+                       for ph, v in task_times.items()},
         "sets": _set_info(study, sets), "gate_set": gate_set,
         "families": {k: v.model_dump(mode="json") for k, v in spec.families.items()},
         "reference": {"scenario": ref_sc.name, "coefficients": ref_sc.ref_coefficients.tolist(),

@@ -21,8 +21,9 @@ from ..controller import GAIN_NAMES
 from ..objective import CostSpec, Objective, judge
 from ..optimize import minimize
 from .journal import Journal, read_journal
+from .selection import bootstrap_differences
 
-__all__ = ["parallel", "core_share", "run_optimizer", "score_rows", "sweep_chunk", "traces_task", "bound_task",
+__all__ = ["parallel", "core_share", "run_optimizer", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task",
            "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
@@ -39,7 +40,8 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
 
     Tasks are dispatched longest first (``costs``), so that a long task does not
     start last and leave the other workers idle; results come back in task order.
-    ``times``, if given, receives ``(label, seconds)`` of each task as it ends.
+    ``times``, if given, receives ``(label, start, seconds)`` of each task as it
+    ends (``start`` on the :func:`time.time` clock, the same in every local worker).
     """
     from joblib import Parallel, delayed, parallel_backend
     from tqdm import tqdm
@@ -49,10 +51,10 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
     results = [None] * len(tasks)
 
     def consume(gen):
-        for i, r, took in gen:
+        for i, r, start, took in gen:
             results[i] = r
             if times is not None:
-                times.append((tasks[i][0], took))
+                times.append((tasks[i][0], start, took))
             bar.update(1)
             bar.set_postfix_str(tasks[i][0])
 
@@ -90,7 +92,7 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
 
 
 def _indexed(i, share, fn, *args):
-    """Task ``i`` (timed), holding a file in the folder of running tasks while it runs."""
+    """Task ``i``: ``(i, result, start, seconds)``, holding a file in the folder of running tasks while it runs."""
     global _RUNNING
     mark = None
     if share is not None:
@@ -98,7 +100,7 @@ def _indexed(i, share, fn, *args):
         mark = os.path.join(share[0], f"{os.getpid()}-{i}")
         with contextlib.suppress(OSError):
             open(mark, "w").close()
-    t0 = time.perf_counter()
+    start, t0 = time.time(), time.perf_counter()
     try:
         r = fn(*args)
     finally:
@@ -106,7 +108,7 @@ def _indexed(i, share, fn, *args):
             with contextlib.suppress(OSError):
                 os.unlink(mark)
         _RUNNING = None
-    return i, r, time.perf_counter() - t0
+    return i, r, start, time.perf_counter() - t0
 
 
 def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, stop_early=False,
@@ -200,11 +202,15 @@ def _part_result(v, b: int, names) -> dict:
             "case_names": list(names), "cases": cases}
 
 
-def score_rows(study, rows, parts, spec: CostSpec | None = None) -> dict:
+def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict | None = None) -> dict:
     """Score ``(name, gains, rule)`` rows on ``[(label, cases), ...]``: ``{name: {label: result}}``.
 
     Each part is judged on its own (the study's objective and constraints over
-    its cases); rows that share a rule share one batched simulator call.
+    its cases); rows that share a rule share one batched simulator call.  With
+    ``against = {label: the baseline's result}``, each such part's result also
+    holds ``vs_baseline``, its bootstrap intervals against the baseline
+    (:func:`~smc_tune.study.selection.bootstrap_differences`, the study's
+    resamples and seed), computed here on the worker.
     """
     from ..sim import Simulator
 
@@ -228,7 +234,19 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None) -> dict:
             v = judge(sl, spec, sim.scenarios[lo:hi])
             for b, (name, _) in enumerate(members):
                 out.setdefault(name, {})[label] = _part_result(v, b, sim.names[lo:hi])
+    if against:
+        n_boot, seed = study.spec.analysis.bootstrap, study.spec.seed
+        for res in out.values():
+            for label, part in res.items():
+                if label in against:
+                    part["vs_baseline"] = bootstrap_differences(part, against[label], n_boot, seed)
     return out
+
+
+def intervals(study, pairs) -> list:
+    """Bootstrap intervals of ``(row's part result, baseline's part result)`` pairs (see :func:`score_rows`)."""
+    n_boot, seed = study.spec.analysis.bootstrap, study.spec.seed
+    return [bootstrap_differences(a, b, n_boot, seed) for a, b in pairs]
 
 
 def sweep_chunk(study, X: np.ndarray, cases, rule) -> dict:
