@@ -7,6 +7,11 @@ the compiled engine on the ``ideal`` plant at 100 Hz control (9,000 steps) and
 on the ``burger`` profile with range noise (10 Hz control on a 100 Hz physics
 grid, 9,000 steps) side by side, the numpy engine, and a plain-Python loop of
 the same model code on floats (the reference of the ratios).
+
+``python -m smc_tune.bench cores`` measures what two cores are worth to the
+compiled kernel at that moment (:func:`core_scaling`): on a virtual machine
+whose two cores are two hardware threads of one physical core it is well
+under 2, and no split of a study's work can beat it.
 """
 
 from __future__ import annotations
@@ -131,12 +136,56 @@ def _engines_agree(cfg, sc) -> bool:
     return all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
 
 
+_PROBE = None
+
+
+def _probe_init() -> None:
+    """A worker of :func:`core_scaling`: one prepared simulator (its kernel loaded once)."""
+    global _PROBE
+    cfg = SimConfig(plant=load_profile("burger"))
+    _PROBE = Simulator(["paper_circle_free"] * 32, cfg, engine="casadi", n_threads=1)
+    _PROBE.run([PAPER_GAINS])
+
+
+def _probe_run(seconds: float) -> float:
+    """Rollouts per second of the compiled kernel on one thread, over about ``seconds``."""
+    n, t0 = 0, time.perf_counter()
+    while True:
+        n += _PROBE.run([PAPER_GAINS]).gains.shape[0] * 32
+        t = time.perf_counter() - t0
+        if t >= seconds:
+            return n / t
+
+
+def core_scaling(rounds: int = 6, seconds: float = 1.0) -> dict:
+    """How much two cores give this machine's compiled kernel: its throughput in two processes at once
+    against one process alone (the same work, ``rounds`` alternations of about ``seconds`` each).
+
+    Two cores that are two hardware threads of one physical core (as a virtual machine's often are)
+    give a floating-point kernel well under 2x, however the work is split: that is the ceiling of a
+    study's 2-job speed-up at the time of the measurement.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    alone, both = [], []
+    with ProcessPoolExecutor(2, initializer=_probe_init) as ex:
+        list(ex.map(_probe_run, [0.05, 0.05]))  # both workers up
+        for _ in range(rounds):
+            alone.append(ex.submit(_probe_run, seconds).result())
+            pair = [ex.submit(_probe_run, seconds) for _ in range(2)]
+            both.append(sum(f.result() for f in pair))
+    return {"ratio": float(np.median(both) / np.median(alone)), "alone": float(np.median(alone)),
+            "both": float(np.median(both))}
+
+
 def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout, repeats: int = 2):
     """Each study with n_jobs = 1 and 2: wall times, speed-up, and every row's contacts and ISE per set.
 
-    The two settings alternate ``repeats`` times (1, 2, 1, 2, ...) and the fastest run of each counts: a
-    shared machine's speed drifts by tens of percent within minutes, which one run of each would
-    read as a speed-up (or a slow-down).
+    The two settings alternate ``repeats`` times (1, 2, 1, 2, ...): a shared machine's speed drifts by
+    tens of percent within minutes (and its two cores need not run at the same speed), which one run
+    of each would read as a speed-up or a slow-down.  Two estimates are given: the fastest run of
+    each, and the median over the adjacent pairs (a 1-job run and the 2-job run after it) of their
+    ratio, with the lowest and highest pair.
     """
     import tempfile
 
@@ -165,14 +214,18 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
         n_eval = sum(o["n_evaluations"] for o in s["optimizers"]) + sum(
             sw["points"] for sw in s["sweeps"].values())
         runs = "; ".join(f"n_jobs={k}: " + ", ".join(f"{w:.1f}" for w in every[k]) + " s" for k in (1, 2))
+        pairs = [a / b for a, b in zip(every[1], every[2])]
         print(f"\n{data['name']}: {n_eval} evaluations; n_jobs=1 {walls[1]:.2f} s, n_jobs=2 {walls[2]:.2f} s, "
-              f"speed-up {walls[1] / walls[2]:.2f} (fastest of each; every run: {runs})", file=out)
+              f"speed-up {walls[1] / walls[2]:.2f} (fastest of each); pair by pair: median "
+              f"{float(np.median(pairs)):.2f}, {min(pairs):.2f} to {max(pairs):.2f} over {len(pairs)} pairs "
+              f"(every run: {runs})", file=out)
         print(format_summary(s), file=out)
         same = all(json.dumps(a.get("test"), sort_keys=True) == json.dumps(b.get("test"), sort_keys=True)
                    and a["gains"] == b["gains"] for a, b in zip(summaries[1]["optimizers"], s["optimizers"]))
         print(f"  identical results for n_jobs 1 and 2: {same}", file=out)
         rows.append({"study": data["name"], "wall_1": walls[1], "wall_2": walls[2], "runs_1": every[1],
-                     "runs_2": every[2], "speedup": walls[1] / walls[2], "identical": same})
+                     "runs_2": every[2], "speedup": walls[1] / walls[2], "pair_speedups": pairs,
+                     "pair_speedup_median": float(np.median(pairs)), "identical": same})
     return rows
 
 
@@ -199,20 +252,35 @@ def _absolute_paths(d: dict, root: str) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m smc_tune.bench", description=__doc__.split("\n")[0])
-    ap.add_argument("what", nargs="?", choices=("sim", "study"), default="sim",
-                    help="'sim': simulator throughput (default); 'study': the shipped studies at n_jobs 1 and 2")
+    ap.add_argument("what", nargs="?", choices=("sim", "study", "cores"), default="sim",
+                    help="'sim': simulator throughput (default); 'study': the shipped studies at n_jobs 1 and 2; "
+                         "'cores': the compiled kernel in two processes at once against one alone")
     ap.add_argument("--sizes", default="1,64,1024", help="rollout counts, comma-separated")
     ap.add_argument("--repeats", type=int, default=None,
                     help="timed repeats (sim: of each batch, default 3; study: of each n_jobs, alternating, default 2)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--profile", default="burger",
                     help="plant profile of the realistic rows, set beside the ideal plant (default burger)")
+    ap.add_argument("--studies", default="studies/paper_circle.yaml,studies/paper_sweep.yaml",
+                    help="study: the study files, comma-separated (default: the two shipped ones)")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     a = ap.parse_args(argv)
     if a.what == "study":
-        rows = run_studies(repeats=a.repeats or 2)
+        paths = tuple(x for x in a.studies.split(",") if x)
+        missing = [x for x in paths if not os.path.isfile(x)]
+        if missing:
+            ap.error(f"no such study file: {', '.join(missing)}")
+        rows = run_studies(paths, repeats=a.repeats or 2)
         if a.json:
             print(json.dumps(rows, indent=2))
+        return 0
+    if a.what == "cores":
+        r = core_scaling(rounds=a.repeats or 10)
+        print(f"compiled kernel, one thread per process: {r['alone']:.0f} rollouts/s alone, {r['both']:.0f} in two "
+              f"processes at once: two cores are worth x{r['ratio']:.2f} of one now (medians of "
+              f"{a.repeats or 10} alternating rounds of 1 s)")
+        if a.json:
+            print(json.dumps(r, indent=2))
         return 0
     sizes = tuple(int(s) for s in a.sizes.split(","))
     try:

@@ -55,3 +55,11 @@ def test_help_everywhere():
         proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", *args, "--help"],
                               capture_output=True, text=True)
         assert proc.returncode == 0 and "usage" in proc.stdout
+
+
+def test_the_study_bench_refuses_a_missing_study_file(capsys):
+    from smc_tune.bench import main as bench_main
+
+    with pytest.raises(SystemExit) as exc:
+        bench_main(["study", "--studies", "no/such/study.yaml"])
+    assert exc.value.code == 2 and "no such study file: no/such/study.yaml" in capsys.readouterr().err
