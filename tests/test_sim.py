@@ -203,12 +203,12 @@ def test_the_balanced_order_spreads_running_rollouts_over_any_contiguous_block(a
     from smc_tune.sim.engines import balanced_order
 
     alive = np.array(alive)
-    order = balanced_order(alive, 2)
+    order = balanced_order(alive)
     assert sorted(order.tolist()) == list(range(len(alive)))  # a permutation
     R, A = len(alive), int(alive.sum())
     got = np.cumsum(alive[order])  # running rows among the first L of the order
     L = np.arange(1, R + 1)
-    assert np.all(np.abs(got - L * A / R) <= 1.0)
+    assert np.all(np.abs(got - L * A / R) <= 1.0)  # so a block [a, b) is within two of (b - a) A / R
     # Rows of each kind keep their relative order.
     assert np.all(np.diff(order[alive[order]]) > 0) and np.all(np.diff(order[~alive[order]]) > 0)
 

@@ -193,12 +193,12 @@ def _running(layout, z) -> np.ndarray:
     return ~dead
 
 
-def balanced_order(alive, n_blocks: int) -> np.ndarray:
-    """A row order that gives each of ``n_blocks`` contiguous blocks its share of the running rows.
+def balanced_order(alive) -> np.ndarray:
+    """A row order in which every contiguous block holds its share of the running rows.
 
     The running rows are spaced evenly over the order, and so are the others
-    (each keeps its relative order), so any contiguous block of the order holds
-    a proportional number of each, within one.
+    (each keeps its relative order), so any block of the order (however the
+    threads split it) holds a proportional number of each, within one or two.
     """
     alive = np.asarray(alive, bool)
     key = np.empty(len(alive))
@@ -526,7 +526,7 @@ class CasadiEngine:
             if n_blocks > 1:
                 alive = _running(L, z)
                 if running is None or not np.array_equal(alive, running):
-                    order = balanced_order(alive, n_blocks)
+                    order = balanced_order(alive)
                     z, ids, running = z[order], ids[order], alive[order]
             buf.set_arg(0, memoryview(z))
             buf.set_res(0, memoryview(out))
