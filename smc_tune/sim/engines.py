@@ -534,16 +534,12 @@ class CasadiEngine:
             z, out = out, z
             if progress is not None:
                 progress(per_chunk)
-            if stop_groups is not None:
-                inv = np.empty(R, int)
-                inv[ids] = np.arange(R)
-                col = nS + L.pi["t_stop"]
+            if stop_groups is not None:  # (the rule reads the rollouts in their own order)
+                inv, col = np.argsort(ids), nS + L.pi["t_stop"]
                 t_stop = z[inv, col]
                 if stop_decided_groups(L, z[inv, :nS].T, t_stop, stop_groups, self.stopped):
                     z[inv, col] = t_stop
-        inv = np.empty(R, int)
-        inv[ids] = np.arange(R)
-        return z[inv, :nS].T.copy()
+        return z[np.argsort(ids), :nS].T.copy()
 
     def run_traced(self, Z0, Pm, n_steps, every=None):
         """Like :meth:`run` (with a one-step kernel), plus traces at the control instants.

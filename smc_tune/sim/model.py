@@ -380,8 +380,7 @@ class Layout:
         out = np.zeros((self.n_params, len(scenarios)))
         # The states of every case's random streams, all cases at once (the hash is elementwise).
         rkeys = np.array([float(scenario_key(sc) if keys is None else keys[m]) for m, sc in enumerate(scenarios)])
-        streams = {n: rng.key(NP, float(seed), rkeys, rng.STREAMS[n])
-                   for n in ("noise", "drop", "jitter", "slip_r", "slip_l")}
+        streams = {n: rng.key(NP, float(seed), rkeys, c) for n, c in rng.STREAMS.items()}
         for m, sc in enumerate(scenarios):
             pl = plants[m] if plants is not None else cfg.plant
             f = pl.physics_hz(cs.control_rate)

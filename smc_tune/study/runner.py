@@ -248,7 +248,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                     if not c.scenario.obstacle_list() and c.scenario.name not in seen:
                         seen.add(c.scenario.name)
                         free_cases.append(c)
-    tasks, costs, runs_of = [], [], []
+    tasks, costs = [], []
     task_times: dict = {}  # phase -> [(task, start, seconds)]: where the time goes
     for o in spec.optimizers:
         first = spec.seed if o.seed is None else o.seed
@@ -257,7 +257,6 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                 tasks.append((T.run_name(o.label, vname, s, o.seeds), T.run_optimizer,
                               (study, o, vname, fixed, s, train_cases, out, resume)))
                 costs.append(_task_cost(o, len(train_cases)))
-                runs_of.append(o)
     n_search = len(tasks)
     side = []  # (task, where its result goes: (row, set name), or the name of an obstacle-free case)
     for s in SET_NAMES:
@@ -371,10 +370,11 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                if sets["validation"] else [])
         p3 += _score_tasks(study, combos, "train", sets["train"], len(combos))
     # The optimizers' validation results are in already: their intervals are a task of their own.
-    opt_val = [(r, label, part) for r in optimizers for label, part in (r.get("validation") or {}).items()]
+    opt_val = [(part, baseline["validation"][label]) for r in optimizers
+               for label, part in (r.get("validation") or {}).items()]
+    i_iv = len(p3) if opt_val else None
     if opt_val:
-        p3.append(("intervals", T.intervals, (study, [(part, baseline["validation"][label])
-                                                      for _, label, part in opt_val])))
+        p3.append(("intervals", T.intervals, (study, opt_val)))
     n_sc = len(p3)
     sweep_slices = []
     best_rule = best["rule"] if best is not None else {}
@@ -430,15 +430,13 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         r["gate"] = gate(r, gate_set)
     if baseline_ideal is not None:
         baseline_ideal["gate"] = gate(baseline_ideal, gate_set)
-    # Intervals against the baseline on every held-out (and validation) part, computed in the tasks.
-    got = next((res3[i] for i, t in enumerate(p3[:n_sc]) if t[0] == "intervals"), [])
-    by_part = {(id(r), label): iv for (r, label, _), iv in zip(opt_val, got)}
+    # Intervals against the baseline on every held-out (and validation) part, computed in the tasks: each
+    # part holds its own until they move to the row's vs_baseline.
+    for (part, _), iv in zip(opt_val, res3[i_iv] if i_iv is not None else []):
+        part["vs_baseline"] = iv
     for r in combos + optimizers:
-        r["vs_baseline"] = {}
-        for s in ("validation", "test"):
-            for label, part in (r.get(s) or {}).items():
-                iv = part.pop("vs_baseline", None)
-                r["vs_baseline"].setdefault(s, {})[label] = iv if iv is not None else by_part[(id(r), label)]
+        r["vs_baseline"] = {s: {label: part.pop("vs_baseline") for label, part in r[s].items()}
+                            for s in ("validation", "test") if r.get(s)}
 
     sweeps = {}
     for sw in spec.sweeps:

@@ -235,11 +235,9 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
             for b, (name, _) in enumerate(members):
                 out.setdefault(name, {})[label] = _part_result(v, b, sim.names[lo:hi])
     if against:
-        n_boot, seed = study.spec.analysis.bootstrap, study.spec.seed
-        for res in out.values():
-            for label, part in res.items():
-                if label in against:
-                    part["vs_baseline"] = bootstrap_differences(part, against[label], n_boot, seed)
+        parts_vs = [(part, against[label]) for res in out.values() for label, part in res.items() if label in against]
+        for (part, _), iv in zip(parts_vs, intervals(study, parts_vs)):
+            part["vs_baseline"] = iv
     return out
 
 
