@@ -275,3 +275,31 @@ def test_bootstrap_intervals_agree_with_the_normal_theory_interval():
     assert lo == pytest.approx(row_ise.mean() - half, abs=0.1 * half)
     # No contacts in either: the collision rates' difference is exactly zero, with no spread.
     assert iv["collision_rate"] == {"value": 0.0, "ci95": [0.0, 0.0]}
+
+
+def test_shared_arguments_are_pickled_once_and_read_once_per_worker():
+    """The study and its case lists reach the workers as one pickle per parallel call: a worker reads an
+    object once (the same object for every task of the call), a new call's object is read again, and a
+    worker keeps a bounded number of them."""
+    import pickle
+
+    from smc_tune.study import tasks as T
+
+    study = load_study(Path(__file__).parent.parent / "studies" / "paper_circle.yaml")
+    cases = [c for _, cs in study.sets["validation"] for c in cs]
+    sent: dict = {}
+    a1 = T._shared_args((study, cases, 3, "x"), sent)
+    a2 = T._shared_args((study, cases, 4, "y"), sent)
+    assert a1[0] is a2[0] and a1[1] is a2[1]  # one pickle per object in a call
+    assert a1[2:] == (3, "x")  # small arguments go as they are
+    wire1, wire2 = pickle.dumps(a1), pickle.dumps(a2)
+    T._KEPT.clear()
+    got1, got2 = pickle.loads(wire1), pickle.loads(wire2)
+    assert got1[0] is got2[0] and got1[1] is got2[1]  # read once
+    assert got1[0] is not study and got1[0].file_hash == study.file_hash
+    assert [c.key for c in got1[1]] == [c.key for c in cases]
+    again = pickle.loads(pickle.dumps(T._shared_args((study,), {})))  # another call: read anew
+    assert again[0] is not got1[0]
+    for _ in range(T._KEEP + 3):
+        pickle.loads(pickle.dumps(T.Shared([1, 2])))
+    assert len(T._KEPT) == T._KEEP

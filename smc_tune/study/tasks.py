@@ -10,10 +10,13 @@ import contextlib
 import json
 import math
 import os
+import pickle
 import shutil
 import sys
 import tempfile
 import time
+import uuid
+from collections import OrderedDict
 
 import numpy as np
 
@@ -23,7 +26,7 @@ from ..optimize import minimize
 from .journal import Journal, read_journal
 from .selection import bootstrap_differences
 
-__all__ = ["parallel", "core_share", "run_optimizer", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task",
+__all__ = ["parallel", "Shared", "core_share", "run_optimizer", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task",
            "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
@@ -61,7 +64,8 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
     order = sorted(range(len(tasks)), key=lambda i: -(costs[i] if costs else 0.0))
     running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
     share = (running, n_jobs) if running else None
-    calls = (delayed(_indexed)(i, share, tasks[i][1], *tasks[i][2]) for i in order)
+    sent: dict = {}  # id -> Shared: the study and the case lists are pickled once, not once per task
+    calls = (delayed(_indexed)(i, share, tasks[i][1], *_shared_args(tasks[i][2], sent)) for i in order)
     try:
         if study.spec.backend == "dask":
             from distributed import Client, LocalCluster
@@ -89,6 +93,60 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
         if running:
             shutil.rmtree(running, ignore_errors=True)
     return results
+
+
+class Shared:
+    """An argument that many tasks of one :func:`parallel` call receive: pickled once in the main process,
+    unpickled once per worker process.
+
+    The study (about 300 kB pickled) and its lists of cases go to every task;
+    pickling them for each task cost the main process 60 ms a task (time taken
+    from the two busy workers on two cores) and each worker 30 ms to read them
+    back.  A worker keeps the last few it read (:data:`_KEPT`), by a key that is
+    new for every :func:`parallel` call, so a task never sees another call's
+    object; within a call the tasks of one worker share it, as they share the
+    main process's objects when ``n_jobs`` is 1.
+    """
+
+    __slots__ = ("key", "blob")
+
+    def __init__(self, obj):
+        self.key = uuid.uuid4().hex
+        self.blob = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+
+    def __reduce__(self):
+        return _receive, (self.key, self.blob)
+
+
+_KEPT: OrderedDict = OrderedDict()  # key -> object, in a worker (the newest last)
+_KEEP = 16
+
+
+def _receive(key: str, blob: bytes):
+    obj = _KEPT.get(key)
+    if obj is None:
+        obj = pickle.loads(blob)
+        _KEPT[key] = obj
+        while len(_KEPT) > _KEEP:
+            _KEPT.popitem(last=False)
+    else:
+        _KEPT.move_to_end(key)
+    return obj
+
+
+def _shared_args(args, sent: dict) -> tuple:
+    """``args`` with the study and every list or tuple argument replaced by one :class:`Shared` per object."""
+    from .schema import Study
+
+    out = []
+    for a in args:
+        if isinstance(a, Study) or (isinstance(a, (list, tuple)) and a):
+            ref = sent.get(id(a))
+            if ref is None:
+                ref = sent[id(a)] = (Shared(a), a)  # (the object too: its id stays taken while it is sent)
+            a = ref[0]
+        out.append(a)
+    return tuple(out)
 
 
 def _indexed(i, share, fn, *args):
