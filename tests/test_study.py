@@ -61,15 +61,14 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     assert s["comparison"]["paper_gains_literal_rule"] == "baseline"
     # Where the time went: every task of every phase, the searches among those of the first.
     tt = s["task_times"]
-    assert set(tt) == {"search", "validation", "held_out_and_analyses"}
+    assert set(tt) == {"search", "held_out_and_analyses"}  # (a run's validation is part of its task)
     names = {t["task"] for t in tt["search"]}
     assert {"nelder-mead", "cma-es", "casadi", "cma-rule"} <= names and "score test" in names
     assert all(t["seconds"] >= 0 for ph in tt.values() for t in ph)
     # Each task's start (seconds after the study's start) is ordered with the phases: a timeline.
     ends = {ph: max(t["start"] + t["seconds"] for t in v) for ph, v in tt.items()}
     starts = {ph: min(t["start"] for t in v) for ph, v in tt.items()}
-    assert 0 <= starts["search"] and ends["search"] <= starts["validation"] + 0.01
-    assert ends["validation"] <= starts["held_out_and_analyses"] + 0.01
+    assert 0 <= starts["search"] and ends["search"] <= starts["held_out_and_analyses"] + 0.01
     assert ends["held_out_and_analyses"] <= s["wall_time"] + 0.01
 
 

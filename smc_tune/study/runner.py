@@ -228,9 +228,9 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
     train_cases = [c for _, cs in sets["train"] for c in cs]
     gate_set = "validation" if sets["validation"] else "train"
 
-    # 1. Searches: every optimizer under every rule variant and seed; beside them, what does not depend on
-    #    their results (the baseline on every set, on the ideal plant too, and the laws tuned on each
-    #    obstacle-free case), so that no worker waits.
+    # 1. Searches: every optimizer under every rule variant and seed, each followed by its candidates'
+    #    validation; beside them, what does not depend on their results (the baseline on every set, on the
+    #    ideal plant too, and the laws tuned on each obstacle-free case), so that no worker waits.
     base = study.baseline_gains()
     base_g = {n: getattr(base, n) for n in GAIN_NAMES}
     baseline = _row("baseline", "baseline", base_g, {}, {"source": str(spec.baseline)})
@@ -250,12 +250,14 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
                         free_cases.append(c)
     tasks, costs = [], []
     task_times: dict = {}  # phase -> [(task, start, seconds)]: where the time goes
+    # Each run's candidates are scored on validation (and train) in the run's own task, right after it.
+    checks = ([("validation", sets["validation"])] if sets["validation"] else []) + [("train", sets["train"])]
     for o in spec.optimizers:
         first = spec.seed if o.seed is None else o.seed
         for vname, fixed in study.variants(o):
             for s in range(first, first + o.seeds):
-                tasks.append((T.run_name(o.label, vname, s, o.seeds), T.run_optimizer,
-                              (study, o, vname, fixed, s, train_cases, out, resume)))
+                tasks.append((T.run_name(o.label, vname, s, o.seeds), T.search_and_check,
+                              (study, o, vname, fixed, s, train_cases, out, resume, checks)))
                 costs.append(_task_cost(o, len(train_cases)))
     n_search = len(tasks)
     side = []  # (task, where its result goes: (row, set name), or the name of an obstacle-free case)
@@ -291,30 +293,19 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         else:
             own[where] = res
 
-    # 2. Validation of every run's candidates.
+    # 2. Every run's candidates, scored on validation and train in the run's task.
     cand_rows = []  # every run's last improvements: validation chooses among them
     for r in results:
         extra = {k: r[k] for k in ("method", "seed", "n_evaluations", "wall_time", "stop_reason", "history",
                                    "message", "replayed", "tune_rule", "label", "variant")}
         extra.update(run_name=r["name"], final_fun=r["fun"], final_feasible=r["feasible"])
-        cands = r["candidates"] or [{"n_eval": r["n_evaluations"], "fun": r["fun"], "gains": r["gains"],
-                                     "rule": r["rule"]}]
-        for c in cands:
-            cand_rows.append(_row(f"{r['name']}@{c['n_eval']}", "candidate", c["gains"], c["rule"],
-                                  {**extra, "n_eval": c["n_eval"], "fun": c["fun"],
-                                   "feasible": bool(r["candidates"]) or r["feasible"]}))
-    chunk = max(1, math.ceil(len(cand_rows) / max(1, 2 * spec.n_jobs)))
-    p2 = []
-    if sets["validation"]:
-        p2 += _score_tasks(study, cand_rows, "validation", sets["validation"], chunk)
-    p2 += _score_tasks(study, cand_rows, "train", sets["train"], chunk)
-    t1 = time.perf_counter()
-    res2 = T.parallel(study, p2, quiet, desc="validation", costs=[_cost(t) for t in p2],
-                      times=task_times.setdefault("validation", []))
-    t_validation = time.perf_counter() - t1
-    for set_name in (["validation"] if sets["validation"] else []) + ["train"]:
-        idx = [i for i, t in enumerate(p2) if t[0] == f"score {set_name}"]
-        _merge([res2[i] for i in idx], cand_rows, set_name)
+        for c in T.run_candidates(r):
+            row = _row(T.candidate_name(r, c), "candidate", c["gains"], c["rule"],
+                       {**extra, "n_eval": c["n_eval"], "fun": c["fun"],
+                        "feasible": bool(r["candidates"]) or r["feasible"]})
+            for set_name, got in r["scores"].items():
+                row[set_name] = got[row["name"]]
+            cand_rows.append(row)
     for r in [baseline] + cand_rows:
         r["gate"] = gate(r, gate_set)
     runs = []  # per run: the candidate that passes with the lowest validation objective
@@ -498,8 +489,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
         "file_sha256": study.file_hash, "toolkit_version": __version__,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "seed": spec.seed, "n_jobs": spec.n_jobs, "backend": spec.backend, "wall_time": wall,
-        "search_time": t_search, "phase_times": {"search": t_search, "validation": t_validation,
-                                                  "held_out_and_analyses": t_heldout},
+        "search_time": t_search, "phase_times": {"search": t_search, "held_out_and_analyses": t_heldout},
         "task_times": {ph: [{"task": t, "start": round(st - t0_clock, 3), "seconds": round(w, 3)} for t, st, w in v]
                        for ph, v in task_times.items()},
         "sets": _set_info(study, sets), "gate_set": gate_set,

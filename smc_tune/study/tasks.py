@@ -26,7 +26,7 @@ from ..optimize import minimize
 from .journal import Journal, read_journal
 from .selection import bootstrap_differences
 
-__all__ = ["parallel", "Shared", "core_share", "run_optimizer", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task",
+__all__ = ["parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "run_candidates", "candidate_name", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task",
            "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
@@ -249,6 +249,30 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
             break
     d["candidates"] = cands
     return d
+
+
+def run_candidates(r: dict) -> list:
+    """A run's candidates for validation: its last improvements, or its final point when it kept none."""
+    return r["candidates"] or [{"n_eval": r["n_evaluations"], "fun": r["fun"], "gains": r["gains"], "rule": r["rule"]}]
+
+
+def candidate_name(r: dict, c: dict) -> str:
+    """``cma-es#1@420``: a run's candidate, by the evaluation that found it."""
+    return f"{r['name']}@{c['n_eval']}"
+
+
+def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, checks) -> dict:
+    """One search (:func:`run_optimizer`), then its candidates scored on ``checks`` (``[(set name,
+    parts), ...]``, the validation and training sets) in the same task, in ``scores``.
+
+    A run's validation needs its own candidates only, so it starts as soon as the
+    run ends, on the same worker: no phase boundary between the searches and the
+    validation, where one worker would wait for the other's last search.
+    """
+    r = run_optimizer(study, opt, variant, fixed, seed, cases, out, resume)
+    rows = [(candidate_name(r, c), [c["gains"][g] for g in GAIN_NAMES], c["rule"]) for c in run_candidates(r)]
+    r["scores"] = {set_name: score_rows(study, rows, parts) for set_name, parts in checks}
+    return r
 
 
 def _part_result(v, b: int, names) -> dict:
