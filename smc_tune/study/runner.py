@@ -200,11 +200,15 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
 
 
 def _shutdown_workers() -> None:
-    """Stop joblib's reusable worker pool (its processes and shared-memory folders) once a study ends."""
+    """Stop joblib's reusable worker pool (its processes and shared-memory folders) once a study ends.
+
+    ``reuse=True`` takes the pool joblib made: without it loky would see other
+    settings than joblib's, stop that pool the slow way (each idle worker tears
+    its interpreter down: 0.6 s) and hand back a new, empty one to kill."""
     try:
         from joblib.externals.loky import get_reusable_executor
 
-        get_reusable_executor().shutdown(wait=True, kill_workers=True)
+        get_reusable_executor(reuse=True).shutdown(wait=True, kill_workers=True)
     except Exception:  # no pool was started, or it is gone already
         pass
 
