@@ -34,9 +34,16 @@ def _savefig(fig, path, dpi: int) -> None:
     fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     os.replace(tmp, path)
 
+#: Seconds a figure takes to draw (measured on the paper study), for handing out the longest first.
+_FIG_SECONDS = {"_fig_overlay": 1.1, "_fig_landscape": 1.1, "_fig_convergence": 0.7, "_fig_spread": 0.6,
+                "_fig_trajectory": 0.6, "_fig_signal": 0.4}
+
+
 def _draw(figs, n_jobs: int) -> None:
     """Draw ``(function, arguments)`` figures, on up to ``n_jobs`` processes (joblib; each figure is
-    independent of the others, so the order does not matter)."""
+    independent of the others, so the order does not matter: the longest go first, so that no process
+    is left drawing a long one alone at the end)."""
+    figs = sorted(figs, key=lambda f: -_FIG_SECONDS.get(getattr(f[0], "__name__", ""), 0.5))
     n = max(1, min(int(n_jobs or 1), len(figs), os.cpu_count() or 1))
     if n == 1:
         for fn, args in figs:
