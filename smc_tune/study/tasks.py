@@ -198,7 +198,7 @@ def core_share() -> int:
 
 
 def _threads(study):
-    """Kernel threads of a long task (a search, a tuning, the sensitivity samples): :func:`core_share`,
+    """Kernel threads of a task (a search, a tuning, the sensitivity samples, a scoring): :func:`core_share`,
     asked before each batch.  (On Dask, one thread: a cluster's workers are its cores.)"""
     return core_share if study.spec.backend == "loky" else 1
 
@@ -308,7 +308,9 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
     out = {}
     for key, members in groups.items():
         rule = json.loads(key)
-        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule), n_threads=1,
+        threads = _threads(study)  # (both cores when the task runs alone, as the last of a phase may)
+        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule),
+                        n_threads=threads() if callable(threads) else threads,
                         seed=study.spec.seed, plants=[c.plant for c in cases], keys=[c.key for c in cases])
         res = sim.run(np.array([g for _, g in members]))
         for label, lo, hi in bounds:
