@@ -26,8 +26,9 @@ from ..optimize import minimize
 from .journal import Journal, read_journal
 from .selection import bootstrap_differences
 
-__all__ = ["parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "run_candidates", "candidate_name", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task",
-           "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
+__all__ = ["parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "run_candidates", "candidate_name",
+           "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task", "sensitivity_task", "CASE_METRICS",
+           "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
 CASE_METRICS = ("ise", "ise_odom", "iae", "max_error", "ss_rms", "effort", "chattering", "chattering_rate",
@@ -141,10 +142,9 @@ def _shared_args(args, sent: dict) -> tuple:
     out = []
     for a in args:
         if isinstance(a, Study) or (isinstance(a, (list, tuple)) and a):
-            ref = sent.get(id(a))
-            if ref is None:
-                ref = sent[id(a)] = (Shared(a), a)  # (the object too: its id stays taken while it is sent)
-            a = ref[0]
+            if id(a) not in sent:  # (the task list holds the object, so its id stays its own meanwhile)
+                sent[id(a)] = Shared(a)
+            a = sent[id(a)]
         out.append(a)
     return tuple(out)
 
