@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from . import errors
 from .controller import GAIN_NAMES
 from .ops import casadi_ops
 from .robot import arc_series_terms, integrate_arc, max_turn
@@ -90,6 +91,8 @@ def ocp_bound(scenario, cfg, *, guess=None, max_iter: int = 500) -> dict:
         status = "optimal"
         value = float(sol.value(opti.f))
     except RuntimeError:
+        if errors.interrupted:  # CasADi turns Ctrl-C during IPOPT into a failed solve: end the run instead
+            raise KeyboardInterrupt from None
         status = opti.stats().get("return_status", "failed")
         value = float(opti.debug.value(opti.f))
     return {"scenario": scenario.name, "ise": value, "status": status, "n_steps": N,

@@ -178,7 +178,8 @@ def core_scaling(rounds: int = 6, seconds: float = 1.0) -> dict:
             "both": float(np.median(both))}
 
 
-def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout, repeats: int = 2):
+def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout, repeats: int = 2,
+                cold: bool = False):
     """Each study with n_jobs = 1 and 2: wall times, speed-up, and every row's contacts and ISE per set.
 
     The two settings alternate ``repeats`` times (1, 2, 1, 2, ...): a shared machine's speed drifts by
@@ -186,7 +187,14 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     of each would read as a speed-up or a slow-down.  Two estimates are given: the fastest run of
     each, and the median over the adjacent pairs (a 1-job run and the 2-job run after it) of their
     ratio, with the lowest and highest pair.
+
+    By default the studies run in this process, as several studies in one Python session do: the
+    first 1-job run pays the imports and kernel loads of this process, the first 2-job run those of
+    its worker, and later runs of either find them done.  With ``cold`` every run is a new
+    ``smc-tune`` process, timed from its start to its end: what a command-line user waits for,
+    imports included.
     """
+    import subprocess
     import tempfile
 
     import yaml
@@ -206,16 +214,27 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
                 with open(p, "w") as fh:
                     yaml.safe_dump(d, fh)
                 load_study(p)
+                res = os.path.join(tmp, "out")
                 t0 = time.perf_counter()
-                summaries[n_jobs] = run_study(p, quiet=True, out=os.path.join(tmp, "out"))
-                every[n_jobs].append(time.perf_counter() - t0)
+                if cold:
+                    proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", p, "--quiet", "--out", res],
+                                          capture_output=True, text=True)
+                    every[n_jobs].append(time.perf_counter() - t0)
+                    if proc.returncode != 0:
+                        raise RuntimeError(f"smc-tune {path} (n_jobs {n_jobs}) failed: {proc.stderr.strip()}")
+                    with open(os.path.join(res, "summary.json")) as fh:
+                        summaries[n_jobs] = json.load(fh)
+                else:
+                    summaries[n_jobs] = run_study(p, quiet=True, out=res)
+                    every[n_jobs].append(time.perf_counter() - t0)
                 walls[n_jobs] = min(every[n_jobs])
         s = summaries[2]
         n_eval = sum(o["n_evaluations"] for o in s["optimizers"]) + sum(
             sw["points"] for sw in s["sweeps"].values())
         runs = "; ".join(f"n_jobs={k}: " + ", ".join(f"{w:.1f}" for w in every[k]) + " s" for k in (1, 2))
         pairs = [a / b for a, b in zip(every[1], every[2])]
-        print(f"\n{data['name']}: {n_eval} evaluations; n_jobs=1 {walls[1]:.2f} s, n_jobs=2 {walls[2]:.2f} s, "
+        how = " (each run a new smc-tune process)" if cold else ""
+        print(f"\n{data['name']}{how}: {n_eval} evaluations; n_jobs=1 {walls[1]:.2f} s, n_jobs=2 {walls[2]:.2f} s, "
               f"speed-up {walls[1] / walls[2]:.2f} (fastest of each); pair by pair: median "
               f"{float(np.median(pairs)):.2f}, {min(pairs):.2f} to {max(pairs):.2f} over {len(pairs)} pairs "
               f"(every run: {runs})", file=out)
@@ -223,7 +242,7 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
         same = all(json.dumps(a.get("test"), sort_keys=True) == json.dumps(b.get("test"), sort_keys=True)
                    and a["gains"] == b["gains"] for a, b in zip(summaries[1]["optimizers"], s["optimizers"]))
         print(f"  identical results for n_jobs 1 and 2: {same}", file=out)
-        rows.append({"study": data["name"], "wall_1": walls[1], "wall_2": walls[2], "runs_1": every[1],
+        rows.append({"study": data["name"], "cold": cold, "wall_1": walls[1], "wall_2": walls[2], "runs_1": every[1],
                      "runs_2": every[2], "speedup": walls[1] / walls[2], "pair_speedups": pairs,
                      "pair_speedup_median": float(np.median(pairs)), "identical": same})
     return rows
@@ -263,6 +282,8 @@ def main(argv=None) -> int:
                     help="plant profile of the realistic rows, set beside the ideal plant (default burger)")
     ap.add_argument("--studies", default="studies/paper_circle.yaml,studies/paper_sweep.yaml",
                     help="study: the study files, comma-separated (default: the two shipped ones)")
+    ap.add_argument("--cold", action="store_true",
+                    help="study: run each study as a new smc-tune process (imports included), not in this one")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     a = ap.parse_args(argv)
     if a.what == "study":
@@ -270,7 +291,7 @@ def main(argv=None) -> int:
         missing = [x for x in paths if not os.path.isfile(x)]
         if missing:
             ap.error(f"no such study file: {', '.join(missing)}")
-        rows = run_studies(paths, repeats=a.repeats or 2)
+        rows = run_studies(paths, repeats=a.repeats or 2, cold=a.cold)
         if a.json:
             print(json.dumps(rows, indent=2))
         return 0

@@ -466,7 +466,12 @@ def main(argv=None) -> int:
         pass
     code_of = lambda: 143 if errors.received_signal == "SIGTERM" else 130
     try:
-        return handler(a)
+        try:
+            return handler(a)
+        finally:
+            from .pool import shutdown_workers
+
+            shutdown_workers()  # at once: an idle pool left to the interpreter's exit takes 0.6 s to stop
     except Interrupted as exc:
         print(f"smc-tune: {exc}", file=sys.stderr)
         return code_of()

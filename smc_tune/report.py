@@ -40,18 +40,14 @@ _FIG_SECONDS = {"_fig_overlay": 1.1, "_fig_landscape": 1.1, "_fig_convergence": 
 
 
 def _draw(figs, n_jobs: int) -> None:
-    """Draw ``(function, arguments)`` figures, on up to ``n_jobs`` processes (joblib; each figure is
-    independent of the others, so the order does not matter: the longest go first, so that no process
-    is left drawing a long one alone at the end)."""
+    """Draw ``(function, arguments)`` figures on up to ``n_jobs`` lanes (this process and workers:
+    :func:`smc_tune.pool.run_lanes`).  Each figure is independent of the others, so the order does not
+    matter: the longest go first, so that no lane is left drawing a long one alone at the end."""
+    from .pool import run_lanes
+
     figs = sorted(figs, key=lambda f: -_FIG_SECONDS.get(getattr(f[0], "__name__", ""), 0.5))
     n = max(1, min(int(n_jobs or 1), len(figs), os.cpu_count() or 1))
-    if n == 1:
-        for fn, args in figs:
-            fn(*args)
-        return
-    from joblib import Parallel, delayed
-
-    Parallel(n_jobs=n, backend="loky")(delayed(fn)(*args) for fn, args in figs)
+    run_lanes(figs, n, lambda k, r: None)
 
 
 def _read_csv(path: Path) -> dict:

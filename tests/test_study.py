@@ -304,26 +304,6 @@ def test_shared_arguments_are_pickled_once_and_read_once_per_worker():
     assert len(T._KEPT) == T._KEEP
 
 
-def test_the_worker_pool_is_killed_at_the_end_not_torn_down_one_by_one():
-    """The study's pool (joblib's) is the one stopped, and its idle workers are killed (SIGKILL), not asked
-    to finish their interpreters (0.6 s at the end of every two-job study)."""
-    import os
-    import signal
-
-    from joblib import Parallel, delayed
-    from joblib.externals.loky import get_reusable_executor
-
-    from smc_tune.study.runner import _shutdown_workers
-
-    pids = set(Parallel(n_jobs=2, backend="loky")(delayed(os.getpid)() for _ in range(4)))
-    procs = list(get_reusable_executor(reuse=True)._processes.values())
-    assert {p.pid for p in procs} >= pids
-    _shutdown_workers()
-    assert [p.exitcode for p in procs] == [-signal.SIGKILL] * len(procs)
-    assert Parallel(n_jobs=2, backend="loky")(delayed(abs)(-i) for i in range(3)) == [0, 1, 2]  # a new pool
-    _shutdown_workers()
-
-
 def test_a_task_takes_the_cores_no_other_task_is_using(tmp_path, monkeypatch):
     """core_share: n_jobs // (tasks running now), at least 1, and 1 outside a study; a scoring task asks it
     for its simulator's kernel threads (both cores when it is the last one running)."""

@@ -20,6 +20,7 @@ from .. import __version__
 from ..controller import GAIN_NAMES
 from ..errors import InputError, Interrupted
 from ..plant import load_profile
+from ..pool import shutdown_workers
 from . import tasks as T
 from .journal import Lock, check_identity, identity, read_journal, repair_journal, write_identity
 from .schema import SET_NAMES, Study, SweepSpec, load_study
@@ -183,7 +184,10 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
 
     Without ``resume`` the folder's previous outputs are removed first; with it
     the journal must be this study's (:func:`study_identity`).  A lock keeps a
-    second run out of the folder while this one runs.
+    second run out of the folder while this one runs.  With ``n_jobs`` above 1
+    the worker processes stay up for the next study in this process (joblib's
+    convention: :func:`smc_tune.pool.shutdown_workers` stops them), and are
+    killed if the study fails or is interrupted.
     """
     study = load_study(path)
     spec = study.spec
@@ -194,23 +198,11 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         raise InputError(f"cannot create the results folder {out}: {exc.strerror}") from None
     try:
         return _run_locked(study, out, resume, quiet)
+    except BaseException:
+        shutdown_workers()  # no worker goes on with a failed or interrupted study's tasks
+        raise
     finally:
         lock.release()
-        _shutdown_workers()
-
-
-def _shutdown_workers() -> None:
-    """Stop joblib's reusable worker pool (its processes and shared-memory folders) once a study ends.
-
-    ``reuse=True`` takes the pool joblib made: without it loky would see other
-    settings than joblib's, stop that pool the slow way (each idle worker tears
-    its interpreter down: 0.6 s) and hand back a new, empty one to kill."""
-    try:
-        from joblib.externals.loky import get_reusable_executor
-
-        get_reusable_executor(reuse=True).shutdown(wait=True, kill_workers=True)
-    except Exception:  # no pool was started, or it is gone already
-        pass
 
 
 def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:

@@ -40,36 +40,39 @@ TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u"
 
 
 def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times: list | None = None):
-    """Run ``(label, fn, args)`` tasks with joblib, with a progress bar over finished tasks.
+    """Run ``(label, fn, args)`` tasks on ``n_jobs`` lanes, with a progress bar over finished tasks.
 
-    Tasks are dispatched longest first (``costs``), so that a long task does not
-    start last and leave the other workers idle; results come back in task order.
-    ``times``, if given, receives ``(label, start, seconds)`` of each task as it
-    ends (``start`` on the :func:`time.time` clock, the same in every local worker).
+    On the local backend the lanes are this process and ``n_jobs - 1`` joblib
+    (loky) workers (:func:`smc_tune.pool.run_lanes`); on Dask, the cluster's
+    workers.  Tasks are dispatched longest first (``costs``), so that a long
+    task does not start last and leave the other lanes idle; results come back
+    in task order.  ``times``, if given, receives ``(label, start, seconds)`` of
+    each task as it ends (``start`` on the :func:`time.time` clock, the same in
+    every local process).
     """
-    from joblib import Parallel, delayed, parallel_backend
     from tqdm import tqdm
+
+    from ..pool import run_lanes
 
     n_jobs = min(study.spec.n_jobs, max(1, len(tasks)))
     bar = tqdm(total=len(tasks), desc=f"{study.name} {desc}", unit="task", disable=quiet, file=sys.stderr)
     results = [None] * len(tasks)
 
-    def consume(gen):
-        for i, r, start, took in gen:
-            results[i] = r
-            if times is not None:
-                times.append((tasks[i][0], start, took))
-            bar.update(1)
-            bar.set_postfix_str(tasks[i][0])
+    def record(i, r, start, took):
+        results[i] = r
+        if times is not None:
+            times.append((tasks[i][0], start, took))
+        bar.update(1)
+        bar.set_postfix_str(tasks[i][0])
 
     order = sorted(range(len(tasks)), key=lambda i: -(costs[i] if costs else 0.0))
     running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
     share = (running, n_jobs) if running else None
     sent: dict = {}  # id -> Shared: the study and the case lists are pickled once, not once per task
-    calls = (delayed(_indexed)(i, share, tasks[i][1], *_shared_args(tasks[i][2], sent)) for i in order)
     try:
         if study.spec.backend == "dask":
             from distributed import Client, LocalCluster
+            from joblib import Parallel, delayed, parallel_backend
 
             if study.spec.dask_scheduler:
                 client = Client(study.spec.dask_scheduler)
@@ -78,17 +81,19 @@ def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times:
                 cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
                                        dashboard_address=None)
                 client = Client(cluster)
+            calls = (delayed(_indexed)(i, share, tasks[i][1], *_shared_args(tasks[i][2], sent)) for i in order)
             try:
                 with parallel_backend("dask"):
-                    consume(Parallel(n_jobs=n_jobs, return_as="generator_unordered")(calls))
+                    for out in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(calls):
+                        record(*out)
             finally:
                 client.close()
                 if cluster is not None:
                     cluster.close()
-        elif n_jobs == 1:
-            consume(_indexed(i, share, tasks[i][1], *tasks[i][2]) for i in order)
         else:
-            consume(Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(calls))
+            calls = [(_indexed, (i, share, tasks[i][1], *tasks[i][2])) for i in order]
+            run_lanes(calls, n_jobs, lambda k, out: record(*out),
+                      for_workers=lambda a: a[:3] + _shared_args(a[3:], sent))
     finally:
         bar.close()
         if running:

@@ -1,0 +1,154 @@
+"""Independent calls on ``n_jobs`` lanes: this process and ``n_jobs - 1`` worker processes.
+
+A study's main process has nothing else to do while its tasks run, and it is
+warm: its imports are done (pycma alone takes 2-3 s, with scipy.stats and
+matplotlib) and its compiled kernels are loaded, while a new worker spends its
+first seconds on both.  So it takes tasks itself: ``n_jobs`` 2 starts one
+worker (loky, the process pool under joblib) and the main process begins
+the first task at once.  Each lane takes the next call in the
+given order as soon as it is free, so a caller that orders its calls longest
+first gets the balance of a shared queue.
+
+Calls must be independent and deterministic: which lane runs a call changes
+the wall time only.  Every call is pickled for the workers before the first one
+runs, so a call the main process runs cannot change what a worker receives.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import pickle
+import threading
+from concurrent.futures.process import BrokenProcessPool
+
+__all__ = ["run_lanes", "shutdown_workers"]
+
+#: Thread-pool variables a worker gets, as joblib's loky backend sets them (cores // lanes each).
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+#: Seconds an idle worker waits for more work before it ends (joblib's default).
+IDLE_TIMEOUT = 300
+
+
+_pool: dict = {}  # the worker pool of this process: {"key": (workers, env), "executor": ...}
+
+
+def _executor(n_workers: int, n_lanes: int):
+    """This process's worker pool (loky), made once and kept while its size and settings stay the same.
+
+    It is the toolkit's own, not joblib's reusable one, so that a program that
+    also uses ``joblib.Parallel`` keeps its pool and ours apart."""
+    from joblib.externals.loky import ProcessPoolExecutor
+
+    per = str(max(1, (os.cpu_count() or 1) // n_lanes))
+    env = {v: os.environ.get(v, per) for v in _THREAD_VARS}
+    key = (n_workers, tuple(sorted(env.items())))
+    ex = _pool.get("executor")
+    if ex is not None and _pool["key"] != key:
+        shutdown_workers()
+        ex = None
+    if ex is None:
+        ex = ProcessPoolExecutor(max_workers=n_workers, timeout=IDLE_TIMEOUT, env=env)
+        _pool.update(key=key, executor=ex)
+    return ex
+
+
+def _call(payload: bytes):
+    fn, args = pickle.loads(payload)
+    return fn(*args)
+
+
+def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
+    """Run ``calls``, a list of ``(function, args)``, on ``n_jobs`` lanes; ``on_done(k, result)`` for each.
+
+    The lanes take the calls in list order: this process the first, a worker
+    the second, and then whichever lane is free the next.  ``on_done`` is called
+    as each call ends, from this thread or from the thread that feeds the
+    workers, never from two at once.  ``for_workers(args)``, if given, is what
+    a worker receives instead of ``args`` (for instance arguments pickled once
+    for all the calls); this process always gets ``args`` itself.
+
+    The first error raised by a call, in any lane, is raised here once this
+    process's own call has ended (a running call cannot be stopped); no
+    further call is started after it.  On an interrupt the workers keep their
+    current call: :func:`shutdown_workers` ends them.
+    """
+    calls = list(calls)
+    n_jobs = max(1, min(int(n_jobs), len(calls)))
+    if n_jobs == 1:
+        for k, (fn, args) in enumerate(calls):
+            on_done(k, fn(*args))
+        return
+    prepare = for_workers or (lambda a: a)
+    payloads = [pickle.dumps((fn, prepare(args)), protocol=pickle.HIGHEST_PROTOCOL) for fn, args in calls]
+    executor = _executor(n_jobs - 1, n_jobs)
+    todo = collections.deque(range(len(calls)))
+    lock = threading.Lock()
+    stop = threading.Event()
+    failures: list = []
+
+    def take():
+        with lock:
+            return todo.popleft() if todo and not stop.is_set() else None
+
+    def finish(k, result):
+        with lock:
+            if not stop.is_set():  # (after an error the caller no longer listens)
+                on_done(k, result)
+
+    def feed():
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        running: dict = {}
+        try:
+            while True:
+                while len(running) < n_jobs - 1:
+                    k = take()
+                    if k is None:
+                        break
+                    running[executor.submit(_call, payloads[k])] = k
+                if not running:
+                    return
+                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for f in done:
+                    finish(running.pop(f), f.result())
+        except BaseException as exc:  # the call's own error (or a lost worker): raised in the main thread
+            failures.append(exc)
+            stop.set()
+            if isinstance(exc, BrokenProcessPool):  # a worker died (killed, out of memory): a new pool next time
+                _pool.pop("executor", None)
+
+    mine = take()  # this process's first call, before a worker can take it
+    feeder = threading.Thread(target=feed, name="smc_tune-lanes", daemon=True)
+    feeder.start()
+    try:
+        k = mine
+        while k is not None:
+            fn, args = calls[k]
+            finish(k, fn(*args))
+            k = take()
+        feeder.join()
+    except BaseException:
+        stop.set()
+        raise
+    if failures:
+        raise failures[0]
+
+
+def shutdown_workers() -> None:
+    """Stop the worker pool, killing its workers at once (SIGKILL: an idle worker has nothing to save).
+
+    The pool outlives a :func:`run_lanes` call: the next call (the next phase,
+    the report, the next study in this process) finds its workers warm, with
+    their imports done, for up to :data:`IDLE_TIMEOUT` seconds idle.  The
+    command line stops it when a command ends (left to the interpreter's exit,
+    each idle worker would tear its interpreter down: 0.6 s), a study when it
+    fails or is interrupted."""
+    ex = _pool.pop("executor", None)
+    _pool.pop("key", None)
+    if ex is not None:
+        try:
+            ex.shutdown(wait=True, kill_workers=True)
+        except Exception:  # a pool whose workers are gone already
+            pass

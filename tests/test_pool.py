@@ -1,0 +1,89 @@
+"""smc_tune.pool.run_lanes: this process and n_jobs - 1 workers take the calls in order, every result once."""
+
+import math
+import os
+import time
+
+import pytest
+
+from smc_tune.pool import run_lanes, shutdown_workers
+
+
+def _run(calls, n_jobs):
+    got = {}
+
+    def done(k, r):
+        assert k not in got  # every call once
+        got[k] = r
+
+    run_lanes(calls, n_jobs, done)
+    return got
+
+
+def test_two_lanes_are_this_process_and_one_worker_and_every_result_comes_back():
+    # Call 0 (this process's) sleeps, so the worker surely takes call 1; the rest go to whichever is free.
+    calls = [(time.sleep, (0.5,)), (os.getpid, ())] + [(os.getpid, ())] * 6 + [(math.factorial, (k,)) for k in
+                                                                              range(12)]
+    got = _run(calls, 2)
+    assert sorted(got) == list(range(len(calls)))
+    assert got[1] != os.getpid()  # a worker's
+    assert {got[k] for k in range(1, 8)} <= {os.getpid(), got[1]}  # no third process: 2 lanes
+    assert [got[8 + k] for k in range(12)] == [math.factorial(k) for k in range(12)]
+    shutdown_workers()
+
+
+def test_one_lane_runs_everything_here_in_order():
+    seen = []
+    run_lanes([(os.getpid, ())] * 3 + [(math.factorial, (5,))], 1, lambda k, r: seen.append((k, r)))
+    assert seen == [(0, os.getpid()), (1, os.getpid()), (2, os.getpid()), (3, 120)]
+
+
+def test_workers_get_the_thread_limits_joblib_gives():
+    got = _run([(time.sleep, (0.5,)), (os.getenv, ("OMP_NUM_THREADS",))], 2)
+    assert got[1] == os.environ.get("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // 2)))
+    shutdown_workers()
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_an_error_in_any_lane_is_raised_here(n_jobs):
+    # Call 1 fails (in the worker, with two lanes); nothing after the error is reported as done.
+    with pytest.raises(ValueError, match="math domain error"):
+        run_lanes([(time.sleep, (0.3,)), (math.sqrt, (-1.0,))], n_jobs, lambda k, r: None)
+    with pytest.raises(ValueError, match="math domain error"):  # this process's own call
+        run_lanes([(math.sqrt, (-1.0,)), (time.sleep, (0.3,))], n_jobs, lambda k, r: None)
+    shutdown_workers()
+
+
+def test_the_pool_outlives_a_call_until_it_is_shut_down():
+    """The next call finds the same worker, warm (imports done); shutdown_workers kills it (SIGKILL)."""
+    import signal
+
+    from smc_tune import pool
+
+    first = _run([(time.sleep, (0.5,)), (os.getpid, ())], 2)[1]
+    again = _run([(time.sleep, (0.5,)), (os.getpid, ())], 2)[1]
+    assert again == first != os.getpid()
+    procs = list(pool._pool["executor"]._processes.values())
+    assert [p.pid for p in procs] == [first]
+    shutdown_workers()
+    assert [p.exitcode for p in procs] == [-signal.SIGKILL]
+    assert _run([(time.sleep, (0.5,)), (os.getpid, ())], 2)[1] not in (first, os.getpid())  # a new one
+    shutdown_workers()
+
+
+def test_a_worker_that_dies_is_an_error_here_and_the_next_call_gets_a_new_pool():
+    from concurrent.futures.process import BrokenProcessPool
+
+    with pytest.raises(BrokenProcessPool):
+        run_lanes([(time.sleep, (0.5,)), (os._exit, (3,))], 2, lambda k, r: None)
+    assert _run([(time.sleep, (0.5,)), (math.factorial, (6,))], 2)[1] == 720
+    shutdown_workers()
+
+
+def test_joblib_keeps_its_own_pool_beside_ours():
+    from joblib import Parallel, delayed
+
+    ours = _run([(time.sleep, (0.5,)), (os.getpid, ())], 2)[1]
+    assert Parallel(n_jobs=2, backend="loky")(delayed(math.factorial)(k) for k in range(5)) == [1, 1, 2, 6, 24]
+    assert _run([(time.sleep, (0.5,)), (os.getpid, ())], 2)[1] == ours  # ours untouched by joblib's
+    shutdown_workers()
