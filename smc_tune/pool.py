@@ -17,8 +17,10 @@ runs, so a call the main process runs cannot change what a worker receives.
 from __future__ import annotations
 
 import collections
+import contextlib
 import os
 import pickle
+import signal
 import threading
 from concurrent.futures.process import BrokenProcessPool
 
@@ -147,8 +149,13 @@ def shutdown_workers() -> None:
     fails or is interrupted."""
     ex = _pool.pop("executor", None)
     _pool.pop("key", None)
-    if ex is not None:
-        try:
-            ex.shutdown(wait=True, kill_workers=True)
-        except Exception:  # a pool whose workers are gone already
-            pass
+    if ex is None:
+        return
+    # The workers are killed first and the pool then finds them gone (loky's path for a broken pool):
+    # shutdown(kill_workers=True) with a call still queued trips over its own bookkeeping (a KeyError
+    # in loky's manager thread, printed as a traceback).
+    for pid in list(getattr(ex, "_processes", {})):
+        with contextlib.suppress(OSError):
+            os.kill(pid, getattr(signal, "SIGKILL", signal.SIGTERM))
+    with contextlib.suppress(Exception):  # a pool whose workers are gone already
+        ex.shutdown(wait=True)

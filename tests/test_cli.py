@@ -63,3 +63,28 @@ def test_the_study_bench_refuses_a_missing_study_file(capsys):
     with pytest.raises(SystemExit) as exc:
         bench_main(["study", "--studies", "no/such/study.yaml"])
     assert exc.value.code == 2 and "no such study file: no/such/study.yaml" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cold", [False, True])
+def test_the_study_bench_times_both_settings_and_finds_the_same_results(tmp_path, cold):
+    """n_jobs 1 and 2 alternate; the speed-up is the ratio of the walls, pair by pair too; with --cold each run
+    is a new smc-tune process (its summary read from its folder)."""
+    import io
+
+    import yaml
+
+    from smc_tune.bench import run_studies
+
+    study = {"name": "benchy", "seed": 1, "config": {"profile": "ideal"},
+             "scenarios": {"train": ["point_regulation"], "test": ["paper_circle_free"]},
+             "optimizers": [{"method": "cma-es", "budget": 6, "options": {"popsize": 6}}],
+             "analysis": {"bound": False, "sensitivity": False, "report": False, "traces": False}}
+    p = tmp_path / "b.yaml"
+    p.write_text(yaml.safe_dump(study))
+    text = io.StringIO()
+    (row,) = run_studies((str(p),), out=text, repeats=1, cold=cold)
+    assert row["cold"] is cold and row["identical"]
+    assert len(row["runs_1"]) == len(row["runs_2"]) == 1 and min(row["runs_1"] + row["runs_2"]) > 0
+    assert row["speedup"] == pytest.approx(row["wall_1"] / row["wall_2"]) == row["pair_speedups"][0]
+    assert "identical results for n_jobs 1 and 2: True" in text.getvalue()
+    assert ("new smc-tune process" in text.getvalue()) is cold
