@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: e7e1365989437857018101a2993edf48d9e6070545982eefc93fcbcec36bca42
 # toolkit_version: 0.1.0
-# date: 2026-12-17T00:22:50+00:00
+# date: 2026-12-17T00:49:37+00:00
 # result: cma-es
 # method: cma-es
 # seed: 1
