@@ -4,10 +4,10 @@ A study's main process has nothing else to do while its tasks run, and it is
 warm: its imports are done (pycma alone takes 2-3 s, with scipy.stats and
 matplotlib) and its compiled kernels are loaded, while a new worker spends its
 first seconds on both.  So it takes tasks itself: ``n_jobs`` 2 starts one
-worker (loky, the process pool under joblib) and the main process begins
-the first task at once.  Each lane takes the next call in the
-given order as soon as it is free, so a caller that orders its calls longest
-first gets the balance of a shared queue.
+worker (loky, the process pool under joblib) and the main process begins the
+first task at once.  Each lane takes the next call in the given order as soon
+as it is free, so a caller that orders its calls longest first gets the
+balance of a shared queue.
 
 Calls must be independent and deterministic: which lane runs a call changes
 the wall time only.  Every call is pickled for the workers before the first one
@@ -118,8 +118,8 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
         except BaseException as exc:  # the call's own error (or a lost worker): raised in the main thread
             failures.append(exc)
             stop.set()
-            if isinstance(exc, BrokenProcessPool):  # a worker died (killed, out of memory): a new pool next time
-                _pool.pop("executor", None)
+            if isinstance(exc, BrokenProcessPool) and _pool.get("executor") is executor:
+                _pool.clear()  # a worker died (killed, out of memory): a new pool next time
 
     mine = take()  # this process's first call, before a worker can take it
     feeder = threading.Thread(target=feed, name="smc_tune-lanes", daemon=True)
