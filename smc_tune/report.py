@@ -46,8 +46,7 @@ def _draw(figs, n_jobs: int) -> None:
     from .pool import run_lanes
 
     figs = sorted(figs, key=lambda f: -_FIG_SECONDS.get(getattr(f[0], "__name__", ""), 0.5))
-    n = max(1, min(int(n_jobs or 1), len(figs), os.cpu_count() or 1))
-    run_lanes(figs, n, lambda k, r: None)
+    run_lanes(figs, min(int(n_jobs or 1), os.cpu_count() or 1), lambda k, r: None)  # (at most a lane per figure)
 
 
 def _read_csv(path: Path) -> dict:
