@@ -6,7 +6,7 @@
 It subscribes to ``odom`` (nav_msgs/Odometry) and ``scan`` (sensor_msgs/LaserScan, with the
 sensor-data QoS profile the LDS-01 driver publishes with) and publishes ``cmd_vel``
 (geometry_msgs/Twist) at the exported control rate.  It declares exactly the parameters
-smc_tune exports (names and types from ``smc_tune.export.PARAMETERS``; the exporter writes them
+smc_tune exports (names and types from ``smc_tune.results.export.PARAMETERS``; the exporter writes them
 for ``/**``, any node name), plus its safety parameters:
 
 ``safety.max_odom_age`` (0.25 s), ``safety.max_scan_age`` (0.5 s)
@@ -17,7 +17,7 @@ for ``/**``, any node name), plus its safety parameters:
     the exported reference assumes the robot starts at ``reference.start``; it is moved
     rigidly to the robot's pose at the first command, whatever the odometry frame.
 
-The decisions are :class:`smc_tune.deploy.SafeController`'s (plain Python, tested without ROS);
+The decisions are :class:`smc_tune.model.deploy.SafeController`'s (plain Python, tested without ROS);
 this file is only the ROS shell.  On shutdown a zero command is sent, whatever happens.
 """
 
@@ -29,9 +29,9 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 
 from smc_tune import AvoidanceSettings, ControllerSettings, Gains, SMCController
-from smc_tune.bag import _yaw
-from smc_tune.deploy import SafeController, SafetyConfig
-from smc_tune.export import PARAMETERS, reference_of
+from smc_tune.model.deploy import SafeController, SafetyConfig
+from smc_tune.model.params import PARAMETERS, reference_of
+from smc_tune.recordings.bag import _yaw
 
 # ROS 2 needs a typed default for every declared parameter.
 _DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}

@@ -26,15 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import ControllerSettings
 from .errors import InputError
-from .ops import SCALAR
-from .plant import load_profile
-from .scenario import load_scenario
+from .model.controller import ControllerSettings
+from .model.ops import SCALAR
+from .model.plant import load_profile
+from .model.scenario import load_scenario
 from .sim import SimConfig, Simulator, simulate
 from .sim.model import Layout, Structure, physics_step
+from .tuning.baseline import paper_gains
 
-PAPER_GAINS = (1.0, 0.5, 1e-6, 0.02)
+#: The paper's hand-tuned gains with the documented k (smc_tune/model/data/paper_baseline.yaml).
+PAPER_GAINS = tuple(paper_gains().as_array())
 
 
 def scalar_loop(scenario, cfg: SimConfig, gains, seconds: float | None = None) -> tuple[int, float]:
@@ -199,7 +201,8 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
 
     import yaml
 
-    from .study import format_summary, load_study, run_study
+    from .study import format_summary, load_result, load_study
+    from .workflow import run_study
 
     rows = []
     for path in paths:
@@ -222,15 +225,13 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
                     every[n_jobs].append(time.perf_counter() - t0)
                     if proc.returncode != 0:
                         raise RuntimeError(f"smc-tune {path} (n_jobs {n_jobs}) failed: {proc.stderr.strip()}")
-                    with open(os.path.join(res, "summary.json")) as fh:
-                        summaries[n_jobs] = json.load(fh)
+                    summaries[n_jobs] = load_result(res)
                 else:
                     summaries[n_jobs] = run_study(p, quiet=True, out=res)
                     every[n_jobs].append(time.perf_counter() - t0)
                 walls[n_jobs] = min(every[n_jobs])
         s = summaries[2]
-        n_eval = sum(o["n_evaluations"] for o in s["optimizers"]) + sum(
-            sw["points"] for sw in s["sweeps"].values())
+        n_eval = sum(o.n_evaluations for o in s.optimizers) + sum(sw.points for sw in s.sweeps.values())
         runs = "; ".join(f"n_jobs={k}: " + ", ".join(f"{w:.1f}" for w in every[k]) + " s" for k in (1, 2))
         pairs = [a / b for a, b in zip(every[1], every[2])]
         how = " (each run a new smc-tune process)" if cold else ""
@@ -239,8 +240,8 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
               f"{float(np.median(pairs)):.2f}, {min(pairs):.2f} to {max(pairs):.2f} over {len(pairs)} pairs "
               f"(every run: {runs})", file=out)
         print(format_summary(s), file=out)
-        same = all(json.dumps(a.get("test"), sort_keys=True) == json.dumps(b.get("test"), sort_keys=True)
-                   and a["gains"] == b["gains"] for a, b in zip(summaries[1]["optimizers"], s["optimizers"]))
+        same = all(a.model_dump_json(include={"test", "gains"}) == b.model_dump_json(include={"test", "gains"})
+                   for a, b in zip(summaries[1].optimizers, s.optimizers))  # (as JSON: NaN-aware)
         print(f"  identical results for n_jobs 1 and 2: {same}", file=out)
         rows.append({"study": data["name"], "cold": cold, "wall_1": walls[1], "wall_2": walls[2], "runs_1": every[1],
                      "runs_2": every[2], "speedup": walls[1] / walls[2], "pair_speedups": pairs,

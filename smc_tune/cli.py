@@ -128,8 +128,8 @@ def _parser() -> argparse.ArgumentParser:
 def _cmd_simulate(a) -> int:
     from dataclasses import replace
 
-    from .plant import load_profile
-    from .scenario import load_scenario
+    from .model.plant import load_profile
+    from .model.scenario import load_scenario
     from .sim import SimConfig, metric_docs
 
     gains, settings = _controller_of(a)
@@ -171,19 +171,18 @@ def _cmd_simulate(a) -> int:
 
 def _simulate_family(a, gains, cfg) -> int:
     """``simulate --family``: the controller on n members of a family, summarised."""
-    import yaml
     from pydantic import ValidationError
 
-    from .check import family_from, simulate_cases
     from .errors import format_validation_error, load_yaml
-    from .family import FamilySpec, draw_cases
-    from .objective import CostSpec, judge
+    from .model.family import FamilySpec, draw_cases
+    from .results.check import family_from, simulate_cases
+    from .tuning.objective import CostSpec, judge
 
     p = Path(a.family)
     if p.is_dir():
-        from .check import _summary
+        from .study.result import load_result
 
-        name, fam, _ = family_from(_summary(p))
+        name, fam, _ = family_from(load_result(p))
         if fam is None:
             raise InputError(f"{p}: the study has no family")
     else:
@@ -220,20 +219,20 @@ def _simulate_family(a, gains, cfg) -> int:
 
 def _controller_of(a):
     """``(gains, settings)`` of ``--gains-file`` (its rule and settings too) or ``--gains`` (the paper's)."""
-    from .baseline import paper_gains
-    from .controller import ControllerSettings
+    from .model.controller import ControllerSettings
+    from .tuning.baseline import paper_gains
 
     if a.gains is not None and a.gains_file is not None:
         raise InputError("give --gains or --gains-file, not both")
     if a.gains_file is not None:
-        from .export import load_gains
+        from .model.controller import load_gains
 
         return load_gains(a.gains_file, with_settings=True)
     return (paper_gains() if a.gains is None else _parse_gains(a.gains)), ControllerSettings()
 
 
 def _parse_gains(text):
-    from .controller import Gains
+    from .model.controller import Gains
 
     try:
         return Gains.parse(text)
@@ -242,7 +241,7 @@ def _parse_gains(text):
 
 
 def _cmd_scenarios(a) -> int:
-    from .scenario import list_scenarios, load_scenario
+    from .model.scenario import list_scenarios, load_scenario
 
     for name in list_scenarios():
         print(f"{name:<20} {load_scenario(name).description}")
@@ -250,7 +249,7 @@ def _cmd_scenarios(a) -> int:
 
 
 def _cmd_profiles(a) -> int:
-    from .plant import list_profiles, read_profile
+    from .model.plant import list_profiles, read_profile
 
     for name in list_profiles():
         print(f"{name:<12} {read_profile(name).description}")
@@ -258,14 +257,14 @@ def _cmd_profiles(a) -> int:
 
 
 def _cmd_study(a) -> int:
-    from .study import run_study
+    from .workflow import run_study
 
     run_study(a.study, resume=a.resume, quiet=a.quiet, out=a.out)
     return 0
 
 
 def _cmd_report(a) -> int:
-    from .report import write_report
+    from .results.report import write_report
 
     print(write_report(a.results))
     return 0
@@ -281,15 +280,15 @@ def _topic_args(s) -> None:
 
 
 def _read_bag(a):
-    from .bag import read_bag
+    from .recordings.bag import read_bag
 
     return read_bag(a.bag, cmd_topic=a.cmd_topic, odom_topic=a.odom_topic, scan_topic=a.scan_topic,
                     truth_topic=a.truth_topic, truth_frame=a.truth_frame)
 
 
 def _cmd_calibrate(a) -> int:
-    from .calibrate import calibrate, write_profile
-    from .plant import load_profile
+    from .model.plant import load_profile
+    from .recordings.calibrate import calibrate, write_profile
 
     if a.boot < 20:
         raise InputError("--boot must be at least 20")
@@ -313,9 +312,9 @@ def _cmd_calibrate(a) -> int:
 
 
 def _cmd_record(a) -> int:
-    from .plant import load_profile
-    from .record import record_run
-    from .scenario import load_scenario
+    from .model.plant import load_profile
+    from .model.scenario import load_scenario
+    from .recordings.record import record_run
     from .sim import SimConfig
 
     if a.results is not None:
@@ -337,45 +336,35 @@ def _say_recorded(path, case, run) -> None:
 
 def _record_results(a) -> int:
     """One bag per row of a study's summary, on member ``--case`` of its test family."""
-    from .check import _summary, family_from
-    from .controller import ControllerSettings, with_rule
-    from .family import draw_member
-    from .lidar import LidarConfig
-    from .plant import PlantConfig
-    from .record import record_run
-    from .robot import RobotConfig
+    from .model.controller import with_rule
+    from .model.family import draw_member
+    from .recordings.record import record_run
+    from .results.check import family_from
     from .sim import SimConfig
-    from .study.selection import all_rows
+    from .study.result import load_result
 
     res = Path(a.results)
-    summary = _summary(res)
-    name, fam, _ = family_from(summary)
-    cfgd = summary["config"]
-    plant = PlantConfig(**cfgd["plant"])
+    result = load_result(res)
+    name, fam, _ = family_from(result)
     if fam is None:
         raise InputError(f"{res}: the study has no family to take a case from; record one scenario with --scenario")
-    seed_part = next(p["seed"] for s in ("test", "validation", "train")
-                     for p in summary["sets"].get(s, {}).get("parts", []) if p.get("family") == name)
+    seed_part = next(p.seed for s in ("test", "validation", "train") for p in result.parts(s) if p.family == name)
     if a.case < 0:
         raise InputError("--case must be 0 or more")
-    case = draw_member(fam, seed_part, a.case, plant, name=name)
-    from .controller import AvoidanceSettings
-
-    c = dict(cfgd["controller"])
-    base = ControllerSettings(**{**c, "avoidance": AvoidanceSettings(**c["avoidance"])})
+    case = draw_member(fam, seed_part, a.case, result.config.plant_config(), name=name)
+    base = result.config.controller_settings()
     out = Path(a.out)
     if out.exists():
         raise InputError(f"{out} exists already: bags are never overwritten (remove it or choose another --out)")
     done = []
-    for row in all_rows(summary):
-        if row.get("gains") is None or row is summary.get("baseline_ideal"):
+    for row in result.rows():
+        if row is result.baseline_ideal:
             continue  # (the baseline on the ideal plant is the baseline's gains on another plant)
-        g = np.array([row["gains"][k] for k in ("lambda_p", "lambda_i", "lambda_d", "k")])
-        cfg = SimConfig(robot=RobotConfig(**cfgd["robot"]), lidar=LidarConfig(**cfgd["lidar"]), plant=case.plant,
-                        controller=with_rule(base, row.get("rule") or {}))
-        safe = re.sub(r"[^A-Za-z0-9._-]+", "_", row["name"]).strip("_")
-        path, run = record_run(out / safe, g, case.scenario, cfg, seed=int(summary["seed"]), plant=case.plant,
-                               key=case.key, storage=a.storage)
+        cfg = SimConfig(robot=result.config.robot_config(), lidar=result.config.lidar_config(), plant=case.plant,
+                        controller=with_rule(base, row.rule or {}))
+        safe = re.sub(r"[^A-Za-z0-9._-]+", "_", row.name).strip("_")
+        path, run = record_run(out / safe, row.gains_array(), case.scenario, cfg, seed=result.seed,
+                               plant=case.plant, key=case.key, storage=a.storage)
         _say_recorded(path, case.scenario.name, run)
         done.append(path)
     if not done:
@@ -384,16 +373,16 @@ def _record_results(a) -> int:
 
 
 def _cmd_compare(a) -> int:
-    from .compare import compare, summary_text, write_compare
-    from .plant import load_profile
+    from .model.plant import load_profile
+    from .recordings.compare import compare, summary_text, write_compare
 
     plant = load_profile(a.profile)
     closed = None
     if (a.gains_file is None) != (a.scenario is None):
         raise InputError("a closed-loop comparison needs both --gains-file and --scenario")
     if a.gains_file is not None:
-        from .export import load_gains
-        from .scenario import load_scenario
+        from .model.controller import load_gains
+        from .model.scenario import load_scenario
 
         gains, settings = load_gains(a.gains_file, with_settings=True)
         closed = (gains.as_array(), settings, load_scenario(a.scenario), a.seed)
@@ -406,14 +395,14 @@ def _cmd_compare(a) -> int:
 
 
 def _cmd_export(a) -> int:
-    from .export import export_result
+    from .results.export import export_result
 
     print(export_result(a.results, optimizer=a.optimizer, fmt=a.format, node=a.node, out=a.out, force=a.force))
     return 0
 
 
 def _cmd_check(a) -> int:
-    from .check import check_result
+    from .results.check import check_result
 
     res, spec = check_result(a.results, n=a.n, seed=a.seed, gains_file=a.gains_file, family=a.family)
     print(res.text(spec.min_clearance, spec.clearance_quantile))

@@ -13,6 +13,10 @@ class InputError(ValueError):
     """Bad input from the user: a file, a field, a value.  Its message is shown as is."""
 
 
+class BudgetExhausted(Exception):
+    """Raised inside an optimizer when its evaluation budget is spent (caught by the search that set it)."""
+
+
 class Interrupted(InputError):
     """The user interrupted a long run (Ctrl-C, or SIGTERM); the message says what was kept."""
 

@@ -1,6 +1,6 @@
 # The paper's experiment (section 4 of Riera et al. 2024), tuned so that it holds on the robot:
 # over a family of layouts around the paper's circle and boxes, on the realistic `burger` plant
-# (smc_tune/profiles/burger.yaml: 100 Hz physics, firmware limits, 0.01 truncation, 20 Hz odometry,
+# (smc_tune/model/profiles/burger.yaml: 100 Hz physics, firmware limits, 0.01 truncation, 20 Hz odometry,
 # rolling 5 Hz LiDAR scans, latencies, wheel lag, LDS-01 noise), with every case's plant drawn
 # around that profile.
 #

@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.analysis import _fit_quadratic, _largest_box, guess_from_traces, ocp_bound
-from smc_tune.scenario import load_scenario
+from smc_tune.model.scenario import load_scenario
 from smc_tune.sim import SimConfig, simulate
+from smc_tune.tuning.analysis import _fit_quadratic, _largest_box, guess_from_traces, ocp_bound
 
 
 def test_quadratic_fit_recovers_a_known_psd_model():

@@ -5,11 +5,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings, strategies as st
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
-from smc_tune.controller import AvoidanceSettings, ControllerSettings, SMCController
-from smc_tune.geometry import Box, footprint_clearance
-from smc_tune.ops import NP
+from smc_tune.model.controller import AvoidanceSettings, ControllerSettings, SMCController
+from smc_tune.model.geometry import Box, footprint_clearance
+from smc_tune.model.ops import NP
 
 FP = SimpleNamespace(radius=0.105, hl=0.069, hw=0.089, off=-0.032)
 
@@ -179,10 +180,10 @@ def test_rule_parameters_can_vary_per_rollout():
 
 def test_tuned_rule_keeps_a_positive_clearance_from_both_boxes():
     # Tuning the rule beside the gains (CMA-ES, a small budget) gives a collision-free paper run.
-    from smc_tune.objective import CostSpec, Objective
-    from smc_tune.optimize import minimize
     from smc_tune.sim import simulate
-    from smc_tune.space import SearchSpace
+    from smc_tune.tuning.objective import CostSpec, Objective
+    from smc_tune.tuning.optimize import minimize
+    from smc_tune.tuning.space import SearchSpace
 
     sp = SearchSpace({"lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0),
                       "k": (1e-4, 0.5), "r_o": (0.12, 0.5), "w_avoid": (0.2, 2.84)}, 0.05)
@@ -195,7 +196,7 @@ def test_tuned_rule_keeps_a_positive_clearance_from_both_boxes():
                  overrides={"r_o": [x["r_o"]], "w_avoid": [x["w_avoid"]]}, engine="numpy", traces=True)
     assert r.metrics["collided"][0, 0] == 0.0
     # Both boxes: the clearance to each, from the traces of the footprint.
-    from smc_tune.scenario import load_scenario
+    from smc_tune.model.scenario import load_scenario
     boxes = load_scenario("paper_circle").obstacle_list()
     tr = {k: v[0, 0] for k, v in r.traces.items()}
     for b in boxes:

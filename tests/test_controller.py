@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.controller import AvoidanceSettings, ControllerSettings, Gains, SMCController, scan_features
-from smc_tune.plant import PlantConfig
-from smc_tune.scenario import scenario_from_dict
+from smc_tune.model.controller import AvoidanceSettings, ControllerSettings, Gains, SMCController, scan_features
+from smc_tune.model.plant import PlantConfig
+from smc_tune.model.scenario import scenario_from_dict
 from smc_tune.sim import SimConfig, simulate
 
 UNLIMITED = SimConfig(plant=PlantConfig(limits="none", wheel_max=None),
@@ -52,8 +52,8 @@ def test_lyapunov_function_decreases_to_the_discretisation_band():
 
 def test_deployable_controller_gives_the_simulators_commands():
     # Replay a simulated run (with beams cast, as a robot would see them) through SMCController.
-    from smc_tune.lidar import LidarConfig, raycast, sensor_pose
-    from smc_tune.scenario import load_scenario
+    from smc_tune.model.lidar import LidarConfig, raycast, sensor_pose
+    from smc_tune.model.scenario import load_scenario
 
     sc = load_scenario("paper_circle")
     cfg = SimConfig()

@@ -5,8 +5,8 @@ import importlib
 
 import pytest
 
-MODULES = ["smc_tune.controller", "smc_tune.scenario", "smc_tune.sim", "smc_tune.family", "smc_tune.objective",
-           "smc_tune.gradient"]
+MODULES = ["smc_tune.model.controller", "smc_tune.model.scenario", "smc_tune.sim", "smc_tune.model.family", "smc_tune.tuning.objective",
+           "smc_tune.tuning.gradient"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -6,9 +6,9 @@ import pytest
 import yaml
 
 from smc_tune import SMCController, load_gains
-from smc_tune.controller import AvoidanceSettings, ControllerSettings, Gains
 from smc_tune.errors import InputError
-from smc_tune.export import PARAMETERS, parameters_of, read_parameters, write_json, write_ros2
+from smc_tune.model.controller import AvoidanceSettings, ControllerSettings, Gains, parameters_of
+from smc_tune.model.params import PARAMETERS, read_parameters, write_json, write_ros2
 
 ROOT = Path(__file__).parent.parent
 G = Gains(2.0, 1.0, 0.001, 0.02)
@@ -54,7 +54,7 @@ def test_the_parameter_list_matches_the_exported_file_exactly(tmp_path):
 def test_the_example_node_declares_the_package_list():
     src = (ROOT / "examples" / "smc_controller_node.py").read_text()
     tree = ast.parse(src)
-    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "smc_tune.export"]
+    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "smc_tune.model.params"]
     assert any(a.name == "PARAMETERS" for n in imports for a in n.names)
     calls = [n for n in ast.walk(tree)
              if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "declare_parameter"]
@@ -72,7 +72,7 @@ def test_the_example_node_declares_the_package_list():
 def test_controller_from_file_behaves_like_the_original(tmp_path):
     p = write_ros2(tmp_path / "g.yaml", parameters_of(G, CS, REF))
     a = SMCController.from_file(p)
-    from smc_tune.scenario import load_scenario
+    from smc_tune.model.scenario import load_scenario
 
     b = SMCController(G, CS, reference=load_scenario("paper_circle").reference_fn())
     for k in range(20):
@@ -93,7 +93,7 @@ def test_cli_export_from_a_study(tmp_path):
     import subprocess
     import sys
 
-    from smc_tune.study import run_study
+    from smc_tune.workflow import run_study
 
     study = {"name": "ex", "scenarios": {"train": ["point_regulation"]},
              "optimizers": [{"method": "cma-es", "budget": 24, "options": {"popsize": 6}}],
@@ -107,8 +107,8 @@ def test_cli_export_from_a_study(tmp_path):
                            "--node", "x", "--out", str(tmp_path / "g.json")], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     prov = json.loads((tmp_path / "g.json").read_text())["provenance"]
-    assert prov["study"] == "ex" and prov["study_file_sha256"] == s["file_sha256"]
+    assert prov["study"] == "ex" and prov["study_file_sha256"] == s.file_sha256
     assert prov["result"] == "cma-es" and prov["seed"] == 0
     assert prov["gate"] == "passes train" and prov["train_contacts"] == "point_regulation 0/1"
     g = load_gains(tmp_path / "g.json")
-    assert g.lambda_p == pytest.approx(s["optimizers"][0]["gains"]["lambda_p"])
+    assert g.lambda_p == pytest.approx(s.optimizers[0].gains["lambda_p"])

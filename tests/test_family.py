@@ -8,17 +8,18 @@ import sys
 import numpy as np
 import pytest
 import yaml
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from smc_tune.errors import InputError
-from smc_tune.family import FamilySpec, case_key, draw_cases, draw_member
-from smc_tune.geometry import footprint_clearance
-from smc_tune.objective import CostSpec, aggregate, judge, quantile
-from smc_tune.ops import NP
-from smc_tune.plant import load_profile
-from smc_tune.robot import RobotConfig
-from smc_tune.scenario import load_scenario
+from smc_tune.model.family import FamilySpec, case_key, draw_cases, draw_member
+from smc_tune.model.geometry import footprint_clearance
+from smc_tune.model.ops import NP
+from smc_tune.model.plant import load_profile
+from smc_tune.model.robot import RobotConfig
+from smc_tune.model.scenario import load_scenario
 from smc_tune.study import load_study
+from smc_tune.tuning.objective import CostSpec, aggregate, judge, quantile
 
 FAM = {"base": "paper_circle",
        "obstacles": {"count": [2, 3], "kind": "mixed", "size": [0.08, 0.14], "lateral": [-0.05, 0.05],
@@ -241,7 +242,7 @@ def test_stop_after_contacts_leaves_feasible_rows_alone_and_is_batch_independent
 @given(st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=60), st.sampled_from([0.0, 0.05, 0.1, 0.25, 0.5]))
 @settings(max_examples=60, deadline=None)
 def test_the_order_statistic_is_the_one_the_quantile_takes(values, q):
-    from smc_tune.objective import _order_statistic
+    from smc_tune.tuning.objective import _order_statistic
 
     k = _order_statistic(len(values), q)
     assert quantile(values, q) == sorted(values)[k - 1]
@@ -249,9 +250,9 @@ def test_the_order_statistic_is_the_one_the_quantile_takes(values, q):
 
 def _stop_rule_runs(engine, spec):
     """Three candidates on three cases, run whole and with the search's stop rule."""
-    from smc_tune.objective import Objective
     from smc_tune.sim import SimConfig
-    from smc_tune.space import SearchSpace
+    from smc_tune.tuning.objective import Objective
+    from smc_tune.tuning.space import SearchSpace
 
     cfg = SimConfig(plant=load_profile("ideal"))  # 10 Hz physics: a 500-step chunk is 50 s
     space = SearchSpace({"lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0),

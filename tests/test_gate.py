@@ -7,7 +7,7 @@ import sys
 import pytest
 import yaml
 
-from smc_tune.study import run_study
+from smc_tune.workflow import run_study
 
 CLI = [sys.executable, "-m", "smc_tune.cli"]
 FAM = {"base": "paper_circle", "obstacles": {"count": [2, 2], "size": [0.1, 0.1], "lateral": [-0.03, 0.03]},
@@ -28,11 +28,11 @@ def test_a_best_that_fails_validation_is_not_exported_without_force(tmp_path):
             "optimizers": [{"method": "cma-es", "budget": 12, "options": {"popsize": 6}}],
             "analysis": {"bound": False, "sensitivity": False, "traces": False}}
     s, out = _run(tmp_path, data)
-    o = s["optimizers"][0]
-    assert o["feasible"]  # feasible on what it was tuned on ...
-    (v,) = o["validation"].values()
-    assert v["collisions"] == "1/1" and not o["gate"]["passed"]  # ... and not on validation
-    assert s["best"] is None and not (out / "gains.yaml").exists()
+    o = s.optimizers[0]
+    assert o.feasible  # feasible on what it was tuned on ...
+    (v,) = o.validation.values()
+    assert v.collisions == "1/1" and not o.gate.passed  # ... and not on validation
+    assert s.best is None and not (out / "gains.yaml").exists()
     proc = subprocess.run(CLI + ["export", str(out)], capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "no result passes the validation set, so nothing is exported" in proc.stderr
@@ -67,17 +67,17 @@ def family_study(tmp_path_factory):
 
 def test_runs_cover_seeds_and_variants_and_the_shown_one_is_chosen_on_validation(family_study):
     s, out = family_study
-    o = s["optimizers"][0]
-    assert sorted(r["name"] for r in o["runs"]) == ["cma-es[away]#0", "cma-es[away]#1", "cma-es[left]#0",
+    o = s.optimizers[0]
+    assert sorted(r.name for r in o.runs) == ["cma-es[away]#0", "cma-es[away]#1", "cma-es[left]#0",
                                                      "cma-es[left]#1"]
-    assert {r["rule"]["turn"] for r in o["runs"]} == {"left", "away"}
-    passing = [r for r in o["runs"] if r["gate"]["passed"]]
+    assert {r.rule["turn"] for r in o.runs} == {"left", "away"}
+    passing = [r for r in o.runs if r.gate.passed]
     if passing:
-        vj = {r["name"]: sum(p["objective"] for p in r["validation"].values()) for r in passing}
-        assert o["run"] == min(vj, key=vj.get)
-    assert o["spread"]["n_runs"] == 4
-    (tp, fp) = o["test"].values()
-    assert tp["n_cases"] == 4 and fp["case_names"] == ["paper_circle_free"]
+        vj = {r.name: sum(p.objective for p in r.validation.values()) for r in passing}
+        assert o.run == min(vj, key=vj.get)
+    assert o.spread.n_runs == 4
+    (tp, fp) = o.test.values()
+    assert tp.n_cases == 4 and fp.case_names == ["paper_circle_free"]
     assert "family_overlay.png" in (out / "report.md").read_text()
 
 
@@ -88,9 +88,8 @@ def test_simulate_gains_file_reproduces_the_summary_and_check_says_whether_it_ho
     proc = subprocess.run(CLI + ["simulate", "--gains-file", str(out / "gains.yaml"), "--scenario",
                                  "paper_circle_free", "--profile", "ideal", "--json"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    row = s["best"] or min(s["optimizers"], key=lambda o: 0)["name"]
-    shown = next(r for r in s["optimizers"] + s["combinations"] if r["name"] == row)
-    ise = shown["test"]["paper_circle_free"]["cases"]["ise"][0]
+    shown = s.row(s.best or s.optimizers[0].name)
+    ise = shown.test["paper_circle_free"].cases["ise"][0]
     assert json.loads(proc.stdout)["ise"] == pytest.approx(ise, rel=1e-12)
     # A fresh family set: check's verdict agrees with the contacts simulate --family counts.
     fam = subprocess.run(CLI + ["simulate", "--gains-file", str(out / "gains.yaml"), "--family", str(out),

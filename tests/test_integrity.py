@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from smc_tune.controller import SMCController
-from smc_tune.deploy import SafeController, SafetyConfig, anchored
 from smc_tune.errors import InputError
-from smc_tune.export import load_gains, read_parameters
-from smc_tune.study import run_study
+from smc_tune.model.controller import SMCController, load_gains
+from smc_tune.model.deploy import SafeController, SafetyConfig, anchored
+from smc_tune.model.params import read_parameters
+from smc_tune.workflow import run_study
 from smc_tune.study.journal import Lock, checksum, scan_journal
 
 # Cheap: the ideal plant, one training scenario, one optimizer.
@@ -49,7 +49,7 @@ def test_resume_refuses_the_journal_of_an_edited_study_and_says_what_changed(tmp
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
     # The same study resumes (every evaluation replayed, the same result).
     again = run_study(_write(tmp_path, TINY), quiet=True, out=out, resume=True)
-    assert again["optimizers"][0]["replayed"] == 24
+    assert again.optimizers[0].replayed == 24
 
 
 def test_a_tampered_record_is_skipped_reported_and_evaluated_again(tmp_path, capfd):
@@ -67,8 +67,8 @@ def test_a_tampered_record_is_skipped_reported_and_evaluated_again(tmp_path, cap
     res = run_study(_write(tmp_path, TINY), quiet=True, out=out, resume=True)
     err = capfd.readouterr().err
     assert "2 corrupt record(s) skipped (line 4, 6)" in err
-    o, r = res["optimizers"][0], ref["optimizers"][0]
-    assert o["replayed"] == 22 and o["gains"] == r["gains"] and o["fun"] == r["fun"]
+    o, r = res.optimizers[0], ref.optimizers[0]
+    assert o.replayed == 22 and o.gains == r.gains and o.fun == r.fun
     assert all(json.loads(l)["crc"] == checksum(json.loads(l)) for l in j.read_text().splitlines())
 
 
@@ -82,7 +82,7 @@ def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
         assert not (out / "summary.json").exists()
     finally:
         lock.release()
-    assert run_study(_write(tmp_path, TINY), quiet=True, out=out)["best"]  # released: it runs
+    assert run_study(_write(tmp_path, TINY), quiet=True, out=out).best  # released: it runs
 
 
 def test_a_rerun_that_finds_nothing_feasible_leaves_no_stale_export(tmp_path):
@@ -94,7 +94,7 @@ def test_a_rerun_that_finds_nothing_feasible_leaves_no_stale_export(tmp_path):
     none = {**TINY, "name": "nofeas", "objective": {"min_clearance": 5.0},
             "scenarios": {"train": ["line_obstacle"], "test": ["paper_circle_free"]}}
     s = run_study(_write(tmp_path, none), quiet=True, out=out)
-    assert s["best"] is None
+    assert s.best is None
     assert not (out / "gains.yaml").exists() and not (out / "gains.json").exists()
     assert not (out / "sweeps").exists()  # the previous study's sweep is gone too
     assert (out / "notes.txt").read_text() == "mine"  # files smc-tune did not write are left alone

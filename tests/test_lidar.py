@@ -2,12 +2,13 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings, strategies as st
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
-from smc_tune.controller import AvoidanceSettings, BIG_RANGE, scan_features
-from smc_tune.geometry import Box, Circle
-from smc_tune.lidar import LidarConfig, geometric_features, raycast, sector_numbers
-from smc_tune.ops import NP
+from smc_tune.model.controller import BIG_RANGE, AvoidanceSettings, scan_features
+from smc_tune.model.geometry import Box, Circle
+from smc_tune.model.lidar import LidarConfig, geometric_features, raycast, sector_numbers
+from smc_tune.model.ops import NP
 
 LID = LidarConfig()
 
@@ -141,8 +142,8 @@ def test_avoidance_switches_on_exactly_when_the_box_enters_r_o():
 def test_geometric_query_gives_the_beams_decisions_along_trajectories(scenario, profile):
     # The beams cast one by one (the path range noise takes, in the compiled kernel) against the
     # exact geometric query: the same decisions, on snapshot and on rolling scans.
-    from smc_tune.plant import load_profile
-    from smc_tune.scenario import load_scenario
+    from smc_tune.model.plant import load_profile
+    from smc_tune.model.scenario import load_scenario
     from smc_tune.sim import SimConfig, simulate
 
     plant = load_profile("burger").replace(noise_sigma=0.0) if profile == "rolling" else load_profile("ideal")
@@ -167,7 +168,7 @@ def test_one_beam_range_equals_the_vectorised_ray_caster(sx, sy, ang, w, h, yaw,
     # lidar.beam_range (written once for numpy and the compiled kernel) against lidar.raycast.
     from types import SimpleNamespace
 
-    from smc_tune.lidar import beam_range
+    from smc_tune.model.lidar import beam_range
 
     lid = LidarConfig(n_beams=1, range_min=1e-9, range_max=1e3)
     box, circ = Box((0.2, 0.1), (w, h), yaw), Circle((-0.1, 0.3), r)

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from smc_tune.controller import Gains
-from smc_tune.objective import CostSpec, Objective, aggregate
+from smc_tune.model.controller import Gains
 from smc_tune.sim import simulate
-from smc_tune.space import SearchSpace
+from smc_tune.tuning.objective import CostSpec, Objective, aggregate
+from smc_tune.tuning.space import SearchSpace
 
 BOUNDS = {"lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0), "k": (1e-4, 0.5)}
 

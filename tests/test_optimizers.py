@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from smc_tune.objective import Objective
-from smc_tune.optimize import METHODS, minimize
-from smc_tune.space import SearchSpace
+from smc_tune.tuning.objective import Objective
+from smc_tune.tuning.optimize import METHODS, minimize
+from smc_tune.tuning.space import SearchSpace
 
 BOUNDS = {"lambda_p": (0.2, 5.0), "lambda_i": (0.05, 3.0), "lambda_d": (1e-6, 0.5), "k": (1e-4, 0.2)}
 SCEN = ["point_regulation"]
@@ -40,9 +40,9 @@ def test_bounds_root_condition_and_improvement(method):
 
 SCRIPT = """
 import json, numpy as np
-from smc_tune.objective import Objective
-from smc_tune.optimize import minimize
-from smc_tune.space import SearchSpace
+from smc_tune.tuning.objective import Objective
+from smc_tune.tuning.optimize import minimize
+from smc_tune.tuning.space import SearchSpace
 sp = SearchSpace({bounds!r}, 0.1)
 obj = Objective(sp, {scen!r})
 r = minimize(obj, np.log([1.0, 1.0, 0.2, 0.01]), {method!r}, budget={budget}, seed=7, options={opts!r})
@@ -75,7 +75,7 @@ def test_cma_es_restarts_are_available():
 
 
 def test_gradient_matches_finite_differences():
-    from smc_tune.gradient import SmoothProblem
+    from smc_tune.tuning.gradient import SmoothProblem
 
     sp = SearchSpace({**BOUNDS, "r_o": (0.12, 0.5)}, 0.05)
     for scen in (["paper_circle_free"], ["paper_circle"]):

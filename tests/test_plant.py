@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.controller import AvoidanceSettings, ControllerSettings
 from smc_tune.errors import InputError
-from smc_tune.ops import NP
-from smc_tune.plant import PLANT_FIELDS, PlantConfig, list_profiles, load_profile, read_profile
-from smc_tune.scenario import scenario_from_dict
+from smc_tune.model.controller import AvoidanceSettings, ControllerSettings
+from smc_tune.model.ops import NP
+from smc_tune.model.plant import PLANT_FIELDS, PlantConfig, list_profiles, load_profile, read_profile
+from smc_tune.model.scenario import scenario_from_dict
 from smc_tune.sim import SimConfig, simulate
 from smc_tune.sim.engines import NumpyEngine
 from smc_tune.sim.model import Layout, Structure
@@ -201,7 +201,7 @@ def test_range_noise_has_its_mean_and_deviation_and_both_engines_draw_the_same()
 
 
 def test_counter_based_draws_are_uniform_and_independent():
-    from smc_tune import rng
+    from smc_tune.model import rng
 
     h = rng.key(NP, 3.0, np.arange(64.0)[:, None, None], rng.STREAMS["noise"])
     z = rng.normal(NP, h, np.arange(50.0)[None, :, None], np.arange(360.0)[None, None, :])

@@ -4,7 +4,7 @@ import sys
 
 import yaml
 
-from smc_tune.study import run_study
+from smc_tune.workflow import run_study
 
 
 def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
@@ -31,12 +31,12 @@ def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "src='figures/" not in html
     # The bound covers the obstacle-free held-out scenario and sits below the laws.
-    b = s["bounds"]["point_regulation"]
-    assert b["ise"] <= min(b["laws"].values()) + 1e-9
+    b = s.bounds["point_regulation"]
+    assert b.ise <= min(b.laws.values()) + 1e-9
     # The headroom is that of the law tuned on that scenario itself.
-    assert b["best_law"] == "tuned on point_regulation"
-    assert b["laws"]["tuned on point_regulation"] <= b["laws"]["baseline"] + 1e-9
-    assert s["sensitivity"]["ok"] in (True, False)
+    assert b.best_law == "tuned on point_regulation"
+    assert b.laws["tuned on point_regulation"] <= b.laws["baseline"] + 1e-9
+    assert s.sensitivity["ok"] in (True, False)
     # The report command rewrites it from the results alone.
     (out / "report.md").unlink()
     proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "report", str(out)], capture_output=True,

@@ -1,11 +1,12 @@
 import math
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from smc_tune.ops import NP
-from smc_tune.plant import LIMIT_SETS, PlantConfig
-from smc_tune.robot import RobotConfig, actuate, arc_series_terms, integrate_arc
+from smc_tune.model.ops import NP
+from smc_tune.model.plant import LIMIT_SETS, PlantConfig
+from smc_tune.model.robot import RobotConfig, actuate, arc_series_terms, integrate_arc
 
 
 @given(u=st.floats(-0.3, 0.3), w=st.floats(-3.0, 3.0), psi=st.floats(-math.pi, math.pi),

@@ -8,15 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smc_tune.bag import read_bag, write_bag, Messages
-from smc_tune.calibrate import _arc_increments, calibrate
 from smc_tune.cli import main
-from smc_tune.compare import compare, relative_errors
-from smc_tune.controller import ControllerSettings
 from smc_tune.errors import InputError
-from smc_tune.plant import load_profile, read_profile
-from smc_tune.record import record_run
-from smc_tune.scenario import load_scenario, scenario_from_dict
+from smc_tune.model.controller import ControllerSettings
+from smc_tune.model.plant import load_profile, read_profile
+from smc_tune.model.scenario import load_scenario, scenario_from_dict
+from smc_tune.recordings.bag import Messages, read_bag, write_bag
+from smc_tune.recordings.calibrate import _arc_increments, calibrate
+from smc_tune.recordings.compare import compare, relative_errors
+from smc_tune.recordings.record import record_run
 from smc_tune.sim import SimConfig, simulate
 from smc_tune.sim.openloop import replay
 

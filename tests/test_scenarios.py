@@ -1,11 +1,12 @@
 import math
+
 import numpy as np
 import pytest
 
-from smc_tune.baseline import paper_gains
 from smc_tune.errors import InputError
-from smc_tune.scenario import list_scenarios, load_scenario, scenario_from_dict
+from smc_tune.model.scenario import list_scenarios, load_scenario, scenario_from_dict
 from smc_tune.sim import simulate
+from smc_tune.tuning.baseline import paper_gains
 
 
 def test_shipped_scenarios_load():

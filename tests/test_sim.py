@@ -2,12 +2,13 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from smc_tune.controller import AvoidanceSettings, ControllerSettings
-from smc_tune.plant import PlantConfig, load_profile
-from smc_tune.robot import RobotConfig
-from smc_tune.scenario import list_scenarios, load_scenario, scenario_from_dict
+from smc_tune.model.controller import AvoidanceSettings, ControllerSettings
+from smc_tune.model.plant import PlantConfig, load_profile
+from smc_tune.model.robot import RobotConfig
+from smc_tune.model.scenario import list_scenarios, load_scenario, scenario_from_dict
 from smc_tune.sim import DIVERGED_VALUE, METRICS, SimConfig, simulate
 from smc_tune.sim.engines import NumpyEngine
 from smc_tune.sim.model import Layout, Structure

@@ -2,10 +2,11 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from smc_tune.controller import Gains
-from smc_tune.space import SearchSpace
+from smc_tune.model.controller import Gains
+from smc_tune.tuning.space import SearchSpace
 
 WIDE = {"lambda_p": (1e-3, 1e3), "lambda_i": (1e-3, 1e3), "lambda_d": (1e-9, 1e3), "k": (1e-4, 1.0)}
 
@@ -81,7 +82,7 @@ def test_release_is_never_below_r_o():
 
 
 def test_a_categorical_coordinate_rounds_to_the_index_of_a_choice():
-    from smc_tune.space import Candidate
+    from smc_tune.tuning.space import Candidate
 
     s = SearchSpace({**WIDE, "r_o": (0.12, 0.5)}, categorical=("turn",))
     assert s.names[-1] == "turn" and s.categorical_indices == [5] and s.dim == 6

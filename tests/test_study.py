@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from smc_tune.errors import InputError
-from smc_tune.study import load_study, run_study
+from smc_tune.study import load_study
+from smc_tune.workflow import run_study
 
 SMALL = {
     "name": "tiny",
@@ -58,9 +59,9 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     grid = (out / "sweeps" / "g.csv").read_text().splitlines()
     assert len(grid) == 1 + 9 and grid[0].startswith("lambda_p,lambda_i,lambda_d,k,objective")
     assert len((out / "sweeps" / "l.csv").read_text().splitlines()) == 1 + 5
-    assert s["comparison"]["paper_gains_literal_rule"] == "baseline"
+    assert s.comparison["paper_gains_literal_rule"] == "baseline"
     # Where the time went: every task of every phase, the searches among those of the first.
-    tt = s["task_times"]
+    tt = summary["task_times"]
     assert set(tt) == {"search", "held_out_and_analyses"}  # (a run's validation is part of its task)
     names = {t["task"] for t in tt["search"]}
     assert {"nelder-mead", "cma-es", "casadi", "cma-rule"} <= names and "score test" in names
@@ -69,7 +70,7 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     ends = {ph: max(t["start"] + t["seconds"] for t in v) for ph, v in tt.items()}
     starts = {ph: min(t["start"] for t in v) for ph, v in tt.items()}
     assert 0 <= starts["search"] and ends["search"] <= starts["held_out_and_analyses"] + 0.01
-    assert ends["held_out_and_analyses"] <= s["wall_time"] + 0.01
+    assert ends["held_out_and_analyses"] <= s.wall_time + 0.01
 
 
 # Seeds and rule variants on the ideal plant (cheap), with a validation set: the whole summary must agree.
@@ -88,35 +89,37 @@ SEEDED.pop("scenarios")
 def test_results_do_not_depend_on_n_jobs(tmp_path):
     one = run_study(_write(tmp_path, {**SEEDED, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
     two = run_study(_write(tmp_path, {**SEEDED, "n_jobs": 2}, "b.yaml"), quiet=True, out=tmp_path / "b")
-    assert len(two["optimizers"][1]["runs"]) == 4  # 2 seeds x 2 variants
-    assert two["best"] == one["best"]
-    for a, b in zip(one["optimizers"], two["optimizers"]):
-        assert a["gains"] == b["gains"]
-        for part in ("train", "test", "vs_baseline"):  # NaN-aware: the summaries as JSON text
-            assert json.dumps(a[part], sort_keys=True) == json.dumps(b[part], sort_keys=True)
+    assert len(two.optimizers[1].runs) == 4  # 2 seeds x 2 variants
+    assert two.best == one.best
+    for a, b in zip(one.optimizers, two.optimizers):
+        assert a.gains == b.gains
+        for part in ("train", "test", "vs_baseline"):  # NaN-aware: the records as JSON text
+            assert json.dumps(a.model_dump(mode="json")[part], sort_keys=True) == \
+                json.dumps(b.model_dump(mode="json")[part], sort_keys=True)
     # The intervals the workers computed are those of the summary's own numbers (the baseline's too).
+    from smc_tune.study.result import VsBaseline
     from smc_tune.study.selection import bootstrap_differences
 
-    for r in two["optimizers"] + two["combinations"]:
+    for r in two.optimizers + two.combinations:
         for s in ("validation", "test"):
-            for label, part in r[s].items():
-                want = bootstrap_differences(part, two["baseline"][s][label], 100, SEEDED["seed"])
-                assert r["vs_baseline"][s][label] == want
-                assert "vs_baseline" not in part
+            for label, part in r.scores(s).items():
+                want = bootstrap_differences(part.model_dump(), two.baseline.scores(s)[label].model_dump(), 100,
+                                             SEEDED["seed"])
+                assert r.vs_baseline[s][label] == VsBaseline.model_validate(want)
 
 
 def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
     opt = {"method": "cma-es", "budget": 24, "seeds": 2, "tune_rule": True, "mixed": True,
            "options": {"popsize": 6, "restarts": 1, "stagnation": 0.01}}
     s = run_study(_write(tmp_path, {**SEEDED, "n_jobs": 1, "optimizers": [opt]}), quiet=True, out=tmp_path / "m")
-    runs = s["optimizers"][0]["runs"]
-    assert [r["name"] for r in runs] == ["cma-es#1", "cma-es#2"]  # one run per seed, not per variant
+    runs = s.optimizers[0].runs
+    assert [r.name for r in runs] == ["cma-es#1", "cma-es#2"]  # one run per seed, not per variant
     for r in runs:
-        assert r["rule"]["turn"] in ("left", "away") and set(r["rule"]) == {"turn", "r_o"}
-        recs = [json.loads(line) for line in (tmp_path / "m" / "journal" / f"{r['name']}.jsonl").open()]
+        assert r.rule["turn"] in ("left", "away") and set(r.rule) == {"turn", "r_o"}
+        recs = [json.loads(line) for line in (tmp_path / "m" / "journal" / f"{r.name}.jsonl").open()]
         turns = {rec["x"][-1] for rec in recs}
         assert turns <= {0.0, 1.0} and len(recs) == 24
-    assert any(len({json.loads(line)["x"][-1] for line in (tmp_path / "m" / "journal" / f"{r['name']}.jsonl").open()})
+    assert any(len({json.loads(line)["x"][-1] for line in (tmp_path / "m" / "journal" / f"{r.name}.jsonl").open()})
                == 2 for r in runs), "both directions are tried"
 
 
@@ -188,13 +191,13 @@ def test_an_interrupted_study_resumes_from_its_journal(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     kept = len(journal.read_text().splitlines())
-    n_ref = ref["optimizers"][0]["n_evaluations"]
+    n_ref = ref.optimizers[0].n_evaluations
     assert 30 <= kept < n_ref
     res = run_study(p, quiet=True, out=out, resume=True)
-    o = res["optimizers"][0]
-    assert o["replayed"] >= kept - 1
-    assert o["gains"] == ref["optimizers"][0]["gains"]
-    assert len(journal.read_text().splitlines()) == o["n_evaluations"] == n_ref
+    o = res.optimizers[0]
+    assert o.replayed >= kept - 1
+    assert o.gains == ref.optimizers[0].gains
+    assert len(journal.read_text().splitlines()) == o.n_evaluations == n_ref
 
 
 @pytest.mark.slow
@@ -203,8 +206,8 @@ def test_dask_backend_gives_the_same_results(tmp_path):
     data = {**SEEDED, "optimizers": SEEDED["optimizers"][:1] + [SMALL["optimizers"][1]]}
     a = run_study(_write(tmp_path, {**data, "n_jobs": 1}, "a.yaml"), quiet=True, out=tmp_path / "a")
     b = run_study(_write(tmp_path, {**data, "backend": "dask"}, "b.yaml"), quiet=True, out=tmp_path / "b")
-    for x, y in zip(a["optimizers"], b["optimizers"]):
-        assert x["gains"] == y["gains"]
+    for x, y in zip(a.optimizers, b.optimizers):
+        assert x.gains == y.gains
 
 
 def test_a_study_with_no_feasible_candidate_says_so(tmp_path):
@@ -214,9 +217,9 @@ def test_a_study_with_no_feasible_candidate_says_so(tmp_path):
             "analysis": {"bound": False, "sensitivity": False}}
     out = tmp_path / "res"
     s = run_study(_write(tmp_path, data), quiet=True, out=out)
-    o = s["optimizers"][0]
-    assert not o["feasible"] and o["verdict"].startswith("fails train")
-    assert s["best"] is None
+    o = s.optimizers[0]
+    assert not o.feasible and o.verdict.startswith("fails train")
+    assert s.best is None
     assert not (out / "gains.yaml").exists()  # nothing exported as "tuned"
     assert "No result passes the train set" in (out / "report.md").read_text()
     proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "export", str(out)], capture_output=True,
@@ -322,7 +325,7 @@ def test_a_task_takes_the_cores_no_other_task_is_using(tmp_path, monkeypatch):
             seen.append(n_threads)
             super().__init__(*a, n_threads=n_threads, **k)
 
-    monkeypatch.setattr(sim_mod, "Simulator", Probe)
+    monkeypatch.setattr(T, "Simulator", Probe)  # (the name the tasks module calls)
     study = load_study(Path(__file__).parent.parent / "studies" / "paper_circle.yaml")
     part = [("train", [c for _, cs in study.sets["train"] for c in cs])]  # 13 rollouts: the threads split them
     row = [("paper", [1.0, 0.5, 1e-6, 0.01], {})]

@@ -1,9 +1,9 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 run <pkg> <node> --ros-args --params-file gains.yaml
 # study: paper_circle
-# study_file_sha256: e7e1365989437857018101a2993edf48d9e6070545982eefc93fcbcec36bca42
+# study_file_sha256: b255ef86f95d72df8c1da9a55ef1578761602a6c97da292199210ba3ef58747a
 # toolkit_version: 0.1.0
-# date: 2026-12-17T00:49:37+00:00
+# date: 2026-12-17T19:39:50+00:00
 # result: cma-es
 # method: cma-es
 # seed: 1
@@ -16,10 +16,10 @@
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 4.915987937341884
-    lambda_i: 0.09855402476693295
-    lambda_d: 0.0008895722985652057
-    k: 0.0003564953537813376
+    lambda_p: 4.915987937342406
+    lambda_i: 0.09855402476691938
+    lambda_d: 0.0008895722985652357
+    k: 0.00035649535378151235
     a: 0.1
     sig: sign
     phi: 0.05
@@ -30,12 +30,12 @@
     anti_windup: false
     avoidance:
       enabled: true
-      r_o: 0.2918605597815179
-      u_avoid: 0.010758473847848893
-      w_avoid: 0.27897770528341687
+      r_o: 0.29186055978154174
+      u_avoid: 0.010758473847852435
+      w_avoid: 0.2789777052836586
       sector_deg: 180.0
       invalid: ignore
-      release: 0.2918605597815179
+      release: 0.29186055978154174
       hold_time: 0.0
       turn: left
     reference:

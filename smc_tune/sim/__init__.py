@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..controller import Gains
 from ..errors import InputError
-from ..scenario import load_scenario
+from ..model.controller import Gains
+from ..model.scenario import load_scenario
 from .engines import CasadiEngine, NumpyEngine, StopRule
 from .model import CLEARANCE_CAP, METRICS, Layout, SimConfig, Structure
 
@@ -149,7 +149,7 @@ class Simulator:
     compiled kernel are made once.
 
     Parameters are those of :func:`simulate`; besides, ``plants`` gives each
-    scenario (each case) its own :class:`~smc_tune.plant.PlantConfig` (default:
+    scenario (each case) its own :class:`~smc_tune.model.plant.PlantConfig` (default:
     ``config.plant`` for all) and ``keys`` the key of its random draws
     (default: a hash of its name), so that every gain vector meets the same draws.
     """
@@ -288,7 +288,7 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
         Seed of every random effect (range noise, dropped scans, jitter, slip), a
         whole number below 2**26; the same call gives the same numbers.
     plants, keys : lists, optional
-        Per scenario: its plant (:class:`~smc_tune.plant.PlantConfig`) and the
+        Per scenario: its plant (:class:`~smc_tune.model.plant.PlantConfig`) and the
         key of its random draws; see :class:`Simulator`.
     lidar : {'auto', 'geometric', 'raycast'}
         How obstacles are seen: the exact geometric query, or every beam cast

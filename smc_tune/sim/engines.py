@@ -22,13 +22,33 @@ from pathlib import Path
 
 import numpy as np
 
-from ..ops import NP
-from .model import (CLEARANCE_CAP, FAR_FEATURES, TRACE_KEYS, Layout, trace_row, control_event, control_now, obstacle_clearance,
-                    obstacle_seen, obstacle_slots, obstacle_window_features, physics_step, plant_step,
-                    in_wedge, odometry_publish, raycast_beam, raycast_start, rolling_window,
-                    scan_accumulate, scan_now, scan_publish, scan_publish_now,
-                    window_raycast)
-from ..lidar import combine_features
+from ..model.lidar import combine_features
+from ..model.ops import NP
+from .model import (
+    CLEARANCE_CAP,
+    FAR_FEATURES,
+    TRACE_KEYS,
+    Layout,
+    control_event,
+    control_now,
+    in_wedge,
+    obstacle_clearance,
+    obstacle_seen,
+    obstacle_slots,
+    obstacle_window_features,
+    odometry_publish,
+    physics_step,
+    plant_step,
+    raycast_beam,
+    raycast_start,
+    rolling_window,
+    scan_accumulate,
+    scan_now,
+    scan_publish,
+    scan_publish_now,
+    trace_row,
+    window_raycast,
+)
 
 __all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir"]
 
@@ -212,7 +232,8 @@ def balanced_order(alive) -> np.ndarray:
 # Compiled engine
 # ---------------------------------------------------------------------------
 
-_SOURCES = ("ops.py", "rng.py", "controller.py", "robot.py", "plant.py", "geometry.py", "lidar.py", "sim/model.py",
+_SOURCES = ("model/ops.py", "model/rng.py", "model/controller.py", "model/robot.py", "model/plant.py",
+            "model/geometry.py", "model/lidar.py", "sim/model.py",
             "sim/engines.py")
 _CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fPIC",
            "-shared")  # no FMA contraction: the same IEEE arithmetic as numpy, to the last bit
@@ -319,7 +340,7 @@ class CasadiEngine:
         change a decision or a reported number.  Each switched part returns
         only the entries it changes; one function assembles the new state.
         """
-        from ..ops import casadi_ops
+        from ..model.ops import casadi_ops
 
         L, S = self.layout, self.layout.S
         ops = casadi_ops()

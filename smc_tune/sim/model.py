@@ -3,7 +3,7 @@
 A rollout is described by two flat vectors:
 
 * a **parameter vector** (gains, controller settings, the plant of
-  :class:`~smc_tune.plant.PlantConfig`, robot and sensor numbers, the
+  :class:`~smc_tune.model.plant.PlantConfig`, robot and sensor numbers, the
   reference, the obstacles), laid out by :class:`Layout`;
 * a **state vector** (true pose, odometry pose, reference oscillators, the
   law's memory, the wheels, the message queues of ``cmd_vel``, odometry and
@@ -43,15 +43,25 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .. import rng
-from ..controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update
-from ..geometry import footprint_clearance
-from ..ops import NP
-from ..lidar import (LidarConfig, beam_features, beam_range, box_features, circle_features, combine_features,
-                     finish_features, sector_beams, sensor_pose, snapshot_windows)
-from ..plant import PlantConfig
-from ..robot import RobotConfig, arc_series_terms, integrate_arc, max_turn, wheel_speeds
-from ..scenario import scenario_key
+from ..model import rng
+from ..model.controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update
+from ..model.geometry import footprint_clearance
+from ..model.lidar import (
+    LidarConfig,
+    beam_features,
+    beam_range,
+    box_features,
+    circle_features,
+    combine_features,
+    finish_features,
+    sector_beams,
+    sensor_pose,
+    snapshot_windows,
+)
+from ..model.ops import NP
+from ..model.plant import PlantConfig
+from ..model.robot import RobotConfig, arc_series_terms, integrate_arc, max_turn, wheel_speeds
+from ..model.scenario import scenario_key
 
 __all__ = ["SimConfig", "Structure", "Layout", "METRICS", "sensor_events", "control_event", "plant_step"]
 
@@ -169,7 +179,7 @@ class Structure:
     q_odom: int = 1
     q_scan: int = 1
     blend: float = 0.0
-    """> 0: the smooth avoidance blend of :func:`~smc_tune.controller.law_update` (gradients only)."""
+    """> 0: the smooth avoidance blend of :func:`~smc_tune.model.controller.law_update` (gradients only)."""
 
     @classmethod
     def of(cls, cfg: SimConfig, n_box: int, n_circle: int, plants=None, lidar: str = "auto") -> "Structure":
@@ -177,7 +187,7 @@ class Structure:
 
         ``lidar``: ``raycast`` casts every beam of the sector one by one (range
         noise needs it: ``auto`` takes it then), ``geometric`` uses the exact
-        geometric query of :mod:`smc_tune.lidar`.
+        geometric query of :mod:`smc_tune.model.lidar`.
         """
         cs, lid = cfg.controller, cfg.lidar
         plants = list(plants) if plants else [cfg.plant]

@@ -3,14 +3,14 @@
 What the closed loop of :mod:`smc_tune.sim.model` does after the law has
 spoken, for commands that come from a recording instead of the law: each
 ``cmd_vel`` is truncated to 0.01 steps and clipped as the firmware does
-(:func:`smc_tune.robot.wheel_speeds`), reaches the wheels ``cmd_latency`` after
+(:func:`smc_tune.model.robot.wheel_speeds`), reaches the wheels ``cmd_latency`` after
 it was sent (on the first grid instant at or after its arrival), and each wheel
 follows it through its first-order lag; the encoders measure the wheels with
 the nominal radius and track (odometry), the robot moves with the true ones
 (``wheel_scale_*``, ``track_scale``, systematic slip).  Random slip is not
 replayed (a replay predicts the mean motion).
 
-Two uses: :mod:`smc_tune.calibrate` fits the timing and the wheels of a
+Two uses: :mod:`smc_tune.recordings.calibrate` fits the timing and the wheels of a
 recording on a fine grid (:func:`wheel_targets`, :func:`wheel_response`), and ``smc-tune compare`` predicts the recorded poses
 (:func:`replay`).
 """
@@ -24,9 +24,9 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.signal import lfilter
 
-from ..ops import NP
-from ..plant import PlantConfig
-from ..robot import RobotConfig, wheel_speeds
+from ..model.ops import NP
+from ..model.plant import PlantConfig
+from ..model.robot import RobotConfig, wheel_speeds
 
 __all__ = ["wheel_targets", "wheel_response", "replay", "Trajectory"]
 

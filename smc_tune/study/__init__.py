@@ -16,14 +16,17 @@ paper's gains, and writes
 * ``sweeps/<name>.csv``, ``traces/*.csv``; ``gains.yaml``/``gains.json`` of the
   best result that passes validation; ``report.md``/``report.html``.
 
-Modules: :mod:`.schema` (the file's schema and loading), :mod:`.families`
-(sets as cases), :mod:`.tasks` (tasks and parallel execution), :mod:`.journal`,
-:mod:`.selection` (gate, selection, intervals, the plain-text summary) and
-:mod:`.runner` (the run itself).
+Modules: :mod:`.schema` (the file's schema, loading, and its sets as cases),
+:mod:`.tasks` (tasks and parallel execution), :mod:`.journal`, :mod:`.result`
+(the typed result and :func:`load_result`), :mod:`.selection` (gate,
+selection, intervals, the plain-text summary) and :mod:`.runner` (the run, as
+its phases).  The report and the export come after, from the folder
+(:func:`smc_tune.workflow.run_study` runs all of it).
 """
 
-from .runner import run_study
+from .result import StudyResult, load_result
+from .runner import execute
 from .schema import Study, StudySpec, load_study
 from .selection import fmt_j, format_summary
 
-__all__ = ["StudySpec", "Study", "load_study", "run_study", "format_summary", "fmt_j"]
+__all__ = ["StudySpec", "Study", "StudyResult", "load_study", "load_result", "execute", "format_summary", "fmt_j"]

@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 
 from ..errors import InputError
-from ..optimize import Tracker
+from ..tuning.optimize import Tracker
 
 __all__ = ["Journal", "read_journal", "checksum", "write_identity", "check_identity", "Lock", "RECORD_KEYS"]
 

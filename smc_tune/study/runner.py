@@ -1,149 +1,42 @@
-"""The study runner: searches, validation, the gate, held-out scoring, analyses, then the files."""
+"""The study runner, as its phases: searches (each run with its validation), the gate and the choice,
+held-out scoring and the analyses, then the files.
+
+Each phase takes and returns named values.  The results of a parallel call come
+back under the keys their tasks were given (:func:`smc_tune.study.tasks.parallel`),
+never by position or by label.  The runner writes ``summary.json`` (from the
+:class:`~smc_tune.study.result.StudyResult` it returns), the journal, the sweeps
+and the traces; the report and the export are made from the folder afterwards
+(:func:`smc_tune.workflow.run_study`).
+"""
 
 from __future__ import annotations
 
 import csv
 import datetime as _dt
-import json
-import math
 import os
 import re
 import shutil
 import sys
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import qmc
 
-from .. import __version__
-from ..controller import GAIN_NAMES
+from .. import errors
+from .._version import __version__
 from ..errors import InputError, Interrupted
-from ..plant import load_profile
+from ..model.controller import GAIN_NAMES
+from ..model.plant import load_profile
 from ..pool import shutdown_workers
 from . import tasks as T
 from .journal import Lock, check_identity, identity, read_journal, repair_journal, write_identity
+from .result import SCHEMA_VERSION, Gate, OptimizerRow, PartScore, Row, RunRecord, StudyResult, VsBaseline
 from .schema import SET_NAMES, Study, SweepSpec, load_study
-from .selection import choose, format_summary, gate, seed_spread, select_runs
+from .selection import choose, gate, seed_spread, select_runs
 
-__all__ = ["run_study"]
-
-
-def _task_cost(o, n_cases: int) -> float:
-    """Rough cost of an optimizer task in rollouts (for scheduling only)."""
-    if o.method == "casadi":
-        # An IPOPT start costs about as much as 600 evaluations of the exact simulator.
-        return 600.0 * o.options.get("starts", 3) * n_cases
-    return float(o.budget) * n_cases
-
-
-def _jsonable(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.floating,)):
-        return _jsonable(float(v))
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    return v
-
-
-def _write_summary(out: Path, summary: dict) -> None:
-    tmp = out / "summary.json.part"
-    tmp.write_text(json.dumps(_jsonable(summary), indent=1))
-    os.replace(tmp, out / "summary.json")
-
-
-def _row(name, kind, gains, rule, extra=None) -> dict:
-    lp, li, ld = gains["lambda_p"], gains["lambda_i"], gains["lambda_d"]
-    r = {"name": name, "kind": kind, "gains": dict(gains), "rule": dict(rule or {}),
-         "root_margin": 1 - 4 * ld * li / lp**2}
-    r.update(extra or {})
-    return r
-
-
-def _g(row) -> np.ndarray:
-    return np.array([row["gains"][n] for n in GAIN_NAMES])
-
-
-def _cost(task) -> float:
-    """Rough cost of a task in rollouts (for scheduling only: the longest start first)."""
-    label, _, args = task
-    if label.startswith(("score", "ideal")):
-        return len(args[1]) * sum(len(cs) for _, cs in args[2])
-    if label.startswith("sweep"):
-        return len(args[1]) * len(args[2])
-    if label == "traces":
-        return 40.0 * len(args[1]) * len(args[2])  # the one-step traced kernel is slow
-    if label.startswith("tune on"):
-        return float(args[2])
-    if label == "intervals":
-        return 1.0
-    return 3000.0  # bound (IPOPT) and sensitivity: the long ones
-
-
-def _score_tasks(study, rows, set_name, parts, chunk: int, against: dict | None = None):
-    """Scoring tasks of rows on a set, a chunk of rows each (with ``against``, the baseline's results on
-    the set: the intervals against it are computed in the task)."""
-    spec = [(r["name"], _g(r), r["rule"]) for r in rows]
-    return [(f"score {set_name}", T.score_rows, (study, spec[i:i + chunk], parts, None, against))
-            for i in range(0, len(spec), chunk)]
-
-
-def _merge(results, rows, set_name):
-    by = {}
-    for res in results:
-        by.update(res)
-    for r in rows:
-        r[set_name] = by[r["name"]]
-
-
-def _sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
-    base = study.baseline_gains().as_array()
-    names = list(sw.params)
-    lo = np.array([sw.params[n][0] for n in names])
-    hi = np.array([sw.params[n][1] for n in names])
-    if sw.log:
-        lo, hi = np.log(lo), np.log(hi)
-    d = len(names)
-    if sw.kind == "grid":
-        axes = [np.linspace(lo[j], hi[j], sw.n) for j in range(d)]
-        U = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
-    elif sw.kind == "random":
-        U = np.random.default_rng(study.spec.seed).uniform(lo, hi, size=(sw.n, d))
-    else:
-        from scipy.stats import qmc
-
-        U = qmc.scale(qmc.LatinHypercube(d=d, seed=study.spec.seed).random(sw.n), lo, hi)
-    V = np.exp(U) if sw.log else U
-    X = np.tile(base, (len(V), 1))
-    for j, n in enumerate(names):
-        X[:, GAIN_NAMES.index(n)] = V[:, j]
-    return X
-
-
-def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.#-]+", "_", name).strip("_")
-
-
-def _set_info(study, sets) -> dict:
-    out = {}
-    for s in SET_NAMES:
-        parts = []
-        for part, (label, cases) in zip(getattr(study.spec.sets, s), sets[s]):
-            d = {"label": label, "n": len(cases), "cases": [c.scenario.name for c in cases]}
-            d.update(part.model_dump(mode="json"))
-            parts.append(d)
-        out[s] = {"parts": parts}
-    return out
-
+__all__ = ["execute", "study_identity", "OUTPUTS"]
 
 #: What a study writes into its results folder (a run without --resume removes all of it first).
 OUTPUTS = ("journal", "sweeps", "traces", "figures", "summary.json", "report.md", "report.html", "gains.yaml",
@@ -159,39 +52,19 @@ def study_identity(study: Study) -> dict:
     return identity({"settings": settings, "plant": asdict(spec.plant()), "cases": cases, "version": __version__})
 
 
-def _nominal_start(study: Study, case) -> list:
-    """The start pose the reference assumes: a family's base start (its members' starts are spread)."""
-    fam = study.spec.families.get(case.family)
-    st = fam.base_scenario().start if fam is not None else case.scenario.start
-    return [float(st.x), float(st.y), float(st.psi)]
-
-
-def _fresh(out: Path) -> None:
-    """Remove a previous run's outputs, so that the folder never mixes two studies."""
-    for name in OUTPUTS:
-        p = out / name
-        try:
-            if p.is_dir():
-                shutil.rmtree(p)
-            else:
-                p.unlink(missing_ok=True)
-        except OSError as exc:
-            raise InputError(f"cannot clear {p} for the new run: {exc.strerror}") from None
-
-
-def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> dict:
-    """Run a study file and write its results folder; returns the summary.
+def execute(study, *, resume: bool = False, quiet: bool = False, out=None) -> StudyResult:
+    """Run a study (a file, or a :class:`~smc_tune.study.schema.Study` loaded from one) and write its results
+    folder (summary, journal, sweeps, traces); its result.
 
     Without ``resume`` the folder's previous outputs are removed first; with it
     the journal must be this study's (:func:`study_identity`).  A lock keeps a
     second run out of the folder while this one runs.  With ``n_jobs`` above 1
-    the worker processes stay up for the next study in this process (joblib's
+    the worker processes stay up for the next call in this process (joblib's
     convention: :func:`smc_tune.pool.shutdown_workers` stops them), and are
     killed if the study fails or is interrupted.
     """
-    study = load_study(path)
-    spec = study.spec
-    out = Path(out) if out else Path("results") / spec.name
+    study = study if isinstance(study, Study) else load_study(study)
+    out = Path(out) if out else Path("results") / study.spec.name
     try:
         lock = Lock(out)
     except OSError as exc:
@@ -205,324 +78,523 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> d
         lock.release()
 
 
-def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> dict:
-    spec = study.spec
-    ident = study_identity(study)
-    if resume:
-        check_identity(out / "journal", ident)
-        for j in sorted((out / "journal").glob("*.jsonl")):
+# ---------------------------------------------------------------------------
+# What the phases share
+# ---------------------------------------------------------------------------
+
+@dataclass
+class Run:
+    """A study being run: its file, folder, sets and clocks (what every phase reads)."""
+
+    study: Study
+    out: Path
+    resume: bool
+    quiet: bool
+    t0: float = field(default_factory=time.perf_counter)
+    t0_clock: float = field(default_factory=time.time)
+    task_times: dict = field(default_factory=dict)  # phase -> [(task, start, seconds)]
+    phase_times: dict = field(default_factory=dict)
+    interval_pairs: list = field(default_factory=list)  # (row, validation part) of the "intervals" task
+    trace_groups: dict = field(default_factory=dict)  # has obstacles -> [(set, part, case)] of a "traces" task
+
+    @property
+    def sets(self) -> dict:
+        return self.study.sets
+
+    @property
+    def gate_set(self) -> str:
+        return "validation" if self.sets["validation"] else "train"
+
+    @property
+    def train_cases(self) -> list:
+        return [c for _, cs in self.sets["train"] for c in cs]
+
+    def parallel(self, phase: str, tasks: dict) -> dict:
+        """Run a phase's ``{key: Task}`` and time it; ``{key: result}``."""
+        t = time.perf_counter()
+        got = T.parallel(self.study, tasks, self.quiet, desc=phase.replace("_", " "),
+                         times=self.task_times.setdefault(phase, [])) if tasks else {}
+        self.phase_times[phase] = time.perf_counter() - t
+        return got
+
+
+def _row(name, kind, gains, rule=None, **extra) -> Row:
+    lp, li, ld = gains["lambda_p"], gains["lambda_i"], gains["lambda_d"]
+    return Row(name=name, kind=kind, gains=dict(gains), rule=dict(rule or {}),
+               root_margin=1 - 4 * ld * li / lp**2, **extra)
+
+
+def _spec(row) -> tuple:
+    """``(name, gains, rule)`` of a row, as the scoring tasks take it."""
+    return row.name, np.array([row.gains[n] for n in GAIN_NAMES]), row.rule
+
+
+def _scores(parts: dict) -> dict:
+    """Part results from a task as records (each part's intervals against the baseline set apart)."""
+    return {label: PartScore.model_validate({k: v for k, v in p.items() if k != "vs_baseline"})
+            for label, p in parts.items()}
+
+
+def _intervals(parts: dict) -> dict:
+    return {label: VsBaseline.model_validate(p["vs_baseline"]) for label, p in parts.items() if "vs_baseline" in p}
+
+
+def _score(run: Run, row: Row, set_name: str, against: dict | None = None) -> T.Task:
+    """The task that scores one row on one set (with ``against``, the baseline's raw part results: the
+    intervals against it are computed in the task)."""
+    parts = run.sets[set_name]
+    return T.Task(f"score {set_name}", T.score_rows, (run.study, [_spec(row)], parts, None, against),
+                  cost=float(sum(len(cs) for _, cs in parts)))
+
+
+# ---------------------------------------------------------------------------
+# The run
+# ---------------------------------------------------------------------------
+
+def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> StudyResult:
+    run = Run(study, out, resume, quiet)
+    _prepare_folder(run)
+    base = _baselines(run)
+    searched = _search_phase(run, base)
+    chosen = _gate_and_choose(run, base, searched["runs"])
+    analyses = _held_out_phase(run, base, chosen, searched["own"])
+    files = _write_files(run, analyses, chosen["best"])
+    result = _assemble(run, base, chosen, analyses, files)
+    result.write(out)
+    for stale in ("gains.yaml", "gains.json"):
+        (out / stale).unlink(missing_ok=True)  # never leave an older export beside a new summary
+    return result
+
+
+def _prepare_folder(run: Run) -> None:
+    """Resume (the journal must be this study's; corrupt records are dropped) or start afresh."""
+    ident = study_identity(run.study)
+    journal = run.out / "journal"
+    if run.resume:
+        check_identity(journal, ident)
+        for j in sorted(journal.glob("*.jsonl")):
             bad = repair_journal(j)
             if bad:
                 shown = ", ".join(map(str, bad[:8])) + (" ..." if len(bad) > 8 else "")
                 print(f"smc-tune: {j}: {len(bad)} corrupt record(s) skipped (line {shown}); they are evaluated "
                       f"again", file=sys.stderr)
     else:
-        _fresh(out)
-    write_identity(out / "journal", ident)
-    t0, t0_clock = time.perf_counter(), time.time()
-    sets = study.sets
-    train_cases = [c for _, cs in sets["train"] for c in cs]
-    gate_set = "validation" if sets["validation"] else "train"
+        for name in OUTPUTS:  # the folder never mixes two studies
+            p = run.out / name
+            try:
+                if p.is_dir():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink(missing_ok=True)
+            except OSError as exc:
+                raise InputError(f"cannot clear {p} for the new run: {exc.strerror}") from None
+    write_identity(journal, ident)
 
-    # 1. Searches: every optimizer under every rule variant and seed, each followed by its candidates'
-    #    validation; beside them, what does not depend on their results (the baseline on every set, on the
-    #    ideal plant too, and the laws tuned on each obstacle-free case), so that no worker waits.
-    base = study.baseline_gains()
-    base_g = {n: getattr(base, n) for n in GAIN_NAMES}
-    baseline = _row("baseline", "baseline", base_g, {}, {"source": str(spec.baseline)})
-    ideal = load_profile("ideal")
-    baseline_ideal = None
-    if spec.plant() != ideal:
-        baseline_ideal = _row("baseline (ideal plant)", "baseline", base_g, {},
-                              {"source": str(spec.baseline), "profile": "ideal"})
-    free_cases = []
-    if spec.analysis.bound:
-        seen = set()
-        for s in SET_NAMES:
-            for _, cs in sets[s]:
-                for c in cs:
-                    if not c.scenario.obstacle_list() and c.scenario.name not in seen:
-                        seen.add(c.scenario.name)
-                        free_cases.append(c)
-    tasks, costs = [], []
-    task_times: dict = {}  # phase -> [(task, start, seconds)]: where the time goes
-    # Each run's candidates are scored on validation (and train) in the run's own task, right after it.
-    checks = ([("validation", sets["validation"])] if sets["validation"] else []) + [("train", sets["train"])]
+
+def _baselines(run: Run) -> dict:
+    """The paper's gains as rows: on the study's plant, and on the ideal plant when the study's is another."""
+    spec = run.study.spec
+    g = run.study.baseline_gains()
+    gains = {n: getattr(g, n) for n in GAIN_NAMES}
+    rows = {"baseline": _row("baseline", "baseline", gains, source=str(spec.baseline))}
+    if spec.plant() != load_profile("ideal"):
+        rows["ideal"] = _row("baseline (ideal plant)", "baseline", gains, source=str(spec.baseline), profile="ideal")
+    return rows
+
+
+def _free_cases(run: Run) -> list:
+    """The obstacle-free cases of every set, once each by scenario (for the bound and the law's own tuning)."""
+    if not run.study.spec.analysis.bound:
+        return []
+    seen = {}
+    for s in SET_NAMES:
+        for _, cs in run.sets[s]:
+            for c in cs:
+                if not c.scenario.obstacle_list():
+                    seen.setdefault(c.scenario.name, c)
+    return list(seen.values())
+
+
+def _search_tasks(run: Run) -> dict:
+    """Every optimizer under every rule variant and seed, each followed by its candidates' validation."""
+    study, spec = run.study, run.study.spec
+    checks = ([("validation", run.sets["validation"])] if run.sets["validation"] else []) + \
+        [("train", run.sets["train"])]
+    n = len(run.train_cases)
+    tasks = {}
     for o in spec.optimizers:
         first = spec.seed if o.seed is None else o.seed
+        # An IPOPT start costs about as much as 600 evaluations of the exact simulator.
+        cost = (600.0 * o.options.get("starts", 3) if o.method == "casadi" else float(o.budget)) * n
         for vname, fixed in study.variants(o):
             for s in range(first, first + o.seeds):
-                tasks.append((T.run_name(o.label, vname, s, o.seeds), T.search_and_check,
-                              (study, o, vname, fixed, s, train_cases, out, resume, checks)))
-                costs.append(_task_cost(o, len(train_cases)))
-    n_search = len(tasks)
-    side = []  # (task, where its result goes: (row, set name), or the name of an obstacle-free case)
+                name = T.run_name(o.label, vname, s, o.seeds)
+                tasks[("search", name)] = T.Task(name, T.search_and_check, (
+                    study, o, vname, fixed, s, run.train_cases, run.out, run.resume, checks), cost)
+    return tasks
+
+
+def _side_tasks(run: Run, base: dict) -> dict:
+    """What runs beside the searches: the baselines on every set, the law tuned on each obstacle-free case."""
+    study, ideal = run.study, load_profile("ideal")
+    tasks = {}
     for s in SET_NAMES:
-        if not sets[s]:
+        if not run.sets[s]:
             continue
-        side.append((_score_tasks(study, [baseline], s, sets[s], 1)[0], (baseline, s)))
-        if baseline_ideal is not None:
-            on_ideal = [(lb, [replace(c, plant=replace(ideal)) for c in cs]) for lb, cs in sets[s]]
-            side.append(((f"ideal {s}", T.score_rows,
-                          (study, [(baseline_ideal["name"], _g(baseline_ideal), {})], on_ideal)), (baseline_ideal, s)))
-    for c in free_cases:
-        side.append(((f"tune on {c.scenario.name}", T.tune_on_case, (study, c, spec.analysis.own_budget, spec.seed)),
-                     c.scenario.name))
-    tasks += [t for t, _ in side]
-    costs += [_cost(t) for t, _ in side]
+        tasks[("baseline", "baseline", s)] = _score(run, base["baseline"], s)
+        if "ideal" in base:
+            on_ideal = [(lb, [replace(c, plant=replace(ideal)) for c in cs]) for lb, cs in run.sets[s]]
+            tasks[("baseline", "ideal", s)] = T.Task(f"ideal {s}", T.score_rows, (
+                study, [_spec(base["ideal"])], on_ideal), float(sum(len(cs) for _, cs in on_ideal)))
+    for c in _free_cases(run):
+        budget = study.spec.analysis.own_budget
+        tasks[("own", c.scenario.name)] = T.Task(f"tune on {c.scenario.name}", T.tune_on_case,
+                                                 (study, c, budget, study.spec.seed), float(budget))
+    return tasks
+
+
+def _search_phase(run: Run, base: dict) -> dict:
+    """Phase 1: the searches with their validation, and beside them what does not depend on them (so that no
+    lane waits).  Fills the baseline rows' scores; ``{"runs": [search results], "own": {case: tuning}}``."""
+    tasks = {**_search_tasks(run), **_side_tasks(run, base)}
     try:
-        everything = T.parallel(study, tasks, quiet, costs=costs, times=task_times.setdefault("search", []))
+        got = run.parallel("search", tasks)
     except KeyboardInterrupt:
-        n = sum(len(read_journal(p)) for p in (out / "journal").glob("*.jsonl"))
-        from .. import errors
-
+        n = sum(len(read_journal(p)) for p in (run.out / "journal").glob("*.jsonl"))
         how = "terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"
-        raise Interrupted(f"{how}: {n} evaluations are journaled in {out / 'journal'}; "
+        raise Interrupted(f"{how}: {n} evaluations are journaled in {run.out / 'journal'}; "
                           f"continue with --resume") from None
-    t_search = time.perf_counter() - t0
-    results = everything[:n_search]
-    own = {}  # the law tuned on each obstacle-free case
-    for (_, where), res in zip(side, everything[n_search:]):
-        if isinstance(where, tuple):
-            row, set_name = where
-            row[set_name] = res[row["name"]]
+    runs, own = [], {}
+    for key, res in got.items():
+        if key[0] == "search":
+            runs.append(res)
+        elif key[0] == "baseline":
+            row = base[key[1]]
+            setattr(row, key[2], _scores(res[row.name]))
         else:
-            own[where] = res
+            own[key[1]] = res
+    for row in base.values():
+        row.gate = gate(row.scores(run.gate_set), run.gate_set)
+    return {"runs": runs, "own": own}
 
-    # 2. Every run's candidates, scored on validation and train in the run's task.
-    cand_rows = []  # every run's last improvements: validation chooses among them
+
+@dataclass
+class _Candidate:
+    """One of a run's last improvements, scored on the gate's set (and train)."""
+
+    name: str
+    search: dict  # the run's result (T.run_optimizer)
+    point: dict  # n_eval, fun, gains, rule
+    by_set: dict  # set name -> part scores
+    gate: Gate
+
+    def scores(self, set_name: str) -> dict:
+        return self.by_set.get(set_name) or {}
+
+
+def _run_record(r: dict, mine: list, gate_set: str) -> RunRecord:
+    """One run: its candidate that passes with the lowest objective on the gate's set, and every candidate."""
+    pick = select_runs(mine, gate_set)
+    brief = {lb: {k: getattr(p, k) for k in ("objective", "collisions", "clearance_p5", "feasible")}
+             for lb, p in pick.scores(gate_set).items()}
+    return RunRecord(
+        name=r["name"], seed=r["seed"], variant=r["variant"], fun=pick.point["fun"],
+        feasible=bool(r["candidates"]) or r["feasible"], n_evaluations=r["n_evaluations"], wall_time=r["wall_time"],
+        stop_reason=r["stop_reason"], rule=pick.point["rule"], gains=pick.point["gains"], final_fun=r["fun"],
+        final_feasible=r["feasible"], candidate=pick.name, n_eval=pick.point["n_eval"], gate=pick.gate,
+        candidates=[{"n_eval": c.point["n_eval"], "fun": c.point["fun"], "gate": c.gate,
+                     gate_set: {lb: p.collisions for lb, p in c.scores(gate_set).items()}} for c in mine],
+        **{gate_set: brief})
+
+
+def _optimizer_row(o, runs: list, cands: dict, gate_set: str) -> OptimizerRow:
+    """An optimizer's row: the run its gate chose (that run's chosen candidate), with every run beside it."""
+    chosen = select_runs(runs, gate_set)
+    c = cands[chosen.candidate]
+    r = c.search
+    g = c.gate
+    return OptimizerRow(
+        **_row(o.label, "optimizer", c.point["gains"], c.point["rule"]).model_dump(
+            include={"name", "kind", "gains", "rule", "root_margin"}),
+        **{s: v for s, v in c.by_set.items()}, gate=g,
+        method=r["method"], seed=r["seed"], n_evaluations=sum(x.n_evaluations for x in runs),
+        wall_time=sum(x.wall_time for x in runs), stop_reason=r["stop_reason"], history=r["history"],
+        message=r["message"], replayed=r["replayed"], tune_rule=r["tune_rule"], label=r["label"],
+        variant=r["variant"], run_name=r["name"], final_fun=r["fun"], final_feasible=r["feasible"],
+        n_eval=c.point["n_eval"], fun=c.point["fun"], feasible=chosen.feasible, candidate=chosen.candidate,
+        candidates=chosen.candidates, run=chosen.name, spread=seed_spread(runs), runs=runs,
+        verdict=f"passes {gate_set}" if g.passed else f"fails {gate_set}: {g.reason}")
+
+
+def _gate_and_choose(run: Run, base: dict, results: list) -> dict:
+    """Phase 2: every run's candidates through the gate; per run the candidate, per optimizer the run, and
+    overall the row, that pass with the lowest objective on the gate's set.  ``{"optimizers", "best",
+    "combinations"}``: the combinations are the paper's gains with the best's rule, and the reverse."""
+    on = run.gate_set
+    cands, by_run = {}, {}
     for r in results:
-        extra = {k: r[k] for k in ("method", "seed", "n_evaluations", "wall_time", "stop_reason", "history",
-                                   "message", "replayed", "tune_rule", "label", "variant")}
-        extra.update(run_name=r["name"], final_fun=r["fun"], final_feasible=r["feasible"])
-        for c in T.run_candidates(r):
-            row = _row(T.candidate_name(r, c), "candidate", c["gains"], c["rule"],
-                       {**extra, "n_eval": c["n_eval"], "fun": c["fun"],
-                        "feasible": bool(r["candidates"]) or r["feasible"]})
-            for set_name, got in r["scores"].items():
-                row[set_name] = got[row["name"]]
-            cand_rows.append(row)
-    for r in [baseline] + cand_rows:
-        r["gate"] = gate(r, gate_set)
-    runs = []  # per run: the candidate that passes with the lowest validation objective
-    for name in dict.fromkeys(r["run_name"] for r in cand_rows):
-        mine = [r for r in cand_rows if r["run_name"] == name]
-        rep = dict(select_runs(mine, gate_set))
-        rep["candidate"] = rep.pop("name")
-        rep["name"] = name
-        rep["candidates"] = [{"n_eval": r["n_eval"], "fun": r["fun"], "gate": r["gate"],
-                              gate_set: {lb: p["collisions"] for lb, p in r[gate_set].items()}} for r in mine]
-        runs.append(rep)
-
-    # Per optimizer: its runs, the one shown (chosen on validation), the seed spread.
+        for c in T.candidates_of(r):
+            name = T.candidate_name(r, c)
+            by_set = {s: _scores(got[name]) for s, got in r["scores"].items()}
+            cands[name] = _Candidate(name, r, c, by_set, gate(by_set.get(on), on))
+            by_run.setdefault(r["name"], []).append(cands[name])
+    runs = {r["name"]: _run_record(r, by_run[r["name"]], on) for r in results}
     optimizers = []
-    for o in spec.optimizers:
-        mine = [r for r in runs if r["label"] == o.label]
-        chosen = select_runs(mine, gate_set)
-        pick = dict(chosen)
-        pick["name"] = o.label
-        pick["run"] = chosen["name"]
-        pick["kind"] = "optimizer"
-        pick["spread"] = seed_spread(mine)
-        pick["n_evaluations"] = sum(r["n_evaluations"] for r in mine)
-        pick["wall_time"] = sum(r["wall_time"] for r in mine)
-        pick["runs"] = [{k: r.get(k) for k in ("name", "seed", "variant", "fun", "feasible", "n_evaluations",
-                                               "wall_time", "stop_reason", "rule", "gains", "final_fun",
-                                               "final_feasible", "candidate", "n_eval", "candidates")}
-                        | {"gate": r["gate"], gate_set: {lb: {k: p[k] for k in ("objective", "collisions",
-                                                                                  "clearance_p5", "feasible")}
-                                                         for lb, p in r[gate_set].items()}}
-                        for r in mine]
-        pick["verdict"] = ("passes " + gate_set if pick["gate"]["passed"] else
-                           f"fails {gate_set}: {pick['gate']['reason']}")
-        optimizers.append(pick)
-    best = choose(optimizers, gate_set)
-
-    # The four rows of the avoidance question, from the best result's gains and rule.
+    for o in run.study.spec.optimizers:
+        mine = [runs[r["name"]] for r in results if r["label"] == o.label]
+        optimizers.append(_optimizer_row(o, mine, cands, on))
+    best = choose(optimizers, on)
     combos = []
-    if best is not None and best["rule"]:
-        combos.append(_row("paper gains + tuned rule", "combination", base_g, best["rule"],
-                           {"from": best["name"]}))
-        combos.append(_row("tuned gains + literal rule", "combination", best["gains"], {},
-                           {"from": best["name"]}))
+    if best is not None and best.rule:
+        combos = [_row("paper gains + tuned rule", "combination", base["baseline"].gains, best.rule, from_=best.name),
+                  _row("tuned gains + literal rule", "combination", best.gains, {}, from_=best.name)]
+    return {"optimizers": optimizers, "best": best, "combinations": combos}
 
-    # 3. Held-out scoring, sweeps, traces, bounds, sensitivity.
-    shown = combos + optimizers  # (the baseline was scored beside the searches)
-    p3 = []
-    # (Each score task of a held-out set computes its rows' intervals against the baseline.)
-    for set_name in (["test"] if sets["test"] else []):
-        p3 += _score_tasks(study, shown, set_name, sets[set_name], 1, baseline[set_name])
-    if combos:
-        p3 += (_score_tasks(study, combos, "validation", sets["validation"], len(combos), baseline["validation"])
-               if sets["validation"] else [])
-        p3 += _score_tasks(study, combos, "train", sets["train"], len(combos))
-    # The optimizers' validation results are in already: their intervals are a task of their own.
-    opt_val = [(part, baseline["validation"][label]) for r in optimizers
-               for label, part in (r.get("validation") or {}).items()]
-    i_iv = len(p3) if opt_val else None
-    if opt_val:
-        p3.append(("intervals", T.intervals, (study, opt_val)))
-    n_sc = len(p3)
-    sweep_slices = []
-    best_rule = best["rule"] if best is not None else {}
+
+# ---------------------------------------------------------------------------
+# Held-out scoring and the analyses
+# ---------------------------------------------------------------------------
+
+def _held_out_tasks(run: Run, base: dict, chosen: dict) -> dict:
+    """The shown rows on the test set, the combinations on validation and train, and the optimizers'
+    validation intervals against the baseline (their validation scores are in already)."""
+    b = base["baseline"]
+    raw = {s: b.scores(s) for s in SET_NAMES}
+    tasks = {}
+    for row in chosen["combinations"] + chosen["optimizers"]:
+        if run.sets["test"]:
+            tasks[("score", row.name, "test")] = _score(run, row, "test", _raw(raw["test"]))
+    for row in chosen["combinations"]:
+        if run.sets["validation"]:
+            tasks[("score", row.name, "validation")] = _score(run, row, "validation", _raw(raw["validation"]))
+        tasks[("score", row.name, "train")] = _score(run, row, "train")
+    pairs = [(row.name, label, p.model_dump(), raw["validation"][label].model_dump())
+             for row in chosen["optimizers"] for label, p in row.scores("validation").items()]
+    if pairs:
+        tasks[("intervals",)] = T.Task("intervals", T.intervals, (run.study, [(a, b) for *_, a, b in pairs]))
+    run.interval_pairs = [(n, lb) for n, lb, *_ in pairs]
+    return tasks
+
+
+def _raw(parts: dict) -> dict:
+    """Part records back as the plain dictionaries the tasks compute with."""
+    return {label: p.model_dump() for label, p in parts.items()}
+
+
+def sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
+    """The gain rows of a sweep: a grid, random or Latin-hypercube points over its ranges, the other gains at
+    the baseline's."""
+    base = study.baseline_gains().as_array()
+    names = list(sw.params)
+    lo = np.array([sw.params[n][0] for n in names])
+    hi = np.array([sw.params[n][1] for n in names])
+    if sw.log:
+        lo, hi = np.log(lo), np.log(hi)
+    d = len(names)
+    if sw.kind == "grid":
+        axes = [np.linspace(lo[j], hi[j], sw.n) for j in range(d)]
+        U = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+    elif sw.kind == "random":
+        U = np.random.default_rng(study.spec.seed).uniform(lo, hi, size=(sw.n, d))
+    else:
+        U = qmc.scale(qmc.LatinHypercube(d=d, seed=study.spec.seed).random(sw.n), lo, hi)
+    V = np.exp(U) if sw.log else U
+    X = np.tile(base, (len(V), 1))
+    for j, n in enumerate(names):
+        X[:, GAIN_NAMES.index(n)] = V[:, j]
+    return X
+
+
+def _sweep_tasks(run: Run, best) -> dict:
+    """Each sweep in chunks (two per lane), under the best's rule or the literal one."""
+    spec, tasks = run.study.spec, {}
     for sw in spec.sweeps:
-        X = _sweep_points(study, sw)
-        rule = best_rule if sw.rule == "best" else {}
-        chunks = np.array_split(np.arange(len(X)), max(1, min(len(X), 2 * spec.n_jobs)))
-        for ch in chunks:
-            sweep_slices.append((sw, ch, rule))
-            p3.append((f"sweep {sw.name}", T.sweep_chunk, (study, X[ch], train_cases, rule)))
-    n_sw = len(p3)
-    trace_runs = [("baseline", _g(baseline), {})]
-    if best is not None:
-        trace_runs.append((best["name"], _g(best), best["rule"]))
-    trace_cases = []
-    if spec.analysis.traces:
-        seen = set()
-        for s in SET_NAMES:
-            for label, cs in sets[s]:
-                fam = any(c.family != c.scenario.name for c in cs)
-                pick = cs[: (spec.analysis.overlay if s == "test" else 1)] if fam else cs
-                for c in pick:
-                    if c.scenario.name not in seen:
-                        seen.add(c.scenario.name)
-                        trace_cases.append((s, label, c))
-        groups = {}
-        for item in trace_cases:  # one task per obstacle-slot structure (a batched traced call each)
-            groups.setdefault(len(item[2].scenario.obstacle_list()) > 0, []).append(item)
-        trace_groups = list(groups.values())
-        p3 += [("traces", T.traces_task, (study, [c for _, _, c in g], trace_runs)) for g in trace_groups]
-    n_tr = len(p3)
-    if spec.analysis.bound:
-        for c in free_cases:
-            runs_b = list(trace_runs)
-            if own[c.scenario.name]["gains"] is not None:
-                runs_b.append((f"tuned on {c.scenario.name}", np.array(own[c.scenario.name]["gains"]), {}))
-            p3.append(("bound", T.bound_task, (study, c, runs_b, best["name"] if best else None)))
-    n_b = len(p3)
-    if spec.analysis.sensitivity and best is not None:
-        p3.append(("sensitivity", T.sensitivity_task, (study, best, train_cases)))
-    t1 = time.perf_counter()
-    res3 = (T.parallel(study, p3, quiet, desc="held-out", costs=[_cost(t) for t in p3],
-                       times=task_times.setdefault("held_out_and_analyses", [])) if p3 else [])
-    t_heldout = time.perf_counter() - t1
+        X = sweep_points(run.study, sw)
+        rule = best.rule if (best is not None and sw.rule == "best") else {}
+        for i, ch in enumerate(np.array_split(np.arange(len(X)), max(1, min(len(X), 2 * spec.n_jobs)))):
+            tasks[("sweep", sw.name, i)] = T.Task(f"sweep {sw.name}", T.sweep_chunk,
+                                                  (run.study, X[ch], run.train_cases, rule),
+                                                  float(len(ch) * len(run.train_cases)))
+    return tasks
 
-    if sets["test"]:
-        _merge([res3[i] for i, t in enumerate(p3[:n_sc]) if t[0] == "score test"], shown, "test")
-    for s in ("validation", "train"):
-        got = [res3[i] for i, t in enumerate(p3[:n_sc]) if t[0] == f"score {s}"]
-        if got:
-            _merge(got, combos, s)
-    for r in combos:
-        r["gate"] = gate(r, gate_set)
-    if baseline_ideal is not None:
-        baseline_ideal["gate"] = gate(baseline_ideal, gate_set)
-    # Intervals against the baseline on every held-out (and validation) part, computed in the tasks: each
-    # part holds its own until they move to the row's vs_baseline.
-    for (part, _), iv in zip(opt_val, res3[i_iv] if i_iv is not None else []):
-        part["vs_baseline"] = iv
-    for r in combos + optimizers:
-        r["vs_baseline"] = {s: {label: part.pop("vs_baseline") for label, part in r[s].items()}
-                            for s in ("validation", "test") if r.get(s)}
 
+def _trace_cases(run: Run) -> list:
+    """``(set, part, case)`` to trace: every fixed scenario, a family's first member (the test set's first
+    ``analysis.overlay``), once each."""
+    spec = run.study.spec
+    if not spec.analysis.traces:
+        return []
+    seen, out = set(), []
+    for s in SET_NAMES:
+        for label, cs in run.sets[s]:
+            fam = any(c.family != c.scenario.name for c in cs)
+            for c in (cs[: (spec.analysis.overlay if s == "test" else 1)] if fam else cs):
+                if c.scenario.name not in seen:
+                    seen.add(c.scenario.name)
+                    out.append((s, label, c))
+    return out
+
+
+def _trace_runs(base: dict, best) -> list:
+    return [_spec(base["baseline"])] + ([_spec(best)] if best is not None else [])
+
+
+def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
+    """Traces (one batched task per obstacle-slot structure), bounds, sensitivity."""
+    study, best = run.study, chosen["best"]
+    tasks = {}
+    groups: dict = {}
+    for item in _trace_cases(run):
+        groups.setdefault(len(item[2].scenario.obstacle_list()) > 0, []).append(item)
+    run.trace_groups = groups
+    for k, g in groups.items():  # (the one-step traced kernel is slow)
+        tasks[("traces", k)] = T.Task("traces", T.traces_task, (study, [c for _, _, c in g], _trace_runs(base, best)),
+                                      40.0 * len(g) * len(_trace_runs(base, best)))
+    for c in _free_cases(run):
+        runs_b = _trace_runs(base, best)
+        if own[c.scenario.name]["gains"] is not None:
+            runs_b.append((f"tuned on {c.scenario.name}", np.array(own[c.scenario.name]["gains"]), {}))
+        tasks[("bound", c.scenario.name)] = T.Task("bound", T.bound_task,
+                                                   (study, c, runs_b, best.name if best else None), 3000.0)
+    if study.spec.analysis.sensitivity and best is not None:
+        tasks[("sensitivity",)] = T.Task("sensitivity", T.sensitivity_task, (study, best, run.train_cases), 3000.0)
+    return tasks
+
+
+def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict) -> dict:
+    """Phase 3: held-out scoring, sweeps, traces, bounds and sensitivity in one parallel call.  Fills the
+    rows' test (and the combinations' validation and train) scores, gates and intervals; returns the
+    analyses: ``{"sweeps": {name: (values, feasible)}, "traces": [...], "bounds": {...}, "sensitivity"}``."""
+    tasks = {**_held_out_tasks(run, base, chosen), **_sweep_tasks(run, chosen["best"]),
+             **_analysis_tasks(run, base, chosen, own)}
+    got = run.parallel("held_out_and_analyses", tasks)
+    rows = {r.name: r for r in chosen["combinations"] + chosen["optimizers"]}
+    intervals: dict = {}  # row -> set -> part -> intervals
+    for key, res in got.items():
+        if key[0] == "score":
+            row, s = rows[key[1]], key[2]
+            setattr(row, s, _scores(res[row.name]))
+            intervals.setdefault(row.name, {}).setdefault(s, {}).update(_intervals(res[row.name]))
+    for (name, label), iv in zip(run.interval_pairs, got.get(("intervals",), [])):
+        intervals.setdefault(name, {}).setdefault("validation", {})[label] = VsBaseline.model_validate(iv)
+    for r in chosen["combinations"]:
+        r.gate = gate(r.scores(run.gate_set), run.gate_set)
+    for r in rows.values():
+        r.vs_baseline = {s: intervals.get(r.name, {}).get(s, {}) for s in ("validation", "test") if r.scores(s)}
     sweeps = {}
-    for sw in spec.sweeps:
-        X = _sweep_points(study, sw)
-        vals = np.full(len(X), np.nan)
-        feas = np.zeros(len(X), bool)
-        rule = None
-        for (s2, ch, rl), res in zip(sweep_slices, res3[n_sc:n_sw]):
-            if s2 is sw:
-                vals[ch] = res["value"]
-                feas[ch] = res["feasible"]
-                rule = rl
-        path_csv = out / "sweeps" / f"{sw.name}.csv"
-        path_csv.parent.mkdir(parents=True, exist_ok=True)
-        part = path_csv.with_name(path_csv.name + ".part")
+    for sw in run.study.spec.sweeps:
+        X = sweep_points(run.study, sw)
+        vals, feas = np.full(len(X), np.nan), np.zeros(len(X), bool)
+        for i, ch in enumerate(np.array_split(np.arange(len(X)), max(1, min(len(X), 2 * run.study.spec.n_jobs)))):
+            res = got[("sweep", sw.name, i)]
+            vals[ch], feas[ch] = res["value"], res["feasible"]
+        sweeps[sw.name] = (X, vals, feas)
+    traces = [(item, r) for k, g in run.trace_groups.items() for item, r in zip(g, got[("traces", k)])]
+    bounds = {key[1]: got[key] for key in got if key[0] == "bound"}
+    for name, b in bounds.items():
+        b.pop("scenario")
+        if name in own:
+            b["own_tuning"] = own[name]
+    return {"sweeps": sweeps, "traces": traces, "bounds": bounds, "sensitivity": got.get(("sensitivity",))}
+
+
+# ---------------------------------------------------------------------------
+# Files and the result
+# ---------------------------------------------------------------------------
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.#-]+", "_", name).strip("_")
+
+
+def _write_sweeps(run: Run, sweeps: dict, best) -> dict:
+    out = {}
+    for sw in run.study.spec.sweeps:
+        X, vals, feas = sweeps[sw.name]
+        path = run.out / "sweeps" / f"{sw.name}.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(path.name + ".part")
         with part.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(list(GAIN_NAMES) + ["objective", "feasible", "root_condition"])
             for xrow, v, f in zip(X, vals, feas):
                 root = bool(xrow[0] ** 2 > 4 * xrow[2] * xrow[1])
                 w.writerow([f"{q:.10g}" for q in xrow] + [f"{v:.10g}", int(f), int(root)])
-        os.replace(part, path_csv)
-        sweeps[sw.name] = {"file": str(path_csv.relative_to(out)), "params": list(sw.params),
-                           "points": len(X), "kind": sw.kind, "log": sw.log, "rule": rule or {},
-                           "rule_of": (best["name"] if (rule and best) else "literal")}
+        os.replace(part, path)
+        rule = best.rule if (best is not None and sw.rule == "best") else {}
+        out[sw.name] = {"file": str(path.relative_to(run.out)), "params": list(sw.params), "points": len(X),
+                        "kind": sw.kind, "log": sw.log, "rule": rule, "rule_of": best.name if rule else "literal"}
+    return out
 
-    traces = None
-    if trace_cases:
-        tdir = out / "traces"
-        shutil.rmtree(tdir, ignore_errors=True)
-        tdir.mkdir()
-        files = []
-        row_fmt = ",".join(["%.6g"] * len(T.TRACE_COLUMNS)) + "\r\n"
-        flat = [(item, r) for g, rs in zip(trace_groups, res3[n_sw:n_tr]) for item, r in zip(g, rs)]
-        for (s, label, c), res in flat:
-            for name, cols in res["traces"].items():
-                fn = f"{_safe(name)}__{_safe(res['scenario'])}.csv"
-                with (tdir / (fn + ".part")).open("w", newline="") as fh:
-                    csv.writer(fh).writerow(T.TRACE_COLUMNS)
-                    rows = np.column_stack([np.asarray(cols[k], dtype=float) for k in T.TRACE_COLUMNS]).tolist()
-                    fh.write("".join(row_fmt % tuple(r) for r in rows))  # (csv's own rows, 3x faster)
-                os.replace(tdir / (fn + ".part"), tdir / fn)
-                files.append({"row": name, "case": res["scenario"], "set": s, "part": label, "file": fn})
-        traces = {"dir": "traces", "columns": list(T.TRACE_COLUMNS), "files": files}
-    bounds = {}
-    for res in res3[n_tr:n_b]:
-        bounds[res.pop("scenario")] = res
-    for name, o in own.items():
-        if name in bounds:
-            bounds[name]["own_tuning"] = o
-    sensitivity = res3[n_b] if len(res3) > n_b else None
-    if sensitivity is not None:
-        sensitivity = dict(sensitivity)
 
-    wall = time.perf_counter() - t0
-    ref_sc = train_cases[0].scenario
-    summary = {
-        "study": spec.name, "description": spec.description, "file": str(study.path),
-        "file_sha256": study.file_hash, "toolkit_version": __version__,
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "seed": spec.seed, "n_jobs": spec.n_jobs, "backend": spec.backend, "wall_time": wall,
-        "search_time": t_search, "phase_times": {"search": t_search, "held_out_and_analyses": t_heldout},
-        "task_times": {ph: [{"task": t, "start": round(st - t0_clock, 3), "seconds": round(w, 3)} for t, st, w in v]
-                       for ph, v in task_times.items()},
-        "sets": _set_info(study, sets), "gate_set": gate_set,
-        "families": {k: v.model_dump(mode="json") for k, v in spec.families.items()},
-        "reference": {"scenario": ref_sc.name, "coefficients": ref_sc.ref_coefficients.tolist(),
-                      "start": _nominal_start(study, train_cases[0])},
-        "objective": asdict(spec.objective), "search": spec.search.model_dump(mode="json"),
-        "config": {"profile": spec.config.profile, "plant": asdict(spec.plant()),
-                   "robot": asdict(spec.config.robot), "lidar": asdict(spec.config.lidar),
-                   "controller": asdict(spec.config.controller)},
-        "baseline": baseline, "baseline_ideal": baseline_ideal, "combinations": combos,
-        "optimizers": optimizers, "sweeps": sweeps, "best": best["name"] if best else None,
-        "comparison": {"paper_gains_literal_rule": "baseline",
-                       **({"paper_gains_tuned_rule": "paper gains + tuned rule",
-                           "tuned_gains_literal_rule": "tuned gains + literal rule"} if combos else {}),
-                       **({"tuned_gains_tuned_rule": best["name"]} if best else {})},
-    }
-    if traces:
-        summary["traces"] = traces
-    if bounds:
-        summary["bounds"] = bounds
-    if sensitivity is not None:
-        summary["sensitivity"] = sensitivity
-    summary["wall_time_total"] = time.perf_counter() - t0
-    _write_summary(out, summary)
-    for stale in ("gains.yaml", "gains.json"):
-        (out / stale).unlink(missing_ok=True)  # never leave an older export beside a new summary
-    if spec.analysis.export and best is not None:
-        from ..export import export_result
+def _write_traces(run: Run, traces: list) -> dict | None:
+    if not traces:
+        return None
+    tdir = run.out / "traces"
+    shutil.rmtree(tdir, ignore_errors=True)
+    tdir.mkdir()
+    files = []
+    row_fmt = ",".join(["%.6g"] * len(T.TRACE_COLUMNS)) + "\r\n"
+    for (s, label, _), res in traces:
+        for name, cols in res["traces"].items():
+            fn = f"{_safe(name)}__{_safe(res['scenario'])}.csv"
+            with (tdir / (fn + ".part")).open("w", newline="") as fh:
+                csv.writer(fh).writerow(T.TRACE_COLUMNS)
+                rows = np.column_stack([np.asarray(cols[k], dtype=float) for k in T.TRACE_COLUMNS]).tolist()
+                fh.write("".join(row_fmt % tuple(r) for r in rows))  # (csv's own rows, 3x faster)
+            os.replace(tdir / (fn + ".part"), tdir / fn)
+            files.append({"row": name, "case": res["scenario"], "set": s, "part": label, "file": fn})
+    return {"dir": "traces", "columns": list(T.TRACE_COLUMNS), "files": files}
 
-        export_result(out, fmt="ros2")
-        export_result(out, fmt="json")
-    if spec.analysis.report:
-        from ..report import write_report
 
-        write_report(out)
-    if not quiet:
-        print(format_summary(summary))
-        print(f"results in {out}/" + (" (report.md, report.html)" if spec.analysis.report else ""))
-    return summary
+def _write_files(run: Run, analyses: dict, best) -> dict:
+    """The sweeps' and traces' CSV files; what the summary says of them."""
+    return {"sweeps": _write_sweeps(run, analyses["sweeps"], best),
+            "traces": _write_traces(run, analyses["traces"])}
+
+
+def _set_info(study) -> dict:
+    out = {}
+    for s in SET_NAMES:
+        parts = []
+        for part, (label, cases) in zip(getattr(study.spec.sets, s), study.sets[s]):
+            parts.append({"label": label, "n": len(cases), "cases": [c.scenario.name for c in cases],
+                          **part.model_dump(mode="json")})
+        out[s] = {"parts": parts}
+    return out
+
+
+def _nominal_start(study: Study, case) -> list:
+    """The start pose the reference assumes: a family's base start (its members' starts are spread)."""
+    fam = study.spec.families.get(case.family)
+    st = fam.base_scenario().start if fam is not None else case.scenario.start
+    return [float(st.x), float(st.y), float(st.psi)]
+
+
+def _assemble(run: Run, base: dict, chosen: dict, analyses: dict, files: dict) -> StudyResult:
+    """The result's record of everything the phases found."""
+    study, spec, best = run.study, run.study.spec, chosen["best"]
+    ref = run.train_cases[0]
+    wall = time.perf_counter() - run.t0
+    sens = analyses["sensitivity"]
+    return StudyResult(
+        schema_version=SCHEMA_VERSION, study=spec.name, description=spec.description, file=str(study.path),
+        file_sha256=study.file_hash, toolkit_version=__version__,
+        date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), seed=spec.seed, n_jobs=spec.n_jobs,
+        backend=spec.backend, wall_time=wall, search_time=run.phase_times["search"], phase_times=run.phase_times,
+        task_times={ph: [{"task": t, "start": round(st - run.t0_clock, 3), "seconds": round(w, 3)}
+                         for t, st, w in v] for ph, v in run.task_times.items()},
+        sets=_set_info(study), gate_set=run.gate_set,
+        families={k: v.model_dump(mode="json") for k, v in spec.families.items()},
+        reference={"scenario": ref.scenario.name, "coefficients": ref.scenario.ref_coefficients.tolist(),
+                   "start": _nominal_start(study, ref)},
+        objective=asdict(spec.objective), search=spec.search.model_dump(mode="json"),
+        config={"profile": spec.config.profile, "plant": asdict(spec.plant()), "robot": asdict(spec.config.robot),
+                "lidar": asdict(spec.config.lidar), "controller": asdict(spec.config.controller)},
+        baseline=base["baseline"], baseline_ideal=base.get("ideal"), combinations=chosen["combinations"],
+        optimizers=chosen["optimizers"], sweeps=files["sweeps"], best=best.name if best else None,
+        comparison={"paper_gains_literal_rule": "baseline",
+                    **({"paper_gains_tuned_rule": "paper gains + tuned rule",
+                        "tuned_gains_literal_rule": "tuned gains + literal rule"} if chosen["combinations"] else {}),
+                    **({"tuned_gains_tuned_rule": best.name} if best else {})},
+        traces=files["traces"], bounds=analyses["bounds"] or None,
+        sensitivity=dict(sens) if sens is not None else None, wall_time_total=time.perf_counter() - run.t0)

@@ -8,23 +8,23 @@ import os
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import get_args, Any, Literal, Union
+from typing import Any, Literal, Union, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ..baseline import paper_gains, paper_start_point
-from ..controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
 from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
-from ..family import FamilySpec
-from ..lidar import LidarConfig
-from ..objective import CostSpec
-from ..optimize import METHODS, check_options
-from ..plant import PlantConfig, check_plant_fields, load_profile
-from ..robot import RobotConfig
-from ..scenario import load_scenario
+from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
+from ..model.family import FamilySpec, draw_cases, fixed_cases
+from ..model.lidar import LidarConfig
+from ..model.plant import PlantConfig, check_plant_fields, load_profile
+from ..model.robot import RobotConfig
+from ..model.scenario import load_scenario
 from ..sim.model import SimConfig
-from ..space import RULE_NAMES, SearchSpace
+from ..tuning.baseline import paper_gains, paper_start_point
+from ..tuning.objective import CostSpec
+from ..tuning.optimize import METHODS, check_options
+from ..tuning.space import RULE_NAMES, SearchSpace
 
 __all__ = ["StudySpec", "Study", "load_study", "SET_NAMES"]
 
@@ -72,7 +72,7 @@ def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
 
 
 class ConfigSpec(_Strict):
-    profile: str = "burger"  #: plant profile: a shipped name (smc_tune/profiles) or a YAML path
+    profile: str = "burger"  #: plant profile: a shipped name (smc_tune/model/profiles) or a YAML path
     plant: dict[str, Any] = {}  #: fields of the profile's PlantConfig to change
     robot: RobotConfig = RobotConfig()
     lidar: LidarConfig = LidarConfig()
@@ -202,7 +202,7 @@ class SearchSpec(_Strict):
 
 
 class OptimizerSpec(_Strict):
-    method: str  #: a key of smc_tune.optimize.METHODS
+    method: str  #: a key of smc_tune.tuning.optimize.METHODS
     name: str | None = Field(None, pattern=NAME_PATTERN, max_length=64)  #: label (default: the method)
     budget: int = Field(500, ge=1)  #: simulator evaluations at most (a cap: methods may stop on convergence)
     seed: int | None = Field(None, ge=0, lt=MAX_SEED)  #: first seed (default: the study's seed)
@@ -344,7 +344,7 @@ class StudySpec(_Strict):
         return replace(load_profile(self.config.profile), **self.config.plant)
 
     def sim_config(self, plant: PlantConfig | None = None, rule: dict | None = None) -> SimConfig:
-        from ..controller import with_rule
+        from ..model.controller import with_rule
 
         c = self.config
         return SimConfig(robot=c.robot, lidar=c.lidar, controller=with_rule(c.controller, rule),
@@ -401,10 +401,14 @@ class Study:
 
     @cached_property
     def sets(self) -> dict:
-        """``set name -> [(part label, [Case, ...]), ...]`` (drawn once, here)."""
-        from .families import draw_sets
-
-        return draw_sets(self)
+        """``set name -> [(part label, [Case, ...]), ...]`` for train, validation and test (drawn once,
+        here): each part a family drawn from its seed, or fixed scenarios."""
+        spec, plant = self.spec, self.spec.plant()
+        return {name: [(part.label, draw_cases(spec.families[part.family], part.n, part.seed, plant,
+                                               name=part.family) if isinstance(part, FamilyPart)
+                        else fixed_cases(part.scenarios, plant))
+                       for part in getattr(spec.sets, name)]
+                for name in SET_NAMES}
 
 
 def _fail(path, node, loc, msg):
@@ -427,113 +431,136 @@ def load_study(path) -> Study:
     node, data = load_yaml(path, text)
     if not isinstance(data, dict):
         raise InputError(f"{path}: a study must be a mapping of fields")
-    legacy = "scenarios" in data and "sets" not in data
     try:
         spec = StudySpec.model_validate(data)
     except ValidationError as exc:
         raise InputError(format_validation_error(exc, str(path), node)) from None
     except ValueError as exc:
         raise InputError(f"{path}: {exc}") from None
+    at = _Where(path, node, legacy="scenarios" in data and "sets" not in data)
+    _check_plant(spec, at)
+    _check_sets(spec, at)
+    study = Study(spec=spec, path=path, text=text)
+    try:
+        study.sets  # draws every member: a layout that cannot be placed is an input error
+    except (InputError, ValueError) as exc:
+        at.fail(["families"], str(exc))
+    _check_limits(study, at)
+    _check_search(study, at)
+    return study
 
-    def where(set_name, i, *rest):
-        if legacy:
-            return ["scenarios", set_name, *rest]
-        return ["sets", set_name, i, *rest]
 
-    # Checks that need the rest of the toolkit.
-    prof = spec.config.profile
-    spec.config.profile = _resolve(path, prof)
+@dataclass(frozen=True)
+class _Where:
+    """Where a study's field is, for its error message (the file, its YAML nodes, the old ``scenarios`` form)."""
+
+    path: Path
+    node: Any
+    legacy: bool
+
+    def fail(self, loc, msg):
+        _fail(self.path, self.node, loc, msg)
+
+    def part(self, set_name, i, *rest):
+        return ["scenarios", set_name, *rest] if self.legacy else ["sets", set_name, i, *rest]
+
+
+def _check_plant(spec: StudySpec, at: _Where) -> None:
+    """The profile, the plant and the simulator's settings; the families' base scenarios (resolved)."""
+    spec.config.profile = _resolve(at.path, spec.config.profile)
     try:
         load_profile(spec.config.profile)
     except InputError as exc:
-        _fail(path, node, ["config", "profile"], str(exc))
+        at.fail(["config", "profile"], str(exc))
     try:
         spec.plant()
     except (ValueError, TypeError) as exc:
-        _fail(path, node, ["config", "plant"], str(exc))
+        at.fail(["config", "plant"], str(exc))
     try:
         spec.sim_config()
     except ValueError as exc:
-        _fail(path, node, ["config"], str(exc))
+        at.fail(["config"], str(exc))
     for fname, fam in list(spec.families.items()):
-        base = _resolve(path, fam.base)
+        base = _resolve(at.path, fam.base)
         try:
             load_scenario(base)
         except InputError as exc:
-            _fail(path, node, ["families", fname, "base"], str(exc))
+            at.fail(["families", fname, "base"], str(exc))
         spec.families[fname] = fam.model_copy(update={"base": base})
+
+
+def _check_sets(spec: StudySpec, at: _Where) -> None:
+    """Every part's family exists, no family seed serves two sets, every scenario loads (paths resolved)."""
     seen = {}
     for set_name in SET_NAMES:
         for i, part in enumerate(getattr(spec.sets, set_name)):
             if isinstance(part, FamilyPart):
                 if part.family not in spec.families:
-                    _fail(path, node, where(set_name, i, "family"),
-                          f"unknown family {part.family!r}; the study's families: "
-                          f"{', '.join(spec.families) or 'none'}")
+                    at.fail(at.part(set_name, i, "family"), f"unknown family {part.family!r}; the study's "
+                            f"families: {', '.join(spec.families) or 'none'}")
                 key = (part.family, part.seed)
                 if key in seen and seen[key] != set_name:
-                    _fail(path, node, where(set_name, i, "seed"),
-                          f"seed {part.seed} of family {part.family} is also used by the {seen[key]} set: "
-                          f"the sets must be disjoint (give each its own seed)")
+                    at.fail(at.part(set_name, i, "seed"),
+                            f"seed {part.seed} of family {part.family} is also used by the {seen[key]} set: "
+                            f"the sets must be disjoint (give each its own seed)")
                 seen[key] = set_name
-            else:
-                for j, name in enumerate(part.scenarios):
-                    ref = _resolve(path, name)
-                    try:
-                        load_scenario(ref)
-                    except InputError as exc:
-                        _fail(path, node, where(set_name, i, "scenarios", j) if not legacy
-                              else ["scenarios", set_name, j], str(exc))
-                    part.scenarios[j] = ref
-    study = Study(spec=spec, path=path, text=text)
-    try:
-        study.sets  # draws every member: a layout that cannot be placed is an input error
-    except InputError as exc:
-        _fail(path, node, ["families"], str(exc))
-    except ValueError as exc:
-        _fail(path, node, ["families"], str(exc))
+                continue
+            for j, name in enumerate(part.scenarios):
+                ref = _resolve(at.path, name)
+                try:
+                    load_scenario(ref)
+                except InputError as exc:
+                    at.fail(at.part(set_name, i, "scenarios", j) if not at.legacy else ["scenarios", set_name, j],
+                            str(exc))
+                part.scenarios[j] = ref
+
+
+def _check_limits(study: Study, at: _Where) -> None:
+    """Resource limits: the memory of a sweep's batch (a chunk per worker), the length of one rollout."""
+    spec = study.spec
     n_train = sum(len(cs) for _, cs in study.sets["train"])
-    for i, sw in enumerate(spec.sweeps):  # resource limit: memory of a sweep's batch (a chunk per worker)
+    for i, sw in enumerate(spec.sweeps):
         rows = math.ceil(sw.n_points / max(1, min(sw.n_points, 2 * spec.n_jobs)))
         need = rows * n_train * STATE_BYTES
         if need > MAX_BATCH_BYTES:
-            _fail(path, node, ["sweeps", i, "n"],
-                  f"{sw.n_points:,} points over {n_train} training case(s) need about {need / 2**30:.1f} GiB at once "
-                  f"(limit {MAX_BATCH_BYTES / 2**30:.0f} GiB): lower n")
+            at.fail(["sweeps", i, "n"], f"{sw.n_points:,} points over {n_train} training case(s) need about "
+                    f"{need / 2**30:.1f} GiB at once (limit {MAX_BATCH_BYTES / 2**30:.0f} GiB): lower n")
     rate = spec.config.controller.control_rate
-    for s in SET_NAMES:  # resource limit: the length of one rollout
+    for s in SET_NAMES:
         for _, cs in study.sets[s]:
             for c in cs:
                 n = c.scenario.duration * c.plant.physics_hz(rate)
                 if n > MAX_STEPS:
-                    _fail(path, node, ["config", "controller", "control_rate"],
-                          f"a rollout of {c.scenario.name} would take {n:,.0f} physics steps (limit "
-                          f"{MAX_STEPS:,}): lower the control or physics rate, or the duration")
+                    at.fail(["config", "controller", "control_rate"],
+                            f"a rollout of {c.scenario.name} would take {n:,.0f} physics steps (limit "
+                            f"{MAX_STEPS:,}): lower the control or physics rate, or the duration")
+
+
+def _check_search(study: Study, at: _Where) -> None:
+    """Every optimizer's space under every variant, the start gains, the baseline, the back-end."""
+    spec = study.spec
     for opt in spec.optimizers:
-        for vname, fixed in study.variants(opt):
+        for _, fixed in study.variants(opt):
             try:
                 study.space(opt.tune_rule, fixed)
                 if fixed:
-                    AvoidanceSettings(**{**vars(spec.config.controller.avoidance),
-                                         **{k: v for k, v in fixed.items()}})
+                    AvoidanceSettings(**{**vars(spec.config.controller.avoidance), **fixed})
             except ValueError as exc:
-                _fail(path, node, ["search"], str(exc))
+                at.fail(["search"], str(exc))
     x0 = study.start_gains()
     lp, li, ld, k = x0
     if not lp**2 > 4 * ld * li and not spec.repair_start:
-        _fail(path, node, ["start"], f"start {list(x0)} breaks the root condition lambda_p^2 > "
-              f"4 lambda_d lambda_i ({lp**2:g} <= {4 * ld * li:g}) and repair_start is false")
+        at.fail(["start"], f"start {list(x0)} breaks the root condition lambda_p^2 > 4 lambda_d lambda_i "
+                f"({lp**2:g} <= {4 * ld * li:g}) and repair_start is false")
     if min(x0) <= 0:
-        _fail(path, node, ["start"], "start gains must be > 0 (the search is in log-gains)")
+        at.fail(["start"], "start gains must be > 0 (the search is in log-gains)")
     if spec.baseline != "paper":
         try:
             Gains(*spec.baseline)
         except ValueError as exc:
-            _fail(path, node, ["baseline"], str(exc))
+            at.fail(["baseline"], str(exc))
     if spec.backend == "dask":
         try:
-            import distributed  # noqa: F401
+            import distributed  # noqa: F401  (an optional dependency: only its presence is checked)
         except ImportError:
-            _fail(path, node, ["backend"], "backend 'dask' needs dask.distributed "
-                  "(pip install 'smc-tune[dask]')")
-    return study
+            at.fail(["backend"], "backend 'dask' needs dask.distributed (pip install 'smc-tune[dask]')")

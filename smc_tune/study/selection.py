@@ -14,54 +14,59 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["gate", "choose", "select_runs", "bootstrap_differences", "format_summary", "fmt_j", "set_objective"]
+from .result import SET_ORDER, Gate, Spread, StudyResult
+
+__all__ = ["gate", "choose", "select_runs", "seed_spread", "bootstrap_differences", "format_summary", "fmt_j",
+           "set_objective"]
 
 
 def set_objective(scores: dict | None) -> float:
     """Mean of a set's part objectives (NaN if a part has none)."""
     if not scores:
         return math.nan
-    vals = [p["objective"] for p in scores.values()]
+    vals = [p.objective for p in scores.values()]
     return float(np.mean(vals)) if all(v is not None and math.isfinite(v) for v in vals) else math.nan
 
 
-def gate(row: dict, on: str) -> dict:
-    """Whether a row passes the set ``on`` (every part feasible), and why not."""
-    parts = row.get(on) or {}
-    bad = [f"{label}: {p['reason']}" for label, p in parts.items() if not p["feasible"]]
-    return {"on": on, "passed": bool(parts) and not bad, "reason": "; ".join(bad)}
+def gate(scores: dict | None, on: str) -> Gate:
+    """Whether a row with these part scores on the set ``on`` passes it (every part feasible), and why not."""
+    parts = scores or {}
+    bad = [f"{label}: {p.reason}" for label, p in parts.items() if not p.feasible]
+    return Gate(on=on, passed=bool(parts) and not bad, reason="; ".join(bad))
 
 
-def _key(row: dict, on: str):
-    v = set_objective(row.get(on))
-    return (0 if row["gate"]["passed"] else 1, v if math.isfinite(v) else math.inf)
+def _key(item, on: str):
+    v = set_objective(item.scores(on))
+    return (0 if item.gate.passed else 1, v if math.isfinite(v) else math.inf)
 
 
-def select_runs(runs: list, on: str) -> dict:
-    """The run of an optimizer to show: the lowest ``on`` objective among those that pass, else the least bad."""
-    return min(runs, key=lambda r: _key(r, on))
+def select_runs(items: list, on: str):
+    """Of items with a ``gate`` and ``scores(set)`` (candidates, runs), the one to show: the lowest ``on``
+    objective among those that pass, else the least bad."""
+    return min(items, key=lambda r: _key(r, on))
 
 
 def choose(rows: list, on: str):
     """The best row that passes the gate on ``on`` (None if none does)."""
-    ok = [r for r in rows if r["gate"]["passed"] and math.isfinite(set_objective(r.get(on)))]
-    return min(ok, key=lambda r: set_objective(r[on])) if ok else None
+    ok = [r for r in rows if r.gate.passed and math.isfinite(set_objective(r.scores(on)))]
+    return min(ok, key=lambda r: set_objective(r.scores(on))) if ok else None
 
 
-def seed_spread(runs: list) -> dict:
+def seed_spread(runs: list) -> Spread:
     """Best, median and worst training J at the end of an optimizer's runs (feasible ones), and the count."""
-    def final(r):
-        return (r.get("final_fun", r["fun"]), r.get("final_feasible", r["feasible"]))
-
-    vals = sorted(f for f, ok in map(final, runs) if ok and f is not None and math.isfinite(f))
+    vals = sorted(r.final_fun for r in runs if r.final_feasible and r.final_fun is not None
+                  and math.isfinite(r.final_fun))
     if not vals:
-        return {"n_runs": len(runs), "n_feasible": 0}
-    return {"n_runs": len(runs), "n_feasible": len(vals), "best": vals[0], "median": float(np.median(vals)),
-            "worst": vals[-1], "spread": vals[-1] - vals[0]}
+        return Spread(n_runs=len(runs), n_feasible=0)
+    return Spread(n_runs=len(runs), n_feasible=len(vals), best=vals[0], median=float(np.median(vals)),
+                  worst=vals[-1], spread=vals[-1] - vals[0])
 
 
 def bootstrap_differences(row_part: dict, base_part: dict, n_resamples: int, seed: int) -> dict:
     """95 % paired bootstrap intervals (scipy.stats.bootstrap, percentile) on one part's cases.
+
+    (scipy.stats is imported here, on the workers that compute the intervals: its import takes about
+    0.4 s, which the main process would otherwise spend between two phases.)
 
     * ``collision_rate``: row minus baseline, over all cases;
     * ``ise``: row minus baseline over the cases where neither touched an obstacle
@@ -110,63 +115,47 @@ def fmt_j(v, width: int = 10) -> str:
     return f"{v:>{width}.4f}"
 
 
-def _cell(part: dict | None, width: int = 18) -> str:
+def _cell(part, width: int = 18) -> str:
     if part is None:
         return f"{'-':>{width}}"
-    j = part["objective"]
+    j = part.objective
     js = "contact" if j is None or not math.isfinite(j) else f"{j:.3f}"
-    return f"{js + ' ' + part['collisions']:>{width}}"
+    return f"{js + ' ' + part.collisions:>{width}}"
 
 
-def all_rows(summary: dict) -> list:
-    rows = [summary["baseline"]]
-    if summary.get("baseline_ideal"):
-        rows.append(summary["baseline_ideal"])
-    rows += summary.get("combinations", [])
-    rows += summary["optimizers"]
-    return rows
-
-
-def format_summary(summary: dict) -> str:
-    """A plain-text table of a summary: objective and contacts ``k/N`` per set, the gate, the best."""
-    sets = summary["sets"]
-    first = {s: (sets[s]["parts"][0]["label"] if sets.get(s) and sets[s]["parts"] else None)
-             for s in ("train", "validation", "test")}
-    lines = [f"study {summary['study']}: {summary['wall_time']:.1f} s on {summary['n_jobs']} job(s), "
-             f"plant {Path(str(summary['config'].get('profile', 'ideal'))).stem}",
+def format_summary(result: StudyResult) -> str:
+    """A plain-text table of a result: objective and contacts ``k/N`` per set, the gate, the best."""
+    first = {s: (result.parts(s)[0] if result.parts(s) else None) for s in SET_ORDER}
+    shown = [s for s in SET_ORDER if first[s]]
+    lines = [f"study {result.study}: {result.wall_time:.1f} s on {result.n_jobs} job(s), "
+             f"plant {Path(str(result.config.profile)).stem}",
              "J (mean ISE over the collision-free cases) and contacts k/N; " +
-             "; ".join(f"{s}: {first[s]} ({sets[s]['parts'][0]['n']} cases)" for s in first if first[s])]
-    head = f"{'':<26}" + "".join(f"{s + ' J, contacts':>20}" for s in first if first[s]) + \
-        f"{'p5 clear':>10}{'evals':>7}  gate"
-    lines.append(head)
-    for r in all_rows(summary):
-        cells = "".join("  " + _cell((r.get(s) or {}).get(first[s])) for s in first if first[s])
-        tp = (r.get("test") or {}).get(first["test"]) if first["test"] else None
-        p5 = tp.get("clearance_p5") if tp else None
+             "; ".join(f"{s}: {first[s].label} ({first[s].n} cases)" for s in shown)]
+    lines.append(f"{'':<26}" + "".join("  " + f"{s + ' J, contacts':>18}" for s in shown)
+                 + f"{'p5 clear':>10}{'evals':>7}  gate")
+    for r in result.rows():
+        cells = "".join("  " + _cell(r.scores(s).get(first[s].label)) for s in shown)
+        tp = r.scores("test").get(first["test"].label) if first["test"] else None
+        p5 = tp.clearance_p5 if tp else None
         p5s = f"{p5:>10.3f}" if p5 is not None and math.isfinite(p5) else f"{'-':>10}"
-        g = r.get("gate", {})
-        verdict = "pass" if g.get("passed") else f"FAIL ({g.get('on', '?')}: {g.get('reason', '')})"
-        lines.append(f"{r['name']:<26}{cells}{p5s}{r.get('n_evaluations', 0):>7}  {verdict}")
-    extra = []
-    for s in ("validation", "test"):
-        for p in (sets.get(s) or {}).get("parts", [])[1:]:
-            cells = ", ".join(f"{r['name']} {_cell((r.get(s) or {}).get(p['label']), 0).strip()}"
-                              for r in all_rows(summary))
-            extra.append(f"  {s} {p['label']}: {cells}")
+        g = r.gate
+        verdict = "pass" if g and g.passed else f"FAIL ({g.on if g else '?'}: {g.reason if g else ''})"
+        lines.append(f"{r.name:<26}{cells}{p5s}{getattr(r, 'n_evaluations', 0):>7}  {verdict}")
+    extra = [f"  {s} {p.label}: " + ", ".join(f"{r.name} {_cell(r.scores(s).get(p.label), 0).strip()}"
+                                             for r in result.rows())
+             for s in ("validation", "test") for p in result.parts(s)[1:]]
     if extra:
-        lines.append("other parts:")
-        lines += extra
-    for o in summary["optimizers"]:
-        sp = o.get("spread", {})
-        if sp.get("n_runs", 1) > 1:
-            tail = (f"best {sp['best']:.4f}, median {sp['median']:.4f}, worst {sp['worst']:.4f}"
-                    if sp.get("n_feasible") else "none feasible")
-            lines.append(f"  {o['label']}: {sp['n_runs']} runs (seeds x variants), {sp.get('n_feasible', 0)} "
-                         f"feasible on train; train J {tail}; stop: {o.get('stop_reason', '')}")
-    best = summary.get("best")
-    if best:
-        lines.append(f"best (chosen on {summary['gate_set']}): {best}; exported")
+        lines += ["other parts:", *extra]
+    for o in result.optimizers:
+        sp = o.spread
+        if sp.n_runs > 1:
+            tail = (f"best {sp.best:.4f}, median {sp.median:.4f}, worst {sp.worst:.4f}" if sp.n_feasible
+                    else "none feasible")
+            lines.append(f"  {o.label}: {sp.n_runs} runs (seeds x variants), {sp.n_feasible} feasible on train; "
+                         f"train J {tail}; stop: {o.stop_reason}")
+    if result.best:
+        lines.append(f"best (chosen on {result.gate_set}): {result.best}; exported")
     else:
-        lines.append(f"no result passes the {summary['gate_set']} gate: nothing exported "
+        lines.append(f"no result passes the {result.gate_set} gate: nothing exported "
                      f"(smc-tune export --force writes one anyway)")
     return "\n".join(lines)

@@ -17,16 +17,23 @@ import tempfile
 import time
 import uuid
 from collections import OrderedDict
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
+from tqdm import tqdm
 
-from ..controller import GAIN_NAMES
-from ..objective import CostSpec, Objective, judge
-from ..optimize import minimize
+from ..model.controller import GAIN_NAMES
+from ..pool import run_lanes
+from ..sim import Simulator
+from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
+from ..tuning.objective import CostSpec, Objective, judge
+from ..tuning.optimize import minimize
 from .journal import Journal, read_journal
+from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "run_candidates", "candidate_name",
+__all__ = ["Task", "parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "candidates_of", "candidate_name",
            "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task", "sensitivity_task", "CASE_METRICS",
            "TRACE_COLUMNS"]
 
@@ -39,66 +46,78 @@ TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u"
                  "clearance")
 
 
-def parallel(study, tasks, quiet: bool, desc: str = "search", costs=None, times: list | None = None):
-    """Run ``(label, fn, args)`` tasks on ``n_jobs`` lanes, with a progress bar over finished tasks.
+class Task(NamedTuple):
+    """A call for :func:`parallel`: ``fn(*args)``, shown as ``label``; ``cost`` (rough, in rollouts) only
+    orders the dispatch (the longest first)."""
+
+    label: str
+    fn: Callable
+    args: tuple
+    cost: float = 1.0
+
+
+def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list | None = None) -> dict:
+    """Run ``{key: Task}`` on ``n_jobs`` lanes, with a progress bar over finished tasks; ``{key: result}``.
 
     On the local backend the lanes are this process and ``n_jobs - 1`` joblib
     (loky) workers (:func:`smc_tune.pool.run_lanes`); on Dask, the cluster's
-    workers.  Tasks are dispatched longest first (``costs``), so that a long
-    task does not start last and leave the other lanes idle; results come back
-    in task order.  ``times``, if given, receives ``(label, start, seconds)`` of
-    each task as it ends (``start`` on the :func:`time.time` clock, the same in
-    every local process).
+    workers.  Tasks are dispatched longest first (``Task.cost``), so that a long
+    task does not start last and leave the other lanes idle; each result comes
+    back under its task's key.  ``times``, if given, receives ``(label, start,
+    seconds)`` of each task as it ends (``start`` on the :func:`time.time`
+    clock, the same in every local process).
     """
-    from tqdm import tqdm
-
-    from ..pool import run_lanes
-
-    n_jobs = min(study.spec.n_jobs, max(1, len(tasks)))
-    bar = tqdm(total=len(tasks), desc=f"{study.name} {desc}", unit="task", disable=quiet, file=sys.stderr)
-    results = [None] * len(tasks)
+    keys = list(tasks)
+    items = [tasks[k] for k in keys]
+    n_jobs = min(study.spec.n_jobs, max(1, len(items)))
+    bar = tqdm(total=len(items), desc=f"{study.name} {desc}", unit="task", disable=quiet, file=sys.stderr)
+    results = {}
 
     def record(i, r, start, took):
-        results[i] = r
+        results[keys[i]] = r
         if times is not None:
-            times.append((tasks[i][0], start, took))
+            times.append((items[i].label, start, took))
         bar.update(1)
-        bar.set_postfix_str(tasks[i][0])
+        bar.set_postfix_str(items[i].label)
 
-    order = sorted(range(len(tasks)), key=lambda i: -(costs[i] if costs else 0.0))
+    order = sorted(range(len(items)), key=lambda i: -items[i].cost)
     running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
     share = (running, n_jobs) if running else None
     sent: dict = {}  # id -> Shared: the study and the case lists are pickled once, not once per task
     try:
         if study.spec.backend == "dask":
-            from distributed import Client, LocalCluster
-            from joblib import Parallel, delayed, parallel_backend
-
-            if study.spec.dask_scheduler:
-                client = Client(study.spec.dask_scheduler)
-                cluster = None
-            else:
-                cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
-                                       dashboard_address=None)
-                client = Client(cluster)
-            calls = (delayed(_indexed)(i, share, tasks[i][1], *_shared_args(tasks[i][2], sent)) for i in order)
-            try:
-                with parallel_backend("dask"):
-                    for out in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(calls):
-                        record(*out)
-            finally:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
+            _on_dask(study, n_jobs, [(_indexed, (i, share, items[i].fn, *_shared_args(items[i].args, sent)))
+                                     for i in order], record)
         else:
-            calls = [(_indexed, (i, share, tasks[i][1], *tasks[i][2])) for i in order]
+            calls = [(_indexed, (i, share, items[i].fn, *items[i].args)) for i in order]
             run_lanes(calls, n_jobs, lambda k, out: record(*out),
                       for_workers=lambda a: a[:3] + _shared_args(a[3:], sent))
     finally:
         bar.close()
         if running:
             shutil.rmtree(running, ignore_errors=True)
-    return results
+    return {k: results[k] for k in keys}
+
+
+def _on_dask(study, n_jobs: int, calls, record) -> None:
+    """Run ``(fn, args)`` calls on a Dask cluster (the study's scheduler, or a local one), ``record``-ing each
+    result as it ends.  (distributed is imported here: an optional dependency.)"""
+    from distributed import Client, LocalCluster
+    from joblib import Parallel, delayed, parallel_backend
+
+    if study.spec.dask_scheduler:
+        client, cluster = Client(study.spec.dask_scheduler), None
+    else:
+        cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        with parallel_backend("dask"):
+            for out in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(delayed(f)(*a) for f, a in calls):
+                record(*out)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 class Shared:
@@ -142,8 +161,6 @@ def _receive(key: str, blob: bytes):
 
 def _shared_args(args, sent: dict) -> tuple:
     """``args`` with the study and every list or tuple argument replaced by one :class:`Shared` per object."""
-    from .schema import Study
-
     out = []
     for a in args:
         if isinstance(a, Study) or (isinstance(a, (list, tuple)) and a):
@@ -256,7 +273,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     return d
 
 
-def run_candidates(r: dict) -> list:
+def candidates_of(r: dict) -> list:
     """A run's candidates for validation: its last improvements, or its final point when it kept none."""
     return r["candidates"] or [{"n_eval": r["n_evaluations"], "fun": r["fun"], "gains": r["gains"], "rule": r["rule"]}]
 
@@ -275,7 +292,7 @@ def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, ou
     validation, where one worker would wait for the other's last search.
     """
     r = run_optimizer(study, opt, variant, fixed, seed, cases, out, resume)
-    rows = [(candidate_name(r, c), [c["gains"][g] for g in GAIN_NAMES], c["rule"]) for c in run_candidates(r)]
+    rows = [(candidate_name(r, c), [c["gains"][g] for g in GAIN_NAMES], c["rule"]) for c in candidates_of(r)]
     r["scores"] = {set_name: score_rows(study, rows, parts) for set_name, parts in checks}
     return r
 
@@ -299,8 +316,6 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
     (:func:`~smc_tune.study.selection.bootstrap_differences`, the study's
     resamples and seed), computed here on the worker.
     """
-    from ..sim import Simulator
-
     spec = spec or study.spec.objective
     cases = [c for _, cs in parts for c in cs]
     bounds, at = [], 0
@@ -345,8 +360,6 @@ def sweep_chunk(study, X: np.ndarray, cases, rule) -> dict:
 
 def traces_task(study, cases, runs) -> list:
     """Per-control-step traces of ``(name, gains, rule)`` runs on cases: one batched call per rule."""
-    from ..sim import Simulator
-
     out = [{"scenario": c.scenario.name, "traces": {}} for c in cases]
     for name, g, rule in runs:
         sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule), seed=study.spec.seed,
@@ -359,9 +372,6 @@ def traces_task(study, cases, runs) -> list:
 
 def bound_task(study, case, runs, best_name) -> dict:
     """Optimal-control ISE bound of an obstacle-free case, and the laws' ISE there."""
-    from ..analysis import guess_from_traces, ocp_bound
-    from ..sim import Simulator
-
     results, laws = [], {}
     cfg0 = study.spec.sim_config(plant=case.plant)
     for name, g, rule in runs:
@@ -388,13 +398,13 @@ def tune_on_case(study, case, budget: int, seed: int) -> dict:
     return {"gains": [res.x[n] for n in GAIN_NAMES], "fun": res.fun, "stop_reason": res.stop_reason}
 
 
-def sensitivity_task(study, best: dict, cases) -> dict:
-    from ..analysis import sensitivity
-
-    fixed = {k: v for k, v in best["rule"].items() if k not in study.spec.search.rule or not best["tune_rule"]}
-    space = study.space(best["tune_rule"], fixed)
+def sensitivity_task(study, best, cases) -> dict:
+    """The sensitivity of the training objective around the best row (an ``OptimizerRow``): its gains and the
+    rule settings it searched (:func:`smc_tune.tuning.analysis.sensitivity`)."""
+    fixed = {k: v for k, v in best.rule.items() if k not in study.spec.search.rule or not best.tune_rule}
+    space = study.space(best.tune_rule, fixed)
     obj = _objective(study, space, cases, fixed, n_threads=_threads(study))
-    x = np.array([best["gains"][n] for n in GAIN_NAMES] + [best["rule"][n] for n in space.rule_names])
+    x = np.array([best.gains[n] for n in GAIN_NAMES] + [best.rule[n] for n in space.rule_names])
     sens = sensitivity(obj, x, loss=study.spec.analysis.sensitivity_loss, seed=study.spec.seed)
-    sens["around"] = best["name"]
+    sens["around"] = best.name
     return sens

@@ -5,7 +5,7 @@ Two ways to see obstacles, which must agree:
 * :func:`raycast` casts every beam against every obstacle (numpy, vectorised
   over rollouts, beams and obstacles) and publishes ranges as the driver does:
   a return under ``range_min`` or beyond ``range_max`` is 0.0.  Gaussian range
-  noise is applied before that test.  :func:`smc_tune.controller.scan_features`
+  noise is applied before that test.  :func:`smc_tune.model.controller.scan_features`
   then reduces the scan.
 * :func:`geometric_features` computes the same three features directly from
   the obstacle geometry, without beams, for the compiled hot loop.  Each
@@ -34,7 +34,7 @@ __all__ = ["LidarConfig", "raycast", "geometric_features", "sensor_pose", "beam_
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """The LDS-01's geometry as mounted on the Burger (its timing and noise: :class:`smc_tune.plant.PlantConfig`)."""
+    """The LDS-01's geometry as mounted on the Burger (its timing and noise: :class:`smc_tune.model.plant.PlantConfig`)."""
 
     n_beams: int = 360  #: beams per scan
     angle_increment_deg: float = 1.0  #: [deg]
@@ -329,7 +329,7 @@ def geometric_features(ops, sx, sy, c, s, boxes, circles, L):
     Returns
     -------
     d_near, theta_near, invalid_any
-        As :func:`smc_tune.controller.scan_features` returns them.
+        As :func:`smc_tune.model.controller.scan_features` returns them.
     """
     acc = None
     for b in boxes:

@@ -3,8 +3,8 @@
 Methods (a registry, scipy-style): ``nelder-mead`` (scipy.optimize),
 ``cma-es`` (pycma, whole populations per batched simulator call, optional
 IPOP/BIPOP restarts) and ``casadi`` (exact gradients of a smooth closed loop by
-automatic differentiation, IPOPT, multi-start; see :mod:`smc_tune.gradient`).
-Every method works in the coordinates of :class:`~smc_tune.space.SearchSpace`,
+automatic differentiation, IPOPT, multi-start; see :mod:`smc_tune.tuning.gradient`).
+Every method works in the coordinates of :class:`~smc_tune.tuning.space.SearchSpace`,
 sees infeasible candidates repaired by projection, and returns an immutable
 :class:`OptimizeResult` whose gains satisfy the bounds and the root condition.
 """
@@ -18,15 +18,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from . import errors
-from .controller import GAIN_NAMES
+from .. import errors
+from ..errors import BudgetExhausted
+from ..model.controller import GAIN_NAMES
 from .objective import Evaluation, Objective
 
-__all__ = ["minimize", "OptimizeResult", "METHODS", "BudgetExhausted"]
-
-
-class BudgetExhausted(Exception):
-    """Raised inside a method when the evaluation budget is spent."""
+__all__ = ["minimize", "OptimizeResult", "METHODS"]
 
 
 @dataclass(frozen=True)
@@ -220,7 +217,7 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
 
 
 def _casadi(tracker: Tracker, y0, seed, **options):
-    """Exact gradients by AD of a smooth closed loop, IPOPT, multi-start (see smc_tune.gradient)."""
+    """Exact gradients by AD of a smooth closed loop, IPOPT, multi-start (see smc_tune.tuning.gradient)."""
     from .gradient import gradient_search
 
     return gradient_search(tracker, y0, seed, **options)

@@ -18,10 +18,10 @@ import math
 
 import numpy as np
 
-from . import errors
-from .controller import GAIN_NAMES
-from .ops import casadi_ops
-from .robot import arc_series_terms, integrate_arc, max_turn
+from .. import errors
+from ..model.controller import GAIN_NAMES
+from ..model.ops import casadi_ops
+from ..model.robot import arc_series_terms, integrate_arc, max_turn
 
 __all__ = ["ocp_bound", "sensitivity"]
 

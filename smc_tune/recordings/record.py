@@ -38,11 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
+from ..model.lidar import LidarConfig, raycast, sensor_pose
+from ..sim import SimConfig, Simulator
+from ..sim.openloop import Trajectory
 from .bag import Messages, write_bag
-from .errors import InputError
-from .lidar import LidarConfig, raycast, sensor_pose
-from .sim import SimConfig, Simulator
-from .sim.openloop import Trajectory
 
 __all__ = ["RecordedRun", "simulate_run", "run_streams", "record_run"]
 

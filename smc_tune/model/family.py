@@ -7,8 +7,8 @@ its own seed.  Member ``i`` of seed ``s`` is drawn from
 ``numpy.random.default_rng([s, i])`` alone, so it is the same in any set size
 and on any machine, and two seeds give independent members::
 
-    >>> from smc_tune.family import FamilySpec, draw_cases
-    >>> from smc_tune.plant import load_profile
+    >>> from smc_tune.model.family import FamilySpec, draw_cases
+    >>> from smc_tune.model.plant import load_profile
     >>> fam = FamilySpec.model_validate({"base": "paper_circle",
     ...     "obstacles": {"count": [2, 3], "size": [0.08, 0.12]}})
     >>> cases = draw_cases(fam, 4, seed=1, plant=load_profile("burger"))
@@ -29,7 +29,7 @@ from typing import Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .errors import InputError
+from ..errors import InputError
 from .plant import PlantConfig, check_plant_fields
 from .scenario import Scenario, load_scenario, scenario_from_dict, scenario_key
 

@@ -1,7 +1,7 @@
 """The paper's hand-tuned gains, shipped as data, and how k was chosen.
 
-``python -m smc_tune.baseline`` re-runs the sweep over k documented in
-``smc_tune/data/paper_baseline.yaml`` and prints the figures quoted there.
+``python -m smc_tune.tuning.baseline`` re-runs the sweep over k documented in
+``smc_tune/model/data/paper_baseline.yaml`` and prints the figures quoted there.
 """
 
 from __future__ import annotations
@@ -11,13 +11,13 @@ from importlib import resources
 import numpy as np
 import yaml
 
-from .controller import Gains
+from ..model.controller import Gains
 
 __all__ = ["paper_gains", "paper_start_point", "k_sweep"]
 
 
 def _data() -> dict:
-    return yaml.safe_load((resources.files("smc_tune") / "data" / "paper_baseline.yaml").read_text())
+    return yaml.safe_load((resources.files("smc_tune.model") / "data" / "paper_baseline.yaml").read_text())
 
 
 def paper_gains() -> Gains:
@@ -32,7 +32,7 @@ def paper_start_point() -> Gains:
 
 def k_sweep(ks=(0.0, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1), scenario="paper_circle"):
     """Tracking-phase figures (9-19 s) of the paper's gains for several k."""
-    from .sim import simulate
+    from ..sim import simulate
 
     g = paper_gains()
     G = np.array([[g.lambda_p, g.lambda_i, g.lambda_d, k] for k in ks])

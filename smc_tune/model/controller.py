@@ -6,7 +6,7 @@ This module depends on numpy only.  It holds
   typed and validated records with one unit per field;
 * :func:`law_update`, the law of section 3.1 (equations 3-12) and the
   obstacle-avoidance rule of section 3.2, written once against an ``ops``
-  back-end (see :mod:`smc_tune.ops`) so that the simulator's batched and
+  back-end (see :mod:`smc_tune.model.ops`) so that the simulator's batched and
   compiled versions run *this* code, not a copy of it;
 * :func:`scan_features`, which reduces a LaserScan ``ranges`` array to what the
   avoidance rule needs;
@@ -40,10 +40,14 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from ..errors import InputError
 from .ops import NP
+from .params import PARAMETERS, read_parameters, reference_of
 
 __all__ = [
     "Gains",
+    "parameters_of",
+    "load_gains",
     "with_rule",
     "RULE_FIELDS",
     "AvoidanceSettings",
@@ -342,7 +346,7 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     Parameters
     ----------
     ops : namespace
-        Array back-end (:data:`smc_tune.ops.NP` or :func:`smc_tune.ops.casadi_ops`).
+        Array back-end (:data:`smc_tune.model.ops.NP` or :func:`smc_tune.model.ops.casadi_ops`).
     P : namespace
         Numeric parameters, from :func:`law_params` (scalars, arrays or symbols).
     mem : dict
@@ -551,8 +555,6 @@ class SMCController:
         Without ``reference`` the exported one (the study's first training
         scenario) is used.
         """
-        from .export import load_gains, read_parameters, reference_of  # local: export imports this module
-
         gains, settings = load_gains(path, with_settings=True)
         if reference is None:
             reference = reference_of(read_parameters(path))
@@ -635,3 +637,59 @@ class SMCController:
         g = self.gains
         return (f"SMCController(lambda_p={g.lambda_p:g}, lambda_i={g.lambda_i:g}, "
                 f"lambda_d={g.lambda_d:g}, k={g.k:g}, sig={self.settings.sig!r})")
+
+
+# ---------------------------------------------------------------------------
+# Settings <-> the deployment parameter file (smc_tune.model.params)
+# ---------------------------------------------------------------------------
+
+def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0)) -> dict:
+    """Flat ``dotted name -> value`` of everything in :data:`PARAMETERS`."""
+    av = settings.avoidance
+    flat = {"lambda_p": gains.lambda_p, "lambda_i": gains.lambda_i, "lambda_d": gains.lambda_d,
+            "k": gains.k, "a": settings.a, "sig": settings.sig, "phi": settings.phi,
+            "control_rate": settings.control_rate, "u_max": settings.u_max, "w_max": settings.w_max,
+            "derivative_filter_tau": settings.derivative_filter_tau, "anti_windup": settings.anti_windup,
+            "avoidance.enabled": av.enabled, "avoidance.r_o": av.r_o, "avoidance.u_avoid": av.u_avoid,
+            "avoidance.w_avoid": av.w_avoid, "avoidance.sector_deg": av.sector_deg,
+            "avoidance.invalid": av.invalid, "avoidance.release": av.release_distance,
+            "avoidance.hold_time": av.hold_time, "avoidance.turn": av.turn}
+    ref = reference if reference is not None else [[0.0] * 5, [0.0] * 5]
+    flat["reference.x"] = [float(v) for v in ref[0]]
+    flat["reference.y"] = [float(v) for v in ref[1]]
+    flat["reference.start"] = [float(v) for v in start]
+    out = {}
+    for name, typ, _ in PARAMETERS:
+        v = flat[name]
+        out[name] = float(v) if typ is float else (bool(v) if typ is bool else v)
+    return out
+
+
+def load_gains(path, with_settings: bool = False):
+    """Read gains (and, with ``with_settings``, the controller settings) from an exported file.
+
+    >>> import tempfile, os
+    >>> from smc_tune.model.controller import Gains, ControllerSettings, parameters_of
+    >>> from smc_tune.model.params import write_ros2
+    >>> p = os.path.join(tempfile.mkdtemp(), "g.yaml")
+    >>> _ = write_ros2(p, parameters_of(Gains(1, 0.5, 1e-6, 0.01), ControllerSettings()))
+    >>> load_gains(p)
+    Gains(lambda_p=1.0, lambda_i=0.5, lambda_d=1e-06, k=0.01)
+    """
+    flat = read_parameters(path)
+    try:
+        gains = Gains(flat["lambda_p"], flat["lambda_i"], flat["lambda_d"], flat["k"])
+        if not with_settings:
+            return gains
+        av = AvoidanceSettings(enabled=flat["avoidance.enabled"], r_o=flat["avoidance.r_o"],
+                               u_avoid=flat["avoidance.u_avoid"], w_avoid=flat["avoidance.w_avoid"],
+                               sector_deg=flat["avoidance.sector_deg"], invalid=flat["avoidance.invalid"],
+                               release=flat["avoidance.release"], hold_time=flat["avoidance.hold_time"],
+                               turn=flat["avoidance.turn"])
+        cs = ControllerSettings(a=flat["a"], sig=flat["sig"], phi=flat["phi"],
+                                control_rate=flat["control_rate"], u_max=flat["u_max"], w_max=flat["w_max"],
+                                derivative_filter_tau=flat["derivative_filter_tau"],
+                                anti_windup=flat["anti_windup"], avoidance=av)
+    except ValueError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    return gains, cs

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controller import GAIN_NAMES, Gains
+from ..model.controller import GAIN_NAMES, Gains
 
 __all__ = ["SearchSpace", "Candidate", "CATEGORIES"]
 

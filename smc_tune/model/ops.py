@@ -7,14 +7,13 @@ returns the same namespace over CasADi ``SX`` symbols, from which the
 compiled batch kernel and the automatic-differentiation gradient are built.
 
 Only numpy is imported here: CasADi is imported when :func:`casadi_ops` is
-called, so ``smc_tune.controller`` stays importable on a robot without it.
+called, so ``smc_tune.model.controller`` stays importable on a robot without it.
 """
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import math
+from types import SimpleNamespace
 
 import numpy as np
 

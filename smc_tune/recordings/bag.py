@@ -3,7 +3,7 @@
 No ROS installation is needed.  :func:`read_bag` turns the topics a TurtleBot3
 publishes into arrays (:class:`Recording`); :func:`write_bag` writes messages of
 the same types, so that a simulated run opens in Foxglove, RViz or
-``ros2 bag play`` beside a real one (see :mod:`smc_tune.record`).
+``ros2 bag play`` beside a real one (see :mod:`smc_tune.recordings.record`).
 
 Times: a message's **bag time** is when the recorder received it; its
 **stamp** is its header stamp.  Both are given in seconds from the bag's first
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["Recording", "read_bag", "write_bag", "typestore", "bag_hash", "CMD_TYPES", "TRUTH_TYPES"]
 
@@ -286,7 +286,7 @@ def write_bag(path, streams, *, storage: str = "mcap") -> Path:
 
 
 class Messages:
-    """Builders of the messages :mod:`smc_tune.record` writes (ROS 2 Humble definitions)."""
+    """Builders of the messages :mod:`smc_tune.recordings.record` writes (ROS 2 Humble definitions)."""
 
     def __init__(self):
         self.ts = typestore()

@@ -1,9 +1,9 @@
 """Scenarios as data: a reference, a start pose, obstacles and a duration.
 
-Scenarios are YAML files.  Those shipped with the package (``smc_tune/scenarios``)
+Scenarios are YAML files.  Those shipped with the package (``smc_tune/model/scenarios``)
 load by name, any other by path::
 
-    >>> from smc_tune.scenario import load_scenario
+    >>> from smc_tune.model.scenario import load_scenario
     >>> sc = load_scenario("paper_circle")
     >>> sc.duration, len(sc.obstacle_list())
     (90.0, 2)
@@ -26,12 +26,12 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
+from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
 from .geometry import Box, Circle
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
 
-SCENARIO_DIR = resources.files("smc_tune") / "scenarios"
+SCENARIO_DIR = resources.files("smc_tune.model") / "scenarios"
 
 Vec2 = tuple[float, float]
 
@@ -182,7 +182,7 @@ class Scenario(_Strict):
         return np.array(hd), np.array(vd)
 
     def reference_fn(self):
-        """``t -> (h_d, h_d_dot)`` for :class:`smc_tune.controller.SMCController`."""
+        """``t -> (h_d, h_d_dot)`` for :class:`smc_tune.model.controller.SMCController`."""
         return _ReferenceFn(self)
 
     # -- obstacles ---------------------------------------------------------

@@ -11,7 +11,7 @@
 # makes u and w chatter (total variation of w 125 rad/s against 12 for k = 0.01)
 # and the error grows (0.27 m for k = 0.1), which the paper's smooth velocity
 # plots rule out.  Regenerate the figures with:
-#   python -m smc_tune.baseline
+#   python -m smc_tune.tuning.baseline
 name: paper
 gains: {lambda_p: 1.0, lambda_i: 0.5, lambda_d: 0.000001, k: 0.01}
 start_point: {lambda_p: 1.0, lambda_i: 1.0, lambda_d: 0.1, k: 0.01}

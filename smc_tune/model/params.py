@@ -1,4 +1,4 @@
-"""Export tuned gains for deployment: a ROS 2 parameter file or JSON, and read them back.
+"""The deployment parameter file: a ROS 2 parameter file or JSON, written and read back.
 
 The parameters a deployment needs are listed once, in :data:`PARAMETERS`;
 the exporter writes exactly those, the example node in ``examples/`` declares
@@ -19,18 +19,17 @@ written with a decimal point.
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import math
+import os
 from pathlib import Path
 
 import yaml
 
-from . import __version__
-from .controller import AvoidanceSettings, ControllerSettings, Gains
-from .errors import InputError, read_text, yaml_error
+from ..errors import InputError, read_text, yaml_error
 
-__all__ = ["PARAMETERS", "parameters_of", "write_ros2", "write_json", "load_gains", "export_result"]
+__all__ = ["PARAMETERS", "OPTIONAL", "PARAMETER_TYPES", "write_ros2", "write_json", "read_parameters",
+           "reference_of"]
 
 #: (dotted name, type, description).  Types are those of ROS 2 parameters.
 PARAMETERS = (
@@ -62,28 +61,6 @@ PARAMETERS = (
 #: Parameters an older export may lack, and the value they then take.
 OPTIONAL = {"reference.start": [0.0, 0.0, 0.0]}
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
-
-
-def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0)) -> dict:
-    """Flat ``dotted name -> value`` of everything in :data:`PARAMETERS`."""
-    av = settings.avoidance
-    flat = {"lambda_p": gains.lambda_p, "lambda_i": gains.lambda_i, "lambda_d": gains.lambda_d,
-            "k": gains.k, "a": settings.a, "sig": settings.sig, "phi": settings.phi,
-            "control_rate": settings.control_rate, "u_max": settings.u_max, "w_max": settings.w_max,
-            "derivative_filter_tau": settings.derivative_filter_tau, "anti_windup": settings.anti_windup,
-            "avoidance.enabled": av.enabled, "avoidance.r_o": av.r_o, "avoidance.u_avoid": av.u_avoid,
-            "avoidance.w_avoid": av.w_avoid, "avoidance.sector_deg": av.sector_deg,
-            "avoidance.invalid": av.invalid, "avoidance.release": av.release_distance,
-            "avoidance.hold_time": av.hold_time, "avoidance.turn": av.turn}
-    ref = reference if reference is not None else [[0.0] * 5, [0.0] * 5]
-    flat["reference.x"] = [float(v) for v in ref[0]]
-    flat["reference.y"] = [float(v) for v in ref[1]]
-    flat["reference.start"] = [float(v) for v in start]
-    out = {}
-    for name, typ, _ in PARAMETERS:
-        v = flat[name]
-        out[name] = float(v) if typ is float else (bool(v) if typ is bool else v)
-    return out
 
 
 def _nest(flat: dict) -> dict:
@@ -155,7 +132,6 @@ def write_json(path, flat: dict, *, provenance: dict | None = None) -> Path:
 
 def _atomic_write(path: Path, text: str) -> None:
     """Write whole or not at all (a temporary file renamed over the target)."""
-    import os
 
     tmp = path.with_name(path.name + ".part")
     try:
@@ -219,35 +195,6 @@ def read_parameters(path) -> dict:
     return flat
 
 
-def load_gains(path, with_settings: bool = False):
-    """Read gains (and, with ``with_settings``, the controller settings) from an exported file.
-
-    >>> import tempfile, os
-    >>> from smc_tune.controller import Gains, ControllerSettings
-    >>> p = os.path.join(tempfile.mkdtemp(), "g.yaml")
-    >>> _ = write_ros2(p, parameters_of(Gains(1, 0.5, 1e-6, 0.01), ControllerSettings()))
-    >>> load_gains(p)
-    Gains(lambda_p=1.0, lambda_i=0.5, lambda_d=1e-06, k=0.01)
-    """
-    flat = read_parameters(path)
-    try:
-        gains = Gains(flat["lambda_p"], flat["lambda_i"], flat["lambda_d"], flat["k"])
-        if not with_settings:
-            return gains
-        av = AvoidanceSettings(enabled=flat["avoidance.enabled"], r_o=flat["avoidance.r_o"],
-                               u_avoid=flat["avoidance.u_avoid"], w_avoid=flat["avoidance.w_avoid"],
-                               sector_deg=flat["avoidance.sector_deg"], invalid=flat["avoidance.invalid"],
-                               release=flat["avoidance.release"], hold_time=flat["avoidance.hold_time"],
-                               turn=flat["avoidance.turn"])
-        cs = ControllerSettings(a=flat["a"], sig=flat["sig"], phi=flat["phi"],
-                                control_rate=flat["control_rate"], u_max=flat["u_max"], w_max=flat["w_max"],
-                                derivative_filter_tau=flat["derivative_filter_tau"],
-                                anti_windup=flat["anti_windup"], avoidance=av)
-    except ValueError as exc:
-        raise InputError(f"{path}: {exc}") from None
-    return gains, cs
-
-
 def reference_of(flat: dict):
     """``t -> (h_d, h_d_dot)`` from the exported generic reference coefficients."""
     cx, cy = flat["reference.x"], flat["reference.y"]
@@ -260,75 +207,3 @@ def reference_of(flat: dict):
         return tuple(out), tuple(vel)
 
     return ref
-
-
-def _find_row(summary: dict, name: str):
-    rows = summary["optimizers"] + summary.get("combinations", [])
-    for r in rows:
-        if r["name"] == name:
-            return r
-    raise InputError(f"no result {name!r} in the summary; there are: {', '.join(r['name'] for r in rows)}")
-
-
-def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2",
-                  node: str = "/**", out=None, force: bool = False) -> Path:
-    """Export a study's tuned gains: the best result that passes validation, by default.
-
-    A result that fails the study's gate (its validation set, or its training set
-    when the study has none) is refused with an :class:`InputError` naming why,
-    unless ``force``; the file then says so in its provenance.
-    """
-    results_dir = Path(results_dir)
-    spath = results_dir / "summary.json"
-    try:
-        summary = json.loads(spath.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{results_dir}: no summary.json (run the study first)") from None
-    except json.JSONDecodeError:
-        raise InputError(f"{spath}: not a valid summary (run the study again)") from None
-    if fmt not in ("ros2", "json"):
-        raise InputError(f"--format must be ros2 or json, got {fmt!r}")
-    gate_set = summary.get("gate_set", "validation")
-    if optimizer is not None:
-        row = _find_row(summary, optimizer)
-    elif summary.get("best"):
-        row = _find_row(summary, summary["best"])
-    else:
-        opts = summary["optimizers"]
-        if not force:
-            why = "; ".join(f"{o['name']}: {o['gate']['reason']}" for o in opts)
-            raise InputError(f"{spath}: no result passes the {gate_set} set, so nothing is exported ({why}); "
-                             f"--force exports the least bad one anyway")
-        row = min(opts, key=lambda o: (o["gate"]["passed"] is False,
-                                       *[p["n_collided"] for p in (o.get(gate_set) or {}).values()]))
-    passed = bool(row.get("gate", {}).get("passed"))
-    if not passed and not force:
-        raise InputError(f"{row['name']} fails the {gate_set} set ({row['gate']['reason']}): it is not exported; "
-                         f"--force exports it anyway")
-    from .controller import with_rule
-
-    cfg = dict(summary["config"]["controller"])
-    cfg["avoidance"] = AvoidanceSettings(**cfg["avoidance"])
-    settings = with_rule(ControllerSettings(**cfg), row.get("rule") or {})
-    gains = Gains(**row["gains"])
-    ref = summary["reference"]["coefficients"]
-    flat = parameters_of(gains, settings, ref, summary["reference"].get("start", OPTIONAL["reference.start"]))
-
-    def counts(set_name):
-        return ", ".join(f"{lb} {p['collisions']}" for lb, p in (row.get(set_name) or {}).items()) or "-"
-
-    prov = {"study": summary["study"], "study_file_sha256": summary["file_sha256"],
-            "toolkit_version": __version__,
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "result": row["name"], "method": row.get("method", ""), "seed": row.get("seed", ""),
-            "run": row.get("run", ""), "plant_profile": Path(str(summary["config"].get("profile", ""))).stem,
-            "train_contacts": counts("train"), "validation_contacts": counts("validation"),
-            "test_contacts": counts("test"),
-            "gate": (f"passes {gate_set}" if passed else f"FAILS {gate_set}, exported with --force: "
-                     f"{row['gate']['reason']}"),
-            "reference": "of the training scenario: " + summary["reference"]["scenario"]}
-    if out is None:
-        out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")
-    if fmt == "ros2":
-        return write_ros2(out, flat, node=node, provenance=prov)
-    return write_json(out, flat, provenance=prov)

@@ -10,17 +10,17 @@ quantile at least ``min_clearance``.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .family import FamilySpec, draw_cases, fixed_cases
-from .objective import CostSpec, judge
-from .plant import PlantConfig
-from .sim import SimConfig, Simulator
+from ..errors import InputError
+from ..model.controller import load_gains
+from ..model.family import FamilySpec, draw_cases, fixed_cases
+from ..sim import SimConfig, Simulator
+from ..study.result import StudyResult, load_result
+from ..tuning.objective import CostSpec, judge
 
 __all__ = ["check_result", "CheckResult", "simulate_cases", "family_from"]
 
@@ -46,33 +46,17 @@ class CheckResult:
                 + ("" if self.holds else f"\n  why: {self.reason}"))
 
 
-def _summary(results_dir: Path) -> dict:
-    try:
-        return json.loads((results_dir / "summary.json").read_text())
-    except FileNotFoundError:
-        raise InputError(f"{results_dir}: no summary.json (run the study first)") from None
-    except json.JSONDecodeError:
-        raise InputError(f"{results_dir}/summary.json: not a valid summary (run the study again)") from None
-
-
-def family_from(summary: dict, name: str | None = None):
+def family_from(result: StudyResult, name: str | None = None):
     """``(name, FamilySpec, seeds used)`` of a study: the named family or its first held-out one."""
-    fams = summary.get("families") or {}
-    used = {p["seed"] for s in ("train", "validation", "test") for p in summary["sets"].get(s, {}).get("parts", [])
-            if "seed" in p}
+    parts = [p for s in ("test", "validation", "train") for p in result.parts(s)]
+    used = {p.seed for p in parts if p.seed is not None}
     if name is None:
-        for s in ("test", "validation", "train"):
-            for p in summary["sets"].get(s, {}).get("parts", []):
-                if "family" in p:
-                    name = p["family"]
-                    break
-            if name:
-                break
+        name = next((p.family for p in parts if p.family is not None), None)
     if name is None:
         return None, None, used
-    if name not in fams:
-        raise InputError(f"no family {name!r} in the study; it has: {', '.join(fams) or 'none'}")
-    return name, FamilySpec.model_validate(fams[name]), used
+    if name not in result.families:
+        raise InputError(f"no family {name!r} in the study; it has: {', '.join(result.families) or 'none'}")
+    return name, FamilySpec.model_validate(result.families[name]), used
 
 
 def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0):
@@ -86,36 +70,30 @@ def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0):
 def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_file=None,
                  family: str | None = None) -> tuple:
     """Re-score the exported controller on a fresh family set; returns ``(CheckResult, CostSpec)``."""
-    from .export import load_gains
-    from .lidar import LidarConfig
-    from .robot import RobotConfig
-
     results_dir = Path(results_dir)
-    summary = _summary(results_dir)
+    result = load_result(results_dir)
     gf = Path(gains_file) if gains_file else results_dir / "gains.yaml"
     if not gf.exists():
         raise InputError(f"{gf}: no exported gains (the study exported none: its best failed validation; "
                          f"'smc-tune export --force' writes one)")
     gains, settings = load_gains(gf, with_settings=True)
-    name, fam, used = family_from(summary, family)
-    cfgd = summary["config"]
-    plant = PlantConfig(**cfgd["plant"])
+    name, fam, used = family_from(result, family)
+    plant = result.config.plant_config()
     if seed is None:
         seed = max(used, default=0) + 1000  # a seed no set of the study used
     elif seed in used:
         raise InputError(f"--seed {seed} is one the study's sets used ({sorted(used)}): give a fresh one")
     if fam is None:
-        names = [sc for s in ("test", "validation", "train") for p in summary["sets"].get(s, {}).get("parts", [])
-                 for sc in p.get("scenarios", [])]
+        names = [sc for s in ("test", "validation", "train") for p in result.parts(s) for sc in (p.scenarios or [])]
         cases = fixed_cases(names, plant)
         name = "the study's fixed scenarios"
     else:
         if n < 1:
             raise InputError("--n must be at least 1")
         cases = draw_cases(fam, n, seed, plant, name=name)
-    config = SimConfig(robot=RobotConfig(**cfgd["robot"]), lidar=LidarConfig(**cfgd["lidar"]), plant=plant)
+    config = SimConfig(robot=result.config.robot_config(), lidar=result.config.lidar_config(), plant=plant)
     sim, res = simulate_cases(gains.as_array(), settings, cases, config, seed=seed)
-    spec = CostSpec(**{k: v for k, v in summary["objective"].items()})
+    spec = CostSpec(**result.objective)
     v = judge(res.metrics, spec, sim.scenarios)
     st = v.stats
     out = CheckResult(holds=bool(v.feasible[0]), n_cases=len(cases), n_collided=int(st["n_collided"][0]),

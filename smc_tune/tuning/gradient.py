@@ -20,17 +20,25 @@ non-smooth simulator, and that score is the one reported.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from .controller import BIG_RANGE
-from .ops import casadi_ops
-from dataclasses import replace
-
-from .sim.model import (Layout, Structure, _obstacle, control_event, control_now, obstacle_slots,
-                        odometry_publish, plant_step)
-from .geometry import footprint_clearance, rect_sdf
-from .lidar import sensor_pose
+from ..errors import BudgetExhausted
+from ..model.controller import BIG_RANGE
+from ..model.geometry import footprint_clearance, rect_sdf
+from ..model.lidar import sensor_pose
+from ..model.ops import casadi_ops
+from ..sim.model import (
+    Layout,
+    Structure,
+    _obstacle,
+    control_event,
+    control_now,
+    obstacle_slots,
+    odometry_publish,
+    plant_step,
+)
 
 __all__ = ["SmoothProblem", "gradient_search"]
 
@@ -109,7 +117,7 @@ class SmoothProblem:
         base = L.param_matrix(np.ones((1, 4)), cfg, sim.scenarios, plants=plants, keys=sim.keys,
                               seed=sim.seed)  # (n_params, M)
         Z0 = L.initial_state(sim.scenarios, 1, cfg, plants)
-        from .sim.model import TUNABLE
+        from ..sim.model import TUNABLE
 
         phi_eff = smooth if S0.sig == "sign" else None
         xs, ps = ca.SX.sym("x", L.n_state + 1), ca.SX.sym("p", L.n_params)
@@ -196,7 +204,7 @@ class SmoothProblem:
         solver = ca.nlpsol("smc_ipopt", "ipopt", nlp, opts)
         if not jit:
             return solver
-        from .sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
+        from ..sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
 
         key = hashlib.sha256(solver.serialize().encode() + ca.__version__.encode()).hexdigest()[:20]
         so = kernel_cache_dir() / f"nlp_{key}.so"
@@ -218,7 +226,7 @@ class SmoothProblem:
 
 def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01, blend: float = 0.01,
                     max_iter: int = 60, jit: bool = True):
-    """The ``casadi`` method of :func:`smc_tune.optimize.minimize`."""
+    """The ``casadi`` method of :func:`smc_tune.tuning.optimize.minimize`."""
     objective = tracker.objective
     space = objective.space
     prob = SmoothProblem(objective, smooth=smooth, blend=blend)
@@ -233,7 +241,6 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
         inits.append(space.project(rng.uniform(space.lower, space.upper)))
     n_g = prob.g.shape[0]
     messages = []
-    from .optimize import BudgetExhausted
 
     for y_init in inits:
         try:

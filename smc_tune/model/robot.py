@@ -2,7 +2,7 @@
 
 Numbers are those of ``shared/facts/turtlebot3.md`` (ROBOTIS' turtlebot3 and
 OpenCR firmware sources).  Functions take an ``ops`` back-end
-(:mod:`smc_tune.ops`) so the numpy reference simulator and the compiled kernel
+(:mod:`smc_tune.model.ops`) so the numpy reference simulator and the compiled kernel
 share them.
 """
 
@@ -17,7 +17,7 @@ __all__ = ["RobotConfig", "actuate", "integrate_arc", "wheel_speeds"]
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """Geometry of the Burger: wheels and collision footprint (the realism is :class:`smc_tune.plant.PlantConfig`)."""
+    """Geometry of the Burger: wheels and collision footprint (the realism is :class:`smc_tune.model.plant.PlantConfig`)."""
 
     wheel_radius: float = 0.033  #: [m]
     track: float = 0.160  #: wheel separation [m]

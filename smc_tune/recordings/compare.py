@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
+from ..model.plant import PlantConfig
+from ..model.robot import RobotConfig
+from ..sim.openloop import replay
 from .bag import Recording
-from .errors import InputError
-from .plant import PlantConfig
-from .robot import RobotConfig
-from .sim.openloop import replay
 
 __all__ = ["compare", "relative_errors", "HORIZONS", "TRUST_ERROR"]
 
@@ -118,7 +118,7 @@ def compare(rec: Recording, plant: PlantConfig, *, robot: RobotConfig | None = N
 
 
 def _closed_loop(rec, plant, robot, gains, settings, scenario, seed):
-    from .sim import SimConfig, Simulator
+    from ..sim import SimConfig, Simulator
 
     use_truth = rec.truth is not None
     src = rec.truth if use_truth else rec.odom

@@ -4,9 +4,9 @@
 one unit per field.  Its defaults are the ``ideal`` plant (the reading of the
 paper: the controller sees the true pose and an instantaneous scan at its own
 instants, and its command acts at once); named **profiles** are YAML files in
-``smc_tune/profiles`` (or anywhere, by path), validated like scenarios::
+``smc_tune/model/profiles`` (or anywhere, by path), validated like scenarios::
 
-    >>> from smc_tune.plant import load_profile
+    >>> from smc_tune.model.plant import load_profile
     >>> p = load_profile("burger")
     >>> p.physics_rate, p.odom_rate, p.scan_rolling
     (100.0, 20.0, True)
@@ -46,7 +46,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
+from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
 
 __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "list_profiles", "PROFILE_DIR", "Profile",
            "MAX_LATENCY"]
@@ -62,7 +62,7 @@ LIMIT_SETS = {
 MAX_LATENCY = 1.0
 """Largest latency [s] a plant may have (it sizes the message queues of the kernel)."""
 
-PROFILE_DIR = resources.files("smc_tune") / "profiles"
+PROFILE_DIR = resources.files("smc_tune.model") / "profiles"
 
 
 @dataclass(frozen=True)

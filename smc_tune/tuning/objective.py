@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sim import SimConfig, Simulator, StopRule
+from ..sim import SimConfig, Simulator, StopRule
 from .space import SearchSpace
 
 __all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge", "case_costs", "derived_metrics",
@@ -359,7 +359,7 @@ class Objective:
 
     @classmethod
     def from_cases(cls, space: SearchSpace, cases, config: SimConfig, spec: CostSpec | None = None, **kw):
-        """An objective over :class:`~smc_tune.family.Case` objects (their scenarios, plants and keys)."""
+        """An objective over :class:`~smc_tune.model.family.Case` objects (their scenarios, plants and keys)."""
         return cls(space, [c.scenario for c in cases], config, spec, plants=[c.plant for c in cases],
                    keys=[c.key for c in cases], **kw)
 

@@ -2,7 +2,7 @@
 
 ``smc-tune calibrate BAG --out profiles/NAME.yaml`` reads ``/cmd_vel``, ``/odom``,
 ``/scan`` (and a ground-truth pose where there is one) and fits the fields of
-:class:`~smc_tune.plant.PlantConfig` that the recording determines, each with a
+:class:`~smc_tune.model.plant.PlantConfig` that the recording determines, each with a
 95 % interval from a bootstrap over 10-second segments of the recording:
 
 * **command latency, wheel lag, limits, 0.01 truncation** (commands against the
@@ -38,12 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from .._version import __version__
+from ..errors import InputError
+from ..model.plant import LIMIT_SETS, PlantConfig
+from ..model.robot import RobotConfig
+from ..sim.openloop import wheel_response, wheel_targets
 from .bag import Recording
-from .errors import InputError
-from .plant import LIMIT_SETS, PlantConfig
-from .robot import RobotConfig
-from .sim.openloop import wheel_response, wheel_targets
 
 __all__ = ["Estimate", "Calibration", "calibrate", "write_profile", "DT_FIT"]
 
@@ -531,7 +531,7 @@ def write_profile(cal: Calibration, path, name: str | None = None) -> Path:
 
     import yaml
 
-    from .plant import Profile
+    from ..model.plant import Profile
 
     path = Path(path)
     name = name or path.stem

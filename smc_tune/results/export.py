@@ -1,0 +1,67 @@
+"""Export a study's tuned gains for deployment: the gated choice, written as a ROS 2 parameter file or JSON
+(the file format is :mod:`smc_tune.model.params`)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+
+from .._version import __version__
+from ..errors import InputError
+from ..model.controller import Gains, parameters_of, with_rule
+from ..model.params import write_json, write_ros2
+from ..study.result import load_result
+
+__all__ = ["export_result"]
+
+
+def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2",
+                  node: str = "/**", out=None, force: bool = False) -> Path:
+    """Export a study's tuned gains: the best result that passes validation, by default.
+
+    A result that fails the study's gate (its validation set, or its training set
+    when the study has none) is refused with an :class:`InputError` naming why,
+    unless ``force``; the file then says so in its provenance.
+    """
+    results_dir = Path(results_dir)
+    if fmt not in ("ros2", "json"):
+        raise InputError(f"--format must be ros2 or json, got {fmt!r}")
+    result = load_result(results_dir)
+    gate_set = result.gate_set
+    if optimizer is not None:
+        row = result.row(optimizer)
+    elif result.best:
+        row = result.best_row
+    else:
+        if not force:
+            why = "; ".join(f"{o.name}: {o.gate.reason}" for o in result.optimizers)
+            raise InputError(f"{results_dir / 'summary.json'}: no result passes the {gate_set} set, so nothing is "
+                             f"exported ({why}); --force exports the least bad one anyway")
+        row = min(result.optimizers, key=lambda o: (o.gate.passed is False,
+                                                    *[p.n_collided for p in o.scores(gate_set).values()]))
+    passed = bool(row.gate and row.gate.passed)
+    if not passed and not force:
+        raise InputError(f"{row.name} fails the {gate_set} set ({row.gate.reason}): it is not exported; "
+                         f"--force exports it anyway")
+    settings = with_rule(result.config.controller_settings(), row.rule or {})
+    ref = result.reference
+    flat = parameters_of(Gains(**row.gains), settings, ref.coefficients, ref.start)
+
+    def counts(set_name):
+        return ", ".join(f"{lb} {p.collisions}" for lb, p in row.scores(set_name).items()) or "-"
+
+    prov = {"study": result.study, "study_file_sha256": result.file_sha256,
+            "toolkit_version": __version__,
+            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "result": row.name, "method": getattr(row, "method", ""), "seed": getattr(row, "seed", ""),
+            "run": getattr(row, "run", ""), "plant_profile": Path(str(result.config.profile)).stem,
+            "train_contacts": counts("train"), "validation_contacts": counts("validation"),
+            "test_contacts": counts("test"),
+            "gate": (f"passes {gate_set}" if passed else f"FAILS {gate_set}, exported with --force: "
+                     f"{row.gate.reason if row.gate else 'not gated'}"),
+            "reference": "of the training scenario: " + ref.scenario}
+    if out is None:
+        out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")
+    if fmt == "ros2":
+        return write_ros2(out, flat, node=node, provenance=prov)
+    return write_json(out, flat, provenance=prov)
