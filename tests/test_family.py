@@ -1,9 +1,6 @@
 """Families, chance constraints, CVaR, the validation gate, and re-checking from the command line."""
 
-import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest

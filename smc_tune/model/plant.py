@@ -43,10 +43,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
+from ..errors import InputError, format_validation_error, load_yaml
 
 __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "list_profiles", "PROFILE_DIR", "Profile",
            "MAX_LATENCY"]

@@ -23,10 +23,9 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_error
+from ..errors import InputError, format_validation_error, load_yaml
 from .geometry import Box, Circle
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_key", "SCENARIO_DIR"]

@@ -49,7 +49,7 @@ __all__ = ["Estimate", "Calibration", "calibrate", "write_profile", "DT_FIT"]
 
 DT_FIT = 0.001  #: grid of the actuation fit [s]
 SEGMENT = 10.0  #: bootstrap segment length [s]
-MAX_LATENCY = 0.25  #: largest command latency searched [s]
+MAX_FIT_LATENCY = 0.25  #: largest command latency searched [s]
 STILL_TIME = 1.0  #: standing still at least this long for the noise fit [s]
 BLOCK = 0.5  #: the wheel fit sums the odometry intervals of blocks this long [s]
 
@@ -162,7 +162,7 @@ class _ActuationFit:
         """Cumulative arc length and turn of the wheels' response without latency (zeros padded in front):
         a latency of L steps then reads them L steps earlier (the lag and the delay commute)."""
         wr, wl = wheel_response(self.targets(limits, quantize), 0, tau, DT_FIT)
-        pad = int(MAX_LATENCY / DT_FIT) + 40
+        pad = int(MAX_FIT_LATENCY / DT_FIT) + 40
         z = np.zeros(pad + 1)
         cs = np.concatenate([z, np.cumsum(0.5 * (wr + wl) * DT_FIT)])
         cw = np.concatenate([z, np.cumsum((wr - wl) * DT_FIT / self.robot.track)])
@@ -211,7 +211,7 @@ def fit_actuation(rec: Recording, base: PlantConfig, robot: RobotConfig, n_boot:
         return {k: Estimate(None, determined=False, note=note) for k in ("cmd_latency", "lag_tau", "limits",
                                                                          "quantize")}, {}
     combos = [(lim, q) for lim in ("spec", "firmware", "none") for q in (False, True)]
-    Ls = np.arange(0, int(MAX_LATENCY / DT_FIT) + 1)
+    Ls = np.arange(0, int(MAX_FIT_LATENCY / DT_FIT) + 1)
     sse = {}
     for lim, q in combos:
         g = fit.grid(lim, q, Ls, TAUS)

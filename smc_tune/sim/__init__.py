@@ -213,7 +213,7 @@ class Simulator:
             progress=None, stop_after_contacts: int | None = None, stop: StopRule | None = None,
             trace_every_step: bool = False) -> BatchResult:
         """Simulate gain rows ``(B, 4)`` on every case (with ``traces``: sampled at the control instants, or
-        at every physics step with ``trace_every_step``, as :mod:`smc_tune.rosbag` records a run).
+        at every physics step with ``trace_every_step``, as :mod:`smc_tune.recordings.record` records a run).
 
         With ``stop`` (a :class:`StopRule`), once a gain row is certainly
         infeasible (more contacts than allowed, a clearance, smoothness or
@@ -280,10 +280,10 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
     config : SimConfig, optional
         Robot, LiDAR, controller and plant settings (defaults: the paper's, on the ``ideal`` plant).
     engine : {'auto', 'numpy', 'casadi'}
-        ``auto`` takes the compiled engine, or numpy for traces.  Both run every
-        realism option and agree to the last bit.
+        ``auto`` takes the compiled engine (its one-step kernel for traces).
+        Both run every realism option and agree to the last bit.
     traces : bool
-        Record traces at the control instants (numpy engine).
+        Record traces at the control instants.
     seed : int
         Seed of every random effect (range noise, dropped scans, jitter, slip), a
         whole number below 2**26; the same call gives the same numbers.

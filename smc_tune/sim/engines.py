@@ -1,11 +1,15 @@
-"""Two engines that run :func:`~smc_tune.sim.model.control_step` over many rollouts.
+"""Two engines that run :func:`~smc_tune.sim.model.physics_step` over many rollouts.
 
-* :class:`NumpyEngine` evaluates the step on arrays of rollouts, one Python
-  iteration per control period.  It is the reference: it can cast every LiDAR
-  beam (with range noise) and record traces.
-* :class:`CasadiEngine` turns the same step into a CasADi graph, generates C,
-  compiles it once with the system C compiler (cached on disk) and maps it
-  over rollouts on several threads.  It uses the exact geometric LiDAR query.
+Both evaluate the same model functions (written once against an ``ops``
+back-end, :mod:`smc_tune.model.ops`), with every realism option, and agree to
+the last bit (``tests/test_sim.py``).
+
+* :class:`NumpyEngine` evaluates one physics step on arrays of rollouts per
+  Python iteration (the control law only where some rollout is at a control
+  instant).  It is the reference.
+* :class:`CasadiEngine` turns a chunk of steps into a CasADi graph, generates C,
+  compiles it once with the system C compiler (cached on disk) and maps it over
+  rollouts on several threads; traces come from a one-step kernel.
 """
 
 from __future__ import annotations
@@ -47,7 +51,6 @@ from .model import (
     scan_publish,
     scan_publish_now,
     trace_row,
-    window_raycast,
 )
 
 __all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir"]

@@ -22,7 +22,6 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import qmc
 
 from .. import errors
 from .._version import __version__
@@ -396,7 +395,9 @@ def sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
         U = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
     elif sw.kind == "random":
         U = np.random.default_rng(study.spec.seed).uniform(lo, hi, size=(sw.n, d))
-    else:
+    else:  # (scipy.stats is imported here: about 0.4 s that a study without such a sweep does not pay)
+        from scipy.stats import qmc
+
         U = qmc.scale(qmc.LatinHypercube(d=d, seed=study.spec.seed).random(sw.n), lo, hi)
     V = np.exp(U) if sw.log else U
     X = np.tile(base, (len(V), 1))

@@ -34,7 +34,6 @@ from ..sim.model import (
     Structure,
     _obstacle,
     control_event,
-    control_now,
     obstacle_slots,
     odometry_publish,
     plant_step,
