@@ -48,7 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from ..errors import InputError, format_validation_error, load_yaml
 
 __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "list_profiles", "PROFILE_DIR", "Profile",
-           "MAX_LATENCY"]
+           "MAX_LATENCY", "lag_alpha"]
 
 #: Command limits ``(u_max [m/s], w_max [rad/s])`` of the published sets.
 LIMIT_SETS = {
@@ -150,6 +150,16 @@ class PlantConfig:
         """The physics rate [Hz] with a given control rate."""
         return control_rate if self.physics_rate is None else self.physics_rate
 
+    def scan_steps(self, f: float) -> tuple[int, int]:
+        """The LiDAR's timing on a physics grid of ``f`` Hz: steps per rotation, and the step within one at which
+        rotations begin (``scan_phase``).  The one copy of it: the simulator and the recorder both read it."""
+        n = int(round(f / self.scan_rate))
+        return n, int(round(self.scan_phase * f)) % n
+
+    def lag_alpha(self, dt: float) -> float:
+        """The wheels' first-order lag over one step ``dt`` (:func:`lag_alpha` of ``lag_tau``)."""
+        return lag_alpha(self.lag_tau, dt)
+
     @property
     def odometry_differs(self) -> bool:
         """Whether odometry can drift from the true pose (slip or scale errors)."""
@@ -164,6 +174,12 @@ class PlantConfig:
 
 
 PLANT_FIELDS = tuple(f.name for f in fields(PlantConfig))
+
+
+def lag_alpha(lag_tau: float, dt: float) -> float:
+    """A first-order lag over one step ``dt``: ``w += alpha (target - w)`` with ``alpha = 1 - exp(-dt / lag_tau)``
+    (1 without a lag).  The one copy of it: the simulator, the open-loop replay and the calibration's fit."""
+    return 1.0 if lag_tau <= 0 else 1.0 - math.exp(-dt / lag_tau)
 
 
 def check_plant_fields(names) -> None:

@@ -80,8 +80,7 @@ def _scans(run: RecordedRun, scenario, config: SimConfig, plant, rng):
     """``[(stamp, bag time, ranges), ...]``: each rotation (rolling) or snapshot, as the driver publishes it."""
     lid: LidarConfig = config.lidar
     f = run.physics_rate
-    n_scan = int(round(f / plant.scan_rate))
-    phase = int(round(plant.scan_phase * f)) % n_scan
+    n_scan, phase = plant.scan_steps(f)
     obstacles = scenario.obstacle_list()
     sx, sy = sensor_pose(run.x, run.y, np.cos(run.psi), np.sin(run.psi), lid.offset_x)
     n = len(run.t)

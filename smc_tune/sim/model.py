@@ -395,13 +395,12 @@ class Layout:
             pl = plants[m] if plants is not None else cfg.plant
             f = pl.physics_hz(cs.control_rate)
             dtp = 1.0 / f
-            n_scan = _whole(f / pl.scan_rate)
             vals = dict(common, **plant_values(pl, f, rb.track, ld.n_beams))
             vals.update({f"h_{n}": float(h[m]) for n, h in streams.items()})
             vals.update(n_ctrl=float(_whole(f / cs.control_rate)),
                         # Samples at t < t_stop count (the duration's last instant is excluded).
                         t_end=sc.duration, t_stop=sc.duration - 0.5 * dtp, settle_from=sc.settle_time - 1e-9,
-                        scan_phase=float(round(pl.scan_phase * f) % n_scan))
+                        scan_phase=float(pl.scan_steps(f)[1]))
             C = sc.ref_coefficients
             for ax, row in zip("xy", C):
                 p0, v, A, w, _ = row
@@ -438,8 +437,7 @@ class Layout:
         for m, sc in enumerate(scenarios):
             pl = plants[m] if plants is not None else cfg.plant
             f = pl.physics_hz(cfg.controller.control_rate)
-            n_scan = _whole(f / pl.scan_rate)
-            phase = round(pl.scan_phase * f) % n_scan
+            n_scan, phase = pl.scan_steps(f)
             # The rotation under way at t = 0 began before it (rotation -1), unless the phase is 0.
             z[si["ks"], m] = (-phase) % n_scan
             z[si["rr"], m] = -1.0 if phase > 0 else 0.0
@@ -495,9 +493,9 @@ def plant_values(pl: PlantConfig, f: float, track: float, n_beams: int) -> dict:
     out = dict(
         ru_max=min(pl.u_max, HUGE), rw_max=min(pl.w_max, HUGE),
         wheel_max=HUGE if pl.wheel_max is None else pl.wheel_max,
-        lag_alpha=1.0 if pl.lag_tau == 0 else 1.0 - math.exp(-dtp / pl.lag_tau),
+        lag_alpha=pl.lag_alpha(dtp),
         dtp=dtp, n_odom=float(_whole(f / pl.odom_rate)) if pl.odom_rate else 1.0,
-        n_scan=float(_whole(f / pl.scan_rate)), cmd_lat=pl.cmd_latency, odom_lat=pl.odom_latency,
+        n_scan=float(pl.scan_steps(f)[0]), cmd_lat=pl.cmd_latency, odom_lat=pl.odom_latency,
         scan_lat=pl.scan_latency, jitter=pl.control_jitter, drop=pl.scan_drop, sigma=pl.noise_sigma,
         slip_l=pl.slip_left, slip_r=pl.slip_right, slip_sigma=pl.slip_sigma, scale_l=pl.wheel_scale_left,
         scale_r=pl.wheel_scale_right, inv_track_true=1.0 / (track * pl.track_scale),

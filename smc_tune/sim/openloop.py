@@ -25,7 +25,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ..model.ops import NP
-from ..model.plant import PlantConfig
+from ..model.plant import PlantConfig, lag_alpha
 from ..model.robot import RobotConfig, wheel_speeds
 
 __all__ = ["wheel_targets", "wheel_response", "replay", "Trajectory"]
@@ -61,10 +61,10 @@ def wheel_targets(t_send, u, w, plant: PlantConfig, robot: RobotConfig, dt: floa
 def wheel_response(targets, latency_steps: int, lag_tau: float, dt: float):
     """Each wheel's speed on the grid: the targets ``latency_steps`` later, through the lag (as the simulator).
 
-    ``w_i = w_{i-1} + alpha (T_{i - L} - w_{i-1})`` with ``alpha = 1 - exp(-dt / tau)``:
-    the speed held over ``[t_i, t_i + dt)``.
+    ``w_i = w_{i-1} + alpha (T_{i - L} - w_{i-1})`` with the plant's ``alpha``
+    (:meth:`~smc_tune.model.plant.PlantConfig.lag_alpha`): the speed held over ``[t_i, t_i + dt)``.
     """
-    alpha = 1.0 if lag_tau <= 0 else 1.0 - math.exp(-dt / lag_tau)
+    alpha = lag_alpha(lag_tau, dt)
     out = []
     for T in targets:
         L = int(latency_steps)
