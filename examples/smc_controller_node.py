@@ -28,7 +28,8 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 
-from smc_tune import AvoidanceSettings, ControllerSettings, Gains, SMCController
+from smc_tune import SMCController
+from smc_tune.model.controller import gains_from_parameters, settings_from_parameters
 from smc_tune.model.deploy import SafeController, SafetyConfig
 from smc_tune.model.params import PARAMETERS, reference_of
 from smc_tune.recordings.bag import _yaw
@@ -50,16 +51,8 @@ class SMCControllerNode(Node):
         if p["control_rate"] <= 0.0:
             raise SystemExit("smc_controller: no parameters loaded: start it with --ros-args --params-file "
                              "gains.yaml (the file smc-tune export wrote)")
-        av = AvoidanceSettings(
-            enabled=p["avoidance.enabled"], r_o=p["avoidance.r_o"], u_avoid=p["avoidance.u_avoid"],
-            w_avoid=p["avoidance.w_avoid"], sector_deg=p["avoidance.sector_deg"],
-            invalid=p["avoidance.invalid"], release=p["avoidance.release"],
-            hold_time=p["avoidance.hold_time"], turn=p["avoidance.turn"])
-        settings = ControllerSettings(
-            a=p["a"], sig=p["sig"], phi=p["phi"], control_rate=p["control_rate"], u_max=p["u_max"],
-            w_max=p["w_max"], derivative_filter_tau=p["derivative_filter_tau"],
-            anti_windup=p["anti_windup"], avoidance=av)
-        gains = Gains(p["lambda_p"], p["lambda_i"], p["lambda_d"], p["k"])
+        settings = settings_from_parameters(p)
+        gains = gains_from_parameters(p)
         safety = SafetyConfig(**{n.split(".")[1]: self.get_parameter(n).value for n, _ in SAFETY})
         self.safe = SafeController(SMCController(gains, settings, reference=reference_of(p)),
                                    start=p["reference.start"], safety=safety)

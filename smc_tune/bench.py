@@ -33,7 +33,9 @@ from .model.plant import load_profile
 from .model.scenario import load_scenario
 from .sim import SimConfig, Simulator, simulate
 from .sim.model import Layout, Structure, physics_step
+from .study import format_summary, load_result, load_study
 from .tuning.baseline import paper_gains
+from .workflow import run_study
 
 #: The paper's hand-tuned gains with the documented k (smc_tune/model/data/paper_baseline.yaml).
 PAPER_GAINS = tuple(paper_gains().as_array())
@@ -200,9 +202,6 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     import tempfile
 
     import yaml
-
-    from .study import format_summary, load_result, load_study
-    from .workflow import run_study
 
     rows = []
     for path in paths:

@@ -1,12 +1,16 @@
-"""The examples in the docstrings run (numpydoc examples as doctests)."""
+"""The examples in the docstrings run (numpydoc examples as doctests), and every public name has a docstring."""
 
 import doctest
 import importlib
+import inspect
+import pkgutil
 
 import pytest
 
-MODULES = ["smc_tune.model.controller", "smc_tune.model.scenario", "smc_tune.sim", "smc_tune.model.family", "smc_tune.tuning.objective",
-           "smc_tune.tuning.gradient"]
+import smc_tune
+
+MODULES = ["smc_tune.model.controller", "smc_tune.model.scenario", "smc_tune.sim", "smc_tune.model.family",
+           "smc_tune.tuning.objective", "smc_tune.tuning.gradient", "smc_tune.study.result"]
 
 
 @pytest.mark.parametrize("name", MODULES)
@@ -15,3 +19,27 @@ def test_docstring_examples(name):
     res = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert res.attempted > 0
     assert res.failed == 0
+
+
+def _public(mod):
+    """The functions and classes a module exports, and the public methods and properties of its classes."""
+    for n in getattr(mod, "__all__", []):
+        o = getattr(mod, n, None)
+        if inspect.isfunction(o) or inspect.isclass(o):
+            yield f"{mod.__name__}.{n}", o
+        if inspect.isclass(o) and o.__module__ == mod.__name__:
+            for an, a in vars(o).items():
+                if not an.startswith("_") and (inspect.isfunction(a) or isinstance(a, property)):
+                    yield f"{mod.__name__}.{n}.{an}", a.fget if isinstance(a, property) else a
+
+
+def test_every_public_module_function_and_class_has_a_docstring():
+    names = [m.name for m in pkgutil.walk_packages(smc_tune.__path__, "smc_tune.")]
+    assert "smc_tune.study.result" in names and "smc_tune.model.controller" in names
+    missing = []
+    for name in names:
+        mod = importlib.import_module(name)
+        if not (mod.__doc__ or "").strip():
+            missing.append(name)
+        missing += [n for n, o in _public(mod) if not (o.__doc__ or "").strip()]
+    assert not missing, f"no docstring: {missing}"

@@ -80,7 +80,8 @@ def test_a_folder_without_a_result_is_refused(tmp_path):
         load_result(tmp_path / "nowhere")
 
 
-@pytest.mark.parametrize("command", [["report"], ["export"], ["check", "--n", "2"], ["record", "--out", "bags"], ["simulate", "--gains", "1,0.5,1e-6,0.01", "--family"]])
+@pytest.mark.parametrize("command", [["report"], ["export"], ["check", "--n", "2"], ["record", "--out", "bags"],
+                                     ["simulate", "--gains", "1,0.5,1e-6,0.01", "--family"]])
 def test_every_reader_of_an_old_summary_says_so_and_exits_2(tmp_path, shipped, command):
     data = dict(shipped, schema_version=1)
     out = _folder(tmp_path, data)

@@ -47,7 +47,11 @@ from .params import PARAMETERS, read_parameters, reference_of
 __all__ = [
     "Gains",
     "parameters_of",
+    "gains_from_parameters",
+    "settings_from_parameters",
     "load_gains",
+    "surface_ratios",
+    "rule_values",
     "with_rule",
     "RULE_FIELDS",
     "AvoidanceSettings",
@@ -274,6 +278,12 @@ def law_memory(shape=()) -> dict:
     return mem
 
 
+def surface_ratios(lp, li, ld):
+    """``(ki, kd) = (lambda_i / lambda_p, lambda_d / lambda_p)``, the surface's gains as the law uses them
+    (eqs. 9-10 divided by lambda_p); floats, arrays or CasADi symbols alike.  The one place they are derived."""
+    return li / lp, ld / lp
+
+
 def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
     """The numeric parameters :func:`law_update` reads, from records.
 
@@ -282,8 +292,9 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
     """
     av = settings.avoidance
     lp, li, ld = gains.lambda_p, gains.lambda_i, gains.lambda_d
+    ki, kd = surface_ratios(lp, li, ld)
     return SimpleNamespace(
-        lp=lp, li=li, ld=ld, k=gains.k, ki=li / lp, kd=ld / lp, inv_a=1.0 / settings.a,
+        lp=lp, li=li, ld=ld, k=gains.k, ki=ki, kd=kd, inv_a=1.0 / settings.a,
         a=settings.a, phi=settings.phi, u_max=settings.u_max, w_max=settings.w_max,
         deriv_alpha=_filter_alpha(settings),
         anti_windup=float(settings.anti_windup),
@@ -322,6 +333,13 @@ def with_rule(settings: ControllerSettings, rule: dict | None) -> ControllerSett
         ch["release"] = max(av.release, r_o)
     out = replace(settings, avoidance=replace(av, **ch))
     return replace(out, phi=rule["phi"]) if "phi" in rule else out
+
+
+def rule_values(settings: ControllerSettings) -> dict:
+    """The rule settings of ``settings`` under the names :func:`with_rule` takes (``release`` resolved)."""
+    av = settings.avoidance
+    return {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time, "u_avoid": av.u_avoid,
+            "w_avoid": av.w_avoid, "turn": av.turn, "enabled": av.enabled, "phi": settings.phi}
 
 
 def _filter_alpha(settings: ControllerSettings) -> float:
@@ -644,25 +662,42 @@ class SMCController:
 # ---------------------------------------------------------------------------
 
 def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0)) -> dict:
-    """Flat ``dotted name -> value`` of everything in :data:`PARAMETERS`."""
+    """Flat ``dotted name -> value`` of everything in :data:`~smc_tune.model.params.PARAMETERS`.
+
+    The one mapping between the file and the records: a gain or a controller
+    setting under its own name, an avoidance setting under ``avoidance.``
+    (``avoidance.release`` resolved: R_o without hysteresis), the reference's
+    coefficients and start under ``reference.`` (:func:`settings_from_parameters`
+    reads them back).
+    """
     av = settings.avoidance
-    flat = {"lambda_p": gains.lambda_p, "lambda_i": gains.lambda_i, "lambda_d": gains.lambda_d,
-            "k": gains.k, "a": settings.a, "sig": settings.sig, "phi": settings.phi,
-            "control_rate": settings.control_rate, "u_max": settings.u_max, "w_max": settings.w_max,
-            "derivative_filter_tau": settings.derivative_filter_tau, "anti_windup": settings.anti_windup,
-            "avoidance.enabled": av.enabled, "avoidance.r_o": av.r_o, "avoidance.u_avoid": av.u_avoid,
-            "avoidance.w_avoid": av.w_avoid, "avoidance.sector_deg": av.sector_deg,
-            "avoidance.invalid": av.invalid, "avoidance.release": av.release_distance,
-            "avoidance.hold_time": av.hold_time, "avoidance.turn": av.turn}
     ref = reference if reference is not None else [[0.0] * 5, [0.0] * 5]
-    flat["reference.x"] = [float(v) for v in ref[0]]
-    flat["reference.y"] = [float(v) for v in ref[1]]
-    flat["reference.start"] = [float(v) for v in start]
+    special = {"avoidance.release": av.release_distance, "reference.x": [float(v) for v in ref[0]],
+               "reference.y": [float(v) for v in ref[1]], "reference.start": [float(v) for v in start]}
     out = {}
     for name, typ, _ in PARAMETERS:
-        v = flat[name]
+        group, _, field_name = name.rpartition(".")
+        if name in special:
+            v = special[name]
+        elif group == "avoidance":
+            v = getattr(av, field_name)
+        else:
+            v = getattr(gains if name in GAIN_NAMES else settings, name)
         out[name] = float(v) if typ is float else (bool(v) if typ is bool else v)
     return out
+
+
+def gains_from_parameters(flat: dict) -> Gains:
+    """The gains of a flat parameter dictionary (as :func:`parameters_of` writes it)."""
+    return Gains(*(flat[n] for n in GAIN_NAMES))
+
+
+def settings_from_parameters(flat: dict) -> ControllerSettings:
+    """The controller settings of a flat parameter dictionary (as :func:`parameters_of` writes it; other groups,
+    such as ``reference.`` or a node's ``safety.``, are not settings and are left out)."""
+    av = AvoidanceSettings(**{n.partition(".")[2]: v for n, v in flat.items() if n.startswith("avoidance.")})
+    fields = {f.name for f in dataclasses.fields(ControllerSettings)} - {"avoidance"}
+    return ControllerSettings(**{n: v for n, v in flat.items() if n in fields}, avoidance=av)
 
 
 def load_gains(path, with_settings: bool = False):
@@ -678,18 +713,7 @@ def load_gains(path, with_settings: bool = False):
     """
     flat = read_parameters(path)
     try:
-        gains = Gains(flat["lambda_p"], flat["lambda_i"], flat["lambda_d"], flat["k"])
-        if not with_settings:
-            return gains
-        av = AvoidanceSettings(enabled=flat["avoidance.enabled"], r_o=flat["avoidance.r_o"],
-                               u_avoid=flat["avoidance.u_avoid"], w_avoid=flat["avoidance.w_avoid"],
-                               sector_deg=flat["avoidance.sector_deg"], invalid=flat["avoidance.invalid"],
-                               release=flat["avoidance.release"], hold_time=flat["avoidance.hold_time"],
-                               turn=flat["avoidance.turn"])
-        cs = ControllerSettings(a=flat["a"], sig=flat["sig"], phi=flat["phi"],
-                                control_rate=flat["control_rate"], u_max=flat["u_max"], w_max=flat["w_max"],
-                                derivative_filter_tau=flat["derivative_filter_tau"],
-                                anti_windup=flat["anti_windup"], avoidance=av)
+        gains = gains_from_parameters(flat)
+        return (gains, settings_from_parameters(flat)) if with_settings else gains
     except ValueError as exc:
         raise InputError(f"{path}: {exc}") from None
-    return gains, cs

@@ -70,9 +70,11 @@ class SafeController:
         self.t0 = None
 
     def on_odom(self, t_now: float, pose) -> None:
+        """An odometry pose ``(x, y, psi)`` received at ``t_now`` [s] (the node's clock)."""
         self.pose, self.t_odom = tuple(float(v) for v in pose), float(t_now)
 
     def on_scan(self, t_now: float, ranges, **fields) -> None:
+        """A scan's ranges (and its ``angle_min``/``angle_increment``/... fields) received at ``t_now`` [s]."""
         self.scan, self.t_scan, self.scan_fields = list(ranges), float(t_now), dict(fields)
 
     def command(self, t_now: float):

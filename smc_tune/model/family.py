@@ -176,6 +176,7 @@ class FamilySpec(_Strict):
                     or any(lo != hi for lo, hi in (s.x, s.y, s.psi)))
 
     def base_scenario(self) -> Scenario:
+        """The scenario the family's members are drawn around (its ``base`` file or name)."""
         return load_scenario(self.base)
 
 

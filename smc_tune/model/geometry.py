@@ -37,6 +37,7 @@ class Box:
 
     @property
     def kind(self) -> str:
+        """``"box"``: what the clearance and the ray casts dispatch on."""
         return "box"
 
     def corners(self) -> np.ndarray:
@@ -63,6 +64,7 @@ class Circle:
 
     @property
     def kind(self) -> str:
+        """``"circle"``: what the clearance and the ray casts dispatch on."""
         return "circle"
 
 

@@ -29,12 +29,14 @@ import numpy as np
 
 from .controller import BIG_RANGE
 
-__all__ = ["LidarConfig", "raycast", "geometric_features", "sensor_pose", "beam_range", "beam_features"]
+__all__ = ["LidarConfig", "raycast", "geometric_features", "sensor_pose", "beam_range", "beam_features",
+           "step_beams"]
 
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """The LDS-01's geometry as mounted on the Burger (its timing and noise: :class:`smc_tune.model.plant.PlantConfig`)."""
+    """The LDS-01's geometry as mounted on the Burger (its timing and noise:
+    :class:`smc_tune.model.plant.PlantConfig`)."""
 
     n_beams: int = 360  #: beams per scan
     angle_increment_deg: float = 1.0  #: [deg]
@@ -51,6 +53,13 @@ class LidarConfig:
     def beam_angles_deg(self) -> np.ndarray:
         """Beam bearings relative to the heading, in [0, 360) [deg]."""
         return self.angle_increment_deg * np.arange(self.n_beams)
+
+
+def step_beams(ops, i, bps):
+    """The beams a rolling LiDAR takes in physics step ``i`` of its rotation: ``j0 .. j1`` (inclusive), with
+    ``bps`` beams per step (beam ``j`` is taken at ``j / n_beams`` of the rotation).  The one copy of the
+    rotation's timing: the simulator's windows and the recorder's scans both read it."""
+    return ops.ceil(i * bps - 1e-9), ops.ceil((i + 1.0) * bps - 1e-9) - 1.0
 
 
 def sensor_pose(x, y, c, s, offset_x):

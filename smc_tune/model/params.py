@@ -125,6 +125,7 @@ def write_ros2(path, flat: dict, *, node: str = "/**", provenance: dict | None =
 
 
 def write_json(path, flat: dict, *, provenance: dict | None = None) -> Path:
+    """Write a flat parameter dictionary (and its provenance) as the JSON form of the parameter file, whole."""
     path = Path(path)
     _atomic_write(path, json.dumps({"parameters": flat, "provenance": provenance or {}}, indent=2) + "\n")
     return path

@@ -17,7 +17,8 @@ __all__ = ["RobotConfig", "actuate", "integrate_arc", "wheel_speeds"]
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """Geometry of the Burger: wheels and collision footprint (the realism is :class:`smc_tune.model.plant.PlantConfig`)."""
+    """Geometry of the Burger: wheels and collision footprint (the realism is
+    :class:`smc_tune.model.plant.PlantConfig`)."""
 
     wheel_radius: float = 0.033  #: [m]
     track: float = 0.160  #: wheel separation [m]

@@ -65,6 +65,7 @@ class Recording:
 
     @property
     def duration(self) -> float:
+        """The recording's length [s]: its last command or odometry message."""
         return float(max(self.cmd["t"][-1], self.odom["t"][-1]))
 
 

@@ -40,7 +40,7 @@ import numpy as np
 
 from .._version import __version__
 from ..errors import InputError
-from ..model.plant import LIMIT_SETS, PlantConfig
+from ..model.plant import LIMIT_SETS, PlantConfig, Profile
 from ..model.robot import RobotConfig
 from ..sim.openloop import wheel_response, wheel_targets
 from .bag import Recording
@@ -65,6 +65,7 @@ class Estimate:
     note: str = ""
 
     def text(self) -> str:
+        """The estimate as a person reads it: value, 95 % interval, note; or why it is not determined."""
         if not self.determined:
             return f"not determined: {self.note}"
         ci = f" [{self.lo:.4g}, {self.hi:.4g}] (95 %)" if self.lo is not None else ""
@@ -86,6 +87,7 @@ class Calibration:
 
     @property
     def undetermined(self) -> dict:
+        """``name -> reason`` of every estimate the recording could not determine."""
         return {k: e.note for k, e in self.estimates.items() if not e.determined}
 
 
@@ -530,8 +532,6 @@ def write_profile(cal: Calibration, path, name: str | None = None) -> Path:
     import os
 
     import yaml
-
-    from ..model.plant import Profile
 
     path = Path(path)
     name = name or path.stem

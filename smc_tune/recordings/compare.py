@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import InputError
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig
+from ..sim import SimConfig, Simulator
 from ..sim.openloop import replay
 from .bag import Recording
 
@@ -118,8 +119,6 @@ def compare(rec: Recording, plant: PlantConfig, *, robot: RobotConfig | None = N
 
 
 def _closed_loop(rec, plant, robot, gains, settings, scenario, seed):
-    from ..sim import SimConfig, Simulator
-
     use_truth = rec.truth is not None
     src = rec.truth if use_truth else rec.odom
     o = np.argsort(src["stamp"])

@@ -39,7 +39,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..model.lidar import LidarConfig, raycast, sensor_pose
+from ..model.lidar import LidarConfig, raycast, sensor_pose, step_beams
+from ..model.ops import NP
 from ..sim import SimConfig, Simulator
 from ..sim.openloop import Trajectory
 from .bag import Messages, write_bag
@@ -85,12 +86,11 @@ def _scans(run: RecordedRun, scenario, config: SimConfig, plant, rng):
     sx, sy = sensor_pose(run.x, run.y, np.cos(run.psi), np.sin(run.psi), lid.offset_x)
     n = len(run.t)
     out = []
-    # Beam j of a rotation is taken at its step i: j in [ceil(i bps), ceil((i + 1) bps) - 1] (as the model).
-    bps = lid.n_beams / n_scan
+    # Beam j of a rotation is taken at its step i (the simulator's lidar.step_beams).
+    j0, j1 = step_beams(NP, np.arange(n_scan, dtype=float), lid.n_beams / n_scan)
     beam_step = np.zeros(lid.n_beams, dtype=int)
-    for i in range(n_scan):
-        j0, j1 = math.ceil(i * bps - 1e-9), math.ceil((i + 1) * bps - 1e-9) - 1
-        beam_step[j0:j1 + 1] = i
+    for i, (a, b) in enumerate(zip(j0.astype(int), j1.astype(int))):
+        beam_step[a:b + 1] = i
     r = 0
     while True:
         k0 = phase + r * n_scan  # rotation r takes steps k0 .. k0 + n_scan - 1 ...

@@ -38,6 +38,8 @@ class CheckResult:
     seed: int
 
     def text(self, min_clearance: float, q: float) -> str:
+        """The verdict in one paragraph: holds or not, contacts k/N, the clearance quantile against its limit, the mean
+        ISE."""
         head = "HOLDS" if self.holds else "DOES NOT HOLD"
         ise = "no collision-free case" if not np.isfinite(self.mean_ise) else f"{self.mean_ise:.4f}"
         return (f"{head} on {self.n_cases} fresh cases of {self.family} (seed {self.seed}): contacts "

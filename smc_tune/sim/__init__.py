@@ -189,6 +189,7 @@ class Simulator:
 
     @property
     def names(self) -> tuple:
+        """The cases' scenario names, in the order of the metrics' columns."""
         return tuple(sc.name for sc in self.scenarios)
 
     def _get_engine(self, traces: bool):

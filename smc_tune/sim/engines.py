@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.lidar import combine_features
-from ..model.ops import NP
+from ..model.ops import NP, casadi_ops
 from .model import (
     CLEARANCE_CAP,
     FAR_FEATURES,
@@ -343,8 +343,6 @@ class CasadiEngine:
         change a decision or a reported number.  Each switched part returns
         only the entries it changes; one function assembles the new state.
         """
-        from ..model.ops import casadi_ops
-
         L, S = self.layout, self.layout.S
         ops = casadi_ops()
         nS, nP = L.n_state, L.n_params

@@ -44,7 +44,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..model import rng
-from ..model.controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update
+from ..model.controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update, surface_ratios
 from ..model.geometry import footprint_clearance
 from ..model.lidar import (
     LidarConfig,
@@ -57,6 +57,7 @@ from ..model.lidar import (
     sector_beams,
     sensor_pose,
     snapshot_windows,
+    step_beams,
 )
 from ..model.ops import NP
 from ..model.plant import PlantConfig
@@ -105,9 +106,11 @@ class SimConfig:
 
     @property
     def steps_per_control(self) -> int:
+        """Physics steps per control period."""
         return _whole(self.physics_rate / self.controller.control_rate)
 
     def with_plant(self, plant: PlantConfig) -> "SimConfig":
+        """The same configuration on another plant."""
         return replace(self, plant=plant)
 
 
@@ -193,7 +196,6 @@ class Structure:
         plants = list(plants) if plants else [cfg.plant]
         for p in plants:
             check_timing(cs, p, lid)
-        rates = {p.physics_hz(cs.control_rate) for p in plants}
         rolling = {p.scan_rolling for p in plants}
         if len(rolling) > 1:
             raise ValueError("plants of one batch must all or none have scan_rolling")
@@ -214,7 +216,6 @@ class Structure:
                 slots = max(_window_beams(lid, w) for w in windows)
         else:
             slots = 0
-        f = min(rates)
         T = cs.period
 
         def in_flight(lat, period):  # messages sent but not yet arrived, at most
@@ -333,10 +334,12 @@ class Layout:
 
     @property
     def n_params(self) -> int:
+        """Rows of a parameter column (one per named parameter)."""
         return len(self.params)
 
     @property
     def n_state(self) -> int:
+        """Rows of a state column (one per named state value)."""
         return len(self.state)
 
     # -- building numbers -----------------------------------------------------
@@ -358,8 +361,8 @@ class Layout:
         cols[:] = np.tile(base, (1, B))
         for j, name in enumerate(("lp", "li", "ld", "k")):
             cols[self.pi[name]] = np.repeat(gains[:, j], M)
-        cols[self.pi["ki"]] = cols[self.pi["li"]] / cols[self.pi["lp"]]
-        cols[self.pi["kd"]] = cols[self.pi["ld"]] / cols[self.pi["lp"]]
+        cols[self.pi["ki"]], cols[self.pi["kd"]] = surface_ratios(cols[self.pi["lp"]], cols[self.pi["li"]],
+                                                                  cols[self.pi["ld"]])
         for name, values in (overrides or {}).items():
             if name not in TUNABLE:
                 raise ValueError(f"unknown tunable setting {name!r}; known: {', '.join(TUNABLE)}")
@@ -480,9 +483,11 @@ class Layout:
         return P
 
     def unpack_state(self, z) -> dict:
+        """A state column (or matrix) as ``name -> row``."""
         return {n: z[i] for i, n in enumerate(self.state)}
 
     def pack_state(self, st: dict) -> list:
+        """The rows of ``name -> value`` in the state's order (the inverse of :meth:`unpack_state`)."""
         return [st[n] for n in self.state]
 
 
@@ -592,8 +597,7 @@ def rolling_window(ops, P, st):
     ``[-half, half]`` (a window never holds beams on both sides of the rear gap).
     """
     i, _ = scan_timing(ops, P, st)
-    j0 = ops.ceil(i * P.bps - 1e-9)
-    j1 = ops.ceil((i + 1.0) * P.bps - 1e-9) - 1.0
+    j0, j1 = step_beams(ops, i, P.bps)
     A, B = j0 * P.l_inc, j1 * P.l_inc
     front = A <= P.l_half
     back = B >= 360.0 - P.l_half

@@ -11,8 +11,8 @@ the nominal radius and track (odometry), the robot moves with the true ones
 replayed (a replay predicts the mean motion).
 
 Two uses: :mod:`smc_tune.recordings.calibrate` fits the timing and the wheels of a
-recording on a fine grid (:func:`wheel_targets`, :func:`wheel_response`), and ``smc-tune compare`` predicts the recorded poses
-(:func:`replay`).
+recording on a fine grid (:func:`wheel_targets`, :func:`wheel_response`), and
+``smc-tune compare`` predicts the recorded poses (:func:`replay`).
 """
 
 from __future__ import annotations

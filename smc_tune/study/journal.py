@@ -98,6 +98,7 @@ class Journal:
         os.fsync(self.fh.fileno())
 
     def close(self):
+        """Close the journal's file (every record already written and flushed)."""
         self.fh.close()
 
 
@@ -130,6 +131,7 @@ def identity(parts: dict) -> dict:
 
 
 def write_identity(journal_dir: Path, ident: dict) -> None:
+    """Write the study's fingerprint into its journal folder, whole (see :func:`check_identity`)."""
     journal_dir.mkdir(parents=True, exist_ok=True)
     tmp = journal_dir / (IDENTITY + ".part")
     tmp.write_text(json.dumps(ident, indent=1, default=str))
@@ -193,6 +195,7 @@ class Lock:
         self.fh.flush()
 
     def release(self):
+        """Let the next run into the folder."""
         import fcntl
 
         try:

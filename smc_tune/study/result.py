@@ -32,7 +32,8 @@ from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig
 
 __all__ = ["SCHEMA_VERSION", "StudyResult", "Row", "OptimizerRow", "RunRecord", "Candidate", "PartScore",
-           "PartBrief", "Gate", "Interval", "VsBaseline", "Spread", "load_result", "SET_ORDER"]
+           "PartBrief", "Gate", "Interval", "VsBaseline", "Spread", "PartInfo", "SetInfo", "Reference", "Config",
+           "SweepInfo", "TraceFile", "TracesInfo", "OwnTuning", "Bound", "TaskTime", "load_result", "SET_ORDER"]
 
 #: The version of the layout of ``summary.json``; bumped whenever a field is renamed, moved or removed.
 SCHEMA_VERSION = 2
@@ -229,6 +230,8 @@ class PartInfo(_Record):
 
 
 class SetInfo(_Record):
+    """A set (train, validation or test) as its parts."""
+
     parts: list[PartInfo]
 
 
@@ -250,20 +253,26 @@ class Config(_Record):
     controller: dict[str, Any]
 
     def plant_config(self) -> PlantConfig:
+        """The study's plant."""
         return PlantConfig(**self.plant)
 
     def robot_config(self) -> RobotConfig:
+        """The study's robot geometry."""
         return RobotConfig(**self.robot)
 
     def lidar_config(self) -> LidarConfig:
+        """The study's LiDAR geometry."""
         return LidarConfig(**self.lidar)
 
     def controller_settings(self) -> ControllerSettings:
+        """The study's controller settings (before a result's rule is applied: ``with_rule``)."""
         cfg = dict(self.controller)
         return ControllerSettings(**{**cfg, "avoidance": AvoidanceSettings(**cfg["avoidance"])})
 
 
 class SweepInfo(_Record):
+    """A sweep's CSV file (relative to the folder), its gains, points and kind, and the rule it ran under."""
+
     file: str
     params: list[str]
     points: int
@@ -274,6 +283,8 @@ class SweepInfo(_Record):
 
 
 class TraceFile(_Record):
+    """One traced run: a row on a case of a set's part, and its CSV file."""
+
     row: str
     case: str
     set: str
@@ -282,12 +293,16 @@ class TraceFile(_Record):
 
 
 class TracesInfo(_Record):
+    """The traces' folder, their columns, and every traced run."""
+
     dir: str
     columns: list[str]
     files: list[TraceFile]
 
 
 class OwnTuning(_Record):
+    """The law tuned on one obstacle-free case itself (CMA-ES on its gains): the headroom of the bound."""
+
     gains: list[float] | None
     fun: Number
     stop_reason: str
@@ -306,6 +321,8 @@ class Bound(_Record):
 
 
 class TaskTime(_Record):
+    """One task of a phase: its label, its start (seconds after the study's) and how long it took."""
+
     task: str
     start: float
     seconds: float

@@ -26,7 +26,7 @@ import numpy as np
 from .. import errors
 from .._version import __version__
 from ..errors import InputError, Interrupted
-from ..model.controller import GAIN_NAMES
+from ..model.controller import GAIN_NAMES, Gains
 from ..model.plant import load_profile
 from ..pool import shutdown_workers
 from . import tasks as T
@@ -93,8 +93,6 @@ class Run:
     t0_clock: float = field(default_factory=time.time)
     task_times: dict = field(default_factory=dict)  # phase -> [(task, start, seconds)]
     phase_times: dict = field(default_factory=dict)
-    interval_pairs: list = field(default_factory=list)  # (row, validation part) of the "intervals" task
-    trace_groups: dict = field(default_factory=dict)  # has obstacles -> [(set, part, case)] of a "traces" task
 
     @property
     def sets(self) -> dict:
@@ -118,9 +116,8 @@ class Run:
 
 
 def _row(name, kind, gains, rule=None, **extra) -> Row:
-    lp, li, ld = gains["lambda_p"], gains["lambda_i"], gains["lambda_d"]
     return Row(name=name, kind=kind, gains=dict(gains), rule=dict(rule or {}),
-               root_margin=1 - 4 * ld * li / lp**2, **extra)
+               root_margin=Gains(**gains).root_margin, **extra)
 
 
 def _spec(row) -> tuple:
@@ -315,7 +312,7 @@ def _optimizer_row(o, runs: list, cands: dict, gate_set: str) -> OptimizerRow:
     return OptimizerRow(
         **_row(o.label, "optimizer", c.point["gains"], c.point["rule"]).model_dump(
             include={"name", "kind", "gains", "rule", "root_margin"}),
-        **{s: v for s, v in c.by_set.items()}, gate=g,
+        **c.by_set, gate=g,
         method=r["method"], seed=r["seed"], n_evaluations=sum(x.n_evaluations for x in runs),
         wall_time=sum(x.wall_time for x in runs), stop_reason=r["stop_reason"], history=r["history"],
         message=r["message"], replayed=r["replayed"], tune_rule=r["tune_rule"], label=r["label"],
@@ -357,27 +354,26 @@ def _gate_and_choose(run: Run, base: dict, results: list) -> dict:
 def _held_out_tasks(run: Run, base: dict, chosen: dict) -> dict:
     """The shown rows on the test set, the combinations on validation and train, and the optimizers'
     validation intervals against the baseline (their validation scores are in already)."""
-    b = base["baseline"]
-    raw = {s: b.scores(s) for s in SET_NAMES}
+    # The baseline's part results as the plain dictionaries the tasks compute its intervals with.
+    raw = {s: {label: p.model_dump() for label, p in base["baseline"].scores(s).items()} for s in SET_NAMES}
     tasks = {}
     for row in chosen["combinations"] + chosen["optimizers"]:
         if run.sets["test"]:
-            tasks[("score", row.name, "test")] = _score(run, row, "test", _raw(raw["test"]))
+            tasks[("score", row.name, "test")] = _score(run, row, "test", raw["test"])
     for row in chosen["combinations"]:
         if run.sets["validation"]:
-            tasks[("score", row.name, "validation")] = _score(run, row, "validation", _raw(raw["validation"]))
+            tasks[("score", row.name, "validation")] = _score(run, row, "validation", raw["validation"])
         tasks[("score", row.name, "train")] = _score(run, row, "train")
-    pairs = [(row.name, label, p.model_dump(), raw["validation"][label].model_dump())
-             for row in chosen["optimizers"] for label, p in row.scores("validation").items()]
+    pairs = _validation_parts(chosen)
     if pairs:
-        tasks[("intervals",)] = T.Task("intervals", T.intervals, (run.study, [(a, b) for *_, a, b in pairs]))
-    run.interval_pairs = [(n, lb) for n, lb, *_ in pairs]
+        tasks[("intervals",)] = T.Task("intervals", T.intervals, (run.study, [
+            (row.scores("validation")[label].model_dump(), raw["validation"][label]) for row, label in pairs]))
     return tasks
 
 
-def _raw(parts: dict) -> dict:
-    """Part records back as the plain dictionaries the tasks compute with."""
-    return {label: p.model_dump() for label, p in parts.items()}
+def _validation_parts(chosen: dict) -> list:
+    """``(optimizer row, part)`` of every validation part, in the order of the ``intervals`` task's results."""
+    return [(row, label) for row in chosen["optimizers"] for label in row.scores("validation")]
 
 
 def sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
@@ -406,13 +402,18 @@ def sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
     return X
 
 
+def _sweep_chunks(study: Study, n: int) -> list:
+    """The row indices of a sweep's tasks: two chunks per lane."""
+    return np.array_split(np.arange(n), max(1, min(n, 2 * study.spec.n_jobs)))
+
+
 def _sweep_tasks(run: Run, best) -> dict:
-    """Each sweep in chunks (two per lane), under the best's rule or the literal one."""
-    spec, tasks = run.study.spec, {}
-    for sw in spec.sweeps:
+    """Each sweep in chunks, under the best's rule or the literal one."""
+    tasks = {}
+    for sw in run.study.spec.sweeps:
         X = sweep_points(run.study, sw)
         rule = best.rule if (best is not None and sw.rule == "best") else {}
-        for i, ch in enumerate(np.array_split(np.arange(len(X)), max(1, min(len(X), 2 * spec.n_jobs)))):
+        for i, ch in enumerate(_sweep_chunks(run.study, len(X))):
             tasks[("sweep", sw.name, i)] = T.Task(f"sweep {sw.name}", T.sweep_chunk,
                                                   (run.study, X[ch], run.train_cases, rule),
                                                   float(len(ch) * len(run.train_cases)))
@@ -436,6 +437,14 @@ def _trace_cases(run: Run) -> list:
     return out
 
 
+def _trace_groups(run: Run) -> dict:
+    """The traced cases by obstacle-slot structure (has obstacles -> [(set, part, case)]): a batched task each."""
+    groups: dict = {}
+    for item in _trace_cases(run):
+        groups.setdefault(len(item[2].scenario.obstacle_list()) > 0, []).append(item)
+    return groups
+
+
 def _trace_runs(base: dict, best) -> list:
     return [_spec(base["baseline"])] + ([_spec(best)] if best is not None else [])
 
@@ -444,11 +453,7 @@ def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
     """Traces (one batched task per obstacle-slot structure), bounds, sensitivity."""
     study, best = run.study, chosen["best"]
     tasks = {}
-    groups: dict = {}
-    for item in _trace_cases(run):
-        groups.setdefault(len(item[2].scenario.obstacle_list()) > 0, []).append(item)
-    run.trace_groups = groups
-    for k, g in groups.items():  # (the one-step traced kernel is slow)
+    for k, g in _trace_groups(run).items():  # (the one-step traced kernel is slow)
         tasks[("traces", k)] = T.Task("traces", T.traces_task, (study, [c for _, _, c in g], _trace_runs(base, best)),
                                       40.0 * len(g) * len(_trace_runs(base, best)))
     for c in _free_cases(run):
@@ -476,8 +481,8 @@ def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict) -> dict:
             row, s = rows[key[1]], key[2]
             setattr(row, s, _scores(res[row.name]))
             intervals.setdefault(row.name, {}).setdefault(s, {}).update(_intervals(res[row.name]))
-    for (name, label), iv in zip(run.interval_pairs, got.get(("intervals",), [])):
-        intervals.setdefault(name, {}).setdefault("validation", {})[label] = VsBaseline.model_validate(iv)
+    for (row, label), iv in zip(_validation_parts(chosen), got.get(("intervals",), [])):
+        intervals.setdefault(row.name, {}).setdefault("validation", {})[label] = VsBaseline.model_validate(iv)
     for r in chosen["combinations"]:
         r.gate = gate(r.scores(run.gate_set), run.gate_set)
     for r in rows.values():
@@ -486,11 +491,11 @@ def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict) -> dict:
     for sw in run.study.spec.sweeps:
         X = sweep_points(run.study, sw)
         vals, feas = np.full(len(X), np.nan), np.zeros(len(X), bool)
-        for i, ch in enumerate(np.array_split(np.arange(len(X)), max(1, min(len(X), 2 * run.study.spec.n_jobs)))):
+        for i, ch in enumerate(_sweep_chunks(run.study, len(X))):
             res = got[("sweep", sw.name, i)]
             vals[ch], feas[ch] = res["value"], res["feasible"]
         sweeps[sw.name] = (X, vals, feas)
-    traces = [(item, r) for k, g in run.trace_groups.items() for item, r in zip(g, got[("traces", k)])]
+    traces = [(item, r) for k, g in _trace_groups(run).items() for item, r in zip(g, got[("traces", k)])]
     bounds = {key[1]: got[key] for key in got if key[0] == "bound"}
     for name, b in bounds.items():
         b.pop("scenario")

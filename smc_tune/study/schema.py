@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
-from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
+from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains, with_rule
 from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig, check_plant_fields, load_profile
@@ -344,8 +344,8 @@ class StudySpec(_Strict):
         return replace(load_profile(self.config.profile), **self.config.plant)
 
     def sim_config(self, plant: PlantConfig | None = None, rule: dict | None = None) -> SimConfig:
-        from ..model.controller import with_rule
-
+        """The simulator's configuration of the study: its robot, LiDAR and controller (with a result's ``rule``), on
+        ``plant`` (default: the study's)."""
         c = self.config
         return SimConfig(robot=c.robot, lidar=c.lidar, controller=with_rule(c.controller, rule),
                          plant=self.plant() if plant is None else plant)
@@ -361,14 +361,17 @@ class Study:
 
     @property
     def name(self) -> str:
+        """The study's name (its results folder's)."""
         return self.spec.name
 
     @property
     def optimizers(self):
+        """The study's optimizer entries."""
         return self.spec.optimizers
 
     @property
     def file_hash(self) -> str:
+        """sha256 of the study file's text, as the results' provenance names it."""
         return hashlib.sha256(self.text.encode()).hexdigest()
 
     def space(self, tune_rule: bool, fixed: dict | None = None, mixed: bool = False) -> SearchSpace:
@@ -388,10 +391,12 @@ class Study:
                 if opt.variants is None or v.name in opt.variants]
 
     def baseline_gains(self) -> Gains:
+        """The gains the study compares against: the paper's, or its ``baseline``."""
         b = self.spec.baseline
         return paper_gains() if b == "paper" else Gains(*b)
 
     def start_gains(self) -> np.ndarray:
+        """Where the searches start: the paper's gains, its hand-tuning start point, or the study's ``start``."""
         s = self.spec.start
         if s == "paper":
             return paper_gains().as_array()

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from tqdm import tqdm
 
-from ..model.controller import GAIN_NAMES
+from ..model.controller import GAIN_NAMES, rule_values
 from ..pool import run_lanes
 from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
@@ -33,9 +33,9 @@ from .journal import Journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "candidates_of", "candidate_name",
-           "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task", "sensitivity_task", "CASE_METRICS",
-           "TRACE_COLUMNS"]
+__all__ = ["Task", "parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "candidates_of",
+           "candidate_name", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_task", "sensitivity_task",
+           "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
 CASE_METRICS = ("ise", "ise_odom", "iae", "max_error", "ss_rms", "effort", "chattering", "chattering_rate",
@@ -239,10 +239,8 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     y0 = np.log(x0)
     if opt.tune_rule:
         cs = study.spec.sim_config(rule=fixed).controller
-        av = cs.avoidance
         # A mixed search starts between the turn directions (the coordinate's middle).
-        current = {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time,
-                   "u_avoid": av.u_avoid, "w_avoid": av.w_avoid, "phi": cs.phi, "turn": 0.5}
+        current = {**rule_values(cs), "turn": 0.5}
         y0 = np.concatenate([y0, [space._to_y1(n, current[n]) for n in space.rule_names]])
         y0[4:] = np.clip(y0[4:], 0.0, 1.0)
     name = run_name(opt.label, variant, seed, opt.seeds)

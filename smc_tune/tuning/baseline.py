@@ -12,6 +12,7 @@ import numpy as np
 import yaml
 
 from ..model.controller import Gains
+from ..sim import simulate
 
 __all__ = ["paper_gains", "paper_start_point", "k_sweep"]
 
@@ -32,8 +33,6 @@ def paper_start_point() -> Gains:
 
 def k_sweep(ks=(0.0, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1), scenario="paper_circle"):
     """Tracking-phase figures (9-19 s) of the paper's gains for several k."""
-    from ..sim import simulate
-
     g = paper_gains()
     G = np.array([[g.lambda_p, g.lambda_i, g.lambda_d, k] for k in ks])
     r = simulate(G, [scenario], traces=True)

@@ -25,11 +25,13 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import BudgetExhausted
-from ..model.controller import BIG_RANGE
+from ..model.controller import BIG_RANGE, surface_ratios
 from ..model.geometry import footprint_clearance, rect_sdf
 from ..model.lidar import sensor_pose
 from ..model.ops import casadi_ops
+from ..sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
 from ..sim.model import (
+    TUNABLE,
     Layout,
     Structure,
     _obstacle,
@@ -116,8 +118,6 @@ class SmoothProblem:
         base = L.param_matrix(np.ones((1, 4)), cfg, sim.scenarios, plants=plants, keys=sim.keys,
                               seed=sim.seed)  # (n_params, M)
         Z0 = L.initial_state(sim.scenarios, 1, cfg, plants)
-        from ..sim.model import TUNABLE
-
         phi_eff = smooth if S0.sig == "sign" else None
         xs, ps = ca.SX.sym("x", L.n_state + 1), ca.SX.sym("p", L.n_params)
         st = {n: xs[i] for i, n in enumerate(L.state)}
@@ -143,7 +143,7 @@ class SmoothProblem:
         for m in range(len(sim.scenarios)):
             col = [ca.MX(float(v)) for v in base[:, m]]
             for name, val in (("lp", lp), ("li", li), ("ld", ld), ("k", k),
-                              ("ki", li / lp), ("kd", ld / lp)):
+                              *zip(("ki", "kd"), surface_ratios(lp, li, ld))):
                 col[L.pi[name]] = val
             for n, val in rule.items():
                 col[L.pi[TUNABLE[n]]] = val
@@ -203,8 +203,6 @@ class SmoothProblem:
         solver = ca.nlpsol("smc_ipopt", "ipopt", nlp, opts)
         if not jit:
             return solver
-        from ..sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
-
         key = hashlib.sha256(solver.serialize().encode() + ca.__version__.encode()).hexdigest()[:20]
         so = kernel_cache_dir() / f"nlp_{key}.so"
 

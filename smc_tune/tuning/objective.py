@@ -365,6 +365,7 @@ class Objective:
 
     @property
     def scenario_names(self) -> tuple:
+        """The names of the cases the objective scores, in order."""
         return self.sim.names
 
     def stop_rule(self) -> StopRule:

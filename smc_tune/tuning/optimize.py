@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from .. import errors
 from ..errors import BudgetExhausted
 from ..model.controller import GAIN_NAMES
+from .gradient import gradient_search
 from .objective import Evaluation, Objective
 
 __all__ = ["minimize", "OptimizeResult", "METHODS"]
@@ -46,9 +47,11 @@ class OptimizeResult:
     message: str = ""  #: extra information from the back-end
 
     def gains(self) -> list:
+        """The result's gains ``[lambda_p, lambda_i, lambda_d, k]``."""
         return [self.x[n] for n in GAIN_NAMES]
 
     def to_dict(self) -> dict:
+        """The result as plain values (JSON-ready), as the study's tasks return it."""
         return {"method": self.method, "seed": self.seed, "x": self.x, "y": list(map(float, self.y)),
                 "fun": self.fun, "feasible": self.feasible, "reason": self.reason,
                 "n_evaluations": self.n_evaluations, "wall_time": self.wall_time,
@@ -218,8 +221,6 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
 
 def _casadi(tracker: Tracker, y0, seed, **options):
     """Exact gradients by AD of a smooth closed loop, IPOPT, multi-start (see smc_tune.tuning.gradient)."""
-    from .gradient import gradient_search
-
     return gradient_search(tracker, y0, seed, **options)
 
 

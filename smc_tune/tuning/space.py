@@ -40,6 +40,7 @@ class Candidate:
     rule: dict = field(default_factory=dict)  #: rule setting name -> value
 
     def as_dict(self) -> dict:
+        """Gains and rule settings as one ``name -> value`` dictionary."""
         d = {n: getattr(self.gains, n) for n in GAIN_NAMES}
         d.update(self.rule)
         return d
@@ -91,6 +92,7 @@ class SearchSpace:
     # -- coordinates ---------------------------------------------------------
     @property
     def dim(self) -> int:
+        """Number of search coordinates (4 gains and the searched rule settings)."""
         return len(self.names)
 
     @property
@@ -140,6 +142,7 @@ class SearchSpace:
                 for n, v in values.items() if n in self.rule_names}
 
     def candidate(self, y) -> Candidate:
+        """The candidate at search coordinates ``y``: its gains and rule settings."""
         x = self.to_x(y)
         return Candidate(Gains(*x[:4]), self.rule_of(dict(zip(self.rule_names, x[4:]))))
 
@@ -155,6 +158,7 @@ class SearchSpace:
         return 1 - 4 * x[..., 2] * x[..., 1] / x[..., 0] ** 2
 
     def is_feasible(self, y, tol: float = 1e-9) -> np.ndarray:
+        """Whether coordinates lie within the bounds and meet the root condition (to ``tol``)."""
         y = np.asarray(y, dtype=float)
         inb = np.all((y >= self.lower - tol) & (y <= self.upper + tol), axis=-1)
         return inb & (self.root_constraint(y) <= tol)
