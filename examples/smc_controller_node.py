@@ -6,7 +6,7 @@
 It subscribes to ``odom`` (nav_msgs/Odometry) and ``scan`` (sensor_msgs/LaserScan, with the
 sensor-data QoS profile the LDS-01 driver publishes with) and publishes ``cmd_vel``
 (geometry_msgs/Twist) at the exported control rate.  It declares exactly the parameters
-smc_tune exports (names and types from ``smc_tune.results.export.PARAMETERS``; the exporter writes them
+smc_tune exports (names and types from ``smc_tune.model.params.PARAMETERS``; the exporter writes them
 for ``/**``, any node name), plus its safety parameters:
 
 ``safety.max_odom_age`` (0.25 s), ``safety.max_scan_age`` (0.5 s)
