@@ -111,6 +111,18 @@ def _too_deep(text: str, loader) -> bool:
     return False
 
 
+def shipped_or_path(name_or_path, folder, kind: str, shipped) -> Path:
+    """The file of a shipped name (``folder/NAME.yaml``) or a path (anything ending in .yaml/.yml, with a slash,
+    or an existing file); an unknown name is one :class:`InputError` listing ``shipped()``, the names there are."""
+    s = str(name_or_path)
+    if s.endswith((".yaml", ".yml")) or "/" in s or Path(s).is_file():
+        return Path(s)
+    path = Path(str(folder)) / f"{s}.yaml"
+    if not path.is_file():
+        raise InputError(f"unknown {kind} {s!r}; shipped {kind}s: {', '.join(shipped())}")
+    return path
+
+
 def load_yaml(path, text: str | None = None):
     """``(node, data)`` of a YAML file (the node tree gives lines for messages); one message on error."""
     import yaml

@@ -40,12 +40,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from importlib import resources
-from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from ..errors import InputError, format_validation_error, load_yaml
+from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
 
 __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "list_profiles", "PROFILE_DIR", "Profile",
            "MAX_LATENCY", "lag_alpha"]
@@ -217,13 +216,7 @@ def list_profiles() -> list[str]:
 
 def read_profile(name_or_path) -> Profile:
     """The :class:`Profile` of a shipped name or a YAML path (raises :class:`InputError`)."""
-    s = str(name_or_path)
-    if s.endswith((".yaml", ".yml")) or "/" in s:
-        path = Path(s)
-    else:
-        path = PROFILE_DIR / f"{s}.yaml"
-        if not path.is_file():
-            raise InputError(f"unknown plant profile {s!r}; shipped profiles: {', '.join(list_profiles())}")
+    path = shipped_or_path(name_or_path, PROFILE_DIR, "plant profile", list_profiles)
     node, data = load_yaml(path)
     if not isinstance(data, dict):
         raise InputError(f"{path}: a profile must be a mapping of fields")

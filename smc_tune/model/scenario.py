@@ -25,7 +25,7 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from ..errors import InputError, format_validation_error, load_yaml
+from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
 from .geometry import Box, Circle
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
@@ -244,10 +244,6 @@ def list_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in SCENARIO_DIR.iterdir() if p.name.endswith(".yaml"))
 
 
-def _read_yaml(path: Path):
-    return load_yaml(path)
-
-
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a shipped scenario by name, or any scenario file by path.
 
@@ -259,14 +255,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """
     if isinstance(name_or_path, Scenario):
         return name_or_path
-    s = str(name_or_path)
-    if s.endswith((".yaml", ".yml")) or "/" in s or Path(s).is_file():
-        path = Path(s)
-    else:
-        path = SCENARIO_DIR / f"{s}.yaml"
-        if not path.is_file():
-            raise InputError(f"unknown scenario {s!r}; shipped scenarios: {', '.join(list_scenarios())}")
-    node, data = _read_yaml(path)
+    path = shipped_or_path(name_or_path, SCENARIO_DIR, "scenario", list_scenarios)
+    node, data = load_yaml(path)
     if not isinstance(data, dict):
         raise InputError(f"{path}: a scenario must be a mapping of fields")
     return scenario_from_dict(data, source=str(path), node=node)
