@@ -70,3 +70,51 @@ def test_the_search_keeps_inside_the_limits_by_its_margins():
     assert CostSpec(search_tighten=0.5).for_search().max_tv_w_rate is None
     with pytest.raises(ValueError, match="search_tighten"):
         CostSpec(search_tighten=1.0)
+
+
+def test_tracking_and_smoothness_ratios_are_judged_on_the_free_cases_against_the_reference():
+    """max_track_ratio / max_smooth_ratio: on each obstacle-free case, the candidate's ISE (and w's variation
+    rate) against the reference controller's on the same case, computed independently here."""
+    sp = SearchSpace(BOUNDS)
+    cases = ["paper_circle_free", "figure_eight", "paper_circle"]  # the third has obstacles: not compared
+    paper = np.array([1.0, 0.5, 1e-6, 0.01])
+    slow = np.array([0.3, 0.05, 1e-6, 0.001])  # barely steers: tracks far worse
+    m = simulate([paper, slow], cases).metrics
+    dur = np.array([90.0, 126.0, 90.0])  # (the scenarios' durations [s])
+    want_track = m["ise"][1, :2] / m["ise"][0, :2]
+    assert (want_track > 1.5).all()
+    spec = CostSpec(max_track_ratio=1.0, epsilon=0.99)
+    obj = Objective(sp, cases, spec=spec, reference=paper)
+    ev = obj.evaluate_x([paper, slow])
+    assert ev.feasible[0] and not ev.feasible[1]
+    assert "tracks" in ev.reason[1] and "x the reference's on" in ev.reason[1]
+    worst = cases[int(np.argmax(want_track))]
+    assert f"{want_track.max():.2f}x the reference's on {worst}" in ev.reason[1]
+    # The statistic is the largest ratio over the free cases; the reference itself sits at exactly 1.
+    from smc_tune.tuning.objective import judge, reference_metrics
+
+    scs = obj.sim.scenarios
+    assert [sc.duration for sc in scs] == list(dur)
+    ref = reference_metrics({k: v[:1] for k, v in m.items()}, spec, scs)
+    assert np.isnan(ref["cost"][2]) and ref["cost"][0] == m["ise"][0, 0]
+    v = judge(m, spec, scs, ref)
+    assert v.stats["track_ratio"][0] == 1.0 and v.stats["track_ratio"][1] == pytest.approx(want_track.max())
+    # Smoothness: the ratio of w's total variation per second driven, free cases only.
+    tv = m["tv_w"][:, :2] / dur[None, :2]
+    v2 = judge(m, CostSpec(max_smooth_ratio=1.0, epsilon=0.99), scs, ref)
+    assert v2.stats["smooth_ratio"][1] == pytest.approx((tv[1] / tv[0]).max())
+    assert bool(v2.feasible[1]) == bool((tv[1] <= tv[0]).all())
+    # A spec that compares needs the reference where a case is obstacle-free.
+    with pytest.raises(ValueError, match="reference controller"):
+        judge(m, spec, scs)
+    judge({k: v[:, 2:] for k, v in m.items()}, spec, scs[2:])  # no free case: nothing to compare
+
+
+def test_the_search_tightens_the_ratios_by_their_own_share():
+    spec = CostSpec(max_track_ratio=1.0, max_smooth_ratio=1.2, max_tv_w_rate=0.2, search_tighten=0.1,
+                    search_ratio_tighten=0.01, search_margin=0.03, min_clearance=0.02)
+    s = spec.for_search()
+    assert s.max_track_ratio == pytest.approx(0.99) and s.max_smooth_ratio == pytest.approx(1.188)
+    assert s.max_tv_w_rate == pytest.approx(0.18) and s.min_clearance == pytest.approx(0.05)
+    assert s.search_ratio_tighten == 0.0 and s.search_tighten == 0.0 and s.needs_reference
+    assert not CostSpec().needs_reference

@@ -139,6 +139,13 @@ def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
     ({"config": {"profile": "moon"}}, "unknown plant profile 'moon'"),
     ({"config": {"plant": {"cmd_latncy": 0.1}}}, "unknown plant field(s) cmd_latncy"),
     ({"config": {"plant": {"cmd_latency": -1.0}}}, "plant.cmd_latency must be in"),
+    ({"optimizers": [{"method": "cma-es", "presample": 8}]}, "presample samples the rule: it needs tune_rule"),
+    ({"optimizers": [{"method": "cma-es", "tune_rule": True, "budget": 10, "presample": 10}]},
+     "presample (10) must be below the budget (10)"),
+    ({"optimizers": [{"method": "cma-es", "options": {"rule_scale": 0}}]}, "option rule_scale"),
+    ({"objective": {"max_track_ratio": 0}}, "objective.max_track_ratio must be > 0"),
+    ({"objective": {"search_ratio_tighten": 1.5}}, "objective.search_ratio_tighten must be in [0, 1)"),
+    ({"start": "free_paths", "scenarios": {"train": ["line_obstacle"]}}, "start free_paths needs an obstacle-free"),
 ])
 def test_bad_studies_fail_cleanly_and_write_nothing(tmp_path, patch, needle):
     p = _write(tmp_path, {**SMALL, **patch})
@@ -340,3 +347,36 @@ def test_a_task_takes_the_cores_no_other_task_is_using(tmp_path, monkeypatch):
         if busy == 1:
             first = got
         assert json.dumps(got, sort_keys=True) == json.dumps(first, sort_keys=True)  # the wall time only
+
+
+def test_a_search_starts_where_the_law_was_tuned_on_the_free_paths_and_tracking_is_judged_there(tmp_path):
+    """start: free_paths tunes the gains on the training set's obstacle-free cases first (a phase of its own, the
+    side tasks beside it); every search starts at those gains; the tracking ratio to the paper's gains is in the
+    summary for every free part, and a row that tracks worse than the paper's on a free case fails."""
+    data = {"name": "staged", "seed": 1, "n_jobs": 1, "config": {"profile": "ideal"}, "start": "free_paths",
+            "sets": {"train": {"scenarios": ["point_regulation", "line_obstacle"]},
+                     "validation": {"scenarios": ["paper_circle_free"]}},
+            "objective": {"max_track_ratio": 1.0, "max_smooth_ratio": 1.5},
+            "search": {"rule": {"r_o": [0.12, 0.4]}},
+            "optimizers": [{"method": "cma-es", "budget": 20, "tune_rule": True, "presample": 5,
+                            "options": {"popsize": 6, "sigma0": 0.1, "rule_scale": 3.0}}],
+            "analysis": {"bound": False, "sensitivity": False, "report": False, "traces": False, "own_budget": 24}}
+    out = tmp_path / "res"
+    s = run_study(_write(tmp_path, data), quiet=True, out=out)
+    assert set(s.task_times) == {"start", "search", "held_out_and_analyses"}
+    assert {t.task for t in s.task_times["start"]} >= {"start on the free paths", "score train"}
+    assert s.start is not None and len(s.start.gains) == 4
+    recs = [json.loads(line) for line in (out / "journal" / "cma-es.jsonl").open()]
+    assert len(recs) == s.optimizers[0].n_evaluations == 20
+    # The first evaluation is the start itself (the free-path gains, the rule's settings), then the 5 samples of
+    # the rule at the same gains; the search goes on from the best of those 6.
+    assert recs[0]["x"][:4] == pytest.approx(s.start.gains, rel=1e-9)
+    assert all(r["x"][:4] == pytest.approx(s.start.gains, rel=1e-9) for r in recs[:6])
+    assert len({r["x"][4] for r in recs[:6]}) == 6
+    base = s.baseline.train["point_regulation, line_obstacle"]
+    assert base.track_ratio == 1.0  # the reference against itself
+    for r in s.rows():
+        for p in r.scores("validation").values():
+            assert p.track_ratio is not None
+            if p.track_ratio > 1.0:
+                assert not p.feasible and "x the reference's on paper_circle_free" in p.reason

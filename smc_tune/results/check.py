@@ -20,7 +20,7 @@ from ..model.controller import load_gains
 from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..sim import SimConfig, Simulator
 from ..study.result import StudyResult, load_result
-from ..tuning.objective import CostSpec, judge
+from ..tuning.objective import CostSpec, judge, reference_on
 
 __all__ = ["check_result", "CheckResult", "simulate_cases", "family_from"]
 
@@ -96,7 +96,9 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
     config = SimConfig(robot=result.config.robot_config(), lidar=result.config.lidar_config(), plant=plant)
     sim, res = simulate_cases(gains.as_array(), settings, cases, config, seed=seed)
     spec = CostSpec(**result.objective)
-    v = judge(res.metrics, spec, sim.scenarios)
+    ref = reference_on(cases, replace(config, controller=result.config.controller_settings()),
+                       result.baseline.gains_array(), spec, seed)
+    v = judge(res.metrics, spec, sim.scenarios, ref)
     st = v.stats
     out = CheckResult(holds=bool(v.feasible[0]), n_cases=len(cases), n_collided=int(st["n_collided"][0]),
                       clearance_q=float(st["clearance_q"][0]), clearance_p5=float(st["clearance_p5"][0]),

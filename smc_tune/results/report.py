@@ -432,6 +432,10 @@ def _section_intro(rp: _Report) -> None:
                 if ob.get("max_tv_w_rate") else "")
              + (f", at most {ob['max_avoid_per_obstacle']} avoidance episodes per obstacle"
                 if ob.get("max_avoid_per_obstacle") else "")
+             + (f", on every obstacle-free case a cost at most {ob['max_track_ratio']:g}x the paper's gains' there"
+                if ob.get("max_track_ratio") else "")
+             + (f", and w's total variation at most {ob['max_smooth_ratio']:g}x theirs"
+                if ob.get("max_smooth_ratio") else "")
              + f". The best result is chosen on the {rp.gate_set} set among the results that pass it; the test set "
              "is reported only. A run that touches an obstacle stops there: it has a contact, not a score, so no "
              f"percentage is ever given against it. Study file sha256 `{r.file_sha256[:12]}`, smc_tune "

@@ -80,6 +80,8 @@ class PartScore(_Record):
     tv_w_rate: Number
     chattering_rate: Number
     avoid_per_obstacle: Number
+    track_ratio: Number = None  #: the largest cost / the reference's on an obstacle-free case
+    smooth_ratio: Number = None  #: the largest w variation rate / the reference's on an obstacle-free case
     case_names: list[str]
     cases: dict[str, list[Number]]
 
@@ -301,7 +303,8 @@ class TracesInfo(_Record):
 
 
 class OwnTuning(_Record):
-    """The law tuned on one obstacle-free case itself (CMA-ES on its gains): the headroom of the bound."""
+    """The law tuned on obstacle-free cases themselves (CMA-ES on its gains): the headroom of the bound, or the
+    searches' ``free_paths`` start."""
 
     gains: list[float] | None
     fun: Number
@@ -362,6 +365,7 @@ class StudyResult(_Record):
     traces: TracesInfo | None = None
     bounds: dict[str, Bound] | None = None
     sensitivity: dict[str, Any] | None = None
+    start: OwnTuning | None = None  #: (``start: free_paths``) the gains tuned on the free paths, where searches began
     wall_time_total: float
 
     def rows(self) -> list[Row]:

@@ -151,11 +151,11 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> StudyResu
     run = Run(study, out, resume, quiet)
     _prepare_folder(run)
     base = _baselines(run)
-    searched = _search_phase(run, base)
+    searched = _search_phase(run, base, _start_phase(run, base))
     chosen = _gate_and_choose(run, base, searched["runs"])
     analyses = _held_out_phase(run, base, chosen, searched["own"])
     files = _write_files(run, analyses, chosen["best"])
-    result = _assemble(run, base, chosen, analyses, files)
+    result = _assemble(run, base, chosen, analyses, files, searched["start"])
     result.write(out)
     for stale in ("gains.yaml", "gains.json"):
         (out / stale).unlink(missing_ok=True)  # never leave an older export beside a new summary
@@ -211,7 +211,7 @@ def _free_cases(run: Run) -> list:
     return list(seen.values())
 
 
-def _search_tasks(run: Run) -> dict:
+def _search_tasks(run: Run, x0=None) -> dict:
     """Every optimizer under every rule variant and seed, each followed by its candidates' validation."""
     study, spec = run.study, run.study.spec
     checks = ([("validation", run.sets["validation"])] if run.sets["validation"] else []) + \
@@ -226,7 +226,7 @@ def _search_tasks(run: Run) -> dict:
             for s in range(first, first + o.seeds):
                 name = T.run_name(o.label, vname, s, o.seeds)
                 tasks[("search", name)] = T.Task(name, T.search_and_check, (
-                    study, o, vname, fixed, s, run.train_cases, run.out, run.resume, checks), cost)
+                    study, o, vname, fixed, s, run.train_cases, run.out, run.resume, checks, x0), cost)
     return tasks
 
 
@@ -249,19 +249,41 @@ def _side_tasks(run: Run, base: dict) -> dict:
     return tasks
 
 
-def _search_phase(run: Run, base: dict) -> dict:
-    """Phase 1: the searches with their validation, and beside them what does not depend on them (so that no
-    lane waits).  Fills the baseline rows' scores; ``{"runs": [search results], "own": {case: tuning}}``."""
-    tasks = {**_search_tasks(run), **_side_tasks(run, base)}
+def _interruptible(run: Run, phase: str, tasks: dict) -> dict:
+    """``run.parallel`` of a phase whose interruption leaves a journal to resume from (one clear message)."""
     try:
-        got = run.parallel("search", tasks)
+        return run.parallel(phase, tasks)
     except KeyboardInterrupt:
         n = sum(len(read_journal(p)) for p in (run.out / "journal").glob("*.jsonl"))
         how = "terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"
         raise Interrupted(f"{how}: {n} evaluations are journaled in {run.out / 'journal'}; "
                           f"continue with --resume") from None
+
+
+def _start_phase(run: Run, base: dict) -> dict:
+    """Phase 0, with ``start: free_paths`` only: the gains tuned on the training set's obstacle-free cases
+    (where the searches then start), with the side tasks beside it.  ``{key: result}`` (empty without it)."""
+    study = run.study
+    if study.spec.start != "free_paths":
+        return {}
+    free = [c for c in run.train_cases if not c.scenario.obstacle_list()]
+    budget = study.spec.analysis.own_budget
+    tasks = {("start",): T.Task("start on the free paths", T.tune_on_cases, (study, free, budget, study.spec.seed),
+                                float(budget * len(free))), **_side_tasks(run, base)}
+    return _interruptible(run, "start", tasks)
+
+
+def _search_phase(run: Run, base: dict, started: dict) -> dict:
+    """Phase 1: the searches with their validation, and beside them what does not depend on them (so that no
+    lane waits; with a start phase, that phase ran them).  Fills the baseline rows' scores; ``{"runs": [search
+    results], "own": {case: tuning}, "start": the start phase's tuning or None}``."""
+    start = started.get(("start",))
+    tasks = _search_tasks(run, None if start is None else start["gains"])
+    got = {**started, **_interruptible(run, "search", {**tasks, **({} if started else _side_tasks(run, base))})}
     runs, own = [], {}
     for key, res in got.items():
+        if key[0] == "start":
+            continue
         if key[0] == "search":
             runs.append(res)
         elif key[0] == "baseline":
@@ -271,7 +293,7 @@ def _search_phase(run: Run, base: dict) -> dict:
             own[key[1]] = res
     for row in base.values():
         row.gate = gate(row.scores(run.gate_set), run.gate_set)
-    return {"runs": runs, "own": own}
+    return {"runs": runs, "own": own, "start": start}
 
 
 @dataclass
@@ -576,7 +598,7 @@ def _nominal_start(study: Study, case) -> list:
     return [float(st.x), float(st.y), float(st.psi)]
 
 
-def _assemble(run: Run, base: dict, chosen: dict, analyses: dict, files: dict) -> StudyResult:
+def _assemble(run: Run, base: dict, chosen: dict, analyses: dict, files: dict, start=None) -> StudyResult:
     """The result's record of everything the phases found."""
     study, spec, best = run.study, run.study.spec, chosen["best"]
     ref = run.train_cases[0]
@@ -603,4 +625,5 @@ def _assemble(run: Run, base: dict, chosen: dict, analyses: dict, files: dict) -
                         "tuned_gains_literal_rule": "tuned gains + literal rule"} if chosen["combinations"] else {}),
                     **({"tuned_gains_tuned_rule": best.name} if best else {})},
         traces=files["traces"], bounds=analyses["bounds"] or None,
-        sensitivity=dict(sens) if sens is not None else None, wall_time_total=time.perf_counter() - run.t0)
+        sensitivity=dict(sens) if sens is not None else None, start=start,
+        wall_time_total=time.perf_counter() - run.t0)

@@ -212,6 +212,10 @@ class OptimizerSpec(_Strict):
     mixed: bool = False
     """The variants' turn directions as a categorical coordinate of each run (mixed-integer CMA-ES: every
     run searches both directions) instead of one run per variant."""
+    presample: int = Field(0, ge=0, le=10_000)
+    """(With ``tune_rule``) Latin-hypercube samples of the rule coordinates at the start gains, scored in one
+    batch before the search, which then starts at the best of them (part of the budget): a search over a
+    rule whose good settings are a narrow region starts in it rather than among contacts everywhere."""
     options: dict = {}
 
     @field_validator("method")
@@ -224,6 +228,10 @@ class OptimizerSpec(_Strict):
     @model_validator(mode="after")
     def _options(self):
         check_options(self.method, self.options)
+        if self.presample and not self.tune_rule:
+            raise ValueError("presample samples the rule: it needs tune_rule: true")
+        if self.presample >= self.budget:
+            raise ValueError(f"presample ({self.presample}) must be below the budget ({self.budget})")
         return self
 
     @property
@@ -294,7 +302,11 @@ class StudySpec(_Strict):
     objective: CostSpec = CostSpec()
     search: SearchSpec = SearchSpec()
     baseline: Literal["paper"] | GainVec = "paper"
-    start: Literal["paper", "paper_start"] | GainVec = "paper_start"
+    start: Literal["paper", "paper_start", "free_paths"] | GainVec = "paper_start"
+    """Where the searches start: the paper's gains, its hand-tuning start point (1, 1, 0.1), given gains, or
+    ``free_paths``: the gains first tuned (CMA-ES from the paper's start point, ``analysis.own_budget``
+    evaluations) on the training set's obstacle-free cases, so that the searches over the obstacle family
+    begin where the law already tracks."""
     repair_start: bool = True  #: project an infeasible start onto the feasible set (else: an error)
     optimizers: list[OptimizerSpec] = Field(min_length=1)
     sweeps: list[SweepSpec] = []
@@ -400,7 +412,7 @@ class Study:
         s = self.spec.start
         if s == "paper":
             return paper_gains().as_array()
-        if s == "paper_start":
+        if s in ("paper_start", "free_paths"):  # (free_paths: where its first stage starts)
             return paper_start_point().as_array()
         return np.array(s, dtype=float)
 
@@ -552,6 +564,9 @@ def _check_search(study: Study, at: _Where) -> None:
                     AvoidanceSettings(**{**vars(spec.config.controller.avoidance), **fixed})
             except ValueError as exc:
                 at.fail(["search"], str(exc))
+    if spec.start == "free_paths" and not any(not c.scenario.obstacle_list() for _, cs in study.sets["train"]
+                                              for c in cs):
+        at.fail(["start"], "start free_paths needs an obstacle-free case in the training set")
     x0 = study.start_gains()
     lp, li, ld, k = x0
     if not lp**2 > 4 * ld * li and not spec.repair_start:

@@ -27,7 +27,7 @@ from ..model.controller import GAIN_NAMES, rule_values
 from ..pool import run_lanes
 from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
-from ..tuning.objective import CostSpec, Objective, judge
+from ..tuning.objective import CostSpec, Objective, judge, reference_on
 from ..tuning.optimize import minimize
 from .journal import Journal, read_journal
 from .schema import Study
@@ -194,7 +194,10 @@ def _indexed(i, share, fn, *args):
 def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, stop_early=False,
                n_threads: int = 1) -> Objective:
     return Objective.from_cases(space, cases, study.spec.sim_config(rule=rule), spec or study.spec.objective,
-                                n_threads=n_threads, seed=study.spec.seed, stop_early=stop_early)
+                                n_threads=n_threads, seed=study.spec.seed, stop_early=stop_early,
+                                reference=study.baseline_gains().as_array())
+
+
 
 
 #: (folder of running tasks, n_jobs) in a worker of :func:`parallel` (local backend), else None.
@@ -230,13 +233,13 @@ def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
     return label + (f"[{variant}]" if variant else "") + (f"#{seed}" if n_seeds > 1 else "")
 
 
-def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool) -> dict:
-    """One search: an optimizer under one rule variant and one seed, on the training cases."""
+def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, x0=None) -> dict:
+    """One search: an optimizer under one rule variant and one seed, on the training cases, from the gains
+    ``x0`` (default: the study's start)."""
     space = study.space(opt.tune_rule, fixed, mixed=opt.mixed)
     obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True,
                      n_threads=_threads(study))
-    x0 = study.start_gains()
-    y0 = np.log(x0)
+    y0 = np.log(study.start_gains() if x0 is None else np.asarray(x0, dtype=float))
     if opt.tune_rule:
         cs = study.spec.sim_config(rule=fixed).controller
         # A mixed search starts between the turn directions (the coordinate's middle).
@@ -249,7 +252,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     journal = Journal(path, resume)
     try:
         res = minimize(obj, y0, opt.method, budget=opt.budget, seed=seed, options=opt.options,
-                       journal=journal, cache=cache)
+                       journal=journal, cache=cache, presample=opt.presample)
     finally:
         journal.close()
     d = res.to_dict()
@@ -281,7 +284,8 @@ def candidate_name(r: dict, c: dict) -> str:
     return f"{r['name']}@{c['n_eval']}"
 
 
-def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, checks) -> dict:
+def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, checks,
+                     x0=None) -> dict:
     """One search (:func:`run_optimizer`), then its candidates scored on ``checks`` (``[(set name,
     parts), ...]``, the validation and training sets) in the same task, in ``scores``.
 
@@ -289,7 +293,7 @@ def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, ou
     run ends, on the same worker: no phase boundary between the searches and the
     validation, where one worker would wait for the other's last search.
     """
-    r = run_optimizer(study, opt, variant, fixed, seed, cases, out, resume)
+    r = run_optimizer(study, opt, variant, fixed, seed, cases, out, resume, x0)
     rows = [(candidate_name(r, c), [c["gains"][g] for g in GAIN_NAMES], c["rule"]) for c in candidates_of(r)]
     r["scores"] = {set_name: score_rows(study, rows, parts) for set_name, parts in checks}
     return r
@@ -316,6 +320,7 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
     """
     spec = spec or study.spec.objective
     cases = [c for _, cs in parts for c in cs]
+    ref = reference_on(cases, study.spec.sim_config(), study.baseline_gains().as_array(), spec, study.spec.seed)
     bounds, at = [], 0
     for label, cs in parts:
         bounds.append((label, at, at + len(cs)))
@@ -333,7 +338,7 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
         res = sim.run(np.array([g for _, g in members]))
         for label, lo, hi in bounds:
             sl = {k: v[:, lo:hi] for k, v in res.metrics.items()}
-            v = judge(sl, spec, sim.scenarios[lo:hi])
+            v = judge(sl, spec, sim.scenarios[lo:hi], None if ref is None else {k: r[lo:hi] for k, r in ref.items()})
             for b, (name, _) in enumerate(members):
                 out.setdefault(name, {})[label] = _part_result(v, b, sim.names[lo:hi])
     if against:
@@ -390,7 +395,13 @@ def bound_task(study, case, runs, best_name) -> dict:
 
 def tune_on_case(study, case, budget: int, seed: int) -> dict:
     """The law's own best on one obstacle-free case (CMA-ES over the gains), for the headroom."""
-    obj = _objective(study, study.space(False), [case], n_threads=_threads(study))
+    return tune_on_cases(study, [case], budget, seed)
+
+
+def tune_on_cases(study, cases, budget: int, seed: int) -> dict:
+    """The law's own best on obstacle-free cases (CMA-ES over the gains, the study's objective and
+    constraints): the headroom of the bound, and the ``free_paths`` start of the searches."""
+    obj = _objective(study, study.space(False), cases, n_threads=_threads(study))
     res = minimize(obj, np.log(study.start_gains()), "cma-es", budget=budget, seed=seed,
                    options={"popsize": 12, "sigma0": 0.5, "restarts": 2, "stagnation": 1e-3})
     return {"gains": [res.x[n] for n in GAIN_NAMES], "fun": res.fun, "stop_reason": res.stop_reason}

@@ -33,7 +33,7 @@ from ..sim import SimConfig, Simulator, StopRule
 from .space import SearchSpace
 
 __all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge", "case_costs", "derived_metrics",
-           "set_statistics", "quantile"]
+           "set_statistics", "quantile", "reference_metrics", "reference_on"]
 
 #: Metrics an objective may weight (``tv_w_rate`` and ``avoid_per_obstacle`` are derived per case).
 #: Base costs a study can name (per-case metrics of the simulator).
@@ -58,6 +58,18 @@ class CostSpec:
     search_margin: float = 0.0
     """Clearance [m] the search demands beyond ``min_clearance`` on the training set only, so that what
     it finds keeps ``min_clearance`` on cases it has not seen (validation and test are judged without it)."""
+    max_track_ratio: float | None = None
+    """On every obstacle-free case, the cost may be at most this multiple of the reference controller's (the
+    study's baseline, the paper's gains) on the same case, plant and draws: tracking is judged where tracking
+    is asked, and a controller that avoids well but tracks worse than the paper's is not a result."""
+    max_smooth_ratio: float | None = None
+    """On every obstacle-free case, w's total variation per second may be at most this multiple of the
+    reference controller's there: chattering measured where w moves for the law alone (on an obstacle case
+    the avoidance rule moves it, which ``max_avoid_per_obstacle`` bounds)."""
+    search_ratio_tighten: float = 0.0
+    """Share by which the search lowers ``max_track_ratio`` and ``max_smooth_ratio`` on the training set (the
+    best gains track the shipped free paths only 1-3 % better than the paper's: a small share, not
+    ``search_tighten``'s)."""
     search_tighten: float = 0.0
     """Share by which the search lowers the smoothness limits (``max_tv_w_rate``, ``max_avoid_per_obstacle``)
     on the training set, for the same reason: a search ends on its constraints' edge, and what sits on the
@@ -65,7 +77,8 @@ class CostSpec:
 
     def __post_init__(self):
         for n in ("alpha", "min_clearance", "penalty", "epsilon", "clearance_quantile", "max_tv_w_rate",
-                  "max_avoid_per_obstacle", "search_margin", "search_tighten"):
+                  "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio", "search_margin",
+                  "search_ratio_tighten", "search_tighten"):
             v = getattr(self, n)
             if v is None and n.startswith("max_"):
                 continue
@@ -95,24 +108,37 @@ class CostSpec:
             raise ValueError(f"objective.clearance_quantile must be in [0, 1), got {self.clearance_quantile}")
         if self.search_margin < 0:
             raise ValueError(f"objective.search_margin must be >= 0, got {self.search_margin}")
-        if not 0 <= self.search_tighten < 1:
-            raise ValueError(f"objective.search_tighten must be in [0, 1), got {self.search_tighten}")
-        for n in ("max_tv_w_rate", "max_avoid_per_obstacle"):
+        for n in ("search_tighten", "search_ratio_tighten"):
+            if not 0 <= getattr(self, n) < 1:
+                raise ValueError(f"objective.{n} must be in [0, 1), got {getattr(self, n)}")
+        for n in ("max_tv_w_rate", "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio"):
             v = getattr(self, n)
             if v is not None and v <= 0:
                 raise ValueError(f"objective.{n} must be > 0, got {v}")
 
+    @property
+    def needs_reference(self) -> bool:
+        """Whether :func:`judge` compares with the reference controller (``max_track_ratio`` or
+        ``max_smooth_ratio`` set)."""
+        return self.max_track_ratio is not None or self.max_smooth_ratio is not None
+
     def for_search(self) -> "CostSpec":
-        """The spec the optimizers see: ``min_clearance`` raised by ``search_margin``, the smoothness limits
-        lowered by ``search_tighten``."""
+        """The spec the optimizers see: ``min_clearance`` raised by ``search_margin``, the absolute smoothness
+        limits lowered by ``search_tighten``, the ratios to the reference by ``search_ratio_tighten``."""
         from dataclasses import replace
 
         keep = 1.0 - self.search_tighten
+
+        def tight(v):
+            return None if v is None else v * keep
+
+        def ratio(v):
+            return None if v is None else v * (1.0 - self.search_ratio_tighten)
+
         return replace(self, min_clearance=self.min_clearance + self.search_margin, search_margin=0.0,
-                       max_tv_w_rate=None if self.max_tv_w_rate is None else self.max_tv_w_rate * keep,
-                       max_avoid_per_obstacle=(None if self.max_avoid_per_obstacle is None
-                                               else self.max_avoid_per_obstacle * keep),
-                       search_tighten=0.0)
+                       max_tv_w_rate=tight(self.max_tv_w_rate), max_avoid_per_obstacle=tight(self.max_avoid_per_obstacle),
+                       max_track_ratio=ratio(self.max_track_ratio), max_smooth_ratio=ratio(self.max_smooth_ratio),
+                       search_tighten=0.0, search_ratio_tighten=0.0)
 
     def allowed_contacts(self, n_cases: int) -> int:
         """Cases of ``n_cases`` that may touch an obstacle: ``floor(epsilon * n)``."""
@@ -184,12 +210,13 @@ def derived_metrics(metrics: dict, durations, n_obstacles) -> dict:
             "avoid_per_obstacle": per_obs}
 
 
-def _nanmean_rows(a) -> np.ndarray:
+def _nan_rows(a, how=np.mean) -> np.ndarray:
+    """``how`` of each row's non-NaN values (NaN for a row of none)."""
     out = np.full(a.shape[0], np.nan)
     for b, row in enumerate(a):
         ok = row[~np.isnan(row)]
         if ok.size:
-            out[b] = ok.mean()
+            out[b] = how(ok)
     return out
 
 
@@ -212,8 +239,8 @@ def set_statistics(metrics: dict, spec: "CostSpec", costs=None) -> dict:
         "mean": aggregate(c, "mean"), "cvar": aggregate(c, "cvar", spec.alpha), "worst": aggregate(c, "worst"),
         "clearance_q": np.array([quantile(r, spec.clearance_quantile) for r in clear]),
         "clearance_p5": np.array([quantile(r, 0.05) for r in clear]),
-        "tv_w_rate": _nanmean_rows(metrics["tv_w_rate"]), "chattering_rate": _nanmean_rows(metrics["chattering_rate"]),
-        "avoid_per_obstacle": _nanmean_rows(metrics["avoid_per_obstacle"]),
+        "tv_w_rate": _nan_rows(metrics["tv_w_rate"]), "chattering_rate": _nan_rows(metrics["chattering_rate"]),
+        "avoid_per_obstacle": _nan_rows(metrics["avoid_per_obstacle"]),
     }
 
 
@@ -250,8 +277,46 @@ def case_costs(metrics: dict, spec: CostSpec) -> np.ndarray:
     return c
 
 
-def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
-    """Aggregate, chance constraint, clearance quantile and smoothness of (n, M) rollout metrics."""
+def reference_metrics(metrics: dict, spec: CostSpec, scenarios) -> dict:
+    """What :func:`judge` compares with on the obstacle-free cases: the reference controller's per-case cost and
+    w variation rate, from its rollouts' metrics (one row), as ``(M,)`` arrays (NaN on an obstacle case)."""
+    m = {k: np.array(v, dtype=float)[:1] for k, v in metrics.items()}
+    m.update(derived_metrics(m, [sc.duration for sc in scenarios], [len(sc.obstacle_list()) for sc in scenarios]))
+    free = np.array([not sc.obstacle_list() for sc in scenarios])
+    return {"cost": np.where(free, case_costs(m, spec)[0], np.nan), "tv_w_rate": np.where(free, m["tv_w_rate"][0], np.nan)}
+
+
+def _ratios(values, ref) -> np.ndarray:
+    """``values / ref`` on the cases where ``ref`` is known (NaN elsewhere), (n, M)."""
+    ref = np.asarray(ref, dtype=float)[None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(np.isnan(ref), np.nan, values / np.maximum(ref, 1e-12))
+
+
+def reference_on(cases, config: SimConfig, gains, spec: CostSpec, seed: int = 0) -> dict | None:
+    """:func:`reference_metrics` of the reference controller (``gains`` under ``config``) on
+    :class:`~smc_tune.model.family.Case` objects: simulated on their obstacle-free ones only, NaN on the others;
+    None when ``spec`` compares with no reference."""
+    if not spec.needs_reference:
+        return None
+    out = {"cost": np.full(len(cases), np.nan), "tv_w_rate": np.full(len(cases), np.nan)}
+    free = [i for i, c in enumerate(cases) if not c.scenario.obstacle_list()]
+    if free:
+        fc = [cases[i] for i in free]
+        sim = Simulator([c.scenario for c in fc], config, seed=seed, plants=[c.plant for c in fc],
+                        keys=[c.key for c in fc])
+        ref = reference_metrics(sim.run(np.asarray(gains, dtype=float)[None, :]).metrics, spec, sim.scenarios)
+        for k in out:
+            out[k][free] = ref[k]
+    return out
+
+
+def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = None) -> Verdict:
+    """Aggregate, chance constraint, clearance quantile and smoothness of (n, M) rollout metrics.
+
+    With ``max_track_ratio`` or ``max_smooth_ratio`` set, ``reference`` (:func:`reference_metrics` of the
+    reference controller on the same cases) is needed when the cases include an obstacle-free one.
+    """
     m = {k: np.array(v, dtype=float) for k, v in metrics.items()}
     m.update(derived_metrics(m, [sc.duration for sc in scenarios], [len(sc.obstacle_list()) for sc in scenarios]))
     sp = spec
@@ -274,6 +339,18 @@ def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
         rough += np.maximum(tvw / sp.max_tv_w_rate - 1.0, 0.0)
     if sp.max_avoid_per_obstacle is not None:
         rough += np.maximum(apo / sp.max_avoid_per_obstacle - 1.0, 0.0)
+    free = np.array([not sc.obstacle_list() for sc in scenarios])
+    st["track_ratio"], st["smooth_ratio"] = np.full(n, np.nan), np.full(n, np.nan)
+    if sp.needs_reference and free.any():
+        if reference is None:
+            raise ValueError("max_track_ratio and max_smooth_ratio need the reference controller's metrics "
+                             "on the obstacle-free cases")
+        for key, ref, limit in (("track_ratio", reference["cost"], sp.max_track_ratio),
+                                ("smooth_ratio", reference["tv_w_rate"], sp.max_smooth_ratio)):
+            r = _ratios(costs if key == "track_ratio" else m["tv_w_rate"], ref)
+            st[key] = _nan_rows(r, np.max)
+            if limit is not None:
+                rough += np.nansum(np.maximum(np.nan_to_num(r, nan=0.0) / limit - 1.0, 0.0), axis=1)
     feasible = ~((n_col > allowed) | (st["n_diverged"] > 0) | short | (rough > 0) | stopped.any(axis=1))
     durations = np.array([sc.duration for sc in scenarios])
     cut = np.where(m["collided"] > 0.5, 1.0 + 1.0 - np.nan_to_num(m["collision_time"]) / durations, 0.0)
@@ -287,12 +364,13 @@ def judge(metrics: dict, spec: CostSpec, scenarios) -> Verdict:
     pen = np.where(feasible, J, J_known + sp.penalty * (1.0 + violation))
     pen = np.where(np.isfinite(pen), pen, sp.penalty * 1e3)
     names = [sc.name for sc in scenarios]
-    reasons = [(_reason(m, st, sp, names, b, allowed, rough[b] > 0) or "certainly infeasible (rollouts ended early)")
-               if not feasible[b] else "" for b in range(n)]
+    ref = reference or {}
+    reasons = [(_reason(m, st, sp, names, b, allowed, rough[b] > 0, ref, costs)
+                or "certainly infeasible (rollouts ended early)") if not feasible[b] else "" for b in range(n)]
     return Verdict(value=J, penalized=pen, feasible=feasible, reason=reasons, stats=st, metrics=m)
 
 
-def _reason(m, st, sp: CostSpec, names, b, allowed, rough) -> str:
+def _reason(m, st, sp: CostSpec, names, b, allowed, rough, ref=None, costs=None) -> str:
     M = len(names)
     why = []
     div = [mm for mm in range(M) if m["diverged"][b, mm] > 0.5]
@@ -319,6 +397,16 @@ def _reason(m, st, sp: CostSpec, names, b, allowed, rough) -> str:
         if sp.max_avoid_per_obstacle is not None and st["avoid_per_obstacle"][b] > sp.max_avoid_per_obstacle:
             why.append(f"{st['avoid_per_obstacle'][b]:.1f} avoidance episodes per obstacle > "
                        f"{sp.max_avoid_per_obstacle}")
+        for what, key, values, limit in (("tracks", "cost", costs, sp.max_track_ratio),
+                                         ("w varies", "tv_w_rate", m["tv_w_rate"], sp.max_smooth_ratio)):
+            if limit is None or key not in (ref or {}):
+                continue
+            r = _ratios(values[b:b + 1], ref[key])[0]
+            bad = [mm for mm in range(M) if not np.isnan(r[mm]) and r[mm] > limit]
+            if bad:
+                mm = max(bad, key=lambda i: r[i])
+                why.append(f"{what} {r[mm]:.2f}x the reference's on {names[mm]} (allowed {limit:g}x"
+                           + (f"; {len(bad)} free cases over" if len(bad) > 1 else "") + ")")
     return "; ".join(why)
 
 
@@ -343,12 +431,19 @@ class Objective:
         smoothness limit already broken: :meth:`stop_rule`): its value is then
         NaN and its penalty measures what was broken so far.  Feasible
         candidates are never affected.  For searches; re-scoring keeps it off.
+    reference : array of 4 gains, optional
+        The reference controller (the study's baseline) that ``max_track_ratio``
+        and ``max_smooth_ratio`` compare with, on the same cases, plants and
+        draws (under the simulator's own settings: on an obstacle-free case the
+        rule never acts).  Simulated once, at the first evaluation.
     """
 
     def __init__(self, space: SearchSpace, scenarios, config: SimConfig | None = None,
                  spec: CostSpec | None = None, *, n_threads=1, seed: int = 0,
-                 engine: str = "auto", plants=None, keys=None, stop_early: bool = False):
+                 engine: str = "auto", plants=None, keys=None, stop_early: bool = False, reference=None):
         self.space = space
+        self.reference_gains = None if reference is None else np.asarray(reference, dtype=float)
+        self._reference = None
         self.spec = spec or CostSpec()
         self.stop_early = stop_early
         self.threads = n_threads if callable(n_threads) else None
@@ -367,6 +462,14 @@ class Objective:
     def scenario_names(self) -> tuple:
         """The names of the cases the objective scores, in order."""
         return self.sim.names
+
+    def reference(self) -> dict | None:
+        """:func:`reference_metrics` of the reference controller on these cases (None without one, or when
+        the spec does not compare with it)."""
+        if self._reference is None and self.reference_gains is not None and self.spec.needs_reference:
+            res = self.sim.run(self.reference_gains[None, :])
+            self._reference = reference_metrics(res.metrics, self.spec, self.sim.scenarios)
+        return self._reference
 
     def stop_rule(self) -> StopRule:
         """What makes a candidate certainly infeasible part-way (see :class:`~smc_tune.sim.StopRule`): the
@@ -388,7 +491,7 @@ class Objective:
             self.sim.set_threads(self.threads())
         overrides = {n: x[:, j] for j, n in enumerate(self.space.rule_names, start=4)} or None
         res = self.sim.run(x[:, :4], overrides=overrides, stop=self.stop_rule() if self.stop_early else None)
-        v = judge(res.metrics, self.spec, self.sim.scenarios)
+        v = judge(res.metrics, self.spec, self.sim.scenarios, self.reference())
         self.n_evaluations += x.shape[0]
         y = np.array([self.space.to_y(row) for row in x])
         return Evaluation(y=y, x=x, value=v.value, penalized=v.penalized, feasible=v.feasible, reason=v.reason,

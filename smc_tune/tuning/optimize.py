@@ -24,7 +24,7 @@ from ..model.controller import GAIN_NAMES
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
 
-__all__ = ["minimize", "OptimizeResult", "METHODS"]
+__all__ = ["minimize", "OptimizeResult", "METHODS", "presample_start"]
 
 
 @dataclass(frozen=True)
@@ -170,7 +170,8 @@ def _nelder_mead(tracker: Tracker, y0, seed, *, step, xatol, fatol):
         return "budget", ""
 
 
-def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun, stagnation):
+def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun, stagnation,
+            rule_scale=0.5):
     """pycma: ask/tell with each population scored in one batched simulator call.
 
     With ``stagnation`` the IPOP restarts (population times ``incpopsize`` each)
@@ -183,7 +184,7 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
     y0 = space.project(np.asarray(y0, dtype=float))
     opts = {"seed": int(seed) + 1, "bounds": [list(space.lower), list(space.upper)],
             "maxfevals": tracker.budget, "verbose": -9, "tolfun": tolfun, "tolx": 1e-8,
-            "CMA_stds": [1.0] * 4 + [0.5] * (space.dim - 4)}
+            "CMA_stds": [1.0] * 4 + [float(rule_scale)] * (space.dim - 4)}
     if popsize:
         opts["popsize"] = int(popsize)
     if space.categorical_indices:
@@ -243,6 +244,9 @@ class CMAOptions(_Options):
     tolfun: float = Field(1e-9, gt=0)
     stagnation: float | None = Field(None, gt=0, lt=1)
     """Restart (IPOP) until a restart improves the best by less than this share; None: all ``restarts``."""
+    rule_scale: float = Field(0.5, gt=0, le=10)
+    """Initial step of the rule coordinates (each in [0, 1]) relative to ``sigma0``'s on the log-gains: a
+    search that starts at tuned gains (``start: free_paths``, a small ``sigma0``) still explores the rule."""
 
 
 class CasadiOptions(_Options):
@@ -276,8 +280,26 @@ def check_options(method: str, options: dict) -> dict:
         raise ValueError(f"optimizer {method!r}: option {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
 
 
+def presample_start(tracker: Tracker, y0, n: int, seed: int) -> np.ndarray:
+    """The start of a search over gains and rule: ``y0`` and ``n`` Latin-hypercube points of the rule
+    coordinates (the gains at ``y0``'s) scored in one batch through ``tracker`` (journaled, counted in the
+    budget); the one the optimizers would rank first (the lowest penalized value)."""
+    space = tracker.objective.space
+    k = space.dim - 4
+    y0 = np.asarray(y0, dtype=float)
+    if n <= 0 or k == 0:
+        return y0
+    from scipy.stats import qmc  # (about 0.4 s to import: only a search that presamples pays it)
+
+    lo, hi = space.lower[4:], space.upper[4:]
+    Y = np.tile(y0, (n + 1, 1))
+    Y[1:, 4:] = lo + qmc.LatinHypercube(d=k, seed=seed).random(n) * (hi - lo)
+    return Y[int(np.argmin(tracker.evaluate(Y)))]
+
+
 def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 500, seed: int = 0,
-             options: dict | None = None, journal=None, cache: dict | None = None) -> OptimizeResult:
+             options: dict | None = None, journal=None, cache: dict | None = None,
+             presample: int = 0) -> OptimizeResult:
     """Search the objective from ``y0`` (search coordinates) with a registered method.
 
     Parameters
@@ -297,6 +319,9 @@ def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 
         Called with a dict per new evaluation.
     cache : dict, optional
         ``Tracker.key(y) -> journal record``: evaluations replayed instead of simulated.
+    presample : int
+        Start at the best of ``y0`` and this many Latin-hypercube samples of the rule coordinates
+        (:func:`presample_start`; part of the budget).
     """
     if method not in METHODS:
         raise ValueError(f"unknown optimizer {method!r}; known: {', '.join(METHODS)}")
@@ -306,5 +331,8 @@ def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 
         raise ValueError("budget must be >= 1")
     tracker = Tracker(objective, budget, journal=journal, cache=cache)
     t0 = time.perf_counter()
-    stop, msg = fn(tracker, np.asarray(y0, dtype=float), int(seed), **options)
+    if presample >= budget:
+        raise ValueError(f"presample ({presample}) must be below the budget ({budget})")
+    y0 = presample_start(tracker, np.asarray(y0, dtype=float), int(presample), int(seed))
+    stop, msg = fn(tracker, y0, int(seed), **options)
     return tracker.result(method, int(seed), t0, stop, msg)
