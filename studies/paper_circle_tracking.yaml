@@ -11,10 +11,17 @@
 #   skirts a box; the paper's gains with a tuned rule toggle as often).
 # - A held-out free path in validation (scenarios/circle_cw_free.yaml) and a user's own path in the
 #   test set (scenarios/my_diagonal.yaml).
-# Status: NOT the shipped result.  Seed 0 passes validation and holds on the test family (0/200 contacts,
-# p5 clearance 5.3 cm, family mean ISE 16.3, every free path tracked better than the paper's gains);
-# seed 1 finds nothing feasible, and the outcome flips with small changes (search_margin 0.04, popsize
-# 16: no seed feasible).  The search, not the objective, is what is left to fix (issue 20, item 6).
+# - stop_clearance 0.5: a search stops a candidate on clearance only once it is certainly below half the limit,
+#   so that near misses keep their score and the search can rank them.  With 1 (the shipped study's, the
+#   fastest) one of the two CMA-ES seeds found nothing feasible and small changes of the study (search_margin
+#   0.04, popsize 16) left none: every near miss stopped at the same point scored the same.
+# Status: NOT the shipped result (measured 2026-12-17, burger plant, this machine, 65 s on 2 jobs).
+#   Both seeds feasible and passing validation (0/40); the export tracks the paper's circle, the figure-eight and
+#   point regulation better than the paper's gains, with less w variation, passes every fixed scenario
+#   (line_obstacle included), family mean ISE 13.9 on the test family (the shipped export: 42.8).  But it touches
+#   1 of the 200 test layouts, `smc-tune check` on 200 fresh ones: 3/200 (does not hold), and on the user's own
+#   path (scenarios/my_diagonal.yaml) it tracks 1.03x the paper's gains.  What it still needs: the search's
+#   safety to generalise (more layouts per evaluation, made affordable by racing candidates, issue 20 item 6).
 name: paper_circle_tracking
 description: "The paper's circle with 2-3 boxes, tracking held to the paper's gains on every free path (experimental)"
 seed: 0
@@ -61,6 +68,7 @@ objective:
   max_track_ratio: 1.0
   max_smooth_ratio: 1.0
   search_ratio_tighten: 0.005
+  stop_clearance: 0.5       # near misses run to the end so that the search can rank them (see the header)
 search:
   bounds:
     lambda_p: [0.05, 20.0]

@@ -118,3 +118,13 @@ def test_the_search_tightens_the_ratios_by_their_own_share():
     assert s.max_tv_w_rate == pytest.approx(0.18) and s.min_clearance == pytest.approx(0.05)
     assert s.search_ratio_tighten == 0.0 and s.search_tighten == 0.0 and s.needs_reference
     assert not CostSpec().needs_reference
+
+
+def test_a_search_stops_on_clearance_only_below_its_share_of_the_limit():
+    sp = SearchSpace(BOUNDS)
+    for share, want in ((1.0, 0.06), (0.5, 0.03), (0.0, None)):
+        obj = Objective(sp, ["paper_circle"], spec=CostSpec(min_clearance=0.06, stop_clearance=share))
+        got = obj.stop_rule().clearance
+        assert got == want if want is None else got == pytest.approx(want)
+    with pytest.raises(ValueError, match="stop_clearance must be in"):
+        CostSpec(stop_clearance=1.5)

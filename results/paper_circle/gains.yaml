@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: b255ef86f95d72df8c1da9a55ef1578761602a6c97da292199210ba3ef58747a
 # toolkit_version: 0.1.0
-# date: 2026-12-17T20:25:41+00:00
+# date: 2026-12-17T20:38:28+00:00
 # result: cma-es
 # method: cma-es
 # seed: 1

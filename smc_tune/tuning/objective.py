@@ -66,6 +66,12 @@ class CostSpec:
     """On every obstacle-free case, w's total variation per second may be at most this multiple of the
     reference controller's there: chattering measured where w moves for the law alone (on an obstacle case
     the avoidance rule moves it, which ``max_avoid_per_obstacle`` bounds)."""
+    stop_clearance: float = 1.0
+    """A search ends a candidate's rollouts once its clearance quantile is certainly below this share of
+    ``min_clearance`` (1: as soon as the limit is certainly missed, the fastest; 0: never on clearance).  Below
+    1, near misses run to the end and keep their score, so that the search can rank them: measured on
+    ``studies/paper_circle_tracking.yaml``, 0.5 made both CMA-ES seeds feasible where 1 left one with nothing
+    (every near miss stopped at the same point scores the same), at about twice the search time."""
     search_ratio_tighten: float = 0.0
     """Share by which the search lowers ``max_track_ratio`` and ``max_smooth_ratio`` on the training set (the
     best gains track the shipped free paths only 1-3 % better than the paper's: a small share, not
@@ -78,7 +84,7 @@ class CostSpec:
     def __post_init__(self):
         for n in ("alpha", "min_clearance", "penalty", "epsilon", "clearance_quantile", "max_tv_w_rate",
                   "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio", "search_margin",
-                  "search_ratio_tighten", "search_tighten"):
+                  "search_ratio_tighten", "search_tighten", "stop_clearance"):
             v = getattr(self, n)
             if v is None and n.startswith("max_"):
                 continue
@@ -108,6 +114,8 @@ class CostSpec:
             raise ValueError(f"objective.clearance_quantile must be in [0, 1), got {self.clearance_quantile}")
         if self.search_margin < 0:
             raise ValueError(f"objective.search_margin must be >= 0, got {self.search_margin}")
+        if not 0 <= self.stop_clearance <= 1:
+            raise ValueError(f"objective.stop_clearance must be in [0, 1], got {self.stop_clearance}")
         for n in ("search_tighten", "search_ratio_tighten"):
             if not 0 <= getattr(self, n) < 1:
                 raise ValueError(f"objective.{n} must be in [0, 1), got {getattr(self, n)}")
@@ -479,7 +487,8 @@ class Objective:
         allowed = sp.allowed_contacts(M)
         # The sample of clearances has between M - allowed and M values; the quantile is the k-th smallest.
         below = max(1, max(_order_statistic(n, sp.clearance_quantile) for n in range(max(1, M - allowed), M + 1)))
-        return StopRule(allowed=allowed, clearance=sp.min_clearance if sp.min_clearance > 0 else None, below=below,
+        clearance = sp.stop_clearance * sp.min_clearance if sp.min_clearance > 0 and sp.stop_clearance > 0 else None
+        return StopRule(allowed=allowed, clearance=clearance, below=below,
                         tv_w_rate=sp.max_tv_w_rate, avoid_per_obstacle=sp.max_avoid_per_obstacle,
                         durations=tuple(sc.duration for sc in scs),
                         n_obstacles=tuple(len(sc.obstacle_list()) for sc in scs))
