@@ -130,7 +130,7 @@ def test_divergence_is_flagged_and_finite():
     Z = NumpyEngine(L).run(Z0, Pm, 50)
     from smc_tune.sim import _finalize
 
-    m = _finalize(L, Z, 1, 1)
+    m = _finalize(L, Z, 1, 1, [sc.duration])
     assert m["diverged"][0, 0] == 1.0
     assert m["divergence_time"][0, 0] == 0.0
     for k in ("ise", "iae", "effort", "chattering"):

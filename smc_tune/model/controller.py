@@ -172,11 +172,26 @@ class AvoidanceSettings:
     turn: Literal["left", "away"] = "left"
     """``left``: always turn counter-clockwise (the paper); ``away``: turn away
     from the side of the nearest return, chosen when the episode starts."""
+    wait: bool = False
+    """A reference that waits: its clock slows to ``wait_rate`` while avoiding and for ``settle_time`` after
+    (the paper: it runs on)."""
+    wait_rate: float = 0.3
+    """With ``wait``: the reference's clock rate while it waits, a share of real time (0 holds it, which can
+    leave it waiting behind an obstacle for ever: ``progress`` shows it)."""
+    settle_time: float = 1.0
+    """[s] after an avoidance episode during which the tracking is not yet judged (``ise_track``) and, with
+    ``wait``, the reference still holds."""
 
     def __post_init__(self):
-        _finite(self, "avoidance", ("r_o", "u_avoid", "w_avoid", "sector_deg", "release", "hold_time"))
-        if not isinstance(self.enabled, (bool, np.bool_)):
-            raise ValueError(f"avoidance.enabled must be true or false, got {self.enabled!r}")
+        _finite(self, "avoidance", ("r_o", "u_avoid", "w_avoid", "sector_deg", "release", "hold_time",
+                                    "settle_time", "wait_rate"))
+        for n in ("enabled", "wait"):
+            if not isinstance(getattr(self, n), (bool, np.bool_)):
+                raise ValueError(f"avoidance.{n} must be true or false, got {getattr(self, n)!r}")
+        if self.settle_time < 0:
+            raise ValueError(f"avoidance.settle_time must be >= 0, got {self.settle_time}")
+        if not 0 <= self.wait_rate <= 1:
+            raise ValueError(f"avoidance.wait_rate must be in [0, 1], got {self.wait_rate}")
         if self.r_o <= 0:
             raise ValueError(f"avoidance.r_o must be > 0, got {self.r_o}")
         if not 0 <= self.u_avoid <= 0.22:
@@ -268,7 +283,11 @@ LAW_MEMORY = (
     "t_in",                # time spent in the current avoidance episode [s]
     "turn_dir",            # +1 left, -1 right (held over an episode)
     "sat_prev",            # 1 if the previous SMC command saturated
+    "t_wait",              # > 0 while avoiding and for settle_time after [s]: the tracking is not settled
 )
+
+
+SETTLED_BELOW = 1e-6  #: ``t_wait`` below this [s] is settled (the decrements leave float residues)
 
 
 def law_memory(shape=()) -> dict:
@@ -300,11 +319,13 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
         anti_windup=float(settings.anti_windup),
         r_o=av.r_o, release=av.release_distance, hold=av.hold_time,
         u_avoid=av.u_avoid, w_avoid=av.w_avoid, turn_away=float(av.turn == "away"),
+        wait=float(av.wait), settle=av.settle_time, wait_rate=av.wait_rate,
     )
 
 
 #: Rule settings a study may set per result: searched ones (numbers) and a variant's (any type).
-RULE_FIELDS = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "turn", "enabled", "phi")
+RULE_FIELDS = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "turn", "wait", "wait_rate", "settle_time",
+               "enabled", "phi")
 
 
 def with_rule(settings: ControllerSettings, rule: dict | None) -> ControllerSettings:
@@ -339,7 +360,9 @@ def rule_values(settings: ControllerSettings) -> dict:
     """The rule settings of ``settings`` under the names :func:`with_rule` takes (``release`` resolved)."""
     av = settings.avoidance
     return {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time, "u_avoid": av.u_avoid,
-            "w_avoid": av.w_avoid, "turn": av.turn, "enabled": av.enabled, "phi": settings.phi}
+            "w_avoid": av.w_avoid, "turn": av.turn, "wait": av.wait, "wait_rate": av.wait_rate,
+            "settle_time": av.settle_time,
+            "enabled": av.enabled, "phi": settings.phi}
 
 
 def _filter_alpha(settings: ControllerSettings) -> float:
@@ -472,13 +495,34 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     u = ops.fmin(ops.fmax(u, -P.u_max), P.u_max)
     w = ops.fmin(ops.fmax(w, -P.w_max), P.w_max)
 
+    # The settle window: settle_time after each episode (one period more while avoiding, so that 0 works).
+    if avoidance:
+        t_wait = ops.where(avoiding > 0.5, P.settle + dt, ops.fmax(mem["t_wait"] - dt, 0.0))
+    else:
+        t_wait = mem["t_wait"]
     mem_new = {
         "ix": ix, "iy": iy, "epx": ex, "epy": ey, "dpx": dex, "dpy": dey,
         "ddx": ddex, "ddy": ddey, "nk": ops.where(nk < 1.5, nk + 1.0, 2.0), "mode": avoiding,
-        "t_in": t_in, "turn_dir": turn_dir, "sat_prev": sat,
+        "t_in": t_in, "turn_dir": turn_dir, "sat_prev": sat, "t_wait": t_wait,
     }
     info = {"sx": sx, "sy": sy, "u_smc": u_smc, "w_smc": w_smc}
     return u, w, mem_new, info
+
+
+def settled(ops, t_wait):
+    """1 where the tracking is settled (no avoidance episode within ``settle_time``), from the law's ``t_wait``."""
+    return ops.as_float(t_wait < SETTLED_BELOW)
+
+
+def reference_runs(ops, P, t_wait):
+    """1 where the reference's clock runs at full rate: always, unless the rule's ``wait`` slows it while the
+    tracking is not settled (its rate is then ``wait_rate``)."""
+    return 1.0 - P.wait * (1.0 - settled(ops, t_wait))
+
+
+def reference_rate(ops, P, runs):
+    """The reference's clock rate [s per s] from :func:`reference_runs`."""
+    return runs + (1.0 - runs) * P.wait_rate
 
 
 # --------------------------------------------------------------------------
@@ -582,7 +626,13 @@ class SMCController:
         """Forget the integral, the derivative history and the avoidance state."""
         self._mem = law_memory(())
         self._t_prev: float | None = None
+        self._t_lost = 0.0  # time the reference's clock has held (wait) [s]
         self.last = {}
+
+    @property
+    def reference_time(self) -> float | None:
+        """The reference's clock at the last step [s]: the step's time less the time it held (``wait``)."""
+        return None if self._t_prev is None else self._t_prev - self._t_lost
 
     @property
     def avoiding(self) -> bool:
@@ -601,7 +651,9 @@ class SMCController:
         scan : array of ranges, optional
             LaserScan ``ranges``; ``None`` means no obstacle information.
         reference : (h_d, h_d_dot), optional
-            The reference at ``t`` (else the callable given at construction).
+            The reference at ``t`` (else the callable given at construction, evaluated at
+            :attr:`reference_time`: with the rule's ``wait`` its clock slows to ``wait_rate`` while the robot
+            avoids and for ``settle_time`` after, and ``h_d_dot`` with it).
         **scan_fields
             ``angle_min``, ``angle_increment``, ``range_min``, ``range_max`` of
             the LaserScan message, when not the LDS-01's.
@@ -611,11 +663,16 @@ class SMCController:
         (u, w) : floats
             Linear [m/s] and angular [rad/s] velocity command.
         """
+        # A reference that waits: its clock slowed over the last period if the law was not settled.
+        rate = float(reference_rate(NP, self._P, reference_runs(NP, self._P, self._mem["t_wait"])))
+        if self._t_prev is not None and rate < 1.0 and float(t) > self._t_prev:
+            self._t_lost += (1.0 - rate) * (float(t) - self._t_prev)
         if reference is None:
             if self.reference is None:
                 raise ValueError("no reference: pass reference= to step() or to the constructor")
-            reference = self.reference(t)
+            reference = self.reference(float(t) - self._t_lost if self._t_lost else t)
         hd, hd_dot = reference
+        hd_dot = (hd_dot[0] * rate, hd_dot[1] * rate)
         x, y, psi = (float(v) for v in pose)
         vals = (float(t), x, y, psi, float(hd[0]), float(hd[1]), float(hd_dot[0]), float(hd_dot[1]))
         if not all(math.isfinite(v) for v in vals):

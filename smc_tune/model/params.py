@@ -54,12 +54,16 @@ PARAMETERS = (
     ("avoidance.release", float, "hysteresis release distance [m]"),
     ("avoidance.hold_time", float, "minimum avoidance episode [s]"),
     ("avoidance.turn", str, "turn direction: left or away"),
+    ("avoidance.wait", bool, "a reference that waits: its clock slows while avoiding and settling"),
+    ("avoidance.wait_rate", float, "the waiting reference's clock rate, a share of real time"),
+    ("avoidance.settle_time", float, "settle window after an avoidance episode [s]"),
     ("reference.x", list, "x_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.y", list, "y_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
 )
 #: Parameters an older export may lack, and the value they then take.
-OPTIONAL = {"reference.start": [0.0, 0.0, 0.0]}
+OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "avoidance.wait": False, "avoidance.wait_rate": 0.3,
+            "avoidance.settle_time": 1.0}
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
 
 
@@ -156,7 +160,7 @@ def _check_types(flat: dict, source) -> None:
         if typ is str and not isinstance(v, str):
             raise InputError(f"{source}: parameter {name} must be a string, got {v!r}")
     for n, v in OPTIONAL.items():
-        flat.setdefault(n, list(v))
+        flat.setdefault(n, list(v) if isinstance(v, list) else v)
     for n in ("reference.x", "reference.y", "reference.start"):
         v = flat.get(n)
         want = 3 if n == "reference.start" else 5

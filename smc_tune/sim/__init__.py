@@ -49,6 +49,14 @@ metric_docs = {
     "n_avoid": "number of avoidance episodes",
     "diverged": "1 if the state became non-finite (the rollout is frozen there)",
     "divergence_time": "time of divergence [s] (NaN: none)",
+    "ise_track": "the ISE counted only where the tracking is settled: outside every avoidance episode and "
+                 "its settle_time after [m^2 s]",
+    "time_lost": "time the reference's clock held (a reference that waits; 0 for one that runs) [s]",
+    "progress": "share of the path's own clock the reference reached: 1 - time_lost / duration",
+    "extra_path": "path driven by the axle less the path the reference travelled [m]",
+    "rejoin_time": "longest time from the end of an avoidance episode until the tracked point is back within "
+                   "5 cm of the reference (to the end of the run if never) [s]",
+    "w_switches": "sign changes of the commanded w between control instants",
 }
 
 
@@ -93,11 +101,12 @@ class BatchResult:
 
 #: Metrics that score the tracking; a rollout that touched an obstacle has none (NaN).
 TRACKING_METRICS = ("ise", "ise_x", "ise_y", "ise_odom", "iae", "itae", "max_error", "ss_rms", "effort", "tv_u",
-                    "tv_w", "chattering")
+                    "tv_w", "chattering", "ise_track", "extra_path", "rejoin_time", "w_switches")
 
 
-def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int) -> dict:
+def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, durations) -> dict:
     st = {n: Z[i].reshape(B, M) for i, n in enumerate(layout.state)}
+    durations = np.asarray(durations, dtype=float)
     out = {}
     out["ise_x"], out["ise_y"] = st["ise_x"], st["ise_y"]
     out["ise"] = st["ise_x"] + st["ise_y"]
@@ -116,6 +125,11 @@ def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int) -> dict:
     div = st["diverged"] > 0.5
     out["diverged"] = div.astype(float)
     out["divergence_time"] = np.where(div, st["t_div"], np.nan)
+    out["ise_track"], out["time_lost"] = st["ise_tr"], st["t_lost"]
+    out["progress"] = 1.0 - st["t_lost"] / np.maximum(durations[None, :], 1e-300)
+    out["extra_path"] = st["path_r"] - st["path_d"]
+    out["rejoin_time"] = np.maximum(st["rj_max"], st["rj_cur"])
+    out["w_switches"] = st["w_sw"]
     out = {k: np.array(out[k], dtype=float) for k in METRICS}
     # A rollout that diverged keeps its flag; its metrics are made finite
     # (DIVERGED_VALUE) so that no average is poisoned.
@@ -253,7 +267,7 @@ class Simulator:
         except ValueError as exc:
             raise InputError(str(exc)) from None
         wall = time.perf_counter() - t0
-        metrics = _finalize(L, Z, B, M)
+        metrics = _finalize(L, Z, B, M, [sc.duration for sc in self.scenarios])
         if stop is not None and not traces:
             metrics["stopped"] = eng.stopped.reshape(B, M).astype(float)
         return BatchResult(gains=G, scenarios=self.names, metrics=metrics,

@@ -44,7 +44,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..model import rng
-from ..model.controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update, surface_ratios
+from ..model.controller import (BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update, reference_rate,
+                                reference_runs, settled, surface_ratios)
 from ..model.geometry import footprint_clearance
 from ..model.lidar import (
     LidarConfig,
@@ -70,6 +71,7 @@ HUGE = 1.0e9  # stands in for "no limit" (finite: keeps the compiled code branch
 FAR = 1.0e4  # where padding obstacles live [m]
 NEVER = -1.0e9  # arrival time of the messages a queue starts with [s]
 EPS_T = 1e-9  # time tolerance of event comparisons [s]
+REJOIN_RADIUS = 0.05  # back on the path: the tracked point within this of the reference [m]
 
 
 @dataclass(frozen=True)
@@ -253,7 +255,8 @@ def _window_beams(lid: LidarConfig, w) -> int:
 
 
 LAW_PARAMS = ("lp", "li", "ld", "k", "ki", "kd", "inv_a", "a", "phi", "u_max", "w_max", "deriv_alpha", "anti_windup",
-              "r_o", "release", "hold", "u_avoid", "w_avoid", "turn_away")
+              "r_o", "release", "hold", "u_avoid", "w_avoid", "turn_away", "wait", "settle",
+              "wait_rate")
 ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "half_track", "inv_track", "lag_alpha")
 PLANT_PARAMS = ("dtp", "n_ctrl", "n_odom", "n_scan", "scan_phase", "cmd_lat", "odom_lat", "scan_lat", "jitter",
                 "drop", "sigma", "slip_l", "slip_r", "slip_sigma", "scale_l", "scale_r", "inv_track_true",
@@ -262,7 +265,8 @@ PLANT_PARAMS = ("dtp", "n_ctrl", "n_odom", "n_scan", "scan_phase", "cmd_lat", "o
 MISC_PARAMS = ("dt", "inv_dt", "t_end", "t_stop", "settle_from", "fp_radius", "fp_hl", "fp_hw", "fp_off",
                "fp_rb", "lidar_off", "l_inc", "l_half", "l_rmin", "l_rmax", "l_nsector", "reach_noise")
 # Reference per axis: p0 + v t + A cos(w t + f); the oscillator's one-physics-step rotation (rc, rs).
-REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A", "Aw", "w", "rc", "rs"))
+# (rcw, rsw): the rotation at the clock rate of a reference that waits (wait_rate).
+REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A", "Aw", "w", "rc", "rs", "rcw", "rsw"))
 BOX_FIELDS = ("cx", "cy", "hx", "hy", "c", "s", "rb")  # rb: radius of the bounding circle
 CIRCLE_FIELDS = ("cx", "cy", "r")
 
@@ -275,19 +279,25 @@ TUNABLE = {
     "w_avoid": "w_avoid",    # [rad/s]
     "phi": "phi",            # boundary layer of sat/tanh
     "turn": "turn_away",     # 0: turn left (the paper), 1: away from the nearest return
+    "wait": "wait",          # 0: the reference runs on (the paper), 1: it waits while avoiding and settling
+    "settle_time": "settle", # settle window after an episode [s]
+    "wait_rate": "wait_rate",  # the reference's clock rate while it waits
 }
 
 #: Metrics accumulated in the state, in order.
 METRIC_STATE = ("ise_x", "ise_y", "ise_ox", "ise_oy", "iae", "itae", "emax", "ss_sq", "ss_t", "effort", "tv_u",
                 "tv_w", "up", "wp", "t_avoid", "n_avoid", "clear_min", "collided", "t_col", "x_col", "y_col",
-                "diverged", "t_div")
+                "diverged", "t_div",
+                # the reference's held time; settled ISE; robot's and reference's path; rejoin; w's sign switches
+                "t_lost", "ise_tr", "path_r", "path_d", "rj_on", "rj_cur", "rj_max", "w_sw")
 OSC_STATE = tuple(f"{n}_{ax}" for ax in "xy" for n in ("C", "S"))
 SCAN_ACC = ("sa_d", "sa_th", "sa_b", "sa_n")
 
 #: Metrics reported per rollout (see :data:`smc_tune.sim.metric_docs`).
 METRICS = ("ise", "ise_x", "ise_y", "ise_odom", "iae", "itae", "max_error", "ss_rms", "effort", "tv_u", "tv_w",
            "chattering", "collided", "collision_time", "collision_x", "collision_y", "min_clearance",
-           "time_avoiding", "n_avoid", "diverged", "divergence_time")
+           "time_avoiding", "n_avoid", "diverged", "divergence_time",
+           "ise_track", "time_lost", "progress", "extra_path", "rejoin_time", "w_switches")
 
 
 def _queue_fields(prefix: str, payload, q: int) -> list:
@@ -374,6 +384,10 @@ class Layout:
             if "release" not in overrides and cfg.controller.avoidance.release is None:
                 rel = ro
             cols[self.pi["release"]] = np.maximum(rel, ro)
+        if overrides and "wait_rate" in overrides:
+            for ax in "xy":
+                turn = cols[self.pi[f"w_{ax}"]] * cols[self.pi["dtp"]] * cols[self.pi["wait_rate"]]
+                cols[self.pi[f"rcw_{ax}"]], cols[self.pi[f"rsw_{ax}"]] = np.cos(turn), np.sin(turn)
         return cols
 
     def _case_columns(self, cfg: SimConfig, scenarios: list, plants=None, keys=None, seed: int = 0) -> np.ndarray:
@@ -407,8 +421,10 @@ class Layout:
             C = sc.ref_coefficients
             for ax, row in zip("xy", C):
                 p0, v, A, w, _ = row
+                slow = w * dtp * cs.avoidance.wait_rate
                 vals.update({f"p0_{ax}": p0, f"v_{ax}": v, f"A_{ax}": A, f"Aw_{ax}": A * w, f"w_{ax}": w,
-                             f"rc_{ax}": math.cos(w * dtp), f"rs_{ax}": math.sin(w * dtp)})
+                             f"rc_{ax}": math.cos(w * dtp), f"rs_{ax}": math.sin(w * dtp),
+                             f"rcw_{ax}": math.cos(slow), f"rsw_{ax}": math.sin(slow)})
             boxes = [o for o in sc.obstacle_list() if o.kind == "box"]
             circles = [o for o in sc.obstacle_list() if o.kind == "circle"]
             if len(boxes) > self.S.n_box or len(circles) > self.S.n_circle:
@@ -855,16 +871,19 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
         j, tau = 0.0, t
     xo, yo, co, so = _newest(ops, st, "oq_", ODOM_PAYLOAD, S.q_odom, tau)
     feat = scan if scan is not None else tuple(_newest(ops, st, "sq_", SCAN_PAYLOAD, S.q_scan, tau))
-    # The reference at tau: the oscillators hold it at t (turned by w j under jitter).
+    # The reference at tau on its own clock (t less the time it lost waiting): the oscillators hold it
+    # there (turned by w j under jitter, at the clock's rate); it moves at that rate.
+    rate = reference_rate(ops, P, reference_runs(ops, P, st["t_wait"]))
+    t_ref = tau - st["t_lost"] - (1.0 - rate) * j
     hd, vd = [], []
     for ax in "xy":
         C, S_ = st[f"C_{ax}"], st[f"S_{ax}"]
         if S.jitter:
-            wj = getattr(P, f"w_{ax}") * j
+            wj = getattr(P, f"w_{ax}") * j * rate
             cj, sj = ops.cos(wj), ops.sin(wj)
             C, S_ = C * cj - S_ * sj, S_ * cj + C * sj
-        hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * tau + getattr(P, f"A_{ax}") * C)
-        vd.append(getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * S_)
+        hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * C)
+        vd.append(rate * (getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * S_))
     ex, ey = hd[0] - (xo + P.a * co), hd[1] - (yo + P.a * so)
     if S.jitter:
         dt = ops.where(k < 0.5, P.dt, tau - st["t_prev"])
@@ -888,6 +907,10 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
     avoiding = mem_new["mode"]
     new["t_avoid"] = st["t_avoid"] + act * P.dt * avoiding
     new["n_avoid"] = st["n_avoid"] + act * avoiding * (1.0 - st["mode"])
+    # The end of an episode starts the rejoin clock (unless one already runs); w's sign switches.
+    ended = act * st["mode"] * (1.0 - avoiding)
+    new["rj_on"] = ops.fmax(st["rj_on"], ended)
+    new["w_sw"] = st["w_sw"] + act * ops.as_float(w_cmd * st["w_cmd"] < 0.0)
     if trace is not None:
         for key, val in (("u_cmd", u_cmd), ("w_cmd", w_cmd), ("mode", avoiding), ("sx", info["sx"]),
                          ("sy", info["sy"]), ("d_near", feat[0]), ("tau", tau)):
@@ -967,16 +990,32 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
     else:
         clr = x * 0.0 + BIG_RANGE
 
-    # Metrics of the instant t (the wheels then act over [t, t + dtp)).
-    hd = []
+    # Metrics of the instant t (the wheels then act over [t, t + dtp)), against the reference on its clock.
+    runs = reference_runs(ops, P, st["t_wait"])
+    rate = reference_rate(ops, P, runs)
+    t_ref = t - st["t_lost"]
+    hd, vd = [], []
     for ax in "xy":
-        hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t + getattr(P, f"A_{ax}") * st[f"C_{ax}"])
+        hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * st[f"C_{ax}"])
+        vd.append(getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * st[f"S_{ax}"])
     ex, ey = hd[0] - (x + P.a * c), hd[1] - (y + P.a * s)
     e2 = ex * ex + ey * ey
     en = ops.sqrt(e2)
     wdt = live * dtp
     new["ise_x"] = st["ise_x"] + wdt * (ex * ex)
     new["ise_y"] = st["ise_y"] + wdt * (ey * ey)
+    calm = settled(ops, st["t_wait"])
+    new["ise_tr"] = st["ise_tr"] + wdt * calm * e2
+    new["t_lost"] = st["t_lost"] + dtp * (1.0 - rate)
+    new["path_r"] = st["path_r"] + wdt * ops.fabs(u_t)
+    new["path_d"] = st["path_d"] + wdt * rate * ops.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
+    # Rejoined: back within REJOIN_RADIUS after an episode, not avoiding; the longest time it took.
+    rj = st["rj_on"] * live
+    back = rj * (1.0 - st["mode"]) * ops.as_float(en < REJOIN_RADIUS)
+    cur = st["rj_cur"] + rj * dtp
+    new["rj_max"] = ops.where(back > 0.5, ops.fmax(st["rj_max"], st["rj_cur"]), st["rj_max"])
+    new["rj_cur"] = ops.where(back > 0.5, 0.0, cur)
+    new["rj_on"] = st["rj_on"] * (1.0 - back)
     if S.odometry:
         xo, yo, co, so = odometry_pose(st, S)
         eox, eoy = hd[0] - (xo + P.a * co), hd[1] - (yo + P.a * so)
@@ -1010,10 +1049,11 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
     new["t_div"] = st["t_div"] + bad * t
     new["diverged"] = ops.fmax(st["diverged"], bad)
 
-    # Oscillators advance by one physics step.
+    # Oscillators advance by one physics step (at the slower rate while the reference waits).
     for ax in "xy":
         Cq, Sq = st[f"C_{ax}"], st[f"S_{ax}"]
-        rc, rs = getattr(P, f"rc_{ax}"), getattr(P, f"rs_{ax}")
+        rc = ops.where(runs > 0.5, getattr(P, f"rc_{ax}"), getattr(P, f"rcw_{ax}"))
+        rs = ops.where(runs > 0.5, getattr(P, f"rs_{ax}"), getattr(P, f"rsw_{ax}"))
         new[f"C_{ax}"] = Cq * rc - Sq * rs
         new[f"S_{ax}"] = Sq * rc + Cq * rs
     new["kp"] = st["kp"] + 1.0
@@ -1078,7 +1118,7 @@ def physics_step(ops, P, st: dict, S: Structure, skip_law: bool = False, skip_sc
 
 #: Columns of a trace, sampled at the control instants.
 TRACE_KEYS = ("t", "x", "y", "c", "s", "hx", "hy", "hdx", "hdy", "ex", "ey", "u", "w", "u_cmd", "w_cmd",
-              "mode", "sx", "sy", "d_near", "clearance", "xo", "yo", "co", "so", "tau")
+              "mode", "sx", "sy", "d_near", "clearance", "xo", "yo", "co", "so", "tau", "t_ref")
 
 
 def trace_row(P, S: Structure, before: dict, after: dict) -> dict:
@@ -1091,7 +1131,8 @@ def trace_row(P, S: Structure, before: dict, after: dict) -> dict:
     ops = NP
     t = before["kp"] * P.dtp
     x, y, c, s = before["x"], before["y"], before["c"], before["s"]
-    hd = [getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t + getattr(P, f"A_{ax}") * before[f"C_{ax}"]
+    t_ref = t - before["t_lost"]
+    hd = [getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * before[f"C_{ax}"]
           for ax in "xy"]
     hx, hy = x + P.a * c, y + P.a * s
     clr = [obstacle_clearance(ops, P, before, kind, i, S) for kind, i in obstacle_slots(S)]
@@ -1102,5 +1143,5 @@ def trace_row(P, S: Structure, before: dict, after: dict) -> dict:
            "sx": P.lp * after["epx"] + P.li * after["ix"] + P.ld * after["dpx"],
            "sy": P.lp * after["epy"] + P.li * after["iy"] + P.ld * after["dpy"],
            "d_near": after["d_seen"], "clearance": np.minimum.reduce(clr) if clr else x * 0.0 + BIG_RANGE,
-           "xo": xo, "yo": yo, "co": co, "so": so, "tau": after["t_prev"]}
+           "xo": xo, "yo": yo, "co": co, "so": so, "tau": after["t_prev"], "t_ref": t_ref}
     return {k: np.array(np.broadcast_to(v, np.shape(x)), dtype=float) for k, v in row.items()}

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Literal, Union, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
 from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
 from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains, with_rule
@@ -24,7 +24,7 @@ from ..sim.model import SimConfig
 from ..tuning.baseline import paper_gains, paper_start_point
 from ..tuning.objective import CostSpec
 from ..tuning.optimize import METHODS, check_options
-from ..tuning.space import RULE_NAMES, SearchSpace
+from ..tuning.space import CATEGORIES, RULE_NAMES, SearchSpace
 
 __all__ = ["StudySpec", "Study", "load_study", "SET_NAMES"]
 
@@ -141,19 +141,32 @@ class VariantSpec(_Strict):
 
     name: str = Field(pattern=NAME_PATTERN, max_length=64)
     turn: Literal["left", "away"] | None = None
+    wait: StrictBool | None = None  #: a reference that waits while avoiding and settling (true) or runs on
     hold_time: float | None = Field(None, ge=0)  #: fixed minimum episode [s] (not searched)
+    wait_rate: float | None = Field(None, ge=0, le=1)  #: fixed clock rate of a waiting reference (not searched)
+    settle_time: float | None = Field(None, ge=0, le=60)  #: fixed settle window [s] (not searched)
     hysteresis: bool | None = None  #: false: release at R_o (no hysteresis, ``release`` not searched)
 
     def fixed(self) -> dict:
         """The rule settings this variant fixes."""
         out = {}
-        if self.turn is not None:
-            out["turn"] = self.turn
-        if self.hold_time is not None:
-            out["hold_time"] = self.hold_time
+        for n in ("turn", "wait", "hold_time", "wait_rate", "settle_time"):
+            if getattr(self, n) is not None:
+                out[n] = getattr(self, n)
         if self.hysteresis is False:
             out["release"] = None
         return out
+
+
+def mixed_categories(variants) -> tuple:
+    """The categorical settings (of :data:`~smc_tune.tuning.space.CATEGORIES`) in which ``variants`` differ,
+    each fixed by all of them: what a mixed search takes as coordinates."""
+    out = []
+    for n in CATEGORIES:
+        vals = [v.fixed().get(n) for v in variants]
+        if None not in vals and len(set(vals)) > 1:
+            out.append(n)
+    return tuple(out)
 
 
 class SearchSpec(_Strict):
@@ -210,8 +223,8 @@ class OptimizerSpec(_Strict):
     tune_rule: bool = False  #: also search the rule settings of search.rule (under each variant)
     variants: list[str] | None = None  #: which of search.variants it runs under (default: all)
     mixed: bool = False
-    """The variants' turn directions as a categorical coordinate of each run (mixed-integer CMA-ES: every
-    run searches both directions) instead of one run per variant."""
+    """The variants' categorical settings (turn direction, a reference that waits) as coordinates of each run
+    (mixed-integer CMA-ES: every run searches every combination of them) instead of one run per variant."""
     presample: int = Field(0, ge=0, le=10_000)
     """(With ``tune_rule``) Latin-hypercube samples of the rule coordinates at the start gains, scored in one
     batch before the search, which then starts at the best of them (part of the budget): a search over a
@@ -345,10 +358,11 @@ class StudySpec(_Strict):
                 mine = [v for v in self.search.variants if o.variants is None or v.name in o.variants]
                 if not o.tune_rule or o.method != "cma-es":
                     raise ValueError(f"optimizer {o.label}: mixed: true needs method: cma-es and tune_rule: true")
-                if (len({v.turn for v in mine}) < 2 or any(v.turn is None for v in mine)
-                        or any(v.fixed().keys() - {"turn"} for v in mine)):
-                    raise ValueError(f"optimizer {o.label}: mixed: true needs variants that differ in turn only "
-                                     f"(left and away), got: {', '.join(v.name for v in mine) or 'none'}")
+                cats = mixed_categories(mine)
+                if not cats or any(v.fixed().keys() - set(CATEGORIES) for v in mine):
+                    raise ValueError(f"optimizer {o.label}: mixed: true needs variants that differ only in "
+                                     f"categorical settings ({', '.join(CATEGORIES)}), got: "
+                                     f"{', '.join(v.name for v in mine) or 'none'}")
         return self
 
     def plant(self) -> PlantConfig:
@@ -388,11 +402,12 @@ class Study:
 
     def space(self, tune_rule: bool, fixed: dict | None = None, mixed: bool = False) -> SearchSpace:
         """Gains, and with ``tune_rule`` the searched rule settings less those a variant fixes (with
-        ``mixed``, the turn direction as a categorical coordinate too)."""
+        ``mixed``, the categorical settings the variants differ in as coordinates too)."""
         b = dict(self.spec.search.bounds)
         if tune_rule:
             b.update({k: v for k, v in self.spec.search.rule.items() if k not in (fixed or {})})
-        return SearchSpace(b, self.spec.search.root_margin, categorical=("turn",) if mixed else ())
+        cats = mixed_categories(self.spec.search.variants) if mixed else ()
+        return SearchSpace(b, self.spec.search.root_margin, categorical=cats)
 
     def variants(self, opt: OptimizerSpec) -> list:
         """``(name, fixed settings)`` of the rule variants an optimizer runs under (one, fixing nothing,

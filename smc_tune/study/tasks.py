@@ -242,8 +242,8 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     y0 = np.log(study.start_gains() if x0 is None else np.asarray(x0, dtype=float))
     if opt.tune_rule:
         cs = study.spec.sim_config(rule=fixed).controller
-        # A mixed search starts between the turn directions (the coordinate's middle).
-        current = {**rule_values(cs), "turn": 0.5}
+        # A mixed search starts between the choices of each categorical setting (the coordinate's middle).
+        current = {**rule_values(cs), "turn": 0.5, "wait": 0.5}
         y0 = np.concatenate([y0, [space._to_y1(n, current[n]) for n in space.rule_names]])
         y0[4:] = np.clip(y0[4:], 0.0, 1.0)
     name = run_name(opt.label, variant, seed, opt.seeds)
