@@ -24,10 +24,10 @@ def _every_step(cfg, sc, wait_rate=None):
     return res, {k: v[0, 0] for k, v in res.traces.items()}
 
 
-@pytest.mark.parametrize("wait_rate", [0.0, 0.3])
-def test_the_waiting_reference_is_the_path_on_its_slowed_clock(wait_rate):
+@pytest.mark.parametrize("wait,wait_rate", [("during", 0.0), ("during", 0.3), ("after", 0.3)])
+def test_the_waiting_reference_is_the_path_on_its_slowed_clock(wait, wait_rate):
     sc = load_scenario("paper_circle")
-    cfg = _cfg(wait=True, wait_rate=0.5, settle_time=1.0)
+    cfg = _cfg(wait=wait, wait_rate=0.5, settle_time=1.0)
     res, tr = _every_step(cfg, sc, wait_rate)     # (the override replaces the configured 0.5)
     m = res.row()
     # The reference in the trace is the closed-form path at the trace's own clock t_ref.
@@ -41,7 +41,13 @@ def test_the_waiting_reference_is_the_path_on_its_slowed_clock(wait_rate):
     assert np.allclose(np.diff(lost)[slowed], (1 - wait_rate) * dtp)
     assert m["time_lost"] == pytest.approx(lost[-1] + (1 - wait_rate) * dtp * slowed[-1], abs=1e-9)
     assert m["progress"] == pytest.approx(1 - m["time_lost"] / sc.duration)
-    assert m["time_lost"] > 5.0  # it did wait
+    assert m["time_lost"] > 2.0  # it did wait
+    # It slowed only while not settled, and with "after" never while avoiding.
+    mode = tr["mode"][:-1] > 0.5
+    if wait == "after":
+        assert not np.any(slowed & mode)
+    else:
+        assert np.all(slowed[mode])
 
 
 def _closed(sc, t):
@@ -51,7 +57,7 @@ def _closed(sc, t):
 
 def test_a_reference_that_runs_loses_no_time_and_the_settled_ise_is_the_ise_on_a_free_path():
     sc = load_scenario("paper_circle_free")
-    for wait in (False, True):
+    for wait in ("off", "after", "during"):
         m = simulate([PAPER], [sc], _cfg(wait=wait), engine="numpy").row()
         assert m["time_lost"] == 0.0 and m["progress"] == 1.0 and m["rejoin_time"] == 0.0
         assert m["ise_track"] == pytest.approx(m["ise"], rel=1e-12)
@@ -103,7 +109,7 @@ def test_w_switches_count_the_sign_changes_of_the_command():
 
 def test_engines_agree_bit_for_bit_with_a_waiting_reference():
     scs = [load_scenario("paper_circle"), load_scenario("paper_circle_free")]
-    cfg = _cfg(wait=True, wait_rate=0.3, turn="away").with_plant(
+    cfg = _cfg(wait="after", wait_rate=0.3, turn="away").with_plant(
         __import__("smc_tune.model.plant", fromlist=["load_profile"]).load_profile("burger"))
     a = simulate([PAPER], scs, cfg, engine="numpy").metrics
     b = simulate([PAPER], scs, cfg, engine="casadi").metrics
@@ -111,10 +117,11 @@ def test_engines_agree_bit_for_bit_with_a_waiting_reference():
         assert np.array_equal(a[k], b[k], equal_nan=True), k
 
 
-def test_the_deployable_controller_waits_as_the_simulator_does():
+@pytest.mark.parametrize("wait", ["after", "during"])
+def test_the_deployable_controller_waits_as_the_simulator_does(wait):
     # Replay the simulated run through SMCController: same commands, same held clock.
     sc = load_scenario("paper_circle")
-    cfg = _cfg(wait=True, wait_rate=0.3, settle_time=1.0)
+    cfg = _cfg(wait=wait, wait_rate=0.3, settle_time=1.0)
     res = simulate([PAPER], [sc], cfg, engine="numpy", traces=True)
     tr = {k: v[0, 0] for k, v in res.traces.items()}
     ctrl = SMCController(PAPER, cfg.controller, reference=sc.reference_fn())
@@ -137,5 +144,5 @@ def test_wait_settings_are_checked():
         AvoidanceSettings(wait_rate=1.5)
     with pytest.raises(ValueError, match="settle_time"):
         AvoidanceSettings(settle_time=-1.0)
-    with pytest.raises(ValueError, match="wait must be true or false"):
-        AvoidanceSettings(wait=1)
+    with pytest.raises(ValueError, match="wait must be one of off, after, during"):
+        AvoidanceSettings(wait=True)

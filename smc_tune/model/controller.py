@@ -172,9 +172,10 @@ class AvoidanceSettings:
     turn: Literal["left", "away"] = "left"
     """``left``: always turn counter-clockwise (the paper); ``away``: turn away
     from the side of the nearest return, chosen when the episode starts."""
-    wait: bool = False
-    """A reference that waits: its clock slows to ``wait_rate`` while avoiding and for ``settle_time`` after
-    (the paper: it runs on)."""
+    wait: Literal["off", "after", "during"] = "off"
+    """A reference that waits: its clock slows to ``wait_rate`` for ``settle_time`` after each avoidance episode
+    (``after``: the robot rejoins a reference that ran on past the obstacle and now waits for it), or while
+    avoiding too (``during``); ``off`` (the paper): it runs on."""
     wait_rate: float = 0.3
     """With ``wait``: the reference's clock rate while it waits, a share of real time (0 holds it, which can
     leave it waiting behind an obstacle for ever: ``progress`` shows it)."""
@@ -185,9 +186,10 @@ class AvoidanceSettings:
     def __post_init__(self):
         _finite(self, "avoidance", ("r_o", "u_avoid", "w_avoid", "sector_deg", "release", "hold_time",
                                     "settle_time", "wait_rate"))
-        for n in ("enabled", "wait"):
-            if not isinstance(getattr(self, n), (bool, np.bool_)):
-                raise ValueError(f"avoidance.{n} must be true or false, got {getattr(self, n)!r}")
+        if not isinstance(self.enabled, (bool, np.bool_)):
+            raise ValueError(f"avoidance.enabled must be true or false, got {self.enabled!r}")
+        if self.wait not in WAITS:
+            raise ValueError(f"avoidance.wait must be one of {', '.join(WAITS)}, got {self.wait!r}")
         if self.settle_time < 0:
             raise ValueError(f"avoidance.settle_time must be >= 0, got {self.settle_time}")
         if not 0 <= self.wait_rate <= 1:
@@ -287,6 +289,8 @@ LAW_MEMORY = (
 )
 
 
+#: Settings of a reference that waits (the index is the simulator's value).
+WAITS = ("off", "after", "during")
 SETTLED_BELOW = 1e-6  #: ``t_wait`` below this [s] is settled (the decrements leave float residues)
 
 
@@ -319,7 +323,7 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
         anti_windup=float(settings.anti_windup),
         r_o=av.r_o, release=av.release_distance, hold=av.hold_time,
         u_avoid=av.u_avoid, w_avoid=av.w_avoid, turn_away=float(av.turn == "away"),
-        wait=float(av.wait), settle=av.settle_time, wait_rate=av.wait_rate,
+        wait=float(WAITS.index(av.wait)), settle=av.settle_time, wait_rate=av.wait_rate,
     )
 
 
@@ -514,10 +518,13 @@ def settled(ops, t_wait):
     return ops.as_float(t_wait < SETTLED_BELOW)
 
 
-def reference_runs(ops, P, t_wait):
+def reference_runs(ops, P, t_wait, mode):
     """1 where the reference's clock runs at full rate: always, unless the rule's ``wait`` slows it while the
-    tracking is not settled (its rate is then ``wait_rate``)."""
-    return 1.0 - P.wait * (1.0 - settled(ops, t_wait))
+    tracking is not settled (``during``), or not settled and no longer avoiding (``after``); its rate is then
+    ``wait_rate``.  ``P.wait`` is the index of the setting in :data:`WAITS`."""
+    on = ops.as_float(P.wait > 0.5)
+    after_only = on - ops.as_float(P.wait > 1.5)
+    return 1.0 - on * (1.0 - settled(ops, t_wait)) * (1.0 - after_only * mode)
 
 
 def reference_rate(ops, P, runs):
@@ -664,7 +671,7 @@ class SMCController:
             Linear [m/s] and angular [rad/s] velocity command.
         """
         # A reference that waits: its clock slowed over the last period if the law was not settled.
-        rate = float(reference_rate(NP, self._P, reference_runs(NP, self._P, self._mem["t_wait"])))
+        rate = float(reference_rate(NP, self._P, reference_runs(NP, self._P, self._mem["t_wait"], self._mem["mode"])))
         if self._t_prev is not None and rate < 1.0 and float(t) > self._t_prev:
             self._t_lost += (1.0 - rate) * (float(t) - self._t_prev)
         if reference is None:

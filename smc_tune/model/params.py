@@ -54,7 +54,7 @@ PARAMETERS = (
     ("avoidance.release", float, "hysteresis release distance [m]"),
     ("avoidance.hold_time", float, "minimum avoidance episode [s]"),
     ("avoidance.turn", str, "turn direction: left or away"),
-    ("avoidance.wait", bool, "a reference that waits: its clock slows while avoiding and settling"),
+    ("avoidance.wait", str, "a reference that waits: off, after (each avoidance episode) or during (and after)"),
     ("avoidance.wait_rate", float, "the waiting reference's clock rate, a share of real time"),
     ("avoidance.settle_time", float, "settle window after an avoidance episode [s]"),
     ("reference.x", list, "x_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
@@ -62,7 +62,7 @@ PARAMETERS = (
     ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
 )
 #: Parameters an older export may lack, and the value they then take.
-OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "avoidance.wait": False, "avoidance.wait_rate": 0.3,
+OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "avoidance.wait": "off", "avoidance.wait_rate": 0.3,
             "avoidance.settle_time": 1.0}
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
 

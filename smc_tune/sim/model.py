@@ -279,7 +279,7 @@ TUNABLE = {
     "w_avoid": "w_avoid",    # [rad/s]
     "phi": "phi",            # boundary layer of sat/tanh
     "turn": "turn_away",     # 0: turn left (the paper), 1: away from the nearest return
-    "wait": "wait",          # 0: the reference runs on (the paper), 1: it waits while avoiding and settling
+    "wait": "wait",          # 0: the reference runs on (the paper), 1: waits after an episode, 2: during it too
     "settle_time": "settle", # settle window after an episode [s]
     "wait_rate": "wait_rate",  # the reference's clock rate while it waits
 }
@@ -873,7 +873,7 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
     feat = scan if scan is not None else tuple(_newest(ops, st, "sq_", SCAN_PAYLOAD, S.q_scan, tau))
     # The reference at tau on its own clock (t less the time it lost waiting): the oscillators hold it
     # there (turned by w j under jitter, at the clock's rate); it moves at that rate.
-    rate = reference_rate(ops, P, reference_runs(ops, P, st["t_wait"]))
+    rate = reference_rate(ops, P, reference_runs(ops, P, st["t_wait"], st["mode"]))
     t_ref = tau - st["t_lost"] - (1.0 - rate) * j
     hd, vd = [], []
     for ax in "xy":
@@ -991,7 +991,7 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
         clr = x * 0.0 + BIG_RANGE
 
     # Metrics of the instant t (the wheels then act over [t, t + dtp)), against the reference on its clock.
-    runs = reference_runs(ops, P, st["t_wait"])
+    runs = reference_runs(ops, P, st["t_wait"], st["mode"])
     rate = reference_rate(ops, P, runs)
     t_ref = t - st["t_lost"]
     hd, vd = [], []

@@ -31,7 +31,7 @@ from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig
 
-__all__ = ["SCHEMA_VERSION", "StudyResult", "Row", "OptimizerRow", "RunRecord", "Candidate", "PartScore",
+__all__ = ["SCHEMA_VERSION", "StudyResult", "Row", "OptimizerRow", "RunRecord", "Candidate", "PartScore", "FrontPoint",
            "PartBrief", "Gate", "Interval", "VsBaseline", "Spread", "PartInfo", "SetInfo", "Reference", "Config",
            "SweepInfo", "TraceFile", "TracesInfo", "OwnTuning", "Bound", "TaskTime", "load_result", "SET_ORDER"]
 
@@ -82,6 +82,14 @@ class PartScore(_Record):
     avoid_per_obstacle: Number
     track_ratio: Number = None  #: the largest cost / the reference's on an obstacle-free case
     smooth_ratio: Number = None  #: the largest w variation rate / the reference's on an obstacle-free case
+    switch_ratio: Number = None  #: the largest w sign-switch rate / the reference's on an obstacle-free case
+    switch_rate: Number = None  #: w's sign switches per second driven, mean over cases
+    ise_track: Number = None  #: the ISE where the tracking is settled (outside episodes and settle windows), mean
+    ise_mean: Number = None  #: the ISE against the reference the controller follows, mean over the free of contact
+    extra_path: Number = None  #: the detour: path driven beyond the reference's, mean over the obstacle cases [m]
+    rejoin_time: Number = None  #: the longest time to rejoin within 5 cm after an episode, mean over them [s]
+    time_lost: Number = None  #: time a waiting reference held, mean [s]
+    progress_min: Number = None  #: the least share of its path a waiting reference reached
     case_names: list[str]
     cases: dict[str, list[Number]]
 
@@ -179,6 +187,28 @@ class RunRecord(_Record):
     def scores(self, set_name: str) -> dict[str, PartBrief]:
         """The run's brief scores on the gate's set (empty for another set)."""
         return getattr(self, set_name, None) or {}
+
+
+class FrontPoint(_Record):
+    """A validated point of the trade-off (a run's candidate, or the baseline for reference), scored on the
+    gate's set.  Free-path numbers are ratios to the baseline's on the same obstacle-free cases."""
+
+    index: int  #: its number in the report's table (``smc-tune export --pick N``)
+    name: str
+    gains: dict[str, float]
+    rule: dict[str, Any] = {}
+    passed: bool  #: passes the gate's set (only those can be on the front)
+    on_front: bool  #: no other passing point is at least as good in every objective and better in one
+    contacts: str  #: k/N over the gate's set
+    free_track: Number = None  #: the largest ISE / the baseline's on an obstacle-free case (objective, min)
+    family_ise: Number = None  #: the mean ISE over the obstacle parts, against the reference followed (min)
+    clearance_p5: Number = None  #: the least 5th-percentile clearance of a part [m] (max)
+    chattering: Number = None  #: the largest w variation rate / the baseline's on a free case (min)
+    switch_ratio: Number = None  #: the largest w sign-switch rate / the baseline's on a free case
+    extra_path: Number = None  #: the detour: mean extra path on the obstacle parts [m]
+    rejoin_time: Number = None  #: mean longest time to rejoin within 5 cm [s]
+    progress_min: Number = None  #: the least progress of a waiting reference
+    objective: Number = None  #: the gate's objective (the mean of the parts' objectives)
 
 
 class Spread(_Record):
@@ -366,6 +396,7 @@ class StudyResult(_Record):
     bounds: dict[str, Bound] | None = None
     sensitivity: dict[str, Any] | None = None
     start: OwnTuning | None = None  #: (``start: free_paths``) the gains tuned on the free paths, where searches began
+    front: list[FrontPoint] = []  #: every validated candidate and the baseline, with the Pareto front marked
     wall_time_total: float
 
     def rows(self) -> list[Row]:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Literal, Union, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
 from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains, with_rule
@@ -141,7 +141,7 @@ class VariantSpec(_Strict):
 
     name: str = Field(pattern=NAME_PATTERN, max_length=64)
     turn: Literal["left", "away"] | None = None
-    wait: StrictBool | None = None  #: a reference that waits while avoiding and settling (true) or runs on
+    wait: Literal["off", "after", "during"] | None = None  #: a reference that waits (see AvoidanceSettings.wait)
     hold_time: float | None = Field(None, ge=0)  #: fixed minimum episode [s] (not searched)
     wait_rate: float | None = Field(None, ge=0, le=1)  #: fixed clock rate of a waiting reference (not searched)
     settle_time: float | None = Field(None, ge=0, le=60)  #: fixed settle window [s] (not searched)

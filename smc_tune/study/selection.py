@@ -17,7 +17,15 @@ import numpy as np
 from .result import SET_ORDER, Gate, Spread, StudyResult
 
 __all__ = ["gate", "choose", "select_runs", "seed_spread", "bootstrap_differences", "format_summary", "fmt_j",
-           "set_objective"]
+           "set_objective", "non_dominated", "front_point", "mark_front", "FRONT_OBJECTIVES", "FRONT_RULE"]
+
+#: The trade-off's objectives (FrontPoint field, sense): free-path tracking and chattering against the
+#: baseline, the family's tracking, the clearance held.
+FRONT_OBJECTIVES = (("free_track", "min"), ("family_ise", "min"), ("clearance_p5", "max"), ("chattering", "min"))
+#: How the default export is picked among the points that pass.
+FRONT_RULE = ("the default export is the point that passes the gate's set with the lowest objective there (the "
+              "mean of its parts' objectives); it is on the front unless another point matches it in every "
+              "objective of the front and beats it in one. `smc-tune export RESULTS --pick N` exports point N.")
 
 
 def set_objective(scores: dict | None) -> float:
@@ -50,6 +58,52 @@ def choose(rows: list, on: str):
     """The best row that passes the gate on ``on`` (None if none does)."""
     ok = [r for r in rows if r.gate.passed and math.isfinite(set_objective(r.scores(on)))]
     return min(ok, key=lambda r: set_objective(r.scores(on))) if ok else None
+
+
+def non_dominated(values) -> np.ndarray:
+    """Mask of the rows of ``values`` (n, k), every column to be minimised, that no other row dominates (at
+    least as good in every column, better in one).  NaN counts as the worst value.
+
+    >>> non_dominated(np.array([[1.0, 2.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]])).tolist()
+    [True, True, False, True]
+    """
+    v = np.where(np.isnan(np.asarray(values, dtype=float)), np.inf, np.asarray(values, dtype=float))
+    le = (v[:, None, :] <= v[None, :, :]).all(axis=2)  # le[j, i]: j at least as good as i everywhere
+    lt = (v[:, None, :] < v[None, :, :]).any(axis=2)
+    dominated = (le & lt).any(axis=0)
+    return ~dominated
+
+
+def front_point(index: int, name: str, gains: dict, rule: dict, scores: dict, passed: bool) -> dict:
+    """A :class:`~smc_tune.study.result.FrontPoint`'s fields from a row's or candidate's part scores on the gate's
+    set (``on_front`` left False: :func:`non_dominated` over the passing points sets it)."""
+    parts = list(scores.values())
+
+    def pick(attr, how):
+        vals = [getattr(p, attr) for p in parts if getattr(p, attr) is not None and math.isfinite(getattr(p, attr))]
+        return float(how(vals)) if vals else None
+
+    obstacle = [p for p in parts if p.avoid_per_obstacle is not None and math.isfinite(p.avoid_per_obstacle)]
+    fam = [p.ise_mean for p in obstacle if p.ise_mean is not None and math.isfinite(p.ise_mean)]
+    n_col = sum(int(p.n_collided) for p in parts)
+    n = sum(int(p.n_cases) for p in parts)
+    return dict(index=index, name=name, gains=dict(gains), rule=dict(rule or {}), passed=bool(passed), on_front=False,
+                contacts=f"{n_col}/{n}", free_track=pick("track_ratio", max), family_ise=float(np.mean(fam)) if fam else None,
+                clearance_p5=pick("clearance_p5", min), chattering=pick("smooth_ratio", max),
+                switch_ratio=pick("switch_ratio", max), extra_path=pick("extra_path", np.mean),
+                rejoin_time=pick("rejoin_time", np.mean), progress_min=pick("progress_min", min),
+                objective=set_objective(scores) if parts else None)
+
+
+def mark_front(points: list) -> list:
+    """``points`` (front_point dicts) with ``on_front`` set among those that pass, by :data:`FRONT_OBJECTIVES`."""
+    ok = [p for p in points if p["passed"]]
+    if ok:
+        cols = [[(p[k] if p[k] is not None else math.nan) * (1.0 if sense == "min" else -1.0)
+                 for k, sense in FRONT_OBJECTIVES] for p in ok]
+        for p, f in zip(ok, non_dominated(np.array(cols))):
+            p["on_front"] = bool(f)
+    return points
 
 
 def seed_spread(runs: list) -> Spread:

@@ -37,8 +37,9 @@ __all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge
 
 #: Metrics an objective may weight (``tv_w_rate`` and ``avoid_per_obstacle`` are derived per case).
 #: Base costs a study can name (per-case metrics of the simulator).
-COSTS = ("ise", "ise_odom", "iae", "itae", "max_error", "ss_rms")
-WEIGHTABLE = ("effort", "chattering", "time_avoiding", "iae", "itae", "ss_rms", "tv_w_rate", "avoid_per_obstacle")
+COSTS = ("ise", "ise_track", "ise_odom", "iae", "itae", "max_error", "ss_rms")
+WEIGHTABLE = ("effort", "chattering", "time_avoiding", "iae", "itae", "ss_rms", "tv_w_rate", "avoid_per_obstacle",
+              "ise", "extra_path", "rejoin_time", "time_lost")
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,12 @@ class CostSpec:
     1, near misses run to the end and keep their score, so that the search can rank them: measured on
     ``studies/paper_circle_tracking.yaml``, 0.5 made both CMA-ES seeds feasible where 1 left one with nothing
     (every near miss stopped at the same point scores the same), at about twice the search time."""
+    min_progress: float | None = None
+    """On every case, the share of the path's own clock a reference that waits must reach (1 - time_lost /
+    duration): a controller that creeps, or waits behind an obstacle for ever, is not a result."""
+    max_switch_ratio: float | None = None
+    """On every obstacle-free case, the sign switches of w per second may be at most this multiple of the
+    reference controller's there (chattering as the count of reversals, beside ``max_smooth_ratio``'s size)."""
     search_ratio_tighten: float = 0.0
     """Share by which the search lowers ``max_track_ratio`` and ``max_smooth_ratio`` on the training set (the
     best gains track the shipped free paths only 1-3 % better than the paper's: a small share, not
@@ -84,9 +91,9 @@ class CostSpec:
     def __post_init__(self):
         for n in ("alpha", "min_clearance", "penalty", "epsilon", "clearance_quantile", "max_tv_w_rate",
                   "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio", "search_margin",
-                  "search_ratio_tighten", "search_tighten", "stop_clearance"):
+                  "search_ratio_tighten", "search_tighten", "stop_clearance", "min_progress", "max_switch_ratio"):
             v = getattr(self, n)
-            if v is None and n.startswith("max_"):
+            if v is None and (n.startswith("max_") or n == "min_progress"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"objective.{n} must be a finite number, got {v!r}")
@@ -119,16 +126,19 @@ class CostSpec:
         for n in ("search_tighten", "search_ratio_tighten"):
             if not 0 <= getattr(self, n) < 1:
                 raise ValueError(f"objective.{n} must be in [0, 1), got {getattr(self, n)}")
-        for n in ("max_tv_w_rate", "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio"):
+        for n in ("max_tv_w_rate", "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio",
+                  "max_switch_ratio"):
             v = getattr(self, n)
             if v is not None and v <= 0:
                 raise ValueError(f"objective.{n} must be > 0, got {v}")
+        if self.min_progress is not None and not 0 < self.min_progress <= 1:
+            raise ValueError(f"objective.min_progress must be in (0, 1], got {self.min_progress}")
 
     @property
     def needs_reference(self) -> bool:
         """Whether :func:`judge` compares with the reference controller (``max_track_ratio`` or
         ``max_smooth_ratio`` set)."""
-        return self.max_track_ratio is not None or self.max_smooth_ratio is not None
+        return any(v is not None for v in (self.max_track_ratio, self.max_smooth_ratio, self.max_switch_ratio))
 
     def for_search(self) -> "CostSpec":
         """The spec the optimizers see: ``min_clearance`` raised by ``search_margin``, the absolute smoothness
@@ -146,7 +156,7 @@ class CostSpec:
         return replace(self, min_clearance=self.min_clearance + self.search_margin, search_margin=0.0,
                        max_tv_w_rate=tight(self.max_tv_w_rate), max_avoid_per_obstacle=tight(self.max_avoid_per_obstacle),
                        max_track_ratio=ratio(self.max_track_ratio), max_smooth_ratio=ratio(self.max_smooth_ratio),
-                       search_tighten=0.0, search_ratio_tighten=0.0)
+                       max_switch_ratio=ratio(self.max_switch_ratio), search_tighten=0.0, search_ratio_tighten=0.0)
 
     def allowed_contacts(self, n_cases: int) -> int:
         """Cases of ``n_cases`` that may touch an obstacle: ``floor(epsilon * n)``."""
@@ -202,7 +212,8 @@ def _order_statistic(n: int, q: float) -> int:
 
 
 def derived_metrics(metrics: dict, durations, n_obstacles) -> dict:
-    """Per-case smoothness metrics: ``tv_w_rate`` [rad/s^2] and ``avoid_per_obstacle``.
+    """Per-case smoothness metrics: ``tv_w_rate`` [rad/s^2], ``switch_rate`` (w's sign switches per second
+    driven) and ``avoid_per_obstacle``.
 
     ``tv_w_rate`` is the total variation of the applied w over the time driven
     (up to the contact for a colliding case); ``avoid_per_obstacle`` counts
@@ -215,7 +226,7 @@ def derived_metrics(metrics: dict, durations, n_obstacles) -> dict:
     with np.errstate(invalid="ignore", divide="ignore"):
         per_obs = np.where(nob > 0, metrics["n_avoid"] / np.where(nob > 0, nob, 1.0), np.nan)
     return {"tv_w_rate": metrics["tv_w"] / driven, "chattering_rate": metrics["chattering"] / driven,
-            "avoid_per_obstacle": per_obs}
+            "avoid_per_obstacle": per_obs, "switch_rate": metrics["w_switches"] / driven}
 
 
 def _nan_rows(a, how=np.mean) -> np.ndarray:
@@ -235,11 +246,14 @@ def set_statistics(metrics: dict, spec: "CostSpec", costs=None) -> dict:
     ``mean``, ``cvar``, ``worst`` (of the cost over the collision-free cases),
     ``clearance_q`` (the spec's quantile of the collision-free clearances),
     ``clearance_p5`` (their 5th percentile), ``tv_w_rate``, ``chattering_rate`` and
-    ``avoid_per_obstacle`` (means over cases).
+    ``avoid_per_obstacle``, ``switch_rate`` (means over cases); the detour, means over the cases with obstacles:
+    ``extra_path`` [m], ``rejoin_time`` [s]; ``ise_track`` and ``ise_mean`` (means of those metrics),
+    ``time_lost`` (mean) and ``progress_min`` (the least progress of a collision-free case).
     """
     c = metrics[spec.cost] if costs is None else costs
     B, M = c.shape
     col = metrics["collided"] > 0.5
+    has_obs = np.isfinite(metrics["avoid_per_obstacle"])
     clear = np.where(col, np.nan, metrics["min_clearance"])
     return {
         "n_cases": np.full(B, M), "n_collided": col.sum(axis=1), "n_diverged": (metrics["diverged"] > 0.5).sum(axis=1),
@@ -249,6 +263,13 @@ def set_statistics(metrics: dict, spec: "CostSpec", costs=None) -> dict:
         "clearance_p5": np.array([quantile(r, 0.05) for r in clear]),
         "tv_w_rate": _nan_rows(metrics["tv_w_rate"]), "chattering_rate": _nan_rows(metrics["chattering_rate"]),
         "avoid_per_obstacle": _nan_rows(metrics["avoid_per_obstacle"]),
+        "switch_rate": _nan_rows(metrics["switch_rate"]),
+        # The detour on the cases with obstacles; the reference's progress everywhere.
+        "ise_track": _nan_rows(metrics["ise_track"]), "ise_mean": _nan_rows(metrics["ise"]),
+        "extra_path": _nan_rows(np.where(has_obs, metrics["extra_path"], np.nan)),
+        "rejoin_time": _nan_rows(np.where(has_obs, metrics["rejoin_time"], np.nan)),
+        "time_lost": _nan_rows(metrics["time_lost"]),
+        "progress_min": _nan_rows(np.where(col, np.nan, metrics["progress"]), np.min),
     }
 
 
@@ -286,12 +307,13 @@ def case_costs(metrics: dict, spec: CostSpec) -> np.ndarray:
 
 
 def reference_metrics(metrics: dict, spec: CostSpec, scenarios) -> dict:
-    """What :func:`judge` compares with on the obstacle-free cases: the reference controller's per-case cost and
-    w variation rate, from its rollouts' metrics (one row), as ``(M,)`` arrays (NaN on an obstacle case)."""
+    """What :func:`judge` compares with on the obstacle-free cases: the reference controller's per-case cost,
+    w variation rate and w sign-switch rate, from its rollouts' metrics (one row), as ``(M,)`` arrays (NaN on an obstacle case)."""
     m = {k: np.array(v, dtype=float)[:1] for k, v in metrics.items()}
     m.update(derived_metrics(m, [sc.duration for sc in scenarios], [len(sc.obstacle_list()) for sc in scenarios]))
     free = np.array([not sc.obstacle_list() for sc in scenarios])
-    return {"cost": np.where(free, case_costs(m, spec)[0], np.nan), "tv_w_rate": np.where(free, m["tv_w_rate"][0], np.nan)}
+    return {"cost": np.where(free, case_costs(m, spec)[0], np.nan), "tv_w_rate": np.where(free, m["tv_w_rate"][0], np.nan),
+            "switch_rate": np.where(free, m["switch_rate"][0], np.nan)}
 
 
 def _ratios(values, ref) -> np.ndarray:
@@ -307,7 +329,7 @@ def reference_on(cases, config: SimConfig, gains, spec: CostSpec, seed: int = 0)
     None when ``spec`` compares with no reference."""
     if not spec.needs_reference:
         return None
-    out = {"cost": np.full(len(cases), np.nan), "tv_w_rate": np.full(len(cases), np.nan)}
+    out = {k: np.full(len(cases), np.nan) for k in ("cost", "tv_w_rate", "switch_rate")}
     free = [i for i, c in enumerate(cases) if not c.scenario.obstacle_list()]
     if free:
         fc = [cases[i] for i in free]
@@ -347,15 +369,18 @@ def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = Non
         rough += np.maximum(tvw / sp.max_tv_w_rate - 1.0, 0.0)
     if sp.max_avoid_per_obstacle is not None:
         rough += np.maximum(apo / sp.max_avoid_per_obstacle - 1.0, 0.0)
+    if sp.min_progress is not None:
+        prog = np.where(m["collided"] > 0.5, 1.0, m["progress"])
+        rough += np.sum(np.maximum(sp.min_progress - prog, 0.0), axis=1) / sp.min_progress
     free = np.array([not sc.obstacle_list() for sc in scenarios])
-    st["track_ratio"], st["smooth_ratio"] = np.full(n, np.nan), np.full(n, np.nan)
+    for key in RATIOS:
+        st[key] = np.full(n, np.nan)
     if sp.needs_reference and free.any():
         if reference is None:
-            raise ValueError("max_track_ratio and max_smooth_ratio need the reference controller's metrics "
-                             "on the obstacle-free cases")
-        for key, ref, limit in (("track_ratio", reference["cost"], sp.max_track_ratio),
-                                ("smooth_ratio", reference["tv_w_rate"], sp.max_smooth_ratio)):
-            r = _ratios(costs if key == "track_ratio" else m["tv_w_rate"], ref)
+            raise ValueError("max_track_ratio, max_smooth_ratio and max_switch_ratio need the reference "
+                             "controller's metrics on the obstacle-free cases")
+        for key, (ref_key, limit) in _ratio_limits(sp).items():
+            r = _ratios(costs if key == "track_ratio" else m[ref_key], reference[ref_key])
             st[key] = _nan_rows(r, np.max)
             if limit is not None:
                 rough += np.nansum(np.maximum(np.nan_to_num(r, nan=0.0) / limit - 1.0, 0.0), axis=1)
@@ -376,6 +401,16 @@ def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = Non
     reasons = [(_reason(m, st, sp, names, b, allowed, rough[b] > 0, ref, costs)
                 or "certainly infeasible (rollouts ended early)") if not feasible[b] else "" for b in range(n)]
     return Verdict(value=J, penalized=pen, feasible=feasible, reason=reasons, stats=st, metrics=m)
+
+
+#: Ratios to the reference controller on the obstacle-free cases (statistic -> the metric compared).
+RATIOS = {"track_ratio": "cost", "smooth_ratio": "tv_w_rate", "switch_ratio": "switch_rate"}
+
+
+def _ratio_limits(sp: CostSpec) -> dict:
+    limits = {"track_ratio": sp.max_track_ratio, "smooth_ratio": sp.max_smooth_ratio,
+              "switch_ratio": sp.max_switch_ratio}
+    return {k: (RATIOS[k], limits[k]) for k in RATIOS}
 
 
 def _reason(m, st, sp: CostSpec, names, b, allowed, rough, ref=None, costs=None) -> str:
@@ -405,8 +440,15 @@ def _reason(m, st, sp: CostSpec, names, b, allowed, rough, ref=None, costs=None)
         if sp.max_avoid_per_obstacle is not None and st["avoid_per_obstacle"][b] > sp.max_avoid_per_obstacle:
             why.append(f"{st['avoid_per_obstacle'][b]:.1f} avoidance episodes per obstacle > "
                        f"{sp.max_avoid_per_obstacle}")
+        if sp.min_progress is not None:
+            prog = np.where(m["collided"][b] > 0.5, 1.0, m["progress"][b])
+            if prog.min() < sp.min_progress:
+                mm = int(np.argmin(prog))
+                why.append(f"the reference reached {prog[mm]:.0%} of its path on {names[mm]} "
+                           f"(at least {sp.min_progress:.0%})")
         for what, key, values, limit in (("tracks", "cost", costs, sp.max_track_ratio),
-                                         ("w varies", "tv_w_rate", m["tv_w_rate"], sp.max_smooth_ratio)):
+                                         ("w varies", "tv_w_rate", m["tv_w_rate"], sp.max_smooth_ratio),
+                                         ("w reverses", "switch_rate", m["switch_rate"], sp.max_switch_ratio)):
             if limit is None or key not in (ref or {}):
                 continue
             r = _ratios(values[b:b + 1], ref[key])[0]

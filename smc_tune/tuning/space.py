@@ -29,7 +29,7 @@ __all__ = ["SearchSpace", "Candidate", "CATEGORIES"]
 
 RULE_NAMES = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "wait_rate", "settle_time", "phi")
 #: Categorical rule settings a search may take as a coordinate, with their choices (the index is the value).
-CATEGORIES = {"turn": ("left", "away"), "wait": (False, True)}
+CATEGORIES = {"turn": ("left", "away"), "wait": ("off", "after", "during")}
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ class SearchSpace:
     categorical : tuple of str
         Categorical settings of :data:`CATEGORIES` searched too (mixed-integer):
         coordinate ``y`` in ``[0, n - 1]`` for ``n`` choices, rounded to the
-        index of a choice (``turn``: 0 left, 1 away; ``wait``: 0 runs on, 1 waits).  They come last.
+        index of a choice (``turn``: 0 left, 1 away; ``wait``: 0 off, 1 after, 2 during).  They come last.
     """
 
     def __init__(self, bounds: dict, margin: float = 0.05, categorical: tuple = ()):
@@ -104,7 +104,7 @@ class SearchSpace:
         if name in GAIN_NAMES:
             return math.log(v)
         if name in self.categorical:
-            return float(CATEGORIES[name].index(v)) if isinstance(v, (str, bool)) else float(v)
+            return float(CATEGORIES[name].index(v)) if isinstance(v, str) else float(v)
         lo, hi = self.bounds[name]
         return (v - lo) / (hi - lo)
 
