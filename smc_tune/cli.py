@@ -67,6 +67,8 @@ def _parser() -> argparse.ArgumentParser:
                        description="Export a study's tuned gains as a ROS 2 parameter file or JSON.")
     s.add_argument("results", help="a study's results folder")
     s.add_argument("--optimizer", default=None, help="which result (default: the best feasible)")
+    s.add_argument("--pick", type=int, default=None, metavar="N",
+                   help="export point N of the report's trade-off table instead (it must pass the gate too)")
     s.add_argument("--format", choices=("ros2", "json"), default="ros2")
     s.add_argument("--node", default="/**",
                    help="ROS 2 node name the parameters are for (default /**: any node, whatever its name)")
@@ -397,7 +399,8 @@ def _cmd_compare(a) -> int:
 def _cmd_export(a) -> int:
     from .results.export import export_result
 
-    print(export_result(a.results, optimizer=a.optimizer, fmt=a.format, node=a.node, out=a.out, force=a.force))
+    print(export_result(a.results, optimizer=a.optimizer, fmt=a.format, node=a.node, out=a.out, force=a.force,
+                        pick=a.pick))
     return 0
 
 

@@ -16,18 +16,24 @@ __all__ = ["export_result"]
 
 
 def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2",
-                  node: str = "/**", out=None, force: bool = False) -> Path:
+                  node: str = "/**", out=None, force: bool = False, pick: int | None = None) -> Path:
     """Export a study's tuned gains: the best result that passes validation, by default.
 
     A result that fails the study's gate (its validation set, or its training set
     when the study has none) is refused with an :class:`InputError` naming why,
-    unless ``force``; the file then says so in its provenance.
+    unless ``force``; the file then says so in its provenance.  ``pick = N``
+    exports point N of the report's trade-off table (the study result's ``front``)
+    instead, under the same gate.
     """
     results_dir = Path(results_dir)
     if fmt not in ("ros2", "json"):
         raise InputError(f"--format must be ros2 or json, got {fmt!r}")
+    if pick is not None and optimizer is not None:
+        raise InputError("give --pick or --optimizer, not both")
     result = load_result(results_dir)
     gate_set = result.gate_set
+    if pick is not None:
+        return _export_point(result, results_dir, pick, fmt, node, out, force)
     if optimizer is not None:
         row = result.row(optimizer)
     elif result.best:
@@ -59,6 +65,34 @@ def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2
             "test_contacts": counts("test"),
             "gate": (f"passes {gate_set}" if passed else f"FAILS {gate_set}, exported with --force: "
                      f"{row.gate.reason if row.gate else 'not gated'}"),
+            "reference": "of the training scenario: " + ref.scenario}
+    if out is None:
+        out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")
+    if fmt == "ros2":
+        return write_ros2(out, flat, node=node, provenance=prov)
+    return write_json(out, flat, provenance=prov)
+
+
+def _export_point(result, results_dir: Path, pick: int, fmt: str, node: str, out, force: bool) -> Path:
+    """Export point ``pick`` of the trade-off (``result.front``), gated on the study's gate set."""
+    if isinstance(pick, bool) or not 0 <= pick < len(result.front):
+        raise InputError(f"--pick {pick}: the trade-off table of {results_dir} has points 0-{len(result.front) - 1}"
+                         if result.front else f"--pick: {results_dir / 'summary.json'} has no trade-off table "
+                         f"(a study with no validated candidate)")
+    p = result.front[pick]
+    gate_set = result.gate_set
+    if not p.passed and not force:
+        raise InputError(f"point {pick} ({p.name}) fails the {gate_set} set ({p.contacts} contacts or another "
+                         f"constraint): it is not exported; --force exports it anyway")
+    settings = with_rule(result.config.controller_settings(), p.rule or {})
+    ref = result.reference
+    flat = parameters_of(Gains(**p.gains), settings, ref.coefficients, ref.start)
+    prov = {"study": result.study, "study_file_sha256": result.file_sha256, "toolkit_version": __version__,
+            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "result": f"trade-off point {pick}: {p.name}" + (" (on the front)" if p.on_front else ""),
+            "plant_profile": Path(str(result.config.profile)).stem,
+            f"{gate_set}_contacts": p.contacts, "test_contacts": "not scored (check it: smc-tune check)",
+            "gate": (f"passes {gate_set}" if p.passed else f"FAILS {gate_set}, exported with --force"),
             "reference": "of the training scenario: " + ref.scenario}
     if out is None:
         out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")

@@ -26,7 +26,7 @@ from ..model.plant import PlantConfig
 from ..model.scenario import load_scenario
 from ..pool import run_lanes
 from ..study.result import SET_ORDER, Row, StudyResult, load_result
-from ..study.selection import set_objective
+from ..study.selection import FRONT_RULE, set_objective
 
 __all__ = ["write_report"]
 
@@ -198,6 +198,42 @@ def _fig_convergence(path, result: StudyResult):
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
         ax.set_title("Convergence (feasible candidates only)", fontsize=10)
+
+
+def _fig_front(path, result: StudyResult, exported: str | None):
+    """Free-path tracking against the family's tracking, coloured by clearance: every validated point."""
+    pts = [p for p in result.front if p.free_track is not None and p.family_ise is not None]
+    with _figure(path, (6.8, 4.4)) as (fig, ax):
+        fail = [p for p in pts if not p.passed]
+        ok = [p for p in pts if p.passed and not p.on_front]
+        front = sorted([p for p in pts if p.on_front], key=lambda p: p.free_track)
+        if fail:
+            ax.scatter([p.free_track for p in fail], [p.family_ise for p in fail], marker="x", c="0.6", s=18,
+                       label=f"fails {result.gate_set} ({len(fail)})")
+        if ok:
+            ax.scatter([p.free_track for p in ok], [p.family_ise for p in ok], c="#90a4ae", s=20,
+                       label=f"passes, dominated ({len(ok)})")
+        if front:
+            sc = ax.scatter([p.free_track for p in front], [p.family_ise for p in front],
+                            c=[p.clearance_p5 or 0.0 for p in front], cmap="viridis", s=46, edgecolors="k",
+                            zorder=3, label=f"Pareto front ({len(front)})")
+            fig.colorbar(sc, ax=ax, label="5th-percentile clearance [m]")
+            for p in front:
+                ax.annotate(str(p.index), (p.free_track, p.family_ise), fontsize=7, xytext=(3, 3),
+                            textcoords="offset points")
+        base = result.front[0] if result.front else None
+        if base is not None and base.free_track is not None:
+            ax.axvline(base.free_track, color="k", ls=":", lw=1, label="paper's gains (free paths = 1)")
+        for p in pts:
+            if exported and p.name == exported:
+                ax.scatter([p.free_track], [p.family_ise], marker="*", s=260, facecolors="none",
+                           edgecolors="#d32f2f", lw=1.5, zorder=4, label="exported")
+        ax.set_xlabel("free-path ISE / the paper's gains' (worst free case)")
+        ax.set_ylabel("family mean ISE (obstacle cases)")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+        ax.set_title(f"The trade-off on the {result.gate_set} set", fontsize=10)
 
 
 def _best_path(o):
@@ -539,6 +575,37 @@ _SIGNALS = (("u", "u [m/s]", "Linear velocity (cf. Fig. 5)"), ("w", "w [rad/s]",
             ("ey", "y-error [m]", "Position error in y (cf. Fig. 8)"))
 
 
+def _section_front(rp: _Report) -> None:
+    r = rp.result
+    if not r.front:
+        return
+    rp.doc.h(2, "The trade-off: tracking, detour, clearance, chattering")
+    exported = getattr(rp.best, "candidate", None) if rp.best else None
+    n_pass = sum(p.passed for p in r.front)
+    rp.doc.p(f"Every candidate the searches handed to the {rp.gate_set} set ({len(r.front) - 1}) and the paper's "
+             f"gains (point 0), on that set. Objectives of the front: the worst free-path ISE and w variation "
+             f"against the paper's gains on the same cases (1 = as good), the family's mean ISE against the "
+             f"reference the controller follows, and the 5th-percentile clearance; the detour (extra path, time "
+             f"to rejoin within 5 cm) and the contacts beside them. {n_pass} point(s) pass; the front is of "
+             f"those. {FRONT_RULE}")
+    rp.figure(_fig_front, "front.png", r, exported, caption="Each validated point: free-path tracking (x) against "
+              "the family's (y); the front coloured by clearance and numbered as in the table.")
+    head = ["#", "point", "front", "passes", "contacts", "free ISE / paper", "w var. / paper", "w switches / paper",
+            "family ISE", "p5 clearance [m]", "extra path [m]", "rejoin [s]", "progress", "rule"]
+    shown = [p for p in r.front if p.on_front or p.index == 0 or p.name == exported]
+    trs = []
+    for p in shown:
+        rule = ", ".join(f"{k} {_num(v) if isinstance(v, float) else v}" for k, v in p.rule.items()) or "literal"
+        trs.append([str(p.index), p.name + (" **(exported)**" if p.name == exported else ""),
+                    "yes" if p.on_front else "", "yes" if p.passed else "**no**", p.contacts,
+                    _num(p.free_track), _num(p.chattering), _num(p.switch_ratio), _num(p.family_ise),
+                    _num(p.clearance_p5), _num(p.extra_path), _num(p.rejoin_time, 1), _num(p.progress_min, 2),
+                    rule])
+    rp.doc.table(head, trs)
+    rp.doc.p(f"The table shows the front, point 0 and the exported point; `summary.json` (`front`) holds all "
+             f"{len(r.front)}.")
+
+
 def _section_trajectories(rp: _Report) -> None:
     """The paper gains and the best on the obstacle cases (the first with its signals), then the held-out
     family's runs drawn over each other."""
@@ -631,7 +698,7 @@ def _section_sensitivity(rp: _Report) -> None:
 
 
 SECTIONS = (_section_intro, _section_verdict, _section_rows, _section_intervals, _section_gains, _section_seeds,
-            _section_trajectories, _section_convergence, _section_bound, _section_sensitivity)
+            _section_front, _section_trajectories, _section_convergence, _section_bound, _section_sensitivity)
 
 
 def write_report(results_dir) -> Path:

@@ -33,7 +33,7 @@ from . import tasks as T
 from .journal import Lock, check_identity, identity, read_journal, repair_journal, write_identity
 from .result import SCHEMA_VERSION, Gate, OptimizerRow, PartScore, Row, RunRecord, StudyResult, VsBaseline
 from .schema import SET_NAMES, Study, SweepSpec, load_study
-from .selection import choose, gate, seed_spread, select_runs
+from .selection import choose, front_point, gate, mark_front, seed_spread, select_runs
 
 __all__ = ["execute", "study_identity", "OUTPUTS"]
 
@@ -362,11 +362,23 @@ def _gate_and_choose(run: Run, base: dict, results: list) -> dict:
         mine = [runs[r["name"]] for r in results if r["label"] == o.label]
         optimizers.append(_optimizer_row(o, mine, cands, on))
     best = choose(optimizers, on)
+    front = _front(base["baseline"], cands, on)
     combos = []
     if best is not None and best.rule:
         combos = [_row("paper gains + tuned rule", "combination", base["baseline"].gains, best.rule, from_=best.name),
                   _row("tuned gains + literal rule", "combination", best.gains, {}, from_=best.name)]
-    return {"optimizers": optimizers, "best": best, "combinations": combos}
+    return {"optimizers": optimizers, "best": best, "combinations": combos, "front": front}
+
+
+def _front(baseline: Row, cands: dict, on: str) -> list:
+    """The trade-off on the gate's set: the baseline (for reference), then every validated candidate, in the
+    order found, each numbered; the passing ones' Pareto front marked."""
+    points = [front_point(0, baseline.name, baseline.gains, baseline.rule, baseline.scores(on),
+                          bool(baseline.gate and baseline.gate.passed))]
+    for c in cands.values():
+        points.append(front_point(len(points), c.name, c.point["gains"], c.point["rule"], c.scores(on),
+                                  c.gate.passed))
+    return mark_front(points)
 
 
 # ---------------------------------------------------------------------------
@@ -507,6 +519,10 @@ def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict) -> dict:
         intervals.setdefault(row.name, {}).setdefault("validation", {})[label] = VsBaseline.model_validate(iv)
     for r in chosen["combinations"]:
         r.gate = gate(r.scores(run.gate_set), run.gate_set)
+        if r.scores(run.gate_set):  # the combinations join the trade-off (the paper's gains with the tuned rule)
+            chosen["front"].append(front_point(len(chosen["front"]), r.name, r.gains, r.rule,
+                                               r.scores(run.gate_set), r.gate.passed))
+    mark_front(chosen["front"])
     for r in rows.values():
         r.vs_baseline = {s: intervals.get(r.name, {}).get(s, {}) for s in ("validation", "test") if r.scores(s)}
     sweeps = {}
@@ -625,5 +641,5 @@ def _assemble(run: Run, base: dict, chosen: dict, analyses: dict, files: dict, s
                         "tuned_gains_literal_rule": "tuned gains + literal rule"} if chosen["combinations"] else {}),
                     **({"tuned_gains_tuned_rule": best.name} if best else {})},
         traces=files["traces"], bounds=analyses["bounds"] or None,
-        sensitivity=dict(sens) if sens is not None else None, start=start,
+        sensitivity=dict(sens) if sens is not None else None, start=start, front=chosen["front"],
         wall_time_total=time.perf_counter() - run.t0)

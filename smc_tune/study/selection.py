@@ -23,7 +23,7 @@ __all__ = ["gate", "choose", "select_runs", "seed_spread", "bootstrap_difference
 #: baseline, the family's tracking, the clearance held.
 FRONT_OBJECTIVES = (("free_track", "min"), ("family_ise", "min"), ("clearance_p5", "max"), ("chattering", "min"))
 #: How the default export is picked among the points that pass.
-FRONT_RULE = ("the default export is the point that passes the gate's set with the lowest objective there (the "
+FRONT_RULE = ("The default export is the point that passes the gate's set with the lowest objective there (the "
               "mean of its parts' objectives); it is on the front unless another point matches it in every "
               "objective of the front and beats it in one. `smc-tune export RESULTS --pick N` exports point N.")
 
@@ -89,14 +89,21 @@ def front_point(index: int, name: str, gains: dict, rule: dict, scores: dict, pa
     n = sum(int(p.n_cases) for p in parts)
     return dict(index=index, name=name, gains=dict(gains), rule=dict(rule or {}), passed=bool(passed), on_front=False,
                 contacts=f"{n_col}/{n}", free_track=pick("track_ratio", max), family_ise=float(np.mean(fam)) if fam else None,
-                clearance_p5=pick("clearance_p5", min), chattering=pick("smooth_ratio", max),
+                clearance_p5=None if any(p.n_collided > 0 and not _finite(p.clearance_p5) for p in parts)
+                else pick("clearance_p5", min), chattering=pick("smooth_ratio", max),
                 switch_ratio=pick("switch_ratio", max), extra_path=pick("extra_path", np.mean),
                 rejoin_time=pick("rejoin_time", np.mean), progress_min=pick("progress_min", min),
                 objective=set_objective(scores) if parts else None)
 
 
+def _finite(v) -> bool:
+    return v is not None and math.isfinite(v)
+
+
 def mark_front(points: list) -> list:
     """``points`` (front_point dicts) with ``on_front`` set among those that pass, by :data:`FRONT_OBJECTIVES`."""
+    for p in points:
+        p["on_front"] = False
     ok = [p for p in points if p["passed"]]
     if ok:
         cols = [[(p[k] if p[k] is not None else math.nan) * (1.0 if sense == "min" else -1.0)
