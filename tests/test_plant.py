@@ -59,6 +59,16 @@ def test_every_number_of_the_burger_profile_names_its_source():
     assert prof.plant.limits == "firmware" and prof.plant.quantize and prof.plant.odom_rate == 20.0
 
 
+def test_the_remote_profile_names_its_sources_and_spans_the_reported_wifi_latencies():
+    prof = read_profile("burger_remote")
+    for f in PLANT_FIELDS:
+        assert f in prof.sources and len(prof.sources[f]) > 10, f
+    p = prof.plant
+    lo, hi = p.cmd_latency + p.odom_latency, p.cmd_latency + p.cmd_latency_jitter + p.odom_latency
+    assert 0.1 <= lo and hi <= 0.3 + 1e-9  # command to odometry: the 50-300 ms of the reports
+    assert p.scan_latency_jitter > 0 and p.cmd_latency_jitter > 0
+
+
 def test_a_bad_profile_names_the_field_and_line(tmp_path):
     p = tmp_path / "p.yaml"
     p.write_text("name: p\nplant:\n  cmd_latency: 0.1\n  odom_rat: 20.0\n")
@@ -107,6 +117,27 @@ def test_command_latency_shifts_the_applied_commands_by_itself(latency):
         assert applied == expected, k
         checked += issued is not None
     assert checked > 300
+
+
+def test_jittered_latency_keeps_order_and_stays_within_its_band():
+    # Wi-Fi: each command arrives cmd_latency plus U[0, jitter) after it is sent, never before the one sent
+    # before it; the draws spread over the band (mean about half of it).
+    sc = scenario_from_dict({"name": "c", "duration": 30.0, "settle_time": 1.0, "start": {"x": 0, "y": 0, "psi": 0},
+                             "reference": {"kind": "circle", "center": [0.5, 0.5], "radius": 0.5}})
+    lat, jit = 0.08, 0.12
+    cfg = SimConfig(plant=GRID.replace(cmd_latency=lat, cmd_latency_jitter=jit), controller=NO_AVOID)
+    st = _states(cfg, sc, [[1.0, 0.5, 1e-6, 0.05]], 3000)
+    arrivals, delays = [], []
+    for i, s in enumerate(st[:-1]):
+        if s["kc"] == 0:  # a control instant: the command is queued in slot 0
+            sent, arrive = s["kp"] * DTP, st[i + 1]["cq_t0"]
+            delays.append(arrive - sent)
+            arrivals.append(arrive)
+    d = np.array(delays)
+    assert np.all(np.diff(arrivals) >= 0)                       # in order
+    assert d.min() >= lat - 1e-9 and d.max() < lat + jit + 1e-9  # within the band (held back: still inside)
+    assert abs(np.mean(d) - (lat + jit / 2)) < 0.015            # 300 draws: sd of the mean ~ 2 ms
+    assert np.ptp(d) > 0.8 * jit
 
 
 def test_wheel_lag_is_first_order_with_its_time_constant():

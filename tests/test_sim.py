@@ -72,6 +72,10 @@ REALISTIC = {
                              cmd_latency=0.13, odom_latency=0.06, scan_latency=0.21, control_jitter=0.008),
         controller=ControllerSettings(avoidance=AvoidanceSettings(sector_deg=360.0, invalid="too_close",
                                                                   turn="away", hold_time=0.5))),
+    # The remote-PC plant (jittered latencies) with a reference that waits.
+    "burger_remote_waiting": SimConfig(
+        plant=load_profile("burger_remote"),
+        controller=ControllerSettings(avoidance=AvoidanceSettings(wait="during", wait_rate=0.4, settle_time=0.7))),
 }
 
 

@@ -19,7 +19,8 @@ first physics instant at or after its time):
   newest odometry and scan messages that have *arrived* by then, and publishes
   ``cmd_vel``;
 * **command**: ``cmd_vel`` is truncated to 0.01 steps and clipped (the firmware)
-  when it is sent and reaches the wheels ``cmd_latency`` later; each wheel then
+  when it is sent and reaches the wheels ``cmd_latency`` later (plus a uniform
+  ``[0, cmd_latency_jitter)`` draw per message, in order: Wi-Fi); each wheel then
   follows its target through a first-order lag ``lag_tau``;
 * **odometry**: integrated from the encoders (nominal wheel radius and track)
   on the physics grid, published at ``odom_rate`` and delivered
@@ -29,7 +30,8 @@ first physics instant at or after its time):
 * **scan**: with ``scan_rolling`` the LDS-01 turns once per ``1 / scan_rate``
   seconds, starting at ``scan_phase``; beam ``j`` of a rotation is taken at its
   own instant (``j / 360`` of the rotation) from the pose of that physics step,
-  and the whole scan is delivered ``scan_latency`` after the rotation ends.  A
+  and the whole scan is delivered ``scan_latency`` after the rotation ends (plus
+  ``[0, scan_latency_jitter)``, in order, as for commands).  A
   scan is lost with probability ``scan_drop``.  Without ``scan_rolling``, the
   scan is an instantaneous snapshot at the scan instants.  Range noise is
   ``noise_sigma`` times a bounded, unit-variance deviate per beam.
@@ -87,6 +89,10 @@ class PlantConfig:
     scan_rolling: bool = False
     """Each beam at its own instant and pose, the scan delivered after the rotation (else a snapshot)."""
     scan_latency: float = 0.0  #: from the end of a scan to its arrival at the controller [s]
+    cmd_latency_jitter: float = 0.0
+    """Each cmd_vel message arrives up to this much later than ``cmd_latency``, uniformly (Wi-Fi); messages keep
+    their order (DDS delivers a writer's messages in order: a late one holds back the next) [s]."""
+    scan_latency_jitter: float = 0.0  #: the same for scans [s]
     scan_phase: float = 0.0  #: start of the first rotation (snapshot: first scan) after t = 0 [s]
     scan_drop: float = 0.0  #: probability that a scan is lost [-]
     control_jitter: float = 0.0  #: each control callback runs late by U[0, jitter) [s] (< one physics step)
@@ -115,6 +121,10 @@ class PlantConfig:
         if self.scan_rate <= 0:
             raise ValueError(f"plant.scan_rate must be > 0, got {self.scan_rate}")
         for name in ("cmd_latency", "odom_latency", "scan_latency"):
+            v = getattr(self, name)
+            if not 0 <= v <= MAX_LATENCY:
+                raise ValueError(f"plant.{name} must be in [0, {MAX_LATENCY}] s, got {v}")
+        for name in ("cmd_latency_jitter", "scan_latency_jitter"):
             v = getattr(self, name)
             if not 0 <= v <= MAX_LATENCY:
                 raise ValueError(f"plant.{name} must be in [0, {MAX_LATENCY}] s, got {v}")

@@ -42,7 +42,8 @@ _A = 39746527.0  # multiplier of the index before it is added (odd, < P)
 _HALF = 8192.0  # 2**13: a state splits into two 13-bit uniforms
 
 #: Stream constants: one per kind of random effect, so that streams never share draws.
-STREAMS = {"noise": 101.0, "drop": 211.0, "jitter": 307.0, "slip_r": 401.0, "slip_l": 503.0}
+STREAMS = {"noise": 101.0, "drop": 211.0, "jitter": 307.0, "slip_r": 401.0, "slip_l": 503.0, "cmd_lat": 601.0,
+           "scan_lat": 701.0}
 
 
 _INV_P = 1.0 / P

@@ -180,6 +180,7 @@ class Structure:
     jitter: bool = False
     slip_random: bool = False
     drop: bool = False
+    lat_jitter: bool = False  #: per-message latency jitter (cmd_vel, scans) exists
     q_cmd: int = 1  #: capacity of the cmd_vel queue
     q_odom: int = 1
     q_scan: int = 1
@@ -223,10 +224,10 @@ class Structure:
         def in_flight(lat, period):  # messages sent but not yet arrived, at most
             return max(0, math.ceil(lat / period - 1e-9))
 
-        q_cmd = _pow2(max(in_flight(p.cmd_latency + p.control_jitter, T) for p in plants) + 1)
+        q_cmd = _pow2(max(in_flight(p.cmd_latency + p.cmd_latency_jitter + p.control_jitter, T) for p in plants) + 1)
         q_odom = _pow2(max(in_flight(p.odom_latency, 1.0 / (p.odom_rate or p.physics_hz(cs.control_rate)))
                            for p in plants) + 1)
-        q_scan = _pow2(max(in_flight(p.scan_latency, 1.0 / p.scan_rate) for p in plants) + 1)
+        q_scan = _pow2(max(in_flight(p.scan_latency + p.scan_latency_jitter, 1.0 / p.scan_rate) for p in plants) + 1)
         return cls(n_box=n_box, n_circle=n_circle, sig=cs.sig, invalid=cs.avoidance.invalid,
                    avoidance=cs.avoidance.enabled, footprint=cfg.robot.footprint,
                    arc_terms=arc_series_terms(max(_max_turn(cfg, p) for p in plants)),
@@ -237,6 +238,7 @@ class Structure:
                    jitter=any(p.control_jitter > 0 for p in plants),
                    slip_random=any(p.slip_sigma > 0 for p in plants),
                    drop=any(p.scan_drop > 0 for p in plants),
+                   lat_jitter=any(p.cmd_latency_jitter > 0 or p.scan_latency_jitter > 0 for p in plants),
                    q_cmd=q_cmd, q_odom=q_odom, q_scan=q_scan)
 
 
@@ -260,7 +262,8 @@ LAW_PARAMS = ("lp", "li", "ld", "k", "ki", "kd", "inv_a", "a", "phi", "u_max", "
 ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "half_track", "inv_track", "lag_alpha")
 PLANT_PARAMS = ("dtp", "n_ctrl", "n_odom", "n_scan", "scan_phase", "cmd_lat", "odom_lat", "scan_lat", "jitter",
                 "drop", "sigma", "slip_l", "slip_r", "slip_sigma", "scale_l", "scale_r", "inv_track_true",
-                "h_noise", "h_drop", "h_jitter", "h_slip_r", "h_slip_l", "bps",
+                "h_noise", "h_drop", "h_jitter", "h_slip_r", "h_slip_l", "h_cmd_lat", "h_scan_lat", "bps",
+                "cmd_jit", "scan_jit",
                 "wa0_c", "wa0_s", "wrot_c", "wrot_s", "wwid_c", "wwid_s")
 MISC_PARAMS = ("dt", "inv_dt", "t_end", "t_stop", "settle_from", "fp_radius", "fp_hl", "fp_hw", "fp_off",
                "fp_rb", "lidar_off", "l_inc", "l_half", "l_rmin", "l_rmax", "l_nsector", "reach_noise")
@@ -517,7 +520,8 @@ def plant_values(pl: PlantConfig, f: float, track: float, n_beams: int) -> dict:
         lag_alpha=pl.lag_alpha(dtp),
         dtp=dtp, n_odom=float(_whole(f / pl.odom_rate)) if pl.odom_rate else 1.0,
         n_scan=float(pl.scan_steps(f)[0]), cmd_lat=pl.cmd_latency, odom_lat=pl.odom_latency,
-        scan_lat=pl.scan_latency, jitter=pl.control_jitter, drop=pl.scan_drop, sigma=pl.noise_sigma,
+        scan_lat=pl.scan_latency, cmd_jit=pl.cmd_latency_jitter, scan_jit=pl.scan_latency_jitter,
+        jitter=pl.control_jitter, drop=pl.scan_drop, sigma=pl.noise_sigma,
         slip_l=pl.slip_left, slip_r=pl.slip_right, slip_sigma=pl.slip_sigma, scale_l=pl.wheel_scale_left,
         scale_r=pl.wheel_scale_right, inv_track_true=1.0 / (track * pl.track_scale),
         bps=n_beams / _whole(f / pl.scan_rate), reach_noise=rng.NORMAL_BOUND * pl.noise_sigma,
@@ -584,6 +588,11 @@ def _push(ops, st: dict, new: dict, prefix: str, payload, values, t_arrive, q: i
             new[f"{prefix}{f}{i}"] = pick(st[f"{prefix}{f}{i - 1}"], st[f"{prefix}{f}{i}"])
     for f, v in zip((*payload, "t"), (*values, t_arrive)):
         new[f"{prefix}{f}0"] = pick(v, st[f"{prefix}{f}0"])
+
+
+def _in_order(ops, st: dict, prefix: str, t_arrive):
+    """A message's arrival held back to its predecessor's (slot 0): a link that delivers in order."""
+    return ops.fmax(t_arrive, st[f"{prefix}t0"])
 
 
 def _newest(ops, st: dict, prefix: str, payload, q: int, t):
@@ -803,7 +812,10 @@ def scan_publish(ops, P, st: dict, S: Structure, window_feats) -> dict:
         done = finish_features(ops, window_feats, _sector(P), st["x"])
         number = r
     keep = rng.uniform(ops, P.h_drop, ops.fmax(number, 0.0)) >= P.drop if S.drop else None
-    _push(ops, st, new, "sq_", SCAN_PAYLOAD, done, t + P.scan_lat, S.q_scan, keep)
+    arrive = t + P.scan_lat
+    if S.lat_jitter:
+        arrive = _in_order(ops, st, "sq_", arrive + P.scan_jit * rng.uniform(ops, P.h_scan_lat, ops.fmax(number, 0.0)))
+    _push(ops, st, new, "sq_", SCAN_PAYLOAD, done, arrive, S.q_scan, keep)
     return new
 
 
@@ -897,7 +909,10 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
         blend=S.blend if S.blend > 0 else None)
     new.update(mem_new)
     vr, vl = wheel_speeds(ops, P.robot, u_cmd, w_cmd, quantize=S.quantize)
-    _push(ops, st, new, "cq_", CMD_PAYLOAD, (vr, vl), tau + P.cmd_lat, S.q_cmd, None)
+    arrive = tau + P.cmd_lat
+    if S.lat_jitter:
+        arrive = _in_order(ops, st, "cq_", arrive + P.cmd_jit * rng.uniform(ops, P.h_cmd_lat, k))
+    _push(ops, st, new, "cq_", CMD_PAYLOAD, (vr, vl), arrive, S.q_cmd, None)
     new["t_prev"] = tau
     new["u_cmd"], new["w_cmd"], new["d_seen"] = u_cmd, w_cmd, feat[0]
     if S.slip_random:
@@ -1006,7 +1021,7 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
     new["ise_y"] = st["ise_y"] + wdt * (ey * ey)
     calm = settled(ops, st["t_wait"])
     new["ise_tr"] = st["ise_tr"] + wdt * calm * e2
-    new["t_lost"] = st["t_lost"] + dtp * (1.0 - rate)
+    new["t_lost"] = st["t_lost"] + live * dtp * (1.0 - rate)
     new["path_r"] = st["path_r"] + wdt * ops.fabs(u_t)
     new["path_d"] = st["path_d"] + wdt * rate * ops.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
     # Rejoined: back within REJOIN_RADIUS after an episode, not avoiding; the longest time it took.
