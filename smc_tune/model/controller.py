@@ -243,14 +243,18 @@ class ControllerSettings:
     w_max: float = 2.84  #: angular velocity the controller will command at most [rad/s]
     derivative_filter_tau: float = 0.0  #: low-pass time constant on de and dde; 0 = none [s]
     anti_windup: bool = False  #: freeze the integral while avoiding or saturated
+    reverse: bool = True
+    """Drive backwards when the law asks (the paper).  ``False``: ``u >= 0``; the LiDAR rule watches the front
+    sector only, so a controller that reverses can back into an obstacle it never saw."""
     avoidance: AvoidanceSettings = field(default_factory=AvoidanceSettings)
 
     def __post_init__(self):
         if isinstance(self.avoidance, dict):
             object.__setattr__(self, "avoidance", AvoidanceSettings(**self.avoidance))
         _finite(self, "controller", ("a", "phi", "control_rate", "u_max", "w_max", "derivative_filter_tau"))
-        if not isinstance(self.anti_windup, (bool, np.bool_)):
-            raise ValueError(f"controller.anti_windup must be true or false, got {self.anti_windup!r}")
+        for n in ("anti_windup", "reverse"):
+            if not isinstance(getattr(self, n), (bool, np.bool_)):
+                raise ValueError(f"controller.{n} must be true or false, got {getattr(self, n)!r}")
         if self.a <= 0:
             raise ValueError(f"controller.a must be > 0, got {self.a}")
         if self.sig not in ("sign", "sat", "tanh"):
@@ -319,6 +323,7 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
     return SimpleNamespace(
         lp=lp, li=li, ld=ld, k=gains.k, ki=ki, kd=kd, inv_a=1.0 / settings.a,
         a=settings.a, phi=settings.phi, u_max=settings.u_max, w_max=settings.w_max,
+        u_min=-settings.u_max if settings.reverse else 0.0,
         deriv_alpha=_filter_alpha(settings),
         anti_windup=float(settings.anti_windup),
         r_o=av.r_o, release=av.release_distance, hold=av.hold_time,
@@ -496,7 +501,7 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         w = ops.where(avoiding > 0.5, turn_dir * P.w_avoid, w_smc)
     else:
         u, w = u_smc, w_smc
-    u = ops.fmin(ops.fmax(u, -P.u_max), P.u_max)
+    u = ops.fmin(ops.fmax(u, P.u_min), P.u_max)
     w = ops.fmin(ops.fmax(w, -P.w_max), P.w_max)
 
     # The settle window: settle_time after each episode (one period more while avoiding, so that 0 works).

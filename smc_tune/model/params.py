@@ -45,6 +45,7 @@ PARAMETERS = (
     ("w_max", float, "largest commanded angular velocity [rad/s]"),
     ("derivative_filter_tau", float, "low-pass time constant of the error derivatives [s]"),
     ("anti_windup", bool, "freeze the integral while avoiding or saturated"),
+    ("reverse", bool, "drive backwards when the law asks (false: u >= 0; the LiDAR rule watches the front only)"),
     ("avoidance.enabled", bool, "apply the LiDAR avoidance rule"),
     ("avoidance.r_o", float, "trigger distance R_o [m]"),
     ("avoidance.u_avoid", float, "linear velocity while avoiding [m/s]"),
@@ -62,7 +63,7 @@ PARAMETERS = (
     ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
 )
 #: Parameters an older export may lack, and the value they then take.
-OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "avoidance.wait": "off", "avoidance.wait_rate": 0.3,
+OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "reverse": True, "avoidance.wait": "off", "avoidance.wait_rate": 0.3,
             "avoidance.settle_time": 1.0}
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
 

@@ -196,7 +196,8 @@ def _fig_convergence(path, result: StudyResult):
         ax.set_ylabel("best feasible training objective")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # (a study with no feasible candidate has no line)
+            ax.legend(fontsize=8)
         ax.set_title("Convergence (feasible candidates only)", fontsize=10)
 
 

@@ -256,7 +256,8 @@ def _window_beams(lid: LidarConfig, w) -> int:
     return math.floor(w[1] / inc + 1e-9) - math.ceil(w[0] / inc - 1e-9) + 1
 
 
-LAW_PARAMS = ("lp", "li", "ld", "k", "ki", "kd", "inv_a", "a", "phi", "u_max", "w_max", "deriv_alpha", "anti_windup",
+LAW_PARAMS = ("lp", "li", "ld", "k", "ki", "kd", "inv_a", "a", "phi", "u_max", "u_min", "w_max", "deriv_alpha",
+              "anti_windup",
               "r_o", "release", "hold", "u_avoid", "w_avoid", "turn_away", "wait", "settle",
               "wait_rate")
 ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "half_track", "inv_track", "lag_alpha")

@@ -153,6 +153,9 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> StudyResu
     base = _baselines(run)
     searched = _search_phase(run, base, _start_phase(run, base))
     chosen = _gate_and_choose(run, base, searched["runs"])
+    polished = _polish_phase(run, chosen)
+    if polished:
+        chosen = _gate_and_choose(run, base, searched["runs"] + polished)
     analyses = _held_out_phase(run, base, chosen, searched["own"])
     files = _write_files(run, analyses, chosen["best"])
     result = _assemble(run, base, chosen, analyses, files, searched["start"])
@@ -219,6 +222,8 @@ def _search_tasks(run: Run, x0=None) -> dict:
     n = len(run.train_cases)
     tasks = {}
     for o in spec.optimizers:
+        if o.polish is not None:  # (a second stage: _polish_phase)
+            continue
         first = spec.seed if o.seed is None else o.seed
         # An IPOPT start costs about as much as 600 evaluations of the exact simulator.
         cost = (600.0 * o.options.get("starts", 3) if o.method == "casadi" else float(o.budget)) * n
@@ -296,6 +301,28 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     return {"runs": runs, "own": own, "start": start}
 
 
+def _polish_phase(run: Run, chosen: dict) -> list:
+    """Phase 1b: each ``polish`` optimizer from the result its source chose (gains, under that rule), with its
+    candidates' validation; their search results (empty when the study has none, or a source chose nothing)."""
+    study, spec = run.study, run.study.spec
+    rows = {o.name: o for o in chosen["optimizers"]}
+    checks = ([("validation", run.sets["validation"])] if run.sets["validation"] else []) + \
+        [("train", run.sets["train"])]
+    tasks = {}
+    for o in spec.optimizers:
+        src = rows.get(o.polish) if o.polish else None
+        if src is None:
+            continue
+        x0 = [src.gains[n] for n in GAIN_NAMES]
+        first = spec.seed if o.seed is None else o.seed
+        for s in range(first, first + o.seeds):
+            name = T.run_name(o.label, "", s, o.seeds)
+            tasks[("polish", name)] = T.Task(name, T.search_and_check, (
+                study, o, "", dict(src.rule), s, run.train_cases, run.out, run.resume, checks, x0),
+                float(o.budget * len(run.train_cases)))
+    return list(_interruptible(run, "polish", tasks).values()) if tasks else []
+
+
 @dataclass
 class _Candidate:
     """One of a run's last improvements, scored on the gate's set (and train)."""
@@ -360,7 +387,8 @@ def _gate_and_choose(run: Run, base: dict, results: list) -> dict:
     optimizers = []
     for o in run.study.spec.optimizers:
         mine = [runs[r["name"]] for r in results if r["label"] == o.label]
-        optimizers.append(_optimizer_row(o, mine, cands, on))
+        if mine:  # (a polish whose source chose nothing, or before its phase, has no run)
+            optimizers.append(_optimizer_row(o, mine, cands, on))
     best = choose(optimizers, on)
     front = _front(base["baseline"], cands, on)
     combos = []

@@ -160,13 +160,13 @@ class VariantSpec(_Strict):
 
 def mixed_categories(variants) -> tuple:
     """The categorical settings (of :data:`~smc_tune.tuning.space.CATEGORIES`) in which ``variants`` differ,
-    each fixed by all of them: what a mixed search takes as coordinates."""
-    out = []
+    each fixed by all of them, with the choices they take: what a mixed search takes as coordinates."""
+    out = {}
     for n in CATEGORIES:
         vals = [v.fixed().get(n) for v in variants]
         if None not in vals and len(set(vals)) > 1:
-            out.append(n)
-    return tuple(out)
+            out[n] = tuple(c for c in CATEGORIES[n] if c in vals)
+    return out
 
 
 class SearchSpec(_Strict):
@@ -225,6 +225,9 @@ class OptimizerSpec(_Strict):
     mixed: bool = False
     """The variants' categorical settings (turn direction, a reference that waits) as coordinates of each run
     (mixed-integer CMA-ES: every run searches every combination of them) instead of one run per variant."""
+    polish: str | None = Field(None, pattern=NAME_PATTERN, max_length=64)
+    """A second stage: start at the result of the earlier optimizer of this label (its chosen candidate, after
+    validation) and search the gains only, under that result's rule."""
     presample: int = Field(0, ge=0, le=10_000)
     """(With ``tune_rule``) Latin-hypercube samples of the rule coordinates at the start gains, scored in one
     batch before the search, which then starts at the best of them (part of the budget): a search over a
@@ -348,6 +351,16 @@ class StudySpec(_Strict):
             raise ValueError(f"optimizer names must be unique (set name:); repeated: {', '.join(dup)}")
         if any(o.tune_rule for o in self.optimizers) and not self.search.rule:
             raise ValueError("an optimizer has tune_rule: true but search.rule names no setting")
+        for i, o in enumerate(self.optimizers):
+            if o.polish is None:
+                continue
+            earlier = {p.label: p for p in self.optimizers[:i]}
+            if o.polish not in earlier or earlier[o.polish].polish is not None:
+                raise ValueError(f"optimizer {o.label}: polish: {o.polish!r} must name an earlier optimizer that is "
+                                 f"not itself a polish; earlier: {', '.join(earlier) or 'none'}")
+            if o.tune_rule or o.mixed or o.variants:
+                raise ValueError(f"optimizer {o.label}: a polish searches the gains under its source's rule: no "
+                                 f"tune_rule, mixed or variants")
         known = [v.name for v in self.search.variants]
         for o in self.optimizers:
             bad = [v for v in (o.variants or []) if v not in known]
@@ -406,7 +419,7 @@ class Study:
         b = dict(self.spec.search.bounds)
         if tune_rule:
             b.update({k: v for k, v in self.spec.search.rule.items() if k not in (fixed or {})})
-        cats = mixed_categories(self.spec.search.variants) if mixed else ()
+        cats = mixed_categories(self.spec.search.variants) if mixed else {}
         return SearchSpace(b, self.spec.search.root_margin, categorical=cats)
 
     def variants(self, opt: OptimizerSpec) -> list:

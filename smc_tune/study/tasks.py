@@ -243,7 +243,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     if opt.tune_rule:
         cs = study.spec.sim_config(rule=fixed).controller
         # A mixed search starts between the choices of each categorical setting (the coordinate's middle).
-        current = {**rule_values(cs), "turn": 0.5, "wait": 1.0}
+        current = {**rule_values(cs), **{n: (len(ch) - 1) / 2.0 for n, ch in space.choices.items()}}
         y0 = np.concatenate([y0, [space._to_y1(n, current[n]) for n in space.rule_names]])
         y0[4:] = np.clip(y0[4:], 0.0, 1.0)
     name = run_name(opt.label, variant, seed, opt.seeds)

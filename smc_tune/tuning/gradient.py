@@ -97,15 +97,22 @@ def _smooth_step(ops, P, st, S, feat):
 class SmoothProblem:
     """The smooth closed loop over a scenario set, as CasADi functions of search coordinates."""
 
-    def __init__(self, objective, *, smooth: float = 0.01, blend: float = 0.01):
+    def __init__(self, objective, *, smooth: float = 0.01, blend: float = 0.01, cases: str = "all"):
         import casadi as ca
 
         self.objective = objective
         sim = objective.sim
         space = objective.space
+        pick = [m for m, sc in enumerate(sim.scenarios) if cases == "all" or not sc.obstacle_list()]
+        if not pick:
+            raise ValueError("the smooth problem has no case: surrogate 'free' needs an obstacle-free training case")
+        scenarios = [sim.scenarios[m] for m in pick]
+        keys = [sim.keys[m] for m in pick] if sim.keys else None
         cfg = sim.config.with_plant(surrogate_plant(sim.config.plant))
-        plants = [surrogate_plant(p) for p in sim.plants] if sim.plants else None
-        S0 = Structure.of(cfg, sim.layout.S.n_box, sim.layout.S.n_circle, plants)
+        plants = [surrogate_plant(sim.plants[m]) for m in pick] if sim.plants else None
+        n_box = max(sum(o.kind == "box" for o in sc.obstacle_list()) for sc in scenarios)
+        n_circ = max(sum(o.kind == "circle" for o in sc.obstacle_list()) for sc in scenarios)
+        S0 = Structure.of(cfg, n_box, n_circ, plants)
         S = replace(S0, sig="tanh", blend=float(blend), quantize=False)
         L = Layout(S)
         ops = casadi_ops(smooth=smooth)
@@ -115,9 +122,9 @@ class SmoothProblem:
         rule = {n: space.bounds[n][0] + (space.bounds[n][1] - space.bounds[n][0]) * y[j]
                 for j, n in enumerate(space.rule_names, start=4)}
         # Per-scenario parameter columns, with the searched entries replaced symbolically.
-        base = L.param_matrix(np.ones((1, 4)), cfg, sim.scenarios, plants=plants, keys=sim.keys,
+        base = L.param_matrix(np.ones((1, 4)), cfg, scenarios, plants=plants, keys=keys,
                               seed=sim.seed)  # (n_params, M)
-        Z0 = L.initial_state(sim.scenarios, 1, cfg, plants)
+        Z0 = L.initial_state(scenarios, 1, cfg, plants)
         phi_eff = smooth if S0.sig == "sign" else None
         xs, ps = ca.SX.sym("x", L.n_state + 1), ca.SX.sym("p", L.n_params)
         st = {n: xs[i] for i, n in enumerate(L.state)}
@@ -136,11 +143,11 @@ class SmoothProblem:
         act = ops.as_float(st["kp"] * P.dtp < P.t_stop)
         cm_new = cm if clr is None else ops.fmin(cm, act * clr + (1.0 - act) * cm)
         step = ca.Function("smooth_step", [xs, ps], [ca.vertcat(*L.pack_state(new), cm_new)])
-        N = max(int(round(sc.duration * cfg.controller.control_rate)) for sc in sim.scenarios)
+        N = max(int(round(sc.duration * cfg.controller.control_rate)) for sc in scenarios)
         F = step.fold(N)
         costs, clears = [], []
         spec = objective.spec
-        for m in range(len(sim.scenarios)):
+        for m in range(len(scenarios)):
             col = [ca.MX(float(v)) for v in base[:, m]]
             for name, val in (("lp", lp), ("li", li), ("ld", ld), ("k", k),
                               *zip(("ki", "kd"), surface_ratios(lp, li, ld))):
@@ -222,26 +229,38 @@ class SmoothProblem:
 
 
 def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01, blend: float = 0.01,
-                    max_iter: int = 60, jit: bool = True):
-    """The ``casadi`` method of :func:`smc_tune.tuning.optimize.minimize`."""
+                    max_iter: int = 60, jit: bool = True, trust: float | None = None, surrogate: str = "all"):
+    """The ``casadi`` method of :func:`smc_tune.tuning.optimize.minimize`.
+
+    With ``trust`` (a polish of another search's answer), the start is scored on the exact simulator first and
+    IPOPT searches only within ``trust`` of it in every coordinate; ``surrogate`` picks the smooth problem's
+    cases (``free``: the obstacle-free ones).
+    """
     objective = tracker.objective
     space = objective.space
-    prob = SmoothProblem(objective, smooth=smooth, blend=blend)
+    prob = SmoothProblem(objective, smooth=smooth, blend=blend, cases=surrogate)
     try:
         solver = prob.solver(max_iter, jit=jit)
     except RuntimeError:  # no working C compiler: CasADi's virtual machine
         solver = prob.solver(max_iter, jit=False)
     rng = np.random.default_rng(seed)
     y0 = space.project(np.asarray(y0, dtype=float))
+    lo, hi = space.lower, space.upper
+    if trust is not None:
+        lo, hi = np.maximum(lo, y0 - trust), np.minimum(hi, y0 + trust)
+        try:
+            tracker.evaluate(y0[None, :])  # what the polish starts from, on the exact simulator
+        except BudgetExhausted:
+            return "budget", "the budget ended before the first IPOPT start"
     inits = [y0]
     for _ in range(int(starts) - 1):
-        inits.append(space.project(rng.uniform(space.lower, space.upper)))
+        inits.append(space.project(rng.uniform(lo, hi)))
     n_g = prob.g.shape[0]
     messages = []
 
     for y_init in inits:
         try:
-            sol = solver(x0=y_init, lbx=space.lower, ubx=space.upper, lbg=-np.inf * np.ones(n_g),
+            sol = solver(x0=np.clip(y_init, lo, hi), lbx=lo, ubx=hi, lbg=-np.inf * np.ones(n_g),
                          ubg=np.zeros(n_g))
             y_star = np.asarray(sol["x"], dtype=float).ravel()
             status = solver.stats().get("return_status", "")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -255,6 +256,12 @@ class CasadiOptions(_Options):
     blend: float = Field(0.01, gt=0)  #: width of the avoidance blend [m]
     max_iter: int = Field(60, ge=1)  #: IPOPT iterations per start
     jit: bool = True  #: compile the NLP to C (cached)
+    trust: float | None = Field(None, gt=0, le=20)
+    """Search only within this distance of the start in every coordinate (log-gains): a polish of another
+    search's answer stays where that answer's safety was checked.  None: the whole box."""
+    surrogate: Literal["all", "free"] = "all"
+    """The cases of the smooth problem: all the training cases, or only the obstacle-free ones (tracking, where
+    the smooth avoidance blend is not needed).  The exact re-check is always on every training case."""
 
 
 #: name -> (function, options schema)

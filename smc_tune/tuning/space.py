@@ -56,9 +56,9 @@ class SearchSpace:
         settings of :data:`RULE_NAMES` to search.
     margin : float
         ``delta`` in ``4 lambda_d lambda_i <= (1 - delta) lambda_p^2``, in [0, 1).
-    categorical : tuple of str
-        Categorical settings of :data:`CATEGORIES` searched too (mixed-integer):
-        coordinate ``y`` in ``[0, n - 1]`` for ``n`` choices, rounded to the
+    categorical : tuple of str, or dict of str -> choices
+        Categorical settings of :data:`CATEGORIES` searched too (mixed-integer), each
+        over all its choices or those given: coordinate ``y`` in ``[0, n - 1]`` for ``n`` choices, rounded to the
         index of a choice (``turn``: 0 left, 1 away; ``wait``: 0 off, 1 after, 2 during).  They come last.
     """
 
@@ -81,8 +81,14 @@ class SearchSpace:
         bad = [n for n in categorical if n not in CATEGORIES]
         if bad:
             raise ValueError(f"unknown categorical setting(s): {', '.join(bad)}; known: {', '.join(CATEGORIES)}")
-        self.categorical = tuple(n for n in CATEGORIES if n in categorical)
-        self.bounds.update({n: (0.0, float(len(CATEGORIES[n]) - 1)) for n in self.categorical})
+        cats = categorical if isinstance(categorical, dict) else {n: CATEGORIES[n] for n in categorical}
+        for n, ch in cats.items():
+            if len(ch) < 2 or any(c not in CATEGORIES[n] for c in ch):
+                raise ValueError(f"categorical {n}: at least two of {', '.join(CATEGORIES[n])}, got {list(ch)}")
+        self.categorical = tuple(n for n in CATEGORIES if n in cats)
+        #: The choices each categorical coordinate takes (its value is an index into them).
+        self.choices = {n: tuple(cats[n]) for n in self.categorical}
+        self.bounds.update({n: (0.0, float(len(self.choices[n]) - 1)) for n in self.categorical})
         self.rule_names = tuple(n for n in RULE_NAMES if n in bounds) + self.categorical
         self.names = GAIN_NAMES + self.rule_names
         self.lower = np.array([self._to_y1(n, self.bounds[n][0]) for n in self.names])
@@ -104,7 +110,7 @@ class SearchSpace:
         if name in GAIN_NAMES:
             return math.log(v)
         if name in self.categorical:
-            return float(CATEGORIES[name].index(v)) if isinstance(v, str) else float(v)
+            return float(self.choices[name].index(v)) if isinstance(v, str) else float(v)
         lo, hi = self.bounds[name]
         return (v - lo) / (hi - lo)
 
@@ -138,8 +144,16 @@ class SearchSpace:
     def rule_of(self, values: dict) -> dict:
         """Rule settings of ``{name: physical value}`` (gains left out): a categorical index becomes its
         choice (``{"turn": 1.0}`` -> ``{"turn": "away"}``)."""
-        return {n: (CATEGORIES[n][int(round(v))] if n in self.categorical else float(v))
+        return {n: (self.choices[n][int(round(v))] if n in self.categorical else float(v))
                 for n, v in values.items() if n in self.rule_names}
+
+    def sim_values(self, name: str, values):
+        """The simulator's value of a rule coordinate's physical values: a categorical index into this space's
+        choices becomes the index into :data:`CATEGORIES` (what the simulator reads); others as they are."""
+        if name not in self.categorical:
+            return values
+        glob = np.array([CATEGORIES[name].index(c) for c in self.choices[name]], dtype=float)
+        return glob[np.clip(np.rint(values), 0, len(glob) - 1).astype(int)]
 
     def candidate(self, y) -> Candidate:
         """The candidate at search coordinates ``y``: its gains and rule settings."""
