@@ -128,3 +128,38 @@ def test_a_search_stops_on_clearance_only_below_its_share_of_the_limit():
         assert got == want if want is None else got == pytest.approx(want)
     with pytest.raises(ValueError, match="stop_clearance must be in"):
         CostSpec(stop_clearance=1.5)
+
+
+@pytest.mark.parametrize("cost", ["ise", "ise_track"])
+def test_racing_never_stops_a_candidate_that_would_have_won(cost):
+    # The same candidates scored in full and raced against a bound: every candidate that ends at or below the
+    # bound runs to the end with the same score; every raced one ends above it in full; some are raced.
+    rng = np.random.default_rng(4)
+    sp = SearchSpace(BOUNDS)
+    Y = np.log(np.array([[1.0, 0.5, 1e-6, 0.01]])) + rng.normal(0, 0.6, (10, 4))
+    Y = sp.project(Y)
+    scs = ["paper_circle_free", "figure_eight", "point_regulation"]
+    full = Objective(sp, scs, spec=CostSpec(cost=cost), stop_early=True).evaluate(Y)
+    bound = float(np.median(full.value))
+    raced_obj = Objective(sp, scs, spec=CostSpec(cost=cost, race=True), stop_early=True)
+    raced_obj.race_bound = bound
+    raced = raced_obj.evaluate(Y)
+    was_raced = np.array([r.startswith("raced out") for r in raced.reason])
+    assert was_raced.any() and not was_raced.all()
+    assert np.all(full.value[was_raced] > bound)
+    winners = full.value <= bound
+    assert not np.any(was_raced & winners)
+    np.testing.assert_array_equal(raced.value[~was_raced], full.value[~was_raced])
+    # Raced candidates are ranked by their extrapolated cost: above the bound, never feasible.
+    assert np.all(raced.penalized[was_raced] > bound) and not raced.feasible[was_raced].any()
+    # Without a bound (no feasible candidate yet) nothing is raced.
+    raced_obj.race_bound = None
+    assert not any(r.startswith("raced out") for r in raced_obj.evaluate(Y).reason)
+
+
+def test_racing_is_off_where_it_would_not_be_exact():
+    assert CostSpec(race=True, epsilon=0.1).race_rows(20) is None   # contacts allowed
+    assert CostSpec(race=True, aggregate="worst").race_rows(5) is None
+    assert CostSpec(race=True, weights={"effort": 1.0}).race_rows(5) is None
+    assert CostSpec(race=True).race_rows(5) == ("ise_x", "ise_y")
+    assert CostSpec(race=False).race_rows(5) is None

@@ -270,6 +270,8 @@ class Simulator:
         metrics = _finalize(L, Z, B, M, [sc.duration for sc in self.scenarios])
         if stop is not None and not traces:
             metrics["stopped"] = eng.stopped.reshape(B, M).astype(float)
+            metrics["raced"] = eng.raced.reshape(B, M).astype(float)
+            metrics["time_run"] = (Z[L.si["kp"]] * Pm[L.pi["dtp"]]).reshape(B, M)
         return BatchResult(gains=G, scenarios=self.names, metrics=metrics,
                            engine=eng.name, wall_time=wall, n_steps=self.n_steps, traces=tr)
 

@@ -118,6 +118,7 @@ class NumpyEngine:
         P = self.layout.unpack_params(Pm)
         Z = np.array(Z0, dtype=float)
         self.stopped = np.zeros(Z.shape[1], bool)
+        self.raced = np.zeros(Z.shape[1], bool)
         with np.errstate(all="ignore"):
             if traces:
                 return _traced(lambda z: self._step(P, z), self.layout, Pm, Z, n_steps, every)
@@ -127,7 +128,7 @@ class NumpyEngine:
                     if progress is not None:
                         progress(CHUNK_STEPS)
                     if stop_groups is not None and stop_decided_groups(
-                            self.layout, Z, Pm[self.layout.pi["t_stop"]], stop_groups, self.stopped):
+                            self.layout, Z, Pm[self.layout.pi["t_stop"]], stop_groups, self.stopped, self.raced):
                         P = self.layout.unpack_params(Pm)
         return Z
 
@@ -156,6 +157,12 @@ class StopRule:
         obstacles``; what has accumulated so far bounds them from below.
     durations, n_obstacles : tuple
         Per case.
+    cost_bound : float, optional
+        Racing: a candidate whose mean cost over its cases (the sum of ``cost_rows``, an integral that only
+        grows) has passed this bound can no longer end below it; its rollouts stop too, marked ``raced``.
+        Only exact when no contact is allowed (a contact ends a candidate's chances anyway).
+    cost_rows : tuple
+        The state rows whose sum is a case's cost so far.
     """
 
     allowed: int
@@ -165,6 +172,15 @@ class StopRule:
     avoid_per_obstacle: float | None = None
     durations: tuple = ()
     n_obstacles: tuple = ()
+    cost_bound: float | None = None
+    cost_rows: tuple = ("ise_x", "ise_y")
+
+    def dominated(self, layout, Z, M: int) -> np.ndarray:
+        """(B,) whether each candidate's mean cost so far is already above ``cost_bound`` (racing)."""
+        if self.cost_bound is None:
+            return np.zeros(Z.shape[1] // M, bool)
+        c = sum(Z[layout.si[r]] for r in self.cost_rows).reshape(-1, M)
+        return c.sum(axis=1) / M > self.cost_bound
 
     def decided(self, layout, Z, M: int) -> np.ndarray:
         """(B,) whether each candidate (rollouts ``b*M .. b*M + M - 1`` of the state columns ``Z``) is
@@ -188,7 +204,7 @@ class StopRule:
         return out
 
 
-def stop_decided_groups(layout, Z, t_stop, groups, stopped) -> bool:
+def stop_decided_groups(layout, Z, t_stop, groups, stopped, raced=None) -> bool:
     """End the rest of a candidate's rollouts once it is certainly infeasible.
 
     ``groups = (B, M, rule)``: rollout ``b*M + m`` is candidate ``b`` on case
@@ -200,11 +216,15 @@ def stop_decided_groups(layout, Z, t_stop, groups, stopped) -> bool:
     """
     B, M, rule = groups
     col = Z[layout.si["collided"]] > 0.5
-    rows = np.repeat(rule.decided(layout, Z, M), M) & ~col & ~stopped
+    dec = rule.decided(layout, Z, M)
+    dom = rule.dominated(layout, Z, M) & ~dec
+    rows = np.repeat(dec | dom, M) & ~col & ~stopped
     if not rows.any():
         return False
     t_stop[rows] = -1.0
     stopped |= rows
+    if raced is not None:
+        raced |= rows & np.repeat(dom, M)
     return True
 
 
@@ -544,6 +564,7 @@ class CasadiEngine:
         ids = np.arange(R)  # row i of z is rollout ids[i]
         running = None
         self.stopped = np.zeros(R, bool)
+        self.raced = np.zeros(R, bool)
         for _ in range(n_chunks):
             if n_blocks > 1:
                 alive = _running(L, z)
@@ -559,7 +580,7 @@ class CasadiEngine:
             if stop_groups is not None:  # (the rule reads the rollouts in their own order)
                 inv, col = np.argsort(ids), nS + L.pi["t_stop"]
                 t_stop = z[inv, col]
-                if stop_decided_groups(L, z[inv, :nS].T, t_stop, stop_groups, self.stopped):
+                if stop_decided_groups(L, z[inv, :nS].T, t_stop, stop_groups, self.stopped, self.raced):
                     z[inv, col] = t_stop
         return z[np.argsort(ids), :nS].T.copy()
 

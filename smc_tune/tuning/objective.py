@@ -79,6 +79,12 @@ class CostSpec:
     max_switch_ratio: float | None = None
     """On every obstacle-free case, the sign switches of w per second may be at most this multiple of the
     reference controller's there (chattering as the count of reversals, beside ``max_smooth_ratio``'s size)."""
+    race: bool = False
+    """Race a search's candidates on the common random numbers: a candidate whose mean cost so far (the ISE only
+    grows) has passed the best feasible one's is stopped, since it can no longer win; the search ranks it by
+    its cost extrapolated over the run.  Exact (it never stops a candidate that would have won) with
+    ``cost: ise`` or ``ise_track``, ``aggregate: mean``, no ``weights`` and no contact allowed; otherwise it
+    does nothing."""
     search_ratio_tighten: float = 0.0
     """Share by which the search lowers ``max_track_ratio`` and ``max_smooth_ratio`` on the training set (the
     best gains track the shipped free paths only 1-3 % better than the paper's: a small share, not
@@ -97,6 +103,8 @@ class CostSpec:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"objective.{n} must be a finite number, got {v!r}")
+        if not isinstance(self.race, (bool, np.bool_)):
+            raise ValueError(f"objective.race must be true or false, got {self.race!r}")
         if self.cost not in COSTS:
             raise ValueError(f"objective.cost: unknown cost {self.cost!r}; known: {', '.join(COSTS)}")
         if not isinstance(self.weights, dict):
@@ -157,6 +165,12 @@ class CostSpec:
                        max_tv_w_rate=tight(self.max_tv_w_rate), max_avoid_per_obstacle=tight(self.max_avoid_per_obstacle),
                        max_track_ratio=ratio(self.max_track_ratio), max_smooth_ratio=ratio(self.max_smooth_ratio),
                        max_switch_ratio=ratio(self.max_switch_ratio), search_tighten=0.0, search_ratio_tighten=0.0)
+
+    def race_rows(self, n_cases: int) -> tuple | None:
+        """The simulator's state rows whose sum is a case's cost, when racing is exact for this spec (else None)."""
+        if not self.race or self.aggregate != "mean" or self.weights or self.allowed_contacts(n_cases) > 0:
+            return None
+        return {"ise": ("ise_x", "ise_y"), "ise_track": ("ise_tr",)}.get(self.cost)
 
     def allowed_contacts(self, n_cases: int) -> int:
         """Cases of ``n_cases`` that may touch an obstacle: ``floor(epsilon * n)``."""
@@ -396,10 +410,18 @@ def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = Non
     J_known = np.where(np.isfinite(J), J, 0.0)
     pen = np.where(feasible, J, J_known + sp.penalty * (1.0 + violation))
     pen = np.where(np.isfinite(pen), pen, sp.penalty * 1e3)
+    raced = np.zeros(n, bool)
+    if "raced" in m:
+        # Raced out (feasible so far, its cost past the best one's): ranked by its cost extrapolated over the run.
+        raced = (m["raced"] > 0.5).any(axis=1) & ~(n_col > allowed) & (st["n_diverged"] == 0)
+        part = np.nan_to_num(m[sp.cost], nan=0.0).mean(axis=1)
+        frac = np.maximum(m["time_run"].mean(axis=1) / durations.mean(), 1e-3)
+        pen = np.where(raced, part / np.minimum(frac, 1.0), pen)
     names = [sc.name for sc in scenarios]
     ref = reference or {}
-    reasons = [(_reason(m, st, sp, names, b, allowed, rough[b] > 0, ref, costs)
-                or "certainly infeasible (rollouts ended early)") if not feasible[b] else "" for b in range(n)]
+    reasons = [("raced out: its cost passed the best candidate's so far" if raced[b] else
+                (_reason(m, st, sp, names, b, allowed, rough[b] > 0, ref, costs)
+                 or "certainly infeasible (rollouts ended early)")) if not feasible[b] else "" for b in range(n)]
     return Verdict(value=J, penalized=pen, feasible=feasible, reason=reasons, stats=st, metrics=m)
 
 
@@ -501,6 +523,9 @@ class Objective:
         self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine, plants=plants,
                              keys=keys)
         self.n_evaluations = 0
+        #: (racing, with ``spec.race`` and ``stop_early``) the best feasible J so far: a candidate whose cost
+        #: passes it stops.  The search's :class:`~smc_tune.tuning.optimize.Tracker` sets it before each batch.
+        self.race_bound: float | None = None
 
     @classmethod
     def from_cases(cls, space: SearchSpace, cases, config: SimConfig, spec: CostSpec | None = None, **kw):
@@ -530,10 +555,14 @@ class Objective:
         # The sample of clearances has between M - allowed and M values; the quantile is the k-th smallest.
         below = max(1, max(_order_statistic(n, sp.clearance_quantile) for n in range(max(1, M - allowed), M + 1)))
         clearance = sp.stop_clearance * sp.min_clearance if sp.min_clearance > 0 and sp.stop_clearance > 0 else None
+        rows = sp.race_rows(M)
+        bound = self.race_bound if rows is not None else None
         return StopRule(allowed=allowed, clearance=clearance, below=below,
                         tv_w_rate=sp.max_tv_w_rate, avoid_per_obstacle=sp.max_avoid_per_obstacle,
                         durations=tuple(sc.duration for sc in scs),
-                        n_obstacles=tuple(len(sc.obstacle_list()) for sc in scs))
+                        n_obstacles=tuple(len(sc.obstacle_list()) for sc in scs),
+                        cost_bound=None if bound is None or not math.isfinite(bound) else float(bound),
+                        cost_rows=rows or ("ise_x", "ise_y"))
 
     def evaluate_x(self, x) -> Evaluation:
         """Score physical vectors ``x`` (n, dim) as they are (no repair)."""

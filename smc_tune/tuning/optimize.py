@@ -100,6 +100,8 @@ class Tracker:
             else:
                 todo.append(i)
         if todo:
+            # Racing (if the objective races): candidates that can no longer beat the best so far stop early.
+            self.objective.race_bound = self.best_feasible[0] if self.best_feasible else None
             ev: Evaluation = self.objective.evaluate(Y[todo])
             for j, i in enumerate(todo):
                 out[i] = ev.penalized[j]
