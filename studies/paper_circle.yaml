@@ -1,63 +1,84 @@
-# The paper's experiment (section 4 of Riera et al. 2024), tuned so that it holds on the robot:
-# over a family of layouts around the paper's circle and boxes, on the realistic `burger` plant
-# (smc_tune/model/profiles/burger.yaml: 100 Hz physics, firmware limits, 0.01 truncation, 20 Hz odometry,
-# rolling 5 Hz LiDAR scans, latencies, wheel lag, LDS-01 noise), with every case's plant drawn
-# around that profile.
+# The paper's experiment (section 4 of Riera et al. 2024), tuned so that it holds on the robot and tracks at
+# least as well as the paper's gains where there is no obstacle: over a family of layouts around the paper's
+# circle and boxes, on the realistic `burger` plant (smc_tune/model/profiles/burger.yaml: 100 Hz physics,
+# firmware limits, 0.01 truncation, 20 Hz odometry, rolling 5 Hz LiDAR scans, latencies, wheel lag, LDS-01
+# noise), with every case's plant drawn around that profile.  (The controller on a remote PC over Wi-Fi:
+# studies/paper_circle_remote.yaml.)
 #
-# Three disjoint sets of the family, each from its own seed:
-#   train       12 layouts and the obstacle-free circle: what the optimizers see (every candidate
-#                meets the same draws)
-#   validation  40 layouts: chooses the best result and gates what is exported
-#   test       200 layouts: reported only (plus the paper's own scenario and the other shipped ones)
+# Three disjoint sets, each from its own seed:
+#   train       32 layouts and four obstacle-free paths (the paper's circle, the figure-eight, point
+#               regulation, a straight line): what the optimizers see (every candidate meets the same draws)
+#   validation  40 layouts and a held-out free circle (clockwise, 0.4 m): chooses and gates what is exported
+#   test        200 layouts, the shipped scenarios and a user's own path (scenarios/my_diagonal.yaml):
+#               reported only
 #
-# Rows of the report: the paper's gains with the literal rule (the baseline, also on the ideal
-# plant), the paper's gains with the tuned rule, the tuned gains with the literal rule, and the
-# tuned gains with the tuned rule.  The rule's turn direction is categorical: the main CMA-ES
-# searches it as a mixed-integer coordinate (turn left as in the paper, or away from the nearest
-# return), two seeds; Nelder-Mead runs under `away` only.  Budgets are what a 60-second study on
-# two cores affords (python -m smc_tune.bench study): the summary shows each run's stop reason and
-# the spread over the seeds.
+# Tracking is judged where tracking is asked: on every obstacle-free case, the ISE and w's total variation per
+# second are held to at most the paper's gains' on the same case and plant (max_track_ratio, max_smooth_ratio
+# 1.0; the search asks 0.5 % more).  On the layouts: no contact, a 5th-percentile clearance of 2 cm (the search
+# asks 4 cm more of its 32), at most 15 avoidance episodes per obstacle (the rules that track the family best turn
+# fast and toggle 10-13 times per box: the trade-off of the report), and a reference that waits must reach 80 % of
+# its path.
+#
+# The search: the gains are first tuned on the four free paths (start: free_paths); a mixed-integer CMA-ES (two
+# seeds, 60 Latin-hypercube samples of the rule first) searches the gains with the rule's trigger distance R_o,
+# release distance and turn rate, and as integer coordinates the turn direction (left as in the paper, or away)
+# and the reference (runs on as in the paper, or waits after each avoidance episode); every tuned rule stops
+# while it turns (u_avoid = 0) and never drives backwards (reverse: false: the LiDAR rule watches the front only,
+# and the contacts measured with reversing were the robot backing into a box it never saw).  Candidates are raced
+# on the common random numbers (race: true: one whose ISE so far has passed the best one's stops).  Nelder-Mead
+# searches beside it under the left turn; CasADi polishes the CMA-ES result's gains under its rule (IPOPT on the
+# free paths with exact gradients, within 0.3 of it in log-gains, every answer re-scored on the exact simulator).
+# Measured figures: README, "What the paper study finds".
 name: paper_circle
-description: "The paper's circle with 2-3 boxes near the path, on the burger plant: gains and rule tuned to hold on held-out layouts"
+description: "The paper's circle with 2-3 boxes on the burger plant: gains and rule tuned to hold on held-out layouts and to track free paths at least as well as the paper's gains"
 seed: 0
 n_jobs: 2
 config:
   profile: burger
+  controller: {avoidance: {wait_rate: 0.5, settle_time: 2.0, u_avoid: 0.0}}
 families:
   circle_boxes:
-    base: paper_circle                  # the paper's reference, duration and start
+    base: paper_circle
     description: "2-3 boxes of 8-12 cm on the paper's circle, start and plant varied"
     obstacles: {count: [2, 3], kind: box, size: [0.08, 0.12], window: [0.15, 0.9], lateral: [-0.04, 0.04],
                 min_gap: 0.35, clear_of_start: 0.3}
     start: {x: [-0.03, 0.03], y: [-0.03, 0.03], psi: [-0.2, 0.2]}
-    plant:                              # drawn per case, around the burger profile (estimates)
-      cmd_latency: [0.02, 0.05]         # [s]
-      lag_tau: [0.03, 0.07]             # [s]
-      scan_latency: [0.01, 0.04]        # [s]
-      noise_sigma: [0.005, 0.015]       # [m] LDS-01 accuracy band
-      wheel_scale_left: [0.98, 1.02]    # tyre wear, pressure
+    plant:
+      cmd_latency: [0.02, 0.05]
+      lag_tau: [0.03, 0.07]
+      scan_latency: [0.01, 0.04]
+      noise_sigma: [0.005, 0.015]
+      wheel_scale_left: [0.98, 1.02]
       wheel_scale_right: [0.98, 1.02]
       track_scale: [0.97, 1.03]
 sets:
   train:
-    - {family: circle_boxes, n: 12, seed: 1}
-    - {scenarios: [paper_circle_free]}   # tracking without obstacles counts too
-  validation: {family: circle_boxes, n: 40, seed: 2}
+    - {family: circle_boxes, n: 32, seed: 1}
+    - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml]}
+  validation:
+    - {family: circle_boxes, n: 40, seed: 2}
+    - {scenarios: [scenarios/circle_cw_free.yaml]}
   test:
     - {family: circle_boxes, n: 200, seed: 3}
     - {scenarios: [paper_circle]}
     - {scenarios: [paper_circle_free]}
     - {scenarios: [random_obstacles, line_obstacle, figure_eight, point_regulation]}
+    - {scenarios: [scenarios/my_diagonal.yaml]}
 objective:
   cost: ise
   aggregate: mean
-  epsilon: 0.0              # no contact allowed in any case of a set
-  min_clearance: 0.02       # [m] ...
-  clearance_quantile: 0.05  # ... held by the 5th percentile of the clearances
-  search_margin: 0.04       # the search asks 4 cm more on its 12 layouts, to keep 2 cm on unseen ones
-  max_tv_w_rate: 0.12       # [rad/s per s] w's total variation per second driven, mean over cases
-  max_avoid_per_obstacle: 3 # a rule that toggles at every scan is not a winner
-  search_tighten: 0.1       # the search keeps 10 % inside both smoothness limits on its 12 layouts
+  epsilon: 0.0
+  min_clearance: 0.02
+  clearance_quantile: 0.05
+  search_margin: 0.04
+  max_avoid_per_obstacle: 15
+  search_tighten: 0.1
+  max_track_ratio: 1.0
+  min_progress: 0.8
+  max_smooth_ratio: 1.0
+  search_ratio_tighten: 0.005
+  race: true
+  stop_clearance: 0.5       # near misses run to the end so that the search can rank them
 search:
   bounds:
     lambda_p: [0.05, 20.0]
@@ -66,24 +87,26 @@ search:
     k: [1.0e-4, 0.5]
   root_margin: 0.05
   rule:
-    r_o: [0.12, 0.5]        # trigger distance [m]
-    release: [0.12, 0.6]    # hysteresis: leave avoidance beyond this [m] (never below r_o)
-    u_avoid: [0.0, 0.1]     # [m/s]
-    w_avoid: [0.2, 2.84]    # [rad/s]
+    r_o: [0.12, 0.5]
+    release: [0.12, 0.6]
+    w_avoid: [0.2, 2.84]
   variants:
-    - {name: left, turn: left}
-    - {name: away, turn: away}
+    - {name: left, turn: left, wait: "off", reverse: false}
+    - {name: away, turn: away, wait: "off", reverse: false}
+    - {name: left_wait, turn: left, wait: after, reverse: false}
+    - {name: away_wait, turn: away, wait: after, reverse: false}
 baseline: paper
-start: paper_start
+start: free_paths
 optimizers:
-  - {name: cma-es-literal, method: cma-es, budget: 120, options: {popsize: 12, restarts: 3, stagnation: 0.01}}
-  - {method: nelder-mead, budget: 60, tune_rule: true, variants: [away]}
-  # sigma0 1.0: the paper's start is far from the feasible gains (its k chatters); a wide first
-  # population finds them in both seeds where 0.5 did in one of two (measured on seeds 0-3)
-  - {method: cma-es, budget: 450, seeds: 2, tune_rule: true, mixed: true,
-     options: {popsize: 12, sigma0: 1.0, restarts: 4, stagnation: 0.01}}
-sweeps:
-  - {name: lambda_p-lambda_i, kind: grid, params: {lambda_p: [0.1, 10.0], lambda_i: [0.01, 5.0]}, n: 6, rule: best}
+  # sigma0 0.15 on the log-gains (they start tuned), rule_scale 3.3: the rule's coordinates still start
+  # with a spread of 0.5 of their range
+  - {method: cma-es, budget: 600, seeds: 2, tune_rule: true, mixed: true, presample: 60,
+     options: {popsize: 12, sigma0: 0.15, restarts: 4, stagnation: 0.01, rule_scale: 3.3}}
+  - {method: nelder-mead, budget: 60, tune_rule: true, variants: [left]}
+  - {name: casadi, method: casadi, polish: cma-es, budget: 20,
+     options: {starts: 2, trust: 0.3, surrogate: free, max_iter: 80}}
 analysis:
   overlay: 12
-  own_budget: 400           # the law's own tuning per obstacle-free case (400 gives what 1200 gives, to 0.1 %)
+  own_budget: 400
+  bound: false
+  sensitivity: false

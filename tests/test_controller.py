@@ -103,3 +103,23 @@ def test_controller_needs_a_reference_and_increasing_time():
     c.step(0.0, (0, 0, 0), reference=((1, 0), (0, 0)))
     with pytest.raises(ValueError, match="increase"):
         c.step(0.0, (0, 0, 0), reference=((1, 0), (0, 0)))
+
+
+def test_a_controller_that_never_reverses_turns_to_a_target_behind_it_instead():
+    # The target 0.5 m behind: the law asks u = c vx + s vy < 0; with reverse false u is held at 0 and the same w
+    # turns the robot toward the target, which it then reaches driving forward.
+    from smc_tune.model.controller import with_rule
+
+    g = [1.0, 0.5, 0.0, 0.0]
+    behind = lambda t: ((-0.4, 0.05), (0.0, 0.0))  # noqa: E731
+    u_back, w_back = SMCController(g, reference=behind).step(0.0, (0.0, 0.0, 0.0))
+    fwd = SMCController(g, with_rule(ControllerSettings(), {"reverse": False}), reference=behind)
+    u_fwd, w_fwd = fwd.step(0.0, (0.0, 0.0, 0.0))
+    assert u_back < 0 and u_fwd == 0.0 and w_fwd == pytest.approx(w_back)
+    sc = scenario_from_dict({"name": "behind", "duration": 40.0, "settle_time": 30.0,
+                             "reference": {"kind": "point", "position": [-0.4, 0.05]}})
+    cfg = SimConfig(controller=with_rule(ControllerSettings(avoidance=AvoidanceSettings(enabled=False)),
+                                         {"reverse": False}))
+    res = simulate([g], [sc], cfg, engine="numpy", traces=True)
+    assert res.traces["u_cmd"].min() >= 0.0
+    assert res.metrics["ss_rms"][0, 0] < 0.01  # it gets there all the same

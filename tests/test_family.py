@@ -127,7 +127,10 @@ def _metrics(collided, ise=None, clear=None):
     return {"ise": np.where(collided > 0.5, np.nan, ise), "collided": collided, "diverged": np.zeros((1, M)),
             "collision_time": np.where(collided > 0.5, 30.0, nan), "collision_x": np.zeros((1, M)),
             "collision_y": np.zeros((1, M)), "divergence_time": nan, "min_clearance": clear,
-            "tv_w": np.full((1, M), 9.0), "chattering": np.full((1, M), 18.0), "n_avoid": np.full((1, M), 4.0)}
+            "tv_w": np.full((1, M), 9.0), "chattering": np.full((1, M), 18.0), "n_avoid": np.full((1, M), 4.0),
+            "w_switches": np.full((1, M), 30.0), "ise_track": np.where(collided > 0.5, np.nan, ise),
+            "extra_path": np.zeros((1, M)), "rejoin_time": np.zeros((1, M)), "time_lost": np.zeros((1, M)),
+            "progress": np.ones((1, M))}
 
 
 @pytest.mark.parametrize("N", [10, 16, 50])

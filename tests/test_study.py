@@ -380,3 +380,66 @@ def test_a_search_starts_where_the_law_was_tuned_on_the_free_paths_and_tracking_
             assert p.track_ratio is not None
             if p.track_ratio > 1.0:
                 assert not p.feasible and "x the reference's on paper_circle_free" in p.reason
+
+
+def test_a_polish_starts_at_its_sources_result_and_the_front_is_exportable(tmp_path):
+    """A CasADi polish starts at the validated result of the CMA-ES before it, under that result's rule (the
+    start scored first on the exact simulator, IPOPT kept within the trust box); the trade-off lists every
+    validated point, its front is non-dominated among the passing ones, and export --pick writes a point."""
+    from smc_tune.results.export import export_result
+    from smc_tune.model.controller import load_gains
+    from smc_tune.study.selection import FRONT_OBJECTIVES
+
+    data = {"name": "polished", "seed": 1, "n_jobs": 1, "config": {"profile": "ideal"},
+            "sets": {"train": {"scenarios": ["point_regulation", "line_obstacle"]},
+                     "validation": {"scenarios": ["paper_circle_free", "figure_eight"]}},
+            "objective": {"max_track_ratio": 3.0},
+            "search": {"rule": {"r_o": [0.12, 0.4], "w_avoid": [0.2, 2.0]}},
+            "optimizers": [{"method": "cma-es", "budget": 24, "tune_rule": True, "options": {"popsize": 6}},
+                           {"name": "polish", "method": "casadi", "polish": "cma-es", "budget": 4,
+                            "options": {"starts": 1, "trust": 0.2, "surrogate": "free", "max_iter": 30}}],
+            "analysis": {"bound": False, "sensitivity": False, "report": False, "traces": False}}
+    out = tmp_path / "res"
+    s = run_study(_write(tmp_path, data), quiet=True, out=out)
+    src, pol = s.optimizers
+    assert pol.name == "polish" and "polish" in s.task_times
+    assert pol.rule == src.rule  # under the source's rule
+    recs = [json.loads(line) for line in (out / "journal" / "polish.jsonl").open()]
+    assert recs[0]["x"][:4] == pytest.approx([src.gains[n] for n in ("lambda_p", "lambda_i", "lambda_d", "k")])
+    for r in recs:
+        assert max(abs(a - b) for a, b in zip(r["y"], recs[0]["y"])) <= 0.2 + 1e-9  # the trust box
+    assert "start" in pol.stop_reason and ("converged" in pol.stop_reason or "not converged" in pol.stop_reason)
+    # The trade-off: point 0 the baseline; the front only among passing points, none dominated by another.
+    assert s.front[0].name == "baseline" and len(s.front) >= 3
+    ok = [p for p in s.front if p.passed]
+    front = [p for p in ok if p.on_front]
+    assert front and all(p.passed for p in s.front if p.on_front)
+
+    def vec(p):
+        return [(getattr(p, k) if getattr(p, k) is not None else float("inf")) * (1 if sense == "min" else -1)
+                for k, sense in FRONT_OBJECTIVES]
+    for f in front:
+        for q in ok:
+            a, b = vec(q), vec(f)
+            assert not (all(x <= y for x, y in zip(a, b)) and any(x < y for x, y in zip(a, b)))
+    for p in ok:
+        if not p.on_front:
+            assert any(all(x <= y for x, y in zip(vec(f), vec(p))) for f in front)
+    # Export any point of the front; a failing point is refused unless forced; out of range is refused.
+    pick = front[-1]
+    path = export_result(out, pick=pick.index, out=tmp_path / "pick.yaml")
+    g = load_gains(path)
+    assert g.lambda_p == pytest.approx(pick.gains["lambda_p"]) and g.k == pytest.approx(pick.gains["k"])
+    assert f"trade-off point {pick.index}" in path.read_text()
+    with pytest.raises(InputError, match="points 0-"):
+        export_result(out, pick=len(s.front), out=tmp_path / "x.yaml")
+    bad = [p for p in s.front if not p.passed]
+    if bad:
+        with pytest.raises(InputError, match="fails the validation set"):
+            export_result(out, pick=bad[0].index, out=tmp_path / "x.yaml")
+
+
+def test_a_polish_must_name_an_earlier_optimizer(tmp_path):
+    data = {**SMALL, "optimizers": [{"method": "casadi", "polish": "cma-es", "budget": 2}]}
+    with pytest.raises(InputError, match="must name an earlier optimizer"):
+        load_study(_write(tmp_path, data))

@@ -334,11 +334,14 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
 
 #: Rule settings a study may set per result: searched ones (numbers) and a variant's (any type).
 RULE_FIELDS = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "turn", "wait", "wait_rate", "settle_time",
-               "enabled", "phi")
+               "enabled", "phi", "reverse")
+#: Rule fields that are controller settings (the rest are avoidance settings).
+_CONTROLLER_RULE_FIELDS = ("phi", "reverse")
 
 
 def with_rule(settings: ControllerSettings, rule: dict | None) -> ControllerSettings:
-    """``settings`` with a result's rule settings (``r_o``, ``release``, ``turn``, ..., and ``phi``).
+    """``settings`` with a result's rule settings (``r_o``, ``release``, ``turn``, ..., and the controller's
+    ``phi`` and ``reverse``).
 
     The release distance is never below R_o, as in the simulator's per-candidate
     overrides: a searched R_o beyond a fixed release moves the release with it,
@@ -354,7 +357,7 @@ def with_rule(settings: ControllerSettings, rule: dict | None) -> ControllerSett
     if unknown:
         raise ValueError(f"unknown rule setting(s) {', '.join(unknown)}; known: {', '.join(RULE_FIELDS)}")
     av = settings.avoidance
-    ch = {k: v for k, v in rule.items() if k not in ("phi",)}
+    ch = {k: v for k, v in rule.items() if k not in _CONTROLLER_RULE_FIELDS}
     r_o = ch.get("r_o", av.r_o)
     if "release" in ch:
         if ch["release"] is not None:
@@ -362,7 +365,7 @@ def with_rule(settings: ControllerSettings, rule: dict | None) -> ControllerSett
     elif av.release is not None:
         ch["release"] = max(av.release, r_o)
     out = replace(settings, avoidance=replace(av, **ch))
-    return replace(out, phi=rule["phi"]) if "phi" in rule else out
+    return replace(out, **{k: rule[k] for k in _CONTROLLER_RULE_FIELDS if k in rule})
 
 
 def rule_values(settings: ControllerSettings) -> dict:
@@ -371,7 +374,7 @@ def rule_values(settings: ControllerSettings) -> dict:
     return {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time, "u_avoid": av.u_avoid,
             "w_avoid": av.w_avoid, "turn": av.turn, "wait": av.wait, "wait_rate": av.wait_rate,
             "settle_time": av.settle_time,
-            "enabled": av.enabled, "phi": settings.phi}
+            "enabled": av.enabled, "phi": settings.phi, "reverse": settings.reverse}
 
 
 def _filter_alpha(settings: ControllerSettings) -> float:

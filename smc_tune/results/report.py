@@ -586,13 +586,15 @@ def _section_front(rp: _Report) -> None:
     rp.doc.p(f"Every candidate the searches handed to the {rp.gate_set} set ({len(r.front) - 1}) and the paper's "
              f"gains (point 0), on that set. Objectives of the front: the worst free-path ISE and w variation "
              f"against the paper's gains on the same cases (1 = as good), the family's mean ISE against the "
-             f"reference the controller follows, and the 5th-percentile clearance; the detour (extra path, time "
-             f"to rejoin within 5 cm) and the contacts beside them. {n_pass} point(s) pass; the front is of "
+             f"reference the controller follows, and the 5th-percentile clearance; beside them the chattering "
+             f"near the boxes (avoidance episodes per box, w's variation there), the detour (extra path, time "
+             f"to rejoin within 5 cm) and the contacts. {n_pass} point(s) pass; the front is of "
              f"those. {FRONT_RULE}")
     rp.figure(_fig_front, "front.png", r, exported, caption="Each validated point: free-path tracking (x) against "
               "the family's (y); the front coloured by clearance and numbered as in the table.")
     head = ["#", "point", "front", "passes", "contacts", "free ISE / paper", "w var. / paper", "w switches / paper",
-            "family ISE", "p5 clearance [m]", "extra path [m]", "rejoin [s]", "progress", "rule"]
+            "family ISE", "p5 clearance [m]", "toggles / box", "w var. on boxes [rad/s²]", "extra path [m]",
+            "rejoin [s]", "progress", "rule"]
     shown = [p for p in r.front if p.on_front or p.index == 0 or p.name == exported]
     trs = []
     for p in shown:
@@ -600,7 +602,8 @@ def _section_front(rp: _Report) -> None:
         trs.append([str(p.index), p.name + (" **(exported)**" if p.name == exported else ""),
                     "yes" if p.on_front else "", "yes" if p.passed else "**no**", p.contacts,
                     _num(p.free_track), _num(p.chattering), _num(p.switch_ratio), _num(p.family_ise),
-                    _num(p.clearance_p5), _num(p.extra_path), _num(p.rejoin_time, 1), _num(p.progress_min, 2),
+                    _num(p.clearance_p5), _num(p.toggles, 1), _num(p.w_rate_obstacles, 2), _num(p.extra_path),
+                    _num(p.rejoin_time, 1), _num(p.progress_min, 2),
                     rule])
     rp.doc.table(head, trs)
     rp.doc.p(f"The table shows the front, point 0 and the exported point; `summary.json` (`front`) holds all "

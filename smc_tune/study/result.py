@@ -205,6 +205,8 @@ class FrontPoint(_Record):
     clearance_p5: Number = None  #: the least 5th-percentile clearance of a part [m] (max)
     chattering: Number = None  #: the largest w variation rate / the baseline's on a free case (min)
     switch_ratio: Number = None  #: the largest w sign-switch rate / the baseline's on a free case
+    toggles: Number = None  #: avoidance episodes per obstacle, mean over the obstacle parts
+    w_rate_obstacles: Number = None  #: w's total variation per second on the obstacle parts [rad/s^2]
     extra_path: Number = None  #: the detour: mean extra path on the obstacle parts [m]
     rejoin_time: Number = None  #: mean longest time to rejoin within 5 cm [s]
     progress_min: Number = None  #: the least progress of a waiting reference

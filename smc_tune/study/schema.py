@@ -146,11 +146,12 @@ class VariantSpec(_Strict):
     wait_rate: float | None = Field(None, ge=0, le=1)  #: fixed clock rate of a waiting reference (not searched)
     settle_time: float | None = Field(None, ge=0, le=60)  #: fixed settle window [s] (not searched)
     hysteresis: bool | None = None  #: false: release at R_o (no hysteresis, ``release`` not searched)
+    reverse: bool | None = None  #: false: the controller never drives backwards (u >= 0) under this variant
 
     def fixed(self) -> dict:
         """The rule settings this variant fixes."""
         out = {}
-        for n in ("turn", "wait", "hold_time", "wait_rate", "settle_time"):
+        for n in ("turn", "wait", "hold_time", "wait_rate", "settle_time", "reverse"):
             if getattr(self, n) is not None:
                 out[n] = getattr(self, n)
         if self.hysteresis is False:
@@ -372,7 +373,8 @@ class StudySpec(_Strict):
                 if not o.tune_rule or o.method != "cma-es":
                     raise ValueError(f"optimizer {o.label}: mixed: true needs method: cma-es and tune_rule: true")
                 cats = mixed_categories(mine)
-                if not cats or any(v.fixed().keys() - set(CATEGORIES) for v in mine):
+                other = [{k: x for k, x in v.fixed().items() if k not in CATEGORIES} for v in mine]
+                if not cats or any(d != other[0] for d in other):
                     raise ValueError(f"optimizer {o.label}: mixed: true needs variants that differ only in "
                                      f"categorical settings ({', '.join(CATEGORIES)}), got: "
                                      f"{', '.join(v.name for v in mine) or 'none'}")
@@ -413,20 +415,26 @@ class Study:
         """sha256 of the study file's text, as the results' provenance names it."""
         return hashlib.sha256(self.text.encode()).hexdigest()
 
-    def space(self, tune_rule: bool, fixed: dict | None = None, mixed: bool = False) -> SearchSpace:
+    def space(self, tune_rule: bool, fixed: dict | None = None, mixed: bool = False,
+              variants: list | None = None) -> SearchSpace:
         """Gains, and with ``tune_rule`` the searched rule settings less those a variant fixes (with
         ``mixed``, the categorical settings the variants differ in as coordinates too)."""
         b = dict(self.spec.search.bounds)
         if tune_rule:
             b.update({k: v for k, v in self.spec.search.rule.items() if k not in (fixed or {})})
-        cats = mixed_categories(self.spec.search.variants) if mixed else {}
+        cats = mixed_categories([v for v in self.spec.search.variants
+                                 if variants is None or v.name in variants]) if mixed else {}
         return SearchSpace(b, self.spec.search.root_margin, categorical=cats)
 
     def variants(self, opt: OptimizerSpec) -> list:
-        """``(name, fixed settings)`` of the rule variants an optimizer runs under (one, fixing nothing,
-        for a ``mixed`` optimizer: its runs search the turn direction)."""
-        if not opt.tune_rule or not self.spec.search.variants or opt.mixed:
+        """``(name, fixed settings)`` of the rule variants an optimizer runs under (one for a ``mixed`` optimizer:
+        its runs search the categorical settings, and fix what all its variants fix alike)."""
+        if not opt.tune_rule or not self.spec.search.variants:
             return [("", {})]
+        if opt.mixed:  # one run over the categorical settings; what every variant fixes alike stays fixed
+            mine = [v for v in self.spec.search.variants if opt.variants is None or v.name in opt.variants]
+            common = {k: x for k, x in mine[0].fixed().items() if k not in CATEGORIES}
+            return [("", common)]
         return [(v.name, v.fixed()) for v in self.spec.search.variants
                 if opt.variants is None or v.name in opt.variants]
 
@@ -589,7 +597,7 @@ def _check_search(study: Study, at: _Where) -> None:
             try:
                 study.space(opt.tune_rule, fixed)
                 if fixed:
-                    AvoidanceSettings(**{**vars(spec.config.controller.avoidance), **fixed})
+                    with_rule(spec.config.controller, fixed)  # (the settings a variant fixes are valid)
             except ValueError as exc:
                 at.fail(["search"], str(exc))
     if spec.start == "free_paths" and not any(not c.scenario.obstacle_list() for _, cs in study.sets["train"]

@@ -85,13 +85,19 @@ def front_point(index: int, name: str, gains: dict, rule: dict, scores: dict, pa
 
     obstacle = [p for p in parts if p.avoid_per_obstacle is not None and math.isfinite(p.avoid_per_obstacle)]
     fam = [p.ise_mean for p in obstacle if p.ise_mean is not None and math.isfinite(p.ise_mean)]
+
+    def on_obstacles(attr):
+        vals = [getattr(p, attr) for p in obstacle if _finite(getattr(p, attr))]
+        return float(np.mean(vals)) if vals else None
+
     n_col = sum(int(p.n_collided) for p in parts)
     n = sum(int(p.n_cases) for p in parts)
     return dict(index=index, name=name, gains=dict(gains), rule=dict(rule or {}), passed=bool(passed), on_front=False,
                 contacts=f"{n_col}/{n}", free_track=pick("track_ratio", max), family_ise=float(np.mean(fam)) if fam else None,
                 clearance_p5=None if any(p.n_collided > 0 and not _finite(p.clearance_p5) for p in parts)
                 else pick("clearance_p5", min), chattering=pick("smooth_ratio", max),
-                switch_ratio=pick("switch_ratio", max), extra_path=pick("extra_path", np.mean),
+                switch_ratio=pick("switch_ratio", max), toggles=on_obstacles("avoid_per_obstacle"),
+                w_rate_obstacles=on_obstacles("tv_w_rate"), extra_path=pick("extra_path", np.mean),
                 rejoin_time=pick("rejoin_time", np.mean), progress_min=pick("progress_min", min),
                 objective=set_objective(scores) if parts else None)
 

@@ -236,7 +236,7 @@ def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
 def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, x0=None) -> dict:
     """One search: an optimizer under one rule variant and one seed, on the training cases, from the gains
     ``x0`` (default: the study's start)."""
-    space = study.space(opt.tune_rule, fixed, mixed=opt.mixed)
+    space = study.space(opt.tune_rule, fixed, mixed=opt.mixed, variants=opt.variants)
     obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True,
                      n_threads=_threads(study))
     y0 = np.log(study.start_gains() if x0 is None else np.asarray(x0, dtype=float))

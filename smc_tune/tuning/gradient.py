@@ -268,8 +268,8 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
             y_star, status = y_init, f"failed: {exc}"
         messages.append(status)
         try:
-            # The exact simulator's score is what counts.
-            tracker.evaluate(space.project(y_star)[None, :])
+            # The exact simulator's score is what counts (IPOPT may step a hair outside its bounds).
+            tracker.evaluate(np.clip(space.project(y_star), lo, hi)[None, :])
         except BudgetExhausted:
             return "budget", "; ".join(messages)
     return convergence_verdict(messages), "; ".join(messages)
