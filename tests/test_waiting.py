@@ -107,14 +107,7 @@ def test_w_switches_count_the_sign_changes_of_the_command():
     assert res.metrics["w_switches"][0, 0] > 0
 
 
-def test_engines_agree_bit_for_bit_with_a_waiting_reference():
-    scs = [load_scenario("paper_circle"), load_scenario("paper_circle_free")]
-    cfg = _cfg(wait="after", wait_rate=0.3, turn="away").with_plant(
-        __import__("smc_tune.model.plant", fromlist=["load_profile"]).load_profile("burger"))
-    a = simulate([PAPER], scs, cfg, engine="numpy").metrics
-    b = simulate([PAPER], scs, cfg, engine="casadi").metrics
-    for k in a:
-        assert np.array_equal(a[k], b[k], equal_nan=True), k
+# (The engines' bit-for-bit agreement with a waiting reference, on the remote plant: tests/test_sim.py.)
 
 
 @pytest.mark.parametrize("wait", ["after", "during"])

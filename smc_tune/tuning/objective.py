@@ -71,7 +71,7 @@ class CostSpec:
     """A search ends a candidate's rollouts once its clearance quantile is certainly below this share of
     ``min_clearance`` (1: as soon as the limit is certainly missed, the fastest; 0: never on clearance).  Below
     1, near misses run to the end and keep their score, so that the search can rank them: measured on
-    ``studies/paper_circle_tracking.yaml``, 0.5 made both CMA-ES seeds feasible where 1 left one with nothing
+    a tracking version of the paper study, 0.5 made both CMA-ES seeds feasible where 1 left one with nothing
     (every near miss stopped at the same point scores the same), at about twice the search time."""
     min_progress: float | None = None
     """On every case, the share of the path's own clock a reference that waits must reach (1 - time_lost /
