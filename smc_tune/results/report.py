@@ -226,6 +226,10 @@ def _fig_front(path, result: StudyResult, exported: str | None):
         if base is not None and base.free_track is not None:
             ax.axvline(base.free_track, color="k", ls=":", lw=1, label="paper's gains (free paths = 1)")
         for p in pts:
+            if "@" not in p.name:  # the baseline and the combinations, by name
+                ax.annotate(p.name, (p.free_track, p.family_ise), fontsize=7, xytext=(-4, 6),
+                            textcoords="offset points", ha="right")
+        for p in pts:
             if exported and p.name == exported:
                 ax.scatter([p.free_track], [p.family_ise], marker="*", s=260, facecolors="none",
                            edgecolors="#d32f2f", lw=1.5, zorder=4, label="exported")
@@ -591,7 +595,9 @@ def _section_front(rp: _Report) -> None:
              f"to rejoin within 5 cm) and the contacts. {n_pass} point(s) pass; the front is of "
              f"those. {FRONT_RULE}")
     rp.figure(_fig_front, "front.png", r, exported, caption="Each validated point: free-path tracking (x) against "
-              "the family's (y); the front coloured by clearance and numbered as in the table.")
+              "the family's (y); the front coloured by clearance and numbered as in the table. The paper's gains "
+              "with the literal rule touch the layouts and have no family score: the dotted line is their "
+              "free-path tracking.")
     head = ["#", "point", "front", "passes", "contacts", "free ISE / paper", "w var. / paper", "w switches / paper",
             "family ISE", "p5 clearance [m]", "toggles / box", "w var. on boxes [rad/s²]", "extra path [m]",
             "rejoin [s]", "progress", "rule"]
