@@ -104,7 +104,7 @@ TRACKING_METRICS = ("ise", "ise_x", "ise_y", "ise_odom", "iae", "itae", "max_err
                     "tv_w", "chattering", "ise_track", "extra_path", "rejoin_time", "w_switches")
 
 
-def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, durations) -> dict:
+def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, durations, ref_lengths=None) -> dict:
     st = {n: Z[i].reshape(B, M) for i, n in enumerate(layout.state)}
     durations = np.asarray(durations, dtype=float)
     out = {}
@@ -127,7 +127,7 @@ def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, durations) -> dict:
     out["divergence_time"] = np.where(div, st["t_div"], np.nan)
     out["ise_track"], out["time_lost"] = st["ise_tr"], st["t_lost"]
     out["progress"] = 1.0 - st["t_lost"] / np.maximum(durations[None, :], 1e-300)
-    out["extra_path"] = st["path_r"] - st["path_d"]
+    out["extra_path"] = st["path_r"] - ref_lengths(st["t_lost"]) if ref_lengths is not None else np.nan * st["path_r"]
     out["rejoin_time"] = np.maximum(st["rj_max"], st["rj_cur"])
     out["w_switches"] = st["w_sw"]
     out = {k: np.array(out[k], dtype=float) for k in METRICS}
@@ -141,6 +141,28 @@ def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, durations) -> dict:
     for k in TRACKING_METRICS:
         out[k][col & ~div] = np.nan
     return out
+
+
+def reference_lengths(scenarios, rates) -> callable:
+    """``t_lost (B, M) -> (B, M)``: the length of each case's reference up to the clock it reached (its duration
+    less the time it lost waiting), by the trapezoid rule on its physics grid of ``rates`` [Hz] (a property of the
+    path, not of the run: computed here once, not in the kernel)."""
+    grids = []
+    for sc, f in zip(scenarios, rates):
+        n = max(2, int(round(sc.duration * f)) + 1)
+        t = np.linspace(0.0, sc.duration, n)
+        _, vd = sc.reference_at(t)
+        speed = np.hypot(vd[0], vd[1])
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+        grids.append((t, cum, sc.duration))
+
+    def lengths(t_lost):
+        out = np.empty_like(np.asarray(t_lost, dtype=float))
+        for m, (t, cum, dur) in enumerate(grids):
+            out[:, m] = np.interp(dur - t_lost[:, m], t, cum)
+        return out
+
+    return lengths
 
 
 def _as_gain_matrix(gains) -> np.ndarray:
@@ -165,11 +187,13 @@ class Simulator:
     Parameters are those of :func:`simulate`; besides, ``plants`` gives each
     scenario (each case) its own :class:`~smc_tune.model.plant.PlantConfig` (default:
     ``config.plant`` for all) and ``keys`` the key of its random draws
-    (default: a hash of its name), so that every gain vector meets the same draws.
+    (default: a hash of its name), so that every gain vector meets the same draws; ``waiting`` compiles the
+    kernel for a reference that waits even when ``config`` has none (a search that sets it per candidate).
     """
 
     def __init__(self, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
-                 n_threads: int = 2, seed: int = 0, plants=None, keys=None, lidar: str = "auto"):
+                 n_threads: int = 2, seed: int = 0, plants=None, keys=None, lidar: str = "auto",
+                 waiting: bool = False):
         cfg = config or SimConfig()
         scs = [load_scenario(s) for s in (scenarios if isinstance(scenarios, (list, tuple)) else [scenarios])]
         if not scs:
@@ -186,7 +210,7 @@ class Simulator:
         self.plants = list(plants) if plants is not None else None
         self.keys = list(keys) if keys is not None else None
         try:
-            self.layout = Layout(Structure.of(cfg, n_box, n_circ, self.plants, lidar=lidar))
+            self.layout = Layout(Structure.of(cfg, n_box, n_circ, self.plants, lidar=lidar, waiting=waiting))
         except ValueError as exc:
             raise InputError(str(exc)) from None
         pl = self.plants or [cfg.plant]
@@ -200,6 +224,7 @@ class Simulator:
         self.engine_name = engine
         self.n_threads = n_threads
         self._engine = self._traced = None
+        self._ref_lengths = None
 
     @property
     def names(self) -> tuple:
@@ -267,7 +292,10 @@ class Simulator:
         except ValueError as exc:
             raise InputError(str(exc)) from None
         wall = time.perf_counter() - t0
-        metrics = _finalize(L, Z, B, M, [sc.duration for sc in self.scenarios])
+        if self._ref_lengths is None:
+            rates = [p.physics_hz(self.config.controller.control_rate) for p in (self.plants or [self.config.plant] * M)]
+            self._ref_lengths = reference_lengths(self.scenarios, rates)
+        metrics = _finalize(L, Z, B, M, [sc.duration for sc in self.scenarios], self._ref_lengths)
         if stop is not None and not traces:
             metrics["stopped"] = eng.stopped.reshape(B, M).astype(float)
             metrics["raced"] = eng.raced.reshape(B, M).astype(float)
@@ -278,6 +306,7 @@ class Simulator:
     def __getstate__(self):
         d = dict(self.__dict__)
         d["_engine"] = d["_traced"] = None  # compiled functions are reloaded (from the disk cache) per process
+        d["_ref_lengths"] = None  # (a closure: made again where it is needed)
         return d
 
 

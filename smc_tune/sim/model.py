@@ -181,6 +181,7 @@ class Structure:
     slip_random: bool = False
     drop: bool = False
     lat_jitter: bool = False  #: per-message latency jitter (cmd_vel, scans) exists
+    wait: bool = False  #: a reference that waits can occur (else its clock is the time itself)
     q_cmd: int = 1  #: capacity of the cmd_vel queue
     q_odom: int = 1
     q_scan: int = 1
@@ -188,12 +189,14 @@ class Structure:
     """> 0: the smooth avoidance blend of :func:`~smc_tune.model.controller.law_update` (gradients only)."""
 
     @classmethod
-    def of(cls, cfg: SimConfig, n_box: int, n_circle: int, plants=None, lidar: str = "auto") -> "Structure":
+    def of(cls, cfg: SimConfig, n_box: int, n_circle: int, plants=None, lidar: str = "auto",
+           waiting: bool = False) -> "Structure":
         """The structure that covers ``cfg`` with every plant of ``plants`` (default: ``cfg.plant``).
 
         ``lidar``: ``raycast`` casts every beam of the sector one by one (range
         noise needs it: ``auto`` takes it then), ``geometric`` uses the exact
-        geometric query of :mod:`smc_tune.model.lidar`.
+        geometric query of :mod:`smc_tune.model.lidar`.  ``waiting``: a search may set a reference that waits
+        per candidate (the configuration's ``avoidance.wait`` counts too).
         """
         cs, lid = cfg.controller, cfg.lidar
         plants = list(plants) if plants else [cfg.plant]
@@ -239,6 +242,7 @@ class Structure:
                    slip_random=any(p.slip_sigma > 0 for p in plants),
                    drop=any(p.scan_drop > 0 for p in plants),
                    lat_jitter=any(p.cmd_latency_jitter > 0 or p.scan_latency_jitter > 0 for p in plants),
+                   wait=bool(waiting) or (cs.avoidance.enabled and cs.avoidance.wait != "off"),
                    q_cmd=q_cmd, q_odom=q_odom, q_scan=q_scan)
 
 
@@ -293,7 +297,7 @@ METRIC_STATE = ("ise_x", "ise_y", "ise_ox", "ise_oy", "iae", "itae", "emax", "ss
                 "tv_w", "up", "wp", "t_avoid", "n_avoid", "clear_min", "collided", "t_col", "x_col", "y_col",
                 "diverged", "t_div",
                 # the reference's held time; settled ISE; robot's and reference's path; rejoin; w's sign switches
-                "t_lost", "ise_tr", "path_r", "path_d", "rj_on", "rj_cur", "rj_max", "w_sw")
+                "t_lost", "ise_tr", "path_r", "rj_on", "rj_cur", "rj_max", "w_sw")
 OSC_STATE = tuple(f"{n}_{ax}" for ax in "xy" for n in ("C", "S"))
 SCAN_ACC = ("sa_d", "sa_th", "sa_b", "sa_n")
 
@@ -886,17 +890,21 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
     feat = scan if scan is not None else tuple(_newest(ops, st, "sq_", SCAN_PAYLOAD, S.q_scan, tau))
     # The reference at tau on its own clock (t less the time it lost waiting): the oscillators hold it
     # there (turned by w j under jitter, at the clock's rate); it moves at that rate.
-    rate = reference_rate(ops, P, reference_runs(ops, P, st["t_wait"], st["mode"]))
-    t_ref = tau - st["t_lost"] - (1.0 - rate) * j
+    if S.wait:
+        rate = reference_rate(ops, P, reference_runs(ops, P, st["t_wait"], st["mode"]))
+        t_ref = tau - st["t_lost"] - (1.0 - rate) * j
+    else:
+        rate, t_ref = None, tau
     hd, vd = [], []
     for ax in "xy":
         C, S_ = st[f"C_{ax}"], st[f"S_{ax}"]
         if S.jitter:
-            wj = getattr(P, f"w_{ax}") * j * rate
+            wj = getattr(P, f"w_{ax}") * j * (rate if S.wait else 1.0)
             cj, sj = ops.cos(wj), ops.sin(wj)
             C, S_ = C * cj - S_ * sj, S_ * cj + C * sj
         hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * C)
-        vd.append(rate * (getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * S_))
+        v = getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * S_
+        vd.append(rate * v if S.wait else v)
     ex, ey = hd[0] - (xo + P.a * co), hd[1] - (yo + P.a * so)
     if S.jitter:
         dt = ops.where(k < 0.5, P.dt, tau - st["t_prev"])
@@ -1007,13 +1015,15 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
         clr = x * 0.0 + BIG_RANGE
 
     # Metrics of the instant t (the wheels then act over [t, t + dtp)), against the reference on its clock.
-    runs = reference_runs(ops, P, st["t_wait"], st["mode"])
-    rate = reference_rate(ops, P, runs)
-    t_ref = t - st["t_lost"]
-    hd, vd = [], []
+    if S.wait:
+        runs = reference_runs(ops, P, st["t_wait"], st["mode"])
+        rate = reference_rate(ops, P, runs)
+        t_ref = t - st["t_lost"]
+    else:
+        t_ref = t
+    hd = []
     for ax in "xy":
         hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * st[f"C_{ax}"])
-        vd.append(getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * st[f"S_{ax}"])
     ex, ey = hd[0] - (x + P.a * c), hd[1] - (y + P.a * s)
     e2 = ex * ex + ey * ey
     en = ops.sqrt(e2)
@@ -1022,9 +1032,9 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
     new["ise_y"] = st["ise_y"] + wdt * (ey * ey)
     calm = settled(ops, st["t_wait"])
     new["ise_tr"] = st["ise_tr"] + wdt * calm * e2
-    new["t_lost"] = st["t_lost"] + live * dtp * (1.0 - rate)
+    if S.wait:
+        new["t_lost"] = st["t_lost"] + live * dtp * (1.0 - rate)
     new["path_r"] = st["path_r"] + wdt * ops.fabs(u_t)
-    new["path_d"] = st["path_d"] + wdt * rate * ops.sqrt(vd[0] * vd[0] + vd[1] * vd[1])
     # Rejoined: back within REJOIN_RADIUS after an episode, not avoiding; the longest time it took.
     rj = st["rj_on"] * live
     back = rj * (1.0 - st["mode"]) * ops.as_float(en < REJOIN_RADIUS)
@@ -1068,8 +1078,10 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
     # Oscillators advance by one physics step (at the slower rate while the reference waits).
     for ax in "xy":
         Cq, Sq = st[f"C_{ax}"], st[f"S_{ax}"]
-        rc = ops.where(runs > 0.5, getattr(P, f"rc_{ax}"), getattr(P, f"rcw_{ax}"))
-        rs = ops.where(runs > 0.5, getattr(P, f"rs_{ax}"), getattr(P, f"rsw_{ax}"))
+        rc, rs = getattr(P, f"rc_{ax}"), getattr(P, f"rs_{ax}")
+        if S.wait:
+            rc = ops.where(runs > 0.5, rc, getattr(P, f"rcw_{ax}"))
+            rs = ops.where(runs > 0.5, rs, getattr(P, f"rsw_{ax}"))
         new[f"C_{ax}"] = Cq * rc - Sq * rs
         new[f"S_{ax}"] = Sq * rc + Cq * rs
     new["kp"] = st["kp"] + 1.0

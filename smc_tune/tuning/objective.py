@@ -521,7 +521,7 @@ class Objective:
         self.threads = n_threads if callable(n_threads) else None
         n_threads = n_threads() if callable(n_threads) else n_threads
         self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine, plants=plants,
-                             keys=keys)
+                             keys=keys, waiting="wait" in space.categorical)
         self.n_evaluations = 0
         #: (racing, with ``spec.race`` and ``stop_early``) the best feasible J so far: a candidate whose cost
         #: passes it stops.  The search's :class:`~smc_tune.tuning.optimize.Tracker` sets it before each batch.
