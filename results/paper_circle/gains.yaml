@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 7ca879a72d0463e5e4854580156dd8d1dfe9902476a39845b09112ed720e5ae6
 # toolkit_version: 0.1.0
-# date: 2026-12-17T21:48:47+00:00
+# date: 2026-12-17T22:10:38+00:00
 # result: cma-es
 # method: cma-es
 # seed: 0

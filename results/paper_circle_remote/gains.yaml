@@ -3,7 +3,7 @@
 # study: paper_circle_remote
 # study_file_sha256: 9021ba4853de2249fcb74e0e80d9fba92baf71c1c8dbc6ceda9939d24b3847b5
 # toolkit_version: 0.1.0
-# date: 2026-12-17T21:51:28+00:00
+# date: 2026-12-17T22:12:36+00:00
 # result: cma-es
 # method: cma-es
 # seed: 0
