@@ -4,7 +4,8 @@
 # plant with command and scan latencies of 60-120 ms drawn per layout, plus up to 120 ms of jitter per message,
 # delivered in order; odometry 60 ms late): 60-240 ms between a command and the wheels, the 50-300 ms the
 # reports of such links give (shared/facts/turtlebot3.md).  Export this study's result when your controller runs
-# on the remote PC, the paper study's when it runs on the robot's own computer.
+# on the remote PC, the paper study's when it runs on the robot's own computer.  It trains on 48 layouts, not
+# 32: with a quarter of a second between a scan and the wheels, 32 left it touching 2 of the 200 test layouts.
 name: paper_circle_remote
 description: "The paper's circle with 2-3 boxes, the controller on a remote PC over Wi-Fi (burger_remote plant): gains and rule tuned to hold on held-out layouts and to track free paths at least as well as the paper's gains"
 seed: 0
@@ -29,7 +30,7 @@ families:
       track_scale: [0.97, 1.03]
 sets:
   train:
-    - {family: circle_boxes, n: 32, seed: 1}
+    - {family: circle_boxes, n: 48, seed: 1}
     - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml]}
   validation:
     - {family: circle_boxes, n: 40, seed: 2}

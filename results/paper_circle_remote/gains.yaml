@@ -1,25 +1,25 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 run <pkg> <node> --ros-args --params-file gains.yaml
 # study: paper_circle_remote
-# study_file_sha256: 9021ba4853de2249fcb74e0e80d9fba92baf71c1c8dbc6ceda9939d24b3847b5
+# study_file_sha256: ab3dda3e3ff302057e033c2301cce55c8f24cc84c0a5e13fca55efd100789b8b
 # toolkit_version: 0.1.0
-# date: 2026-12-17T22:12:36+00:00
+# date: 2026-12-17T22:29:44+00:00
 # result: cma-es
 # method: cma-es
-# seed: 0
-# run: cma-es#0
+# seed: 1
+# run: cma-es#1
 # plant_profile: burger_remote
-# train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/4
+# train_contacts: circle_boxes (seed 1) 0/48, fixed scenarios 0/4
 # validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/1
-# test_contacts: circle_boxes (seed 3) 2/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1
+# test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1
 # gate: passes validation
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 1.0269739676794085
-    lambda_i: 0.5618035535190168
-    lambda_d: 0.05917594650796202
-    k: 0.0026724381680012185
+    lambda_p: 0.831737308716605
+    lambda_i: 0.42506967389989037
+    lambda_d: 0.06952608908994884
+    k: 0.002378046937895245
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,15 +31,15 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.3763941846236994
+      r_o: 0.35377517140161047
       u_avoid: 0.0
-      w_avoid: 1.0135406627385843
+      w_avoid: 0.6690732601645084
       sector_deg: 180.0
       invalid: ignore
-      release: 0.395585488533199
+      release: 0.35377517140161047
       hold_time: 0.0
       turn: left
-      wait: after
+      wait: 'off'
       wait_rate: 0.5
       settle_time: 2.0
     reference:
