@@ -95,3 +95,28 @@ def test_a_categorical_coordinate_rounds_to_the_index_of_a_choice():
     assert s.to_y(c)[-1] == 0.0 and s.candidate(s.to_y(c)).rule == {"r_o": 0.2, "turn": "left"}
     with pytest.raises(ValueError, match="unknown categorical"):
         SearchSpace(WIDE, categorical=("colour",))
+
+
+def test_a_mixed_space_takes_the_choices_its_variants_take_and_the_simulator_reads_the_global_index():
+    from smc_tune.tuning.space import CATEGORIES, SearchSpace
+
+    b = {"lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0), "k": (1e-4, 0.5),
+         "r_o": (0.12, 0.5)}
+    sp = SearchSpace(b, categorical={"turn": ("left", "away"), "wait": ("off", "during")})
+    assert sp.choices["wait"] == ("off", "during") and sp.bounds["wait"] == (0.0, 1.0)
+    # Local index 1 of wait is "during", the simulator's index 2 (CATEGORIES' order).
+    assert sp.sim_values("wait", np.array([0.0, 1.0])).tolist() == [0.0, float(CATEGORIES["wait"].index("during"))]
+    assert sp.sim_values("r_o", np.array([0.3])).tolist() == [0.3]
+    c = sp.candidate(np.array([0.0, 0.0, -5.0, -3.0, 0.5, 1.0, 1.0]))
+    assert c.rule["turn"] == "away" and c.rule["wait"] == "during"
+    with pytest.raises(ValueError, match="at least two"):
+        SearchSpace(b, categorical={"wait": ("off",)})
+
+
+def test_mixed_categories_are_what_the_variants_differ_in():
+    from smc_tune.study.schema import VariantSpec, mixed_categories
+
+    vs = [VariantSpec(name="a", turn="left", wait="off", reverse=False),
+          VariantSpec(name="b", turn="away", wait="after", reverse=False)]
+    assert mixed_categories(vs) == {"turn": ("left", "away"), "wait": ("off", "after")}
+    assert mixed_categories(vs[:1]) == {}

@@ -139,3 +139,12 @@ def test_wait_settings_are_checked():
         AvoidanceSettings(settle_time=-1.0)
     with pytest.raises(ValueError, match="wait must be one of off, after, during"):
         AvoidanceSettings(wait=True)
+
+
+def test_the_reference_length_is_its_arc_length_up_to_the_clock_it_reached():
+    from smc_tune.sim import reference_lengths
+
+    sc = load_scenario("paper_circle_free")  # a circle of 0.5 m at 0.1 rad/s: 0.05 m/s
+    f = reference_lengths([sc], [100.0])
+    out = f(np.array([[0.0], [10.0], [sc.duration]]))
+    np.testing.assert_allclose(out[:, 0], [0.05 * 90.0, 0.05 * 80.0, 0.0], atol=1e-9)

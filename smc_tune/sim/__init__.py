@@ -23,7 +23,8 @@ from .model import CLEARANCE_CAP, METRICS, Layout, SimConfig, Structure
 DIVERGED_VALUE = 1.0e12
 """Finite stand-in for a metric that a diverged rollout made non-finite."""
 
-__all__ = ["simulate", "Simulator", "StopRule", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs"]
+__all__ = ["simulate", "Simulator", "StopRule", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs",
+           "reference_lengths"]
 
 #: What each metric means (units in brackets).
 metric_docs = {
