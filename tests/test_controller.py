@@ -52,23 +52,12 @@ def test_lyapunov_function_decreases_to_the_discretisation_band():
 
 def test_deployable_controller_gives_the_simulators_commands():
     # Replay a simulated run (with beams cast, as a robot would see them) through SMCController.
-    from smc_tune.model.lidar import LidarConfig, raycast, sensor_pose
     from smc_tune.model.scenario import load_scenario
 
-    sc = load_scenario("paper_circle")
-    cfg = SimConfig()
-    g = Gains(1.0, 0.5, 1e-6, 0.01)
-    res = simulate([g], [sc], cfg, engine="numpy", traces=True)
-    tr = {k: v[0, 0] for k, v in res.traces.items()}
-    ctrl = SMCController(g, cfg.controller, reference=sc.reference_fn())
-    lid = LidarConfig()
-    scan = None
+    from sim_replay import replay
+
     n_avoid = 0
-    for k in range(len(tr["t"])):
-        if k % round(cfg.controller.control_rate / cfg.plant.scan_rate) == 0:
-            sx, sy = sensor_pose(tr["x"][k], tr["y"][k], tr["c"][k], tr["s"][k], lid.offset_x)
-            scan = raycast([sx], [sy], [tr["psi"][k]], sc.obstacle_list(), lid)[0]
-        u, w = ctrl.step(tr["t"][k], (tr["x"][k], tr["y"][k], tr["psi"][k]), scan)
+    for k, tr, (u, w), ctrl in replay(Gains(1.0, 0.5, 1e-6, 0.01), load_scenario("paper_circle"), SimConfig()):
         assert u == pytest.approx(tr["u_cmd"][k], abs=1e-9)
         assert w == pytest.approx(tr["w_cmd"][k], abs=1e-9)
         n_avoid += ctrl.avoiding

@@ -146,6 +146,13 @@ def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
     ({"objective": {"max_track_ratio": 0}}, "objective.max_track_ratio must be > 0"),
     ({"objective": {"search_ratio_tighten": 1.5}}, "objective.search_ratio_tighten must be in [0, 1)"),
     ({"start": "free_paths", "scenarios": {"train": ["line_obstacle"]}}, "start free_paths needs an obstacle-free"),
+    ({"objective": {"race": 1}}, "objective.race must be true or false, got 1"),
+    ({"objective": {"min_progress": 2.0}}, "objective.min_progress must be in (0, 1]"),
+    ({"config": {"controller": {"reverse": "no"}}}, "controller.reverse must be true or false"),
+    ({"config": {"controller": {"avoidance": {"enabled": "yes"}}}}, "controller.avoidance.enabled must be true"),
+    ({"config": {"controller": {"avoidance": {"wait": "soon"}}}}, "avoidance.wait: Input should be 'off', 'after' or 'during'"),
+    ({"config": {"plant": {"scan_latency_jitter": 2.0}}}, "plant.scan_latency_jitter must be in"),
+    ({"optimizers": [{"method": "casadi", "options": {"surrogate": "some"}}]}, "option surrogate"),
 ])
 def test_bad_studies_fail_cleanly_and_write_nothing(tmp_path, patch, needle):
     p = _write(tmp_path, {**SMALL, **patch})

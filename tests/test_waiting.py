@@ -1,14 +1,13 @@
 """A reference that waits, the settle window and the detour metrics, against closed forms and the traces."""
 
-import math
-
 import numpy as np
 import pytest
 
-from smc_tune.model.controller import AvoidanceSettings, ControllerSettings, Gains, SMCController
-from smc_tune.model.lidar import LidarConfig, raycast, sensor_pose
+from smc_tune.model.controller import AvoidanceSettings, ControllerSettings, Gains
 from smc_tune.model.scenario import load_scenario
 from smc_tune.sim import SimConfig, Simulator, simulate
+
+from sim_replay import replay
 
 PAPER = Gains(1.0, 0.5, 1e-6, 0.01)
 RULE = dict(r_o=0.35, release=0.35, u_avoid=0.011, w_avoid=0.28)
@@ -115,16 +114,8 @@ def test_the_deployable_controller_waits_as_the_simulator_does(wait):
     # Replay the simulated run through SMCController: same commands, same held clock.
     sc = load_scenario("paper_circle")
     cfg = _cfg(wait=wait, wait_rate=0.3, settle_time=1.0)
-    res = simulate([PAPER], [sc], cfg, engine="numpy", traces=True)
-    tr = {k: v[0, 0] for k, v in res.traces.items()}
-    ctrl = SMCController(PAPER, cfg.controller, reference=sc.reference_fn())
-    lid = LidarConfig()
-    scan, held = None, 0
-    for k in range(len(tr["t"])):
-        if k % round(cfg.controller.control_rate / cfg.plant.scan_rate) == 0:
-            sx, sy = sensor_pose(tr["x"][k], tr["y"][k], tr["c"][k], tr["s"][k], lid.offset_x)
-            scan = raycast([sx], [sy], [tr["psi"][k]], sc.obstacle_list(), lid)[0]
-        u, w = ctrl.step(tr["t"][k], (tr["x"][k], tr["y"][k], tr["psi"][k]), scan)
+    held = 0
+    for k, tr, (u, w), ctrl in replay(PAPER, sc, cfg):
         assert u == pytest.approx(tr["u_cmd"][k], abs=1e-7)
         assert w == pytest.approx(tr["w_cmd"][k], abs=1e-7)
         assert ctrl.reference_time == pytest.approx(tr["t_ref"][k], abs=1e-9)

@@ -3,12 +3,12 @@
 # study: paper_circle
 # study_file_sha256: 7ca879a72d0463e5e4854580156dd8d1dfe9902476a39845b09112ed720e5ae6
 # toolkit_version: 0.1.0
-# date: 2026-12-17T22:10:38+00:00
+# date: 2026-12-17T22:42:53+00:00
+# plant_profile: burger
 # result: cma-es
 # method: cma-es
 # seed: 0
 # run: cma-es#0
-# plant_profile: burger
 # train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/4
 # validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/1
 # test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1

@@ -3,12 +3,12 @@
 # study: paper_circle_remote
 # study_file_sha256: ab3dda3e3ff302057e033c2301cce55c8f24cc84c0a5e13fca55efd100789b8b
 # toolkit_version: 0.1.0
-# date: 2026-12-17T22:29:44+00:00
+# date: 2026-12-17T22:42:55+00:00
+# plant_profile: burger_remote
 # result: cma-es
 # method: cma-es
 # seed: 1
 # run: cma-es#1
-# plant_profile: burger_remote
 # train_contacts: circle_boxes (seed 1) 0/48, fixed scenarios 0/4
 # validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/1
 # test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1

@@ -49,22 +49,27 @@ def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2
     if not passed and not force:
         raise InputError(f"{row.name} fails the {gate_set} set ({row.gate.reason}): it is not exported; "
                          f"--force exports it anyway")
-    settings = with_rule(result.config.controller_settings(), row.rule or {})
-    ref = result.reference
-    flat = parameters_of(Gains(**row.gains), settings, ref.coefficients, ref.start)
-
     def counts(set_name):
         return ", ".join(f"{lb} {p.collisions}" for lb, p in row.scores(set_name).items()) or "-"
 
-    prov = {"study": result.study, "study_file_sha256": result.file_sha256,
-            "toolkit_version": __version__,
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "result": row.name, "method": getattr(row, "method", ""), "seed": getattr(row, "seed", ""),
-            "run": getattr(row, "run", ""), "plant_profile": Path(str(result.config.profile)).stem,
-            "train_contacts": counts("train"), "validation_contacts": counts("validation"),
-            "test_contacts": counts("test"),
+    prov = {"result": row.name, "method": getattr(row, "method", ""), "seed": getattr(row, "seed", ""),
+            "run": getattr(row, "run", ""), "train_contacts": counts("train"),
+            "validation_contacts": counts("validation"), "test_contacts": counts("test"),
             "gate": (f"passes {gate_set}" if passed else f"FAILS {gate_set}, exported with --force: "
-                     f"{row.gate.reason if row.gate else 'not gated'}"),
+                     f"{row.gate.reason if row.gate else 'not gated'}")}
+    return _write(result, results_dir, row.gains, row.rule, prov, fmt, node, out)
+
+
+def _write(result, results_dir: Path, gains: dict, rule: dict | None, provenance: dict, fmt: str, node: str,
+           out) -> Path:
+    """The parameter file of ``gains`` under ``rule`` (the study's settings and reference), with the study's
+    provenance and ``provenance``'s lines."""
+    settings = with_rule(result.config.controller_settings(), rule or {})
+    ref = result.reference
+    flat = parameters_of(Gains(**gains), settings, ref.coefficients, ref.start)
+    prov = {"study": result.study, "study_file_sha256": result.file_sha256, "toolkit_version": __version__,
+            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "plant_profile": Path(str(result.config.profile)).stem, **provenance,
             "reference": "of the training scenario: " + ref.scenario}
     if out is None:
         out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")
@@ -84,18 +89,7 @@ def _export_point(result, results_dir: Path, pick: int, fmt: str, node: str, out
     if not p.passed and not force:
         raise InputError(f"point {pick} ({p.name}) fails the {gate_set} set ({p.contacts} contacts or another "
                          f"constraint): it is not exported; --force exports it anyway")
-    settings = with_rule(result.config.controller_settings(), p.rule or {})
-    ref = result.reference
-    flat = parameters_of(Gains(**p.gains), settings, ref.coefficients, ref.start)
-    prov = {"study": result.study, "study_file_sha256": result.file_sha256, "toolkit_version": __version__,
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "result": f"trade-off point {pick}: {p.name}" + (" (on the front)" if p.on_front else ""),
-            "plant_profile": Path(str(result.config.profile)).stem,
+    prov = {"result": f"trade-off point {pick}: {p.name}" + (" (on the front)" if p.on_front else ""),
             f"{gate_set}_contacts": p.contacts, "test_contacts": "not scored (check it: smc-tune check)",
-            "gate": (f"passes {gate_set}" if p.passed else f"FAILS {gate_set}, exported with --force"),
-            "reference": "of the training scenario: " + ref.scenario}
-    if out is None:
-        out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")
-    if fmt == "ros2":
-        return write_ros2(out, flat, node=node, provenance=prov)
-    return write_json(out, flat, provenance=prov)
+            "gate": (f"passes {gate_set}" if p.passed else f"FAILS {gate_set}, exported with --force")}
+    return _write(result, results_dir, p.gains, p.rule, prov, fmt, node, out)

@@ -214,11 +214,16 @@ def _free_cases(run: Run) -> list:
     return list(seen.values())
 
 
+def _checks(run: Run) -> list:
+    """``[(set name, parts), ...]`` a search's candidates are scored on in its own task: validation, train."""
+    return ([("validation", run.sets["validation"])] if run.sets["validation"] else []) + \
+        [("train", run.sets["train"])]
+
+
 def _search_tasks(run: Run, x0=None) -> dict:
     """Every optimizer under every rule variant and seed, each followed by its candidates' validation."""
     study, spec = run.study, run.study.spec
-    checks = ([("validation", run.sets["validation"])] if run.sets["validation"] else []) + \
-        [("train", run.sets["train"])]
+    checks = _checks(run)
     n = len(run.train_cases)
     tasks = {}
     for o in spec.optimizers:
@@ -306,8 +311,7 @@ def _polish_phase(run: Run, chosen: dict) -> list:
     candidates' validation; their search results (empty when the study has none, or a source chose nothing)."""
     study, spec = run.study, run.study.spec
     rows = {o.name: o for o in chosen["optimizers"]}
-    checks = ([("validation", run.sets["validation"])] if run.sets["validation"] else []) + \
-        [("train", run.sets["train"])]
+    checks = _checks(run)
     tasks = {}
     for o in spec.optimizers:
         src = rows.get(o.polish) if o.polish else None

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
+import typing
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
@@ -14,7 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
-from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains, with_rule
+from ..model.controller import GAIN_NAMES, ControllerSettings, Gains, with_rule
 from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig, check_plant_fields, load_profile
@@ -71,12 +73,31 @@ def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
     return v
 
 
+def _true_booleans(cls, raw, where: str):
+    """Refuse a non-boolean where a record's boolean field is (pydantic would read ``"no"`` or ``1`` as one), in
+    ``raw`` and its nested records; ``raw`` as given."""
+    if isinstance(raw, dict) and dataclasses.is_dataclass(cls):
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.name not in raw:
+                continue
+            t = hints.get(f.name)
+            if t is bool and not isinstance(raw[f.name], bool):
+                raise ValueError(f"{where}.{f.name} must be true or false, got {raw[f.name]!r}")
+            if isinstance(t, type) and dataclasses.is_dataclass(t):
+                _true_booleans(t, raw[f.name], f"{where}.{f.name}")
+    return raw
+
+
 class ConfigSpec(_Strict):
     profile: str = "burger"  #: plant profile: a shipped name (smc_tune/model/profiles) or a YAML path
     plant: dict[str, Any] = {}  #: fields of the profile's PlantConfig to change
     robot: RobotConfig = RobotConfig()
     lidar: LidarConfig = LidarConfig()
     controller: ControllerSettings = ControllerSettings()
+
+    _controller_booleans = field_validator("controller", mode="before")(
+        lambda cls, v: _true_booleans(ControllerSettings, v, "controller"))
 
     @field_validator("plant")
     @classmethod
@@ -328,6 +349,9 @@ class StudySpec(_Strict):
     optimizers: list[OptimizerSpec] = Field(min_length=1)
     sweeps: list[SweepSpec] = []
     analysis: AnalysisSpec = AnalysisSpec()
+
+    _objective_booleans = field_validator("objective", mode="before")(
+        lambda cls, v: _true_booleans(CostSpec, v, "objective"))
 
     @model_validator(mode="before")
     @classmethod

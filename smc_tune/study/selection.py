@@ -78,26 +78,20 @@ def front_point(index: int, name: str, gains: dict, rule: dict, scores: dict, pa
     """A :class:`~smc_tune.study.result.FrontPoint`'s fields from a row's or candidate's part scores on the gate's
     set (``on_front`` left False: :func:`non_dominated` over the passing points sets it)."""
     parts = list(scores.values())
+    obstacle = [p for p in parts if _finite(p.avoid_per_obstacle)]
 
-    def pick(attr, how):
-        vals = [getattr(p, attr) for p in parts if getattr(p, attr) is not None and math.isfinite(getattr(p, attr))]
+    def pick(attr, how, among=parts):
+        vals = [getattr(p, attr) for p in among if _finite(getattr(p, attr))]
         return float(how(vals)) if vals else None
-
-    obstacle = [p for p in parts if p.avoid_per_obstacle is not None and math.isfinite(p.avoid_per_obstacle)]
-    fam = [p.ise_mean for p in obstacle if p.ise_mean is not None and math.isfinite(p.ise_mean)]
-
-    def on_obstacles(attr):
-        vals = [getattr(p, attr) for p in obstacle if _finite(getattr(p, attr))]
-        return float(np.mean(vals)) if vals else None
 
     n_col = sum(int(p.n_collided) for p in parts)
     n = sum(int(p.n_cases) for p in parts)
     return dict(index=index, name=name, gains=dict(gains), rule=dict(rule or {}), passed=bool(passed), on_front=False,
-                contacts=f"{n_col}/{n}", free_track=pick("track_ratio", max), family_ise=float(np.mean(fam)) if fam else None,
+                contacts=f"{n_col}/{n}", free_track=pick("track_ratio", max), family_ise=pick("ise_mean", np.mean, obstacle),
                 clearance_p5=None if any(p.n_collided > 0 and not _finite(p.clearance_p5) for p in parts)
                 else pick("clearance_p5", min), chattering=pick("smooth_ratio", max),
-                switch_ratio=pick("switch_ratio", max), toggles=on_obstacles("avoid_per_obstacle"),
-                w_rate_obstacles=on_obstacles("tv_w_rate"), extra_path=pick("extra_path", np.mean),
+                switch_ratio=pick("switch_ratio", max), toggles=pick("avoid_per_obstacle", np.mean, obstacle),
+                w_rate_obstacles=pick("tv_w_rate", np.mean, obstacle), extra_path=pick("extra_path", np.mean),
                 rejoin_time=pick("rejoin_time", np.mean), progress_min=pick("progress_min", min),
                 objective=set_objective(scores) if parts else None)
 
