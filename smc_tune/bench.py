@@ -140,6 +140,236 @@ def _engines_agree(cfg, sc) -> bool:
     return all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
 
 
+def study_workload(path="studies/paper_circle.yaml", results=None):
+    """The rollouts a study's search runs: its training cases on its plant, with its result's gains and rule.
+
+    Returns ``(name -> (scenarios, plants, keys), SimConfig, gains (4,), what)``: the training cases split into
+    those with obstacles (``family``) and the obstacle-free ones (``free``), the study's configuration with the
+    rule of its exported result (``results``, default ``results/<name>``; without one, the study's own rule and
+    the paper's gains), and a line saying which gains these are.
+    """
+    study = load_study(path)
+    folder = Path(results) if results else Path("results") / study.name
+    rule, gains, what = None, np.array(PAPER_GAINS), "the paper's gains, the study's rule (no result found)"
+    if (folder / "summary.json").exists():
+        res = load_result(folder)
+        row = res.best_row
+        if row is not None:
+            rule, gains, what = dict(row.rule), row.gains_array(), f"the exported result of {folder} ({row.name})"
+    cfg = study.spec.sim_config(rule=rule)
+    cases = [c for _, part in study.sets["train"] for c in part]
+    groups = {"family": [c for c in cases if c.scenario.obstacle_list()],
+              "free": [c for c in cases if not c.scenario.obstacle_list()]}
+    return ({k: ([c.scenario for c in v], [c.plant for c in v], [c.key for c in v]) for k, v in groups.items() if v},
+            cfg, np.asarray(gains, dtype=float), what)
+
+
+def _steps_run(layout, Z0, Z) -> float:
+    """Physics steps the rollouts actually ran (a rollout that ended early counts its steps until then)."""
+    k = layout.si["kp"]
+    return float(np.sum(Z[k] - Z0[k]))
+
+
+def per_step(path="studies/paper_circle.yaml", results=None, candidates: int = 4, repeats: int = 3,
+             threads: int = 2, out=sys.stdout) -> dict:
+    """Nanoseconds per physics step per core of the compiled kernel on a study's own workload.
+
+    ``candidates`` gain rows (the result's, the others within 5 % of it, as a search's population spreads) on
+    each training case; single-thread and ``threads``-thread runs alternate ``repeats`` times and the fastest of
+    each counts.  Only the steps the rollouts ran are counted (a contact ends a rollout).  Per core: the
+    single-thread time over the steps; with ``threads`` the wall time times the threads over the steps (what
+    the cores cost together, not a per-core cost when they share a physical core).
+    """
+    groups, cfg, g0, what = study_workload(path, results)
+    rng = np.random.default_rng(0)
+    G = np.vstack([g0] + [g0 * rng.uniform(0.95, 1.05, 4) for _ in range(max(0, candidates - 1))])
+    rows = {}
+    for name, (scs, plants, keys) in groups.items():
+        sim = Simulator(scs, cfg, engine="casadi", n_threads=1, plants=plants, keys=keys)
+        L = sim.layout
+        Pm = L.param_matrix(G, sim.config, sim.scenarios, None, plants=sim.plants, keys=sim.keys, seed=sim.seed)
+        Z0 = L.initial_state(sim.scenarios, G.shape[0], sim.config, sim.plants)
+        eng = sim._get_engine(False)
+        eng.run(Z0, Pm, sim.n_steps)  # (compile or load the kernel)
+        best = {1: math.inf, threads: math.inf}
+        for _ in range(repeats):
+            for n in (1, threads):
+                eng.n_threads = n
+                t0 = time.perf_counter()
+                Z = eng.run(Z0, Pm, sim.n_steps)
+                best[n] = min(best[n], time.perf_counter() - t0)
+        steps = _steps_run(L, Z0, Z)
+        R = Z0.shape[1]
+        rows[name] = {"rollouts": R, "cases": len(scs), "candidates": G.shape[0], "steps_run": steps,
+                      "steps_scheduled": float(R * sim.n_steps), "ns_per_step_1": 1e9 * best[1] / steps,
+                      f"ns_per_step_core_{threads}": 1e9 * best[threads] * threads / steps,
+                      "rollouts_per_s_1": R / best[1], f"rollouts_per_s_{threads}": R / best[threads],
+                      "speedup": best[1] / best[threads], "obstacles": L.S.n_box + L.S.n_circle}
+    print(f"{load_study(path).name}: training cases, {G.shape[0]} gain rows ({what}); compiled kernel, "
+          f"fastest of {repeats} alternating runs", file=out)
+    print(f"{'cases':<8}{'rollouts':>9}{'steps run':>12}{'ns/step 1 thread':>18}{f'ns/step/core {threads} thr.':>22}"
+          f"{'rollouts/s 1':>14}{f'rollouts/s {threads}':>14}{'speed-up':>10}", file=out)
+    for name, r in rows.items():
+        print(f"{name:<8}{r['rollouts']:>9}{r['steps_run']:>12.0f}{r['ns_per_step_1']:>18.1f}"
+              f"{r[f'ns_per_step_core_{threads}']:>22.1f}{r['rollouts_per_s_1']:>14.1f}"
+              f"{r[f'rollouts_per_s_{threads}']:>14.1f}{r['speedup']:>10.2f}", file=out)
+    if "family" in rows and "free" in rows:
+        ratio = rows["family"]["ns_per_step_1"] / rows["free"]["ns_per_step_1"]
+        print(f"obstacles in reach cost x{ratio:.2f} of the obstacle-free cases per step", file=out)
+    return {"study": load_study(path).name, "gains": what, "repeats": repeats, "threads": threads, "rows": rows}
+
+
+#: States each stage is timed on in :func:`stage_profile` (drawn evenly from those where it runs).
+_BATCH = 64
+_GROUPS = 32
+
+
+def stage_profile(path="studies/paper_circle.yaml", results=None, every: int = 7, repeats: int = 3,
+                  out=sys.stdout) -> dict:
+    """Where the compiled kernel's time goes on a study's workload, stage by stage (single thread).
+
+    The states of the training cases with obstacles (the result's gains) are sampled every ``every`` physics
+    steps; each stage of :meth:`~smc_tune.sim.engines.CasadiEngine.stages` is compiled on its own and timed on
+    the sampled states where it runs (the fastest of ``repeats``), and weighted by how often it runs.  What the
+    stages do not account for of the measured cost per step is the kernel's glue: the calls, the copies of the
+    state between stages and the checks of which rollouts still run.
+    """
+    import casadi as ca
+
+    from .sim.engines import CasadiEngine, compile_cached, kernel_cache_dir
+
+    groups, cfg, g0, what = study_workload(path, results)
+    scs, plants, keys = groups["family"]
+    sim = Simulator(scs, cfg, engine="casadi", n_threads=1, plants=plants, keys=keys)
+    L = sim.layout
+    nS, nP = L.n_state, L.n_params
+    G = g0[None, :]
+    Pm = L.param_matrix(G, sim.config, sim.scenarios, None, plants=sim.plants, keys=sim.keys, seed=sim.seed)
+    Z0 = L.initial_state(sim.scenarios, 1, sim.config, sim.plants)
+    # The whole kernel, for the total.
+    eng = sim._get_engine(False)
+    wall = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        Z = eng.run(Z0, Pm, sim.n_steps)
+        wall = min(wall, time.perf_counter() - t0)
+    total = 1e9 * wall / _steps_run(L, Z0, Z)
+    # Sampled states of the running rollouts, from the one-step kernel.
+    one = CasadiEngine(L, n_threads=1, chunk_steps=1)
+    R = Z0.shape[1]
+    a = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
+    b = np.empty_like(a)
+    buf, run = one._mapped_fn(R).buffer()
+    samples = []
+    from .sim.engines import _running
+
+    for k in range(sim.n_steps):
+        buf.set_arg(0, memoryview(a))
+        buf.set_res(0, memoryview(b))
+        run()
+        a, b = b, a
+        if k % every == every - 1:
+            samples.append(a[_running(L, a)].copy())
+    X = np.ascontiguousarray(np.vstack(samples))
+    g = one.stages(ca)
+    # Each stage is timed on exactly its inputs (those it takes in the kernel), prepared beforehand.
+    z = ca.MX.sym("z", nS + nP)
+    zs, pp = z[:nS], z[nS:]
+    fl = g.flags(zs, pp)
+    n_f = 4 * max(1, len(g.parts))
+    fv = ca.MX(ca.repmat(ca.DM([1e3, 0.0, 0.0, 0.0]), n_f // 4, 1))
+    qv = g.publish_id(zs, pp, fv)
+    lv = g.law(fl[0], zs, pp, qv)
+    prep = ca.Function("st_prep", [z], [ca.vertcat(fl, qv, lv)])
+    n_fl, n_q, n_l = fl.numel(), qv.numel(), lv.numel()
+
+    def stage(name, extra, call):
+        """A stage of one row: the state and parameters, then its other inputs (``extra`` values)."""
+        r = ca.MX.sym("r", nS + nP + extra)
+        return ca.Function(name, [r], [call(r[:nS], r[nS:nS + nP], r[nS + nP:])])
+
+    n_c = max(1, len(g.near_idx))
+    funcs = {"flags (which stages run)": (stage("st_flags", 0, lambda x, p, e: g.flags(x, p)), "z"),
+             "control law and rule": (stage("st_law", n_q, lambda x, p, e: g.law_exact(x, p, e)), "zq"),
+             "finished scan queued": (stage("st_publish", n_f, lambda x, p, e: g.publish_exact(x, p, e)), "zf"),
+             "plant, metrics, queues (final)": (stage("st_final", n_f + n_q + n_l + n_c, lambda x, p, e: g.final(
+                 x, p, e[:n_f], e[n_f:n_f + n_q], e[n_f + n_q:n_f + n_q + n_l], e[n_f + n_q + n_l:])), "zfqlc")}
+    n_s = max(1, g.n_slot)
+    for w, ex in enumerate(g.ray_exact):
+        name = f"beams (window {w})" if len(g.ray_exact) > 1 else "beams"
+        if ex.n_in() == 3:
+            funcs[name] = (stage(f"st_ray{w}", n_s, lambda x, p, e, ex=ex: ex(x, p, e)), "zs")
+        else:
+            funcs[name] = (stage(f"st_ray{w}", 0, lambda x, p, e, ex=ex: ex(x, p)), "z")
+    for j, ex in enumerate(g.clearance_exact):
+        funcs[f"exact clearance, obstacle {j}"] = (stage(f"st_clr{j}", 0, lambda x, p, e, ex=ex: ex(x, p)), "z")
+    import hashlib
+
+    mine = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:8]  # (the wrappers are this file's)
+    lib_name = f"smc_stages_{one._key()}_{mine}_{_BATCH}"
+
+    def generate(tmp):
+        cg = ca.CodeGenerator(f"{lib_name}.c", {"with_header": False})
+        cg.add(prep)
+        for f, _ in funcs.values():
+            cg.add(f)
+            zb = ca.MX.sym("z", f.size1_in(0), _BATCH)
+            cg.add(ca.Function(f"{f.name()}_batch", [zb], [f.map(_BATCH, "serial")(zb)]))  # the loop over states in C, as in the kernel
+        cg.generate(str(tmp) + os.sep)
+        return tmp / f"{lib_name}.c"
+
+    from .sim.engines import _CFLAGS
+
+    so = compile_cached(generate, kernel_cache_dir() / f"{lib_name}.so", _CFLAGS, "the stage profile")
+    pre = np.array(ca.external("st_prep", str(so)).map(X.shape[0])(X.T)).T  # (n, flags + q + l)
+    F, Q, Lw = pre[:, :n_fl], pre[:, n_fl:n_fl + n_q], pre[:, n_fl + n_q:]
+    parts = {"z": X, "f": np.tile([1e3, 0.0, 0.0, 0.0], (len(X), n_f // 4)), "q": Q, "l": Lw,
+             "c": np.ones((len(X), n_c)), "s": F[:, g.n_flag:g.n_flag + n_s]}
+    runs = {"flags (which stages run)": np.ones(len(X), bool), "control law and rule": F[:, 0] > 0.5,
+            "finished scan queued": F[:, 1] > 0.5, "plant, metrics, queues (final)": np.ones(len(X), bool)}
+    for w in range(len(g.ray_exact)):
+        runs[f"beams (window {w})" if len(g.ray_exact) > 1 else "beams"] = F[:, 2 + w] > 0.5
+    for j, i in enumerate(g.near_idx):
+        runs[f"exact clearance, obstacle {j}"] = X[:, i] > 0.5
+    rows = []
+    for name, (f, ins) in funcs.items():
+        mask = runs[name]
+        frac = float(mask.mean())
+        ns = 0.0
+        if mask.any():
+            idx = np.flatnonzero(mask)
+            mapped = ca.external(f"{f.name()}_batch", str(so))
+            bf, go = mapped.buffer()
+            res = np.empty((_BATCH, f.size1_out(0)))
+            bf.set_res(0, memoryview(res))
+            # Groups of _BATCH states spread over those where the stage runs, each run until its fastest
+            # (its inputs then in the cache, as a rollout's state is in the kernel): the mean over the groups.
+            per = []
+            for grp in range(_GROUPS):
+                pick = idx[(grp + _GROUPS * np.arange(_BATCH)) * len(idx) // (_GROUPS * _BATCH)]
+                Xs = np.ascontiguousarray(np.hstack([parts[c][pick] for c in ins]))
+                bf.set_arg(0, memoryview(Xs))
+                best = math.inf
+                for _ in range(5 * repeats):
+                    t0 = time.perf_counter()
+                    go()
+                    best = min(best, time.perf_counter() - t0)
+                per.append(best)
+            ns = 1e9 * float(np.mean(per)) / _BATCH
+        rows.append({"stage": name, "runs_in": frac, "ns_per_call": ns, "ns_per_step": ns * frac})
+    staged = sum(r["ns_per_step"] for r in rows)
+    rows.append({"stage": "glue: calls, copies, which rollouts run", "runs_in": 1.0, "ns_per_call": None,
+                 "ns_per_step": max(0.0, total - staged)})
+    print(f"\nwhere the time goes (training cases with obstacles, one thread, {len(X)} sampled states): "
+          f"{total:.1f} ns per physics step", file=out)
+    print(f"{'stage':<42}{'runs in':>9}{'ns per call':>13}{'ns per step':>13}{'share':>8}", file=out)
+    for r in rows:
+        call = f"{r['ns_per_call']:>13.1f}" if r["ns_per_call"] is not None else f"{'':>13}"
+        print(f"{r['stage']:<42}{100 * r['runs_in']:>8.1f}%{call}{r['ns_per_step']:>13.1f}"
+              f"{100 * r['ns_per_step'] / total:>7.1f}%", file=out)
+    return {"ns_per_step": total, "stages": rows}
+
+
 _PROBE = None
 
 
@@ -271,14 +501,22 @@ def _absolute_paths(d: dict, root: str) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m smc_tune.bench", description=__doc__.split("\n")[0])
-    ap.add_argument("what", nargs="?", choices=("sim", "study", "cores"), default="sim",
-                    help="'sim': simulator throughput (default); 'study': the shipped studies at n_jobs 1 and 2; "
-                         "'cores': the compiled kernel in two processes at once against one alone")
+    ap.add_argument("what", nargs="?", choices=("sim", "throughput", "study", "cores"), default="sim",
+                    help="'sim': ns per physics step per core on a study's own workload (default); 'throughput': "
+                         "rollouts/s on the paper circle against the plain-Python loop; 'study': the shipped "
+                         "studies at n_jobs 1 and 2; 'cores': the compiled kernel in two processes at once "
+                         "against one alone")
+    ap.add_argument("--study", default="studies/paper_circle.yaml",
+                    help="sim: the study whose training cases, plant and exported result are the workload")
+    ap.add_argument("--results", default=None, help="sim: the study's results folder (default results/<name>)")
+    ap.add_argument("--candidates", type=int, default=4, help="sim: gain rows per case (default 4)")
+    ap.add_argument("--profile", dest="stages", action="store_true",
+                    help="sim: also print where the time goes, stage by stage")
     ap.add_argument("--sizes", default="1,64,1024", help="rollout counts, comma-separated")
     ap.add_argument("--repeats", type=int, default=None,
                     help="timed repeats (sim: of each batch, default 3; study: of each n_jobs, alternating, default 2)")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--profile", default="burger",
+    ap.add_argument("--plant", default="burger",
                     help="plant profile of the realistic rows, set beside the ideal plant (default burger)")
     ap.add_argument("--studies", default="studies/paper_circle.yaml,studies/paper_sweep.yaml",
                     help="study: the study files, comma-separated (default: the two shipped ones)")
@@ -303,12 +541,25 @@ def main(argv=None) -> int:
         if a.json:
             print(json.dumps(r, indent=2))
         return 0
+    if a.what == "sim":
+        if not os.path.isfile(a.study):
+            ap.error(f"no such study file: {a.study}")
+        if a.candidates < 1:
+            ap.error(f"--candidates must be at least 1, got {a.candidates}")
+        out = sys.stderr if a.json else sys.stdout
+        r = per_step(a.study, a.results, candidates=a.candidates, repeats=a.repeats or 3, threads=a.threads,
+                     out=out)
+        if a.stages:
+            r["stages"] = stage_profile(a.study, a.results, out=out)
+        if a.json:
+            print(json.dumps(r, indent=2))
+        return 0
     sizes = tuple(int(s) for s in a.sizes.split(","))
     try:
-        load_profile(a.profile)
+        load_profile(a.plant)
     except InputError as exc:
         ap.error(str(exc))
-    rows = run(sizes, a.repeats or 3, threads=a.threads, profile=a.profile,
+    rows = run(sizes, a.repeats or 3, threads=a.threads, profile=a.plant,
                out=sys.stderr if a.json else sys.stdout)
     if a.json:
         print(json.dumps(rows, indent=2))

@@ -22,12 +22,15 @@ import subprocess
 import tempfile
 import threading
 from dataclasses import dataclass
+from types import SimpleNamespace
 from pathlib import Path
 
 import numpy as np
 
+from ..model.controller import BIG_RANGE
 from ..model.lidar import combine_features
 from ..model.ops import NP, casadi_ops
+from .lanes import LANES, driver_source, lane_source
 from .model import (
     CLEARANCE_CAP,
     FAR_FEATURES,
@@ -43,7 +46,12 @@ from .model import (
     odometry_publish,
     physics_step,
     plant_step,
-    raycast_beam,
+    _carry_names,
+    beam_hit,
+    beam_may_hit,
+    beam_own_features,
+    beam_obstacle_range,
+    beam_turn,
     raycast_start,
     rolling_window,
     scan_accumulate,
@@ -257,7 +265,7 @@ def balanced_order(alive) -> np.ndarray:
 
 _SOURCES = ("model/ops.py", "model/rng.py", "model/controller.py", "model/robot.py", "model/plant.py",
             "model/geometry.py", "model/lidar.py", "sim/model.py",
-            "sim/engines.py")
+            "sim/engines.py", "sim/lanes.py")
 _CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fPIC",
            "-shared")  # no FMA contraction: the same IEEE arithmetic as numpy, to the last bit
 _lock = threading.Lock()
@@ -346,12 +354,52 @@ class CasadiEngine:
         self.n_threads = max(1, int(n_threads))
         self.chunk_steps = int(chunk_steps)
         self.unroll = UNROLL if self.chunk_steps % UNROLL == 0 else 1
-        self._chunk = self._load()
+        if self.chunk_steps > 1:
+            self._lanes = self._load_lanes()
+        else:
+            self._chunk = self._load()
         self._mapped: dict = {}
 
     # -- building -------------------------------------------------------------
     def _build_chunk(self, ca):
-        """The kernel: ``CHUNK_STEPS`` physics steps of the closed loop.
+        """The kernel: ``CHUNK_STEPS`` physics steps of the closed loop, composed of :meth:`stages`."""
+        g = self.stages(ca)
+        L = self.layout
+        nS, nP = L.n_state, L.n_params
+        n_flag, n_slot = g.n_flag, g.n_slot
+        z1 = ca.MX.sym("z1", nS)
+        p = ca.MX.sym("p", nP)
+        zs = z1
+        fl = g.flags(zs, p)
+        feats = []
+        for kind, sw in g.parts:
+            q = 2 + len(feats)
+            if kind == "ray":
+                feats.append(sw(fl[q], zs, p, fl[n_flag:n_flag + max(1, n_slot)]))
+            else:
+                feats.append(sw(fl[q], zs, p))
+        fv = ca.vertcat(*feats) if feats else ca.MX.zeros(4)
+        qv = g.publish(fl[1], zs, p, fv)
+        lv = g.law(fl[0], zs, p, qv)
+        clr = [sw(zs[g.near_idx[j]], zs, p) for j, sw in enumerate(g.clearance)]
+        zs = g.final(zs, p, fv, qv, lv, ca.vertcat(*clr) if clr else ca.MX.zeros(1))
+        one = ca.Function("smc_one", [z1, p], [zs])
+        if self.chunk_steps > 1:
+            # A rollout that touched an obstacle, diverged or ended is frozen: its metrics are final, so
+            # its steps are skipped.  (The one-step kernel of the traces runs every step, as numpy does.)
+            alive = g.alive
+            ident = ca.Function("smc_frozen", [z1, p], [z1])
+            one_sw = ca.Function.conditional("smc_onesw", [ident], one)
+        z = ca.MX.sym("z", nS + nP)
+        zs, pp = z[:nS], z[nS:]
+        for _ in range(self.unroll):
+            zs = one_sw(alive(zs, pp), zs, pp) if self.chunk_steps > 1 else one(zs, pp)
+        step = ca.Function("smc_steps", [z], [ca.vertcat(zs, pp)])
+        n = self.chunk_steps // self.unroll
+        return step.fold(n) if n > 1 else step
+
+    def stages(self, ca):
+        """The parts of one physics step, each a CasADi function, as :meth:`_build_chunk` calls them.
 
         The expensive parts sit behind switches (compiled to ``if``): the law
         runs only at control instants, a finished scan is queued only when one
@@ -387,17 +435,15 @@ class CasadiEngine:
             seen = [ops.and_(q, in_wedge(ops, P, st, k, i)) for q, (k, i) in zip(seen, slots)]
         gate = S.invalid == "ignore"
         far4 = [ca.SX(v) for v in FAR_FEATURES]
-        parts, flag_exprs = [], []
+        parts, flag_exprs, ray_exact, lane_parts = [], [], [], []
         if S.avoidance and slots:  # without obstacles every beam misses: the features are constant
             for wi, w in enumerate(windows):
                 if S.raycast:
                     sflags = ca.SX.sym("seen", max(1, n_slot))
                     use = [sflags[q] > 0.5 for q in range(n_slot)] if gate else [True] * n_slot
                     start = fn(f"smc_raystart{wi}", [xs, ps, sflags], raycast_start(ops, P, st, S, use, w))
-                    csym_b = ca.SX.sym("carry", start.size1_out(0))
-                    beam = fn(f"smc_beam{wi}", [csym_b],
-                              raycast_beam(ops, [csym_b[q] for q in range(csym_b.numel())], S))
-                    beams = beam.fold(S.beam_slots)  # a loop in C, one beam per iteration
+                    pieces = self._beam_pieces(ca, start.size1_out(0), wi)
+                    beams = self._beam(ca, pieces, wi).fold(S.beam_slots)  # a loop in C, one beam per iteration
                     mz, mp, ms = ca.MX.sym("z", nS), ca.MX.sym("p", nP), ca.MX.sym("s", max(1, n_slot))
                     exact = ca.Function(f"smc_ray{wi}", [mz, mp, ms], [beams(start(mz, mp, ms))[:4]])
                     far_r = fn(f"smc_rayfar{wi}", [xs, ps, sflags], far4)
@@ -407,6 +453,8 @@ class CasadiEngine:
                     flag = ops.and_(now, any_seen) if (gate and seen) else now
                     flag_exprs.append(ops.as_float(flag))
                     parts.append(("ray", ca.Function.conditional(f"smc_raysw{wi}", [far_r], exact)))
+                    ray_exact.append(exact)
+                    lane_parts.append(SimpleNamespace(kind="ray", start=start, beam=pieces))
                 else:
                     far = fn(f"smc_far{wi}", [xs, ps], far4)
                     for j, (kind, i) in enumerate(slots):
@@ -414,6 +462,8 @@ class CasadiEngine:
                                    obstacle_window_features(ops, P, st, S, kind, i, w))
                         flag_exprs.append(ops.as_float(ops.and_(now, seen[j]) if gate else now))
                         parts.append(("geo", ca.Function.conditional(f"smc_scansw{wi}_{j}", [far], exact)))
+                        ray_exact.append(exact)
+                        lane_parts.append(SimpleNamespace(kind="geo", exact=exact))
         ctrl_flag = ops.as_float(control_now(ops, P, st))
         pub_flag = ops.as_float(scan_publish_now(ops, P, st, S)) if S.avoidance else ca.SX(0)
         seen_f = [ops.as_float(q) for q in seen] or [ca.SX(0)]
@@ -445,12 +495,13 @@ class CasadiEngine:
         law_id = fn("smc_law_id", [xs, ps, qsym], [st_qo[k] for k in law_keys])
         law_sw = ca.Function.conditional("smc_lawsw", [law_id], law_fn)
 
-        clr_sw = []
+        clr_sw, clr_exact = [], []
         for j, (kind, i) in enumerate(slots):
             c_exact = fn(f"smc_clr{j}", [xs, ps], [obstacle_clearance(ops, P, st, kind, i, S)])
             # Far: the clearance is at least CLEARANCE_CAP, which is all a metric keeps of it.
             c_far = fn(f"smc_clrfar{j}", [xs, ps], [ca.SX(CLEARANCE_CAP)])
             clr_sw.append(ca.Function.conditional(f"smc_clrsw{j}", [c_far], c_exact))
+            clr_exact.append(c_exact)
 
         # Everything else, and the new state, in one function.
         lsym = ca.SX.sym("l", len(law_keys))
@@ -461,40 +512,62 @@ class CasadiEngine:
         st_f = plant_step(ops, P, st_f, S, clearances=[csym[j] for j in range(n_slot)])
         final = fn("smc_final", [xs, ps, fsym, qsym, lsym, csym], L.pack_state(st_f))
         near_idx = [L.si[f"near{j}"] for j in range(n_slot)]
+        dead = ops.or_(ops.or_(st["collided"] > 0.5, st["diverged"] > 0.5), st["kp"] * P.dtp >= P.t_stop)
+        alive = fn("smc_alive", [xs, ps], [ops.as_float(ops.not_(dead))])
+        return SimpleNamespace(flags=flags, n_flag=n_flag, n_slot=n_slot, parts=parts, publish=pub_sw, alive=alive,
+                               lane_parts=lane_parts, n_q=max(1, len(pub_keys)), n_l=len(law_keys),
+                               publish_exact=pub_fn, publish_id=pub_id, law=law_sw, law_exact=law_fn, law_id=law_id, clearance=clr_sw,
+                               clearance_exact=clr_exact, final=final, near_idx=near_idx, ray_exact=ray_exact)
 
-        z1 = ca.MX.sym("z1", nS)
-        p = ca.MX.sym("p", nP)
-        zs = z1
-        for _ in range(1):
-            fl = flags(zs, p)
-            feats = []
-            for kind, sw in parts:
-                q = 2 + len(feats)
-                if kind == "ray":
-                    feats.append(sw(fl[q], zs, p, fl[n_flag:n_flag + max(1, n_slot)]))
-                else:
-                    feats.append(sw(fl[q], zs, p))
-            fv = ca.vertcat(*feats) if feats else ca.MX.zeros(4)
-            qv = pub_sw(fl[1], zs, p, fv)
-            lv = law_sw(fl[0], zs, p, qv)
-            clr = [sw(zs[near_idx[j]], zs, p) for j, sw in enumerate(clr_sw)]
-            zs = final(zs, p, fv, qv, lv, ca.vertcat(*clr) if clr else ca.MX.zeros(1))
-        one = ca.Function("smc_one", [z1, p], [zs])
-        if self.chunk_steps > 1:
-            # A rollout that touched an obstacle, diverged or ended is frozen: its metrics are final, so
-            # its steps are skipped.  (The one-step kernel of the traces runs every step, as numpy does.)
-            dead = ops.or_(ops.or_(st["collided"] > 0.5, st["diverged"] > 0.5),
-                           st["kp"] * P.dtp >= P.t_stop)
-            alive = fn("smc_alive", [xs, ps], [ops.as_float(ops.not_(dead))])
-            ident = ca.Function("smc_frozen", [z1, p], [z1])
-            one_sw = ca.Function.conditional("smc_onesw", [ident], one)
-        z = ca.MX.sym("z", nS + nP)
-        zs, pp = z[:nS], z[nS:]
-        for _ in range(self.unroll):
-            zs = one_sw(alive(zs, pp), zs, pp) if self.chunk_steps > 1 else one(zs, pp)
-        step = ca.Function("smc_steps", [z], [ca.vertcat(zs, pp)])
-        n = self.chunk_steps // self.unroll
-        return step.fold(n) if n > 1 else step
+    def _beam_pieces(self, ca, n_carry: int, wi: int):
+        """The parts of one beam of a window, each an SX function of the carry: which obstacles it can meet
+        (:func:`~.model.beam_may_hit`), the range on each, and the carry passed on after a hit (noise and
+        features, :func:`~.model.beam_hit`) or after a miss (:func:`~.model.beam_turn`)."""
+        S = self.layout.S
+        ops = casadi_ops()
+        c = ca.SX.sym("carry", n_carry)
+        cl = [c[q] for q in range(n_carry)]
+        rsym = ca.SX.sym("r")
+        n_slot = S.n_box + S.n_circle
+        turn, hit = beam_turn(ops, cl, S), beam_hit(ops, cl, S, rsym)
+        a4, f4 = ca.SX.sym("acc", 4), ca.SX.sym("f", 4)
+        moving = [i for i in range(n_carry) if not (ca.is_equal(turn[i], cl[i]) and ca.is_equal(hit[i], cl[i]))]
+        return SimpleNamespace(
+            n_carry=n_carry,
+            hits=ca.Function(f"smc_beamhit{wi}", [c], [ca.vertcat(*[ops.as_float(h) for h in beam_may_hit(ops, cl, S)])]),
+            casts=[ca.Function(f"smc_cast{wi}_{q}", [c], [beam_obstacle_range(ops, cl, S, q)]) for q in range(n_slot)],
+            turn=ca.Function(f"smc_beamturn{wi}", [c, rsym], [ca.vertcat(*turn)]),
+            hit=ca.Function(f"smc_beamfeat{wi}", [c, rsym], [ca.vertcat(*hit)]),
+            # (the lane kernel's: only the entries a beam changes, at the positions ``moving``)
+            moving=moving,
+            turn_moving=ca.Function(f"smc_beamturnm{wi}", [c, rsym], [ca.vertcat(*[turn[i] for i in moving])]),
+            hit_moving=ca.Function(f"smc_beamfeatm{wi}", [c, rsym], [ca.vertcat(*[hit[i] for i in moving])]),
+            own=ca.Function(f"smc_beamown{wi}", [c, rsym], [ca.vertcat(*beam_own_features(ops, cl, S, rsym))]),
+            combine=ca.Function(f"smc_combine{wi}", [a4, f4], [ca.vertcat(*combine_features(
+                ops, tuple(a4[i] for i in range(4)), tuple(f4[i] for i in range(4))))]),
+            index={k: i for i, k in enumerate(_carry_names(S))})
+
+    def _beam(self, ca, pieces, wi: int):
+        """One beam of a window (carry -> carry), cast only where it can hit.
+
+        Each obstacle is cast only if the beam can meet its bounding circle
+        (:func:`~.model.beam_may_hit`), and the noise and features are computed
+        only for a beam that hit something: a miss leaves the features as they
+        are (:func:`~.model.beam_turn`).  The same numbers as
+        :func:`~.model.raycast_beam`, which casts every obstacle and draws every
+        beam's noise.
+        """
+        c = ca.SX.sym("carry", pieces.n_carry)
+        miss = ca.Function(f"smc_beammiss{wi}", [c], [ca.SX(BIG_RANGE)])
+        casts = [ca.Function.conditional(f"smc_castsw{wi}_{q}", [miss], f) for q, f in enumerate(pieces.casts)]
+        advance = ca.Function.conditional(f"smc_beamadv{wi}", [pieces.turn], pieces.hit)
+        m = ca.MX.sym("carry", pieces.n_carry)
+        h = pieces.hits(m)
+        r = None
+        for q, sw in enumerate(casts):
+            rq = sw(h[q], m)
+            r = rq if r is None else ca.fmin(r, rq)
+        return ca.Function(f"smc_beam{wi}", [m], [advance(r < BIG_RANGE, m, r)])
 
     def _key(self) -> str:
         S = self.layout.S
@@ -527,6 +600,48 @@ class CasadiEngine:
             _loaded[key] = fn
             return fn
 
+    def _load_lanes(self):
+        """The lane kernel (:mod:`.lanes`) of this structure: compiled once per machine, loaded once per process."""
+        import ctypes
+
+        import casadi as ca
+
+        key = "lanes_" + self._key() + f"_{LANES}"
+        with _lock:
+            if key in _loaded:
+                return _loaded[key]
+            so = kernel_cache_dir() / f"smc_{key}.so"
+            if not so.exists():
+                g = self.stages(ca)
+
+                def generate(tmp: Path) -> Path:
+                    cfile = f"smc_{key}.c"
+                    cg = ca.CodeGenerator(cfile, {"with_header": False})
+                    fns = [g.alive, g.flags, g.publish_id, g.publish_exact, g.final, *g.clearance_exact]
+                    if g.n_l:
+                        fns += [g.law_id, g.law_exact]
+                    for part in g.lane_parts:
+                        if part.kind == "ray":
+                            b = part.beam
+                            fns += [part.start, b.hits, *b.casts, b.turn_moving, b.own, b.combine]
+                        else:
+                            fns.append(part.exact)
+                    for f in fns:
+                        cg.add(f)
+                    cg.generate(str(tmp) + os.sep)
+                    _inline_helpers(tmp / cfile)
+                    src = lane_source((tmp / cfile).read_text())
+                    (tmp / cfile).write_text(src + driver_source(g, self.layout, self.layout.S.beam_slots))
+                    return tmp / cfile
+
+                compile_cached(generate, so, _CFLAGS, "the simulator kernel")
+            lib = ctypes.CDLL(str(so))
+            fn = lib.smc_lanes_run
+            fn.argtypes = (ctypes.c_void_p, ctypes.c_long, ctypes.c_long)
+            fn.restype = ctypes.c_int
+            _loaded[key] = (lib, fn)
+            return lib, fn
+
     # -- running --------------------------------------------------------------
     def _mapped_fn(self, R: int):
         n = min(max(1, int(self.n_threads)), R)
@@ -542,47 +657,62 @@ class CasadiEngine:
         Steps past a scenario's duration are masked out of every metric.  With
         ``stop_groups`` see :func:`stop_decided_groups` (the same chunks as numpy's).
 
-        CasADi's threaded map gives each thread a contiguous block of rows, and a
-        rollout that has ended (a contact, divergence, its duration, a stopped
-        candidate) costs next to nothing, so between chunks the rows are
-        reordered to spread the running ones evenly over the blocks
-        (:func:`balanced_order`).  Each rollout is computed alone: the order
-        changes the wall time only, never a number.
+        Between chunks of ``chunk_steps`` steps the rollouts still running are
+        packed into blocks of :data:`~.lanes.LANES` (a rollout that has ended, by
+        a contact, divergence, its duration or a stopped candidate, then costs
+        nothing) and the blocks are shared out evenly over the threads, each a
+        call of the lane kernel without the GIL.  Each rollout is computed alone
+        (lanes never mix): the packing changes the wall time only, never a number.
         """
         per_chunk = self.chunk_steps
         n_chunks = max(1, math.ceil(n_steps / per_chunk))
         R = Z0.shape[1]
-        # Zero-copy evaluation: CasADi's (n_z x R) column-major matrix is numpy's
-        # C-ordered (R, n_z) array, one rollout per row.  (Converting numpy arrays
-        # to DM and back would cost more than the simulation itself.)
-        z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
-        out = np.empty_like(z)
-        buf, run = self._mapped_fn(R).buffer()
-        n_blocks = min(max(1, int(self.n_threads)), R)
         L = self.layout
         nS = L.n_state
-        ids = np.arange(R)  # row i of z is rollout ids[i]
-        running = None
+        W = LANES
+        z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)  # (R, n): one rollout per row
+        n = z.shape[1]
+        _, fn = self._lanes
         self.stopped = np.zeros(R, bool)
         self.raced = np.zeros(R, bool)
         for _ in range(n_chunks):
-            if n_blocks > 1:
-                alive = _running(L, z)
-                if running is None or not np.array_equal(alive, running):
-                    order = balanced_order(alive)
-                    z, ids, running = z[order], ids[order], alive[order]
-            buf.set_arg(0, memoryview(z))
-            buf.set_res(0, memoryview(out))
-            run()
-            z, out = out, z
+            alive = _running(L, z)
+            rows = np.flatnonzero(alive)
+            n_blocks = -(-len(rows) // W)
+            if n_blocks:
+                pad = np.concatenate([rows, np.full(n_blocks * W - len(rows), rows[-1])])
+                blocks = np.ascontiguousarray(z[pad].reshape(n_blocks, W, n).transpose(0, 2, 1))
+                blocks[-1, nS + L.pi["t_stop"], len(rows) - (n_blocks - 1) * W:] = -1.0  # (padding: ended)
+                self._run_blocks(fn, blocks, per_chunk)
+                z[rows] = blocks.transpose(0, 2, 1).reshape(n_blocks * W, n)[:len(rows)]
             if progress is not None:
                 progress(per_chunk)
-            if stop_groups is not None:  # (the rule reads the rollouts in their own order)
-                inv, col = np.argsort(ids), nS + L.pi["t_stop"]
-                t_stop = z[inv, col]
-                if stop_decided_groups(L, z[inv, :nS].T, t_stop, stop_groups, self.stopped, self.raced):
-                    z[inv, col] = t_stop
-        return z[np.argsort(ids), :nS].T.copy()
+            if stop_groups is not None:
+                col = nS + L.pi["t_stop"]
+                t_stop = z[:, col].copy()
+                if stop_decided_groups(L, z[:, :nS].T, t_stop, stop_groups, self.stopped, self.raced):
+                    z[:, col] = t_stop
+            if not n_blocks:
+                break
+        return z[:, :nS].T.copy()
+
+    def _run_blocks(self, fn, blocks: np.ndarray, n_steps: int) -> None:
+        """``n_steps`` physics steps of every block, the blocks split evenly over the threads."""
+        n_blocks = blocks.shape[0]
+        n_threads = min(max(1, int(self.n_threads)), n_blocks)
+        base = blocks.ctypes.data
+        size = blocks[0].nbytes
+        cuts = [n_blocks * t // n_threads for t in range(n_threads + 1)]
+        if n_threads == 1:
+            fn(base, n_blocks, n_steps)
+            return
+        workers = [threading.Thread(target=fn, args=(base + cuts[t] * size, cuts[t + 1] - cuts[t], n_steps))
+                   for t in range(1, n_threads)]
+        for w in workers:
+            w.start()
+        fn(base, cuts[1], n_steps)
+        for w in workers:
+            w.join()
 
     def run_traced(self, Z0, Pm, n_steps, every=None):
         """Like :meth:`run` (with a one-step kernel), plus traces at the control instants.

@@ -699,7 +699,7 @@ def _carry_names(S: Structure) -> tuple:
     names = ["d", "th", "b", "n", "dx", "dy", "j", "j1", "sx", "sy", "g", "sigma", "rmin", "rmax", "half", "inc",
              "rot_c", "rot_s", "n_beams"]
     for q, (kind, _) in enumerate(obstacle_slots(S)):
-        names += [f"seen{q}"] + [f"o{q}_{f}" for f in (BOX_FIELDS[:6] if kind == "box" else CIRCLE_FIELDS)]
+        names += [f"seen{q}"] + [f"o{q}_{f}" for f in (BOX_FIELDS if kind == "box" else CIRCLE_FIELDS)]
     return tuple(names)
 
 
@@ -725,7 +725,7 @@ def raycast_start(ops, P, st, S: Structure, seen, w=None) -> list:
     for q, (kind, i) in enumerate(obstacle_slots(S)):
         ob = _obstacle(P, kind, i)
         v[f"seen{q}"] = ops.as_float(seen[q])
-        for f in (BOX_FIELDS[:6] if kind == "box" else CIRCLE_FIELDS):
+        for f in (BOX_FIELDS if kind == "box" else CIRCLE_FIELDS):
             v[f"o{q}_{f}"] = getattr(ob, f)
     return [v[n] for n in _carry_names(S)]
 
@@ -742,6 +742,12 @@ def _beams(ops, v: dict, dx, dy, j, S: Structure):
         r = rq if r is None else ops.fmin(r, rq)
     if r is None:
         r = dx * 0.0 + BIG_RANGE
+    return _beam_features(ops, v, r, j)
+
+
+def _beam_features(ops, v: dict, r, j):
+    """Features of beams ``j`` with nearest noise-free ranges ``r``: the range noise keyed on (seed, rollout
+    key, scan, beam index) added, the driver's validity test, the window."""
     ang = j * v["inc"]
     rel = ang - 360.0 * ops.as_float(ang > 180.0)
     inside = ops.and_(j <= v["j1"] + 0.5, ops.fabs(rel) <= v["half"] + 1e-9)
@@ -756,8 +762,57 @@ def raycast_beam(ops, carry: list, S: Structure) -> list:
     v = dict(zip(names, carry))
     j = v["j"]
     d, th, b, n = combine_features(ops, (v["d"], v["th"], v["b"], v["n"]), _beams(ops, v, v["dx"], v["dy"], j, S))
-    v.update(d=d, th=th, b=b, n=n, j=j + 1.0,
-             dx=v["dx"] * v["rot_c"] - v["dy"] * v["rot_s"], dy=v["dy"] * v["rot_c"] + v["dx"] * v["rot_s"])
+    return beam_turn(ops, carry, S, dict(d=d, th=th, b=b, n=n))
+
+
+def beam_may_hit(ops, carry: list, S: Structure) -> list:
+    """Per obstacle slot: False only if this beam cannot meet it (not seen, or its ray passes its bounding
+    circle by more than a micrometre), so that it reads a miss there whatever is cast."""
+    v = dict(zip(_carry_names(S), carry))
+    out = []
+    for q, (kind, _) in enumerate(obstacle_slots(S)):
+        mx, my = v[f"o{q}_cx"] - v["sx"], v[f"o{q}_cy"] - v["sy"]
+        rho = v[f"o{q}_rb" if kind == "box" else f"o{q}_r"] + 1e-6
+        cross = v["dx"] * my - v["dy"] * mx
+        ahead = v["dx"] * mx + v["dy"] * my
+        out.append(ops.and_(v[f"seen{q}"] > 0.5, ops.and_(ops.fabs(cross) <= rho, ahead >= -rho)))
+    return out
+
+
+def beam_obstacle_range(ops, carry: list, S: Structure, q: int):
+    """This beam's noise-free first-hit range on obstacle slot ``q`` (``BIG_RANGE``: it misses)."""
+    v = dict(zip(_carry_names(S), carry))
+    kind = obstacle_slots(S)[q][0]
+    fields = BOX_FIELDS[:6] if kind == "box" else CIRCLE_FIELDS
+    ob = SimpleNamespace(**{f: v[f"o{q}_{f}"] for f in fields})
+    return beam_range(ops, v["sx"], v["sy"], v["dx"], v["dy"], ob, kind)
+
+
+def beam_hit(ops, carry: list, S: Structure, r) -> list:
+    """:func:`raycast_beam` given the beam's nearest noise-free range ``r`` over the obstacles.
+
+    With ``r = BIG_RANGE`` (every obstacle missed) the beam is a miss, which leaves the features as they are:
+    :func:`beam_turn` gives the same carry without drawing its noise.
+    """
+    v = dict(zip(_carry_names(S), carry))
+    d, th, b, n = combine_features(ops, (v["d"], v["th"], v["b"], v["n"]), _beam_features(ops, v, r, v["j"]))
+    return beam_turn(ops, carry, S, dict(d=d, th=th, b=b, n=n))
+
+
+def beam_own_features(ops, carry: list, S: Structure, r):
+    """This beam's own features ``(d, theta, blind, count)`` given its nearest noise-free range ``r`` (what
+    :func:`beam_hit` merges into the carry's)."""
+    v = dict(zip(_carry_names(S), carry))
+    return _beam_features(ops, v, r, v["j"])
+
+
+def beam_turn(ops, carry: list, S: Structure, feats: dict | None = None) -> list:
+    """The carry passed on to the next beam: bearing one increment further (features ``feats``, or unchanged)."""
+    names = _carry_names(S)
+    v = dict(zip(names, carry))
+    v.update(feats or {})
+    v.update(j=v["j"] + 1.0, dx=v["dx"] * v["rot_c"] - v["dy"] * v["rot_s"],
+             dy=v["dy"] * v["rot_c"] + v["dx"] * v["rot_s"])
     return [v[k] for k in names]
 
 
