@@ -236,6 +236,20 @@ def stop_decided_groups(layout, Z, t_stop, groups, stopped, raced=None) -> bool:
     return True
 
 
+_pools: dict = {}
+
+
+def _threads(n: int):
+    """This process's pool of ``n`` threads that call the lane kernel (ctypes lets go of the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with _lock:
+        pool = _pools.get(n)
+        if pool is None:
+            pool = _pools[n] = ThreadPoolExecutor(n, thread_name_prefix="smc-lanes")
+        return pool
+
+
 def _running(layout, z) -> np.ndarray:
     """(R,) whether each row of ``z`` (state then parameters) is still running: the kernel's ``alive``."""
     si, pi, nS = layout.si, layout.pi, layout.n_state
@@ -676,14 +690,15 @@ class CasadiEngine:
         self.stopped = np.zeros(R, bool)
         self.raced = np.zeros(R, bool)
         for _ in range(n_chunks):
-            alive = _running(L, z)
-            rows = np.flatnonzero(alive)
+            rows, order = self._packing(z)
             n_blocks = -(-len(rows) // W)
             if n_blocks:
                 pad = np.concatenate([rows, np.full(n_blocks * W - len(rows), rows[-1])])
                 blocks = np.ascontiguousarray(z[pad].reshape(n_blocks, W, n).transpose(0, 2, 1))
                 blocks[-1, nS + L.pi["t_stop"], len(rows) - (n_blocks - 1) * W:] = -1.0  # (padding: ended)
-                self._run_blocks(fn, blocks, per_chunk)
+                dealt = np.ascontiguousarray(blocks[order])
+                self._run_blocks(fn, dealt, per_chunk)
+                blocks[order] = dealt
                 z[rows] = blocks.transpose(0, 2, 1).reshape(n_blocks * W, n)[:len(rows)]
             if progress is not None:
                 progress(per_chunk)
@@ -696,23 +711,39 @@ class CasadiEngine:
                 break
         return z[:, :nS].T.copy()
 
+    def _packing(self, z):
+        """The rows still running, in the order they fill the blocks, and the order of the blocks over the threads.
+
+        Rows with about as many steps left share a block (a block runs until its longest rollout ends), and
+        the blocks, longest first, are dealt to the threads in turn, so that each thread's share of the
+        work is about the same; each thread's blocks are contiguous in the returned order."""
+        L = self.layout
+        nS = L.n_state
+        rows = np.flatnonzero(_running(L, z))
+        left = z[rows, nS + L.pi["t_stop"]] / z[rows, nS + L.pi["dtp"]] - z[rows, L.si["kp"]]
+        rows = rows[np.argsort(-left, kind="stable")]
+        n_blocks = -(-len(rows) // LANES)
+        T = min(max(1, int(self.n_threads)), max(1, n_blocks))
+        order = np.concatenate([np.arange(t, n_blocks, T) for t in range(T)]) if n_blocks else np.arange(0)
+        return rows, order
+
     def _run_blocks(self, fn, blocks: np.ndarray, n_steps: int) -> None:
-        """``n_steps`` physics steps of every block, the blocks split evenly over the threads."""
+        """``n_steps`` physics steps of every block, in place; dealt as :meth:`_packing` orders them, thread
+        ``t`` takes the ``t``-th contiguous share."""
         n_blocks = blocks.shape[0]
-        n_threads = min(max(1, int(self.n_threads)), n_blocks)
+        T = min(max(1, int(self.n_threads)), n_blocks)
         base = blocks.ctypes.data
         size = blocks[0].nbytes
-        cuts = [n_blocks * t // n_threads for t in range(n_threads + 1)]
-        if n_threads == 1:
+        counts = [len(range(t, n_blocks, T)) for t in range(T)]
+        starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+        if T == 1:
             fn(base, n_blocks, n_steps)
-            return
-        workers = [threading.Thread(target=fn, args=(base + cuts[t] * size, cuts[t + 1] - cuts[t], n_steps))
-                   for t in range(1, n_threads)]
-        for w in workers:
-            w.start()
-        fn(base, cuts[1], n_steps)
-        for w in workers:
-            w.join()
+        else:
+            pool = _threads(T - 1)
+            futs = [pool.submit(fn, base + int(starts[t]) * size, counts[t], n_steps) for t in range(1, T)]
+            fn(base, counts[0], n_steps)
+            for f in futs:
+                f.result()
 
     def run_traced(self, Z0, Pm, n_steps, every=None):
         """Like :meth:`run` (with a one-step kernel), plus traces at the control instants.
