@@ -219,155 +219,56 @@ def per_step(path="studies/paper_circle.yaml", results=None, candidates: int = 4
     return {"study": load_study(path).name, "gains": what, "repeats": repeats, "threads": threads, "rows": rows}
 
 
-#: States each stage is timed on in :func:`stage_profile` (drawn evenly from those where it runs).
-_BATCH = 64
-_GROUPS = 32
+def stage_profile(path="studies/paper_circle.yaml", results=None, repeats: int = 3, out=sys.stdout) -> dict:
+    """Where the batch kernel's time goes on a study's workload, stage by stage (one thread).
 
+    The training cases with obstacles (the result's gains) run on the kernel's profiling build (the same code
+    with a timer around each stage of :data:`~smc_tune.sim.lanes.STAGES`, read from the CPU's time-stamp
+    counter); the fastest of ``repeats`` runs counts.  Per stage: nanoseconds per physics step of a rollout
+    (its share of a block's 4 lanes).  "driver" is the rest of the kernel's step (calls, moving values between
+    stages); "between chunks" the Python side (packing the running rollouts into blocks)."""
+    import ctypes
 
-def stage_profile(path="studies/paper_circle.yaml", results=None, every: int = 7, repeats: int = 3,
-                  out=sys.stdout) -> dict:
-    """Where the compiled kernel's time goes on a study's workload, stage by stage (single thread).
-
-    The states of the training cases with obstacles (the result's gains) are sampled every ``every`` physics
-    steps; each stage of :meth:`~smc_tune.sim.engines.CasadiEngine.stages` is compiled on its own and timed on
-    the sampled states where it runs (the fastest of ``repeats``), and weighted by how often it runs.  What the
-    stages do not account for of the measured cost per step is the kernel's glue: the calls, the copies of the
-    state between stages and the checks of which rollouts still run.
-    """
-    import casadi as ca
-
-    from .sim.engines import CasadiEngine, compile_cached, kernel_cache_dir
+    from .sim.engines import CasadiEngine
+    from .sim.lanes import STAGES
 
     groups, cfg, g0, what = study_workload(path, results)
     scs, plants, keys = groups["family"]
     sim = Simulator(scs, cfg, engine="casadi", n_threads=1, plants=plants, keys=keys)
     L = sim.layout
-    nS, nP = L.n_state, L.n_params
     G = g0[None, :]
     Pm = L.param_matrix(G, sim.config, sim.scenarios, None, plants=sim.plants, keys=sim.keys, seed=sim.seed)
     Z0 = L.initial_state(sim.scenarios, 1, sim.config, sim.plants)
-    # The whole kernel, for the total.
-    eng = sim._get_engine(False)
-    wall = math.inf
+    eng = CasadiEngine(L, n_threads=1, profile=True)
+    lib = eng._lanes[0]
+    lib.smc_lanes_ticks.restype = ctypes.c_double
+    t0, k0 = time.perf_counter(), lib.smc_lanes_ticks()
+    time.sleep(0.2)
+    ns_per_tick = (time.perf_counter() - t0) * 1e9 / max(lib.smc_lanes_ticks() - k0, 1.0)
+    best = None
     for _ in range(repeats):
+        eng.stage_times()
         t0 = time.perf_counter()
         Z = eng.run(Z0, Pm, sim.n_steps)
-        wall = min(wall, time.perf_counter() - t0)
-    total = 1e9 * wall / _steps_run(L, Z0, Z)
-    # Sampled states of the running rollouts, from the one-step kernel.
-    one = CasadiEngine(L, n_threads=1, chunk_steps=1)
-    R = Z0.shape[1]
-    a = np.ascontiguousarray(np.vstack([Z0, Pm]).T)
-    b = np.empty_like(a)
-    buf, run = one._mapped_fn(R).buffer()
-    samples = []
-    from .sim.engines import _running
-
-    for k in range(sim.n_steps):
-        buf.set_arg(0, memoryview(a))
-        buf.set_res(0, memoryview(b))
-        run()
-        a, b = b, a
-        if k % every == every - 1:
-            samples.append(a[_running(L, a)].copy())
-    X = np.ascontiguousarray(np.vstack(samples))
-    g = one.stages(ca)
-    # Each stage is timed on exactly its inputs (those it takes in the kernel), prepared beforehand.
-    z = ca.MX.sym("z", nS + nP)
-    zs, pp = z[:nS], z[nS:]
-    fl = g.flags(zs, pp)
-    n_f = 4 * max(1, len(g.parts))
-    fv = ca.MX(ca.repmat(ca.DM([1e3, 0.0, 0.0, 0.0]), n_f // 4, 1))
-    qv = g.publish_id(zs, pp, fv)
-    lv = g.law(fl[0], zs, pp, qv)
-    prep = ca.Function("st_prep", [z], [ca.vertcat(fl, qv, lv)])
-    n_fl, n_q, n_l = fl.numel(), qv.numel(), lv.numel()
-
-    def stage(name, extra, call):
-        """A stage of one row: the state and parameters, then its other inputs (``extra`` values)."""
-        r = ca.MX.sym("r", nS + nP + extra)
-        return ca.Function(name, [r], [call(r[:nS], r[nS:nS + nP], r[nS + nP:])])
-
-    n_c = max(1, len(g.near_idx))
-    funcs = {"flags (which stages run)": (stage("st_flags", 0, lambda x, p, e: g.flags(x, p)), "z"),
-             "control law and rule": (stage("st_law", n_q, lambda x, p, e: g.law_exact(x, p, e)), "zq"),
-             "finished scan queued": (stage("st_publish", n_f, lambda x, p, e: g.publish_exact(x, p, e)), "zf"),
-             "plant, metrics, queues (final)": (stage("st_final", n_f + n_q + n_l + n_c, lambda x, p, e: g.final(
-                 x, p, e[:n_f], e[n_f:n_f + n_q], e[n_f + n_q:n_f + n_q + n_l], e[n_f + n_q + n_l:])), "zfqlc")}
-    n_s = max(1, g.n_slot)
-    for w, ex in enumerate(g.ray_exact):
-        name = f"beams (window {w})" if len(g.ray_exact) > 1 else "beams"
-        if ex.n_in() == 3:
-            funcs[name] = (stage(f"st_ray{w}", n_s, lambda x, p, e, ex=ex: ex(x, p, e)), "zs")
-        else:
-            funcs[name] = (stage(f"st_ray{w}", 0, lambda x, p, e, ex=ex: ex(x, p)), "z")
-    for j, ex in enumerate(g.clearance_exact):
-        funcs[f"exact clearance, obstacle {j}"] = (stage(f"st_clr{j}", 0, lambda x, p, e, ex=ex: ex(x, p)), "z")
-    import hashlib
-
-    mine = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:8]  # (the wrappers are this file's)
-    lib_name = f"smc_stages_{one._key()}_{mine}_{_BATCH}"
-
-    def generate(tmp):
-        cg = ca.CodeGenerator(f"{lib_name}.c", {"with_header": False})
-        cg.add(prep)
-        for f, _ in funcs.values():
-            cg.add(f)
-            zb = ca.MX.sym("z", f.size1_in(0), _BATCH)
-            cg.add(ca.Function(f"{f.name()}_batch", [zb], [f.map(_BATCH, "serial")(zb)]))  # the loop over states in C, as in the kernel
-        cg.generate(str(tmp) + os.sep)
-        return tmp / f"{lib_name}.c"
-
-    from .sim.engines import _CFLAGS
-
-    so = compile_cached(generate, kernel_cache_dir() / f"{lib_name}.so", _CFLAGS, "the stage profile")
-    pre = np.array(ca.external("st_prep", str(so)).map(X.shape[0])(X.T)).T  # (n, flags + q + l)
-    F, Q, Lw = pre[:, :n_fl], pre[:, n_fl:n_fl + n_q], pre[:, n_fl + n_q:]
-    parts = {"z": X, "f": np.tile([1e3, 0.0, 0.0, 0.0], (len(X), n_f // 4)), "q": Q, "l": Lw,
-             "c": np.ones((len(X), n_c)), "s": F[:, g.n_flag:g.n_flag + n_s]}
-    runs = {"flags (which stages run)": np.ones(len(X), bool), "control law and rule": F[:, 0] > 0.5,
-            "finished scan queued": F[:, 1] > 0.5, "plant, metrics, queues (final)": np.ones(len(X), bool)}
-    for w in range(len(g.ray_exact)):
-        runs[f"beams (window {w})" if len(g.ray_exact) > 1 else "beams"] = F[:, 2 + w] > 0.5
-    for j, i in enumerate(g.near_idx):
-        runs[f"exact clearance, obstacle {j}"] = X[:, i] > 0.5
-    rows = []
-    for name, (f, ins) in funcs.items():
-        mask = runs[name]
-        frac = float(mask.mean())
-        ns = 0.0
-        if mask.any():
-            idx = np.flatnonzero(mask)
-            mapped = ca.external(f"{f.name()}_batch", str(so))
-            bf, go = mapped.buffer()
-            res = np.empty((_BATCH, f.size1_out(0)))
-            bf.set_res(0, memoryview(res))
-            # Groups of _BATCH states spread over those where the stage runs, each run until its fastest
-            # (its inputs then in the cache, as a rollout's state is in the kernel): the mean over the groups.
-            per = []
-            for grp in range(_GROUPS):
-                pick = idx[(grp + _GROUPS * np.arange(_BATCH)) * len(idx) // (_GROUPS * _BATCH)]
-                Xs = np.ascontiguousarray(np.hstack([parts[c][pick] for c in ins]))
-                bf.set_arg(0, memoryview(Xs))
-                best = math.inf
-                for _ in range(5 * repeats):
-                    t0 = time.perf_counter()
-                    go()
-                    best = min(best, time.perf_counter() - t0)
-                per.append(best)
-            ns = 1e9 * float(np.mean(per)) / _BATCH
-        rows.append({"stage": name, "runs_in": frac, "ns_per_call": ns, "ns_per_step": ns * frac})
-    staged = sum(r["ns_per_step"] for r in rows)
-    rows.append({"stage": "glue: calls, copies, which rollouts run", "runs_in": 1.0, "ns_per_call": None,
-                 "ns_per_step": max(0.0, total - staged)})
-    print(f"\nwhere the time goes (training cases with obstacles, one thread, {len(X)} sampled states): "
-          f"{total:.1f} ns per physics step", file=out)
-    print(f"{'stage':<42}{'runs in':>9}{'ns per call':>13}{'ns per step':>13}{'share':>8}", file=out)
+        wall = time.perf_counter() - t0
+        if best is None or wall < best[0]:
+            best = (wall, eng.stage_times())
+    wall, st = best
+    steps = _steps_run(L, Z0, Z)
+    per = {k: v * ns_per_tick / steps for k, v in st["stages"].items()}
+    kernel = st["total"] * ns_per_tick / steps
+    total = wall * 1e9 / steps
+    rows = [{"stage": k, "ns_per_step": v} for k, v in per.items()]
+    rows.append({"stage": "driver (calls, values between stages)", "ns_per_step": max(0.0, kernel - sum(per.values()))})
+    rows.append({"stage": "between chunks (packing, Python)", "ns_per_step": max(0.0, total - kernel)})
+    print(f"\nwhere the time goes (training cases with obstacles, {what}; one thread, profiling build, "
+          f"{steps:.0f} steps run): {total:.1f} ns per physics step", file=out)
+    print(f"{'stage':<40}{'ns per step':>13}{'share':>8}", file=out)
     for r in rows:
-        call = f"{r['ns_per_call']:>13.1f}" if r["ns_per_call"] is not None else f"{'':>13}"
-        print(f"{r['stage']:<42}{100 * r['runs_in']:>8.1f}%{call}{r['ns_per_step']:>13.1f}"
-              f"{100 * r['ns_per_step'] / total:>7.1f}%", file=out)
-    return {"ns_per_step": total, "stages": rows}
+        print(f"{r['stage']:<40}{r['ns_per_step']:>13.1f}{100 * r['ns_per_step'] / total:>7.1f}%", file=out)
+    print(f"(the timers themselves cost a little: this build's {total:.1f} ns against the normal build's above)",
+          file=out)
+    return {"ns_per_step": total, "stages": rows, "stage_names": list(STAGES)}
 
 
 _PROBE = None

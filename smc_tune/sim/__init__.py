@@ -224,7 +224,7 @@ class Simulator:
             raise InputError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
         self.engine_name = engine
         self.n_threads = n_threads
-        self._engine = self._traced = None
+        self._engine = None
         self._ref_lengths = None
 
     @property
@@ -235,10 +235,6 @@ class Simulator:
     def _get_engine(self, traces: bool):
         if self.engine_name == "numpy":
             return NumpyEngine(self.layout)
-        if traces:
-            if self._traced is None:
-                self._traced = CasadiEngine(self.layout, n_threads=self.n_threads, chunk_steps=1)
-            return self._traced
         if self._engine is None:
             self._engine = CasadiEngine(self.layout, n_threads=self.n_threads)
         return self._engine
@@ -246,9 +242,8 @@ class Simulator:
     def set_threads(self, n: int) -> None:
         """Threads of the compiled engine from the next call on (the numbers do not depend on them)."""
         self.n_threads = max(1, int(n))
-        for eng in (self._engine, self._traced):
-            if eng is not None:
-                eng.n_threads = self.n_threads
+        if self._engine is not None:
+            self._engine.n_threads = self.n_threads
 
     def run(self, gains, *, overrides: dict | None = None, traces: bool = False,
             progress=None, stop_after_contacts: int | None = None, stop: StopRule | None = None,
@@ -306,7 +301,7 @@ class Simulator:
 
     def __getstate__(self):
         d = dict(self.__dict__)
-        d["_engine"] = d["_traced"] = None  # compiled functions are reloaded (from the disk cache) per process
+        d["_engine"] = None  # compiled functions are reloaded (from the disk cache) per process
         d["_ref_lengths"] = None  # (a closure: made again where it is needed)
         return d
 

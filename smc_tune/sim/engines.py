@@ -27,12 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.controller import BIG_RANGE
 from ..model.lidar import combine_features
 from ..model.ops import NP, casadi_ops
-from .lanes import LANES, driver_source, lane_source
+from .lanes import LANES, STAGES, driver_source, lane_source
 from .model import (
-    CLEARANCE_CAP,
     FAR_FEATURES,
     TRACE_KEYS,
     Layout,
@@ -47,7 +45,6 @@ from .model import (
     physics_step,
     plant_step,
     _carry_names,
-    beam_hit,
     beam_may_hit,
     beam_own_features,
     beam_obstacle_range,
@@ -63,9 +60,8 @@ from .model import (
 
 __all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir"]
 
-#: Physics steps advanced per call of the compiled kernel, and per iteration of its loop.
+#: Physics steps advanced per call of the compiled kernel (between two looks at which rollouts still run).
 CHUNK_STEPS = 500
-UNROLL = 10
 
 
 def _traced(step, layout: Layout, Pm, Z0, n_steps: int, every: int | None = None):
@@ -250,6 +246,11 @@ def _threads(n: int):
         return pool
 
 
+def fn_sx(ca, name: str, ins: list, outs: list):
+    """An SX function of one output vector."""
+    return ca.Function(name, ins, [ca.vertcat(*outs)])
+
+
 def _running(layout, z) -> np.ndarray:
     """(R,) whether each row of ``z`` (state then parameters) is still running: the kernel's ``alive``."""
     si, pi, nS = layout.si, layout.pi, layout.n_state
@@ -359,71 +360,30 @@ def _compiler() -> str:
 
 
 class CasadiEngine:
-    """Rollouts compiled to C through CasADi, mapped over threads."""
+    """Rollouts compiled to C: the lane kernel (:mod:`.lanes`), built from CasADi's code of the model, on threads."""
 
     name = "casadi"
 
-    def __init__(self, layout: Layout, n_threads: int = 2, chunk_steps: int = CHUNK_STEPS):
+    def __init__(self, layout: Layout, n_threads: int = 2, chunk_steps: int = CHUNK_STEPS, profile: bool = False):
         self.layout = layout
+        self.profile = profile
         self.n_threads = max(1, int(n_threads))
         self.chunk_steps = int(chunk_steps)
-        self.unroll = UNROLL if self.chunk_steps % UNROLL == 0 else 1
-        if self.chunk_steps > 1:
-            self._lanes = self._load_lanes()
-        else:
-            self._chunk = self._load()
-        self._mapped: dict = {}
+        self._lanes = self._load_lanes(profile)
 
     # -- building -------------------------------------------------------------
-    def _build_chunk(self, ca):
-        """The kernel: ``CHUNK_STEPS`` physics steps of the closed loop, composed of :meth:`stages`."""
-        g = self.stages(ca)
-        L = self.layout
-        nS, nP = L.n_state, L.n_params
-        n_flag, n_slot = g.n_flag, g.n_slot
-        z1 = ca.MX.sym("z1", nS)
-        p = ca.MX.sym("p", nP)
-        zs = z1
-        fl = g.flags(zs, p)
-        feats = []
-        for kind, sw in g.parts:
-            q = 2 + len(feats)
-            if kind == "ray":
-                feats.append(sw(fl[q], zs, p, fl[n_flag:n_flag + max(1, n_slot)]))
-            else:
-                feats.append(sw(fl[q], zs, p))
-        fv = ca.vertcat(*feats) if feats else ca.MX.zeros(4)
-        qv = g.publish(fl[1], zs, p, fv)
-        lv = g.law(fl[0], zs, p, qv)
-        clr = [sw(zs[g.near_idx[j]], zs, p) for j, sw in enumerate(g.clearance)]
-        zs = g.final(zs, p, fv, qv, lv, ca.vertcat(*clr) if clr else ca.MX.zeros(1))
-        one = ca.Function("smc_one", [z1, p], [zs])
-        if self.chunk_steps > 1:
-            # A rollout that touched an obstacle, diverged or ended is frozen: its metrics are final, so
-            # its steps are skipped.  (The one-step kernel of the traces runs every step, as numpy does.)
-            alive = g.alive
-            ident = ca.Function("smc_frozen", [z1, p], [z1])
-            one_sw = ca.Function.conditional("smc_onesw", [ident], one)
-        z = ca.MX.sym("z", nS + nP)
-        zs, pp = z[:nS], z[nS:]
-        for _ in range(self.unroll):
-            zs = one_sw(alive(zs, pp), zs, pp) if self.chunk_steps > 1 else one(zs, pp)
-        step = ca.Function("smc_steps", [z], [ca.vertcat(zs, pp)])
-        n = self.chunk_steps // self.unroll
-        return step.fold(n) if n > 1 else step
-
     def stages(self, ca):
-        """The parts of one physics step, each a CasADi function, as :meth:`_build_chunk` calls them.
+        """The parts of one physics step, each a CasADi SX function of one rollout, as the lane kernel runs them.
 
-        The expensive parts sit behind switches (compiled to ``if``): the law
-        runs only at control instants, a finished scan is queued only when one
-        is finished; an obstacle's exact LiDAR features are computed only when
-        this step takes beams, the obstacle is within the release distance of
-        the sensor (plus the noise bound) and, for a rolling scan, inside the
-        wedge of this step's beams; its exact clearance only when the bounding
-        circles are closer than :data:`CLEARANCE_CAP`.  Skipped work cannot
-        change a decision or a reported number.  Each switched part returns
-        only the entries it changes; one function assembles the new state.
+        The expensive parts run only where a rollout needs them: the law at
+        control instants, a finished scan queued only when one is finished;
+        an obstacle's exact LiDAR features only when this step takes beams,
+        the obstacle is within the release distance of the sensor (plus the
+        noise bound) and, for a rolling scan, inside the wedge of this step's
+        beams (``flags``); its exact clearance only when the bounding circles
+        are closer than :data:`CLEARANCE_CAP` (the state's ``near``).  Skipped
+        work cannot change a decision or a reported number.  Each part returns
+        only the entries it changes; ``final`` assembles the new state.
         """
         L, S = self.layout, self.layout.S
         ops = casadi_ops()
@@ -449,40 +409,30 @@ class CasadiEngine:
             seen = [ops.and_(q, in_wedge(ops, P, st, k, i)) for q, (k, i) in zip(seen, slots)]
         gate = S.invalid == "ignore"
         far4 = [ca.SX(v) for v in FAR_FEATURES]
-        parts, flag_exprs, ray_exact, lane_parts = [], [], [], []
+        flag_exprs, parts = [], []
         if S.avoidance and slots:  # without obstacles every beam misses: the features are constant
             for wi, w in enumerate(windows):
                 if S.raycast:
                     sflags = ca.SX.sym("seen", max(1, n_slot))
                     use = [sflags[q] > 0.5 for q in range(n_slot)] if gate else [True] * n_slot
                     start = fn(f"smc_raystart{wi}", [xs, ps, sflags], raycast_start(ops, P, st, S, use, w))
-                    pieces = self._beam_pieces(ca, start.size1_out(0), wi)
-                    beams = self._beam(ca, pieces, wi).fold(S.beam_slots)  # a loop in C, one beam per iteration
-                    mz, mp, ms = ca.MX.sym("z", nS), ca.MX.sym("p", nP), ca.MX.sym("s", max(1, n_slot))
-                    exact = ca.Function(f"smc_ray{wi}", [mz, mp, ms], [beams(start(mz, mp, ms))[:4]])
-                    far_r = fn(f"smc_rayfar{wi}", [xs, ps, sflags], far4)
                     any_seen = seen[0] if seen else None
                     for q in seen[1:]:
                         any_seen = ops.or_(any_seen, q)
                     flag = ops.and_(now, any_seen) if (gate and seen) else now
                     flag_exprs.append(ops.as_float(flag))
-                    parts.append(("ray", ca.Function.conditional(f"smc_raysw{wi}", [far_r], exact)))
-                    ray_exact.append(exact)
-                    lane_parts.append(SimpleNamespace(kind="ray", start=start, beam=pieces))
+                    parts.append(SimpleNamespace(kind="ray", start=start,
+                                                 beam=self._beam_pieces(ca, start.size1_out(0), wi)))
                 else:
-                    far = fn(f"smc_far{wi}", [xs, ps], far4)
                     for j, (kind, i) in enumerate(slots):
                         exact = fn(f"smc_scan{wi}_{j}", [xs, ps],
                                    obstacle_window_features(ops, P, st, S, kind, i, w))
                         flag_exprs.append(ops.as_float(ops.and_(now, seen[j]) if gate else now))
-                        parts.append(("geo", ca.Function.conditional(f"smc_scansw{wi}_{j}", [far], exact)))
-                        ray_exact.append(exact)
-                        lane_parts.append(SimpleNamespace(kind="geo", exact=exact))
+                        parts.append(SimpleNamespace(kind="geo", exact=exact))
         ctrl_flag = ops.as_float(control_now(ops, P, st))
         pub_flag = ops.as_float(scan_publish_now(ops, P, st, S)) if S.avoidance else ca.SX(0)
         seen_f = [ops.as_float(q) for q in seen] or [ca.SX(0)]
         flags = fn("smc_flags", [xs, ps], [ctrl_flag, pub_flag] + flag_exprs + seen_f)
-        n_flag = 2 + len(flag_exprs)
 
         # Combined features of this step's beams.
         fsym = ca.SX.sym("f", 4 * max(1, len(parts)))
@@ -491,12 +441,11 @@ class CasadiEngine:
             acc = combine_features(ops, acc, tuple(fsym[4 * q + r] for r in range(4)))
         acc = acc if acc is not None else tuple(far4)
 
-        # Finished scan -> its queue entries only.
+        # Finished scan -> its queue entries only (or, at other steps, the entries as they are).
         published = scan_publish(ops, P, st, S, acc) if S.avoidance else dict(st)
         pub_keys = changed(published)
         pub_fn = fn("smc_publish", [xs, ps, fsym], [published[k] for k in pub_keys] or [ca.SX(0)])
         pub_id = fn("smc_publish_id", [xs, ps, fsym], [st[k] for k in pub_keys] or [ca.SX(0)])
-        pub_sw = ca.Function.conditional("smc_publishsw", [pub_id], pub_fn)
 
         # The law, on the state with the newly queued scan -> the entries it changes only.
         qsym = ca.SX.sym("q", max(1, len(pub_keys)))
@@ -507,15 +456,10 @@ class CasadiEngine:
         law_keys = [k for k in L.state if ruled[k] is not st_qo[k]]
         law_fn = fn("smc_law", [xs, ps, qsym], [ruled[k] for k in law_keys])
         law_id = fn("smc_law_id", [xs, ps, qsym], [st_qo[k] for k in law_keys])
-        law_sw = ca.Function.conditional("smc_lawsw", [law_id], law_fn)
 
-        clr_sw, clr_exact = [], []
-        for j, (kind, i) in enumerate(slots):
-            c_exact = fn(f"smc_clr{j}", [xs, ps], [obstacle_clearance(ops, P, st, kind, i, S)])
-            # Far: the clearance is at least CLEARANCE_CAP, which is all a metric keeps of it.
-            c_far = fn(f"smc_clrfar{j}", [xs, ps], [ca.SX(CLEARANCE_CAP)])
-            clr_sw.append(ca.Function.conditional(f"smc_clrsw{j}", [c_far], c_exact))
-            clr_exact.append(c_exact)
+        # Far: the clearance is at least CLEARANCE_CAP, which is all a metric keeps of it.
+        clr_exact = [fn(f"smc_clr{j}", [xs, ps], [obstacle_clearance(ops, P, st, kind, i, S)])
+                     for j, (kind, i) in enumerate(slots)]
 
         # Everything else, and the new state, in one function.
         lsym = ca.SX.sym("l", len(law_keys))
@@ -525,102 +469,49 @@ class CasadiEngine:
         st_f = scan_accumulate(ops, P, odometry_publish(ops, P, st_f, S), S, acc)
         st_f = plant_step(ops, P, st_f, S, clearances=[csym[j] for j in range(n_slot)])
         final = fn("smc_final", [xs, ps, fsym, qsym, lsym, csym], L.pack_state(st_f))
-        near_idx = [L.si[f"near{j}"] for j in range(n_slot)]
         dead = ops.or_(ops.or_(st["collided"] > 0.5, st["diverged"] > 0.5), st["kp"] * P.dtp >= P.t_stop)
         alive = fn("smc_alive", [xs, ps], [ops.as_float(ops.not_(dead))])
-        return SimpleNamespace(flags=flags, n_flag=n_flag, n_slot=n_slot, parts=parts, publish=pub_sw, alive=alive,
-                               lane_parts=lane_parts, n_q=max(1, len(pub_keys)), n_l=len(law_keys),
-                               publish_exact=pub_fn, publish_id=pub_id, law=law_sw, law_exact=law_fn, law_id=law_id, clearance=clr_sw,
-                               clearance_exact=clr_exact, final=final, near_idx=near_idx, ray_exact=ray_exact)
+        return SimpleNamespace(alive=alive, flags=flags, n_flag=2 + len(flag_exprs), n_slot=n_slot, parts=parts,
+                               publish=pub_fn, publish_id=pub_id, n_q=max(1, len(pub_keys)), law=law_fn,
+                               law_id=law_id, n_l=len(law_keys), clearance=clr_exact,
+                               near_idx=[L.si[f"near{j}"] for j in range(n_slot)], final=final)
 
     def _beam_pieces(self, ca, n_carry: int, wi: int):
-        """The parts of one beam of a window, each an SX function of the carry: which obstacles it can meet
-        (:func:`~.model.beam_may_hit`), the range on each, and the carry passed on after a hit (noise and
-        features, :func:`~.model.beam_hit`) or after a miss (:func:`~.model.beam_turn`)."""
+        """The parts of one beam of a window, SX functions of its carry (:func:`~.model.raycast_start`): which
+        obstacles it can meet (:func:`~.model.beam_may_hit`), the range on each, its own features given the
+        nearest range (noise and the driver's test), how two beams' features merge, and the carry turned to
+        the next beam (``moving``: the entries that change)."""
         S = self.layout.S
         ops = casadi_ops()
         c = ca.SX.sym("carry", n_carry)
         cl = [c[q] for q in range(n_carry)]
         rsym = ca.SX.sym("r")
         n_slot = S.n_box + S.n_circle
-        turn, hit = beam_turn(ops, cl, S), beam_hit(ops, cl, S, rsym)
+        turn = beam_turn(ops, cl, S)
         a4, f4 = ca.SX.sym("acc", 4), ca.SX.sym("f", 4)
-        moving = [i for i in range(n_carry) if not (ca.is_equal(turn[i], cl[i]) and ca.is_equal(hit[i], cl[i]))]
+        moving = [i for i in range(n_carry) if not ca.is_equal(turn[i], cl[i])]
         return SimpleNamespace(
-            n_carry=n_carry,
-            hits=ca.Function(f"smc_beamhit{wi}", [c], [ca.vertcat(*[ops.as_float(h) for h in beam_may_hit(ops, cl, S)])]),
-            casts=[ca.Function(f"smc_cast{wi}_{q}", [c], [beam_obstacle_range(ops, cl, S, q)]) for q in range(n_slot)],
-            turn=ca.Function(f"smc_beamturn{wi}", [c, rsym], [ca.vertcat(*turn)]),
-            hit=ca.Function(f"smc_beamfeat{wi}", [c, rsym], [ca.vertcat(*hit)]),
-            # (the lane kernel's: only the entries a beam changes, at the positions ``moving``)
-            moving=moving,
-            turn_moving=ca.Function(f"smc_beamturnm{wi}", [c, rsym], [ca.vertcat(*[turn[i] for i in moving])]),
-            hit_moving=ca.Function(f"smc_beamfeatm{wi}", [c, rsym], [ca.vertcat(*[hit[i] for i in moving])]),
-            own=ca.Function(f"smc_beamown{wi}", [c, rsym], [ca.vertcat(*beam_own_features(ops, cl, S, rsym))]),
-            combine=ca.Function(f"smc_combine{wi}", [a4, f4], [ca.vertcat(*combine_features(
-                ops, tuple(a4[i] for i in range(4)), tuple(f4[i] for i in range(4))))]),
-            index={k: i for i, k in enumerate(_carry_names(S))})
-
-    def _beam(self, ca, pieces, wi: int):
-        """One beam of a window (carry -> carry), cast only where it can hit.
-
-        Each obstacle is cast only if the beam can meet its bounding circle
-        (:func:`~.model.beam_may_hit`), and the noise and features are computed
-        only for a beam that hit something: a miss leaves the features as they
-        are (:func:`~.model.beam_turn`).  The same numbers as
-        :func:`~.model.raycast_beam`, which casts every obstacle and draws every
-        beam's noise.
-        """
-        c = ca.SX.sym("carry", pieces.n_carry)
-        miss = ca.Function(f"smc_beammiss{wi}", [c], [ca.SX(BIG_RANGE)])
-        casts = [ca.Function.conditional(f"smc_castsw{wi}_{q}", [miss], f) for q, f in enumerate(pieces.casts)]
-        advance = ca.Function.conditional(f"smc_beamadv{wi}", [pieces.turn], pieces.hit)
-        m = ca.MX.sym("carry", pieces.n_carry)
-        h = pieces.hits(m)
-        r = None
-        for q, sw in enumerate(casts):
-            rq = sw(h[q], m)
-            r = rq if r is None else ca.fmin(r, rq)
-        return ca.Function(f"smc_beam{wi}", [m], [advance(r < BIG_RANGE, m, r)])
+            n_carry=n_carry, moving=moving, index={k: i for i, k in enumerate(_carry_names(S))},
+            hits=fn_sx(ca, f"smc_beamhit{wi}", [c], [ops.as_float(h) for h in beam_may_hit(ops, cl, S)]),
+            casts=[fn_sx(ca, f"smc_cast{wi}_{q}", [c], [beam_obstacle_range(ops, cl, S, q)]) for q in range(n_slot)],
+            turn=fn_sx(ca, f"smc_beamturn{wi}", [c], [turn[i] for i in moving]),
+            own=fn_sx(ca, f"smc_beamown{wi}", [c, rsym], list(beam_own_features(ops, cl, S, rsym))),
+            combine=fn_sx(ca, f"smc_combine{wi}", [a4, f4], list(combine_features(
+                ops, tuple(a4[i] for i in range(4)), tuple(f4[i] for i in range(4))))))
 
     def _key(self) -> str:
         S = self.layout.S
-        spec = repr(sorted(vars(S).items())) + f"{self.chunk_steps}/{self.unroll}"
+        spec = repr(sorted(vars(S).items()))
         return hashlib.sha256((spec + _source_hash()).encode()).hexdigest()[:20]
 
-    def _load(self):
-        import casadi as ca
-
-        key = self._key()
-        with _lock:
-            if key in _loaded:
-                return _loaded[key]
-            so = kernel_cache_dir() / f"smc_{key}.so"
-            if not so.exists():
-                chunk = self._build_chunk(ca)
-                name = f"smc_{key}"
-                z = ca.MX.sym("z", chunk.size1_in(0))
-                wrapped = ca.Function(name, [z], [chunk(z)])
-                def generate(tmp: Path) -> Path:
-                    cfile = f"{name}.c"
-                    cg = ca.CodeGenerator(cfile, {"with_header": False})
-                    cg.add(wrapped)
-                    cg.generate(str(tmp) + os.sep)
-                    _inline_helpers(tmp / cfile)
-                    return tmp / cfile
-
-                compile_cached(generate, so, _CFLAGS, "the simulator kernel")
-            fn = ca.external(f"smc_{key}", str(so))
-            _loaded[key] = fn
-            return fn
-
-    def _load_lanes(self):
-        """The lane kernel (:mod:`.lanes`) of this structure: compiled once per machine, loaded once per process."""
+    def _load_lanes(self, profile: bool = False):
+        """The lane kernel (:mod:`.lanes`) of this structure: compiled once per machine, loaded once per process
+        (``profile``: its build with stage timers, :func:`~.lanes.STAGES`)."""
         import ctypes
 
         import casadi as ca
 
-        key = "lanes_" + self._key() + f"_{LANES}"
+        key = "lanes_" + self._key() + f"_{LANES}" + ("_profile" if profile else "")
         with _lock:
             if key in _loaded:
                 return _loaded[key]
@@ -631,13 +522,13 @@ class CasadiEngine:
                 def generate(tmp: Path) -> Path:
                     cfile = f"smc_{key}.c"
                     cg = ca.CodeGenerator(cfile, {"with_header": False})
-                    fns = [g.alive, g.flags, g.publish_id, g.publish_exact, g.final, *g.clearance_exact]
+                    fns = [g.alive, g.flags, g.publish_id, g.publish, g.final, *g.clearance]
                     if g.n_l:
-                        fns += [g.law_id, g.law_exact]
-                    for part in g.lane_parts:
+                        fns += [g.law_id, g.law]
+                    for part in g.parts:
                         if part.kind == "ray":
                             b = part.beam
-                            fns += [part.start, b.hits, *b.casts, b.turn_moving, b.own, b.combine]
+                            fns += [part.start, b.hits, *b.casts, b.turn, b.own, b.combine]
                         else:
                             fns.append(part.exact)
                     for f in fns:
@@ -648,23 +539,16 @@ class CasadiEngine:
                     (tmp / cfile).write_text(src + driver_source(g, self.layout, self.layout.S.beam_slots))
                     return tmp / cfile
 
-                compile_cached(generate, so, _CFLAGS, "the simulator kernel")
+                flags = (*_CFLAGS, "-DSMC_PROFILE") if profile else _CFLAGS
+                compile_cached(generate, so, flags, "the simulator kernel")
             lib = ctypes.CDLL(str(so))
             fn = lib.smc_lanes_run
-            fn.argtypes = (ctypes.c_void_p, ctypes.c_long, ctypes.c_long)
+            fn.argtypes = (ctypes.c_void_p, ctypes.c_long, ctypes.c_long, ctypes.c_long)
             fn.restype = ctypes.c_int
             _loaded[key] = (lib, fn)
             return lib, fn
 
     # -- running --------------------------------------------------------------
-    def _mapped_fn(self, R: int):
-        n = min(max(1, int(self.n_threads)), R)
-        fn = self._mapped.get((R, n))
-        if fn is None:
-            fn = self._chunk if R == 1 else self._chunk.map(R, "thread", n)
-            self._mapped[(R, n)] = fn
-        return fn
-
     def run(self, Z0, Pm, n_steps, *, progress=None, stop_groups=None, **_):
         """Advance the state columns ``Z0`` by at least ``n_steps`` physics steps.
 
@@ -711,6 +595,18 @@ class CasadiEngine:
                 break
         return z[:, :nS].T.copy()
 
+    def stage_times(self) -> dict:
+        """(The profiling build) the time-stamp ticks (or nanoseconds) spent in each stage of
+        :data:`~.lanes.STAGES` since the last call, the whole steps, and the block-steps run; then reset."""
+        import ctypes
+
+        lib, _ = self._lanes
+        out = (ctypes.c_double * (len(STAGES) + 2))()
+        if not lib.smc_lanes_profile(out):
+            raise RuntimeError("stage times need the profiling build: CasadiEngine(..., profile=True)")
+        vals = list(out)
+        return {"stages": dict(zip(STAGES, vals[:len(STAGES)])), "total": vals[-2], "block_steps": vals[-1]}
+
     def _packing(self, z):
         """The rows still running, in the order they fill the blocks, and the order of the blocks over the threads.
 
@@ -727,9 +623,9 @@ class CasadiEngine:
         order = np.concatenate([np.arange(t, n_blocks, T) for t in range(T)]) if n_blocks else np.arange(0)
         return rows, order
 
-    def _run_blocks(self, fn, blocks: np.ndarray, n_steps: int) -> None:
+    def _run_blocks(self, fn, blocks: np.ndarray, n_steps: int, freeze: int = 1) -> None:
         """``n_steps`` physics steps of every block, in place; dealt as :meth:`_packing` orders them, thread
-        ``t`` takes the ``t``-th contiguous share."""
+        ``t`` takes the ``t``-th contiguous share.  ``freeze``: see :mod:`.lanes`."""
         n_blocks = blocks.shape[0]
         T = min(max(1, int(self.n_threads)), n_blocks)
         base = blocks.ctypes.data
@@ -737,37 +633,44 @@ class CasadiEngine:
         counts = [len(range(t, n_blocks, T)) for t in range(T)]
         starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
         if T == 1:
-            fn(base, n_blocks, n_steps)
+            fn(base, n_blocks, n_steps, freeze)
         else:
             pool = _threads(T - 1)
-            futs = [pool.submit(fn, base + int(starts[t]) * size, counts[t], n_steps) for t in range(1, T)]
-            fn(base, counts[0], n_steps)
+            futs = [pool.submit(fn, base + int(starts[t]) * size, counts[t], n_steps, freeze) for t in range(1, T)]
+            fn(base, counts[0], n_steps, freeze)
             for f in futs:
                 f.result()
 
     def run_traced(self, Z0, Pm, n_steps, every=None):
-        """Like :meth:`run` (with a one-step kernel), plus traces at the control instants.
+        """Like :meth:`run`, plus traces at the control instants (or every ``every`` steps).
 
-        Two buffers bound once, ``a -> b`` and ``b -> a``, alternate: a step costs
-        one call, and only the sampled steps are copied out."""
+        Every step of every rollout runs, as in the numpy engine (a rollout that
+        has ended changes no metric, but its clock goes on); the lane kernel
+        advances the blocks from one sampled step to the next, and the states
+        before and after each sampled step are copied out."""
+        L = self.layout
+        nS = L.n_state
+        W = LANES
+        every = _trace_every(L, Pm, every)
         R = Z0.shape[1]
-        nS = self.layout.n_state
-        every = _trace_every(self.layout, Pm, every)
-        fn = self._mapped_fn(R)
-        a = np.ascontiguousarray(np.vstack([np.asarray(Z0, dtype=float), Pm]).T)
-        b = np.empty_like(a)
-        runs = []
-        for src, dst in ((a, b), (b, a)):
-            buf, run = fn.buffer()
-            buf.set_arg(0, memoryview(src))
-            buf.set_res(0, memoryview(dst))
-            runs.append((buf, run, src, dst))  # (the buffer object keeps the bindings alive)
+        z = np.vstack([np.asarray(Z0, dtype=float), Pm]).T
+        n = z.shape[1]
+        n_blocks = -(-R // W)
+        pad = np.concatenate([np.arange(R), np.full(n_blocks * W - R, R - 1)])
+        blocks = np.ascontiguousarray(z[pad].reshape(n_blocks, W, n).transpose(0, 2, 1))
+        _, fn = self._lanes
+
+        def state():
+            return blocks[:, :nS, :].transpose(1, 0, 2).reshape(nS, n_blocks * W)[:, :R].copy()
+
         befores, afters = [], []
-        for k in range(n_steps):
-            _, run, src, dst = runs[k % 2]
-            run()
-            if k % every == 0:
-                befores.append(src[:, :nS].T.copy())
-                afters.append(dst[:, :nS].T.copy())
-        last = runs[(n_steps - 1) % 2][3] if n_steps else a
-        return last[:, :nS].T.copy(), _trace_rows(self.layout, Pm, befores, afters)
+        k = 0
+        while k < n_steps:
+            befores.append(state())
+            self._run_blocks(fn, blocks, 1, freeze=0)
+            afters.append(state())
+            step = min(every - 1, n_steps - k - 1)
+            if step > 0:
+                self._run_blocks(fn, blocks, step, freeze=0)
+            k += every
+        return state(), _trace_rows(L, Pm, befores, afters)

@@ -15,9 +15,12 @@ without contraction (``-ffp-contract=off``), so every number is the same to the
 last bit as the numpy engine's (``tests/test_sim.py``).
 
 A block is ``(n_state + n_params) x LANES`` doubles, lane-minor: value ``i`` of
-lane ``l`` at ``i * LANES + l``.  ``smc_lanes_run(blocks, n_blocks, n_steps)``
-advances blocks one after another, each for ``n_steps`` physics steps (its data
-stays in the cache) or until all its rollouts have ended.
+lane ``l`` at ``i * LANES + l``.  ``smc_lanes_run(blocks, n_blocks, n_steps,
+freeze)`` advances blocks one after another, each for ``n_steps`` physics steps
+(its data stays in the cache); with ``freeze`` a rollout that has ended (a
+contact, divergence, its duration) is left as it is and a block whose rollouts
+have all ended stops, without it every step runs, as the numpy engine does it
+(the traces).
 """
 
 from __future__ import annotations
@@ -136,6 +139,38 @@ def lane_source(src: str, W: int = LANES) -> str:
     return _FUNC.sub(lambda m: m.group(1) + _lane_body(m.group(3), W) + m.group(4), src)
 
 
+#: The stages the profiling build times (``smc_lanes_profile``), in this order; then the whole steps and the
+#: block-steps counted.
+STAGES = ("which stages run (alive, flags)", "beams", "finished scan queued", "control law and rule",
+          "exact clearances", "plant, metrics, queues", "ended rollouts kept")
+
+
+def _profile_macros(n: int) -> str:
+    """Stage timers of the profiling build (``-DSMC_PROFILE``): cycles from the time-stamp counter where there
+    is one (x86), nanoseconds from the monotonic clock otherwise; nothing in the normal build."""
+    return "\n".join([
+        "#ifdef SMC_PROFILE",
+        "#if defined(__x86_64__) || defined(__i386__)",
+        "#include <x86intrin.h>",
+        "#define PROF_NOW() ((double) __rdtsc())",
+        "#else",
+        "#include <time.h>",
+        "static inline double PROF_NOW(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); "
+        "return t.tv_sec * 1e9 + t.tv_nsec; }",
+        "#endif",
+        f"static double smc_prof[{n + 2}];",
+        "#define PROF_DECL double prof_t0_ = 0.0; (void) prof_t0_",
+        "#define PROF_BEGIN prof_t0_ = PROF_NOW()",
+        "#define PROF_END(i) smc_prof[i] += PROF_NOW() - prof_t0_",
+        "#define PROF_BEGIN_TOTAL double prof_tt_ = PROF_NOW()",
+        f"#define PROF_END_TOTAL(on) do {{ smc_prof[{n}] += PROF_NOW() - prof_tt_; smc_prof[{n + 1}] += on; }} "
+        "while (0)",
+        "#else",
+        "#define PROF_DECL", "#define PROF_BEGIN", "#define PROF_END(i)", "#define PROF_BEGIN_TOTAL",
+        "#define PROF_END_TOTAL(on)",
+        "#endif"])
+
+
 def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
     """The C driver of one physics step on a block of ``W`` rollouts (see the module docstring).
 
@@ -143,9 +178,9 @@ def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
     nS, nP = layout.n_state, layout.n_params
     n_flag, n_slot = g.n_flag, g.n_slot
     n_fl = g.flags.size1_out(0)
-    n_f = 4 * max(1, len(g.lane_parts))
+    n_f = 4 * max(1, len(g.parts))
     n_q, n_l, n_c = g.n_q, g.n_l, max(1, n_slot)
-    c = [f"#define W {W}", f"#define NS {nS}", f"#define NP {nP}",
+    c = [f"#define W {W}", f"#define NS {nS}", f"#define NP {nP}", _profile_macros(len(STAGES)),
          "static inline int any_on(const double* v) { int a = 0; for (int l = 0; l < W; ++l) a |= v[l] > 0.5; "
          "return a; }",
          "static inline double dmin(double x, double y) { return x < y ? x : y; }"]
@@ -153,7 +188,7 @@ def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
     # Each window's beams, for each rollout that takes them at this step: its beams side by side in the lanes
     # (W at a time), each cast only on the obstacles it can meet, and the hits merged in beam order (a miss
     # leaves the features as they are).
-    for k, part in enumerate(g.lane_parts):
+    for k, part in enumerate(g.parts):
         if part.kind != "ray":
             continue
         b = part.beam
@@ -178,7 +213,7 @@ def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
                  f"        valid[m] = g0 + m < {beam_slots};",
                  f"        bb[{dx} * W + m] = one[{dx} * W]; bb[{dy} * W + m] = one[{dy} * W]; "
                  f"bb[{jj} * W + m] = one[{jj} * W];",
-                 f"        a[0] = one; a[1] = r; r1[0] = tn; {b.turn_moving.name()}(a, r1, 0, 0, 0);",
+                 f"        a[0] = one; r1[0] = tn; {b.turn.name()}(a, r1, 0, 0, 0);",
                  f"        one[{dx} * W] = tn[{pos[dx]} * W]; one[{dy} * W] = tn[{pos[dy]} * W]; "
                  f"one[{jj} * W] = tn[{pos[jj]} * W];",
                  "      }",
@@ -202,18 +237,23 @@ def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
                   "  }",
                   "}"]
         c += lines
-    body = ["static int one_step(double* z) {",
+    body = ["static int one_step(double* z, int freeze) {",
             "  double* p = z + NS * W;",
             f"  double al[W], fl[{n_fl} * W], fv[{n_f} * W], q[{n_q} * W], q2[{n_q} * W], lv[{max(1, n_l)} * W], "
             f"lv2[{max(1, n_l)} * W], cl[{n_c} * W], zn[NS * W], e4[4 * W];",
             "  const double* a[6]; double* r[1];",
+            "  PROF_DECL;",
+            "  PROF_BEGIN;",
             f"  a[0] = z; a[1] = p; r[0] = al; {call.format(name=g.alive.name())};",
+            "  if (!freeze) LANE(al[l] = 1.0);",
             "  if (!any_on(al)) return 0;",
-            f"  r[0] = fl; {call.format(name=g.flags.name())};"]
+            f"  r[0] = fl; {call.format(name=g.flags.name())};",
+            "  PROF_END(0);"]
     far = [repr(float(v)) for v in FAR_FEATURES]
-    if not g.lane_parts:
+    if not g.parts:
         body.append(f"  for (int i = 0; i < {n_f} * W; ++i) fv[i] = 0.0;")
-    for k, part in enumerate(g.lane_parts):
+    body.append("  PROF_BEGIN;")
+    for k, part in enumerate(g.parts):
         f = f"fv + {4 * k} * W"
         flag = f"fl + {2 + k} * W"
         body += [f"  for (int m = 0; m < 4; ++m) {{ const double v = m == 0 ? {far[0]} : m == 1 ? {far[1]} : "
@@ -229,30 +269,52 @@ def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
             body += [f"    a[0] = z; a[1] = p; r[0] = e4; {call.format(name=part.exact.name())};",
                      f"    for (int m = 0; m < 4; ++m) LANE(if (({flag})[l] > 0.5) ({f})[m * W + l] = e4[m * W + l]);"]
         body.append("  }")
-    body += [f"  a[0] = z; a[1] = p; a[2] = fv; r[0] = q; {call.format(name=g.publish_id.name())};",
-             f"  if (any_on(fl + 1 * W)) {{ r[0] = q2; {call.format(name=g.publish_exact.name())};",
+    body += ["  PROF_END(1);", "  PROF_BEGIN;",
+             f"  a[0] = z; a[1] = p; a[2] = fv; r[0] = q; {call.format(name=g.publish_id.name())};",
+             f"  if (any_on(fl + 1 * W)) {{ r[0] = q2; {call.format(name=g.publish.name())};",
              f"    for (int i = 0; i < {n_q}; ++i) LANE(if (fl[1 * W + l] > 0.5) q[i * W + l] = q2[i * W + l]); }}"]
+    body += ["  PROF_END(2);", "  PROF_BEGIN;"]
     if n_l:
         body += [f"  a[0] = z; a[1] = p; a[2] = q; r[0] = lv; {call.format(name=g.law_id.name())};",
-                 f"  if (any_on(fl)) {{ r[0] = lv2; {call.format(name=g.law_exact.name())};",
+                 f"  if (any_on(fl)) {{ r[0] = lv2; {call.format(name=g.law.name())};",
                  f"    for (int i = 0; i < {n_l}; ++i) LANE(if (fl[l] > 0.5) lv[i * W + l] = lv2[i * W + l]); }}"]
+    body += ["  PROF_END(3);", "  PROF_BEGIN;"]
     if n_slot:
-        for j, (ex, idx) in enumerate(zip(g.clearance_exact, g.near_idx)):
+        for j, (ex, idx) in enumerate(zip(g.clearance, g.near_idx)):
             body += [f"  LANE(cl[{j} * W + l] = {CLEARANCE_CAP!r});",
                      f"  if (any_on(z + {idx} * W)) {{ a[0] = z; a[1] = p; r[0] = e4; {call.format(name=ex.name())};",
                      f"    LANE(if (z[{idx} * W + l] > 0.5) cl[{j} * W + l] = e4[l]); }}"]
     else:
         body.append("  LANE(cl[l] = 0.0);")
-    body += [f"  a[0] = z; a[1] = p; a[2] = fv; a[3] = q; a[4] = lv; a[5] = cl; r[0] = zn; "
+    body += ["  PROF_END(4);", "  PROF_BEGIN;",
+             f"  a[0] = z; a[1] = p; a[2] = fv; a[3] = q; a[4] = lv; a[5] = cl; r[0] = zn; "
              f"{call.format(name=g.final.name())};",
+             "  PROF_END(5);", "  PROF_BEGIN;",
              "  for (int i = 0; i < NS; ++i) LANE(if (al[l] > 0.5) z[i * W + l] = zn[i * W + l]);",
+             "  PROF_END(6);",
              "  return 1;", "}"]
     c += body
-    c += ["CASADI_SYMBOL_EXPORT int smc_lanes_run(double* blocks, long n_blocks, long n_steps) {",
+    c += ["CASADI_SYMBOL_EXPORT int smc_lanes_run(double* blocks, long n_blocks, long n_steps, long freeze) {",
           "  for (long b = 0; b < n_blocks; ++b) {",
           "    double* z = blocks + b * (NS + NP) * W;",
-          "    for (long k = 0; k < n_steps; ++k) if (!one_step(z)) break;",
+          "    for (long k = 0; k < n_steps; ++k) { PROF_BEGIN_TOTAL; int on = one_step(z, (int) freeze); "
+          "PROF_END_TOTAL(on); if (!on) break; }",
           "  }",
           "  return 0;", "}",
+          "CASADI_SYMBOL_EXPORT double smc_lanes_ticks(void) {",
+          "#ifdef SMC_PROFILE",
+          "  return PROF_NOW();",
+          "#else",
+          "  return 0.0;",
+          "#endif",
+          "}",
+          "CASADI_SYMBOL_EXPORT int smc_lanes_profile(double* out) {",
+          "#ifdef SMC_PROFILE",
+          f"  for (int i = 0; i < {len(STAGES) + 2}; ++i) {{ out[i] = smc_prof[i]; smc_prof[i] = 0.0; }}",
+          "  return 1;",
+          "#else",
+          "  (void) out; return 0;",
+          "#endif",
+          "}",
           "CASADI_SYMBOL_EXPORT int smc_lanes_width(void) { return W; }"]
     return "\n".join(c) + "\n"

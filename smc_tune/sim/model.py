@@ -788,20 +788,9 @@ def beam_obstacle_range(ops, carry: list, S: Structure, q: int):
     return beam_range(ops, v["sx"], v["sy"], v["dx"], v["dy"], ob, kind)
 
 
-def beam_hit(ops, carry: list, S: Structure, r) -> list:
-    """:func:`raycast_beam` given the beam's nearest noise-free range ``r`` over the obstacles.
-
-    With ``r = BIG_RANGE`` (every obstacle missed) the beam is a miss, which leaves the features as they are:
-    :func:`beam_turn` gives the same carry without drawing its noise.
-    """
-    v = dict(zip(_carry_names(S), carry))
-    d, th, b, n = combine_features(ops, (v["d"], v["th"], v["b"], v["n"]), _beam_features(ops, v, r, v["j"]))
-    return beam_turn(ops, carry, S, dict(d=d, th=th, b=b, n=n))
-
-
 def beam_own_features(ops, carry: list, S: Structure, r):
-    """This beam's own features ``(d, theta, blind, count)`` given its nearest noise-free range ``r`` (what
-    :func:`beam_hit` merges into the carry's)."""
+    """This beam's own features ``(d, theta, blind, count)`` given its nearest noise-free range ``r``; a miss
+    (``r = BIG_RANGE``) leaves merged features as they are (:func:`~smc_tune.model.lidar.combine_features`)."""
     v = dict(zip(_carry_names(S), carry))
     return _beam_features(ops, v, r, v["j"])
 
