@@ -226,7 +226,8 @@ def stage_profile(path="studies/paper_circle.yaml", results=None, repeats: int =
     with a timer around each stage of :data:`~smc_tune.sim.lanes.STAGES`, read from the CPU's time-stamp
     counter); the fastest of ``repeats`` runs counts.  Per stage: nanoseconds per physics step of a rollout
     (its share of a block's 4 lanes).  "driver" is the rest of the kernel's step (calls, moving values between
-    stages); "between chunks" the Python side (packing the running rollouts into blocks)."""
+    stages); "outside the steps" the rest of the wall time (the kernel's calls, chunk bookkeeping, packing the
+    running rollouts into blocks)."""
     import ctypes
 
     from .sim.engines import CasadiEngine
@@ -260,7 +261,7 @@ def stage_profile(path="studies/paper_circle.yaml", results=None, repeats: int =
     total = wall * 1e9 / steps
     rows = [{"stage": k, "ns_per_step": v} for k, v in per.items()]
     rows.append({"stage": "driver (calls, values between stages)", "ns_per_step": max(0.0, kernel - sum(per.values()))})
-    rows.append({"stage": "between chunks (packing, Python)", "ns_per_step": max(0.0, total - kernel)})
+    rows.append({"stage": "outside the steps (calls, chunks, Python)", "ns_per_step": max(0.0, total - kernel)})
     print(f"\nwhere the time goes (training cases with obstacles, {what}; one thread, profiling build, "
           f"{steps:.0f} steps run): {total:.1f} ns per physics step", file=out)
     print(f"{'stage':<40}{'ns per step':>13}{'share':>8}", file=out)

@@ -567,23 +567,20 @@ class CasadiEngine:
         R = Z0.shape[1]
         L = self.layout
         nS = L.n_state
-        W = LANES
         z = np.ascontiguousarray(np.vstack([Z0, Pm]).T)  # (R, n): one rollout per row
         n = z.shape[1]
         _, fn = self._lanes
         self.stopped = np.zeros(R, bool)
         self.raced = np.zeros(R, bool)
+        dealt, lanes = None, None  # the blocks as dealt to the threads, and the row of each lane (-1: padding)
         for _ in range(n_chunks):
-            rows, order = self._packing(z)
-            n_blocks = -(-len(rows) // W)
-            if n_blocks:
-                pad = np.concatenate([rows, np.full(n_blocks * W - len(rows), rows[-1])])
-                blocks = np.ascontiguousarray(z[pad].reshape(n_blocks, W, n).transpose(0, 2, 1))
-                blocks[-1, nS + L.pi["t_stop"], len(rows) - (n_blocks - 1) * W:] = -1.0  # (padding: ended)
-                dealt = np.ascontiguousarray(blocks[order])
-                self._run_blocks(fn, dealt, per_chunk)
-                blocks[order] = dealt
-                z[rows] = blocks.transpose(0, 2, 1).reshape(n_blocks * W, n)[:len(rows)]
+            if dealt is None or not _running(L, z[lanes[lanes >= 0]]).all():
+                dealt, lanes = self._pack(z)  # (only when a rollout has ended: most chunks go on as they are)
+            if dealt is None:
+                break
+            self._run_blocks(fn, dealt, per_chunk)
+            real = lanes >= 0
+            z[lanes[real]] = dealt.transpose(0, 2, 1).reshape(-1, n)[real]
             if progress is not None:
                 progress(per_chunk)
             if stop_groups is not None:
@@ -591,9 +588,23 @@ class CasadiEngine:
                 t_stop = z[:, col].copy()
                 if stop_decided_groups(L, z[:, :nS].T, t_stop, stop_groups, self.stopped, self.raced):
                     z[:, col] = t_stop
-            if not n_blocks:
-                break
+                    dealt = None  # (stopped rows leave their blocks)
         return z[:, :nS].T.copy()
+
+    def _pack(self, z):
+        """The running rows of ``z`` as blocks dealt to the threads (:meth:`_packing`), and the row of each
+        lane in that order (-1: a padding lane, a copy of a running row marked as ended); ``(None, None)``
+        when no row runs."""
+        L, W = self.layout, LANES
+        rows, order = self._packing(z)
+        n_blocks = -(-len(rows) // W)
+        if not n_blocks:
+            return None, None
+        pad = np.concatenate([rows, np.full(n_blocks * W - len(rows), rows[-1])])
+        blocks = z[pad].reshape(n_blocks, W, z.shape[1]).transpose(0, 2, 1).copy()
+        blocks[-1, L.n_state + L.pi["t_stop"], len(rows) - (n_blocks - 1) * W:] = -1.0
+        lanes = np.concatenate([rows, np.full(n_blocks * W - len(rows), -1)]).reshape(n_blocks, W)
+        return np.ascontiguousarray(blocks[order]), lanes[order].ravel()
 
     def stage_times(self) -> dict:
         """(The profiling build) the time-stamp ticks (or nanoseconds) spent in each stage of

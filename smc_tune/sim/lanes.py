@@ -142,7 +142,7 @@ def lane_source(src: str, W: int = LANES) -> str:
 #: The stages the profiling build times (``smc_lanes_profile``), in this order; then the whole steps and the
 #: block-steps counted.
 STAGES = ("which stages run (alive, flags)", "beams", "finished scan queued", "control law and rule",
-          "exact clearances", "plant, metrics, queues", "ended rollouts kept")
+          "exact clearances", "plant, metrics, queues", "ended rollouts kept as they are")
 
 
 def _profile_macros(n: int) -> str:
@@ -237,10 +237,9 @@ def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
                   "  }",
                   "}"]
         c += lines
-    body = ["static int one_step(double* z, int freeze) {",
-            "  double* p = z + NS * W;",
+    body = ["static int one_step(const double* z, const double* p, double* zn, int freeze) {",
             f"  double al[W], fl[{n_fl} * W], fv[{n_f} * W], q[{n_q} * W], q2[{n_q} * W], lv[{max(1, n_l)} * W], "
-            f"lv2[{max(1, n_l)} * W], cl[{n_c} * W], zn[NS * W], e4[4 * W];",
+            f"lv2[{max(1, n_l)} * W], cl[{n_c} * W], e4[4 * W];",
             "  const double* a[6]; double* r[1];",
             "  PROF_DECL;",
             "  PROF_BEGIN;",
@@ -290,15 +289,21 @@ def driver_source(g, layout, beam_slots: int, W: int = LANES) -> str:
              f"  a[0] = z; a[1] = p; a[2] = fv; a[3] = q; a[4] = lv; a[5] = cl; r[0] = zn; "
              f"{call.format(name=g.final.name())};",
              "  PROF_END(5);", "  PROF_BEGIN;",
-             "  for (int i = 0; i < NS; ++i) LANE(if (al[l] > 0.5) z[i * W + l] = zn[i * W + l]);",
+             "  int all = 1; LANE(all &= al[l] > 0.5);",
+             "  if (!all) for (int i = 0; i < NS; ++i) LANE(if (!(al[l] > 0.5)) zn[i * W + l] = z[i * W + l]);",
              "  PROF_END(6);",
              "  return 1;", "}"]
     c += body
     c += ["CASADI_SYMBOL_EXPORT int smc_lanes_run(double* blocks, long n_blocks, long n_steps, long freeze) {",
           "  for (long b = 0; b < n_blocks; ++b) {",
           "    double* z = blocks + b * (NS + NP) * W;",
-          "    for (long k = 0; k < n_steps; ++k) { PROF_BEGIN_TOTAL; int on = one_step(z, (int) freeze); "
-          "PROF_END_TOTAL(on); if (!on) break; }",
+          "    double buf[NS * W], *cur = z, *nxt = buf;  /* the state's two buffers, in turn */",
+          "    for (long k = 0; k < n_steps; ++k) {",
+          "      PROF_BEGIN_TOTAL; int on = one_step(cur, z + NS * W, nxt, (int) freeze); PROF_END_TOTAL(on);",
+          "      if (!on) break;",
+          "      double* t = cur; cur = nxt; nxt = t;",
+          "    }",
+          "    if (cur != z) for (int i = 0; i < NS * W; ++i) z[i] = cur[i];",
           "  }",
           "  return 0;", "}",
           "CASADI_SYMBOL_EXPORT double smc_lanes_ticks(void) {",
