@@ -44,7 +44,8 @@ _ASSIGN = re.compile(r"  (a\d+)=(.*);")
 _LOCAL = re.compile(r"\b(a\d+)\b")
 _X = r"(a\d+)"
 _NUM = r"(-?(?:\d+\.?\d*|\.\d+)(?:e[+-]?\d+)?)"
-_BINARY = re.compile(rf"\({_X}(\*|\+|-|/|<|<=|==|!=|&&|\|\|){_X}\)")
+_OPERAND = rf"(a\d+|{_NUM[1:-1]})"
+_BINARY = re.compile(rf"\({_OPERAND}(\*|\+|-|/|<=|<|==|!=|&&|\|\|){_OPERAND}\)")
 _UNARY = re.compile(rf"\(([-!]){_X}\)")
 _SELECT = re.compile(rf"\({_X}\?{_X}:{_NUM}\)")
 #: C library functions, called lane by lane (one argument, or two).
@@ -64,7 +65,10 @@ _CALLS = {"casadi_fmax": "V_PICK({x}>{y},{x},{y})", "casadi_fmin": "V_PICK({x}<{
 
 def _vector_rhs(rhs: str, W: int) -> str:
     if m := _BINARY.fullmatch(rhs):
-        return _BINOPS[m.group(2)].format(x=m.group(1), y=m.group(3))
+        x, op, y = m.groups()
+        def vec(v):
+            return v if v.startswith("a") else _broadcast(v, W)
+        return _BINOPS[op].format(x=vec(x), y=vec(y))
     if m := _UNARY.fullmatch(rhs):
         return f"(-{m.group(2)})" if m.group(1) == "-" else f"V_TRUE({m.group(2)}==V0)"
     if m := _SELECT.fullmatch(rhs):
