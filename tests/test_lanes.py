@@ -28,7 +28,8 @@ def _every_operation():
             ca.logic_and(x, y), ca.logic_or(x, y), ca.if_else(x > 0, y, 0.0), ca.fmin(x, y), ca.fmax(x, y),
             ca.fabs(x), ca.sign(x), x * x, ca.floor(x), ca.ceil(x), ca.sqrt(ca.fabs(x)), ca.sin(x), ca.cos(x),
             ca.atan2(x, y), ca.exp(ca.fmin(x, 5.0)), ca.log(ca.fabs(x) + 1.0), ca.tanh(x), ca.fmod(x, y),
-            2.5 * x - 1.0]
+            2.5 * x - 1.0, 2 * x, 1 / x, x ** 3, ca.power(ca.fabs(x), y), ca.erf(x), ca.asinh(x), ca.log1p(ca.fabs(x)),
+            ca.hypot(x, y), ca.copysign(x, y), ca.remainder(x, y), ca.tan(x), ca.atan(x)]
     return ca.Function("every_op", [ca.vertcat(x, y)], [ca.vertcat(*outs)])
 
 
@@ -81,9 +82,9 @@ def test_the_vector_rewriting_computes_every_operation_as_the_scalar_code_does(t
 
 def test_a_statement_it_does_not_know_is_refused():
     src = ("static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, "
-           "int mem) {\n  casadi_real a0;\n  a0=arg[0]? arg[0][0] : 0;\n  a0=erfinv(a0);\n  return 0;\n}\n"
+           "int mem) {\n  casadi_real a0;\n  a0=arg[0]? arg[0][0] : 0;\n  a0=(a0 %% a0);\n  return 0;\n}\n"
            "static inline int x;")
-    with pytest.raises(ValueError, match="erfinv"):
+    with pytest.raises(ValueError, match="%"):
         lane_source(src)
 
 

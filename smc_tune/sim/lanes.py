@@ -48,19 +48,15 @@ _OPERAND = rf"(a\d+|{_NUM[1:-1]})"
 _BINARY = re.compile(rf"\({_OPERAND}(\*|\+|-|/|<=|<|==|!=|&&|\|\|){_OPERAND}\)")
 _UNARY = re.compile(rf"\(([-!]){_X}\)")
 _SELECT = re.compile(rf"\({_X}\?{_X}:{_NUM}\)")
-#: C library functions, called lane by lane (one argument, or two).
-_LIBM1 = ("floor", "ceil", "sqrt", "sin", "cos", "tan", "asin", "acos", "atan", "exp", "log", "tanh", "sinh",
-          "cosh", "erf", "log1p", "expm1")
-_LIBM2 = ("atan2", "pow", "fmod", "hypot", "copysign")
-_CALL = re.compile(rf"(casadi_fmax|casadi_fmin|casadi_sq|casadi_fabs|casadi_sign|{'|'.join(_LIBM1 + _LIBM2)})"
-                   rf"\({_X}(?:,{_X})?\)")
+_CALL = re.compile(rf"([A-Za-z_]\w*)\({_X}(?:,{_X})?\)")
 _CONST = re.compile(_NUM)
 _BINOPS = {"*": "({x}*{y})", "+": "({x}+{y})", "-": "({x}-{y})", "/": "({x}/{y})", "<": "V_TRUE({x}<{y})",
            "<=": "V_TRUE({x}<={y})", "==": "V_TRUE({x}=={y})", "!=": "V_TRUE({x}!={y})",
            "&&": "V_TRUE(({x}!=V0)&({y}!=V0))", "||": "V_TRUE(({x}!=V0)|({y}!=V0))"}
+#: Functions with a vector form; any other (the C library's, CasADi's scalar helpers) is called lane by lane.
 _CALLS = {"casadi_fmax": "V_PICK({x}>{y},{x},{y})", "casadi_fmin": "V_PICK({x}<{y},{x},{y})",
-          "casadi_sq": "({x}*{x})", "casadi_fabs": "V_FABS({x})", "casadi_sign": "V_SIGN({x})",
-          **{f: f"V_{f}({{x}})" for f in _LIBM1}, **{f: f"V_{f}({{x}},{{y}})" for f in _LIBM2}}
+          "casadi_sq": "({x}*{x})", "casadi_fabs": "V_FABS({x})", "fabs": "V_FABS({x})",
+          "casadi_sign": "V_SIGN({x})"}
 
 
 def _vector_rhs(rhs: str, W: int) -> str:
@@ -74,7 +70,14 @@ def _vector_rhs(rhs: str, W: int) -> str:
     if m := _SELECT.fullmatch(rhs):
         return f"V_PICK({m.group(1)}!=V0,{m.group(2)},{_broadcast(m.group(3), W)})"
     if m := _CALL.fullmatch(rhs):
-        return _CALLS[m.group(1)].format(x=m.group(2), y=m.group(3))
+        name, x, y = m.groups()
+        if name in _CALLS:
+            return _CALLS[name].format(x=x, y=y)
+        if y is None:
+            return f"({{ vd r_; for (int l = 0; l < {W}; ++l) r_[l] = {name}({x}[l]); r_; }})"
+        return f"({{ vd r_; for (int l = 0; l < {W}; ++l) r_[l] = {name}({x}[l], {y}[l]); r_; }})"
+    if _LOCAL.fullmatch(rhs):
+        return rhs
     if _CONST.fullmatch(rhs):
         return _broadcast(rhs, W)
     raise ValueError(f"not an SX operation this kernel knows: {rhs!r}")
@@ -108,7 +111,7 @@ def _lane_body(body: str, W: int) -> str:
 def _vector_header(W: int) -> str:
     """GCC vector types and the operations the rewritten statements use, each the scalar one lane by lane:
     a comparison gives 1.0 or 0.0, ``V_PICK(mask, x, y)`` is ``c ? x : y``, ``fabs`` clears the sign bit (as
-    C99's), and the library functions are called lane by lane."""
+    C99's).  (The library functions are called lane by lane where they are used.)"""
     ones = ", ".join(["1.0"] * W)
     h = [f"#define LANE(stmt) for (int l = 0; l < {W}; ++l) {{ stmt; }}",
          f"typedef double vd __attribute__((vector_size({8 * W})));",
@@ -122,12 +125,6 @@ def _vector_header(W: int) -> str:
          "static const vm V_SIGNBIT = {" + ", ".join(["-0x7fffffffffffffffLL - 1"] * W) + "};",
          "static inline vd V_FABS(vd x) { return (vd) ((vm) x & ~V_SIGNBIT); }",
          "static inline vd V_SIGN(vd x) { return V_PICK(x < V0, -V_ONE, V_PICK(x > V0, V_ONE, x)); }"]
-    for fn in _LIBM1:
-        h.append(f"static inline vd V_{fn}(vd x) {{ vd r; for (int l = 0; l < {W}; ++l) r[l] = {fn}(x[l]); "
-                 "return r; }")
-    for fn in _LIBM2:
-        h.append(f"static inline vd V_{fn}(vd x, vd y) {{ vd r; for (int l = 0; l < {W}; ++l) "
-                 f"r[l] = {fn}(x[l], y[l]); return r; }}")
     return "\n".join(h) + "\n"
 
 
