@@ -1,12 +1,17 @@
-"""Benchmarks: simulator throughput, and whole studies on one and two cores.
+"""Benchmarks: the kernel's cost per physics step on a study's own workload, and whole studies on one and two cores.
 
-Run ``python -m smc_tune.bench`` (``--help`` for options) for the simulator's
-throughput on ``paper_circle``, ``python -m smc_tune.bench study`` for the
-shipped studies at n_jobs = 1 and 2.  For 1, 64 and 1,024 rollouts it prints
-the compiled engine on the ``ideal`` plant at 100 Hz control (9,000 steps) and
-on the ``burger`` profile with range noise (10 Hz control on a 100 Hz physics
-grid, 9,000 steps) side by side, the numpy engine, and a plain-Python loop of
-the same model code on floats (the reference of the ratios).
+``python -m smc_tune.bench`` (``--help`` for options) measures nanoseconds per
+physics step per core on the shipped study's training cases, with its exported
+result's gains and rule (:func:`per_step`): one thread and two, alternating,
+best of 3, counting only the steps the rollouts ran; ``--profile`` adds where
+the time goes stage by stage (:func:`stage_profile`), ``--json`` the rows.
+
+``python -m smc_tune.bench study`` runs the shipped studies at n_jobs = 1 and 2
+(``--cold``: each run a new ``smc-tune`` process).  ``python -m smc_tune.bench
+throughput`` prints rollouts per second on ``paper_circle`` for 1, 64 and 1,024
+rollouts: the compiled engine on the ``ideal`` plant at 100 Hz control and on
+the ``burger`` profile with range noise, the numpy engine, and a plain-Python
+loop of the same model code on floats (the reference of the ratios).
 
 ``python -m smc_tune.bench cores`` measures what two cores are worth to the
 compiled kernel at that moment (:func:`core_scaling`): on a virtual machine
