@@ -16,6 +16,17 @@ class InputError(ValueError):
 class BudgetExhausted(Exception):
     """Raised inside an optimizer when its evaluation budget is spent (caught by the search that set it)."""
 
+    reason = "budget"
+
+
+class Stagnated(BudgetExhausted):
+    """Raised inside an optimizer when its best feasible value has stopped improving (the search's ``stall``
+    test); its message is the stop reason."""
+
+    @property
+    def reason(self) -> str:
+        return str(self)
+
 
 class Interrupted(InputError):
     """The user interrupted a long run (Ctrl-C, or SIGTERM); the message says what was kept."""

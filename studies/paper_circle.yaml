@@ -25,8 +25,9 @@
 # and the reference (runs on as in the paper, or waits after each avoidance episode); every tuned rule stops
 # while it turns (u_avoid = 0) and never drives backwards (reverse: false: the LiDAR rule watches the front only,
 # and the contacts measured with reversing were the robot backing into a box it never saw).  Candidates are raced
-# on the common random numbers (race: true: one whose ISE so far has passed the best one's stops).  Nelder-Mead
-# searches beside it under the left turn; CasADi polishes the CMA-ES result's gains under its rule (IPOPT on the
+# on the common random numbers (race: true: one whose ISE so far has passed the best one's stops).  Every run
+# ends when it stagnates (no gain of 0.5 % in its best feasible J for 300 evaluations; Nelder-Mead: 100), not on
+# its budget.  Nelder-Mead searches beside it under the left turn; CasADi polishes the CMA-ES result's gains under its rule (IPOPT on the
 # free paths with exact gradients, within 0.3 of it in log-gains, every answer re-scored on the exact simulator).
 # Measured figures: README, "What the paper study finds".
 name: paper_circle
@@ -99,10 +100,11 @@ baseline: paper
 start: free_paths
 optimizers:
   # sigma0 0.15 on the log-gains (they start tuned), rule_scale 3.3: the rule's coordinates still start
-  # with a spread of 0.5 of their range
-  - {method: cma-es, budget: 600, seeds: 2, tune_rule: true, mixed: true, presample: 60,
+  # with a spread of 0.5 of their range.  A run stops once its best feasible J has not improved by more than
+  # 0.5 % for 300 evaluations (stall); the budget is only the cap.
+  - {method: cma-es, budget: 1500, stall: 300, seeds: 2, tune_rule: true, mixed: true, presample: 60,
      options: {popsize: 12, sigma0: 0.15, restarts: 4, stagnation: 0.01, rule_scale: 3.3}}
-  - {method: nelder-mead, budget: 60, tune_rule: true, variants: [left]}
+  - {method: nelder-mead, budget: 400, stall: 100, tune_rule: true, variants: [left]}
   - {name: casadi, method: casadi, polish: cma-es, budget: 20,
      options: {starts: 2, trust: 0.3, surrogate: free, max_iter: 80}}
 analysis:

@@ -76,10 +76,11 @@ baseline: paper
 start: free_paths
 optimizers:
   # sigma0 0.15 on the log-gains (they start tuned), rule_scale 3.3: the rule's coordinates still start
-  # with a spread of 0.5 of their range
-  - {method: cma-es, budget: 600, seeds: 2, tune_rule: true, mixed: true, presample: 60,
+  # with a spread of 0.5 of their range.  A run stops once its best feasible J has not improved by more than
+  # 0.5 % for 300 evaluations (stall); the budget is only the cap.
+  - {method: cma-es, budget: 1500, stall: 300, seeds: 2, tune_rule: true, mixed: true, presample: 60,
      options: {popsize: 12, sigma0: 0.15, restarts: 4, stagnation: 0.01, rule_scale: 3.3}}
-  - {method: nelder-mead, budget: 60, tune_rule: true, variants: [left]}
+  - {method: nelder-mead, budget: 400, stall: 100, tune_rule: true, variants: [left]}
   - {name: casadi, method: casadi, polish: cma-es, budget: 20,
      options: {starts: 2, trust: 0.3, surrogate: free, max_iter: 80}}
 analysis:

@@ -85,3 +85,60 @@ def test_gradient_matches_finite_differences():
         h = 1e-6
         fd = np.array([(float(prob.f(y + h * e)) - float(prob.f(y - h * e))) / (2 * h) for e in np.eye(5)])
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)
+
+
+class _Scripted:
+    """An objective whose n-th evaluation returns the n-th value of a script (feasible where it is finite)."""
+
+    def __init__(self, values):
+        from types import SimpleNamespace
+
+        self.values, self.k, self.race_bound = list(values), 0, None
+        self.space = SimpleNamespace(dim=1)
+
+    def evaluate(self, Y):
+        from types import SimpleNamespace
+
+        v = np.array(self.values[self.k:self.k + len(Y)], dtype=float)
+        self.k += len(Y)
+        feas = np.isfinite(v)
+        return SimpleNamespace(penalized=np.where(feas, v, 1e9), value=np.where(feas, v, np.nan), y=Y,
+                               x=Y, feasible=feas, reason=[""] * len(Y))
+
+
+def _run_until_stop(tracker, n):
+    from smc_tune.errors import BudgetExhausted
+
+    for i in range(n):
+        try:
+            tracker.evaluate(np.array([[float(i)]]))
+        except BudgetExhausted as exc:
+            return tracker.n, exc.reason
+    return tracker.n, None
+
+
+def test_stall_stops_after_the_period_without_a_gain_above_the_tolerance():
+    """Values 10, 9, then gains of 0.3 % (below the 0.5 % tolerance: the clock is not reset) and nothing: the
+    search stops 5 evaluations after the 9 (evaluation 2), at evaluation 7; a gain of 10 % at evaluation 5
+    moves the mark there, so it stops at 10; with nothing feasible it runs to the budget."""
+    from smc_tune.tuning.optimize import Tracker
+
+    slow = [10.0, 9.0, 8.973, 8.97, 8.97, 8.97, 8.97, 8.97, 8.97, 8.97, 8.97, 8.97]
+    n, reason = _run_until_stop(Tracker(_Scripted(slow), 100, stall=(5, 0.005)), 12)
+    assert n == 7 and reason.startswith("stagnated") and "for 5 evaluations (best at evaluation 2)" in reason
+    jump = [10.0, 9.0, 8.973, 8.97, 8.0, 8.0, 8.0, 8.0, 8.0, 8.0, 8.0, 8.0]
+    n, reason = _run_until_stop(Tracker(_Scripted(jump), 100, stall=(5, 0.005)), 12)
+    assert n == 10 and "best at evaluation 5" in reason
+    n, reason = _run_until_stop(Tracker(_Scripted([np.nan] * 12), 10, stall=(5, 0.005)), 12)
+    assert n == 10 and reason == "budget"
+    n, reason = _run_until_stop(Tracker(_Scripted(slow), 100), 12)  # no stall test: on to the end
+    assert n == 12 and reason is None
+
+
+@pytest.mark.parametrize("method", ["nelder-mead", "cma-es"])
+def test_a_search_that_stalls_says_so_before_its_budget(method):
+    sp, obj, y0 = _problem()
+    res = minimize(obj, y0, method, budget=400, seed=3, options=OPTIONS[method], stall=12, stall_tol=0.2)
+    assert res.stop_reason.startswith("stagnated") and res.n_evaluations < 400
+    with pytest.raises(ValueError, match="stall"):
+        minimize(obj, y0, method, budget=10, stall=0)

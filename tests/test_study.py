@@ -153,6 +153,8 @@ def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
     ({"config": {"controller": {"avoidance": {"wait": "soon"}}}}, "avoidance.wait: Input should be 'off', 'after' or 'during'"),
     ({"config": {"plant": {"scan_latency_jitter": 2.0}}}, "plant.scan_latency_jitter must be in"),
     ({"optimizers": [{"method": "casadi", "options": {"surrogate": "some"}}]}, "option surrogate"),
+    ({"optimizers": [{"method": "cma-es", "stall": 0}]}, "stall"),
+    ({"optimizers": [{"method": "cma-es", "stall": 50, "stall_tol": 1.5}]}, "stall_tol"),
 ])
 def test_bad_studies_fail_cleanly_and_write_nothing(tmp_path, patch, needle):
     p = _write(tmp_path, {**SMALL, **patch})

@@ -1,9 +1,9 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 run <pkg> <node> --ros-args --params-file gains.yaml
 # study: paper_circle_remote
-# study_file_sha256: ab3dda3e3ff302057e033c2301cce55c8f24cc84c0a5e13fca55efd100789b8b
+# study_file_sha256: 99cc9a408831963993688383a776ee89bece70fd3d672d6100640866df209871
 # toolkit_version: 0.1.0
-# date: 2026-12-17T22:42:55+00:00
+# date: 2026-12-17T23:49:57+00:00
 # plant_profile: burger_remote
 # result: cma-es
 # method: cma-es

@@ -250,6 +250,11 @@ class OptimizerSpec(_Strict):
     polish: str | None = Field(None, pattern=NAME_PATTERN, max_length=64)
     """A second stage: start at the result of the earlier optimizer of this label (its chosen candidate, after
     validation) and search the gains only, under that result's rule."""
+    stall: int | None = Field(None, ge=1, le=10_000_000)
+    """Stop once the best feasible J has not improved by more than ``stall_tol`` (a share of it) for this many
+    evaluations (stop reason "stagnated: ..."); the budget stays the cap.  None: run to the budget or to the
+    method's own convergence."""
+    stall_tol: float = Field(0.005, gt=0, lt=1)
     presample: int = Field(0, ge=0, le=10_000)
     """(With ``tune_rule``) Latin-hypercube samples of the rule coordinates at the start gains, scored in one
     batch before the search, which then starts at the best of them (part of the budget): a search over a

@@ -252,6 +252,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     journal = Journal(path, resume)
     try:
         res = minimize(obj, y0, opt.method, budget=opt.budget, seed=seed, options=opt.options,
+                       stall=opt.stall, stall_tol=opt.stall_tol,
                        journal=journal, cache=cache, presample=opt.presample)
     finally:
         journal.close()

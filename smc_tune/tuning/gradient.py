@@ -250,8 +250,8 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
         lo, hi = np.maximum(lo, y0 - trust), np.minimum(hi, y0 + trust)
         try:
             tracker.evaluate(y0[None, :])  # what the polish starts from, on the exact simulator
-        except BudgetExhausted:
-            return "budget", "the budget ended before the first IPOPT start"
+        except BudgetExhausted as exc:
+            return exc.reason, "the budget ended before the first IPOPT start"
     inits = [y0]
     for _ in range(int(starts) - 1):
         inits.append(space.project(rng.uniform(lo, hi)))
@@ -270,8 +270,8 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
         try:
             # The exact simulator's score is what counts (IPOPT may step a hair outside its bounds).
             tracker.evaluate(np.clip(space.project(y_star), lo, hi)[None, :])
-        except BudgetExhausted:
-            return "budget", "; ".join(messages)
+        except BudgetExhausted as exc:
+            return exc.reason, "; ".join(messages)
     return convergence_verdict(messages), "; ".join(messages)
 
 

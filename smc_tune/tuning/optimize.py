@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .. import errors
-from ..errors import BudgetExhausted
+from ..errors import BudgetExhausted, Stagnated
 from ..model.controller import GAIN_NAMES
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
@@ -63,11 +63,14 @@ class OptimizeResult:
 class Tracker:
     """Counts evaluations, keeps the best, journals, and replays a journal on resume."""
 
-    def __init__(self, objective: Objective, budget: int, journal=None, cache: dict | None = None):
+    def __init__(self, objective: Objective, budget: int, journal=None, cache: dict | None = None,
+                 stall: tuple | None = None):
         self.objective = objective
         self.budget = int(budget)
         self.journal = journal
         self.cache = cache or {}
+        self.stall = stall  # (evaluations, relative tolerance) or None
+        self._mark = None  # (evaluation, value) of the last improvement by more than the stall tolerance
         self.n = 0
         self.best_feasible = None  # (value, y, x, reason)
         self.best_any = None  # (penalized, y, x, reason, value)
@@ -109,7 +112,22 @@ class Tracker:
                              bool(ev.feasible[j]), ev.reason[j], journal=True)
         if short:
             raise BudgetExhausted()
+        self._check_stall()
         return out
+
+    def _check_stall(self) -> None:
+        """Stagnated once the best feasible value has not improved by more than the tolerance (a share of it)
+        for ``stall[0]`` evaluations; before anything feasible is found the search goes on to its budget."""
+        if self.stall is None or self.best_feasible is None:
+            return
+        period, tol = self.stall
+        best = self.best_feasible[0]
+        if self._mark is None or best < self._mark[1] - tol * abs(self._mark[1]):
+            n_at = next(n for n, v, _ in reversed(self.history) if v == best)  # (where it was found)
+            self._mark = (n_at, best)
+        if self.n - self._mark[0] >= period:
+            raise Stagnated(f"stagnated: no gain of more than {100 * tol:g} % in the best feasible J for "
+                            f"{self.n - self._mark[0]} evaluations (best at evaluation {self._mark[0]})")
 
     def _record(self, y_asked, y_eval, x, value, penalized, feasible, reason, journal):
         self.n += 1
@@ -169,8 +187,8 @@ def _nelder_mead(tracker: Tracker, y0, seed, *, step, xatol, fatol):
                           options={"maxfev": tracker.budget, "xatol": xatol, "fatol": fatol,
                                    "initial_simplex": np.array(simplex), "adaptive": space.dim > 4})
         return "converged" if res.success else res.message, str(res.message)
-    except BudgetExhausted:
-        return "budget", ""
+    except BudgetExhausted as exc:
+        return exc.reason, ""
 
 
 def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun, stagnation,
@@ -219,8 +237,8 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
             best = new
             pop = int(math.ceil(pop * incpopsize))
         return f"restart cap ({restarts}) reached", ""
-    except BudgetExhausted:
-        return "budget", ""
+    except BudgetExhausted as exc:
+        return exc.reason, ""
 
 
 def _casadi(tracker: Tracker, y0, seed, **options):
@@ -308,7 +326,7 @@ def presample_start(tracker: Tracker, y0, n: int, seed: int) -> np.ndarray:
 
 def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 500, seed: int = 0,
              options: dict | None = None, journal=None, cache: dict | None = None,
-             presample: int = 0) -> OptimizeResult:
+             presample: int = 0, stall: int | None = None, stall_tol: float = 0.005) -> OptimizeResult:
     """Search the objective from ``y0`` (search coordinates) with a registered method.
 
     Parameters
@@ -331,6 +349,10 @@ def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 
     presample : int
         Start at the best of ``y0`` and this many Latin-hypercube samples of the rule coordinates
         (:func:`presample_start`; part of the budget).
+    stall : int, optional
+        Stop (stop reason "stagnated: ...") once the best feasible value has not improved by more than
+        ``stall_tol`` (a share of it) for this many evaluations; the budget stays the cap.  (The test
+        pymoo's single-objective termination makes with ``ftol`` and ``period``.)
     """
     if method not in METHODS:
         raise ValueError(f"unknown optimizer {method!r}; known: {', '.join(METHODS)}")
@@ -338,7 +360,10 @@ def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 
     options = check_options(method, dict(options or {}))
     if budget < 1:
         raise ValueError("budget must be >= 1")
-    tracker = Tracker(objective, budget, journal=journal, cache=cache)
+    if stall is not None and stall < 1:
+        raise ValueError("stall must be >= 1 evaluation")
+    tracker = Tracker(objective, budget, journal=journal, cache=cache,
+                      stall=None if stall is None else (int(stall), float(stall_tol)))
     t0 = time.perf_counter()
     if presample >= budget:
         raise ValueError(f"presample ({presample}) must be below the budget ({budget})")
