@@ -9,8 +9,14 @@ sensor-data QoS profile the LDS-01 driver publishes with) and publishes ``cmd_ve
 smc_tune exports (names and types from ``smc_tune.model.params.PARAMETERS``; the exporter writes them
 for ``/**``, any node name), plus its safety parameters:
 
-``safety.max_odom_age`` (0.25 s), ``safety.max_scan_age`` (0.5 s)
-    older inputs stop the robot, with a throttled warning;
+``safety.max_odom_age`` (0.25 s), ``safety.max_scan_age`` (0.5 s), ``safety.max_ahead`` (0.05 s)
+    older inputs, or inputs received ahead of the clock, stop the robot, with a throttled warning (a
+    clock that jumps back drops every input received before the jump);
+``safety.min_returns`` (1), ``safety.blind`` ("stop"), ``safety.crawl_speed`` (0.03 m/s), ``safety.range_floor`` (0.12 m)
+    a scan with fewer valid returns in the avoidance sector is blind: stop, or crawl; returns at or below
+    the floor are invalid whatever the scan's range_min says;
+``safety.u_limit``, ``safety.w_limit`` (0.22 m/s, 2.84 rad/s)
+    the robot's limits: a parameter file whose u_max or w_max exceeds them is refused;
 ``safety.drive_blind`` (false)
     move before the first scan arrives (otherwise the robot waits for one);
 ``safety.anchor_reference`` (true)
@@ -36,8 +42,10 @@ from smc_tune.recordings.bag import _yaw
 
 # ROS 2 needs a typed default for every declared parameter.
 _DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}
-SAFETY = (("safety.max_odom_age", 0.25), ("safety.max_scan_age", 0.5), ("safety.drive_blind", False),
-          ("safety.anchor_reference", True))
+SAFETY = (("safety.max_odom_age", 0.25), ("safety.max_scan_age", 0.5), ("safety.max_ahead", 0.05),
+          ("safety.drive_blind", False), ("safety.anchor_reference", True), ("safety.min_returns", 1),
+          ("safety.blind", "stop"), ("safety.crawl_speed", 0.03), ("safety.range_floor", 0.12),
+          ("safety.u_limit", 0.22), ("safety.w_limit", 2.84))
 
 
 class SMCControllerNode(Node):

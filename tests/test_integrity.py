@@ -160,20 +160,29 @@ def test_a_poisoned_gains_file_is_refused_naming_the_field(tmp_path, field, valu
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
 
 
-def test_step_refuses_a_scan_of_the_wrong_length_and_a_non_finite_pose():
+def test_step_takes_any_beam_count_and_refuses_a_malformed_scan_or_a_non_finite_pose():
     c = SMCController([1.0, 0.5, 1e-6, 0.01], reference=lambda t: ((1.0, 0.0), (0.0, 0.0)))
-    with pytest.raises(ValueError, match="10 ranges"):
-        c.step(0.0, (0.0, 0.0, 0.0), [1.0] * 10)
     with pytest.raises(ValueError, match="finite"):
         c.step(0.0, (0.0, math.nan, 0.0), [0.0] * 360)
     # Another LiDAR: 720 beams at half a degree, told by the scan's own angle_increment.
     u, w = c.step(0.0, (0.0, 0.0, 0.0), [0.0] * 720, angle_increment=math.radians(0.5))
     assert u == pytest.approx(0.22)
+    c.step(0.1, (0.0, 0.0, 0.0), [0.0] * 10)  # ten beams of one degree: a partial scan, read as it is
+    for bad, match in (({"angle_increment": 0.0}, "not a beam spacing"), ({"angle_increment": 1e-320}, "beam spacing"),
+                       ({"angle_increment": math.nan}, "finite"), ({"range_max": -1.0}, "make no sense"),
+                       ({"range_min": 4.0}, "make no sense"), ({"angle_min": math.inf}, "finite")):
+        with pytest.raises(ValueError, match=match):
+            c.step(0.2, (0.0, 0.0, 0.0), [1.0] * 360, **bad)
+    with pytest.raises(ValueError, match="more than a full turn"):
+        c.step(0.2, (0.0, 0.0, 0.0), [1.0] * 720)  # 720 beams of one degree
 
 
 def _safe(**kw):
     ctrl = SMCController([1.0, 0.5, 1e-6, 0.01], reference=lambda t: ((1.0 + 0.1 * t, 0.0), (0.1, 0.0)))
     return SafeController(ctrl, start=(0.0, 0.0, 0.0), safety=SafetyConfig(**kw))
+
+
+WALLS = [3.0] * 360  # a room: every beam returns at 3 m
 
 
 def test_the_node_logic_stops_on_stale_or_missing_inputs():
@@ -182,7 +191,7 @@ def test_the_node_logic_stops_on_stale_or_missing_inputs():
     s.on_odom(0.0, (0.0, 0.0, 0.0))
     u, w, why = s.command(0.05)
     assert (u, w) == (0.0, 0.0) and why.startswith("no scan yet")
-    s.on_scan(0.05, [0.0] * 360)
+    s.on_scan(0.05, WALLS)
     u, w, why = s.command(0.1)
     assert why is None and u > 0
     u, w, why = s.command(0.1 + 0.3)  # odometry 0.4 s old
@@ -190,12 +199,15 @@ def test_the_node_logic_stops_on_stale_or_missing_inputs():
     s.on_odom(0.6, (0.01, 0.0, 0.0))
     u, w, why = s.command(0.61)  # the scan is 0.56 s old
     assert (u, w) == (0.0, 0.0) and "scan 0.56 s old" in why
-    s.on_scan(0.62, [0.0] * 10)  # a scan of another LiDAR without its fields: refused, stopped
+    s.on_scan(0.62, WALLS, angle_increment=0.0)  # an increment of 0 is a malformed scan, not "not given"
     u, w, why = s.command(0.63)
-    assert (u, w) == (0.0, 0.0) and "refused input" in why
-    s.on_odom(0.64, (math.nan, 0.0, 0.0))
-    s.on_scan(0.64, [0.0] * 360)
-    assert s.command(0.65)[2].startswith("non-finite odometry")
+    assert (u, w) == (0.0, 0.0) and "refused scan" in why
+    s.on_scan(0.64, [0.0] * 360)  # a dead LiDAR: no valid return
+    u, w, why = s.command(0.65)
+    assert (u, w) == (0.0, 0.0) and why.startswith("blind scan: 0 valid return(s)")
+    s.on_odom(0.66, (math.nan, 0.0, 0.0))
+    s.on_scan(0.66, WALLS)
+    assert s.command(0.67)[2].startswith("non-finite odometry")
     blind = _safe(drive_blind=True)
     blind.on_odom(0.0, (0.0, 0.0, 0.0))
     assert blind.command(0.0)[2] is None
@@ -209,13 +221,13 @@ def test_the_reference_is_anchored_at_the_robots_pose_at_start():
     assert (hx, hy) == pytest.approx((1.0, 2.0 + 0.8)) and (vx, vy) == pytest.approx((0.0, 0.1))
     s = _safe()
     s.on_odom(0.0, (1.0, 2.0, math.pi / 2))
-    s.on_scan(0.0, [0.0] * 360)
+    s.on_scan(0.0, WALLS)
     u, w, _ = s.command(0.0)
     # The offset point is 0.9 m behind the anchored reference, straight ahead: drive straight at full speed.
     assert u == pytest.approx(0.22) and abs(w) < 1e-9
     off = _safe(anchor_reference=False)
     off.on_odom(0.0, (1.0, 2.0, math.pi / 2))
-    off.on_scan(0.0, [0.0] * 360)
+    off.on_scan(0.0, WALLS)
     assert abs(off.command(0.0)[1]) > 0.1  # unanchored: the reference is behind, off to the side
 
 

@@ -46,6 +46,8 @@ from .params import PARAMETERS, read_parameters, reference_of
 
 __all__ = [
     "Gains",
+    "check_scan",
+    "sector_returns",
     "parameters_of",
     "gains_from_parameters",
     "settings_from_parameters",
@@ -568,20 +570,64 @@ def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0
         of the sector is invalid.
     """
     r = np.asarray(ranges, dtype=float)
+    rel, rs, valid = _sector(r, settings, angle_min, angle_increment, range_min, range_max)
+    masked = np.where(valid, rs, BIG_RANGE)
+    j = np.argmin(masked, axis=-1)
+    d_near = np.take_along_axis(masked, j[..., None], axis=-1)[..., 0]
+    theta = np.where(d_near < BIG_RANGE, rel[j], 0.0)
+    invalid_any = (~valid).any(axis=-1).astype(float)
+    return d_near, theta, invalid_any
+
+
+def _sector(r, settings: AvoidanceSettings, angle_min, angle_increment, range_min, range_max):
+    """The front sector's bearings [deg], ranges and which of them are valid returns."""
     n = r.shape[-1]
     ang = np.degrees(angle_min + angle_increment * np.arange(n))
     rel = (ang + 180.0) % 360.0 - 180.0
     rel = np.where(rel == -180.0, 180.0, rel)
-    half = settings.sector_deg / 2.0
-    in_sector = np.abs(rel) <= half + 1e-9
+    in_sector = np.abs(rel) <= settings.sector_deg / 2.0 + 1e-9
     rs = r[..., in_sector]
-    valid = np.isfinite(rs) & (rs >= range_min) & (rs <= range_max)
-    masked = np.where(valid, rs, BIG_RANGE)
-    j = np.argmin(masked, axis=-1)
-    d_near = np.take_along_axis(masked, j[..., None], axis=-1)[..., 0]
-    theta = np.where(d_near < BIG_RANGE, rel[in_sector][j], 0.0)
-    invalid_any = (~valid).any(axis=-1).astype(float)
-    return d_near, theta, invalid_any
+    return rel[in_sector], rs, np.isfinite(rs) & (rs >= range_min) & (rs <= range_max)
+
+
+def sector_returns(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0,
+                   angle_increment: float = math.radians(1.0), range_min: float = 0.12,
+                   range_max: float = 3.5) -> int:
+    """How many beams of the avoidance sector returned a valid range (the fields as :func:`scan_features`'s)."""
+    _, _, valid = _sector(np.asarray(ranges, dtype=float), settings, angle_min, angle_increment, range_min,
+                          range_max)
+    return int(valid.sum())
+
+
+#: The narrowest angle between two beams a scan may give [rad] (a finer one is a malformed message).
+MIN_INCREMENT = 1e-4
+
+
+def check_scan(n: int, *, angle_min: float = 0.0, angle_increment: float = math.radians(1.0),
+               range_min: float = 0.12, range_max: float = 3.5) -> None:
+    """Raise ``ValueError`` naming what is wrong with a scan's layout or limits; any beam count is fine.
+
+    Beam ``i`` is at ``angle_min + i * angle_increment`` (the LaserScan convention): the LDS-01's 360 beams of one
+    degree, the LDS-02's ``ceil(span / increment)`` and Gazebo's 360 over 0..2 pi (an increment of 2 pi / 359)
+    all read as they are.  Refused: an increment that is not finite or narrower than :data:`MIN_INCREMENT`
+    (0 is not "not given"), beams covering more than a full turn, a non-finite ``angle_min``, and limits
+    with ``range_min`` negative or not below ``range_max``.
+    """
+    vals = {"angle_min": angle_min, "angle_increment": angle_increment, "range_min": range_min,
+            "range_max": range_max}
+    for k, v in vals.items():
+        if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(float(v))):
+            raise ValueError(f"scan {k} must be a finite number, got {v!r}")
+    if abs(angle_increment) < MIN_INCREMENT:
+        raise ValueError(f"scan angle_increment {angle_increment!r} rad is not a beam spacing "
+                         f"(at least {MIN_INCREMENT:g} rad)")
+    if n < 1:
+        raise ValueError("the scan has no ranges")
+    if (n - 2) * abs(angle_increment) > 2 * math.pi:
+        raise ValueError(f"the scan's {n} beams of {angle_increment:.6g} rad cover more than a full turn")
+    if not (0.0 <= range_min < range_max):
+        raise ValueError(f"scan limits range_min {range_min!r} and range_max {range_max!r} make no sense "
+                         f"(0 <= range_min < range_max)")
 
 
 # --------------------------------------------------------------------------
@@ -671,7 +717,8 @@ class SMCController:
             avoids and for ``settle_time`` after, and ``h_d_dot`` with it).
         **scan_fields
             ``angle_min``, ``angle_increment``, ``range_min``, ``range_max`` of
-            the LaserScan message, when not the LDS-01's.
+            the LaserScan message, when not the LDS-01's (any beam count:
+            :func:`check_scan`).
 
         Returns
         -------
@@ -703,12 +750,7 @@ class SMCController:
         if scan is None or not av.enabled:
             feat = (np.float64(BIG_RANGE), np.float64(0.0), np.float64(0.0))
         else:
-            inc = scan_fields.get("angle_increment")
-            n_expect = (round(2 * math.pi / inc) if inc else 360)
-            if len(scan) != n_expect:
-                raise ValueError(f"the scan has {len(scan)} ranges; with angle_increment "
-                                 f"{inc if inc else math.radians(1.0):.6g} rad a full turn has {n_expect} "
-                                 f"(pass the LaserScan's angle_increment for another LiDAR)")
+            check_scan(len(scan), **scan_fields)
             feat = scan_features(scan, av, **scan_fields)
         u, w, mem, info = law_update(
             NP, self._P, self._mem, e, (float(hd_dot[0]), float(hd_dot[1])), (c, s), dt,
