@@ -34,11 +34,8 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 
-from smc_tune import SMCController
-from smc_tune.model.controller import gains_from_parameters, settings_from_parameters
-from smc_tune.model.deploy import SafeController, SafetyConfig
-from smc_tune.model.params import PARAMETERS, reference_of
-from smc_tune.recordings.bag import _yaw
+from smc_tune.runtime import (PARAMETERS, SafeController, SafetyConfig, SMCController, gains_from_parameters,
+                              reference_of, settings_from_parameters, yaw_of)
 
 # ROS 2 needs a typed default for every declared parameter.
 _DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}
@@ -75,7 +72,7 @@ class SMCControllerNode(Node):
 
     def on_odom(self, msg: Odometry):
         p = msg.pose.pose
-        self.safe.on_odom(self.now(), (p.position.x, p.position.y, _yaw(p.orientation)))
+        self.safe.on_odom(self.now(), (p.position.x, p.position.y, yaw_of(p.orientation)))
 
     def on_scan(self, msg: LaserScan):
         self.safe.on_scan(self.now(), msg.ranges, angle_min=msg.angle_min, angle_increment=msg.angle_increment,

@@ -15,6 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent / "smc_tune"
 LAYERS = (
     ("base", ("smc_tune._version", "smc_tune.errors", "smc_tune.pool")),
     ("model", ("smc_tune.model",)),
+    ("runtime", ("smc_tune.runtime",)),  # what a node on the robot imports: the model's deployable part
     ("simulator", ("smc_tune.sim",)),
     ("tuning", ("smc_tune.tuning",)),
     ("study", ("smc_tune.study",)),
