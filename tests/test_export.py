@@ -54,7 +54,9 @@ def test_the_parameter_list_matches_the_exported_file_exactly(tmp_path):
 def test_the_example_node_declares_the_package_list():
     src = (ROOT / "examples" / "smc_controller_node.py").read_text()
     tree = ast.parse(src)
-    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "smc_tune.model.params"]
+    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module.startswith("smc_tune")]
+    # It imports the runtime only (numpy and PyYAML: tests/test_runtime.py), and the exporter's list from it.
+    assert {n.module for n in imports} == {"smc_tune.runtime"}
     assert any(a.name == "PARAMETERS" for n in imports for a in n.names)
     calls = [n for n in ast.walk(tree)
              if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "declare_parameter"]
