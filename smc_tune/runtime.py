@@ -7,7 +7,7 @@ else of the toolkit::
 
     from smc_tune.runtime import SafeController, SafetyConfig, SMCController, read_parameters
 
-(``examples/smc_controller_node.py`` is such a node.)
+(``ros/smc_tune_ros/smc_tune_ros/node.py`` is such a node.)
 """
 
 from __future__ import annotations

@@ -51,8 +51,8 @@ def test_the_parameter_list_matches_the_exported_file_exactly(tmp_path):
         assert isinstance(flat[name], typ), name
 
 
-def test_the_example_node_declares_the_package_list():
-    src = (ROOT / "examples" / "smc_controller_node.py").read_text()
+def test_the_node_declares_the_exported_parameters_and_imports_the_runtime_only():
+    src = (ROOT / "ros" / "smc_tune_ros" / "smc_tune_ros" / "node.py").read_text()
     tree = ast.parse(src)
     imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module.startswith("smc_tune")]
     # It imports the runtime only (numpy and PyYAML: tests/test_runtime.py), and the exporter's list from it.
@@ -60,9 +60,9 @@ def test_the_example_node_declares_the_package_list():
     assert any(a.name == "PARAMETERS" for n in imports for a in n.names)
     calls = [n for n in ast.walk(tree)
              if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "declare_parameter"]
-    assert len(calls) == 2  # one inside the loop over PARAMETERS, one inside the loop over its safety parameters
+    assert len(calls) == 3  # inside the loops over PARAMETERS, its safety parameters and its own
     loops = {getattr(n.iter, "id", "") for n in ast.walk(tree) if isinstance(n, ast.For)}
-    assert {"PARAMETERS", "SAFETY"} <= loops
+    assert {"PARAMETERS", "SAFETY", "NODE_PARAMS"} <= loops
     # Its decisions are the tested SafeController's; scans come with the sensor-data QoS of the LDS-01 driver.
     assert "SafeController(" in src and "qos_profile_sensor_data)" in src
     # Every parameter the node reads is one the exporter writes.

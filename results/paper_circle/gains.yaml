@@ -1,9 +1,9 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
-# load with: ros2 run <pkg> <node> --ros-args --params-file gains.yaml
+# load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle
 # study_file_sha256: b3a6d4a06bdd211c21cd7b911a1fc3164afc640cd7c182b96a645c4738aa70cb
 # toolkit_version: 0.1.0
-# date: 2026-12-17T23:49:13+00:00
+# date: 2026-12-18T00:16:28+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es

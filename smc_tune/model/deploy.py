@@ -1,7 +1,7 @@
 """The deployment's decisions, without ROS: what a controller node commands, and when it stops.
 
 :class:`SafeController` wraps :class:`~smc_tune.model.controller.SMCController` with the
-rules a node on the robot must follow (``examples/smc_controller_node.py`` is a
+rules a node on the robot must follow (``ros/smc_tune_ros/smc_tune_ros/node.py`` is a
 thin rclpy shell around it, and the tests drive it directly).  It cannot be
 talked into moving unsafely:
 

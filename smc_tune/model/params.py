@@ -1,7 +1,7 @@
 """The deployment parameter file: a ROS 2 parameter file or JSON, written and read back.
 
 The parameters a deployment needs are listed once, in :data:`PARAMETERS`;
-the exporter writes exactly those, the example node in ``examples/`` declares
+the exporter writes exactly those, the ROS 2 node in ``ros/smc_tune_ros`` declares
 exactly those, and :func:`load_gains` reads them back.
 
 ROS 2 parameter files (rclpy/rclcpp); ``/**`` applies them to the node whatever its name
@@ -122,7 +122,7 @@ def write_ros2(path, flat: dict, *, node: str = "/**", provenance: dict | None =
     body = yaml.dump({node: {"ros__parameters": _nest(flat)}}, Dumper=_RosDumper, sort_keys=False,
                      default_flow_style=False)
     head = ["# smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger",
-            "# load with: ros2 run <pkg> <node> --ros-args --params-file " + path.name]
+            "# load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=" + path.name]
     for k, v in (provenance or {}).items():
         head.append(f"# {k}: {v}")
     _atomic_write(path, "\n".join(head) + "\n" + body)

@@ -1,0 +1,268 @@
+"""ROS 2 node running smc_tune's tuned sliding-mode controller on a TurtleBot3.
+
+    ros2 run smc_tune_ros smc_controller --ros-args --params-file results/paper_circle/gains.yaml
+    ros2 launch smc_tune_ros smc_controller.launch.py params_file:=$PWD/results/paper_circle/gains.yaml
+
+It reads the pose from tf2 (``fixed_frame`` -> ``base_frame``: ``odom`` -> ``base_footprint`` by default, ``map``
+under AMCL), falling back to ``odom`` (nav_msgs/Odometry) while no transform is available, and ``scan``
+(sensor_msgs/LaserScan, sensor-data QoS, any beam layout: LDS-01, LDS-02, Gazebo), and publishes ``cmd_vel``:
+``geometry_msgs/Twist``, or ``TwistStamped`` with ``cmd_vel_stamped`` (``auto``: stamped on every distribution but
+Humble, as ``turtlebot3_bringup`` sets ``enable_stamped_cmd_vel``).  It also publishes ``~/reference``
+(nav_msgs/Path of the reference it follows, transient local, once anchored) and ``~/mode`` (std_msgs/String:
+``tracking``, ``avoiding``, or ``stopped: <reason>``, on every change).
+
+It declares exactly the parameters smc_tune exports (names, types and descriptions from
+``smc_tune.runtime.PARAMETERS``), read-only, plus ``safety.*`` (see :class:`smc_tune.runtime.SafetyConfig`),
+which a parameter callback applies at run time when they are valid and refuses with the reason otherwise
+(the robot limits ``safety.u_limit`` and ``safety.w_limit`` are read-only).
+
+Its decisions are :class:`smc_tune.runtime.SafeController`'s (plain Python, tested without ROS).  A zero command is
+sent when it stops, whatever stops it: Ctrl-C, SIGTERM (``ros2 launch`` shutting down), an external shutdown of
+the context, or an error.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+
+import rclpy
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import String
+
+from smc_tune.runtime import (PARAMETERS, SafeController, SafetyConfig, SMCController, gains_from_parameters,
+                              reference_of, settings_from_parameters, yaw_of)
+
+# ROS 2 needs a typed default for every declared parameter.
+_DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}
+#: ``(name, default, description, range or None, changeable at run time)`` of the safety parameters.
+SAFETY = (
+    ("safety.max_odom_age", 0.25, "odometry older than this stops the robot [s]", (1e-3, 2.0), True),
+    ("safety.max_scan_age", 0.5, "a scan older than this stops the robot [s]", (1e-3, 2.0), True),
+    ("safety.max_ahead", 0.05, "an input received this far ahead of the clock stops the robot [s]", (0.0, 1.0), True),
+    ("safety.drive_blind", False, "move before the first scan (avoidance off until one arrives)", None, True),
+    ("safety.anchor_reference", True, "move the reference to the robot's pose at start", None, False),
+    ("safety.min_returns", 1, "valid returns the avoidance sector must hold, else the scan is blind", None, True),
+    ("safety.blind", "stop", "on a blind scan: stop, or crawl", None, True),
+    ("safety.crawl_speed", 0.03, "speed on a blind scan with blind: crawl [m/s]", (1e-3, 0.1), True),
+    ("safety.range_floor", 0.12, "returns at or below are invalid whatever range_min says [m]", (0.0, 1.0), True),
+    ("safety.u_limit", 0.22, "the robot's linear speed limit [m/s]", (1e-3, 10.0), False),
+    ("safety.w_limit", 2.84, "the robot's turn-rate limit [rad/s]", (1e-3, 50.0), False),
+)
+NODE_PARAMS = (
+    ("cmd_vel_stamped", "auto", "TwistStamped on cmd_vel: auto (stamped on every distribution but Humble), true, false"),
+    ("fixed_frame", "odom", "the frame the pose is read in through tf2 (odom; map under AMCL)"),
+    ("base_frame", "base_footprint", "the robot's frame"),
+    ("pose_source", "tf", "tf (falling back to the odom topic while no transform is available), or odom"),
+)
+
+
+def stamped_default(distro: str | None) -> bool:
+    """TwistStamped on ``cmd_vel`` on this distribution: every one but Humble (and older), as turtlebot3_bringup."""
+    return (distro or "").lower() not in ("", "foxy", "galactic", "humble")
+
+
+def _as_bool(value, name: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    v = str(value).strip().lower()
+    if v in ("true", "false"):
+        return v == "true"
+    if v == "auto":
+        return stamped_default(os.environ.get("ROS_DISTRO"))
+    raise ValueError(f"{name} must be auto, true or false, got {value!r}")
+
+
+class SMCControllerNode(Node):
+    def __init__(self):
+        super().__init__("smc_controller", automatically_declare_parameters_from_overrides=False)
+        for name, typ, description in PARAMETERS:
+            default = [0.0, 0.0, 0.0] if name == "reference.start" else _DEFAULTS[typ]
+            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
+        for name, default, description, rng, _ in SAFETY:
+            d = ParameterDescriptor(description=description, read_only=not SAFETY_CHANGEABLE[name])
+            if rng is not None:
+                d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]))]
+            self.declare_parameter(name, default, d)
+        for name, default, description in NODE_PARAMS:
+            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
+        p = {name: self.get_parameter(name).value for name, _, _ in PARAMETERS}
+        if p["control_rate"] <= 0.0:
+            raise SystemExit("smc_controller: no parameters loaded: start it with --ros-args --params-file "
+                             "gains.yaml (the file smc-tune export wrote)")
+        settings = settings_from_parameters(p)
+        ctrl = SMCController(gains_from_parameters(p), settings, reference=reference_of(p))
+        self.safe = SafeController(ctrl, start=p["reference.start"], safety=self._safety({}))
+        self.stamped = _as_bool(self.get_parameter("cmd_vel_stamped").value, "cmd_vel_stamped")
+        self.fixed_frame = self.get_parameter("fixed_frame").value
+        self.base_frame = self.get_parameter("base_frame").value
+        self.pose_source = self.get_parameter("pose_source").value
+        if self.pose_source not in ("tf", "odom"):
+            raise SystemExit(f"smc_controller: pose_source must be tf or odom, got {self.pose_source!r}")
+        self.add_on_set_parameters_callback(self.on_parameters)
+        self.pub = self.create_publisher(TwistStamped if self.stamped else Twist, "cmd_vel", 10)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_ref = self.create_publisher(Path, "~/reference", latched)
+        self.pub_mode = self.create_publisher(String, "~/mode", latched)
+        self.create_subscription(Odometry, "odom", self.on_odom, 10)
+        self.create_subscription(LaserScan, "scan", self.on_scan, qos_profile_sensor_data)
+        self.tf = None
+        if self.pose_source == "tf":
+            try:
+                import tf2_ros
+
+                self.tf_buffer = tf2_ros.Buffer()
+                self.tf = tf2_ros.TransformListener(self.tf_buffer, self)
+            except ImportError:
+                self.get_logger().warning("tf2_ros is not available: the pose comes from the odom topic")
+        self.mode = None
+        self.reference_sent = False
+        self.reasons = set()
+        self.create_timer(1.0 / settings.control_rate, self.on_timer)
+        self.get_logger().info(f"running {ctrl!r}; cmd_vel as {'TwistStamped' if self.stamped else 'Twist'}; "
+                               f"pose from {'tf2 ' + self.fixed_frame if self.tf else 'odom'}")
+
+    # -- parameters -------------------------------------------------------------------------------
+    def _safety(self, changes: dict) -> SafetyConfig:
+        values = {n.split(".", 1)[1]: self.get_parameter(n).value for n, *_ in SAFETY}
+        values.update(changes)
+        return SafetyConfig(**values)
+
+    def on_parameters(self, params):
+        changes = {}
+        for prm in params:
+            if prm.name not in SAFETY_CHANGEABLE or not SAFETY_CHANGEABLE[prm.name]:
+                return SetParametersResult(successful=False, reason=(
+                    f"{prm.name} cannot change while the node runs: restart it with the new value"))
+            changes[prm.name.split(".", 1)[1]] = prm.value
+        try:
+            new = self._safety(changes)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.safe.safety = new
+        self.get_logger().info(f"safety settings now {new}")
+        return SetParametersResult(successful=True)
+
+    # -- inputs -----------------------------------------------------------------------------------
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def on_odom(self, msg: Odometry):
+        if self.tf is None or not self._pose_from_tf():
+            p = msg.pose.pose
+            self.safe.on_odom(self.now(), (p.position.x, p.position.y, yaw_of(p.orientation)))
+
+    def _pose_from_tf(self) -> bool:
+        """The latest ``fixed_frame -> base_frame`` transform as the pose, received at its own stamp."""
+        try:
+            import rclpy.time
+
+            tr = self.tf_buffer.lookup_transform(self.fixed_frame, self.base_frame, rclpy.time.Time())
+        except Exception:  # noqa: BLE001 (no transform yet, a lookup error: odometry is the fallback)
+            return False
+        st = tr.header.stamp
+        t = tr.transform.translation
+        self.safe.on_odom(st.sec + 1e-9 * st.nanosec, (t.x, t.y, yaw_of(tr.transform.rotation)))
+        return True
+
+    def on_scan(self, msg: LaserScan):
+        self.safe.on_scan(self.now(), msg.ranges, angle_min=msg.angle_min, angle_increment=msg.angle_increment,
+                          range_min=msg.range_min, range_max=msg.range_max)
+
+    # -- the command ------------------------------------------------------------------------------
+    def on_timer(self):
+        if self.tf is not None:
+            self._pose_from_tf()
+        u, w, reason = self.safe.command(self.now())
+        if reason is not None:
+            key = re.sub(r"[-+]?\d[\d.e+-]*", "#", reason)  # (logged once per cause: "odometry # s old ...")
+            if key not in self.reasons:
+                self.reasons.add(key)
+                self.get_logger().warning(reason)
+        self.publish_command(u, w)
+        mode = "stopped: " + reason if reason else ("avoiding" if self.safe.ctrl.avoiding else "tracking")
+        if mode != self.mode:
+            self.mode = mode
+            self.pub_mode.publish(String(data=mode))
+        if not self.reference_sent and self.safe.t0 is not None:
+            self.publish_reference()
+
+    def publish_command(self, u: float, w: float) -> None:
+        if self.stamped:
+            msg = TwistStamped()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = self.base_frame
+            twist = msg.twist
+        else:
+            msg = twist = Twist()
+        twist.linear.x = float(u)
+        twist.angular.z = float(w)
+        self.pub.publish(msg)
+
+    def publish_reference(self, seconds: float = 120.0, step: float = 0.5) -> None:
+        """The reference the controller follows, anchored, over ``seconds``, in the fixed frame."""
+        path = Path()
+        path.header.frame_id = self.fixed_frame
+        path.header.stamp = self.get_clock().now().to_msg()
+        ref = self.safe.ctrl.reference
+        for k in range(int(seconds / step) + 1):
+            (hx, hy), _ = ref(k * step)
+            ps = PoseStamped()
+            ps.header.frame_id = self.fixed_frame
+            ps.pose.position.x, ps.pose.position.y = float(hx), float(hy)
+            ps.pose.orientation.w = 1.0
+            path.poses.append(ps)
+        self.pub_ref.publish(path)
+        self.reference_sent = True
+
+    def stop(self) -> None:
+        """Send a zero command (a few times: a lost message must not leave the robot moving)."""
+        for _ in range(3):
+            self.publish_command(0.0, 0.0)
+
+
+SAFETY_CHANGEABLE = {name: changeable for name, _, _, _, changeable in SAFETY}
+
+
+def main(args=None):
+    """Run the node; on Ctrl-C, SIGTERM or an external shutdown, send a zero command before the context goes."""
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    # Our own signal handling: rclpy's would shut the context down before a zero command could be sent.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stopping = []
+
+    def on_signal(signum, frame):
+        stopping.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    try:
+        node = SMCControllerNode()
+        while rclpy.ok() and not stopping:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                node.stop()
+            except Exception:  # noqa: BLE001 (the context may be gone already: nothing more can be sent)
+                pass
+            node.destroy_node()
+        for s, h in old.items():
+            signal.signal(s, h)
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

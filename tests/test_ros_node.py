@@ -1,0 +1,182 @@
+"""The ROS 2 package (ros/smc_tune_ros): its package files by the rules of package format 3 and ament_python, and
+its node driven through a stand-in with rclpy's API (tests/ros_standin.py: there is no ROS installation here)."""
+
+import ast
+import math
+import re
+import signal
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+import ros_standin
+from smc_tune.runtime import PARAMETERS, read_parameters
+
+ROOT = Path(__file__).resolve().parent.parent
+PKG = ROOT / "ros" / "smc_tune_ros"
+GAINS = ROOT / "results" / "paper_circle" / "gains.yaml"
+WALLS = [3.0] * 360
+
+
+def test_package_xml_follows_format_3_and_names_what_the_node_needs():
+    root = ET.parse(PKG / "package.xml").getroot()
+    assert root.tag == "package" and root.get("format") == "3"
+    name = root.findtext("name")
+    assert re.fullmatch(r"[a-z][a-z0-9_]*[a-z0-9]", name) and "__" not in name  # REP 144
+    assert re.fullmatch(r"\d+\.\d+\.\d+", root.findtext("version"))
+    assert root.findtext("description").strip() and root.findtext("license")
+    m = root.find("maintainer")
+    assert m is not None and m.text and re.fullmatch(r"[^@\s]+@[^@\s]+", m.get("email"))
+    deps = {e.text for e in root.findall("exec_depend")} | {e.text for e in root.findall("depend")}
+    assert {"rclpy", "geometry_msgs", "nav_msgs", "sensor_msgs", "std_msgs", "rcl_interfaces", "tf2_ros",
+            "python3-numpy", "python3-yaml"} <= deps
+    assert root.find("export").findtext("build_type") == "ament_python"
+    # Elements in the order the format 3 schema requires.
+    order = ["name", "version", "description", "maintainer", "license", "url", "author", "buildtool_depend",
+             "build_depend", "build_export_depend", "buildtool_export_depend", "exec_depend", "depend", "doc_depend",
+             "test_depend", "conflict", "replace", "group_depend", "member_of_group", "export"]
+    seen = [order.index(c.tag) for c in root if c.tag in order]
+    assert seen[:5] == [0, 1, 2, 3, 4]  # (the first five are required and come first)
+
+
+def test_setup_files_build_the_node_as_ament_python_expects():
+    tree = ast.parse((PKG / "setup.py").read_text())
+    call = next(n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "setup")
+    kw = {k.arg: k.value for k in call.keywords}
+    assert "PACKAGE" in (PKG / "setup.py").read_text() and ast.literal_eval(kw["entry_points"].keys[0]) == \
+        "console_scripts"
+    assert (PKG / "resource" / "smc_tune_ros").exists()
+    cfg = (PKG / "setup.cfg").read_text()
+    assert "script_dir=$base/lib/smc_tune_ros" in cfg and "install_scripts=$base/lib/smc_tune_ros" in cfg
+    # The entry point imports (against the stand-in) and is a function.
+    ros_standin.install({})
+    sys.path.insert(0, str(PKG))
+    try:
+        import smc_tune_ros.node as node
+
+        assert callable(node.main)
+    finally:
+        sys.path.remove(str(PKG))
+    launch = ast.parse((PKG / "launch" / "smc_controller.launch.py").read_text())
+    names = {ast.literal_eval(n.args[0]) for n in ast.walk(launch) if isinstance(n, ast.Call)
+             and getattr(n.func, "id", "") == "DeclareLaunchArgument"}
+    assert {"params_file", "use_sim_time", "cmd_vel_stamped", "fixed_frame"} <= names
+
+
+def _flat_overrides():
+    return dict(read_parameters(GAINS))
+
+
+def _start(monkeypatch, distro="humble", **extra):
+    monkeypatch.setenv("ROS_DISTRO", distro)
+    state = ros_standin.install({**_flat_overrides(), **extra})
+    state.ok = True  # (as after rclpy.init)
+    monkeypatch.syspath_prepend(str(PKG))
+    import smc_tune_ros.node as mod
+
+    return state, mod, mod.SMCControllerNode()
+
+
+def _tick(node, state, t, odom=True, scan=True):
+    state.time = t
+    if odom:
+        node.subs["odom"][1](ros_standin.odometry(0.02 * t, 0.0, 0.0))
+    if scan:
+        node.subs["scan"][1](ros_standin.LaserScan(ranges=WALLS, angle_min=0.0, angle_increment=math.radians(1.0),
+                                                   range_min=0.12, range_max=3.5))
+    node.timers[0][1]()
+    return node.pubs["cmd_vel"].sent[-1]
+
+
+@pytest.mark.parametrize("distro,stamped", [("humble", False), ("jazzy", True), ("rolling", True)])
+def test_the_node_publishes_twist_on_humble_and_twiststamped_after_it(monkeypatch, distro, stamped):
+    state, mod, node = _start(monkeypatch, distro)
+    msg = _tick(node, state, 1.0)
+    twist = msg.twist if stamped else msg
+    assert isinstance(msg, ros_standin.TwistStamped if stamped else ros_standin.Twist)
+    assert twist.linear.x > 0.0  # the robot drives
+    if stamped:
+        assert msg.header.frame_id == "base_footprint" and msg.header.stamp.sec == 1
+    _, _, forced = _start(monkeypatch, distro, cmd_vel_stamped="false")
+    assert forced.pubs["cmd_vel"].msg_type is ros_standin.Twist
+
+
+def test_parameters_are_declared_with_descriptors_and_changed_only_when_safe(monkeypatch):
+    state, mod, node = _start(monkeypatch)
+    for name, _, description in PARAMETERS:
+        d = node.descriptors[name]
+        assert d.description == description and d.read_only  # the tuned controller cannot be changed at run time
+    assert node.descriptors["safety.max_odom_age"].floating_point_range[0].to_value == 2.0
+    P = ros_standin.Parameter
+    ok, = node.set_parameters([P("safety.max_odom_age", 0.1)])
+    assert ok.successful and node.safe.safety.max_odom_age == 0.1
+    bad, = node.set_parameters([P("safety.blind", "hope")])
+    assert not bad.successful and "safety.blind must be 'stop' or 'crawl'" in bad.reason
+    assert node.safe.safety.blind == "stop"
+    for name in ("lambda_p", "safety.u_limit", "safety.anchor_reference"):
+        res, = node.set_parameters([P(name, 1.0)])
+        assert not res.successful and "read-only" in res.reason
+
+
+def test_the_node_stops_on_stale_inputs_publishes_its_mode_and_the_reference(monkeypatch):
+    state, mod, node = _start(monkeypatch)
+    assert _tick(node, state, 1.0).linear.x > 0.0
+    assert node.pubs["~/mode"].sent[-1].data == "tracking"
+    ref = node.pubs["~/reference"]
+    assert ref.qos.durability == "transient_local" and len(ref.sent) == 1 and len(ref.sent[0].poses) > 100
+    stale = _tick(node, state, 2.0, odom=False)  # odometry 1 s old
+    assert (stale.linear.x, stale.angular.z) == (0.0, 0.0)
+    assert node.pubs["~/mode"].sent[-1].data.startswith("stopped: odometry 1.00 s old")
+    assert len(ref.sent) == 1  # (once)
+    warnings = [m for level, m in node.logger.lines if level == "warning"]
+    _tick(node, state, 2.1, odom=False)
+    assert [m for level, m in node.logger.lines if level == "warning"] == warnings  # logged once per cause
+
+
+def test_the_pose_comes_from_tf2_and_falls_back_to_the_odom_topic(monkeypatch):
+    state, mod, node = _start(monkeypatch, fixed_frame="map")
+    state.transforms = lambda target, source: ros_standin.transform(1.0, 2.0, 0.5, 1.0)
+    _tick(node, state, 1.0)
+    assert node.safe.pose == (1.0, 2.0, pytest.approx(0.5))  # from map -> base_footprint, not from /odom
+    state.transforms = None  # (AMCL not up yet)
+    _tick(node, state, 1.1)
+    assert node.safe.pose[0] == pytest.approx(0.022)  # the odom topic's
+
+
+@pytest.mark.parametrize("how", ["sigterm", "sigint", "external", "external-context-gone"])
+def test_a_zero_command_is_sent_however_the_node_stops(monkeypatch, how):
+    monkeypatch.setenv("ROS_DISTRO", "humble")
+    state = ros_standin.install(_flat_overrides())
+    monkeypatch.syspath_prepend(str(PKG))
+    import smc_tune_ros.node as mod
+
+    spins = []
+
+    def on_spin(node):
+        spins.append(1)
+        if len(spins) < 4:
+            _tick(node, state, 0.1 * len(spins))  # drives
+            return
+        if how in ("sigterm", "sigint"):
+            sig = signal.SIGTERM if how == "sigterm" else signal.SIGINT
+            signal.getsignal(sig)(sig, None)  # the node's own handler (rclpy's is off)
+        else:
+            if how == "external-context-gone":
+                state.ok = False
+            raise ros_standin.ExternalShutdownException()
+
+    state.on_spin = on_spin
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    assert mod.main() == 0
+    assert state.init_kwargs["signal_handler_options"] == "no"
+    assert {s: signal.getsignal(s) for s in before} == before  # handlers given back
+    node = state.nodes[-1]
+    sent = node.pubs["cmd_vel"].sent
+    assert sent[2].linear.x > 0.0  # it was driving
+    if how == "external-context-gone":
+        assert state.shutdowns == 0 and node.destroyed  # nothing could be sent; no error escaped
+    else:
+        assert [(m.linear.x, m.angular.z) for m in sent[-3:]] == [(0.0, 0.0)] * 3
+        assert state.shutdowns == 1 and node.destroyed
