@@ -180,3 +180,19 @@ def test_a_zero_command_is_sent_however_the_node_stops(monkeypatch, how):
     else:
         assert [(m.linear.x, m.angular.z) for m in sent[-3:]] == [(0.0, 0.0)] * 3
         assert state.shutdowns == 1 and node.destroyed
+
+
+def test_the_package_builds_with_the_runtime_inside(tmp_path):
+    """``setup.py build`` (what colcon's ament_python build runs) puts the node and every module of the runtime
+    in the package."""
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "setup.py", "-q", "build", "--build-base", str(tmp_path / "b"),
+                           "egg_info", "--egg-base", str(tmp_path)], cwd=PKG, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lib = tmp_path / "b" / "lib"
+    from smc_tune.runtime import MODULES
+
+    for m in MODULES + ("smc_tune_ros.node",):
+        p = lib.joinpath(*m.split("."))
+        assert (p / "__init__.py").exists() or p.with_suffix(".py").exists(), m
