@@ -120,3 +120,22 @@ def test_traces_through_the_lanes_equal_the_numpy_engines():
     for k in a:
         if k != "d_near":
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_kernels_are_cached_per_machine(monkeypatch, tmp_path):
+    """The cache folder is the machine's own: its architecture, CPU flags and compiler are in the tag, so that
+    a home folder shared by machines of different CPUs never loads a kernel built for another (-march=native)."""
+    from smc_tune.sim import engines
+
+    desc = engines.describe_machine()
+    assert engines.shutil.which(engines._compiler()) and any(w in desc.lower() for w in ("gcc", "clang", "cc"))
+    if engines.os.path.exists("/proc/cpuinfo"):
+        assert "flags" in desc or "Features" in desc
+    monkeypatch.setenv("SMC_TUNE_CACHE", str(tmp_path))
+    assert engines.kernel_cache_dir() == tmp_path / engines.machine_tag()
+    tags = []
+    for other in ("x86_64\nflags: sse2 avx2\ngcc 12", "x86_64\nflags: sse2\ngcc 12", "x86_64\nflags: sse2\ngcc 13"):
+        monkeypatch.setattr(engines, "_tag", [])
+        monkeypatch.setattr(engines, "describe_machine", lambda other=other: other)
+        tags.append(engines.machine_tag())
+    assert len(set(tags)) == 3

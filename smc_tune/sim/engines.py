@@ -58,7 +58,7 @@ from .model import (
     trace_row,
 )
 
-__all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir"]
+__all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir", "machine_tag"]
 
 #: Physics steps advanced per call of the compiled kernel (between two looks at which rollouts still run).
 CHUNK_STEPS = 500
@@ -288,12 +288,48 @@ _loaded: dict = {}
 
 
 def kernel_cache_dir() -> Path:
-    """Where compiled kernels are kept (``$SMC_TUNE_CACHE`` or the XDG cache)."""
+    """Where compiled kernels are kept: ``$SMC_TUNE_CACHE`` or the XDG cache, in a folder of this machine's own
+    (:func:`machine_tag`), so that a home folder shared between machines of different CPUs never loads a
+    kernel built with another's instructions (``-march=native``)."""
     env = os.environ.get("SMC_TUNE_CACHE")
     if env:
-        return Path(env)
+        return Path(env) / machine_tag()
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "smc_tune" / "kernels"
+    return Path(base) / "smc_tune" / "kernels" / machine_tag()
+
+
+_tag: list = []
+
+
+def machine_tag() -> str:
+    """What a compiled kernel depends on besides its source: the machine's architecture, its CPU's model and
+    instruction-set flags, and the C compiler's version (``<arch>-<hash>`` of :func:`describe_machine`)."""
+    if not _tag:
+        import platform
+
+        h = hashlib.sha256(describe_machine().encode()).hexdigest()[:12]
+        _tag.append(f"{platform.machine() or 'cpu'}-{h}")
+    return _tag[0]
+
+
+def describe_machine() -> str:
+    """The architecture, the CPU's model and flags (``/proc/cpuinfo`` where there is one) and the compiler's
+    ``--version`` line."""
+    import platform
+
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            seen = {ln.split(":")[0].strip(): ln.strip() for ln in fh
+                    if ln.startswith(("flags", "Features", "model name", "CPU part"))}
+        cpu = "\n".join(seen[k] for k in sorted(seen)) or cpu
+    except OSError:
+        pass
+    try:
+        cc = subprocess.run([_compiler(), "--version"], capture_output=True, text=True).stdout.splitlines()[:1]
+    except (OSError, RuntimeError):
+        cc = []
+    return "\n".join([platform.machine(), cpu, *cc])
 
 
 def _source_hash() -> str:
