@@ -108,6 +108,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--profile", default="burger", help="plant profile name or file (default burger)")
     s.add_argument("--seed", type=int, default=0, help="seed of the plant's random draws")
     s.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    s.add_argument("--bag-version", type=int, choices=(8, 9), default=8,
+                   help="rosbag2 metadata version: 8 (default) plays on Humble and later, 9 on Jazzy and later")
+    s.add_argument("--start", default="0",
+                   help="when the bag's clock starts: 'now' (wall-clock stamps: RViz and Foxglove without "
+                        "--clock) or seconds since 1970 (default 0: the run's own clock; play it with "
+                        "ros2 bag play --clock and use_sim_time)")
     s = sub.add_parser("compare", help="how well a profile predicts a recording",
                        description="Replay a recording's commands through a profile's plant (open loop) and, "
                                    "with --gains-file and --scenario, the controller in the loop from the "
@@ -325,9 +331,25 @@ def _cmd_record(a) -> int:
     plant = load_profile(a.profile)
     sc = load_scenario(a.scenario)
     path, run = record_run(a.out, gains.as_array(), sc, SimConfig(plant=plant, controller=settings), seed=a.seed,
-                           storage=a.storage)
+                           storage=a.storage, version=a.bag_version, start=_start_of(a.start))
     _say_recorded(path, sc.name, run)
     return 0
+
+
+def _start_of(text: str) -> float:
+    """``--start``: 'now' (the wall clock, whole seconds) or seconds since 1970."""
+    import math
+    import time
+
+    if str(text).strip().lower() == "now":
+        return float(int(time.time()))
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"--start must be 'now' or seconds since 1970, got {text!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v < 2**31):
+        raise InputError(f"--start must be 'now' or seconds since 1970 in [0, 2**31), got {text!r}")
+    return v
 
 
 def _say_recorded(path, case, run) -> None:
@@ -355,6 +377,7 @@ def _record_results(a) -> int:
         raise InputError("--case must be 0 or more")
     case = draw_member(fam, seed_part, a.case, result.config.plant_config(), name=name)
     base = result.config.controller_settings()
+    start = _start_of(a.start)
     out = Path(a.out)
     if out.exists():
         raise InputError(f"{out} exists already: bags are never overwritten (remove it or choose another --out)")
@@ -366,7 +389,8 @@ def _record_results(a) -> int:
                         controller=with_rule(base, row.rule or {}))
         safe = re.sub(r"[^A-Za-z0-9._-]+", "_", row.name).strip("_")
         path, run = record_run(out / safe, row.gains_array(), case.scenario, cfg, seed=result.seed,
-                               plant=case.plant, key=case.key, storage=a.storage)
+                               plant=case.plant, key=case.key, storage=a.storage, version=a.bag_version,
+                               start=start)
         _say_recorded(path, case.scenario.name, run)
         done.append(path)
     if not done:

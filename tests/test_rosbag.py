@@ -275,3 +275,68 @@ def test_record_command_of_a_gains_file_matches_simulate(tmp_path, capsys):
     dt = rec.truth["stamp"][1] - rec.truth["stamp"][0]
     assert float(np.sum(e2) * dt) == pytest.approx(ise, rel=1e-6)
     assert main(["record", "--gains-file", str(gains), "--out", str(out)]) == 2  # never overwritten
+
+
+def _humble_metadata(bag):
+    """metadata.yaml read with the rules of Humble's rosbag2 (version 8: every QoS list is a YAML string)."""
+    import yaml
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 8
+    topics = {}
+    for t in info["topics_with_message_count"]:
+        meta = t["topic_metadata"]
+        assert isinstance(meta["offered_qos_profiles"], str)  # (Humble fails on a list: version 9)
+        topics[meta["name"]] = yaml.safe_load(meta["offered_qos_profiles"]) or []
+    return info, topics
+
+
+def test_bags_play_on_humble_show_in_foxglove_and_place_the_scan(bags):
+    bag = bags["still"][0]
+    info, topics = _humble_metadata(bag)
+    # The storage file is named after the bag and visible (not the writer's hidden temporary name).
+    files = info["relative_file_paths"]
+    assert files and all(f.startswith(bag.name) and not f.startswith(".") for f in files)
+    assert all((bag / f).exists() for f in files)
+    # The scan's frame is placed on the robot, latched; the reference and the obstacles are latched too.
+    for topic in ("/tf_static", "/reference", "/obstacles"):
+        assert [q["durability"] for q in topics[topic]] == [1], topic  # 1: transient local
+    rec = read_bag(bag)
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/tf_static")
+        (_, _, raw), = list(reader.messages(connections=[conn]))
+        tr = reader.deserialize(raw, conn.msgtype).transforms[0]
+    assert (tr.header.frame_id, tr.child_frame_id) == ("base_footprint", "base_scan")
+    assert tr.transform.translation.x == pytest.approx(-0.032)
+    assert rec.storage == "mcap"
+
+
+def test_a_bag_can_start_on_the_wall_clock_and_be_written_as_version_9(tmp_path, capsys):
+    import time
+
+    import yaml
+
+    from smc_tune.cli import main
+
+    out = tmp_path / "now"
+    t_before = time.time()
+    assert main(["record", "--out", str(out), "--scenario", "point_regulation", "--profile", "ideal",
+                 "--start", "now"]) == 0
+    info, _ = _humble_metadata(out)
+    start = info["starting_time"]["nanoseconds_since_epoch"] * 1e-9
+    assert t_before - 1.5 <= start <= time.time() + 1.0  # on the wall clock, not in 1970
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([out]) as reader:  # the messages' own stamps are on the wall clock too
+        conn = next(c for c in reader.connections if c.topic == "/odom")
+        _, t_bag, raw = next(iter(reader.messages(connections=[conn])))
+        stamp = reader.deserialize(raw, conn.msgtype).header.stamp
+    assert abs(stamp.sec + 1e-9 * stamp.nanosec - start) < 1.0 and t_bag * 1e-9 >= start
+    v9 = tmp_path / "v9"
+    assert main(["record", "--out", str(v9), "--scenario", "point_regulation", "--profile", "ideal",
+                 "--bag-version", "9"]) == 0
+    assert yaml.safe_load((v9 / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["version"] == 9
+    assert main(["record", "--out", str(tmp_path / "x"), "--start", "yesterday"]) == 2
+    assert "--start must be 'now' or seconds since 1970" in capsys.readouterr().err

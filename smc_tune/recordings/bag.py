@@ -245,17 +245,37 @@ def _truth(rows, t0, frame, path, topic) -> dict:
 # Writing
 # ---------------------------------------------------------------------------
 
-def write_bag(path, streams, *, storage: str = "mcap") -> Path:
-    """Write ``streams`` (``[(topic, msgtype, [(t_seconds, message), ...]), ...]``) as a rosbag2 folder.
+#: rosbag2 metadata versions: 8 is what Humble's ``ros2 bag`` reads (and Jazzy's); 9 only Jazzy's and later.
+BAG_VERSIONS = (8, 9)
 
-    The folder is written under a temporary name and renamed when complete, so
-    that ``path`` is either a whole bag or absent.  An existing ``path`` is an
-    input error (a bag is never overwritten).
+
+def _latched_qos():
+    """The QoS a recorder notes for a transient-local publisher (``/tf_static``, a latched reference)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    never = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
+    return [Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
+                durability=QosDurability.TRANSIENT_LOCAL, deadline=never, lifespan=never,
+                liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=never,
+                avoid_ros_namespace_conventions=False)]
+
+
+def write_bag(path, streams, *, storage: str = "mcap", version: int = 8, t0: float = 0.0) -> Path:
+    """Write ``streams`` as a rosbag2 folder: ``[(topic, msgtype, [(t_seconds, message), ...]), ...]``, a stream
+    with a fourth element ``True`` recorded as transient local (latched: a late subscriber, RViz, gets it).
+
+    ``version`` 8 (the default) is read by Humble's ``ros2 bag`` and later ones; ``t0`` [s] is added to every
+    bag time (the messages' own stamps are the builders', :class:`Messages`).  The folder is written under a
+    temporary name and renamed when complete, so that ``path`` is either a whole bag or absent, and the storage
+    file inside is named after the bag (``<name>.mcap``).  An existing ``path`` is an input error (a bag is never
+    overwritten).
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     if storage not in STORAGES:
         raise InputError(f"storage must be one of {', '.join(STORAGES)}, got {storage!r}")
+    if version not in BAG_VERSIONS:
+        raise InputError(f"the bag version must be 8 (Humble and later) or 9 (Jazzy and later), got {version!r}")
     path = Path(path)
     if path.exists():
         raise InputError(f"{path} exists already: a bag is never overwritten (remove it or choose another --out)")
@@ -263,38 +283,44 @@ def write_bag(path, streams, *, storage: str = "mcap") -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"cannot create {path.parent}: {exc.strerror}") from None
-    tmp = path.parent / f".{path.name}.partial-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
+    tmp_dir = path.parent / f".{path.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    tmp = tmp_dir / path.name  # (the storage file is named after the folder the writer makes)
     ts = typestore()
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     try:
-        with Writer(tmp, version=9, storage_plugin=plugin) as writer:
-            conns = [(writer.add_connection(topic, typ, typestore=ts), typ, msgs) for topic, typ, msgs in streams]
+        tmp_dir.mkdir()
+        with Writer(tmp, version=version, storage_plugin=plugin) as writer:
+            conns = []
+            for stream in streams:
+                topic, typ, msgs = stream[:3]
+                qos = _latched_qos() if len(stream) > 3 and stream[3] else ()
+                conns.append((writer.add_connection(topic, typ, typestore=ts, offered_qos_profiles=qos), typ, msgs))
             # Messages in time order over all topics, as a recorder writes them.
-            events = sorted(((int(round(t * 1e9)), i, j) for i, (_, _, msgs) in enumerate(conns)
+            events = sorted(((int(round((t + t0) * 1e9)), i, j) for i, (_, _, msgs) in enumerate(conns)
                              for j, (t, _) in enumerate(msgs)))
             for t_ns, i, j in events:
                 conn, typ, msgs = conns[i]
                 writer.write(conn, t_ns, ts.serialize_cdr(msgs[j][1], typ))
         os.replace(tmp, path)
     except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
     return path
 
 
 class Messages:
     """Builders of the messages :mod:`smc_tune.recordings.record` writes (ROS 2 Humble definitions)."""
 
-    def __init__(self):
+    def __init__(self, t0: float = 0.0):
         self.ts = typestore()
         T = self.ts.types
         self.T = T
+        self.t0 = float(t0)  #: added to every stamp [s] (a bag's start on the wall clock, or 0)
 
     def time(self, t: float):
+        t = t + self.t0
         sec = int(math.floor(t))
         return self.T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
 

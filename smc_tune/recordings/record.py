@@ -18,9 +18,14 @@ topic               type                              what
                                                       later; lost scans are missing
 ``/ground_truth``   ``nav_msgs/msg/Odometry``         the true pose at every physics step (as a
                                                       motion-capture system would give it)
-``/reference``      ``nav_msgs/msg/Path``             the reference of the offset point
-``/obstacles``      ``visualization_msgs/msg/MarkerArray``  boxes and cylinders, once a second
+``/tf_static``      ``tf2_msgs/msg/TFMessage``        ``base_footprint -> base_scan`` (transient local)
+``/reference``      ``nav_msgs/msg/Path``             the reference of the offset point (transient local)
+``/obstacles``      ``visualization_msgs/msg/MarkerArray``  boxes and cylinders, once a second (transient local)
 ==================  ================================  =======================================
+
+The bag is rosbag2 metadata version 8 by default (Humble's ``ros2 bag`` reads it, and later ones), its storage
+file named after it; its clock starts at 0 unless ``start`` (``--start now``) puts it on the wall clock (else
+play it with ``ros2 bag play --clock`` and run RViz with ``use_sim_time:=true``).
 
 The odometry frame is the scenario's world frame (the simulated odometry starts
 at the true start pose).  The run's poses and commands are those of
@@ -126,10 +131,12 @@ def _true_ranges(sx, sy, psi, obstacles, lid: LidarConfig):
     return np.where(r > 0.0, r, np.inf)
 
 
-def run_streams(run: RecordedRun, scenario, config: SimConfig, *, plant=None, seed: int = 0) -> list:
-    """The topics of a run: ``[(topic, msgtype, [(bag time, message), ...]), ...]``."""
+def run_streams(run: RecordedRun, scenario, config: SimConfig, *, plant=None, seed: int = 0,
+                t0: float = 0.0) -> list:
+    """The topics of a run: ``[(topic, msgtype, [(bag time, message), ...](, latched)), ...]``; ``t0`` [s] is
+    added to every message's stamp (:func:`record_run` adds it to the bag times)."""
     plant = plant or config.plant
-    M = Messages()
+    M = Messages(t0)
     rng = np.random.default_rng([int(seed), 0x5CA7])
     f = run.physics_rate
     n_odom = int(round(f / plant.odom_rate)) if plant.odom_rate else 1
@@ -153,19 +160,30 @@ def run_streams(run: RecordedRun, scenario, config: SimConfig, *, plant=None, se
     streams = [("/cmd_vel", "geometry_msgs/msg/Twist", cmd), ("/odom", "nav_msgs/msg/Odometry", odom),
                ("/tf", "tf2_msgs/msg/TFMessage", tf), ("/scan", "sensor_msgs/msg/LaserScan", scans),
                ("/ground_truth", "nav_msgs/msg/Odometry", truth),
-               ("/reference", "nav_msgs/msg/Path", [(0.0, M.path(0.0, ref[:, 0], ref[:, 1]))])]
+               ("/reference", "nav_msgs/msg/Path", [(0.0, M.path(0.0, ref[:, 0], ref[:, 1]))], True),
+               # Where the scan is taken on the robot (as the TurtleBot3's robot_state_publisher has it), latched:
+               ("/tf_static", "tf2_msgs/msg/TFMessage",
+                [(0.0, M.tf(0.0, lid.offset_x, 0.0, 0.0, frame="base_footprint", child="base_scan"))], True)]
     obs = scenario.obstacle_list()
     if obs:
         streams.append(("/obstacles", "visualization_msgs/msg/MarkerArray",
-                        [(float(t), M.markers(float(t), obs)) for t in np.arange(0.0, run.t[-1] + 1e-9, 1.0)]))
+                        [(float(t), M.markers(float(t), obs)) for t in np.arange(0.0, run.t[-1] + 1e-9, 1.0)],
+                        True))
     return streams
 
 
 def record_run(path, gains, scenario, config: SimConfig, *, seed: int = 0, plant=None, key=None,
-               storage: str = "mcap") -> tuple[Path, RecordedRun]:
-    """Simulate and write one run as a rosbag2 folder; returns its path and the run."""
+               storage: str = "mcap", version: int = 8, start: float = 0.0) -> tuple[Path, RecordedRun]:
+    """Simulate and write one run as a rosbag2 folder; returns its path and the run.
+
+    ``version``: the rosbag2 metadata version (8: Humble and later; 9: Jazzy and later); ``start`` [s since the
+    epoch]: when the recording starts (0: the run's own clock, as simulated; ``time.time()`` for wall-clock
+    stamps, which RViz and Foxglove show without ``--clock``)."""
     if not (0 <= int(seed) < 2**26):
         raise InputError(f"--seed must be in [0, 2**26), got {seed}")
+    if not (isinstance(start, (int, float)) and math.isfinite(start) and 0.0 <= start < 2**31):
+        raise InputError(f"--start must be 'now' or seconds since 1970 in [0, 2**31), got {start!r}")
     run = simulate_run(gains, scenario, config, seed=seed, plant=plant, key=key)
-    out = write_bag(path, run_streams(run, scenario, config, plant=plant, seed=seed), storage=storage)
+    out = write_bag(path, run_streams(run, scenario, config, plant=plant, seed=seed, t0=start), storage=storage,
+                    version=version, t0=start)
     return out, run
