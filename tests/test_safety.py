@@ -188,3 +188,25 @@ def test_scans_as_each_driver_sends_them_give_the_nearest_return_of_the_box(name
     s.on_odom(0.01, (0.0, 0.0, 0.0))
     s.command(0.01)
     assert not s.ctrl.avoiding or s.ctrl.last.get("d_near", 1.0) > 0.12
+
+
+def test_the_controller_reads_the_simulators_lidar_as_the_simulator_does():
+    """The LDS-01 scan the simulator's LiDAR casts of a box (smc_tune.model.lidar.raycast) equals the independent
+    slab test of the same beams, and the controller's features of it are the simulator's own reading (the nearest
+    valid return and its bearing): the beam layouts above coincide with it where their angles do."""
+    from smc_tune.model.controller import AvoidanceSettings
+    from smc_tune.model.geometry import Box
+    from smc_tune.model.lidar import LidarConfig, raycast
+
+    lid = LidarConfig(offset_x=0.0)
+    sim = raycast([0.0], [0.0], [0.0], [Box(center=(0.6, 0.25), size=(0.1, 0.1))], lid)[0]
+    ref = _box_scan(360, 0.0, math.radians(1.0), lid.range_min)
+    for i in range(360):
+        assert float(sim[i]) == pytest.approx(ref[i], abs=1e-12) if ref[i] > lid.range_min else sim[i] == 0.0
+    d, theta, _ = scan_features(sim, AvoidanceSettings())
+    j = min(range(360), key=lambda i: sim[i] if sim[i] > 0 else math.inf)
+    assert float(d) == pytest.approx(float(sim[j]), abs=1e-12) and float(theta) == pytest.approx(float(j), abs=1e-9)
+    # The Gazebo layout's beam 0 and the LDS-01's coincide: the same obstacle straight ahead reads the same.
+    ahead = [Box(center=(0.5, 0.0), size=(0.1, 0.1))]
+    gz = _box_scan(360, 0.0, 6.28 / 359, 0.12, box_at=(0.5, 0.0))
+    assert gz[0] == pytest.approx(float(raycast([0.0], [0.0], [0.0], ahead, lid)[0][0]), abs=1e-12)
