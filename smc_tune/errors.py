@@ -106,20 +106,33 @@ def _count_keys(node) -> int:
 MAX_DEPTH = 64
 
 
-def _too_deep(text: str, loader) -> bool:
-    """Whether the YAML nests deeper than :data:`MAX_DEPTH` (read from the parser's events, which need
-    no recursion: libyaml's composer recurses in C, and a deep enough file would overflow its stack)."""
+#: Parser events (scalars, mappings, lists) one input file may hold: a study has a few thousand.
+MAX_EVENTS = 200_000
+
+
+def _check_events(text: str, loader, path) -> None:
+    """Refuse, from the parser's events alone (no tree is built, nothing recurses), a YAML file that nests deeper
+    than :data:`MAX_DEPTH`, holds more than :data:`MAX_EVENTS` nodes, or uses an alias (``*name``): an alias
+    repeats a subtree, and a kilobyte of nested aliases ("billion laughs", or ``a: &a [*a]``) expands without
+    end.  (libyaml's composer recurses in C: a deep enough file would overflow its stack.)"""
     import yaml
 
-    depth = 0
+    depth = n = 0
     for ev in yaml.parse(text, Loader=loader):
+        n += 1
+        if n > MAX_EVENTS:
+            raise InputError(f"{path}: more than {MAX_EVENTS:,} values is more than an input file may hold")
+        if isinstance(ev, yaml.AliasEvent):
+            line = ev.start_mark.line + 1 if ev.start_mark is not None else "?"
+            raise InputError(f"{path}:{line}: YAML aliases (*{ev.anchor}) are not read in input files: write the "
+                             f"value out")
         if isinstance(ev, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
             depth += 1
             if depth > MAX_DEPTH:
-                return True
+                raise InputError(f"{path}: nested too deep to be a study, scenario or profile (a nesting limit "
+                                 f"of {MAX_DEPTH})")
         elif isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
             depth -= 1
-    return False
 
 
 def shipped_or_path(name_or_path, folder, kind: str, shipped) -> Path:
@@ -143,8 +156,7 @@ def load_yaml(path, text: str | None = None):
     loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     deep = f"{path}: nested too deep to be a study, scenario or profile (a nesting limit of {MAX_DEPTH})"
     try:
-        if _too_deep(text, loader):
-            raise InputError(deep)
+        _check_events(text, loader, path)
         node = yaml.compose(text, Loader=loader)
         n_keys = _count_keys(node)
         if n_keys > MAX_KEYS:

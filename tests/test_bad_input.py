@@ -295,3 +295,32 @@ def test_the_nesting_limit_is_exact():
     assert load_yaml("ok.yaml", flow(MAX_DEPTH))[1]["a"] is not None
     with pytest.raises(InputError, match=f"nesting limit of {MAX_DEPTH}"):
         load_yaml("deep.yaml", flow(MAX_DEPTH + 1))
+
+
+_LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join([f'*{chr(97 + i)}'] * 9)}]\n" for i in range(8))
+
+
+@pytest.mark.parametrize("text", [_LAUGHS, "a: &a [*a]\n"], ids=["billion-laughs", "self-reference"])
+@pytest.mark.parametrize("where", ["study", "scenario", "profile", "gains", "bag"])
+def test_yaml_aliases_are_refused_at_once_everywhere_a_file_is_read(tmp_path, capsys, text, where):
+    """A kilobyte of nested aliases expands to 387 million nodes, and ``a: &a [*a]`` without end: every reader of
+    an input file refuses an alias from the parser's events, before anything is built (one message, exit 2)."""
+    from smc_tune.cli import main
+
+    p = tmp_path / f"{where}.yaml"
+    p.write_text(text)
+    args = {"study": ["validate", str(p)], "scenario": ["simulate", "--scenario", str(p)],
+            "profile": ["simulate", "--profile", str(p)], "gains": ["simulate", "--gains-file", str(p)]}
+    if where == "bag":
+        bag = tmp_path / "bag"
+        bag.mkdir()
+        (bag / "metadata.yaml").write_text(text)
+        from smc_tune.recordings.bag import read_bag
+
+        with pytest.raises(InputError, match="aliases"):
+            read_bag(bag)
+    else:
+        assert main(args[where]) == 2
+        err = capsys.readouterr().err
+        assert "YAML aliases (*a) are not read" in err and "Traceback" not in err

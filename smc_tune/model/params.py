@@ -26,7 +26,7 @@ from pathlib import Path
 
 import yaml
 
-from ..errors import InputError, read_text, yaml_error
+from ..errors import InputError, load_yaml, read_text
 
 __all__ = ["PARAMETERS", "OPTIONAL", "PARAMETER_TYPES", "write_ros2", "write_json", "read_parameters",
            "reference_of"]
@@ -187,10 +187,7 @@ def read_parameters(path) -> dict:
         except (json.JSONDecodeError, KeyError, TypeError):
             raise InputError(f"{path}: not an smc_tune gains JSON file") from None
     else:
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise yaml_error(path, exc) from None
+        _, data = load_yaml(path, text)  # (bounded: no aliases, a nesting and size limit)
         if not isinstance(data, dict) or len(data) != 1:
             raise InputError(f"{path}: expected one node with ros__parameters")
         (node,) = data.values()

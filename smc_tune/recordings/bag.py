@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, load_yaml
 
 __all__ = ["Recording", "read_bag", "write_bag", "typestore", "bag_hash", "CMD_TYPES", "TRUTH_TYPES"]
 
@@ -105,6 +105,7 @@ def read_bag(path, *, cmd_topic: str = "/cmd_vel", odom_topic: str = "/odom", sc
     folder = path.parent if path.is_file() else path
     if not (folder / "metadata.yaml").exists():
         raise InputError(f"{path}: not a rosbag2 recording (no metadata.yaml in {folder})")
+    load_yaml(folder / "metadata.yaml")  # (bounded: a hostile metadata.yaml cannot hang the reader below)
     try:
         reader = AnyReader([folder], default_typestore=typestore())
         reader.open()
@@ -169,10 +170,8 @@ def _short(exc) -> str:
 
 
 def _storage(folder: Path) -> str:
-    import yaml
-
     try:
-        meta = yaml.safe_load((folder / "metadata.yaml").read_text())
+        _, meta = load_yaml(folder / "metadata.yaml")
         return str(meta["rosbag2_bagfile_information"]["storage_identifier"])
     except Exception:
         return "unknown"
