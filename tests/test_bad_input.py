@@ -6,6 +6,7 @@ exit code 2, no traceback, nothing written, within 5 s: ``validate`` rejects eve
 
 import copy
 import os
+import re
 import time
 from pathlib import Path
 
@@ -324,3 +325,23 @@ def test_yaml_aliases_are_refused_at_once_everywhere_a_file_is_read(tmp_path, ca
         assert main(args[where]) == 2
         err = capsys.readouterr().err
         assert "YAML aliases (*a) are not read" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("name,text,needle", [
+    ("g.yaml", "/**:\n  ros__parameters: [1, 2]\n", "ros__parameters must be a mapping"),
+    ("g.json", '{"parameters": [1, 2]}', "'parameters' must be a mapping"),
+    ("g.json", '{"parameters": "lambda_p"}', "'parameters' must be a mapping"),
+    ("g.json", "[" * 100_000 + "]" * 100_000, "not an smc_tune gains JSON file"),
+    ("g.yaml", "/**:\n  ros__parameters:\n    a: " + "[" * 2000 + "]" * 2000 + "\n", "nest"),
+])
+def test_a_gains_file_of_the_wrong_shape_is_one_message(tmp_path, capsys, name, text, needle):
+    from smc_tune.cli import main
+    from smc_tune.model.controller import load_gains
+
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(InputError, match=re.escape(needle)):
+        load_gains(p)
+    assert main(["simulate", "--gains-file", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err

@@ -184,8 +184,10 @@ def read_parameters(path) -> dict:
     if path.suffix == ".json":
         try:
             flat = json.loads(text)["parameters"]
-        except (json.JSONDecodeError, KeyError, TypeError):
+        except (json.JSONDecodeError, KeyError, TypeError, RecursionError):
             raise InputError(f"{path}: not an smc_tune gains JSON file") from None
+        if not isinstance(flat, dict):
+            raise InputError(f"{path}: 'parameters' must be a mapping of name -> value, got a {type(flat).__name__}")
     else:
         _, data = load_yaml(path, text)  # (bounded: no aliases, a nesting and size limit)
         if not isinstance(data, dict) or len(data) != 1:
@@ -193,6 +195,9 @@ def read_parameters(path) -> dict:
         (node,) = data.values()
         if not isinstance(node, dict) or "ros__parameters" not in node:
             raise InputError(f"{path}: expected '<node>: ros__parameters: ...'")
+        if not isinstance(node["ros__parameters"], dict):
+            raise InputError(f"{path}: ros__parameters must be a mapping of name -> value, got a "
+                             f"{type(node['ros__parameters']).__name__}")
         flat = _flatten(node["ros__parameters"])
     _check_types(flat, path)
     return flat
