@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from ..errors import InputError
 from .plant import PlantConfig, check_plant_fields
 from .scenario import Scenario, load_scenario, scenario_from_dict, scenario_key
+from .strict import refuse_bools
 
 __all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "KEY_RANGE"]
 
@@ -43,6 +44,12 @@ Range = tuple[float, float]
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, v, info):
+        """A boolean where a number belongs is refused (:mod:`smc_tune.model.strict`)."""
+        return refuse_bools(cls, v, info)
 
 
 def _ordered(v, what):

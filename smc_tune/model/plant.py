@@ -44,9 +44,10 @@ from dataclasses import dataclass, fields
 from importlib import resources
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
+from .strict import refuse_bools
 
 __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "list_profiles", "PROFILE_DIR", "Profile",
            "MAX_LATENCY", "lag_alpha"]
@@ -210,6 +211,12 @@ class Profile(BaseModel):
     """Where each number comes from (``field -> text``); 'estimate: ...' where nothing is published."""
     calibration: dict = {}
     """Provenance of a calibrated profile (``smc-tune calibrate``): the bag, its hash, the fit's figures."""
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, v, info):
+        """A boolean where a number belongs is refused (:mod:`smc_tune.model.strict`)."""
+        return refuse_bools(cls, v, info)
 
     @model_validator(mode="after")
     def _sources_known(self):

@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
 from .geometry import Box, Circle
+from .strict import bool_message, bool_where_number
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
 
@@ -37,6 +38,19 @@ Vec2 = tuple[float, float]
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, data):
+        """A boolean where a number belongs is refused (:mod:`smc_tune.model.strict`; a model check, as the
+        references' and obstacles' ``kind`` discriminates them and takes no field validator)."""
+        if isinstance(data, dict):
+            for name, f in cls.model_fields.items():
+                if name in data:
+                    where = bool_where_number(f.annotation, data[name])
+                    if where is not None:
+                        raise ValueError(bool_message(where, data[name], name))
+        return data
 
 
 class Pose(_Strict):

@@ -10,7 +10,7 @@ import typing
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Literal, Union, get_args
+from typing import Any, Literal, Union
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -22,6 +22,7 @@ from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig, check_plant_fields, load_profile
 from ..model.robot import RobotConfig
 from ..model.scenario import load_scenario
+from ..model.strict import bool_message, bool_where_number, refuse_bools
 from ..sim.model import SimConfig
 from ..tuning.baseline import paper_gains, paper_start_point
 from ..tuning.objective import CostSpec
@@ -51,13 +52,8 @@ class _Strict(BaseModel):
     @field_validator("*", mode="before")
     @classmethod
     def _no_bool_for_numbers(cls, v, info):
-        """``seed: true`` is not the number 1: a boolean where a number is expected is refused."""
-        if isinstance(v, bool):
-            ann = cls.model_fields[info.field_name].annotation
-            args = get_args(ann) or (ann,)
-            if bool not in args and (int in args or float in args):
-                raise ValueError(f"must be a number, got {str(v).lower()}")
-        return v
+        """``seed: true`` is not the number 1, nor ``count: [true, 3]`` a range: :mod:`smc_tune.model.strict`."""
+        return refuse_bools(cls, v, info)
 
 
 def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
@@ -103,6 +99,9 @@ class ConfigSpec(_Strict):
     @classmethod
     def _plant_fields(cls, v):
         check_plant_fields(v)
+        where = bool_where_number(PlantConfig, v)
+        if where is not None:
+            raise ValueError(bool_message(where, v))
         return v
 
 

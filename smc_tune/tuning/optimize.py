@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .. import errors
 from ..errors import BudgetExhausted, Stagnated
+from ..model.strict import refuse_bools
 from ..model.controller import GAIN_NAMES
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
@@ -248,6 +249,12 @@ def _casadi(tracker: Tracker, y0, seed, **options):
 
 class _Options(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, v, info):
+        """``sigma0: true`` is not 1.0 (:mod:`smc_tune.model.strict`)."""
+        return refuse_bools(cls, v, info)
 
 
 class NelderMeadOptions(_Options):
