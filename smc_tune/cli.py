@@ -45,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
     sp.add_argument("--profile", default="burger",
                     help="plant profile: a shipped name (burger, ideal) or a YAML path (default burger)")
-    sp.add_argument("--seed", type=int, default=0,
+    sp.add_argument("--seed", type=_seed, default=0,
                     help="seed of the random effects (noise, slip, jitter) and of the family's members")
     sp.add_argument("--engine", choices=("auto", "numpy", "casadi"), default="auto")
     sp.add_argument("--footprint", choices=("rect", "circle"), default=None)
@@ -80,7 +80,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "held-out family and say whether it holds (exit 0) or not (exit 1).")
     s.add_argument("results", help="a study's results folder")
     s.add_argument("--n", type=int, default=200, help="fresh members (default 200)")
-    s.add_argument("--seed", type=int, default=None, help="seed of the fresh set (default: one the study never used)")
+    s.add_argument("--seed", type=_seed, default=None, help="seed of the fresh set (default: one the study never used)")
     s.add_argument("--gains-file", default=None, help="gains file to check (default: results/<study>/gains.yaml)")
     s.add_argument("--family", default=None, help="which of the study's families (default: its held-out one)")
     s = sub.add_parser("calibrate", help="fit a plant profile to a ROS 2 recording (rosbag2)",
@@ -92,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--base", default="burger", help="profile whose values the bag cannot determine (default burger)")
     _topic_args(s)
     s.add_argument("--boot", type=int, default=200, help="bootstrap resamples for the intervals (default 200)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of the bootstrap")
     s = sub.add_parser("record", help="write simulated runs as ROS 2 recordings (rosbag2)",
                        description="Simulate a controller and write the run as a rosbag2 folder with the "
                                    "robot's topics (/cmd_vel, /odom, /tf, /scan), the ground truth, the "
@@ -106,7 +106,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--case", type=int, default=0,
                    help="with a results folder: which member of its test family (default 0)")
     s.add_argument("--profile", default="burger", help="plant profile name or file (default burger)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the plant's random draws")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of the plant's random draws")
     s.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     s.add_argument("--bag-version", type=int, choices=(8, 9), default=8,
                    help="rosbag2 metadata version: 8 (default) plays on Humble and later, 9 on Jazzy and later")
@@ -122,7 +122,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--profile", required=True, help="plant profile name or file (e.g. a calibrated one)")
     s.add_argument("--gains-file", default=None, help="the controller of a closed-loop recording")
     s.add_argument("--scenario", default=None, help="the scenario of a closed-loop recording")
-    s.add_argument("--seed", type=int, default=0, help="seed of the closed-loop simulation's draws")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of the closed-loop simulation's draws")
     s.add_argument("--out", default=None, help="folder for report.md, compare.png, compare.json "
                                                "(default: compare-<bag name>)")
     _topic_args(s)
@@ -317,6 +317,17 @@ def _cmd_calibrate(a) -> int:
         print(f"not determined by this bag (kept at the {a.base} profile's values): {', '.join(und)}")
     print(f"profile written to {path} (use it as config.profile: {path} in a study, or --profile {path})")
     return 0
+
+
+def _seed(text: str) -> int:
+    """``--seed``: a whole number in [0, 2**26), as every seed of the toolkit (argparse: one message, exit 2)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number in [0, 2**26), got {text!r}") from None
+    if not 0 <= v < 2**26:
+        raise argparse.ArgumentTypeError(f"must be a whole number in [0, 2**26), got {v}")
+    return v
 
 
 def _cmd_record(a) -> int:

@@ -345,3 +345,15 @@ def test_a_gains_file_of_the_wrong_shape_is_one_message(tmp_path, capsys, name, 
     assert main(["simulate", "--gains-file", str(p)]) == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("args", [["check", "results/paper_circle", "--seed", "-1"], ["calibrate", "x", "--seed", "-1"],
+                                  ["simulate", "--seed", str(2**26)], ["record", "--out", "b", "--seed", "1e9"]])
+def test_a_seed_out_of_range_is_one_message_on_every_command(args, capsys):
+    from smc_tune.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "argument --seed: must be a whole number in [0, 2**26)" in err
+    assert "Traceback" not in err
