@@ -51,9 +51,34 @@ def _executor(n_workers: int, n_lanes: int):
         shutdown_workers()
         ex = None
     if ex is None:
-        ex = ProcessPoolExecutor(max_workers=n_workers, timeout=IDLE_TIMEOUT, env=env)
+        ex = ProcessPoolExecutor(max_workers=n_workers, timeout=IDLE_TIMEOUT, env=env, initializer=_watch_parent,
+                                 initargs=(os.getpid(),))
         _pool.update(key=key, executor=ex)
     return ex
+
+
+#: Seconds between a worker's looks at whether the process that started it is still there.
+WATCH_PERIOD = 0.5
+
+
+def _watch_parent(parent: int) -> None:
+    """(In a worker) end this worker once ``parent``, the process whose pool it is, is gone: a main process
+    killed with SIGKILL cannot stop its workers, and an orphaned worker (about 200 MB) would live on."""
+    def watch():
+        import time
+
+        while True:
+            time.sleep(WATCH_PERIOD)
+            try:
+                os.kill(parent, 0)
+            except ProcessLookupError:
+                os._exit(0)
+            except PermissionError:  # (another user's process under the same pid: the parent is gone)
+                os._exit(0)
+            if os.getppid() == 1 and parent != 1:
+                os._exit(0)
+
+    threading.Thread(target=watch, name="smc_tune-watch-parent", daemon=True).start()
 
 
 def _call(payload: bytes):

@@ -87,3 +87,58 @@ def test_joblib_keeps_its_own_pool_beside_ours():
     assert Parallel(n_jobs=2, backend="loky")(delayed(math.factorial)(k) for k in range(5)) == [1, 1, 2, 6, 24]
     assert _run([(time.sleep, (0.5,)), (os.getpid, ())], 2)[1] == ours  # ours untouched by joblib's
     shutdown_workers()
+
+
+def _children(pid: int) -> list:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+                if int(fields[1]) == pid:
+                    out.append(int(d))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            state = next(ln for ln in fh if ln.startswith("State:"))
+        return "Z" not in state.split()[1]  # (a zombie has ended; nothing may reap it in a container)
+    except (OSError, StopIteration):
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads processes from /proc")
+def test_workers_end_when_the_main_process_is_killed():
+    """SIGKILL of the main process cannot stop its workers: each watches it and ends within a second."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = ("import time\nfrom smc_tune.pool import run_lanes\n"
+            "run_lanes([(time.sleep, (60,)), (time.sleep, (60,))], 2, lambda k, r: None)\n")
+    main = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        workers = []
+        for _ in range(200):  # (the worker starts and takes the second call)
+            workers = [p for p in _children(main.pid) if _alive(p)]
+            if workers:
+                break
+            time.sleep(0.1)
+        assert workers, "no worker started"
+        time.sleep(1.0)
+        os.kill(main.pid, signal.SIGKILL)
+        main.wait()
+        for _ in range(100):
+            if not any(_alive(p) for p in workers):
+                break
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers), "a worker outlived its main process"
+    finally:
+        if main.poll() is None:
+            main.kill()
