@@ -1,6 +1,8 @@
 """ROS 2 recordings: record, read back, calibrate, compare (bags written by the simulator with known plants)."""
 
 import json
+import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -340,3 +342,65 @@ def test_a_bag_can_start_on_the_wall_clock_and_be_written_as_version_9(tmp_path,
     assert yaml.safe_load((v9 / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["version"] == 9
     assert main(["record", "--out", str(tmp_path / "x"), "--start", "yesterday"]) == 2
     assert "--start must be 'now' or seconds since 1970" in capsys.readouterr().err
+
+
+def _damaged(tmp_path, how):
+    """A short recording of the burger plant with one kind of damage a fit must not trust."""
+    import dataclasses
+
+    from smc_tune.recordings.bag import write_bag
+    from smc_tune.recordings.record import run_streams, simulate_run
+
+    sc = load_scenario("figure_eight").model_copy(update={"duration": 20.0, "settle_time": 5.0})
+    cfg = SimConfig(plant=BASE)
+    run = simulate_run(GAINS, sc, cfg, seed=1)
+    streams = [list(s) for s in run_streams(run, sc, cfg, seed=1)]
+    by = {s[0]: s for s in streams}
+    cmd, odom = by["/cmd_vel"][2], by["/odom"][2]
+
+    def twist(m, u):
+        return dataclasses.replace(m, linear=dataclasses.replace(m.linear, x=u))
+
+    if how == "nan commands":
+        for k in range(10, 20):
+            cmd[k] = (cmd[k][0], twist(cmd[k][1], math.nan))
+    elif how == "huge commands":
+        for k in range(10, 20):
+            cmd[k] = (cmd[k][0], twist(cmd[k][1], 1e300))
+    elif how == "stamps reversed":
+        stamps = [m.header.stamp for _, m in odom][::-1]
+        for k, (t, m) in enumerate(odom):
+            odom[k] = (t, dataclasses.replace(m, header=dataclasses.replace(m.header, stamp=stamps[k])))
+    elif how == "stamp jump":
+        for k in range(len(odom) // 2, len(odom)):
+            t, m = odom[k]
+            st = dataclasses.replace(m.header.stamp, sec=m.header.stamp.sec + 1000)
+            odom[k] = (t + 1000.0, dataclasses.replace(m, header=dataclasses.replace(m.header, stamp=st)))
+    elif how == "zero quaternion":
+        t, m = odom[5]
+        q = dataclasses.replace(m.pose.pose.orientation, x=0.0, y=0.0, z=0.0, w=0.0)
+        pose = dataclasses.replace(m.pose, pose=dataclasses.replace(m.pose.pose, orientation=q))
+        odom[5] = (t, dataclasses.replace(m, pose=pose))
+    elif how == "one time":
+        by["/cmd_vel"][2] = [(0.0, m) for _, m in cmd]
+    return write_bag(tmp_path / "bag", [tuple(s) for s in streams])
+
+
+@pytest.mark.parametrize("how,needle", [
+    ("nan commands", "non-finite value(s) in u"),
+    ("huge commands", "beyond 5"),
+    ("stamps reversed", "stamps go back"),
+    ("stamp jump", "jump by 1e+03 s"),
+    ("zero quaternion", "zero quaternion"),
+    ("one time", "at one time"),
+])
+def test_a_damaged_recording_is_refused_and_no_profile_is_written(tmp_path, capsys, how, needle):
+    from smc_tune.cli import main
+
+    bag = _damaged(tmp_path, how)
+    with pytest.raises(InputError, match=re.escape(needle)):
+        read_bag(bag)
+    out = tmp_path / "profile.yaml"
+    assert main(["calibrate", str(bag), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and not out.exists()

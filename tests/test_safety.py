@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smc_tune.model.controller import SMCController, scan_features
-from smc_tune.model.deploy import JUMP, SafeController, SafetyConfig
+from smc_tune.model.deploy import JUMP, MAX_POSE, SafeController, SafetyConfig
 
 GAINS = [1.0, 0.5, 1e-6, 0.01]
 
@@ -88,7 +88,7 @@ def test_every_command_is_finite_bounded_and_zero_with_a_reason_on_any_bad_input
             u, w, why = s.command(t)
             assert isinstance(u, float) and isinstance(w, float) and math.isfinite(u) and math.isfinite(w)
             assert abs(u) <= u_max + 1e-12 and abs(w) <= w_max + 1e-12
-            pose_bad = odom is None or not all(math.isfinite(v) for v in odom[1])
+            pose_bad = odom is None or not all(math.isfinite(v) and abs(v) <= MAX_POSE for v in odom[1])
             odom_stale = odom is not None and not (-sf.max_ahead <= t - odom[0] <= sf.max_odom_age)
             scan_bad = scan is None or not (-sf.max_ahead <= t - scan[0] <= sf.max_scan_age) \
                 or not _well_formed(len(scan[1][0]), scan[1][1])

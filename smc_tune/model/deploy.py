@@ -26,8 +26,8 @@ talked into moving unsafely:
   reference assumes the robot starts at ``reference.start`` (the scenario's start
   pose); with ``anchor_reference`` the reference is moved rigidly so that this
   pose is where the first odometry puts the robot, whatever the odometry frame;
-* **every command is finite and within the controller's limits, or zero with a
-  reason**, and :meth:`SafeController.command` never raises: any failure is a stop
+* **a non-finite or implausible pose** (beyond ``MAX_POSE``) stops it; **every command is finite and
+  within the controller's limits, or zero with a reason** (a non-finite one restarts the law), and :meth:`SafeController.command` never raises: any failure is a stop
   with its reason;
 * **settings are bounded**: the controller's ``u_max``/``w_max`` by the robot's
   specified limits (``u_limit``, ``w_limit``: the TurtleBot3's 0.22 m/s and 2.84
@@ -50,6 +50,9 @@ __all__ = ["SafetyConfig", "SafeController", "anchored", "MAX_STALE"]
 MAX_STALE = 2.0
 #: A clock that goes back by more than this between two calls has jumped [s].
 JUMP = 1e-3
+#: The largest pose coordinate a robot's odometry gives [m, rad]: beyond it the pose is nonsense (its squares
+#: would overflow the law's integrals).
+MAX_POSE = 1e4
 
 
 @dataclass(frozen=True)
@@ -188,6 +191,8 @@ class SafeController:
         pose = _finite_pose(self.pose)
         if pose is None or not all(math.isfinite(v) for v in pose):
             return 0.0, 0.0, f"non-finite odometry pose {self.pose!r}: stopped"
+        if max(abs(v) for v in pose) > MAX_POSE:
+            return 0.0, 0.0, f"implausible odometry pose {pose!r} (beyond {MAX_POSE:g} m or rad): stopped"
         age = t_now - self.t_odom
         if age < -sf.max_ahead:
             return 0.0, 0.0, f"odometry received {-age:.2f} s ahead of the clock: stopped"
@@ -231,7 +236,8 @@ class SafeController:
             return 0.0, 0.0, f"refused input: {exc}: stopped"
         st = self.ctrl.settings
         if not (math.isfinite(u) and math.isfinite(w)):
-            return 0.0, 0.0, f"non-finite command ({u}, {w}): stopped"
+            self.ctrl.reset()  # (its memory may hold the non-finite value: start the law afresh)
+            return 0.0, 0.0, f"non-finite command ({u}, {w}): stopped, the law restarted"
         if abs(u) > st.u_max * (1 + 1e-9) or abs(w) > st.w_max * (1 + 1e-9):
             return 0.0, 0.0, f"command ({u:.3g}, {w:.3g}) beyond the limits ({st.u_max}, {st.w_max}): stopped"
         if blind is not None:

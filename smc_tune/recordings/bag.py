@@ -150,9 +150,15 @@ def read_bag(path, *, cmd_topic: str = "/cmd_vel", odom_topic: str = "/odom", sc
         for k, topic in (("cmd", cmd_topic), ("odom", odom_topic)):
             if len(rows[k]) < 2:
                 raise InputError(f"{path}: {topic} has {len(rows[k])} message(s); a recording needs many")
+        for k, topic in (("odom", odom_topic),):
+            bad = [m.pose.pose.orientation for _, _, m in rows[k]]
+            zero = sum(1 for q in bad if q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w < 1e-12)
+            if zero:
+                raise InputError(f"{path}: {topic} has {zero} pose(s) with a zero quaternion (no orientation)")
         rec = Recording(path=str(path), storage=storage, sha256=bag_hash(folder), topics=topics,
                         cmd=_cmd(rows["cmd"], t_first), odom=_odom(rows["odom"], t_first),
                         names={"cmd": cmd_topic, "odom": odom_topic})
+        check_recording(rec, path)
         if rows["scan"]:
             rec.scan = _scan(rows["scan"], t_first)
             rec.names["scan"] = scan_topic
@@ -162,6 +168,44 @@ def read_bag(path, *, cmd_topic: str = "/cmd_vel", odom_topic: str = "/odom", sc
         return rec
     finally:
         reader.close()
+
+
+#: What a recording of a ground robot may hold: speeds [m/s], turn rates [rad/s], the longest gap between two
+#: messages of one topic [s], and how far a stamp may go back [s].
+SANE = {"speed": 5.0, "turn": 50.0, "gap": 5.0, "back": 1e-3}
+
+
+def check_recording(rec: Recording, path) -> None:
+    """Refuse, with one message naming the topic and what is wrong, a recording a fit cannot trust: non-finite
+    values, commands or speeds no ground robot makes, times or stamps that go back, and gaps of more than
+    :data:`SANE` ["gap"] seconds (a stamp jump of 1e6 s would also make the fits' arrays explode)."""
+    for part, topic, keys in (("cmd", rec.names["cmd"], ("t", "u", "w")),
+                              ("odom", rec.names["odom"], ("t", "stamp", "x", "y", "psi", "u", "w"))):
+        d = getattr(rec, part)
+        for k in keys:
+            n_bad = int((~np.isfinite(d[k])).sum())
+            if n_bad:
+                raise InputError(f"{path}: {topic} has {n_bad} non-finite value(s) in {k}: a fit cannot use it "
+                                 f"(cut the recording, or record it again)")
+        for k, lim in (("u", SANE["speed"]), ("w", SANE["turn"])):
+            over = int((np.abs(d[k]) > lim).sum())
+            if over:
+                raise InputError(f"{path}: {topic} has {over} value(s) of {k} beyond {lim:g} (largest "
+                                 f"{np.abs(d[k]).max():.3g}): not a recording of a ground robot")
+        for k in ("t", "stamp") if part == "odom" else ("t",):
+            v = d[k]
+            steps = np.diff(v)
+            if len(steps) and steps.min() < -SANE["back"]:
+                i = int(np.argmin(steps))
+                raise InputError(f"{path}: {topic} {'stamps' if k == 'stamp' else 'times'} go back by "
+                                 f"{-steps[i]:.3g} s at {v[i]:.3f} s: the recording is out of order")
+            if len(steps) and steps.max() > SANE["gap"]:
+                i = int(np.argmax(steps))
+                raise InputError(f"{path}: {topic} {'stamps' if k == 'stamp' else 'times'} jump by "
+                                 f"{steps[i]:.3g} s at {v[i]:.3f} s (more than {SANE['gap']:g} s between two "
+                                 f"messages): cut the recording at the gap")
+        if part == "cmd" and len(d["t"]) and float(d["t"][-1] - d["t"][0]) <= 0.0:
+            raise InputError(f"{path}: every message of {topic} is at one time: the recording has no duration")
 
 
 def _short(exc) -> str:
