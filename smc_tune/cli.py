@@ -70,7 +70,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--pick", type=int, default=None, metavar="N",
                    help="export point N of the report's trade-off table instead (it must pass the gate too)")
     s.add_argument("--format", choices=("ros2", "json"), default="ros2")
-    s.add_argument("--node", default="/**",
+    s.add_argument("--node", default="/**", type=_node_name,
                    help="ROS 2 node name the parameters are for (default /**: any node, whatever its name)")
     s.add_argument("--out", default=None, help="output file (default: results/<study>/gains.yaml|json)")
     s.add_argument("--force", action="store_true",
@@ -317,6 +317,14 @@ def _cmd_calibrate(a) -> int:
         print(f"not determined by this bag (kept at the {a.base} profile's values): {', '.join(und)}")
     print(f"profile written to {path} (use it as config.profile: {path} in a study, or --profile {path})")
     return 0
+
+
+def _node_name(text: str) -> str:
+    """``--node``: ``/**``, or a ROS 2 node name (optionally with its namespace: ``/ns/name``), as rcl accepts it."""
+    if text == "/**" or re.fullmatch(r"(/?[A-Za-z_][A-Za-z0-9_]*)+", text or "") and "__" not in text:
+        return text
+    raise argparse.ArgumentTypeError(f"not a ROS 2 node name: {text!r} (letters, digits and underscores, not "
+                                     f"starting with a digit, optionally /namespace/; or /** for any node)")
 
 
 def _seed(text: str) -> int:

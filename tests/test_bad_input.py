@@ -357,3 +357,24 @@ def test_a_seed_out_of_range_is_one_message_on_every_command(args, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "argument --seed: must be a whole number in [0, 2**26)" in err
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("node", ["", "a: b\nc", "1abc", "bad name", "a__b"])
+def test_export_refuses_a_node_name_ros_would_not_take_and_writes_nothing(tmp_path, capsys, node):
+    from smc_tune.cli import main
+
+    out = tmp_path / "g.yaml"
+    with pytest.raises(SystemExit) as exc:
+        main(["export", str(Path(__file__).parent.parent / "results" / "paper_circle"), "--node", node,
+              "--out", str(out)])
+    assert exc.value.code == 2 and "not a ROS 2 node name" in capsys.readouterr().err and not out.exists()
+
+
+def test_export_takes_a_namespaced_node_name_and_reads_it_back(tmp_path):
+    from smc_tune.cli import main
+    from smc_tune.model.params import read_parameters
+
+    out = tmp_path / "g.yaml"
+    assert main(["export", str(Path(__file__).parent.parent / "results" / "paper_circle"), "--node",
+                 "/robot1/smc_controller", "--out", str(out)]) == 0
+    assert read_parameters(out)["lambda_p"] > 0
