@@ -154,6 +154,8 @@ def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
     ({"config": {"plant": {"scan_latency_jitter": 2.0}}}, "plant.scan_latency_jitter must be in"),
     ({"optimizers": [{"method": "casadi", "options": {"surrogate": "some"}}]}, "option surrogate"),
     ({"optimizers": [{"method": "cma-es", "stall": 0}]}, "stall"),
+    ({"sweeps": [{"name": "s", "params": {"k": [0.001, 0.1]}, "n": 3},
+                 {"name": "s", "params": {"lambda_p": [0.5, 2.0]}, "n": 3}]}, "sweep names must be unique"),
     ({"optimizers": [{"method": "cma-es", "stall": 50, "stall_tol": 1.5}]}, "stall_tol"),
 ])
 def test_bad_studies_fail_cleanly_and_write_nothing(tmp_path, patch, needle):

@@ -378,6 +378,10 @@ class StudySpec(_Strict):
         dup = sorted({n for n in labels if labels.count(n) > 1})
         if dup:
             raise ValueError(f"optimizer names must be unique (set name:); repeated: {', '.join(dup)}")
+        names = [sw.name for sw in self.sweeps]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"sweep names must be unique (each writes sweeps/<name>.csv); repeated: {', '.join(dup)}")
         if any(o.tune_rule for o in self.optimizers) and not self.search.rule:
             raise ValueError("an optimizer has tune_rule: true but search.rule names no setting")
         for i, o in enumerate(self.optimizers):
