@@ -187,6 +187,8 @@ def test_the_package_builds_with_the_runtime_inside(tmp_path):
     in the package."""
     import subprocess
 
+    pytest.importorskip("setuptools")  # (what colcon builds with; a venv of Python 3.12+ has none by default)
+
     proc = subprocess.run([sys.executable, "setup.py", "-q", "build", "--build-base", str(tmp_path / "b"),
                            "egg_info", "--egg-base", str(tmp_path)], cwd=PKG, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
