@@ -117,3 +117,19 @@ def test_every_shipped_scenario_starts_off_its_reference_and_tests_the_law(name)
     m = simulate([paper_gains()], [sc]).row()
     # The initial error alone, decaying at the law's rate li/lp = 0.5 1/s, costs about e0^2 / (2 * 0.5).
     assert m["collided"] == 1.0 or m["ise"] > 0.3 * e0 ** 2
+
+
+@pytest.mark.parametrize("name,ok", [("x" * 97, False), ("a/b", False), ("tab\there", False), ("my_path", True),
+                                     ("circle_boxes[1:0]", True)])
+def test_a_scenario_name_is_a_file_name_of_bounded_length(name, ok):
+    """Names become file names (traces, bags): no separator or control character, 96 characters at most (a
+    family member adds its "[seed:index]" to a family name of 64)."""
+    from smc_tune.errors import InputError
+    from smc_tune.model.scenario import load_scenario, scenario_from_dict
+
+    d = dict(load_scenario("paper_circle").model_dump(mode="json"), name=name)
+    if ok:
+        assert scenario_from_dict(d).name == name
+    else:
+        with pytest.raises(InputError, match="name"):
+            scenario_from_dict(d)

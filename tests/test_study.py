@@ -154,6 +154,7 @@ def test_a_mixed_search_takes_the_turn_direction_as_a_coordinate(tmp_path):
     ({"config": {"plant": {"scan_latency_jitter": 2.0}}}, "plant.scan_latency_jitter must be in"),
     ({"optimizers": [{"method": "casadi", "options": {"surrogate": "some"}}]}, "option surrogate"),
     ({"optimizers": [{"method": "cma-es", "stall": 0}]}, "stall"),
+    ({"families": {"x" * 300: {"base": "paper_circle"}}}, "family names are letters, digits"),
     ({"sweeps": [{"name": "s", "params": {"k": [0.001, 0.1]}, "n": 3},
                  {"name": "s", "params": {"lambda_p": [0.5, 2.0]}, "n": 3}]}, "sweep names must be unique"),
     ({"optimizers": [{"method": "cma-es", "stall": 50, "stall_tol": 1.5}]}, "stall_tol"),

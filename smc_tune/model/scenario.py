@@ -159,7 +159,8 @@ class RandomObstacles(_Strict):
 class Scenario(_Strict):
     """One scenario (a row of a scenario set)."""
 
-    name: str
+    # (a file name too: no path separator or control character; a family's members add "[seed:index]")
+    name: str = Field(min_length=1, max_length=96, pattern=r"^[^/\\\x00-\x1f]+$")
     description: str = ""
     duration: float = Field(gt=0, le=3600)  #: [s] (an hour at most)
     start: Pose = Pose()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import re
 import math
 import os
 import typing
@@ -340,6 +341,14 @@ class StudySpec(_Strict):
     dask_scheduler: str | None = None  #: address of a Dask scheduler (backend: dask); none: a local cluster
     config: ConfigSpec = ConfigSpec()
     families: dict[str, FamilySpec] = {}
+
+    @field_validator("families")
+    @classmethod
+    def _family_names(cls, v):
+        bad = [k for k in v if not (re.fullmatch(NAME_PATTERN, k) and len(k) <= 64)]
+        if bad:
+            raise ValueError(f"family names are letters, digits, '_', '.' and '-', 64 at most; got {bad[0][:80]!r}")
+        return v
     sets: SetsSpec
     objective: CostSpec = CostSpec()
     search: SearchSpec = SearchSpec()
