@@ -2,8 +2,6 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from smc_tune.model.controller import AvoidanceSettings, ControllerSettings
 from smc_tune.model.plant import PlantConfig, load_profile
@@ -200,22 +198,6 @@ def test_plant_variations_are_per_rollout_parameters_of_one_kernel():
         alone = simulate(G[:2], [sc], SimConfig(plant=p), keys=[9])
         for k in METRICS:
             np.testing.assert_array_equal(both.metrics[k][:, m], alone.metrics[k][:, 0], err_msg=f"{k} {m}")
-
-
-@given(st.lists(st.booleans(), min_size=1, max_size=300))
-@settings(max_examples=200, deadline=None)
-def test_the_balanced_order_spreads_running_rollouts_over_any_contiguous_block(alive):
-    from smc_tune.sim.engines import balanced_order
-
-    alive = np.array(alive)
-    order = balanced_order(alive)
-    assert sorted(order.tolist()) == list(range(len(alive)))  # a permutation
-    R, A = len(alive), int(alive.sum())
-    got = np.cumsum(alive[order])  # running rows among the first L of the order
-    L = np.arange(1, R + 1)
-    assert np.all(np.abs(got - L * A / R) <= 1.0)  # so a block [a, b) is within two of (b - a) A / R
-    # Rows of each kind keep their relative order.
-    assert np.all(np.diff(order[alive[order]]) > 0) and np.all(np.diff(order[~alive[order]]) > 0)
 
 
 def test_rollouts_that_end_at_different_times_give_the_same_numbers_on_any_thread_count():

@@ -322,7 +322,7 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
     config : SimConfig, optional
         Robot, LiDAR, controller and plant settings (defaults: the paper's, on the ``ideal`` plant).
     engine : {'auto', 'numpy', 'casadi'}
-        ``auto`` takes the compiled engine (its one-step kernel for traces).
+        ``auto`` takes the compiled engine (traces too).
         Both run every realism option and agree to the last bit.
     traces : bool
         Record traces at the control instants.

@@ -7,9 +7,10 @@ the last bit (``tests/test_sim.py``).
 * :class:`NumpyEngine` evaluates one physics step on arrays of rollouts per
   Python iteration (the control law only where some rollout is at a control
   instant).  It is the reference.
-* :class:`CasadiEngine` turns a chunk of steps into a CasADi graph, generates C,
-  compiles it once with the system C compiler (cached on disk) and maps it over
-  rollouts on several threads; traces come from a one-step kernel.
+* :class:`CasadiEngine` runs the lane kernel (:mod:`.lanes`): the SX functions of
+  a step's stages (:meth:`CasadiEngine.stages`), their C from CasADi rewritten for
+  4 rollouts at once, compiled once with the system C compiler (cached on disk),
+  called on blocks of rollouts by a thread pool; traces from the same kernel.
 """
 
 from __future__ import annotations
@@ -259,21 +260,6 @@ def _running(layout, z) -> np.ndarray:
     return ~dead
 
 
-def balanced_order(alive) -> np.ndarray:
-    """A row order in which every contiguous block holds its share of the running rows.
-
-    The running rows are spaced evenly over the order, and so are the others
-    (each keeps its relative order), so any block of the order (however the
-    threads split it) holds a proportional number of each, within one or two.
-    """
-    alive = np.asarray(alive, bool)
-    key = np.empty(len(alive))
-    for mask in (alive, ~alive):
-        n = int(mask.sum())
-        key[mask] = (np.arange(n) + 0.5) / max(n, 1)
-    return np.argsort(key, kind="stable")
-
-
 # ---------------------------------------------------------------------------
 # Compiled engine
 # ---------------------------------------------------------------------------
@@ -431,7 +417,7 @@ class CasadiEngine:
         n_slot = len(slots)
 
         def fn(name, ins, outs):
-            return ca.Function(name, ins, [ca.vertcat(*outs)])
+            return fn_sx(ca, name, ins, outs)
 
         def changed(new):
             return [k for k in L.state if new[k] is not st[k]]
