@@ -136,7 +136,7 @@ def _parser() -> argparse.ArgumentParser:
 def _cmd_simulate(a) -> int:
     from dataclasses import replace
 
-    from .model.plant import load_profile
+    from .model.plant import load_lidar, load_profile
     from .model.scenario import load_scenario
     from .sim import SimConfig, metric_docs
 
@@ -145,7 +145,7 @@ def _cmd_simulate(a) -> int:
     try:
         if a.rate is not None:
             settings = replace(settings, control_rate=a.rate)
-        cfg = SimConfig(plant=plant, controller=settings)
+        cfg = SimConfig(plant=plant, lidar=load_lidar(a.profile), controller=settings)
         if a.footprint is not None:
             cfg = replace(cfg, robot=replace(cfg.robot, footprint=a.footprint))
     except ValueError as exc:
@@ -295,7 +295,7 @@ def _read_bag(a):
 
 
 def _cmd_calibrate(a) -> int:
-    from .model.plant import load_profile
+    from .model.plant import load_lidar, load_profile
     from .recordings.calibrate import calibrate, write_profile
 
     if a.boot < 20:
@@ -306,7 +306,7 @@ def _cmd_calibrate(a) -> int:
     base = load_profile(a.base)
     rec = _read_bag(a)
     cal = calibrate(rec, base, n_boot=a.boot, seed=a.seed)
-    path = write_profile(cal, out)
+    path = write_profile(cal, out, lidar=load_lidar(a.base))
     print(f"{a.bag}: {rec.duration:.1f} s, {len(rec.cmd['t'])} commands, {len(rec.odom['t'])} odometry messages"
           + (f", {len(rec.scan['t'])} scans" if rec.scan is not None else "")
           + (", ground truth" if rec.truth is not None else ""))
@@ -339,7 +339,7 @@ def _seed(text: str) -> int:
 
 
 def _cmd_record(a) -> int:
-    from .model.plant import load_profile
+    from .model.plant import load_lidar, load_profile
     from .model.scenario import load_scenario
     from .recordings.record import record_run
     from .sim import SimConfig
@@ -349,7 +349,8 @@ def _cmd_record(a) -> int:
     gains, settings = _controller_of(a)
     plant = load_profile(a.profile)
     sc = load_scenario(a.scenario)
-    path, run = record_run(a.out, gains.as_array(), sc, SimConfig(plant=plant, controller=settings), seed=a.seed,
+    cfg = SimConfig(plant=plant, lidar=load_lidar(a.profile), controller=settings)
+    path, run = record_run(a.out, gains.as_array(), sc, cfg, seed=a.seed,
                            storage=a.storage, version=a.bag_version, start=_start_of(a.start))
     _say_recorded(path, sc.name, run)
     return 0
@@ -418,7 +419,7 @@ def _record_results(a) -> int:
 
 
 def _cmd_compare(a) -> int:
-    from .model.plant import load_profile
+    from .model.plant import load_lidar, load_profile
     from .recordings.compare import compare, summary_text, write_compare
 
     plant = load_profile(a.profile)
@@ -432,7 +433,7 @@ def _cmd_compare(a) -> int:
         gains, settings = load_gains(a.gains_file, with_settings=True)
         closed = (gains.as_array(), settings, load_scenario(a.scenario), a.seed)
     rec = _read_bag(a)
-    res = compare(rec, plant, profile_name=str(a.profile), closed_loop=closed)
+    res = compare(rec, plant, profile_name=str(a.profile), closed_loop=closed, lidar=load_lidar(a.profile))
     out = write_compare(res, rec, a.out or f"compare-{Path(a.bag).resolve().name}")
     print(summary_text(res))
     print(f"\nwritten: {out}/report.md, compare.png, compare.json")

@@ -19,19 +19,22 @@ from .model.controller import (
     ControllerSettings,
     Gains,
     SMCController,
+    check_frame,
     check_scan,
     gains_from_parameters,
     load_gains,
     scan_features,
+    scan_frame,
     sector_returns,
     settings_from_parameters,
 )
 from .model.deploy import SafeController, SafetyConfig, anchored
-from .model.params import PARAMETERS, read_parameters, reference_of
+from .model.params import OPTIONAL, PARAMETERS, read_parameters, reference_of
 
 __all__ = ["SMCController", "SafeController", "SafetyConfig", "Gains", "ControllerSettings", "AvoidanceSettings",
-           "PARAMETERS", "read_parameters", "reference_of", "gains_from_parameters", "settings_from_parameters",
-           "load_gains", "check_scan", "scan_features", "sector_returns", "anchored", "yaw_of", "MODULES"]
+           "PARAMETERS", "OPTIONAL", "read_parameters", "reference_of", "gains_from_parameters",
+           "settings_from_parameters", "load_gains", "check_scan", "check_frame", "scan_features", "scan_frame",
+           "sector_returns", "anchored", "yaw_of", "MODULES"]
 
 #: The toolkit's modules a node loads through this one (what a robot-side install must carry).
 MODULES = ("smc_tune", "smc_tune._version", "smc_tune.errors", "smc_tune.model", "smc_tune.model.ops",

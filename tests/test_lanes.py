@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from smc_tune.model.controller import ControllerSettings
-from smc_tune.model.plant import load_profile
+from smc_tune.model.plant import load_lidar, load_profile
 from smc_tune.sim import METRICS, SimConfig, Simulator, simulate
 from smc_tune.sim.engines import _CFLAGS, _inline_helpers, compile_cached
 from smc_tune.sim.lanes import LANES, lane_source
@@ -91,7 +91,8 @@ def test_a_statement_it_does_not_know_is_refused():
 @pytest.mark.parametrize("cfg", [
     SimConfig(plant=load_profile("burger")),
     SimConfig(controller=ControllerSettings(control_rate=100.0), plant=load_profile("ideal")),
-], ids=["burger", "ideal"])
+    SimConfig(plant=load_profile("burger_lds02"), lidar=load_lidar("burger_lds02")),
+], ids=["burger", "ideal", "burger_lds02"])
 def test_blocks_of_lanes_give_what_each_rollout_gives_alone_and_what_numpy_gives(cfg):
     """Five gain rows on a box and a cylinder met early and a free path (fifteen rollouts: not a whole number of
     blocks; contacts at different times and runs that go on, so blocks are packed again as rollouts end), on one

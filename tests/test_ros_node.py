@@ -198,3 +198,23 @@ def test_the_package_builds_with_the_runtime_inside(tmp_path):
     for m in MODULES + ("smc_tune_ros.node",):
         p = lib.joinpath(*m.split("."))
         assert (p / "__init__.py").exists() or p.with_suffix(".py").exists(), m
+
+
+def test_the_scan_frame_is_placed_from_tf_or_the_scan_mount_parameter(monkeypatch):
+    state, mod, node = _start(monkeypatch, scan_mount=[0.05, 0.0, 0.0])
+    assert node.safe.lidar == {"offset_x": pytest.approx(-0.032), "range_min": pytest.approx(0.12)}
+
+    def scan(frame_id):
+        msg = ros_standin.LaserScan(ranges=WALLS, angle_min=0.0, angle_increment=math.radians(1.0),
+                                    range_min=0.12, range_max=3.5)
+        msg.header.frame_id = frame_id
+        node.subs["scan"][1](msg)
+
+    scan("laser")
+    assert node.safe.mount == (0.05, 0.0, 0.0)  # no tf yet: the parameter's
+    state.transforms = lambda target, source: ros_standin.transform(-0.032, 0.0, math.pi, 0.0)
+    scan("laser")
+    assert node.safe.mount == (-0.032, 0.0, pytest.approx(math.pi))  # base_footprint -> laser, from tf
+    state.transforms = None
+    scan("laser")
+    assert node.safe.mount[2] == pytest.approx(math.pi)  # kept: a LiDAR does not move on the robot

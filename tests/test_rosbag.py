@@ -124,6 +124,7 @@ def test_calibrate_command_writes_a_profile_a_simulation_can_name(bags, tmp_path
     assert "noise_sigma" in prof.calibration["not_determined"]
     assert abs(prof.plant.track_scale - MOVING.track_scale) < 0.01
     assert prof.sources["cmd_latency"].startswith("fit to moving")
+    assert prof.lidar == read_profile("burger").lidar  # the base profile's LiDAR, kept
     assert main(["simulate", "--scenario", "point_regulation", "--profile", str(out)]) == 0
 
 

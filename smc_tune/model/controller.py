@@ -48,6 +48,8 @@ __all__ = [
     "Gains",
     "check_scan",
     "sector_returns",
+    "check_frame",
+    "scan_frame",
     "parameters_of",
     "gains_from_parameters",
     "settings_from_parameters",
@@ -548,7 +550,7 @@ def reference_rate(ops, P, runs):
 
 def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0,
                   angle_increment: float = math.radians(1.0), range_min: float = 0.12,
-                  range_max: float = 3.5):
+                  range_max: float = 3.5, frame=None):
     """Reduce LaserScan ``ranges`` to the features the avoidance rule reads.
 
     Parameters
@@ -561,6 +563,11 @@ def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0
         Sector width.
     angle_min, angle_increment, range_min, range_max : float
         The LaserScan message fields (LDS-01 defaults).
+    frame : (x, y, yaw), optional
+        The pose of the scan's frame in the frame the rule was tuned in (the simulator's sensor frame: the
+        Burger's ``base_scan``) [m, m, rad].  ``None`` or zeros: the same frame, and the beams are read as they
+        are.  Otherwise every valid return is moved into the tuned frame, and its range and bearing there
+        decide the sector and the nearest return (validity is the sensor's own: its raw range).
 
     Returns
     -------
@@ -570,33 +577,57 @@ def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0
         of the sector is invalid.
     """
     r = np.asarray(ranges, dtype=float)
-    rel, rs, valid = _sector(r, settings, angle_min, angle_increment, range_min, range_max)
+    rel, rs, valid = _sector(r, settings, angle_min, angle_increment, range_min, range_max, frame)
     masked = np.where(valid, rs, BIG_RANGE)
     j = np.argmin(masked, axis=-1)
     d_near = np.take_along_axis(masked, j[..., None], axis=-1)[..., 0]
-    theta = np.where(d_near < BIG_RANGE, rel[j], 0.0)
+    theta = np.where(d_near < BIG_RANGE, np.take_along_axis(np.broadcast_to(rel, masked.shape), j[..., None],
+                                                            axis=-1)[..., 0], 0.0)
     invalid_any = (~valid).any(axis=-1).astype(float)
     return d_near, theta, invalid_any
 
 
-def _sector(r, settings: AvoidanceSettings, angle_min, angle_increment, range_min, range_max):
-    """The front sector's bearings [deg], ranges and which of them are valid returns."""
-    n = r.shape[-1]
-    ang = np.degrees(angle_min + angle_increment * np.arange(n))
+def _wrap_deg(ang):
     rel = (ang + 180.0) % 360.0 - 180.0
-    rel = np.where(rel == -180.0, 180.0, rel)
-    in_sector = np.abs(rel) <= settings.sector_deg / 2.0 + 1e-9
-    rs = r[..., in_sector]
-    return rel[in_sector], rs, np.isfinite(rs) & (rs >= range_min) & (rs <= range_max)
+    return np.where(rel == -180.0, 180.0, rel)
+
+
+def _identity(frame) -> bool:
+    return frame is None or all(float(v) == 0.0 for v in frame)
+
+
+def _sector(r, settings: AvoidanceSettings, angle_min, angle_increment, range_min, range_max, frame=None):
+    """The front sector's bearings [deg], ranges and which of them are valid returns (in the tuned frame: see
+    :func:`scan_features`)."""
+    n = r.shape[-1]
+    ang = angle_min + angle_increment * np.arange(n)
+    half = settings.sector_deg / 2.0 + 1e-9
+    if _identity(frame):
+        rel = _wrap_deg(np.degrees(ang))
+        in_sector = np.abs(rel) <= half
+        rs = r[..., in_sector]
+        return rel[in_sector], rs, np.isfinite(rs) & (rs >= range_min) & (rs <= range_max)
+    fx, fy, fyaw = (float(v) for v in frame)
+    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    rv = np.where(valid, r, 0.0)
+    px, py = fx + rv * np.cos(ang + fyaw), fy + rv * np.sin(ang + fyaw)
+    rt = np.hypot(px, py)
+    # A valid return is placed where it is; an invalid beam keeps its own bearing (moved by the frame's yaw).
+    rel = np.where(valid, _wrap_deg(np.degrees(np.arctan2(py, px))), _wrap_deg(np.degrees(ang + fyaw)))
+    in_sector = np.abs(rel) <= half
+    # Beams outside the sector read as far valid returns: they neither trigger nor count as invalid.
+    return np.where(in_sector, rel, 0.0), np.where(in_sector, rt, BIG_RANGE), np.where(in_sector, valid, True)
 
 
 def sector_returns(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0,
                    angle_increment: float = math.radians(1.0), range_min: float = 0.12,
-                   range_max: float = 3.5) -> int:
+                   range_max: float = 3.5, frame=None) -> int:
     """How many beams of the avoidance sector returned a valid range (the fields as :func:`scan_features`'s)."""
-    _, _, valid = _sector(np.asarray(ranges, dtype=float), settings, angle_min, angle_increment, range_min,
-                          range_max)
-    return int(valid.sum())
+    r = np.asarray(ranges, dtype=float)
+    rel, rs, valid = _sector(r, settings, angle_min, angle_increment, range_min, range_max, frame)
+    if _identity(frame):
+        return int(valid.sum())
+    return int((valid & (rs < BIG_RANGE)).sum())
 
 
 #: The narrowest angle between two beams a scan may give [rad] (a finer one is a malformed message).
@@ -628,6 +659,30 @@ def check_scan(n: int, *, angle_min: float = 0.0, angle_increment: float = math.
     if not (0.0 <= range_min < range_max):
         raise ValueError(f"scan limits range_min {range_min!r} and range_max {range_max!r} make no sense "
                          f"(0 <= range_min < range_max)")
+
+
+def check_frame(frame) -> tuple:
+    """A scan frame's pose ``(x, y, yaw)`` as three finite floats within 1 m and any angle, or ``ValueError``."""
+    try:
+        vals = tuple(float(v) for v in frame)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"scan frame must be three numbers (x, y, yaw), got {frame!r}") from None
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"scan frame must be three finite numbers (x, y, yaw), got {frame!r}")
+    if math.hypot(vals[0], vals[1]) > 1.0:
+        raise ValueError(f"scan frame {vals!r} is more than 1 m from the frame the rule was tuned in: "
+                         f"not a LiDAR on this robot")
+    return vals
+
+
+def scan_frame(mount, tuned_offset_x: float) -> tuple | None:
+    """The pose of a scan frame in the tuned sensor frame, from its pose ``mount = (x, y, yaw)`` in the robot's
+    base frame (``base_footprint``, e.g. from tf) and the sensor position the rule was tuned with
+    (``lidar.offset_x``: the Burger's ``base_scan`` is 0.032 m behind the axle, -0.032).  ``None`` when they
+    coincide (to 1e-9 m and rad): the beams are then read exactly as the simulator's."""
+    x, y, yaw = check_frame(mount)
+    rel = (x - float(tuned_offset_x), y, math.remainder(yaw, 2 * math.pi))
+    return None if all(abs(v) <= 1e-9 for v in rel) else rel
 
 
 # --------------------------------------------------------------------------
@@ -718,7 +773,8 @@ class SMCController:
         **scan_fields
             ``angle_min``, ``angle_increment``, ``range_min``, ``range_max`` of
             the LaserScan message, when not the LDS-01's (any beam count:
-            :func:`check_scan`).
+            :func:`check_scan`), and ``frame``: the scan frame's pose in the frame the rule was tuned in, when
+            they differ (:func:`scan_features`, :func:`scan_frame`).
 
         Returns
         -------
@@ -750,15 +806,20 @@ class SMCController:
         if scan is None or not av.enabled:
             feat = (np.float64(BIG_RANGE), np.float64(0.0), np.float64(0.0))
         else:
-            check_scan(len(scan), **scan_fields)
-            feat = scan_features(scan, av, **scan_fields)
+            fields = dict(scan_fields)
+            frame = fields.pop("frame", None)
+            check_scan(len(scan), **fields)
+            if frame is not None:
+                frame = check_frame(frame)
+            feat = scan_features(scan, av, **fields, frame=frame)
         u, w, mem, info = law_update(
             NP, self._P, self._mem, e, (float(hd_dot[0]), float(hd_dot[1])), (c, s), dt,
             feat, sig=self.settings.sig, invalid=av.invalid, avoidance=av.enabled,
         )
         self._mem = mem
         self._t_prev = float(t)
-        self.last = {k: float(v) for k, v in info.items()}
+        self.last = {**{k: float(v) for k, v in info.items()},
+                     **dict(zip(("d_near", "theta_near", "invalid_any"), (float(v) for v in feat)))}
         return float(u), float(w)
 
     def to_dict(self) -> dict:
@@ -775,19 +836,25 @@ class SMCController:
 # Settings <-> the deployment parameter file (smc_tune.model.params)
 # ---------------------------------------------------------------------------
 
-def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0)) -> dict:
+def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0),
+                  lidar=None) -> dict:
     """Flat ``dotted name -> value`` of everything in :data:`~smc_tune.model.params.PARAMETERS`.
 
     The one mapping between the file and the records: a gain or a controller
     setting under its own name, an avoidance setting under ``avoidance.``
     (``avoidance.release`` resolved: R_o without hysteresis), the reference's
     coefficients and start under ``reference.`` (:func:`settings_from_parameters`
-    reads them back).
+    reads them back), and the LiDAR the rule was tuned with under ``lidar.`` (``lidar``: a mapping or record
+    with ``offset_x`` and ``range_min``; default the Burger's LDS-01), which a deployment reads to place a scan
+    from another frame (:func:`scan_frame`) and to floor its returns.
     """
     av = settings.avoidance
     ref = reference if reference is not None else [[0.0] * 5, [0.0] * 5]
+    lid = lidar if isinstance(lidar, dict) else (dataclasses.asdict(lidar) if lidar is not None else {})
     special = {"avoidance.release": av.release_distance, "reference.x": [float(v) for v in ref[0]],
-               "reference.y": [float(v) for v in ref[1]], "reference.start": [float(v) for v in start]}
+               "reference.y": [float(v) for v in ref[1]], "reference.start": [float(v) for v in start],
+               "lidar.offset_x": float(lid.get("offset_x", -0.032)),
+               "lidar.range_min": float(lid.get("range_min", 0.12))}
     out = {}
     for name, typ, _ in PARAMETERS:
         group, _, field_name = name.rpartition(".")

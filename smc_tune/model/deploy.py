@@ -21,7 +21,12 @@ talked into moving unsafely:
   or misconfigured LiDAR: all 0.0, NaN or -1), gives a zero command, or with
   ``blind: crawl`` the tracking command slowed to ``crawl_speed``; returns at or
   below ``range_floor`` (the sensor's physical minimum) are invalid whatever the
-  message's ``range_min`` says (the LDS-02 publishes 0.0);
+  message's ``range_min`` says (the LDS-02 publishes 0.0), and never below the
+  minimum of the LiDAR the rule was tuned with (``lidar.range_min``);
+* **a scan from another frame is placed where the rule was tuned**: with the scan
+  frame's pose in the base frame (``mount``, from tf), every return is moved into the
+  tuned sensor frame (``lidar.offset_x``) before the sector and the nearest return
+  are decided (:func:`~smc_tune.model.controller.scan_frame`);
 * **the reference is anchored at the robot's pose when it starts**: the exported
   reference assumes the robot starts at ``reference.start`` (the scenario's start
   pose); with ``anchor_reference`` the reference is moved rigidly so that this
@@ -42,7 +47,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .controller import SMCController, check_scan, sector_returns
+from .controller import SMCController, check_scan, scan_frame, sector_returns
 
 __all__ = ["SafetyConfig", "SafeController", "anchored", "MAX_STALE"]
 
@@ -118,8 +123,19 @@ def _finite_pose(pose) -> tuple | None:
 class SafeController:
     """A controller that stops on stale, missing, blind or poisoned inputs (see the module docstring)."""
 
-    def __init__(self, ctrl: SMCController, start=(0.0, 0.0, 0.0), safety: SafetyConfig | None = None):
+    def __init__(self, ctrl: SMCController, start=(0.0, 0.0, 0.0), safety: SafetyConfig | None = None,
+                 lidar: dict | None = None):
         self.ctrl = ctrl
+        lid = {"offset_x": -0.032, "range_min": 0.12, **(lidar or {})}
+        for k in ("offset_x", "range_min"):
+            v = lid[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"lidar.{k} must be a finite number, got {v!r}")
+        if not -1.0 <= lid["offset_x"] <= 1.0 or not 0.0 <= lid["range_min"] <= 1.0:
+            raise ValueError(f"lidar.offset_x {lid['offset_x']!r} must be in [-1, 1] m and lidar.range_min "
+                             f"{lid['range_min']!r} in [0, 1] m")
+        #: The LiDAR the rule was tuned with (``lidar.offset_x``, ``lidar.range_min`` of the parameter file).
+        self.lidar = {k: float(lid[k]) for k in ("offset_x", "range_min")}
         st = _finite_pose(start)
         if st is None or not all(math.isfinite(v) for v in st):
             raise ValueError(f"reference.start must be three finite numbers (x, y, psi), got {start!r}")
@@ -134,6 +150,7 @@ class SafeController:
         self.pose = self.t_odom = None
         self.scan = self.t_scan = None
         self.scan_fields = {}
+        self.mount = None
         self.t0 = None
         self.t_last = None  # the latest clock reading seen (inputs and commands)
         self.t_step = None  # when the law last stepped
@@ -161,11 +178,15 @@ class SafeController:
         except (TypeError, ValueError, OverflowError):
             self.pose, self.t_odom = None, None
 
-    def on_scan(self, t_now: float, ranges, **fields) -> None:
-        """A scan's ranges (and its ``angle_min``/``angle_increment``/... fields) received at ``t_now`` [s]."""
+    def on_scan(self, t_now: float, ranges, mount=None, **fields) -> None:
+        """A scan's ranges (and its ``angle_min``/``angle_increment``/... fields) received at ``t_now`` [s].
+
+        ``mount``: the pose ``(x, y, yaw)`` of the scan's frame in the robot's base frame (from tf), when
+        known; ``None`` takes it to be where the rule was tuned (``lidar.offset_x`` behind or ahead of the
+        axle, no yaw), the Burger's ``base_scan``."""
         try:
             self.t_scan = self._clock(t_now)
-            self.scan, self.scan_fields = ranges, dict(fields)
+            self.scan, self.scan_fields, self.mount = ranges, dict(fields), mount
         except (TypeError, ValueError, OverflowError):
             self.scan, self.t_scan = None, None
 
@@ -212,7 +233,10 @@ class SafeController:
                 scan = [float(v) for v in self.scan]
                 fields = {k: float(v) for k, v in self.scan_fields.items()}
                 check_scan(len(scan), **fields)  # (the message's own limits must make sense)
-                fields["range_min"] = max(fields.get("range_min", 0.12), sf.range_floor + 1e-9)
+                floor = max(sf.range_floor, self.lidar["range_min"])
+                fields["range_min"] = max(fields.get("range_min", 0.12), floor + 1e-9)
+                if self.mount is not None:
+                    fields["frame"] = scan_frame(self.mount, self.lidar["offset_x"])
             except (TypeError, ValueError, OverflowError) as exc:
                 return 0.0, 0.0, f"refused scan: {exc}: stopped"
             n_ok = sector_returns(scan, self.ctrl.settings.avoidance, **fields)

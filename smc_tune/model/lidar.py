@@ -29,26 +29,52 @@ import numpy as np
 
 from .controller import BIG_RANGE
 
-__all__ = ["LidarConfig", "raycast", "geometric_features", "sensor_pose", "beam_range", "beam_features",
+__all__ = ["LidarConfig", "MODELS", "raycast", "geometric_features", "sensor_pose", "beam_range", "beam_features",
            "step_beams"]
+
+
+#: The LiDAR models a profile may name, and how each one's driver publishes a scan: the ``range_min`` and
+#: ``range_max`` fields of its messages (``None``: the sensor's own) and the range of a beam without a valid
+#: return.  LDS-01: hls_lfcd_lds_driver publishes its limits and 0.0; LDS-02: ld08_driver publishes
+#: ``range_min = 0.0``, ``range_max = 100.0`` and NaN for a beam with no point (``LiPkg::ToLaserscan``).
+MODELS = {"LDS-01": (None, None, 0.0), "LDS-02": (0.0, 100.0, float("nan"))}
 
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """The LDS-01's geometry as mounted on the Burger (its timing and noise:
-    :class:`smc_tune.model.plant.PlantConfig`)."""
+    """The LiDAR's geometry as mounted on the Burger: the LDS-01 by default, the LDS-02 with
+    ``profile: burger_lds02`` (its timing and noise: :class:`smc_tune.model.plant.PlantConfig`)."""
 
     n_beams: int = 360  #: beams per scan
     angle_increment_deg: float = 1.0  #: [deg]
-    range_min: float = 0.12  #: returns closer than this are published as 0.0 [m]
+    range_min: float = 0.12  #: returns closer than this are invalid: the sensor's physical minimum [m]
     range_max: float = 3.5  #: [m]
     offset_x: float = -0.032  #: sensor ahead of the axle centre [m] (negative: behind)
+    model: str = "LDS-01"  #: whose driver's message conventions a recording follows (:data:`MODELS`)
 
     def __post_init__(self):
         if self.n_beams <= 0 or self.angle_increment_deg <= 0:
             raise ValueError("lidar.n_beams and lidar.angle_increment_deg must be > 0")
+        if self.n_beams * self.angle_increment_deg > 360.0 + 1e-6:
+            raise ValueError(f"lidar: {self.n_beams} beams of {self.angle_increment_deg:g} deg cover more than a "
+                             f"full turn")
         if not 0 < self.range_min < self.range_max:
             raise ValueError("lidar needs 0 < range_min < range_max")
+        if not -1.0 <= self.offset_x <= 1.0:
+            raise ValueError(f"lidar.offset_x must be within 1 m of the axle, got {self.offset_x}")
+        if self.model not in MODELS:
+            raise ValueError(f"lidar.model must be one of {', '.join(MODELS)}, got {self.model!r}")
+
+    @property
+    def published_limits(self) -> tuple:
+        """``(range_min, range_max)`` as the driver writes them in a LaserScan message."""
+        lo, hi, _ = MODELS[self.model]
+        return (self.range_min if lo is None else lo, self.range_max if hi is None else hi)
+
+    @property
+    def no_return(self) -> float:
+        """The range the driver publishes for a beam without a valid return (0.0 or NaN)."""
+        return MODELS[self.model][2]
 
     def beam_angles_deg(self) -> np.ndarray:
         """Beam bearings relative to the heading, in [0, 360) [deg]."""

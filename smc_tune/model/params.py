@@ -61,10 +61,12 @@ PARAMETERS = (
     ("reference.x", list, "x_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.y", list, "y_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
+    ("lidar.offset_x", float, "the LiDAR ahead of the axle centre in the tuning [m] (the Burger's base_scan: -0.032)"),
+    ("lidar.range_min", float, "the LiDAR's physical minimum range in the tuning [m] (LDS-01 0.12, LDS-02 0.16)"),
 )
 #: Parameters an older export may lack, and the value they then take.
 OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "reverse": True, "avoidance.wait": "off", "avoidance.wait_rate": 0.3,
-            "avoidance.settle_time": 1.0}
+            "avoidance.settle_time": 1.0, "lidar.offset_x": -0.032, "lidar.range_min": 0.12}
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
 
 

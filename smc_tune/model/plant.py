@@ -47,9 +47,10 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
+from .lidar import LidarConfig
 from .strict import refuse_bools
 
-__all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "list_profiles", "PROFILE_DIR", "Profile",
+__all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "load_lidar", "list_profiles", "PROFILE_DIR", "Profile",
            "MAX_LATENCY", "lag_alpha"]
 
 #: Command limits ``(u_max [m/s], w_max [rad/s])`` of the published sets.
@@ -184,6 +185,7 @@ class PlantConfig:
 
 
 PLANT_FIELDS = tuple(f.name for f in fields(PlantConfig))
+LIDAR_FIELDS = tuple(f.name for f in fields(LidarConfig))
 
 
 def lag_alpha(lag_tau: float, dt: float) -> float:
@@ -207,8 +209,11 @@ class Profile(BaseModel):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     description: str = ""
     plant: PlantConfig = PlantConfig()
+    lidar: LidarConfig = LidarConfig()
+    """The LiDAR (the LDS-01 unless the profile names another: ``burger_lds02``)."""
     sources: dict[str, str] = {}
-    """Where each number comes from (``field -> text``); 'estimate: ...' where nothing is published."""
+    """Where each number comes from (``field -> text``, ``lidar.field -> text``); 'estimate: ...' where nothing
+    is published."""
     calibration: dict = {}
     """Provenance of a calibrated profile (``smc-tune calibrate``): the bag, its hash, the fit's figures."""
 
@@ -220,9 +225,10 @@ class Profile(BaseModel):
 
     @model_validator(mode="after")
     def _sources_known(self):
-        unknown = [k for k in self.sources if k not in PLANT_FIELDS]
+        unknown = [k for k in self.sources if k not in PLANT_FIELDS
+                   and not (k.startswith("lidar.") and k[6:] in LIDAR_FIELDS)]
         if unknown:
-            raise ValueError(f"sources names unknown plant field(s) {', '.join(unknown)}")
+            raise ValueError(f"sources names unknown plant or lidar field(s) {', '.join(unknown)}")
         return self
 
 
@@ -241,6 +247,13 @@ def read_profile(name_or_path) -> Profile:
         return Profile.model_validate(data)
     except ValidationError as exc:
         raise InputError(format_validation_error(exc, str(path), node)) from None
+
+
+def load_lidar(name_or_path) -> LidarConfig:
+    """The :class:`~smc_tune.model.lidar.LidarConfig` of a profile (a plant without a profile: the LDS-01)."""
+    if isinstance(name_or_path, PlantConfig):
+        return LidarConfig()
+    return read_profile(name_or_path).lidar
 
 
 def load_profile(name_or_path) -> PlantConfig:

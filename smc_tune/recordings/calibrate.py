@@ -527,8 +527,9 @@ def calibrate(rec: Recording, base: PlantConfig, robot: RobotConfig | None = Non
     return cal
 
 
-def write_profile(cal: Calibration, path, name: str | None = None) -> Path:
-    """Write the calibrated plant as a profile file (sources and provenance included); atomic."""
+def write_profile(cal: Calibration, path, name: str | None = None, lidar=None) -> Path:
+    """Write the calibrated plant as a profile file (sources and provenance included); atomic.  ``lidar``: the
+    base profile's LiDAR, kept (a recording does not fit its geometry)."""
     import os
 
     import yaml
@@ -543,7 +544,9 @@ def write_profile(cal: Calibration, path, name: str | None = None) -> Path:
                           else f"base profile value; {e.text()}")
     data = {"name": name,
             "description": f"Calibrated from {Path(cal.bag['path']).name} ({cal.bag['duration']:.0f} s)",
-            "plant": asdict(plant), "sources": sources,
+            "plant": asdict(plant), **({"lidar": asdict(lidar)} if lidar is not None else {}),
+            "sources": {**sources, **({f"lidar.{k}": "base profile value" for k in asdict(lidar)}
+                                      if lidar is not None else {})},
             "calibration": {"bag": cal.bag["path"], "bag_sha256": cal.bag["sha256"], "storage": cal.bag["storage"],
                             "topics": cal.bag["topics"], "toolkit_version": __version__,
                             "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

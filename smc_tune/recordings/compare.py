@@ -84,8 +84,9 @@ def _drift(t, meas, pred) -> dict:
 
 
 def compare(rec: Recording, plant: PlantConfig, *, robot: RobotConfig | None = None, profile_name: str = "",
-            closed_loop=None) -> dict:
-    """Open-loop (and, with ``closed_loop = (gains, settings, scenario, seed)``, closed-loop) prediction errors."""
+            closed_loop=None, lidar=None) -> dict:
+    """Open-loop (and, with ``closed_loop = (gains, settings, scenario, seed)``, closed-loop) prediction errors;
+    ``lidar``: the profile's LiDAR for the closed loop (default the LDS-01)."""
     robot = robot or RobotConfig()
     od = rec.odom
     o = np.argsort(od["stamp"])
@@ -114,11 +115,11 @@ def compare(rec: Recording, plant: PlantConfig, *, robot: RobotConfig | None = N
         res["open_loop"]["truth"] = _drift(tt, mt, pt_)
         res["open_loop"]["rpe_truth"] = relative_errors(tt, mt, pt_)
     if closed_loop is not None:
-        res["closed_loop"] = _closed_loop(rec, plant, robot, *closed_loop)
+        res["closed_loop"] = _closed_loop(rec, plant, robot, *closed_loop, lidar=lidar)
     return res
 
 
-def _closed_loop(rec, plant, robot, gains, settings, scenario, seed):
+def _closed_loop(rec, plant, robot, gains, settings, scenario, seed, lidar=None):
     use_truth = rec.truth is not None
     src = rec.truth if use_truth else rec.odom
     o = np.argsort(src["stamp"])
@@ -127,7 +128,7 @@ def _closed_loop(rec, plant, robot, gains, settings, scenario, seed):
     sc = scenario.model_copy(update={"start": scenario.start.model_copy(
         update={"x": float(meas[0][0]), "y": float(meas[1][0]), "psi": float(meas[2][0])}),
         "duration": float(min(scenario.duration, t[-1]))})
-    cfg = SimConfig(plant=plant, robot=robot, controller=settings)
+    cfg = SimConfig(plant=plant, robot=robot, controller=settings, **({"lidar": lidar} if lidar else {}))
     sim = Simulator([sc], cfg, seed=seed)
     tr = sim.run(np.asarray(gains, float).reshape(1, 4), traces=True).traces
     ts = tr["t"][0, 0]

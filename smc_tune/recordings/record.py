@@ -38,7 +38,7 @@ the draws the controller saw), and lost scans drawn with ``scan_drop``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -115,7 +115,8 @@ def _scans(run: RecordedRun, scenario, config: SimConfig, plant, rng):
             true = raw[0] if raw is not None else np.full(lid.n_beams, np.inf)
             hit = np.isfinite(true)
         noisy = np.where(hit, true + plant.noise_sigma * rng.standard_normal(lid.n_beams), np.inf)
-        ranges = np.where(np.isfinite(noisy) & (noisy >= lid.range_min) & (noisy <= lid.range_max), noisy, 0.0)
+        ranges = np.where(np.isfinite(noisy) & (noisy >= lid.range_min) & (noisy <= lid.range_max), noisy,
+                          lid.no_return)
         t_pub = run.t[k_pub]
         if not rng.uniform() < plant.scan_drop:
             out.append((t_pub, t_pub + plant.scan_latency, ranges))
@@ -125,8 +126,7 @@ def _scans(run: RecordedRun, scenario, config: SimConfig, plant, rng):
 
 def _true_ranges(sx, sy, psi, obstacles, lid: LidarConfig):
     """Noise-free first-hit ranges (inf: no hit) of every beam from each pose."""
-    big = LidarConfig(n_beams=lid.n_beams, angle_increment_deg=lid.angle_increment_deg, range_min=1e-9,
-                      range_max=1e9, offset_x=lid.offset_x)
+    big = replace(lid, range_min=1e-9, range_max=1e9)
     r = raycast(sx, sy, psi, obstacles, big, None)
     return np.where(r > 0.0, r, np.inf)
 
@@ -153,7 +153,8 @@ def run_streams(run: RecordedRun, scenario, config: SimConfig, *, plant=None, se
     lid = config.lidar
     scans = [(tb, M.scan(tp, r, angle_increment=math.radians(lid.angle_increment_deg),
                          time_increment=1.0 / (plant.scan_rate * lid.n_beams) if plant.scan_rolling else 0.0,
-                         scan_time=1.0 / plant.scan_rate, range_min=lid.range_min, range_max=lid.range_max))
+                         scan_time=1.0 / plant.scan_rate, range_min=lid.published_limits[0],
+                         range_max=lid.published_limits[1]))
              for tp, tb, r in _scans(run, scenario, config, plant, rng)]
     ts = np.arange(0.0, scenario.duration + 1e-9, 0.5)
     ref = np.array([scenario.reference_at(t)[0] for t in ts])

@@ -665,7 +665,7 @@ def _assemble(run: Run, base: dict, chosen: dict, analyses: dict, files: dict, s
                    "start": _nominal_start(study, ref)},
         objective=asdict(spec.objective), search=spec.search.model_dump(mode="json"),
         config={"profile": spec.config.profile, "plant": asdict(spec.plant()), "robot": asdict(spec.config.robot),
-                "lidar": asdict(spec.config.lidar), "controller": asdict(spec.config.controller)},
+                "lidar": asdict(spec.lidar()), "controller": asdict(spec.config.controller)},
         baseline=base["baseline"], baseline_ideal=base.get("ideal"), combinations=chosen["combinations"],
         optimizers=chosen["optimizers"], sweeps=files["sweeps"], best=best.name if best else None,
         comparison={"paper_gains_literal_rule": "baseline",

@@ -20,7 +20,7 @@ from ..errors import InputError, format_validation_error, load_yaml, read_text, 
 from ..model.controller import GAIN_NAMES, ControllerSettings, Gains, with_rule
 from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..model.lidar import LidarConfig
-from ..model.plant import PlantConfig, check_plant_fields, load_profile
+from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_profile
 from ..model.robot import RobotConfig
 from ..model.scenario import load_scenario
 from ..model.strict import bool_message, bool_where_number, refuse_bools
@@ -90,11 +90,23 @@ class ConfigSpec(_Strict):
     profile: str = "burger"  #: plant profile: a shipped name (smc_tune/model/profiles) or a YAML path
     plant: dict[str, Any] = {}  #: fields of the profile's PlantConfig to change
     robot: RobotConfig = RobotConfig()
-    lidar: LidarConfig = LidarConfig()
+    lidar: dict[str, Any] = {}  #: fields of the profile's LiDAR (the LDS-01, or the profile's own) to change
     controller: ControllerSettings = ControllerSettings()
 
     _controller_booleans = field_validator("controller", mode="before")(
         lambda cls, v: _true_booleans(ControllerSettings, v, "controller"))
+
+    @field_validator("lidar")
+    @classmethod
+    def _lidar_fields(cls, v):
+        known = tuple(f.name for f in dataclasses.fields(LidarConfig))
+        unknown = [k for k in v if k not in known]
+        if unknown:
+            raise ValueError(f"unknown lidar field(s) {', '.join(unknown)}; known: {', '.join(known)}")
+        where = bool_where_number(LidarConfig, v)
+        if where is not None:
+            raise ValueError(bool_message(where, v, "lidar"))
+        return v
 
     @field_validator("plant")
     @classmethod
@@ -425,11 +437,15 @@ class StudySpec(_Strict):
         """The profile with the study's changes (raises ``ValueError``, or InputError for the profile)."""
         return replace(load_profile(self.config.profile), **self.config.plant)
 
+    def lidar(self) -> LidarConfig:
+        """The profile's LiDAR with the study's changes (raises ``ValueError``, or InputError for the profile)."""
+        return replace(load_lidar(self.config.profile), **self.config.lidar)
+
     def sim_config(self, plant: PlantConfig | None = None, rule: dict | None = None) -> SimConfig:
         """The simulator's configuration of the study: its robot, LiDAR and controller (with a result's ``rule``), on
         ``plant`` (default: the study's)."""
         c = self.config
-        return SimConfig(robot=c.robot, lidar=c.lidar, controller=with_rule(c.controller, rule),
+        return SimConfig(robot=c.robot, lidar=self.lidar(), controller=with_rule(c.controller, rule),
                          plant=self.plant() if plant is None else plant)
 
 
@@ -570,6 +586,10 @@ def _check_plant(spec: StudySpec, at: _Where) -> None:
         spec.plant()
     except (ValueError, TypeError) as exc:
         at.fail(["config", "plant"], str(exc))
+    try:
+        spec.lidar()
+    except (ValueError, TypeError) as exc:
+        at.fail(["config", "lidar"], str(exc))
     try:
         spec.sim_config()
     except ValueError as exc:

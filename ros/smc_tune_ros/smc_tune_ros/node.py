@@ -36,8 +36,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 
-from smc_tune.runtime import (PARAMETERS, SafeController, SafetyConfig, SMCController, gains_from_parameters,
-                              reference_of, settings_from_parameters, yaw_of)
+from smc_tune.runtime import (OPTIONAL, PARAMETERS, SafeController, SafetyConfig, SMCController,
+                              gains_from_parameters, reference_of, settings_from_parameters, yaw_of)
 
 # ROS 2 needs a typed default for every declared parameter.
 _DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}
@@ -60,6 +60,8 @@ NODE_PARAMS = (
     ("fixed_frame", "odom", "the frame the pose is read in through tf2 (odom; map under AMCL)"),
     ("base_frame", "base_footprint", "the robot's frame"),
     ("pose_source", "tf", "tf (falling back to the odom topic while no transform is available), or odom"),
+    ("scan_mount", [-0.032, 0.0, 0.0], "the scan frame's pose (x, y, yaw) in base_frame when tf does not give it "
+                                        "[m, m, rad] (the Burger's base_scan: -0.032, 0, 0)"),
 )
 
 
@@ -83,7 +85,7 @@ class SMCControllerNode(Node):
     def __init__(self):
         super().__init__("smc_controller", automatically_declare_parameters_from_overrides=False)
         for name, typ, description in PARAMETERS:
-            default = [0.0, 0.0, 0.0] if name == "reference.start" else _DEFAULTS[typ]
+            default = OPTIONAL.get(name, _DEFAULTS[typ])  # (what an older export lacks takes its documented value)
             self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
         for name, default, description, rng, _ in SAFETY:
             d = ParameterDescriptor(description=description, read_only=not SAFETY_CHANGEABLE[name])
@@ -98,7 +100,13 @@ class SMCControllerNode(Node):
                              "gains.yaml (the file smc-tune export wrote)")
         settings = settings_from_parameters(p)
         ctrl = SMCController(gains_from_parameters(p), settings, reference=reference_of(p))
-        self.safe = SafeController(ctrl, start=p["reference.start"], safety=self._safety({}))
+        self.safe = SafeController(ctrl, start=p["reference.start"], safety=self._safety({}),
+                                   lidar={"offset_x": p["lidar.offset_x"], "range_min": p["lidar.range_min"]})
+        mount = self.get_parameter("scan_mount").value
+        if len(mount) != 3:
+            raise SystemExit(f"smc_controller: scan_mount must be (x, y, yaw), got {list(mount)!r}")
+        self.scan_mount = tuple(float(v) for v in mount)
+        self.mounts = {}  # scan frame id -> its pose in base_frame, from tf (a LiDAR does not move on the robot)
         self.stamped = _as_bool(self.get_parameter("cmd_vel_stamped").value, "cmd_vel_stamped")
         self.fixed_frame = self.get_parameter("fixed_frame").value
         self.base_frame = self.get_parameter("base_frame").value
@@ -172,8 +180,25 @@ class SMCControllerNode(Node):
         return True
 
     def on_scan(self, msg: LaserScan):
-        self.safe.on_scan(self.now(), msg.ranges, angle_min=msg.angle_min, angle_increment=msg.angle_increment,
-                          range_min=msg.range_min, range_max=msg.range_max)
+        self.safe.on_scan(self.now(), msg.ranges, mount=self._mount(msg.header.frame_id), angle_min=msg.angle_min,
+                          angle_increment=msg.angle_increment, range_min=msg.range_min, range_max=msg.range_max)
+
+    def _mount(self, frame_id: str):
+        """The scan frame's pose in ``base_frame``: from tf once it gives it (kept), else ``scan_mount``."""
+        if frame_id in self.mounts:
+            return self.mounts[frame_id]
+        if self.tf is not None and frame_id:
+            try:
+                import rclpy.time
+
+                tr = self.tf_buffer.lookup_transform(self.base_frame, frame_id, rclpy.time.Time())
+            except Exception:  # noqa: BLE001 (not yet on tf: the parameter's mount meanwhile)
+                return self.scan_mount
+            t = tr.transform.translation
+            self.mounts[frame_id] = (t.x, t.y, yaw_of(tr.transform.rotation))
+            self.get_logger().info(f"scan frame {frame_id} at {self.mounts[frame_id]} in {self.base_frame} (tf)")
+            return self.mounts[frame_id]
+        return self.scan_mount
 
     # -- the command ------------------------------------------------------------------------------
     def on_timer(self):

@@ -28,6 +28,13 @@ plant:
   wheel_scale_left: 1.0
   wheel_scale_right: 1.0
   track_scale: 1.0
+lidar:
+  n_beams: 360
+  angle_increment_deg: 1.0
+  range_min: 0.12
+  range_max: 3.5
+  offset_x: -0.032
+  model: LDS-01
 sources:
   physics_rate: "simulation setting: 10 ms grid, finer than the 50 Hz motor loop of the OpenCR firmware"
   limits: "OpenCR firmware clamp of cmd_vel: max_lin = r 2 pi 61/60 = 0.2108 m/s, max_ang = max_lin / 0.080 = 2.635 rad/s (derived)"
@@ -52,3 +59,9 @@ sources:
   wheel_scale_left: "nominal: the 0.033 m radius of turtlebot3_node param/burger.yaml"
   wheel_scale_right: "nominal: the 0.033 m radius of turtlebot3_node param/burger.yaml"
   track_scale: "nominal: the 0.160 m separation of turtlebot3_node param/burger.yaml"
+  lidar.n_beams: "LDS-01 datasheet: 360 samples per rotation (hls_lfcd_lds_driver publishes 360 ranges)"
+  lidar.angle_increment_deg: "LDS-01 datasheet: 1 degree angular resolution"
+  lidar.range_min: "LDS-01 datasheet: 120 mm minimum distance (the driver publishes range_min 0.12)"
+  lidar.range_max: "LDS-01 datasheet: 3,500 mm maximum distance (the driver publishes range_max 3.5)"
+  lidar.offset_x: "turtlebot3_description: base_scan is 0.032 m behind the axle centre (x = -0.032)"
+  lidar.model: "hls_lfcd_lds_driver: invalid returns published as 0.0, range_min 0.12, range_max 3.5"
