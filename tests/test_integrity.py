@@ -72,6 +72,59 @@ def test_a_tampered_record_is_skipped_reported_and_evaluated_again(tmp_path, cap
     assert all(json.loads(l)["crc"] == checksum(json.loads(l)) for l in j.read_text().splitlines())
 
 
+def _damage(lines: list, how: str) -> list:
+    lines = list(lines)
+    if how == "first-record-edited":
+        rec = json.loads(lines[0])
+        rec["value"] += 1.0
+        lines[0] = json.dumps(rec)
+    elif how == "garbage-in-the-middle":
+        lines[len(lines) // 2] = "\x00\xff not json"
+    elif how == "two-records-lost":
+        del lines[7:9]
+    elif how == "missing-keys-near-the-end":
+        lines[-3] = json.dumps({"eval": 22})
+    elif how == "last-line-cut":
+        lines[-1] = lines[-1][: len(lines[-1]) // 2]
+    return lines
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ref")
+    out = tmp / "res"
+    res = run_study(_write(tmp, TINY), quiet=True, out=out)
+    return res, (out / "journal" / "cma-es.jsonl").read_bytes()
+
+
+@pytest.mark.parametrize("how", ["first-record-edited", "garbage-in-the-middle", "two-records-lost",
+                                 "missing-keys-near-the-end", "last-line-cut"])
+def test_a_repaired_journal_is_the_uninterrupted_runs_and_so_is_the_result(tmp_path, uninterrupted, how):
+    """Damage at five places; the resumed run evaluates what it lost again, each evaluation takes its original
+    number and place, so the journal is the uninterrupted run's byte for byte, and the result (gains, J, the last
+    improvements validation chooses among, every score) is the same."""
+    ref, ref_journal = uninterrupted
+    out = tmp_path / "res"
+    out.mkdir()
+    import shutil
+
+    run_study(_write(tmp_path, TINY), quiet=True, out=out)
+    j = out / "journal" / "cma-es.jsonl"
+    lines = _damage(j.read_text(errors="replace").splitlines(), how)
+    j.write_bytes("\n".join(lines).encode("utf-8", "surrogateescape") + (b"" if how == "last-line-cut" else b"\n"))
+    res = run_study(_write(tmp_path, TINY), quiet=True, out=out, resume=True)
+    assert j.read_bytes() == ref_journal
+    def steady(d):  # (the record without what a resume changes by nature: times, replay counts)
+        if isinstance(d, dict):
+            return {k: steady(v) for k, v in d.items() if k not in ("wall_time", "replayed")}
+        return [steady(v) for v in d] if isinstance(d, list) else d
+
+    a, b = (steady(r.optimizers[0].model_dump(mode="json")) for r in (res, ref))
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert res.optimizers[0].replayed < ref.optimizers[0].n_evaluations
+    shutil.rmtree(out)
+
+
 def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
     out = tmp_path / "res"
     lock = Lock(out)

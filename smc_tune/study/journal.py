@@ -19,7 +19,7 @@ from pathlib import Path
 from ..errors import InputError
 from ..tuning.optimize import Tracker
 
-__all__ = ["Journal", "read_journal", "checksum", "write_identity", "check_identity", "Lock", "RECORD_KEYS"]
+__all__ = ["Journal", "read_journal", "order_journal", "checksum", "write_identity", "check_identity", "Lock", "RECORD_KEYS"]
 
 #: Keys every journal record has (what a replay reads).
 RECORD_KEYS = ("eval", "y_asked", "y", "x", "value", "penalized", "feasible", "reason")
@@ -80,6 +80,30 @@ def repair_journal(path: Path) -> list:
     tmp.write_bytes(b"".join(l + b"\n" for l in keep))
     os.replace(tmp, path)
     return bad
+
+
+def order_journal(path: Path) -> bool:
+    """Put a journal's records in the order of their evaluation numbers (atomically; True if it moved any).
+
+    A resumed run appends the evaluations it made again (a record skipped as corrupt, a line cut by a kill)
+    at the end of the file; ordered, each takes its original place, so that a repaired journal is the
+    uninterrupted run's, record for record."""
+    if not path.exists():
+        return False
+    lines = [l for l in path.read_bytes().split(b"\n") if l.strip()]
+    evals = []
+    for l in lines:
+        try:
+            evals.append(int(json.loads(l)["eval"]))
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError):
+            return False  # (not a journal this run wrote whole: left as it is)
+    order = sorted(range(len(lines)), key=lambda i: evals[i])
+    if order == list(range(len(lines))):
+        return False
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_bytes(b"".join(lines[i] + b"\n" for i in order))
+    os.replace(tmp, path)
+    return True
 
 
 class Journal:

@@ -29,7 +29,7 @@ from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
 from ..tuning.objective import CostSpec, Objective, judge, reference_on
 from ..tuning.optimize import minimize
-from .journal import Journal, read_journal
+from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
@@ -256,6 +256,8 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
                        journal=journal, cache=cache, presample=opt.presample)
     finally:
         journal.close()
+    if resume:
+        order_journal(path)  # (evaluations made again take their original places)
     d = res.to_dict()
     searched = space.rule_of(d["x"])
     d.update(replayed=len(cache), name=name, label=opt.label, variant=variant, tune_rule=opt.tune_rule,

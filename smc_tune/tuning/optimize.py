@@ -94,23 +94,23 @@ class Tracker:
             # receives fewer values than it asked for.
             Y = Y[: self.budget - self.n]
         out = np.empty(len(Y))
-        todo = []
-        for i, y in enumerate(Y):
-            hit = self.cache.get(self.key(y))
-            if hit is not None:
-                out[i] = hit["penalized"]
-                self._record(y, hit["y_eval"], hit["x"], hit["value"], hit["penalized"], hit["feasible"],
-                             hit["reason"], journal=False)
-            else:
-                todo.append(i)
+        # Each row's record, from the journal (a resume) or simulated; recorded in the rows' order whichever it
+        # is, so that a resumed or repaired run numbers and races every evaluation as the uninterrupted one did.
+        recs = [self.cache.get(self.key(y)) for y in Y]
+        todo = [i for i, r in enumerate(recs) if r is None]
         if todo:
-            # Racing (if the objective races): candidates that can no longer beat the best so far stop early.
+            # Racing (if the objective races): candidates that can no longer beat the best so far (before this
+            # batch) stop early.
             self.objective.race_bound = self.best_feasible[0] if self.best_feasible else None
             ev: Evaluation = self.objective.evaluate(Y[todo])
             for j, i in enumerate(todo):
-                out[i] = ev.penalized[j]
-                self._record(Y[i], ev.y[j], ev.x[j], float(ev.value[j]), float(ev.penalized[j]),
-                             bool(ev.feasible[j]), ev.reason[j], journal=True)
+                recs[i] = {"y_eval": ev.y[j], "x": ev.x[j], "value": float(ev.value[j]),
+                           "penalized": float(ev.penalized[j]), "feasible": bool(ev.feasible[j]),
+                           "reason": ev.reason[j], "new": True}
+        for i, (y, r) in enumerate(zip(Y, recs)):
+            out[i] = r["penalized"]
+            self._record(y, r["y_eval"], r["x"], r["value"], r["penalized"], r["feasible"], r["reason"],
+                         journal=r.get("new", False))
         if short:
             raise BudgetExhausted()
         self._check_stall()
