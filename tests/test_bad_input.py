@@ -132,11 +132,35 @@ STUDIES = [
     ("overlay 1000", "analysis", {"overlay": 1000}, "overlay"),
     ("a string for a mapping", "search", "fast", "search"),
     ("seed 1.5", "seed", 1.5, "seed"),
+    # What validate once passed and the run then failed on (issue 22):
+    ("u_avoid bound beyond u_max", "search.rule", {"r_o": [0.12, 0.4], "u_avoid": [0.0, 5.0]}, "u_max"),
+    ("w_avoid bound beyond w_max", "search.rule", {"w_avoid": [0.1, 10.0]}, "w_max"),
+    ("r_o bound beyond the LiDAR", "search.rule", {"r_o": [0.12, 9.0]}, "range_max"),
+    ("wait_rate bound beyond 1", "search.rule", {"wait_rate": [0.1, 2.0]}, "wait_rate"),
+    ("Nelder-Mead step 1e6", "optimizers", [{"method": "nelder-mead", "budget": 6, "options": {"step": 1e6}}],
+     "step"),
+    ("CMA-ES sigma0 1e6", "optimizers.0.options", {"sigma0": 1e6}, "sigma0"),
+    ("a sweep over [1e-300, 1e300]", "sweeps.0.params", {"lambda_p": [1e-300, 1e300]}, "lambda_p"),
+    ("gain bounds to 1e300", "search.bounds", {"lambda_p": [0.05, 1e300], "lambda_i": [0.005, 10.0],
+                                               "lambda_d": [1e-7, 1.0], "k": [1e-4, 0.5]}, "lambda_p"),
+    ("a Dask address that is none", "dask_scheduler", "not a url", "dask_scheduler"),
+    ("a Dask address without backend dask", "dask_scheduler", "tcp://10.0.0.5:8786", "backend"),
+    ("a family name of 300 characters", "families", {"x" * 300: {"base": "paper_circle"}}, "64"),
+    ("a control rate the ideal baseline cannot take", "config", {"profile": "PROFILE120"}, "ideal plant"),
 ]
 
 
 @pytest.mark.parametrize("label,path,value,needle", STUDIES, ids=[s[0] for s in STUDIES])
 def test_a_malformed_study_is_one_message_naming_the_field(tmp_path, capsys, label, path, value, needle):
+    """``validate`` refuses it, and a run refuses it with the same message, writing nothing: validate's verdict
+    is the run's."""
+    if value == {"profile": "PROFILE120"}:
+        # A profile on a 120 Hz grid and a 12 Hz controller: fine there, but the baseline is also scored on the
+        # ideal plant, whose grid is the control rate, and 12 Hz does not hold its 5 Hz scans.
+        prof = yaml.safe_load((ROOT / "smc_tune/model/profiles/burger.yaml").read_text())
+        prof.update(name="p120", plant={**prof["plant"], "physics_rate": 120.0})
+        (tmp_path / "p120.yaml").write_text(yaml.safe_dump(prof))
+        value = {"profile": str(tmp_path / "p120.yaml"), "controller": {"control_rate": 12.0}}
     data = _set(BASE, path, value)
     p = tmp_path / "s.yaml"
     p.write_text(yaml.safe_dump(data, sort_keys=False, width=10**9) if not isinstance(data, str) else data)
@@ -152,6 +176,9 @@ def test_a_malformed_study_is_one_message_naming_the_field(tmp_path, capsys, lab
     assert len(err) < 600, err
     assert set(os.listdir(tmp_path)) == before
     assert took < 5.0
+    assert main([str(p), "--quiet", "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == err
+    assert set(os.listdir(tmp_path)) == before
 
 
 RAW = [

@@ -24,7 +24,7 @@ from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_prof
 from ..model.robot import RobotConfig
 from ..model.scenario import load_scenario
 from ..model.strict import bool_message, bool_where_number, refuse_bools
-from ..sim.model import SimConfig
+from ..sim.model import SimConfig, check_timing
 from ..tuning.baseline import paper_gains, paper_start_point
 from ..tuning.objective import CostSpec
 from ..tuning.optimize import METHODS, check_options
@@ -57,8 +57,18 @@ class _Strict(BaseModel):
         return refuse_bools(cls, v, info)
 
 
+#: A Dask scheduler's address: a protocol, a host (name, IPv4, or [IPv6]) and a port.
+DASK_ADDRESS = re.compile(r"^(tcp|tls|ws|wss|ucx)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]{0,252})):"
+                          r"([1-9][0-9]{0,4})/?$")
+
+#: The range a gain's bound may take: a gain beyond it is no controller (its squares overflow the law's
+#: integrals, and no axis of the report can draw it).
+GAIN_RANGE = (1e-12, 1e6)
+
+
 def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
-    """Names known, ``lo < hi``, and ``lo > 0`` where the search is in logarithms."""
+    """Names known, ``lo < hi``, and ``lo > 0`` where the search is in logarithms (gains within
+    :data:`GAIN_RANGE`)."""
     unknown = [k for k in v if k not in allowed]
     if unknown:
         raise ValueError(f"unknown {what} {', '.join(unknown)}; known: {', '.join(allowed)}")
@@ -67,6 +77,9 @@ def _check_bounds(v: dict, allowed, what: str, positive: bool) -> dict:
             raise ValueError(f"{k}: inverted bounds [{lo}, {hi}]")
         if positive and lo <= 0:
             raise ValueError(f"{k}: the lower bound must be > 0 (the search is in log-gains)")
+        if positive and not (GAIN_RANGE[0] <= lo and hi <= GAIN_RANGE[1]):
+            raise ValueError(f"{k}: bounds [{lo:g}, {hi:g}] reach beyond [{GAIN_RANGE[0]:g}, {GAIN_RANGE[1]:g}], "
+                             f"where no gain of this controller lies")
     return v
 
 
@@ -351,6 +364,14 @@ class StudySpec(_Strict):
     n_jobs: int = Field(2, ge=1, le=256)
     backend: Literal["loky", "dask"] = "loky"
     dask_scheduler: str | None = None  #: address of a Dask scheduler (backend: dask); none: a local cluster
+
+    @field_validator("dask_scheduler")
+    @classmethod
+    def _scheduler_address(cls, v):
+        if v is not None and not DASK_ADDRESS.match(v):
+            raise ValueError(f"dask_scheduler {v!r} is not a scheduler address: give tcp://HOST:PORT (or tls://, "
+                             f"ws://, wss://, ucx://; e.g. tcp://10.0.0.5:8786)")
+        return v
     config: ConfigSpec = ConfigSpec()
     families: dict[str, FamilySpec] = {}
 
@@ -640,6 +661,23 @@ def _check_limits(study: Study, at: _Where) -> None:
             at.fail(["sweeps", i, "n"], f"{sw.n_points:,} points over {n_train} training case(s) need about "
                     f"{need / 2**30:.1f} GiB at once (limit {MAX_BATCH_BYTES / 2**30:.0f} GiB): lower n")
     rate = spec.config.controller.control_rate
+    cfg = spec.sim_config()
+    plants = {"the study's plant": spec.plant()}
+    if plants["the study's plant"] != load_profile("ideal"):
+        plants["the ideal plant (where the baseline is scored too)"] = load_profile("ideal")
+    for s in SET_NAMES:
+        for _, cs in study.sets[s]:
+            for c in cs:
+                plants.setdefault(f"the plant of {c.scenario.name}", c.plant)
+    seen = set()
+    for what, pl in plants.items():
+        if pl in seen:
+            continue
+        seen.add(pl)
+        try:
+            check_timing(cfg.controller, pl, cfg.lidar)
+        except ValueError as exc:
+            at.fail(["config", "controller", "control_rate"], f"on {what}: {exc}")
     for s in SET_NAMES:
         for _, cs in study.sets[s]:
             for c in cs:
@@ -648,6 +686,26 @@ def _check_limits(study: Study, at: _Where) -> None:
                     at.fail(["config", "controller", "control_rate"],
                             f"a rollout of {c.scenario.name} would take {n:,.0f} physics steps (limit "
                             f"{MAX_STEPS:,}): lower the control or physics rate, or the duration")
+
+
+def _check_rule_value(spec: StudySpec, at: _Where, k: str, v: float) -> None:
+    """A searched rule setting at one end of its bounds is a valid setting of the study's controller, within
+    its limits (``u_avoid`` <= ``u_max``, ``w_avoid`` <= ``w_max``) and the LiDAR's range (``r_o``, ``release``)."""
+    cs, lid = spec.config.controller, spec.lidar()
+    limits = {"u_avoid": (cs.u_max, "controller.u_max"), "w_avoid": (cs.w_max, "controller.w_max"),
+              "r_o": (lid.range_max, "the LiDAR's range_max"), "release": (lid.range_max, "the LiDAR's range_max")}
+    if k in limits and v > limits[k][0]:
+        at.fail(["search", "rule", k], f"the bound {v:g} is beyond {limits[k][1]} ({limits[k][0]:g}): the "
+                f"rule could not be run as searched")
+    rule = {k: v}
+    if k == "release":
+        rule["r_o"] = min(cs.avoidance.r_o, v)
+    elif k == "r_o":
+        rule["release"] = max(v, cs.avoidance.release_distance)
+    try:
+        with_rule(cs, rule)
+    except ValueError as exc:
+        at.fail(["search", "rule", k], f"the bound {v:g}: {exc}")
 
 
 def _check_search(study: Study, at: _Where) -> None:
@@ -676,6 +734,12 @@ def _check_search(study: Study, at: _Where) -> None:
             Gains(*spec.baseline)
         except ValueError as exc:
             at.fail(["baseline"], str(exc))
+    if spec.dask_scheduler and spec.backend != "dask":
+        at.fail(["dask_scheduler"], f"dask_scheduler is set but backend is {spec.backend!r}: add backend: dask "
+                f"(or remove dask_scheduler)")
+    for k, (lo, hi) in spec.search.rule.items():
+        for v in (lo, hi):
+            _check_rule_value(spec, at, k, v)
     if spec.backend == "dask":
         try:
             import distributed  # noqa: F401  (an optional dependency: only its presence is checked)

@@ -258,13 +258,13 @@ class _Options(BaseModel):
 
 
 class NelderMeadOptions(_Options):
-    step: float = Field(0.5, gt=0)  #: initial simplex edge in log-gains
+    step: float = Field(0.5, gt=0, le=20)  #: initial simplex edge in log-gains (at most 20: e^20 is 5e8 times)
     xatol: float = Field(1e-4, gt=0)
     fatol: float = Field(1e-7, gt=0)
 
 
 class CMAOptions(_Options):
-    sigma0: float = Field(0.5, gt=0)  #: initial step size in search coordinates
+    sigma0: float = Field(0.5, gt=0, le=20)  #: initial step size in search coordinates (log-gains)
     popsize: int | None = Field(None, ge=2)  #: default: pycma's 4 + 3 ln(dim)
     restarts: int = Field(0, ge=0)  #: IPOP restarts (doubling the population)
     bipop: bool = False  #: BIPOP: alternate large and small populations over the restarts
