@@ -44,7 +44,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--n", type=int, default=50, help="members of the family (default 50)")
     sp.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
     sp.add_argument("--profile", default="burger",
-                    help="plant profile: a shipped name (burger, ideal) or a YAML path (default burger)")
+                    help="plant profile: a shipped name (burger, burger_remote, burger_lds02, ideal) or a YAML path "
+                         "(default burger)")
     sp.add_argument("--seed", type=_seed, default=0,
                     help="seed of the random effects (noise, slip, jitter) and of the family's members")
     sp.add_argument("--engine", choices=("auto", "numpy", "casadi"), default="auto")
@@ -149,7 +150,7 @@ def _cmd_simulate(a) -> int:
         if a.footprint is not None:
             cfg = replace(cfg, robot=replace(cfg.robot, footprint=a.footprint))
     except ValueError as exc:
-        raise InputError(f"--rate: {exc}") from None
+        raise InputError(f"{'--rate: ' if a.rate is not None else ''}{exc}") from None
     if not (0 <= a.seed < 2**26):
         raise InputError(f"--seed must be in [0, 2**26), got {a.seed}")
     if a.family is not None:
@@ -349,7 +350,10 @@ def _cmd_record(a) -> int:
     gains, settings = _controller_of(a)
     plant = load_profile(a.profile)
     sc = load_scenario(a.scenario)
-    cfg = SimConfig(plant=plant, lidar=load_lidar(a.profile), controller=settings)
+    try:
+        cfg = SimConfig(plant=plant, lidar=load_lidar(a.profile), controller=settings)
+    except ValueError as exc:
+        raise InputError(f"--profile {a.profile}: {exc}") from None
     path, run = record_run(a.out, gains.as_array(), sc, cfg, seed=a.seed,
                            storage=a.storage, version=a.bag_version, start=_start_of(a.start))
     _say_recorded(path, sc.name, run)
@@ -503,6 +507,7 @@ def main(argv=None) -> int:
     code_of = lambda: 143 if errors.received_signal == "SIGTERM" else 130
     try:
         try:
+            _check_out(getattr(a, "out", None))
             return handler(a)
         finally:
             from .pool import shutdown_workers
@@ -528,6 +533,21 @@ def main(argv=None) -> int:
         where = exc.filename or "a file"
         print(f"smc-tune: error: cannot use {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
+
+
+def _check_out(out) -> None:
+    """An ``--out`` path is one a file system and the toolkit's own readers take: not empty, no control
+    character (a newline in a file name breaks every line-based tool), no component longer than 255 bytes."""
+    if out is None:
+        return
+    if not out.strip():
+        raise InputError("--out is empty: give a file or folder name")
+    bad = [c for c in out if ord(c) < 32 or ord(c) == 127]
+    if bad:
+        raise InputError(f"--out {out!r} holds a control character ({bad[0]!r}): give a plain path")
+    long = [p for p in Path(out).parts if len(p.encode()) > 255]
+    if long:
+        raise InputError(f"--out: the name {long[0][:40]!r}... is {len(long[0].encode())} bytes long (at most 255)")
 
 
 if __name__ == "__main__":

@@ -405,3 +405,39 @@ def test_export_takes_a_namespaced_node_name_and_reads_it_back(tmp_path):
     assert main(["export", str(Path(__file__).parent.parent / "results" / "paper_circle"), "--node",
                  "/robot1/smc_controller", "--out", str(out)]) == 0
     assert read_parameters(out)["lambda_p"] > 0
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["simulate", "--scenario", "point_regulation", "--profile", "ideal", "--rate", "1e7"], "physics steps"),
+    (["record", "--scenario", "LONG", "--profile", "FAST", "--out", "OUT"], "physics steps"),
+    (["export", "results/paper_circle", "--out", "a\nb.yaml"], "control character"),
+    (["export", "results/paper_circle", "--out", ""], "empty"),
+    (["export", "results/paper_circle", "--out", "x" * 300 + ".yaml"], "255"),
+    (["simulate", "--scenario", "MANY"], "at most 64"),
+])
+def test_every_command_has_a_step_limit_an_obstacle_limit_and_checks_its_out(tmp_path, capsys, monkeypatch, args,
+                                                                            needle):
+    monkeypatch.chdir(ROOT)
+    if "MANY" in args:
+        many = {"name": "many", "duration": 30.0, "reference": {"kind": "point", "position": [1.0, 0.5]},
+                "obstacles": [{"kind": "box", "center": [5 + 0.3 * i, 5.0], "size": [0.1, 0.1]} for i in range(65)]}
+        (tmp_path / "many.yaml").write_text(yaml.safe_dump(many))
+        args = [str(tmp_path / "many.yaml") if a == "MANY" else a for a in args]
+    if "LONG" in args:  # an hour on a 1 kHz physics grid: 3.6 million steps
+        long = {"name": "long", "duration": 3600.0, "reference": {"kind": "point", "position": [1.0, 0.5]},
+                "settle_time": 1.0}
+        (tmp_path / "long.yaml").write_text(yaml.safe_dump(long))
+        prof = yaml.safe_load((ROOT / "smc_tune/model/profiles/burger.yaml").read_text())
+        prof.update(name="fast", plant={**prof["plant"], "physics_rate": 1000.0, "control_jitter": 0.0005})
+        (tmp_path / "fast.yaml").write_text(yaml.safe_dump(prof))
+        args = [str(tmp_path / "long.yaml") if a == "LONG" else str(tmp_path / "fast.yaml") if a == "FAST" else a
+                for a in args]
+    args = [str(tmp_path / "bag") if a == "OUT" else a for a in args]
+    before = sorted(os.listdir(ROOT / "results" / "paper_circle"))
+    t0 = time.perf_counter()
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and err.count("\n") == 1 and "Traceback" not in err, err
+    assert "--rate" not in err or "--rate" in args
+    assert time.perf_counter() - t0 < 5.0
+    assert sorted(os.listdir(ROOT / "results" / "paper_circle")) == before and not (tmp_path / "bag").exists()

@@ -295,3 +295,19 @@ def test_exports_are_for_any_node_name_and_say_where_the_reference_starts(tmp_pa
     assert flat["reference.start"] == [0.0, 0.0, 0.0]
     g, st = load_gains(out, with_settings=True)
     assert st.avoidance.turn in ("left", "away")
+
+
+def test_a_new_run_removes_its_own_outputs_and_leaves_the_users_files(tmp_path):
+    out = tmp_path / "res"
+    run_study(_write(tmp_path, TINY), quiet=True, out=out)
+    mine = {out / "journal" / "notes.txt": "my notes", out / "figures" / "mine.pdf": "%PDF", out / "traces" /
+            "README": "what these are", out / "other.txt": "kept"}
+    stale = out / "journal" / "old-run.jsonl"
+    stale.write_text("{}\n")
+    for p, text in mine.items():
+        p.parent.mkdir(exist_ok=True)
+        p.write_text(text)
+    run_study(_write(tmp_path, TINY), quiet=True, out=out)  # (not --resume: a new run)
+    assert all(p.read_text() == text for p, text in mine.items())
+    assert not stale.exists()  # (a journal of the old run is the study's own output: gone)
+    assert (out / "journal" / "cma-es.jsonl").exists() and (out / "summary.json").exists()

@@ -165,12 +165,15 @@ class Scenario(_Strict):
     duration: float = Field(gt=0, le=3600)  #: [s] (an hour at most)
     start: Pose = Pose()
     reference: ReferenceSpec
-    obstacles: list[ObstacleSpec] = []
+    obstacles: list[ObstacleSpec] = Field([], max_length=64)  #: (the simulator casts every beam on each)
     random_obstacles: RandomObstacles | None = None
     settle_time: float = Field(20.0, ge=0)  #: steady-state metrics start here [s]
 
     @model_validator(mode="after")
     def _check(self):
+        n = len(self.obstacles) + (self.random_obstacles.count if self.random_obstacles else 0)
+        if n > 64:
+            raise ValueError(f"{n} obstacles in one scenario: at most 64")
         if self.settle_time >= self.duration:
             raise ValueError(f"settle_time ({self.settle_time}) must be < duration ({self.duration})")
         if self.random_obstacles is not None:

@@ -18,7 +18,7 @@ from ..errors import InputError
 from ..model.controller import Gains
 from ..model.scenario import load_scenario
 from .engines import CasadiEngine, NumpyEngine, StopRule
-from .model import CLEARANCE_CAP, METRICS, Layout, SimConfig, Structure
+from .model import CLEARANCE_CAP, MAX_STEPS, METRICS, Layout, SimConfig, Structure
 
 DIVERGED_VALUE = 1.0e12
 """Finite stand-in for a metric that a diverged rollout made non-finite."""
@@ -217,6 +217,11 @@ class Simulator:
         pl = self.plants or [cfg.plant]
         rates = [p.physics_hz(cfg.controller.control_rate) for p in pl] * (len(scs) if not self.plants else 1)
         self.n_steps = max(int(round(sc.duration * f)) for sc, f in zip(scs, rates))
+        if self.n_steps > MAX_STEPS:
+            sc, f = max(zip(scs, rates), key=lambda p: p[0].duration * p[1])
+            raise InputError(f"a rollout of {sc.name} would take {self.n_steps:,} physics steps ({sc.duration:g} s "
+                             f"at {f:g} Hz; limit {MAX_STEPS:,}): lower the control or physics rate, or the "
+                             f"duration")
         self.physics_rates = sorted(set(rates))
         if engine == "auto":
             engine = "casadi"

@@ -74,6 +74,11 @@ EPS_T = 1e-9  # time tolerance of event comparisons [s]
 REJOIN_RADIUS = 0.05  # back on the path: the tracked point within this of the reference [m]
 
 
+#: The most physics steps one rollout may take (an hour at 555 Hz): beyond it a simulation is a mistake in the
+#: rate or the duration, not a run that should take hours.
+MAX_STEPS = 2_000_000
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Robot, sensor, controller and plant settings of a simulation (everything but gains and scenario)."""

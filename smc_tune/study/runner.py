@@ -15,7 +15,6 @@ import csv
 import datetime as _dt
 import os
 import re
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -40,6 +39,10 @@ __all__ = ["execute", "study_identity", "OUTPUTS"]
 #: What a study writes into its results folder (a run without --resume removes all of it first).
 OUTPUTS = ("journal", "sweeps", "traces", "figures", "summary.json", "report.md", "report.html", "gains.yaml",
            "gains.json")
+#: The files a study writes in each of its folders: a new run removes these and leaves anything else (a user's
+#: notes, a plot of their own) where it is.
+FOLDER_FILES = {"journal": ("*.jsonl", "study.json", "*.part"), "sweeps": ("*.csv", "*.png", "*.part"),
+                "traces": ("*.csv", "*.part"), "figures": ("*.png", "*.svg", "*.part")}
 
 
 def study_identity(study: Study) -> dict:
@@ -178,11 +181,16 @@ def _prepare_folder(run: Run) -> None:
                 print(f"smc-tune: {j}: {len(bad)} corrupt record(s) skipped (line {shown}); they are evaluated "
                       f"again", file=sys.stderr)
     else:
-        for name in OUTPUTS:  # the folder never mixes two studies
+        for name in OUTPUTS:  # the folder never mixes two studies' outputs (and keeps what is not theirs)
             p = run.out / name
             try:
-                if p.is_dir():
-                    shutil.rmtree(p)
+                if p.is_dir() and not p.is_symlink():
+                    for pattern in FOLDER_FILES.get(name, ()):
+                        for f in p.glob(pattern):
+                            if f.is_file() or f.is_symlink():
+                                f.unlink()
+                    if not any(p.iterdir()):
+                        p.rmdir()
                 else:
                     p.unlink(missing_ok=True)
             except OSError as exc:
@@ -606,8 +614,9 @@ def _write_traces(run: Run, traces: list) -> dict | None:
     if not traces:
         return None
     tdir = run.out / "traces"
-    shutil.rmtree(tdir, ignore_errors=True)
-    tdir.mkdir()
+    tdir.mkdir(exist_ok=True)
+    for old in tdir.glob("*.csv"):  # (a resumed run's: written again below; anything else is the user's)
+        old.unlink()
     files = []
     row_fmt = ",".join(["%.6g"] * len(T.TRACE_COLUMNS)) + "\r\n"
     for (s, label, _), res in traces:

@@ -24,7 +24,7 @@ from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_prof
 from ..model.robot import RobotConfig
 from ..model.scenario import load_scenario
 from ..model.strict import bool_message, bool_where_number, refuse_bools
-from ..sim.model import SimConfig, check_timing
+from ..sim.model import MAX_STEPS, SimConfig, check_timing
 from ..tuning.baseline import paper_gains, paper_start_point
 from ..tuning.objective import CostSpec
 from ..tuning.optimize import METHODS, check_options
@@ -38,8 +38,6 @@ SET_NAMES = ("train", "validation", "test")
 
 #: Seeds are whole numbers in [0, 2**26) (the simulator's counter-based draws take them exactly).
 MAX_SEED = 2**26
-#: Physics steps of one rollout at most (90 s at 100 Hz is 9,000).
-MAX_STEPS = 2_000_000
 #: Points of one sweep at most.
 MAX_SWEEP_POINTS = 1_000_000
 #: Memory of one simulator batch at most, and what a rollout holds (state and parameters, twice) [bytes].
