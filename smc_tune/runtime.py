@@ -42,5 +42,5 @@ MODULES = ("smc_tune", "smc_tune._version", "smc_tune.errors", "smc_tune.model",
 
 
 def yaw_of(q) -> float:
-    """The heading [rad] of a quaternion with ``x, y, z, w`` attributes (geometry_msgs/Quaternion)."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    """The heading [rad] of a quaternion with ``x, y, z, w`` attributes (geometry_msgs/Quaternion), unit or not."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), q.w * q.w + q.x * q.x - q.y * q.y - q.z * q.z)

@@ -145,6 +145,16 @@ def test_compare_predicts_the_recording_with_the_right_plant_and_not_with_a_wron
     assert main(["compare", str(path), "--profile", "burger", "--truth-topic", "/ground_truth",
                  "--out", str(out)]) == 0
     assert (out / "compare.png").stat().st_size > 10_000 and "ground truth" in (out / "report.md").read_text()
+    # Every number in compare.json is one (strict JSON: no NaN or Infinity), and no trust outlasts the bag.
+    doc = json.loads((out / "compare.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+
+    def horizons(d):
+        if isinstance(d, dict):
+            yield from ([d["trusted_for"]] if "trusted_for" in d else [])
+            for v in d.values():
+                yield from horizons(v)
+
+    assert all(0 <= h <= rec.duration + 1e-9 for h in horizons(doc)) and list(horizons(doc))
 
 
 def test_replay_of_a_constant_arc_matches_the_closed_form():

@@ -82,7 +82,9 @@ def bag_hash(path: Path) -> str:
 
 
 def _yaw(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    """The heading of a quaternion, unit or not (the form that does not assume ``|q| = 1``: a recorder that
+    drops the normalisation still gives the right heading)."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), q.w * q.w + q.x * q.x - q.y * q.y - q.z * q.z)
 
 
 def _stamp(h) -> float:
@@ -172,7 +174,7 @@ def read_bag(path, *, cmd_topic: str = "/cmd_vel", odom_topic: str = "/odom", sc
 
 #: What a recording of a ground robot may hold: speeds [m/s], turn rates [rad/s], the longest gap between two
 #: messages of one topic [s], and how far a stamp may go back [s].
-SANE = {"speed": 5.0, "turn": 50.0, "gap": 5.0, "back": 1e-3}
+SANE = {"speed": 5.0, "turn": 50.0, "gap": 5.0, "back": 1e-3, "span": 4 * 3600.0}
 
 
 def check_recording(rec: Recording, path) -> None:
@@ -206,6 +208,32 @@ def check_recording(rec: Recording, path) -> None:
                                  f"messages): cut the recording at the gap")
         if part == "cmd" and len(d["t"]) and float(d["t"][-1] - d["t"][0]) <= 0.0:
             raise InputError(f"{path}: every message of {topic} is at one time: the recording has no duration")
+        if part == "odom" and len(d["stamp"]) > 1 and float(d["stamp"][-1] - d["stamp"][0]) <= 0.0:
+            raise InputError(f"{path}: {topic} stamps do not advance (every one {d['stamp'][0]:.3f} s): the "
+                             f"odometry's clock is not running")
+    od = rec.odom
+    for part, k in (("cmd", "t"), ("odom", "t"), ("odom", "stamp")):
+        v = getattr(rec, part)[k]
+        if len(v) and float(v.max() - v.min()) > SANE["span"]:
+            raise InputError(f"{path}: {rec.names[part]} spans {float(v.max() - v.min()) / 3600:.1f} h (at most "
+                             f"{SANE['span'] / 3600:g} h: the fits' time grids are sized from it); cut the recording")
+    dt = np.diff(od["stamp"])
+    step = np.hypot(np.diff(od["x"]), np.diff(od["y"]))
+    ok = dt > 1e-3
+    if ok.any():
+        v = step[ok] / dt[ok]
+        i = int(np.argmax(v))
+        if v[i] > SANE["speed"]:
+            k = int(np.flatnonzero(ok)[i])
+            raise InputError(f"{path}: {rec.names['odom']} moves {step[k]:.3g} m in {dt[k]:.3g} s at "
+                             f"{od['stamp'][k]:.3f} s ({v[i]:.3g} m/s, beyond {SANE['speed']:g}): positions in the "
+                             f"wrong unit, or a pose reset")
+    moving = (np.abs(od["u"]) > 0.02) | (np.abs(od["w"]) > 0.05)
+    if len(rec.cmd["t"]) and moving.any() and od["t"][int(np.argmax(moving))] < rec.cmd["t"][0] - 0.2:
+        t_move = float(od["t"][int(np.argmax(moving))])
+        raise InputError(f"{path}: the robot moves at {t_move:.2f} s, before the first command on {rec.names['cmd']} "
+                         f"({float(rec.cmd['t'][0]):.2f} s): the recording starts mid-run (start it with the robot "
+                         f"standing still)")
 
 
 def _short(exc) -> str:

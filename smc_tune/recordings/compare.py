@@ -77,7 +77,7 @@ def relative_errors(t, meas, pred, horizons=HORIZONS, every: float = 0.5) -> dic
 def _drift(t, meas, pred) -> dict:
     e = np.hypot(meas[0] - pred[0], meas[1] - pred[1])
     eh = np.abs(_wrap(meas[2] - pred[2]))
-    over = np.nonzero(e > TRUST_ERROR)[0]
+    over = np.nonzero(~(e <= TRUST_ERROR))[0]  # (a non-finite error is no trust either)
     trust = float(t[over[0]] - t[0]) if len(over) else float(t[-1] - t[0])
     return {"t": t, "error": e, "heading_error": eh, "final": float(e[-1]), "max": float(e.max()),
             "rms": float(np.sqrt(np.mean(e ** 2))), "trusted_for": trust, "whole_run": not len(over)}
@@ -148,7 +148,9 @@ def _jsonable(v):
     if isinstance(v, (list, tuple)):
         return [_jsonable(x) for x in v]
     if isinstance(v, (np.floating, np.integer)):
-        return v.item()
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None  # (JSON has no NaN: a number that is not one is null)
     return v
 
 
@@ -201,7 +203,7 @@ def write_compare(res: dict, rec: Recording, out) -> Path:
     fig.savefig(png.with_name(".compare.png.partial.png"), dpi=110)
     plt.close(fig)
     os.replace(png.with_name(".compare.png.partial.png"), png)
-    (out / "compare.json").write_text(json.dumps(_jsonable(res), indent=1))
+    (out / "compare.json").write_text(json.dumps(_jsonable(res), indent=1, allow_nan=False))
     (out / "report.md").write_text(summary_text(res) + "\n\n![prediction errors](compare.png)\n")
     return out
 
