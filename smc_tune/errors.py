@@ -198,6 +198,10 @@ _TAGS = ("box", "circle", "point", "line", "figure_eight")
 _TYPE_NAMES = ("int", "float", "str", "bool", "none", "list", "dict", "tuple", "FamilyPart", "ScenarioPart")
 
 
+#: A message that starts with the dotted path of the field it is about (``reference.center[0] must be ...``).
+_PATH_IN_MESSAGE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*|\[\d+\])*) (?:must|should) ")
+
+
 def format_validation_error(exc, source: str, node=None) -> str:
     """One message naming every rejected field (dotted path, YAML line, reason)."""
     parts = []
@@ -205,6 +209,10 @@ def format_validation_error(exc, source: str, node=None) -> str:
         # Drop the discriminator tags and validator names pydantic adds to the location.
         loc = [p for p in err["loc"] if not (isinstance(p, str) and (
             p in _TAGS or p.startswith(("function-", "tagged-union")) or "[" in p or p in _TYPE_NAMES))]
+        msg0 = err["msg"][len("Value error, "):] if err["msg"].startswith("Value error, ") else err["msg"]
+        m = _PATH_IN_MESSAGE.match(msg0) if not loc else None
+        if m:  # a record's own check that names the field it refused (``start.y must be ...``): locate that
+            loc = [int(q) if q.isdigit() else q for q in re.findall(r"[^.\[\]]+", m.group(1))]
         dotted = ".".join(str(p) for p in loc) or "(top level)"
         line = yaml_line(node, loc) if node is not None else None
         where = f"{source}:{line}" if line else source
@@ -216,7 +224,7 @@ def format_validation_error(exc, source: str, node=None) -> str:
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
         msg = re.sub(r"np\.float64\(([^)]*)\)", r"\1", msg)
-        part = f"{where}: {dotted}: {msg}"
+        part = f"{where}: {msg}" if m else f"{where}: {dotted}: {msg}"
         if part not in parts:
             parts.append(part)
     # One line: the first reasons (a union of part kinds reports one per kind).

@@ -132,13 +132,13 @@ def test_workers_end_when_the_main_process_is_killed():
             time.sleep(0.1)
         assert workers, "no worker started"
         time.sleep(1.0)
+        workers = [p for p in _children(main.pid) if _alive(p)]  # (the workers and loky's resource tracker)
         os.kill(main.pid, signal.SIGKILL)
         main.wait()
-        for _ in range(100):
-            if not any(_alive(p) for p in workers):
-                break
-            time.sleep(0.1)
-        assert not any(_alive(p) for p in workers), "a worker outlived its main process"
+        t_kill = time.monotonic()
+        while time.monotonic() - t_kill < 2.0 and any(_alive(p) for p in workers):
+            time.sleep(0.05)
+        assert not any(_alive(p) for p in workers), "a process of the run outlived its main process by 2 s"
     finally:
         if main.poll() is None:
             main.kill()

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import yaml
 
-from ..errors import InputError, load_yaml, read_text
+from ..errors import InputError, load_yaml, read_text, yaml_line
 
 __all__ = ["PARAMETERS", "OPTIONAL", "PARAMETER_TYPES", "write_ros2", "write_json", "read_parameters",
            "reference_of"]
@@ -150,18 +150,23 @@ def _atomic_write(path: Path, text: str) -> None:
         raise InputError(f"cannot write {path}: {exc.strerror}") from None
 
 
-def _check_types(flat: dict, source) -> None:
+def _check_types(flat: dict, source, line=lambda name: None) -> None:
+    """Refuse a parameter of the wrong type, name or shape; ``line(name)``: the file's line of a parameter."""
+    def at(name):
+        n = line(name)
+        return f"{source}:{n}" if n else f"{source}"
+
     for name, v in flat.items():
         typ = PARAMETER_TYPES.get(name)
         if typ is None:
-            raise InputError(f"{source}: unknown parameter {name!r}")
+            raise InputError(f"{at(name)}: unknown parameter {name!r}")
         if typ is float and not isinstance(v, float):
-            raise InputError(f"{source}: parameter {name} must be a double written with a decimal point, "
+            raise InputError(f"{at(name)}: parameter {name} must be a double written with a decimal point, "
                              f"got {v!r}")
         if typ is bool and not isinstance(v, bool):
-            raise InputError(f"{source}: parameter {name} must be true or false, got {v!r}")
+            raise InputError(f"{at(name)}: parameter {name} must be true or false, got {v!r}")
         if typ is str and not isinstance(v, str):
-            raise InputError(f"{source}: parameter {name} must be a string, got {v!r}")
+            raise InputError(f"{at(name)}: parameter {name} must be a string, got {v!r}")
     for n, v in OPTIONAL.items():
         flat.setdefault(n, list(v) if isinstance(v, list) else v)
     for n in ("reference.x", "reference.y", "reference.start"):
@@ -170,10 +175,10 @@ def _check_types(flat: dict, source) -> None:
         if v is not None and (not isinstance(v, list) or len(v) != want
                               or not all(isinstance(q, (int, float)) and not isinstance(q, bool)
                                          and math.isfinite(q) for q in v)):
-            raise InputError(f"{source}: parameter {n} must be a list of {want} finite numbers, got {v!r}")
+            raise InputError(f"{at(n)}: parameter {n} must be a list of {want} finite numbers, got {v!r}")
     for name, v in flat.items():
         if PARAMETER_TYPES.get(name) is float and not math.isfinite(v):
-            raise InputError(f"{source}: parameter {name} must be finite, got {v}")
+            raise InputError(f"{at(name)}: parameter {name} must be finite, got {v}")
     missing = [n for n in PARAMETER_TYPES if n not in flat]
     if missing:
         raise InputError(f"{source}: missing parameter(s) {', '.join(missing)}")
@@ -183,6 +188,7 @@ def read_parameters(path) -> dict:
     """The flat parameters of an exported file (ROS 2 YAML or JSON)."""
     path = Path(path)
     text = read_text(path)
+    line = lambda name: None  # noqa: E731
     if path.suffix == ".json":
         try:
             flat = json.loads(text)["parameters"]
@@ -191,7 +197,7 @@ def read_parameters(path) -> dict:
         if not isinstance(flat, dict):
             raise InputError(f"{path}: 'parameters' must be a mapping of name -> value, got a {type(flat).__name__}")
     else:
-        _, data = load_yaml(path, text)  # (bounded: no aliases, a nesting and size limit)
+        ynode, data = load_yaml(path, text)  # (bounded: no aliases, a nesting and size limit)
         if not isinstance(data, dict) or len(data) != 1:
             raise InputError(f"{path}: expected one node with ros__parameters")
         (node,) = data.values()
@@ -200,8 +206,12 @@ def read_parameters(path) -> dict:
         if not isinstance(node["ros__parameters"], dict):
             raise InputError(f"{path}: ros__parameters must be a mapping of name -> value, got a "
                              f"{type(node['ros__parameters']).__name__}")
-        flat = _flatten(node["ros__parameters"])
-    _check_types(flat, path)
+        (node_name,) = data
+        flat = _flatten(data[node_name]["ros__parameters"])
+
+        def line(name, root=ynode, first=node_name):
+            return yaml_line(root, [first, "ros__parameters", *name.split(".")])
+    _check_types(flat, path, line)
     return flat
 
 
