@@ -147,6 +147,9 @@ STUDIES = [
     ("a Dask address without backend dask", "dask_scheduler", "tcp://10.0.0.5:8786", "backend"),
     ("a family name of 300 characters", "families", {"x" * 300: {"base": "paper_circle"}}, "64"),
     ("a control rate the ideal baseline cannot take", "config", {"profile": "PROFILE120"}, "ideal plant"),
+    ("a string among a plant field's choices", "families.fam.plant", {"cmd_latency": {"choice": [0.1, "fast"]}},
+     "choice 'fast' is not a number"),
+    ("a number among the limit sets", "families.fam.plant", {"limits": {"choice": ["spec", 3.0]}}, "limits"),
 ]
 
 

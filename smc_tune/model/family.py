@@ -22,6 +22,8 @@ scenario is a family of one: its case is the scenario under the profile.
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass, replace
 from typing import Literal, Union
@@ -170,9 +172,22 @@ class FamilySpec(_Strict):
         fixed = [k for k in v if k in STRUCTURAL]
         if fixed:
             raise ValueError(f"{', '.join(fixed)} cannot vary within a family (it changes the kernel)")
+        defaults = {f.name: f.default for f in dataclasses.fields(PlantConfig)}
         for k, var in v.items():
             if isinstance(var, tuple):
                 _ordered(var, k)
+            if isinstance(var, Choice):
+                kind = (str if isinstance(defaults[k], str) else bool if isinstance(defaults[k], bool)
+                        else float)
+                for c in var.choice:
+                    if (kind is float) != (isinstance(c, (int, float)) and not isinstance(c, bool)) or \
+                            kind is str and not isinstance(c, str) or kind is bool and not isinstance(c, bool):
+                        what = {float: "a number", str: "a name", bool: "true or false"}[kind]
+                        raise ValueError(f"{k}: choice {c!r} is not {what}")
+                    try:
+                        PlantConfig().replace(**{k: c})
+                    except (ValueError, TypeError) as exc:
+                        raise ValueError(f"{k}: choice {c!r}: {exc}") from None
         return v
 
     @property
