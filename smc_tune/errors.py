@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 from pathlib import Path
 
-__all__ = ["InputError", "Interrupted", "format_validation_error", "yaml_line", "yaml_error", "read_text",
+__all__ = ["replaced_whole", "InputError", "Interrupted", "format_validation_error", "yaml_line", "yaml_error", "read_text",
            "load_yaml"]
 
 
@@ -230,3 +232,23 @@ def format_validation_error(exc, source: str, node=None) -> str:
     # One line: the first reasons (a union of part kinds reports one per kind).
     more = exc.error_count() - 3
     return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
+
+
+@contextlib.contextmanager
+def replaced_whole(path, tmp=None):
+    """``with replaced_whole(path) as tmp:`` write ``tmp``; on success it is renamed over ``path`` (a reader never
+    sees half a file), on any failure (a full disk, a kill signal's exception) it is removed and the error goes on,
+    naming ``path``: no ``.part`` file is left behind."""
+    path = Path(path)
+    tmp = Path(tmp) if tmp is not None else path.with_name(path.name + ".part")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException as exc:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if isinstance(exc, OSError) and exc.filename in (None, str(tmp), tmp):
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+        raise

@@ -311,3 +311,36 @@ def test_a_new_run_removes_its_own_outputs_and_leaves_the_users_files(tmp_path):
     assert all(p.read_text() == text for p, text in mine.items())
     assert not stale.exists()  # (a journal of the old run is the study's own output: gone)
     assert (out / "journal" / "cma-es.jsonl").exists() and (out / "summary.json").exists()
+
+
+def test_a_full_disk_leaves_no_part_file_and_names_the_file_it_could_not_write(tmp_path, monkeypatch, capsys):
+    """Every output is written through one helper: on ENOSPC the temporary file goes, the target is untouched,
+    and the error names the target; through the CLI it is one message and exit 2."""
+    import errno
+
+    from smc_tune.cli import main
+    from smc_tune.errors import replaced_whole
+
+    target = tmp_path / "summary.json"
+    target.write_text("old")
+    with pytest.raises(OSError) as exc:
+        with replaced_whole(target) as tmp:
+            tmp.write_text("half")
+            raise OSError(errno.ENOSPC, "No space left on device", str(tmp))
+    assert exc.value.filename == str(target) and target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+    # A study whose summary meets a full disk.
+    real = Path.write_text
+
+    def full(self, text, *a, **kw):
+        if self.name == "summary.json.part":
+            real(self, text[: len(text) // 2])
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return real(self, text, *a, **kw)
+
+    monkeypatch.setattr(Path, "write_text", full)
+    out = tmp_path / "res"
+    assert main([str(_write(tmp_path, TINY)), "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "summary.json" in err and "No space left on device" in err and err.count("\n") == 1, err
+    assert not list(out.rglob("*.part")) and not (out / "summary.json").exists()

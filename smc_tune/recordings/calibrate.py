@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
-from ..errors import InputError
+from ..errors import InputError, replaced_whole
 from ..model.plant import LIMIT_SETS, PlantConfig, Profile
 from ..model.robot import RobotConfig
 from ..sim.openloop import wheel_response, wheel_targets
@@ -530,7 +530,6 @@ def calibrate(rec: Recording, base: PlantConfig, robot: RobotConfig | None = Non
 def write_profile(cal: Calibration, path, name: str | None = None, lidar=None) -> Path:
     """Write the calibrated plant as a profile file (sources and provenance included); atomic.  ``lidar``: the
     base profile's LiDAR, kept (a recording does not fit its geometry)."""
-    import os
 
     import yaml
 
@@ -558,10 +557,9 @@ def write_profile(cal: Calibration, path, name: str | None = None, lidar=None) -
         raise InputError(f"--out {path}: {exc}") from None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.partial")
-        tmp.write_text("# Written by smc-tune calibrate: every fitted number names the fit, the others the base.\n"
-                       + yaml.safe_dump(data, sort_keys=False, width=110))
-        os.replace(tmp, path)
+        with replaced_whole(path, path.with_name(f".{path.name}.partial")) as tmp:
+            tmp.write_text("# Written by smc-tune calibrate: every fitted number names the fit, the others the "
+                           "base.\n" + yaml.safe_dump(data, sort_keys=False, width=110))
     except OSError as exc:
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
     return path

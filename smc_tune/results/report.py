@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import replaced_whole
 from ..model.controller import GAIN_NAMES
 from ..model.family import FamilySpec, draw_member
 from ..model.plant import PlantConfig
@@ -38,9 +39,8 @@ SYMBOL = {"lambda_p": "λp", "lambda_i": "λi", "lambda_d": "λd", "k": "k", "r_
 def _savefig(fig, path, dpi: int) -> None:
     """Save a figure whole, then rename it into place (a killed run never leaves half a PNG)."""
     path = Path(path)
-    tmp = path.with_name(".part-" + path.name)
-    fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
-    os.replace(tmp, path)
+    with replaced_whole(path, path.with_name(".part-" + path.name)) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
 
 #: Seconds a figure takes to draw (measured on the paper study), for handing out the longest first.
 _FIG_SECONDS = {"_fig_overlay": 1.1, "_fig_landscape": 1.1, "_fig_convergence": 0.7, "_fig_spread": 0.6,
@@ -724,9 +724,8 @@ def write_report(results_dir) -> Path:
     _draw(rp.figs, rp.result.n_jobs)
     for fn, text in (("report.md", rp.doc.markdown()),
                      ("report.html", rp.doc.html(out, f"smc_tune study {rp.result.study}"))):
-        tmp = out / (fn + ".part")  # written whole, then renamed: never half a report
-        tmp.write_text(text)
-        os.replace(tmp, out / fn)
+        with replaced_whole(out / fn) as tmp:  # written whole, then renamed: never half a report
+            tmp.write_text(text)
     return out / "report.md"
 
 

@@ -16,7 +16,7 @@ import json
 import os
 from pathlib import Path
 
-from ..errors import InputError
+from ..errors import InputError, replaced_whole
 from ..tuning.optimize import Tracker
 
 __all__ = ["Journal", "read_journal", "order_journal", "checksum", "write_identity", "check_identity", "Lock", "RECORD_KEYS"]
@@ -76,9 +76,8 @@ def repair_journal(path: Path) -> list:
     lines = raw.split(b"\n")
     drop = set(bad) | ({len(lines)} if lines[-1] else set())  # the bad ones, and a last line cut by a kill
     keep = [l for i, l in enumerate(lines, start=1) if l.strip() and i not in drop]
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_bytes(b"".join(l + b"\n" for l in keep))
-    os.replace(tmp, path)
+    with replaced_whole(path) as tmp:
+        tmp.write_bytes(b"".join(l + b"\n" for l in keep))
     return bad
 
 
@@ -100,9 +99,8 @@ def order_journal(path: Path) -> bool:
     order = sorted(range(len(lines)), key=lambda i: evals[i])
     if order == list(range(len(lines))):
         return False
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_bytes(b"".join(lines[i] + b"\n" for i in order))
-    os.replace(tmp, path)
+    with replaced_whole(path) as tmp:
+        tmp.write_bytes(b"".join(lines[i] + b"\n" for i in order))
     return True
 
 
@@ -157,9 +155,8 @@ def identity(parts: dict) -> dict:
 def write_identity(journal_dir: Path, ident: dict) -> None:
     """Write the study's fingerprint into its journal folder, whole (see :func:`check_identity`)."""
     journal_dir.mkdir(parents=True, exist_ok=True)
-    tmp = journal_dir / (IDENTITY + ".part")
-    tmp.write_text(json.dumps(ident, indent=1, default=str))
-    os.replace(tmp, journal_dir / IDENTITY)
+    with replaced_whole(journal_dir / IDENTITY) as tmp:
+        tmp.write_text(json.dumps(ident, indent=1, default=str))
 
 
 def check_identity(journal_dir: Path, ident: dict) -> None:
@@ -186,7 +183,8 @@ def check_identity(journal_dir: Path, ident: dict) -> None:
             diffs.append(f"{k}: {_show(old_vals.get(k))} -> {_show(new_vals.get(k))}")
     what = "; ".join(diffs[:4]) + (f"; and {len(diffs) - 4} more" if len(diffs) > 4 else "")
     if not what:
-        what = "its " + ", ".join(changed) + " changed"
+        what = ("its " + ", ".join(changed) + " changed") if changed else \
+            "its fingerprint changed, though no part it records did (a journal of another toolkit version)"
     raise InputError(f"cannot resume: the journal in {journal_dir} was written by another version of this study "
                      f"({what}); run without --resume to start again")
 

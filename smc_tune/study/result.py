@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..errors import InputError, format_validation_error
+from ..errors import InputError, format_validation_error, replaced_whole
 from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig
@@ -442,9 +441,8 @@ class StudyResult(_Record):
     def write(self, folder) -> Path:
         """Write ``summary.json`` into ``folder`` whole (a temporary file renamed into place)."""
         path = Path(folder) / "summary.json"
-        tmp = path.with_name(path.name + ".part")
-        tmp.write_text(self.model_dump_json(indent=1, by_alias=True))  # (NaN and inf written as null)
-        os.replace(tmp, path)
+        with replaced_whole(path) as tmp:
+            tmp.write_text(self.model_dump_json(indent=1, by_alias=True))  # (NaN and inf written as null)
         return path
 
 

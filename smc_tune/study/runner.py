@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
-import os
 import re
 import sys
 import time
@@ -24,7 +23,7 @@ import numpy as np
 
 from .. import errors
 from .._version import __version__
-from ..errors import InputError, Interrupted
+from ..errors import InputError, Interrupted, replaced_whole
 from ..model.controller import GAIN_NAMES, Gains
 from ..model.plant import load_profile
 from ..pool import shutdown_workers
@@ -547,7 +546,7 @@ def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict) -> dict:
     analyses: ``{"sweeps": {name: (values, feasible)}, "traces": [...], "bounds": {...}, "sensitivity"}``."""
     tasks = {**_held_out_tasks(run, base, chosen), **_sweep_tasks(run, chosen["best"]),
              **_analysis_tasks(run, base, chosen, own)}
-    got = run.parallel("held_out_and_analyses", tasks)
+    got = _interruptible(run, "held_out_and_analyses", tasks)
     rows = {r.name: r for r in chosen["combinations"] + chosen["optimizers"]}
     intervals: dict = {}  # row -> set -> part -> intervals
     for key, res in got.items():
@@ -596,14 +595,12 @@ def _write_sweeps(run: Run, sweeps: dict, best) -> dict:
         X, vals, feas = sweeps[sw.name]
         path = run.out / "sweeps" / f"{sw.name}.csv"
         path.parent.mkdir(parents=True, exist_ok=True)
-        part = path.with_name(path.name + ".part")
-        with part.open("w", newline="") as fh:
+        with replaced_whole(path) as part, part.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(list(GAIN_NAMES) + ["objective", "feasible", "root_condition"])
             for xrow, v, f in zip(X, vals, feas):
                 root = bool(xrow[0] ** 2 > 4 * xrow[2] * xrow[1])
                 w.writerow([f"{q:.10g}" for q in xrow] + [f"{v:.10g}", int(f), int(root)])
-        os.replace(part, path)
         rule = best.rule if (best is not None and sw.rule == "best") else {}
         out[sw.name] = {"file": str(path.relative_to(run.out)), "params": list(sw.params), "points": len(X),
                         "kind": sw.kind, "log": sw.log, "rule": rule, "rule_of": best.name if rule else "literal"}
@@ -622,11 +619,10 @@ def _write_traces(run: Run, traces: list) -> dict | None:
     for (s, label, _), res in traces:
         for name, cols in res["traces"].items():
             fn = f"{_safe(name)}__{_safe(res['scenario'])}.csv"
-            with (tdir / (fn + ".part")).open("w", newline="") as fh:
+            with replaced_whole(tdir / fn) as part, part.open("w", newline="") as fh:
                 csv.writer(fh).writerow(T.TRACE_COLUMNS)
                 rows = np.column_stack([np.asarray(cols[k], dtype=float) for k in T.TRACE_COLUMNS]).tolist()
                 fh.write("".join(row_fmt % tuple(r) for r in rows))  # (csv's own rows, 3x faster)
-            os.replace(tdir / (fn + ".part"), tdir / fn)
             files.append({"row": name, "case": res["scenario"], "set": s, "part": label, "file": fn})
     return {"dir": "traces", "columns": list(T.TRACE_COLUMNS), "files": files}
 
