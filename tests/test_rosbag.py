@@ -415,3 +415,17 @@ def test_a_damaged_recording_is_refused_and_no_profile_is_written(tmp_path, caps
     assert main(["calibrate", str(bag), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err and not out.exists()
+
+
+def test_each_calibration_stage_keeps_to_its_time_budget_and_says_when_it_cut_the_bootstrap(bags):
+    """A budget of zero: every stage stops its bootstrap at the ten resamples an interval needs, the point
+    estimates are those of the full calibration, and the profile's fit block says which stages were cut."""
+    rec = read_bag(bags["moving"][0], truth_topic="/ground_truth")
+    full = calibrate(rec, BASE, n_boot=60)
+    cut = calibrate(rec, BASE, n_boot=60, budget=0.0)
+    for k, e in full.estimates.items():
+        if e.determined:
+            assert cut.estimates[k].value == e.value, k
+    assert "bootstrap_cut" not in full.fit
+    assert set(cut.fit["bootstrap_cut"]) >= {"timing", "actuation", "wheels"}
+    assert all(v.startswith("10 of 60 resamples") for v in cut.fit["bootstrap_cut"].values())

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -118,16 +119,32 @@ def _segments(t, n_seg_min: int = 2):
     return seg
 
 
+#: Seconds each stage of a calibration (timing, actuation, wheels, noise) may spend on its bootstrap: a long
+#: recording gets fewer resamples (said in the profile's ``calibration.fit``), never a hang.
+STAGE_SECONDS = 60.0
+_stage = {"deadline": math.inf, "cut": []}
+
+
+def _draws(n: int):
+    """``range(n)``, cut short when the stage's time budget runs out (the cut is recorded)."""
+    for i in range(n):
+        if i >= 10 and time.monotonic() > _stage["deadline"]:  # (ten at least: an interval needs some)
+            _stage["cut"].append(i)
+            return
+        yield i
+
+
 def _boot(seg, stat, n_boot: int, rng):
     """Percentile interval of ``stat(weights)`` over bootstrap resamples of the segments."""
     ids = np.unique(seg)
     vals = []
-    for _ in range(n_boot):
+    for _ in _draws(n_boot):
         pick = rng.choice(ids, size=len(ids), replace=True)
         wts = np.bincount(pick, minlength=ids.max() + 1).astype(float)[seg]
         vals.append(stat(wts))
+    drawn = len(vals)
     vals = np.array([v for v in vals if v is not None and np.isfinite(v)])
-    if len(vals) < max(10, n_boot // 2):
+    if len(vals) < max(10, drawn // 2):
         return None, None
     return float(np.quantile(vals, 0.025)), float(np.quantile(vals, 0.975))
 
@@ -234,7 +251,7 @@ def fit_actuation(rec: Recording, base: PlantConfig, robot: RobotConfig, n_boot:
     best_sse = min(best_sse, float(grid[a, b].sum()))
     sse[(lim, q)] = (L, tau, best_sse)
     lat_b, tau_b = [], []
-    for _ in range(n_boot):
+    for _ in _draws(n_boot):
         wts = np.bincount(rng.integers(0, n_seg, n_seg), minlength=n_seg).astype(float)
         a, b = np.unravel_index(np.argmin(grid @ wts), grid.shape[:2])
         lat_b.append(Lg[a] * DT_FIT)
@@ -356,7 +373,7 @@ def fit_wheels(rec: Recording, robot: RobotConfig, n_boot: int, rng):
     den = 0.25 * (Ri ** 2 + Li ** 2)
     boots = {k: [] for k in names}
     ids = np.unique(seg)
-    for _ in range(n_boot):
+    for _ in _draws(n_boot):
         wts = np.bincount(rng.choice(ids, len(ids)), minlength=ids.max() + 1).astype(float)[seg]
         r = scales(wts)
         if r is None:
@@ -365,7 +382,7 @@ def fit_wheels(rec: Recording, robot: RobotConfig, n_boot: int, rng):
         boots["wheel_scale_left"].append(r[1])
         boots["track_scale"].append(r[2])
     idi = np.unique(segi)
-    for _ in range(n_boot):
+    for _ in _draws(n_boot):
         wi = np.bincount(rng.choice(idi, len(idi)), minlength=idi.max() + 1).astype(float)[segi]
         boots["slip_sigma"].append(math.sqrt(np.sum(wi * e2) / np.sum(wi * den)))
     slip2 = float(np.sum(e2) / np.sum(den))
@@ -490,7 +507,7 @@ def fit_noise(rec: Recording, n_boot, rng):
     dev, dof = np.concatenate(devs), np.concatenate(dofs)
     sigma = math.sqrt(dev.sum() / dof.sum())
     boots = []
-    for _ in range(n_boot):
+    for _ in _draws(n_boot):
         i = rng.integers(0, len(dev), len(dev))
         boots.append(math.sqrt(dev[i].sum() / dof[i].sum()))
     lo, hi = np.quantile(boots, [0.025, 0.975])
@@ -502,18 +519,35 @@ def fit_noise(rec: Recording, n_boot, rng):
 # ---------------------------------------------------------------------------
 
 def calibrate(rec: Recording, base: PlantConfig, robot: RobotConfig | None = None, *, n_boot: int = 200,
-              seed: int = 0) -> Calibration:
-    """Fit the plant of a recording; fields it cannot determine keep ``base``'s values."""
+              seed: int = 0, budget: float = STAGE_SECONDS) -> Calibration:
+    """Fit the plant of a recording; fields it cannot determine keep ``base``'s values.  Each stage's bootstrap
+    stops at ``budget`` seconds (the intervals then come from fewer resamples, said in ``fit``)."""
     robot = robot or RobotConfig()
     rng = np.random.default_rng(seed)
     cal = Calibration(base=base, bag={"path": rec.path, "sha256": rec.sha256, "storage": rec.storage,
                                       "duration": round(rec.duration, 3), "topics": rec.names})
-    cal.estimates.update(fit_timing(rec, n_boot, rng))
-    for fn in (lambda: fit_actuation(rec, base, robot, n_boot, rng), lambda: fit_wheels(rec, robot, n_boot, rng),
-               lambda: fit_noise(rec, n_boot, rng)):
-        est, figs = fn()
-        cal.estimates.update(est)
-        cal.fit.update(figs)
+    def stage(name):
+        _stage["deadline"], _stage["cut"] = time.monotonic() + budget, []
+        return name
+
+    try:
+        stage("timing")
+        cal.estimates.update(fit_timing(rec, n_boot, rng))
+        cuts = {"timing": list(_stage["cut"])}
+        for name, fn in (("actuation", lambda: fit_actuation(rec, base, robot, n_boot, rng)),
+                         ("wheels", lambda: fit_wheels(rec, robot, n_boot, rng)),
+                         ("noise", lambda: fit_noise(rec, n_boot, rng))):
+            stage(name)
+            est, figs = fn()
+            cal.estimates.update(est)
+            cal.fit.update(figs)
+            cuts[name] = list(_stage["cut"])
+    finally:
+        _stage["deadline"] = math.inf
+    short = {k: min(v) for k, v in cuts.items() if v}
+    if short:
+        cal.fit["bootstrap_cut"] = {k: f"{v} of {n_boot} resamples: the stage's {budget:g} s budget ran out"
+                                    for k, v in short.items()}
     if cal.estimates.get("wheel_scale_left", Estimate(None, determined=False)).determined:
         for k in ("slip_left", "slip_right"):
             cal.estimates[k] = Estimate(0.0, note="folded into the wheel scales (the two cannot be told apart)")
