@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: b3a6d4a06bdd211c21cd7b911a1fc3164afc640cd7c182b96a645c4738aa70cb
 # toolkit_version: 0.1.0
-# date: 2026-12-18T00:16:28+00:00
+# date: 2026-12-18T02:04:58+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
@@ -46,3 +46,6 @@
       x: [0.5, 0.0, 0.5, 0.1, 0.0]
       y: [0.5, 0.0, 0.5, 0.1, -1.5707963267948966]
       start: [0.0, 0.0, 0.0]
+    lidar:
+      offset_x: -0.032
+      range_min: 0.12

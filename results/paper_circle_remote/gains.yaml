@@ -3,7 +3,7 @@
 # study: paper_circle_remote
 # study_file_sha256: 99cc9a408831963993688383a776ee89bece70fd3d672d6100640866df209871
 # toolkit_version: 0.1.0
-# date: 2026-12-18T00:16:29+00:00
+# date: 2026-12-18T02:05:56+00:00
 # plant_profile: burger_remote
 # result: cma-es
 # method: cma-es
@@ -46,3 +46,6 @@
       x: [0.5, 0.0, 0.5, 0.1, 0.0]
       y: [0.5, 0.0, 0.5, 0.1, -1.5707963267948966]
       start: [0.0, 0.0, 0.0]
+    lidar:
+      offset_x: -0.032
+      range_min: 0.12
