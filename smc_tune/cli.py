@@ -15,24 +15,39 @@ from pathlib import Path
 
 import numpy as np
 
+from ._version import __version__
 from .errors import InputError, Interrupted
 
 __all__ = ["main"]
 
-COMMANDS = ("simulate", "scenarios", "profiles", "study", "validate", "report", "export", "check", "calibrate",
-            "record", "compare")
+COMMANDS = ("simulate", "scenarios", "profiles", "schema", "study", "validate", "report", "export", "check",
+            "calibrate", "record", "compare")
 
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="smc-tune",
         description="Tune the sliding-mode controller of a TurtleBot3 Burger in simulation.",
-        epilog="'smc-tune STUDY.yaml' is short for 'smc-tune study STUDY.yaml'.",
+        epilog="'smc-tune STUDY.yaml' is short for 'smc-tune study STUDY.yaml'.\n\n"
+               "example:\n  smc-tune studies/paper_circle.yaml && smc-tune export results/paper_circle\n\n"
+               "exit codes:\n  0    done (check: the controller holds)\n"
+               "  1    check: the controller does not hold; an internal error (a traceback: please report it)\n"
+               "  2    bad input: one message naming what is wrong, nothing written\n"
+               "  130  interrupted (Ctrl-C): a study keeps its journal, continue with --resume\n"
+               "  143  terminated (SIGTERM): as 130",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
-    sp = sub.add_parser("simulate", help="simulate one gain vector on one scenario and print metrics",
-                        description="Simulate gains on a scenario and print the metrics.")
+    def add(name, help, description=None, example=""):
+        return sub.add_parser(name, help=help, description=description or help, epilog="example:\n" + example,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    sp = add("simulate", "simulate one gain vector on one scenario and print metrics",
+             "Simulate gains on a scenario (or a family) and print the metrics.",
+             "  smc-tune simulate --gains-file results/paper_circle/gains.yaml --scenario figure_eight\n"
+             "  smc-tune simulate --gains 1,0.5,1e-6,0.01 --family results/paper_circle --n 200")
     sp.add_argument("--scenario", default="paper_circle", help="shipped scenario name or YAML path")
     sp.add_argument("--gains", default=None,
                     help="lambda_p,lambda_i,lambda_d,k (default: the paper's baseline)")
@@ -45,59 +60,73 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
     sp.add_argument("--profile", default="burger",
                     help="plant profile: a shipped name (burger, burger_remote, burger_lds02, ideal) or a YAML path "
-                         "(default burger)")
+                         "(default burger, as smc_tune.simulate in Python)")
     sp.add_argument("--seed", type=_seed, default=0,
                     help="seed of the random effects (noise, slip, jitter) and of the family's members")
-    sp.add_argument("--engine", choices=("auto", "numpy", "casadi"), default="auto")
-    sp.add_argument("--footprint", choices=("rect", "circle"), default=None)
+    sp.add_argument("--engine", choices=("auto", "numpy", "casadi"), default="auto",
+                    help="the compiled lane kernel (casadi, what auto takes) or the numpy reference; they agree "
+                         "to the last bit")
+    sp.add_argument("--footprint", choices=("rect", "circle"), default=None,
+                    help="the robot's footprint for contacts (default: the study's, a rectangle)")
     sp.add_argument("--json", action="store_true", help="print one JSON object of metrics")
 
-    sub.add_parser("scenarios", help="list the shipped scenarios")
-    sub.add_parser("profiles", help="list the shipped plant profiles")
+    add("scenarios", "list the shipped scenarios", example="  smc-tune scenarios")
+    add("profiles", "list the shipped plant profiles", example="  smc-tune profiles")
+    s = add("schema", "print the JSON Schema of a study, scenario or profile file (for an editor)",
+            "Print the JSON Schema of a file kind: an editor (VS Code's YAML extension) then validates and "
+            "completes the file (shipped files name it on their first line: # yaml-language-server: $schema=...).",
+            "  smc-tune schema study > study.schema.json")
+    s.add_argument("kind", choices=("study", "scenario", "profile"), help="which file kind")
 
-    s = sub.add_parser("study", help="run a study (also: smc-tune STUDY.yaml)",
-                       description="Run a study file and write results/<name>/.")
+    s = add("study", "run a study (also: smc-tune STUDY.yaml)", "Run a study file and write results/<name>/.",
+            "  smc-tune studies/paper_circle.yaml\n  smc-tune studies/paper_circle.yaml --resume")
     s.add_argument("study", help="study YAML file")
     s.add_argument("--resume", action="store_true", help="continue from the journal of an interrupted run")
     s.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     s.add_argument("--out", default=None, help="results folder (default: results/<study name>)")
-    s = sub.add_parser("report", help="write report.md and report.html of a results folder",
-                       description="Write report.md, report.html and figures from results/<study>/.")
+    s = add("report", "write report.md and report.html of a results folder",
+            "Write report.md, report.html and figures from results/<study>/.",
+            "  smc-tune report results/paper_circle")
     s.add_argument("results", help="a study's results folder")
-    s = sub.add_parser("export", help="export tuned gains for deployment",
-                       description="Export a study's tuned gains as a ROS 2 parameter file or JSON.")
+    s = add("export", "export tuned gains for deployment",
+            "Export a study's tuned gains as a ROS 2 parameter file or JSON.",
+            "  smc-tune export results/paper_circle\n  smc-tune export results/paper_circle --pick 2 --out pick2.yaml")
     s.add_argument("results", help="a study's results folder")
     s.add_argument("--optimizer", default=None, help="which result (default: the best feasible)")
     s.add_argument("--pick", type=int, default=None, metavar="N",
                    help="export point N of the report's trade-off table instead (it must pass the gate too)")
-    s.add_argument("--format", choices=("ros2", "json"), default="ros2")
+    s.add_argument("--format", choices=("ros2", "json"), default="ros2",
+                   help="a ROS 2 parameter file (--params-file, the default) or JSON")
     s.add_argument("--node", default="/**", type=_node_name,
                    help="ROS 2 node name the parameters are for (default /**: any node, whatever its name)")
     s.add_argument("--out", default=None, help="output file (default: results/<study>/gains.yaml|json)")
     s.add_argument("--force", action="store_true",
                    help="export a result that fails the study's validation set (marked so in the file)")
-    s = sub.add_parser("check", help="re-check an exported controller on a fresh held-out family",
-                       description="Simulate the exported controller of a study on fresh members of its "
-                                   "held-out family and say whether it holds (exit 0) or not (exit 1).")
+    s = add("check", "re-check an exported controller on a fresh held-out family",
+            "Simulate the exported controller of a study on fresh members of its held-out family and say "
+            "whether it holds (exit 0) or not (exit 1).",
+            "  smc-tune check results/paper_circle --n 200")
     s.add_argument("results", help="a study's results folder")
     s.add_argument("--n", type=int, default=200, help="fresh members (default 200)")
     s.add_argument("--seed", type=_seed, default=None, help="seed of the fresh set (default: one the study never used)")
     s.add_argument("--gains-file", default=None, help="gains file to check (default: results/<study>/gains.yaml)")
     s.add_argument("--family", default=None, help="which of the study's families (default: its held-out one)")
-    s = sub.add_parser("calibrate", help="fit a plant profile to a ROS 2 recording (rosbag2)",
-                       description="Fit the plant parameters a rosbag2 recording of the robot determines "
-                                   "(command latency, wheel lag, limits, truncation, wheel and track scales, "
-                                   "slip, odometry and scan timing, range noise) and write a profile.")
+    s = add("calibrate", "fit a plant profile to a ROS 2 recording (rosbag2)",
+            "Fit the plant parameters a rosbag2 recording of the robot determines (command latency, wheel lag, "
+            "limits, truncation, wheel and track scales, slip, odometry and scan timing, range noise) and write "
+            "a profile.",
+            "  smc-tune calibrate calib_run --out profiles/myrobot.yaml --truth-topic /mocap/burger/pose")
     s.add_argument("bag", help="the bag folder (sqlite3 or MCAP storage)")
     s.add_argument("--out", required=True, help="profile file to write, e.g. profiles/myrobot.yaml")
     s.add_argument("--base", default="burger", help="profile whose values the bag cannot determine (default burger)")
     _topic_args(s)
     s.add_argument("--boot", type=int, default=200, help="bootstrap resamples for the intervals (default 200)")
     s.add_argument("--seed", type=_seed, default=0, help="seed of the bootstrap")
-    s = sub.add_parser("record", help="write simulated runs as ROS 2 recordings (rosbag2)",
-                       description="Simulate a controller and write the run as a rosbag2 folder with the "
-                                   "robot's topics (/cmd_vel, /odom, /tf, /scan), the ground truth, the "
-                                   "reference (nav_msgs/Path) and the obstacles (MarkerArray).")
+    s = add("record", "write simulated runs as ROS 2 recordings (rosbag2)",
+            "Simulate a controller and write the run as a rosbag2 folder with the robot's topics (/cmd_vel, "
+            "/odom, /tf, /scan), the ground truth, the reference (nav_msgs/Path) and the obstacles (MarkerArray).",
+            "  smc-tune record --gains-file results/paper_circle/gains.yaml --scenario paper_circle --out run1\n"
+            "  ros2 bag play run1 --clock   # with use_sim_time in RViz")
     s.add_argument("results", nargs="?", default=None,
                    help="a study's results folder: one bag per row of its summary, on a held-out case")
     s.add_argument("--out", required=True, help="bag folder to write (with a results folder: a folder of bags)")
@@ -108,17 +137,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="with a results folder: which member of its test family (default 0)")
     s.add_argument("--profile", default="burger", help="plant profile name or file (default burger)")
     s.add_argument("--seed", type=_seed, default=0, help="seed of the plant's random draws")
-    s.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    s.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
+                   help="the bag's storage: MCAP (the default of Jazzy, Foxglove) or sqlite3 (Humble's default)")
     s.add_argument("--bag-version", type=int, choices=(8, 9), default=8,
                    help="rosbag2 metadata version: 8 (default) plays on Humble and later, 9 on Jazzy and later")
     s.add_argument("--start", default="0",
                    help="when the bag's clock starts: 'now' (wall-clock stamps: RViz and Foxglove without "
                         "--clock) or seconds since 1970 (default 0: the run's own clock; play it with "
                         "ros2 bag play --clock and use_sim_time)")
-    s = sub.add_parser("compare", help="how well a profile predicts a recording",
-                       description="Replay a recording's commands through a profile's plant (open loop) and, "
-                                   "with --gains-file and --scenario, the controller in the loop from the "
-                                   "recorded start; report and plot the prediction error of the pose.")
+    s = add("compare", "how well a profile predicts a recording",
+            "Replay a recording's commands through a profile's plant (open loop) and, with --gains-file and "
+            "--scenario, the controller in the loop from the recorded start; report and plot the prediction "
+            "error of the pose.",
+            "  smc-tune compare calib_run --profile profiles/myrobot.yaml --truth-topic /mocap/burger/pose")
     s.add_argument("bag", help="the bag folder")
     s.add_argument("--profile", required=True, help="plant profile name or file (e.g. a calibrated one)")
     s.add_argument("--gains-file", default=None, help="the controller of a closed-loop recording")
@@ -127,8 +158,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="folder for report.md, compare.png, compare.json "
                                                "(default: compare-<bag name>)")
     _topic_args(s)
-    s = sub.add_parser("validate", help="check a study file without running it",
-                       description="Validate a study file; nothing is written.")
+    s = add("validate", "check a study file without running it",
+            "Validate a study file with the checks a run makes; nothing is written.",
+            "  smc-tune validate studies/paper_circle.yaml")
     s.add_argument("study", help="study YAML file")
 
     return ap
@@ -257,6 +289,13 @@ def _cmd_scenarios(a) -> int:
     return 0
 
 
+def _cmd_schema(a) -> int:
+    from .schemas import schema_text
+
+    sys.stdout.write(schema_text(a.kind))
+    return 0
+
+
 def _cmd_profiles(a) -> int:
     from .model.plant import list_profiles, read_profile
 
@@ -306,7 +345,11 @@ def _cmd_calibrate(a) -> int:
         raise InputError(f"--out {out}: a profile file ends in .yaml")
     base = load_profile(a.base)
     rec = _read_bag(a)
-    cal = calibrate(rec, base, n_boot=a.boot, seed=a.seed)
+    from tqdm import tqdm
+
+    with tqdm(total=4, desc=f"calibrate {Path(a.bag).name}", unit=" stages", file=sys.stderr, leave=False) as bar:
+        cal = calibrate(rec, base, n_boot=a.boot, seed=a.seed,
+                        progress=lambda stage: (bar.set_postfix_str(stage), bar.update(1)))
     path = write_profile(cal, out, lidar=load_lidar(a.base))
     print(f"{a.bag}: {rec.duration:.1f} s, {len(rec.cmd['t'])} commands, {len(rec.odom['t'])} odometry messages"
           + (f", {len(rec.scan['t'])} scans" if rec.scan is not None else "")
@@ -405,10 +448,11 @@ def _record_results(a) -> int:
     out = Path(a.out)
     if out.exists():
         raise InputError(f"{out} exists already: bags are never overwritten (remove it or choose another --out)")
+    from tqdm import tqdm
+
     done = []
-    for row in result.rows():
-        if row is result.baseline_ideal:
-            continue  # (the baseline on the ideal plant is the baseline's gains on another plant)
+    rows = [r for r in result.rows() if r is not result.baseline_ideal]  # (the ideal one: the baseline elsewhere)
+    for row in tqdm(rows, desc=f"record {len(rows)} bags", unit=" bags", file=sys.stderr, leave=False):
         cfg = SimConfig(robot=result.config.robot_config(), lidar=result.config.lidar_config(), plant=case.plant,
                         controller=with_rule(base, row.rule or {}))
         safe = re.sub(r"[^A-Za-z0-9._-]+", "_", row.name).strip("_")
@@ -455,7 +499,8 @@ def _cmd_export(a) -> int:
 def _cmd_check(a) -> int:
     from .results.check import check_result
 
-    res, spec = check_result(a.results, n=a.n, seed=a.seed, gains_file=a.gains_file, family=a.family)
+    res, spec = check_result(a.results, n=a.n, seed=a.seed, gains_file=a.gains_file, family=a.family,
+                             quiet=False)
     print(res.text(spec.min_clearance, spec.clearance_quantile))
     return 0 if res.holds else 1
 
@@ -485,6 +530,7 @@ def main(argv=None) -> int:
         ap.print_help()
         return 2
     handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "profiles": _cmd_profiles,
+               "schema": _cmd_schema,
                "study": _cmd_study,
                "validate": _cmd_validate, "report": _cmd_report, "export": _cmd_export,
                "check": _cmd_check, "calibrate": _cmd_calibrate, "record": _cmd_record,

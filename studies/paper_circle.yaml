@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../smc_tune/schemas/study.json
 # The paper's experiment (section 4 of Riera et al. 2024), tuned so that it holds on the robot and tracks at
 # least as well as the paper's gains where there is no obstacle: over a family of layouts around the paper's
 # circle and boxes, on the realistic `burger` plant (smc_tune/model/profiles/burger.yaml: 100 Hz physics,

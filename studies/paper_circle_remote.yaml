@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../smc_tune/schemas/study.json
 # The paper study (studies/paper_circle.yaml) for the TurtleBot3 e-manual's standard set-up: the controller on a
 # remote PC over Wi-Fi, so that every command and every scan crosses the wireless link.  The same family, sets,
 # objective and searches, on the burger_remote profile (smc_tune/model/profiles/burger_remote.yaml: the burger

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../smc_tune/schemas/study.json
 # A landscape study: the paper's scenarios on a 90 x 90 grid of (lambda_p, lambda_i), the other gains at the
 # paper's values, plus a Latin-hypercube sample over all four gains.  Used by `python -m smc_tune.bench study`
 # to measure the parallel speed-up of sweeps.

@@ -166,21 +166,21 @@ def test_sector_width_is_a_setting():
 
 
 def test_rule_parameters_can_vary_per_rollout():
-    from smc_tune.sim import simulate
+    from smc_tune.sim import SimConfig, simulate
 
     G = np.tile([1.0, 0.5, 1e-6, 0.01], (2, 1))
-    r = simulate(G, ["paper_circle"], overrides={"r_o": [0.15, 0.3]})
+    r = simulate(G, ["paper_circle"], overrides={"r_o": [0.15, 0.3]}, config=SimConfig())
     assert r.metrics["collided"][0, 0] == 1.0   # the literal rule: contact with box 1
     assert r.metrics["collided"][1, 0] == 0.0   # R_o = 0.3 m clears both boxes
     assert r.metrics["min_clearance"][1, 0] > 0
     from smc_tune.errors import InputError
     with pytest.raises(InputError, match="unknown tunable"):
-        simulate(G, ["paper_circle"], overrides={"colour": [1, 2]})
+        simulate(G, ["paper_circle"], overrides={"colour": [1, 2]}, config=SimConfig())
 
 
 def test_tuned_rule_keeps_a_positive_clearance_from_both_boxes():
     # Tuning the rule beside the gains (CMA-ES, a small budget) gives a collision-free paper run.
-    from smc_tune.sim import simulate
+    from smc_tune.sim import SimConfig, simulate
     from smc_tune.tuning.objective import CostSpec, Objective
     from smc_tune.tuning.optimize import minimize
     from smc_tune.tuning.space import SearchSpace
@@ -193,7 +193,7 @@ def test_tuned_rule_keeps_a_positive_clearance_from_both_boxes():
     assert res.feasible
     x = res.x
     r = simulate([[x["lambda_p"], x["lambda_i"], x["lambda_d"], x["k"]]], ["paper_circle"],
-                 overrides={"r_o": [x["r_o"]], "w_avoid": [x["w_avoid"]]}, engine="numpy", traces=True)
+                 overrides={"r_o": [x["r_o"]], "w_avoid": [x["w_avoid"]]}, engine="numpy", traces=True, config=SimConfig())
     assert r.metrics["collided"][0, 0] == 0.0
     # Both boxes: the clearance to each, from the traces of the footprint.
     from smc_tune.model.scenario import load_scenario

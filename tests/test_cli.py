@@ -88,3 +88,37 @@ def test_the_study_bench_times_both_settings_and_finds_the_same_results(tmp_path
     assert row["speedup"] == pytest.approx(row["wall_1"] / row["wall_2"]) == row["pair_speedups"][0]
     assert "identical results for n_jobs 1 and 2: True" in text.getvalue()
     assert ("new smc-tune process" in text.getvalue()) is cold
+
+
+def test_every_command_explains_itself_with_an_example_and_the_main_help_gives_the_exit_codes(capsys):
+    from smc_tune import __version__
+    from smc_tune.cli import COMMANDS, _parser
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"smc-tune {__version__}"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    top = capsys.readouterr().out
+    assert all(f"  {c}" in top for c in ("0 ", "1 ", "2 ", "130", "143")) and "exit codes" in top
+    ap = _parser()
+    sub = next(a for a in ap._actions if a.dest == "command")
+    assert set(sub.choices) == set(COMMANDS)
+    for name, p in sub.choices.items():
+        with pytest.raises(SystemExit):
+            main([name, "--help"])
+        text = capsys.readouterr().out
+        assert "example:\n  smc-tune" in text, name
+        for act in p._actions:  # every option says what it is
+            if act.option_strings and act.dest != "help":
+                assert act.help, f"{name} {act.option_strings[0]} has no help"
+
+
+def test_a_notebook_and_the_command_line_give_the_same_number(capsys):
+    """The same call in Python and on the command line: the same default plant (burger), the same ISE."""
+    from smc_tune.sim import DEFAULT_PROFILE, simulate
+
+    assert main(["simulate", "--scenario", "paper_circle_free", "--gains", "1,0.5,1e-6,0.01", "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    api = simulate([[1.0, 0.5, 1e-6, 0.01]], ["paper_circle_free"]).row()
+    assert DEFAULT_PROFILE == "burger" and api["ise"] == cli["ise"]

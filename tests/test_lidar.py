@@ -118,9 +118,9 @@ def test_obstacle_behind_is_not_seen_in_the_front_sector():
 
 
 def test_avoidance_switches_on_exactly_when_the_box_enters_r_o():
-    from smc_tune.sim import simulate
+    from smc_tune.sim import SimConfig, simulate
 
-    res = simulate([[1.0, 0.5, 1e-6, 0.01]], ["line_obstacle"], engine="numpy", traces=True)
+    res = simulate([[1.0, 0.5, 1e-6, 0.01]], ["line_obstacle"], engine="numpy", traces=True, config=SimConfig())
     tr = {k: v[0, 0] for k, v in res.traces.items()}
     mode, d = tr["mode"], tr["d_near"]
     k_on = int(np.flatnonzero(mode > 0.5)[0])

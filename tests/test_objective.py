@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from smc_tune.model.controller import Gains
-from smc_tune.sim import simulate
+from smc_tune.sim import SimConfig, simulate
 from smc_tune.tuning.objective import CostSpec, Objective, aggregate
 from smc_tune.tuning.space import SearchSpace
 
@@ -23,7 +23,7 @@ def test_objective_is_the_simulators_ise_with_weights():
     spec = CostSpec(weights={"effort": 0.5, "chattering": 0.1})
     obj = Objective(sp, ["paper_circle_free", "point_regulation"], spec=spec)
     ev = obj.evaluate_x([g.as_array()])
-    m = simulate([g], ["paper_circle_free", "point_regulation"]).metrics
+    m = simulate([g], ["paper_circle_free", "point_regulation"], config=SimConfig()).metrics
     expected = np.mean(m["ise"] + 0.5 * m["effort"] + 0.1 * m["chattering"])
     assert ev.value[0] == pytest.approx(expected, rel=1e-12)
     assert ev.feasible[0] and ev.reason[0] == ""
@@ -79,7 +79,7 @@ def test_tracking_and_smoothness_ratios_are_judged_on_the_free_cases_against_the
     cases = ["paper_circle_free", "figure_eight", "paper_circle"]  # the third has obstacles: not compared
     paper = np.array([1.0, 0.5, 1e-6, 0.01])
     slow = np.array([0.3, 0.05, 1e-6, 0.001])  # barely steers: tracks far worse
-    m = simulate([paper, slow], cases).metrics
+    m = simulate([paper, slow], cases, config=SimConfig()).metrics
     dur = np.array([90.0, 126.0, 90.0])  # (the scenarios' durations [s])
     want_track = m["ise"][1, :2] / m["ise"][0, :2]
     assert (want_track > 1.5).all()

@@ -43,3 +43,33 @@ def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
                           text=True)
     assert proc.returncode == 0 and (out / "report.md").exists()
     assert json.loads((out / "summary.json").read_text())["study"] == "rep"
+
+
+WARN = {"name": "warn", "seed": 1, "n_jobs": 2, "config": {"profile": "ideal"},
+        "sets": {"train": {"scenarios": ["point_regulation", "line_obstacle"]},
+                 "test": {"scenarios": ["paper_circle_free", "paper_circle"]}},
+        "search": {"rule": {"r_o": [0.12, 0.4]}},
+        "optimizers": [{"method": "cma-es", "budget": 24, "options": {"popsize": 6}, "tune_rule": True},
+                       {"method": "nelder-mead", "budget": 12}],
+        "sweeps": [{"name": "g", "kind": "grid", "params": {"lambda_p": [0.5, 2]}, "n": 3}],
+        "analysis": {"bound": False, "sensitivity": False, "own_budget": 12}}
+
+
+def test_a_small_study_and_its_report_raise_no_warning_and_the_html_fits_any_screen(tmp_path):
+    """Warnings turned into errors (in the main process and, through the environment, in the workers): a small
+    study with its report and figures passes, and prints nothing; the HTML declares its language and viewport,
+    every table scrolls inside its box, and print CSS sizes it to A4."""
+    import os
+    import re
+
+    p = tmp_path / "warn.yaml"
+    p.write_text(yaml.safe_dump(WARN))
+    out = tmp_path / "res"
+    proc = subprocess.run([sys.executable, "-W", "error", "-m", "smc_tune.cli", str(p), "--quiet", "--out", str(out)],
+                          capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "error"})
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr[-2000:]
+    page = (out / "report.html").read_text()
+    assert "<html lang='en'>" in page and "name='viewport'" in page and "@page{size:A4" in page
+    tables = page.count("<table>")
+    assert tables >= 3 and page.count("<div class='scroll'><table>") == tables
+    assert re.search(r"@media print\{[^}]*\}", page)

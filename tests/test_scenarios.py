@@ -5,7 +5,7 @@ import pytest
 
 from smc_tune.errors import InputError
 from smc_tune.model.scenario import list_scenarios, load_scenario, scenario_from_dict
-from smc_tune.sim import simulate
+from smc_tune.sim import SimConfig, simulate
 from smc_tune.tuning.baseline import paper_gains
 
 
@@ -60,7 +60,7 @@ def test_random_obstacles_come_from_the_seed():
 @pytest.fixture(scope="module")
 def paper_run():
     # The paper's reading: the ideal plant (the default of SimConfig).
-    return simulate([paper_gains()], ["paper_circle", "paper_circle_free"], traces=True)
+    return simulate([paper_gains()], ["paper_circle", "paper_circle_free"], traces=True, config=SimConfig())
 
 
 def test_paper_obstacles_are_met_when_the_paper_says(paper_run):
@@ -114,7 +114,7 @@ def test_every_shipped_scenario_starts_off_its_reference_and_tests_the_law(name)
     a = 0.1
     e0 = math.hypot(hd[0] - (sc.start.x + a * math.cos(sc.start.psi)), hd[1] - (sc.start.y + a * math.sin(sc.start.psi)))
     assert e0 >= 0.25
-    m = simulate([paper_gains()], [sc]).row()
+    m = simulate([paper_gains()], [sc], config=SimConfig()).row()
     # The initial error alone, decaying at the law's rate li/lp = 0.5 1/s, costs about e0^2 / (2 * 0.5).
     assert m["collided"] == 1.0 or m["ise"] > 0.3 * e0 ** 2
 

@@ -36,10 +36,10 @@ def _short(name: str, duration: float = 12.0):
 
 def test_batch_equals_rollouts_one_by_one():
     scs = [_short("paper_circle", 25.0), _short("line_obstacle", 25.0)]  # the paper's gains touch at 20.7 s
-    batch = simulate(G, scs, engine="numpy")
+    batch = simulate(G, scs, engine="numpy", config=SimConfig())
     for b in range(len(G)):
         for m, sc in enumerate(scs):
-            one = simulate(G[b:b + 1], [sc], engine="numpy")
+            one = simulate(G[b:b + 1], [sc], engine="numpy", config=SimConfig())
             for k in METRICS:
                 np.testing.assert_allclose(batch.metrics[k][b, m], one.metrics[k][0, 0], rtol=1e-12,
                                            atol=1e-12, err_msg=k)
@@ -141,7 +141,7 @@ def test_divergence_is_flagged_and_finite():
 
 
 def test_traces_have_the_documented_shape():
-    r = simulate(G[:2], ["paper_circle", "point_regulation"], traces=True)
+    r = simulate(G[:2], ["paper_circle", "point_regulation"], traces=True, config=SimConfig())
     assert r.traces["x"].shape == (2, 2, 900)
     # point_regulation lasts 30 s: metrics stop there even though the batch ran 90 s.
     t = r.traces["t"][0, 1]
@@ -153,13 +153,13 @@ def test_bad_engine_requests_are_clear():
     from smc_tune.errors import InputError
 
     with pytest.raises(InputError, match="engine"):
-        simulate(G, ["paper_circle"], engine="gpu")
+        simulate(G, ["paper_circle"], engine="gpu", config=SimConfig())
     with pytest.raises(InputError, match="lidar"):
-        simulate(G, ["paper_circle"], lidar="sonar")
+        simulate(G, ["paper_circle"], lidar="sonar", config=SimConfig())
     with pytest.raises(InputError, match="noise"):
         simulate(G, ["paper_circle"], SimConfig(plant=BURGER), lidar="geometric")
     with pytest.raises(InputError, match="plants"):
-        simulate(G, ["paper_circle"], plants=[BURGER, BURGER])
+        simulate(G, ["paper_circle"], plants=[BURGER, BURGER], config=SimConfig())
 
 
 def test_traces_of_both_engines_agree():

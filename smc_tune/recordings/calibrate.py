@@ -519,16 +519,22 @@ def fit_noise(rec: Recording, n_boot, rng):
 # ---------------------------------------------------------------------------
 
 def calibrate(rec: Recording, base: PlantConfig, robot: RobotConfig | None = None, *, n_boot: int = 200,
-              seed: int = 0, budget: float = STAGE_SECONDS) -> Calibration:
+              seed: int = 0, budget: float = STAGE_SECONDS, progress=None) -> Calibration:
     """Fit the plant of a recording; fields it cannot determine keep ``base``'s values.  Each stage's bootstrap
-    stops at ``budget`` seconds (the intervals then come from fewer resamples, said in ``fit``)."""
+    stops at ``budget`` seconds (the intervals then come from fewer resamples, said in ``fit``); ``progress``,
+    if given, is called with each stage's name as it ends (timing, actuation, wheels, noise)."""
     robot = robot or RobotConfig()
     rng = np.random.default_rng(seed)
     cal = Calibration(base=base, bag={"path": rec.path, "sha256": rec.sha256, "storage": rec.storage,
                                       "duration": round(rec.duration, 3), "topics": rec.names})
     def stage(name):
+        if progress is not None and name != "timing":
+            progress(prev[0])
+        prev[0] = name
         _stage["deadline"], _stage["cut"] = time.monotonic() + budget, []
         return name
+
+    prev = ["timing"]
 
     try:
         stage("timing")
@@ -544,6 +550,8 @@ def calibrate(rec: Recording, base: PlantConfig, robot: RobotConfig | None = Non
             cuts[name] = list(_stage["cut"])
     finally:
         _stage["deadline"] = math.inf
+    if progress is not None:
+        progress(prev[0])
     short = {k: min(v) for k, v in cuts.items() if v}
     if short:
         cal.fit["bootstrap_cut"] = {k: f"{v} of {n_boot} resamples: the stage's {budget:g} s budget ran out"

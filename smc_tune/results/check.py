@@ -10,10 +10,12 @@ quantile at least ``min_clearance``.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from ..errors import InputError
 from ..model.controller import load_gains
@@ -61,16 +63,19 @@ def family_from(result: StudyResult, name: str | None = None):
     return name, FamilySpec.model_validate(result.families[name]), used
 
 
-def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0):
-    """Metrics of one controller on cases (each with its plant and draws)."""
+def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0, desc: str | None = None):
+    """Metrics of one controller on cases (each with its plant and draws); ``desc``: show a progress bar (in
+    physics steps, on standard error) with this label."""
     cfg = replace(config, controller=settings)
     sim = Simulator([c.scenario for c in cases], cfg, seed=seed, plants=[c.plant for c in cases],
                     keys=[c.key for c in cases])
-    return sim, sim.run(np.asarray(gains, dtype=float)[None, :])
+    with tqdm(total=sim.n_steps, desc=desc, unit=" steps", unit_scale=True, disable=desc is None,
+              file=sys.stderr, leave=False) as bar:
+        return sim, sim.run(np.asarray(gains, dtype=float)[None, :], progress=lambda k: bar.update(k))
 
 
 def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_file=None,
-                 family: str | None = None) -> tuple:
+                 family: str | None = None, quiet: bool = True) -> tuple:
     """Re-score the exported controller on a fresh family set; returns ``(CheckResult, CostSpec)``."""
     results_dir = Path(results_dir)
     result = load_result(results_dir)
@@ -94,7 +99,8 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
             raise InputError("--n must be at least 1")
         cases = draw_cases(fam, n, seed, plant, name=name)
     config = SimConfig(robot=result.config.robot_config(), lidar=result.config.lidar_config(), plant=plant)
-    sim, res = simulate_cases(gains.as_array(), settings, cases, config, seed=seed)
+    sim, res = simulate_cases(gains.as_array(), settings, cases, config, seed=seed,
+                              desc=None if quiet else f"check on {len(cases)} cases")
     spec = CostSpec(**result.objective)
     ref = reference_on(cases, replace(config, controller=result.config.controller_settings()),
                        result.baseline.gains_array(), spec, seed)

@@ -165,7 +165,13 @@ def _fig_trajectory(path, scenario, base, tuned, names, robot):
         ax.set_ylabel("y [m]")
         ax.set_title(f"{scenario.name}: tracked point, footprint every 15 s")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="lower right")
+        _legend(ax, fontsize=8, loc="lower right")
+
+
+def _legend(ax, **kw) -> None:
+    """A legend where something is labelled (matplotlib warns on the user's terminal otherwise)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
 
 
 def _fig_signal(path, key, ylabel, title, base, tuned, names):
@@ -178,7 +184,7 @@ def _fig_signal(path, key, ylabel, title, base, tuned, names):
         ax.set_ylabel(ylabel)
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=4, loc="upper right")
+        _legend(ax, fontsize=7, ncol=4, loc="upper right")
 
 
 def _fig_convergence(path, result: StudyResult):
@@ -196,8 +202,7 @@ def _fig_convergence(path, result: StudyResult):
         ax.set_ylabel("best feasible training objective")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
-        if ax.get_legend_handles_labels()[0]:  # (a study with no feasible candidate has no line)
-            ax.legend(fontsize=8)
+        _legend(ax, fontsize=8)  # (a study with no feasible candidate has no line)
         ax.set_title("Convergence (feasible candidates only)", fontsize=10)
 
 
@@ -237,7 +242,7 @@ def _fig_front(path, result: StudyResult, exported: str | None):
         ax.set_ylabel("family mean ISE (obstacle cases)")
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+            _legend(ax, fontsize=7)
         ax.set_title(f"The trade-off on the {result.gate_set} set", fontsize=10)
 
 
@@ -277,7 +282,7 @@ def _fig_landscape(path, out, result: StudyResult, sweep_name, sweep):
         ax.set_xlabel(SYMBOL.get(a, a))
         ax.set_ylabel(SYMBOL.get(b, b))
         ax.set_title(f"Sweep '{sweep_name}' (other gains at the paper's values)", fontsize=10)
-        ax.legend(fontsize=7, loc="lower left")
+        _legend(ax, fontsize=7, loc="lower left")
 
 
 def _fig_overlay(path, out, result: StudyResult, files, scenario_of):
@@ -364,11 +369,21 @@ class _Doc:
         return "\n".join(out)
 
     def html(self, folder: Path, title: str) -> str:
-        out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+        out = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
+               "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+               f"<title>{html.escape(title)}</title>",
                "<style>body{font-family:sans-serif;max-width:1000px;margin:2em auto;padding:0 1em;"
-               "line-height:1.45}table{border-collapse:collapse;font-size:0.85em;margin:1em 0}"
+               "line-height:1.45;overflow-wrap:break-word}"
+               ".scroll{overflow-x:auto;max-width:100%;margin:1em 0}"
+               "table{border-collapse:collapse;font-size:0.85em}"
                "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f3f3f3}"
-               "td:first-child{text-align:left}img{max-width:100%}figcaption{color:#555;font-size:0.9em}"
+               "td:first-child{text-align:left}img{max-width:100%;height:auto}"
+               "figure{margin:1em 0}figcaption{color:#555;font-size:0.9em}"
+               "@media (max-width:600px){body{margin:1em auto;padding:0 0.5em}table{font-size:0.75em}}"
+               "@page{size:A4;margin:12mm}"
+               "@media print{body{max-width:none;margin:0;padding:0;font-size:9pt}.scroll{overflow:visible}"
+               "table{font-size:6.5pt;width:100%;table-layout:auto}td,th{padding:1px 3px}"
+               "figure,table,tr{break-inside:avoid}h2,h3{break-after:avoid}}"
                "</style></head><body>"]
         for b in self.blocks:
             if b[0] == "h":
@@ -376,10 +391,12 @@ class _Doc:
             elif b[0] == "p":
                 out.append(f"<p>{_inline(b[1])}</p>")
             elif b[0] == "table":
-                out.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in b[1]) + "</tr>")
+                # (a wide table scrolls inside its box on a narrow screen, and shrinks to the page in print)
+                out.append("<div class='scroll'><table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in b[1])
+                           + "</tr>")
                 for r in b[2]:
                     out.append("<tr>" + "".join(f"<td>{_inline(str(c))}</td>" for c in r) + "</tr>")
-                out.append("</table>")
+                out.append("</table></div>")
             else:
                 data = base64.b64encode((folder / b[1]).read_bytes()).decode()
                 out.append(f"<figure><img alt='{html.escape(b[2])}' src='data:image/png;base64,{data}'>"

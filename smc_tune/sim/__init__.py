@@ -23,7 +23,7 @@ from .model import CLEARANCE_CAP, MAX_STEPS, METRICS, Layout, SimConfig, Structu
 DIVERGED_VALUE = 1.0e12
 """Finite stand-in for a metric that a diverged rollout made non-finite."""
 
-__all__ = ["simulate", "Simulator", "StopRule", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs",
+__all__ = ["simulate", "default_config", "DEFAULT_PROFILE", "Simulator", "StopRule", "DIVERGED_VALUE", "BatchResult", "SimConfig", "METRICS", "metric_docs",
            "reference_lengths"]
 
 #: What each metric means (units in brackets).
@@ -311,6 +311,18 @@ class Simulator:
         return d
 
 
+#: The plant profile :func:`simulate` and ``smc-tune simulate`` use when given none.
+DEFAULT_PROFILE = "burger"
+
+
+def default_config() -> SimConfig:
+    """The paper's controller on the :data:`DEFAULT_PROFILE` profile: what :func:`simulate` and
+    ``smc-tune simulate`` run when told no plant (one default, so that a notebook and the command line agree)."""
+    from ..model.plant import load_lidar, load_profile
+
+    return SimConfig(plant=load_profile(DEFAULT_PROFILE), lidar=load_lidar(DEFAULT_PROFILE))
+
+
 def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
              traces: bool = False, seed: int = 0, n_threads: int = 2,
              progress=None, overrides: dict | None = None, plants=None, keys=None,
@@ -325,7 +337,9 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
         reports what happens).
     scenarios : list of Scenario or names/paths
     config : SimConfig, optional
-        Robot, LiDAR, controller and plant settings (defaults: the paper's, on the ``ideal`` plant).
+        Robot, LiDAR, controller and plant settings.  Default: the paper's controller on the ``burger`` profile
+        (its plant and LiDAR), as ``smc-tune simulate`` (:func:`default_config`); ``SimConfig()`` is the
+        paper's own reading, the ``ideal`` plant.
     engine : {'auto', 'numpy', 'casadi'}
         ``auto`` takes the compiled engine (traces too).
         Both run every realism option and agree to the last bit.
@@ -352,6 +366,6 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
     -------
     BatchResult
     """
-    sim = Simulator(scenarios, config, engine=engine, n_threads=n_threads, seed=seed, plants=plants, keys=keys,
-                    lidar=lidar)
+    sim = Simulator(scenarios, default_config() if config is None else config, engine=engine, n_threads=n_threads,
+                    seed=seed, plants=plants, keys=keys, lidar=lidar)
     return sim.run(gains, overrides=overrides, traces=traces, progress=progress)

@@ -243,7 +243,8 @@ def _search_tasks(run: Run, x0=None) -> dict:
             for s in range(first, first + o.seeds):
                 name = T.run_name(o.label, vname, s, o.seeds)
                 tasks[("search", name)] = T.Task(name, T.search_and_check, (
-                    study, o, vname, fixed, s, run.train_cases, run.out, run.resume, checks, x0), cost)
+                    study, o, vname, fixed, s, run.train_cases, run.out, run.resume, checks, x0), cost,
+                    watch=str(run.out / "journal" / f"{name}.jsonl"), per_line=float(n))
     return tasks
 
 
@@ -330,7 +331,8 @@ def _polish_phase(run: Run, chosen: dict) -> list:
             name = T.run_name(o.label, "", s, o.seeds)
             tasks[("polish", name)] = T.Task(name, T.search_and_check, (
                 study, o, "", dict(src.rule), s, run.train_cases, run.out, run.resume, checks, x0),
-                float(o.budget * len(run.train_cases)))
+                float(o.budget * len(run.train_cases)), watch=str(run.out / "journal" / f"{name}.jsonl"),
+                per_line=float(len(run.train_cases)))
     return list(_interruptible(run, "polish", tasks).values()) if tasks else []
 
 

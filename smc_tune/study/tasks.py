@@ -14,6 +14,7 @@ import pickle
 import shutil
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections import OrderedDict
@@ -47,17 +48,74 @@ TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u"
 
 
 class Task(NamedTuple):
-    """A call for :func:`parallel`: ``fn(*args)``, shown as ``label``; ``cost`` (rough, in rollouts) only
-    orders the dispatch (the longest first)."""
+    """A call for :func:`parallel`: ``fn(*args)``, shown as ``label``; ``cost`` (rough, in rollouts) orders the
+    dispatch (the longest first) and is what the progress bar counts; ``watch``, a file the task appends a line
+    to per step of ``per_line`` rollouts (a search's journal), moves the bar while the task runs."""
 
     label: str
     fn: Callable
     args: tuple
     cost: float = 1.0
+    watch: str | None = None
+    per_line: float = 0.0
+
+
+class _Progress:
+    """The bar of a :func:`parallel` call, in rollouts: finished tasks count their whole cost, running ones the
+    lines their ``watch`` file has grown (polled twice a second), so that the ETA means something from the first
+    seconds on."""
+
+    def __init__(self, bar, items):
+        self.bar, self.items = bar, items
+        self.done, self.finished = 0.0, set()
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.base = {i: _lines(t.watch) for i, t in enumerate(items) if t.watch}  # (a resume's replayed lines)
+        self.thread = threading.Thread(target=self._poll, daemon=True) if self.base and not bar.disable else None
+        if self.thread:
+            self.thread.start()
+
+    def _running(self) -> float:
+        out = 0.0
+        for i, n0 in self.base.items():
+            if i not in self.finished:
+                t = self.items[i]
+                out += min(t.cost * 0.99, max(0, _lines(t.watch) - n0) * t.per_line)
+        return out
+
+    def _poll(self):
+        while not self.stop.wait(0.5):
+            with self.lock:
+                self.bar.n = min(self.bar.total, self.done + self._running())
+                self.bar.refresh()
+
+    def finished_task(self, i):
+        with self.lock:
+            self.finished.add(i)
+            self.done += self.items[i].cost
+            self.bar.n = min(self.bar.total, self.done + self._running())
+            self.bar.set_postfix_str(self.items[i].label, refresh=False)
+            self.bar.refresh()
+
+    def close(self):
+        self.stop.set()
+        if self.thread:
+            self.thread.join()
+        self.bar.close()
+
+
+def _lines(path) -> int:
+    """Lines in a file (0 if it is not there yet)."""
+    try:
+        with open(path, "rb") as fh:
+            return sum(chunk.count(b"\n") for chunk in iter(lambda: fh.read(1 << 16), b""))
+    except OSError:
+        return 0
 
 
 def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list | None = None) -> dict:
-    """Run ``{key: Task}`` on ``n_jobs`` lanes, with a progress bar over finished tasks; ``{key: result}``.
+    """Run ``{key: Task}`` on ``n_jobs`` lanes, with a progress bar in rollouts (:class:`_Progress`);
+    ``{key: result}``.
 
     On the local backend the lanes are this process and ``n_jobs - 1`` joblib
     (loky) workers (:func:`smc_tune.pool.run_lanes`); on Dask, the cluster's
@@ -70,15 +128,17 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
     keys = list(tasks)
     items = [tasks[k] for k in keys]
     n_jobs = min(study.spec.n_jobs, max(1, len(items)))
-    bar = tqdm(total=len(items), desc=f"{study.name} {desc}", unit="task", disable=quiet, file=sys.stderr)
+    bar = tqdm(total=sum(t.cost for t in items), desc=f"{study.name} {desc}", unit=" rollouts", unit_scale=True,
+               disable=quiet, file=sys.stderr, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt}{unit} "
+                                                          "[{elapsed}<{remaining}{postfix}]")
+    progress = _Progress(bar, items)
     results = {}
 
     def record(i, r, start, took):
         results[keys[i]] = r
         if times is not None:
             times.append((items[i].label, start, took))
-        bar.update(1)
-        bar.set_postfix_str(items[i].label)
+        progress.finished_task(i)
 
     order = sorted(range(len(items)), key=lambda i: -items[i].cost)
     running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
@@ -93,7 +153,7 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
             run_lanes(calls, n_jobs, lambda k, out: record(*out),
                       for_workers=lambda a: a[:3] + _shared_args(a[3:], sent))
     finally:
-        bar.close()
+        progress.close()
         if running:
             shutil.rmtree(running, ignore_errors=True)
     return {k: results[k] for k in keys}

@@ -12,7 +12,7 @@ import numpy as np
 import yaml
 
 from ..model.controller import Gains
-from ..sim import simulate
+from ..sim import SimConfig, simulate
 
 __all__ = ["paper_gains", "paper_start_point", "k_sweep"]
 
@@ -35,7 +35,7 @@ def k_sweep(ks=(0.0, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1), scenario="paper_circl
     """Tracking-phase figures (9-19 s) of the paper's gains for several k."""
     g = paper_gains()
     G = np.array([[g.lambda_p, g.lambda_i, g.lambda_d, k] for k in ks])
-    r = simulate(G, [scenario], traces=True)
+    r = simulate(G, [scenario], traces=True, config=SimConfig())
     tr = r.traces
     t = tr["t"][0, 0]
     m = (t >= 9) & (t < 19)

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../smc_tune/schemas/scenario.json
 # A free straight line for the shipped study's training set (the paths it tunes tracking on: circle,
 # figure-eight, point, line).
 name: line_free

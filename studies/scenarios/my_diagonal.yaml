@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../smc_tune/schemas/scenario.json
 # A user's own free path, as the README writes it out: a straight run at 45 degrees, 0.07 m/s.
 name: my_diagonal
 description: "Straight line at 45 degrees from (0.2, 0.2) at 0.07 m/s (0.05 m/s along x and y), 60 s; no obstacles"

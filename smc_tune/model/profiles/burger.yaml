@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/profile.json
 # A TurtleBot3 Burger on ROS 2 (turtlebot3_node, OpenCR firmware, hls_lfcd_lds_driver), as best it can be
 # known without the user's own robot, with the controller on the robot's own computer (for the e-manual's
 # standard set-up, the controller on a remote PC over Wi-Fi, see burger_remote.yaml).  Every number names its source; those marked "estimate" are not

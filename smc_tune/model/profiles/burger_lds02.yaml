@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/profile.json
 # A TurtleBot3 Burger with the LDS-02 (LD08), which replaced the LDS-01 in 2022: the burger profile's plant
 # (the controller on the robot's own computer) with the LDS-02's range, rate and resolution.  Sources: the
 # ROBOTIS e-manual's LDS-02 page (emanual.robotis.com/docs/en/platform/turtlebot3/appendix_lds_02/) and the

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/profile.json
 # The TurtleBot3 e-manual's standard set-up: the bringup (turtlebot3_node, hls_lfcd_lds_driver) on the robot's
 # Raspberry Pi, the controller on a remote PC over Wi-Fi, so that every command and every scan crosses the
 # wireless link.  The burger profile's plant otherwise; the latencies are estimates from reports of such links

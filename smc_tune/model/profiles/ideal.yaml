@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/profile.json
 # The plant as the paper reads it: the controller sees the true pose and an instantaneous scan at its
 # own instants, and its command acts at once.  Kept to reproduce and compare the paper's results.
 name: ideal

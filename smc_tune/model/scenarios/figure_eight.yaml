@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # A lemniscate of Gerono through the paper's circle centre, 1.2 x 0.6 m, one lap in ~126 s.
 name: figure_eight
 description: "Figure-eight (x = 0.6 sin(0.05 t), y = 0.3 sin(0.1 t)) about (0.5, 0.5) from (0, 0, 0), 126 s, free"

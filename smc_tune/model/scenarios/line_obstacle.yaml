@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # A straight line at 0.05 m/s (the paper's tracking speed) with one 10 x 10 cm box on it at x = 1.0 m.
 name: line_obstacle
 description: "Straight line along x at 0.05 m/s from (0.1, 0) (the robot starts 0.3 m beside it), one 10 x 10 cm box on it at x = 1 m, 40 s"

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # The paper's experiment (section 4): the circle of Figure 4 with two 10 x 10 cm
 # wooden boxes on it.  The paper does not give the boxes' positions; they sit on
 # the reference circle at polar angles 2.05 rad and 5.90 rad about its centre,

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # The paper's experiment (section 4) without the two boxes.
 name: paper_circle_free
 description: "Circle of radius 0.5 m about (0.5, 0.5) at 0.1 rad/s, 90 s, from (0, 0, 0); no obstacles"

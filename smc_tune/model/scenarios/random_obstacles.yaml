@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # The paper's circle with three 10 x 10 cm boxes dropped near the path at seeded random times.
 name: random_obstacles
 description: "Paper circle, three boxes near the path from seed 7"
