@@ -1,9 +1,9 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle
-# study_file_sha256: b3a6d4a06bdd211c21cd7b911a1fc3164afc640cd7c182b96a645c4738aa70cb
+# study_file_sha256: d9e115bd302717c0d69d415b5bc353d701a3aebfbd15373d92477708660ccb90
 # toolkit_version: 0.1.0
-# date: 2026-12-18T02:04:58+00:00
+# date: 2026-12-18T02:13:46+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es

@@ -1,9 +1,9 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle_remote
-# study_file_sha256: 99cc9a408831963993688383a776ee89bece70fd3d672d6100640866df209871
+# study_file_sha256: 1af0999cbc2e3ad092525cdd9ab09d46f38b00013ef74719177bfc7e55f83645
 # toolkit_version: 0.1.0
-# date: 2026-12-18T02:05:56+00:00
+# date: 2026-12-18T02:14:37+00:00
 # plant_profile: burger_remote
 # result: cma-es
 # method: cma-es

@@ -1,3 +1,6 @@
+"""``python -m smc_tune.schemas``: write the shipped schema files again."""
+
 from . import write_all
 
-write_all()
+if __name__ == "__main__":
+    write_all()
