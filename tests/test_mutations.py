@@ -2,17 +2,18 @@
 
 Every number in a shipped study, scenario, profile and exported gains file is replaced in turn by two of a
 boolean, a string, NaN and infinity (each kind in turn); each mutant must be refused with one message that names the field (the key that was
-changed) and, for a file, its line: nothing a number was expected for passes as one.
+changed) and its line, through the command a user would give the file to: exit 2, one line, nothing written.
 """
 
 import math
+import os
 import re
 from pathlib import Path
 
 import pytest
 import yaml
 
-from smc_tune.errors import InputError
+from smc_tune.cli import main
 
 ROOT = Path(__file__).parent.parent
 SHIPPED = {
@@ -59,22 +60,12 @@ def _put(d, path, v):
     d[path[-1]] = v
 
 
-def _load(kind, path):
-    if kind == "study":
-        from smc_tune.study.schema import load_study
-
-        return load_study(path)
-    if kind == "scenario":
-        from smc_tune.model.scenario import load_scenario
-
-        return load_scenario(path)
-    if kind == "profile":
-        from smc_tune.model.plant import read_profile
-
-        return read_profile(path)
-    from smc_tune.model.controller import load_gains
-
-    return load_gains(path, with_settings=True)
+def _command(kind, path) -> list:
+    """The command line a user would give the file to (each refuses before it simulates anything)."""
+    return {"study": ["validate", str(path)],
+            "scenario": ["simulate", "--scenario", str(path)],
+            "profile": ["simulate", "--profile", str(path), "--scenario", "point_regulation"],
+            "gains": ["simulate", "--gains-file", str(path), "--scenario", "point_regulation"]}[kind]
 
 
 MUTANTS = _mutants()
@@ -85,17 +76,20 @@ def test_the_corpus_is_large():
 
 
 @pytest.mark.parametrize("kind,src,path,label", MUTANTS)
-def test_a_number_replaced_by_something_else_is_refused_naming_the_field(tmp_path, kind, src, path, label):
+def test_a_number_replaced_by_something_else_is_refused_naming_the_field(tmp_path, capsys, kind, src, path, label):
     data = yaml.safe_load(src.read_text())
     _put(data, path, BAD[label])
     dst = tmp_path / src.name
     dst.write_text(yaml.safe_dump(data, sort_keys=False))
     if kind == "study":  # (relative paths of the study resolve from its folder)
         (tmp_path / "scenarios").symlink_to(src.parent / "scenarios")
-    with pytest.raises(InputError) as exc:
-        _load(kind, dst)
-    msg = str(exc.value)
+    before = sorted(os.listdir(tmp_path))
+    assert main(_command(kind, dst)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("smc-tune: error: ") and err.count("\n") == 1, err
+    msg = err[len("smc-tune: error: "):-1]
     key = [p for p in path if isinstance(p, str)][-1]
     assert key in msg, msg
     assert re.search(rf"{re.escape(dst.name)}:\d+", msg), f"no line: {msg}"
-    assert "\n" not in msg and "Traceback" not in msg and len(msg) < 700, msg
+    assert "Traceback" not in msg and len(msg) < 700, msg
+    assert sorted(os.listdir(tmp_path)) == before  # (nothing written)
