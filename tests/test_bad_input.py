@@ -150,6 +150,8 @@ STUDIES = [
     ("a string among a plant field's choices", "families.fam.plant", {"cmd_latency": {"choice": [0.1, "fast"]}},
      "choice 'fast' is not a number"),
     ("a number among the limit sets", "families.fam.plant", {"limits": {"choice": ["spec", 3.0]}}, "limits"),
+    ("a family plant field of no known form", "families.fam.plant", {"cmd_latency": "fast"},
+     "cmd_latency: a variation is [lo, hi]"),
 ]
 
 

@@ -165,6 +165,20 @@ class FamilySpec(_Strict):
     """Plant fields drawn per case: ``[lo, hi]`` (uniform), ``{normal: [mean, sd], clip: [lo, hi]}``,
     or ``{choice: [...]}``; the others keep the profile's value."""
 
+    @field_validator("plant", mode="before")
+    @classmethod
+    def _plant_forms(cls, v):
+        """One message for a variation of no known form (not a dump of every form pydantic tried)."""
+        if isinstance(v, dict):
+            for k, var in v.items():
+                ok = (isinstance(var, (list, tuple)) and len(var) == 2) or (
+                    isinstance(var, dict) and len(var) >= 1 and (set(var) <= {"normal", "clip"} and "normal" in var
+                                                                 or set(var) in ({"uniform"}, {"choice"})))
+                if not ok:
+                    raise ValueError(f"{k}: a variation is [lo, hi], {{uniform: [lo, hi]}}, {{normal: [mean, sd], "
+                                     f"clip: [lo, hi]}} or {{choice: [a, b, ...]}}; got {var!r}")
+        return v
+
     @field_validator("plant")
     @classmethod
     def _plant_fields(cls, v):
