@@ -38,6 +38,7 @@ __all__ = ["SMCController", "SafeController", "SafetyConfig", "Gains", "Controll
 
 #: The toolkit's modules a node loads through this one (what a robot-side install must carry).
 MODULES = ("smc_tune", "smc_tune._version", "smc_tune.errors", "smc_tune.model", "smc_tune.model.ops",
+           "smc_tune.model.pathref",
            "smc_tune.model.params", "smc_tune.model.controller", "smc_tune.model.deploy", "smc_tune.runtime")
 
 

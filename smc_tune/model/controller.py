@@ -837,7 +837,7 @@ class SMCController:
 # ---------------------------------------------------------------------------
 
 def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0),
-                  lidar=None) -> dict:
+                  lidar=None, path: dict | None = None) -> dict:
     """Flat ``dotted name -> value`` of everything in :data:`~smc_tune.model.params.PARAMETERS`.
 
     The one mapping between the file and the records: a gain or a controller
@@ -855,6 +855,14 @@ def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, st
                "reference.y": [float(v) for v in ref[1]], "reference.start": [float(v) for v in start],
                "lidar.offset_x": float(lid.get("offset_x", -0.032)),
                "lidar.range_min": float(lid.get("range_min", 0.12))}
+    pth = path or {}  # (a path reference's spline; without one, the file's "no path")
+    special.update({"reference.path.knots": [float(v) for v in pth.get("knots", [0.0])],
+                    "reference.path.coef_x": [float(v) for v in pth.get("coef_x", [0.0])],
+                    "reference.path.coef_y": [float(v) for v in pth.get("coef_y", [0.0])],
+                    "reference.path.speed": float(pth.get("speed", 0.0)),
+                    "reference.path.u_limit": float(pth.get("u_limit", 0.19)),
+                    "reference.path.w_limit": float(pth.get("w_limit", 2.37)),
+                    "reference.path.closed": bool(pth.get("closed", False))})
     out = {}
     for name, typ, _ in PARAMETERS:
         group, _, field_name = name.rpartition(".")

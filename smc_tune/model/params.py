@@ -61,12 +61,22 @@ PARAMETERS = (
     ("reference.x", list, "x_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.y", list, "y_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
+    ("reference.path.knots", list, "a path reference's spline knots (chord length) [m]; [0.0]: no path"),
+    ("reference.path.coef_x", list, "its cubic coefficients in x, 4 per segment (highest power first)"),
+    ("reference.path.coef_y", list, "its cubic coefficients in y, 4 per segment"),
+    ("reference.path.speed", float, "its speed where no limit binds [m/s]"),
+    ("reference.path.u_limit", float, "the speed its timing law keeps within [m/s]"),
+    ("reference.path.w_limit", float, "the turn rate its timing law keeps within [rad/s]"),
+    ("reference.path.closed", bool, "a lap (true) or a path that ends at its last point"),
     ("lidar.offset_x", float, "the LiDAR ahead of the axle centre in the tuning [m] (the Burger's base_scan: -0.032)"),
     ("lidar.range_min", float, "the LiDAR's physical minimum range in the tuning [m] (LDS-01 0.12, LDS-02 0.16)"),
 )
 #: Parameters an older export may lack, and the value they then take.
 OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "reverse": True, "avoidance.wait": "off", "avoidance.wait_rate": 0.3,
-            "avoidance.settle_time": 1.0, "lidar.offset_x": -0.032, "lidar.range_min": 0.12}
+            "avoidance.settle_time": 1.0, "lidar.offset_x": -0.032, "lidar.range_min": 0.12,
+            "reference.path.knots": [0.0], "reference.path.coef_x": [0.0], "reference.path.coef_y": [0.0],
+            "reference.path.speed": 0.0, "reference.path.u_limit": 0.19, "reference.path.w_limit": 2.37,
+            "reference.path.closed": False}
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
 
 
@@ -179,6 +189,18 @@ def _check_types(flat: dict, source, line=lambda name: None) -> None:
     for name, v in flat.items():
         if PARAMETER_TYPES.get(name) is float and not math.isfinite(v):
             raise InputError(f"{at(name)}: parameter {name} must be finite, got {v}")
+    pk = flat.get("reference.path.knots")
+    if pk is not None:
+        for n in ("reference.path.knots", "reference.path.coef_x", "reference.path.coef_y"):
+            v = flat[n]
+            if not isinstance(v, list) or not v or not all(isinstance(q, (int, float)) and not isinstance(q, bool)
+                                                           and math.isfinite(q) for q in v):
+                raise InputError(f"{at(n)}: parameter {n} must be a list of finite numbers, got {v!r}")
+        if len(pk) >= 2 and (len(flat["reference.path.coef_x"]) != 4 * (len(pk) - 1)
+                             or len(flat["reference.path.coef_y"]) != 4 * (len(pk) - 1)
+                             or any(b <= a for a, b in zip(pk, pk[1:]))):
+            raise InputError(f"{at('reference.path.knots')}: a path of {len(pk)} increasing knots needs "
+                             f"{4 * (len(pk) - 1)} coefficients per axis")
     missing = [n for n in PARAMETER_TYPES if n not in flat]
     if missing:
         raise InputError(f"{source}: missing parameter(s) {', '.join(missing)}")
@@ -216,7 +238,18 @@ def read_parameters(path) -> dict:
 
 
 def reference_of(flat: dict):
-    """``t -> (h_d, h_d_dot)`` from the exported generic reference coefficients."""
+    """``t -> (h_d, h_d_dot)`` from the exported reference: a path's spline and timing law when the file holds
+    one (``reference.path.*``, :mod:`smc_tune.model.pathref`), else the generic closed-form coefficients."""
+    if len(flat.get("reference.path.knots") or []) >= 2:
+        from .pathref import PathSpline
+
+        sp = PathSpline.from_params({k.split(".")[-1]: flat[k] for k in flat if k.startswith("reference.path.")})
+
+        def path_ref(t):
+            h, v = sp.at_time(float(t))
+            return (float(h[0, 0]), float(h[1, 0])), (float(v[0, 0]), float(v[1, 0]))
+
+        return path_ref
     cx, cy = flat["reference.x"], flat["reference.y"]
 
     def ref(t):

@@ -112,7 +112,54 @@ class PointRef(_Strict):
         return ([self.position[0], 0, 0, 0, 0], [self.position[1], 0, 0, 0, 0])
 
 
-ReferenceSpec = Annotated[Union[CircleRef, FigureEightRef, LineRef, PointRef], Field(discriminator="kind")]
+class PathRef(_Strict):
+    """The user's own path: a cubic spline through waypoints (given here, in a CSV file of ``x,y`` lines, or as
+    the first ``nav_msgs/Path`` on ``topic`` of a rosbag2 folder), driven at ``speed`` and slowed where its
+    curvature would ask more than ``u_limit``/``w_limit`` (:mod:`smc_tune.model.pathref`).  A file or bag path is
+    relative to the scenario file."""
+
+    kind: Literal["path"]
+    waypoints: list[Vec2] | None = Field(None, min_length=2)  #: [m]
+    file: str | None = None  #: a CSV file of x,y lines [m] (a header line is skipped)
+    bag: str | None = None  #: a rosbag2 folder holding a nav_msgs/Path
+    topic: str = "/plan"  #: the bag's topic
+    speed: float = Field(0.05, gt=0, le=0.22)  #: along the path where no limit binds [m/s]
+    closed: bool = False  #: a lap (periodic spline) or a path that ends at its last point
+    u_limit: float = Field(0.19, gt=0, le=0.22)  #: the robot's speed the timing law keeps within [m/s]
+    w_limit: float = Field(2.37, gt=0, le=2.84)  #: its turn rate the timing law keeps within [rad/s]
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        given = [n for n in ("waypoints", "file", "bag") if getattr(self, n) is not None]
+        if len(given) != 1:
+            raise ValueError(f"a path takes its points from one of waypoints, file or bag; got "
+                             f"{', '.join(given) or 'none'}")
+        return self
+
+    def points(self) -> np.ndarray:
+        """The waypoints (N x 2)."""
+        from .pathref import MAX_SEGMENTS, read_points
+
+        P = np.asarray(self.waypoints, dtype=float) if self.waypoints is not None else \
+            read_points(self.file, None) if self.file is not None else read_points(self.bag, self.topic)
+        if len(P) < 2 or len(P) > MAX_SEGMENTS:
+            raise ValueError(f"a path needs 2 to {MAX_SEGMENTS} waypoints, got {len(P)}")
+        if not np.isfinite(P).all() or np.abs(P).max() > 1e4:
+            raise ValueError("path waypoints must be finite numbers within 10 km")
+        return P
+
+    def spline(self):
+        from .pathref import PathSpline
+
+        return PathSpline.through(self.points(), speed=self.speed, u_limit=self.u_limit, w_limit=self.w_limit,
+                                  closed=self.closed)
+
+    def coefficients(self):
+        # (the closed form's coefficients are zero: a path's reference is its spline, pathref.evaluate)
+        return ([0.0] * 5, [0.0] * 5)
+
+
+ReferenceSpec = Annotated[Union[CircleRef, FigureEightRef, LineRef, PointRef, PathRef], Field(discriminator="kind")]
 
 
 class BoxSpec(_Strict):
@@ -185,12 +232,20 @@ class Scenario(_Strict):
     # -- reference ---------------------------------------------------------
     @cached_property
     def ref_coefficients(self) -> np.ndarray:
-        """(2, 5) coefficients ``p0, v, A, w, f`` of the generic reference form, per axis."""
+        """(2, 5) coefficients ``p0, v, A, w, f`` of the generic reference form, per axis (zeros for a path)."""
         return np.array(self.reference.coefficients(), dtype=float)
+
+    @cached_property
+    def path(self):
+        """The :class:`~smc_tune.model.pathref.PathSpline` of a path reference (None for a closed form)."""
+        return self.reference.spline() if self.reference.kind == "path" else None
 
     def reference_at(self, t):
         """``h_d(t), h_d_dot(t)``, each of shape (2,) + shape(t)."""
         t = np.asarray(t, dtype=float)
+        if self.path is not None:
+            h, v = self.path.at_time(t.ravel())
+            return h.reshape((2,) + t.shape), v.reshape((2,) + t.shape)
         C = self.ref_coefficients
         hd, vd = [], []
         for p0, v, A, w, f in C:
@@ -284,9 +339,18 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", node=None) -> Sce
     """Validate a scenario given as a mapping (raises :class:`InputError`)."""
     from pydantic import ValidationError
 
+    ref = data.get("reference") if isinstance(data, dict) else None
+    if isinstance(ref, dict) and ref.get("kind") == "path" and source != "<scenario>":
+        # (a path's file or bag is relative to the scenario file)
+        ref = dict(ref)
+        for k in ("file", "bag"):
+            if isinstance(ref.get(k), str) and not Path(ref[k]).is_absolute():
+                ref[k] = str(Path(source).parent / ref[k])
+        data = {**data, "reference": ref}
     try:
         sc = Scenario.model_validate(data)
         sc.obstacle_list()
+        sc.path  # (the spline is built here: a bad path is refused at load)
         return sc
     except ValidationError as exc:
         raise InputError(format_validation_error(exc, source, node)) from None

@@ -66,7 +66,8 @@ def _write(result, results_dir: Path, gains: dict, rule: dict | None, provenance
     provenance and ``provenance``'s lines."""
     settings = with_rule(result.config.controller_settings(), rule or {})
     ref = result.reference
-    flat = parameters_of(Gains(**gains), settings, ref.coefficients, ref.start, lidar=result.config.lidar)
+    flat = parameters_of(Gains(**gains), settings, ref.coefficients, ref.start, lidar=result.config.lidar,
+                         path=ref.path)
     prov = {"study": result.study, "study_file_sha256": result.file_sha256, "toolkit_version": __version__,
             "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "plant_profile": Path(str(result.config.profile)).stem, **provenance,

@@ -211,7 +211,8 @@ class Simulator:
         self.plants = list(plants) if plants is not None else None
         self.keys = list(keys) if keys is not None else None
         try:
-            self.layout = Layout(Structure.of(cfg, n_box, n_circ, self.plants, lidar=lidar, waiting=waiting))
+            self.layout = Layout(Structure.of(cfg, n_box, n_circ, self.plants, lidar=lidar, waiting=waiting,
+                                              path=path_slots(scs)))
         except ValueError as exc:
             raise InputError(str(exc)) from None
         pl = self.plants or [cfg.plant]
@@ -309,6 +310,18 @@ class Simulator:
         d["_engine"] = None  # compiled functions are reloaded (from the disk cache) per process
         d["_ref_lengths"] = None  # (a closure: made again where it is needed)
         return d
+
+
+def path_slots(scenarios) -> int:
+    """Spline segment slots the batch's path references need (0: none has one); a power of two at least 4, so
+    that batches of paths of similar lengths share a kernel."""
+    n = max((sc.path.n_segments for sc in scenarios if sc.path is not None), default=0)
+    if n == 0:
+        return 0
+    q = 4
+    while q < n:
+        q *= 2
+    return q
 
 
 #: The plant profile :func:`simulate` and ``smc-tune simulate`` use when given none.

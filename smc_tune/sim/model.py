@@ -43,7 +43,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..model import rng
+from ..model import pathref, rng
 from ..model.controller import (BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, law_update, reference_rate,
                                 reference_runs, settled, surface_ratios)
 from ..model.geometry import footprint_clearance
@@ -192,10 +192,11 @@ class Structure:
     q_scan: int = 1
     blend: float = 0.0
     """> 0: the smooth avoidance blend of :func:`~smc_tune.model.controller.law_update` (gradients only)."""
+    path: int = 0  #: spline segment slots of path references (0: every reference is a closed form)
 
     @classmethod
     def of(cls, cfg: SimConfig, n_box: int, n_circle: int, plants=None, lidar: str = "auto",
-           waiting: bool = False) -> "Structure":
+           waiting: bool = False, path: int = 0) -> "Structure":
         """The structure that covers ``cfg`` with every plant of ``plants`` (default: ``cfg.plant``).
 
         ``lidar``: ``raycast`` casts every beam of the sector one by one (range
@@ -248,7 +249,7 @@ class Structure:
                    drop=any(p.scan_drop > 0 for p in plants),
                    lat_jitter=any(p.cmd_latency_jitter > 0 or p.scan_latency_jitter > 0 for p in plants),
                    wait=bool(waiting) or (cs.avoidance.enabled and cs.avoidance.wait != "off"),
-                   q_cmd=q_cmd, q_odom=q_odom, q_scan=q_scan)
+                   q_cmd=q_cmd, q_odom=q_odom, q_scan=q_scan, path=int(path))
 
 
 def _max_turn(cfg: SimConfig, p: PlantConfig) -> float:
@@ -332,6 +333,8 @@ class Layout:
             p += [f"box{i}_{f}" for f in BOX_FIELDS]
         for i in range(S.n_circle):
             p += [f"circ{i}_{f}" for f in CIRCLE_FIELDS]
+        if S.path:
+            p += ["is_path"] + [f"pth_{n}" for n in pathref.number_names(S.path)]
         self.params = tuple(p)
         st = ["x", "y", "c", "s"]
         if S.odometry:
@@ -339,6 +342,8 @@ class Layout:
         # Physics step; steps into the control period, odometry period and rotation; control
         # instants and rotations so far (whole numbers, so no division decides an event).
         st += ["kp", "kc", "kk", "ko", "ks", "rr", "t_prev"] + list(OSC_STATE)
+        if S.path:
+            st += ["ru"]  # the path parameter of a path reference (pathref.advance)
         st += list(LAW_MEMORY) + ["wr", "wl", "sr", "sl"]
         st += ["u_cmd", "w_cmd", "d_seen"]  # the law's last command and the nearest return it read
         st += _queue_fields("cq_", CMD_PAYLOAD, S.q_cmd)
@@ -431,6 +436,16 @@ class Layout:
                         # Samples at t < t_stop count (the duration's last instant is excluded).
                         t_end=sc.duration, t_stop=sc.duration - 0.5 * dtp, settle_from=sc.settle_time - 1e-9,
                         scan_phase=float(pl.scan_steps(f)[1]))
+            if self.S.path:
+                if sc.path is not None:
+                    nums = pathref.view_numbers(sc.path, self.S.path)
+                else:  # (a closed form in a batch with paths: the path's numbers are inert)
+                    nums = {n: (pathref.FAR if n.startswith(("lo_", "hi_")) else 0.0)
+                            for n in pathref.number_names(self.S.path)}
+                    nums.update(end=1.0, closed=1.0, speed=0.0, u_limit=1.0, w_limit=1.0)
+                vals.update({f"pth_{n}": v for n, v in nums.items()}, is_path=float(sc.path is not None))
+            elif sc.path is not None:
+                raise ValueError(f"scenario {sc.name} has a path reference: the structure has no path slots")
             C = sc.ref_coefficients
             for ax, row in zip("xy", C):
                 p0, v, A, w, _ = row
@@ -575,6 +590,21 @@ def _count(ops, c, n):
     c1 = c + 1.0
     wrap = c1 > n - 0.5
     return ops.where(wrap, 0.0, c1), wrap
+
+
+def _path_view(P, S: Structure):
+    """The path numbers of a case (:mod:`smc_tune.model.pathref`), as the kernel's parameters."""
+    return pathref.numbers(lambda n: getattr(P, f"pth_{n}"), S.path)
+
+
+def _with_path(ops, P, S: Structure, hd: list, vd: list | None, u, run_rate):
+    """The closed form's ``hd`` (and ``vd``) replaced by the path's at parameter ``u`` where the case has one."""
+    hx, hy, vx, vy = pathref.evaluate(ops, _path_view(P, S), u, run_rate)
+    on = P.is_path > 0.5
+    hd = [ops.where(on, hx, hd[0]), ops.where(on, hy, hd[1])]
+    if vd is not None:
+        vd = [ops.where(on, vx, vd[0]), ops.where(on, vy, vd[1])]
+    return hd, vd
 
 
 def time_of(ops, P, st):
@@ -954,6 +984,10 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
         hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * C)
         v = getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * S_
         vd.append(rate * v if S.wait else v)
+    if S.path:  # a path reference: its parameter moved on by the jitter at the clock's rate
+        run = rate if S.wait else 1.0
+        u_tau = st["ru"] + j * pathref.rate(ops, _path_view(P, S), st["ru"]) * run if S.jitter else st["ru"]
+        hd, vd = _with_path(ops, P, S, hd, vd, u_tau, run)
     ex, ey = hd[0] - (xo + P.a * co), hd[1] - (yo + P.a * so)
     if S.jitter:
         dt = ops.where(k < 0.5, P.dt, tau - st["t_prev"])
@@ -1073,6 +1107,8 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
     hd = []
     for ax in "xy":
         hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * st[f"C_{ax}"])
+    if S.path:
+        hd, _ = _with_path(ops, P, S, hd, None, st["ru"], 1.0)
     ex, ey = hd[0] - (x + P.a * c), hd[1] - (y + P.a * s)
     e2 = ex * ex + ey * ey
     en = ops.sqrt(e2)
@@ -1133,6 +1169,8 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
             rs = ops.where(runs > 0.5, rs, getattr(P, f"rsw_{ax}"))
         new[f"C_{ax}"] = Cq * rc - Sq * rs
         new[f"S_{ax}"] = Sq * rc + Cq * rs
+    if S.path:  # the path parameter moves on at the reference clock's rate
+        new["ru"] = pathref.advance(ops, _path_view(P, S), st["ru"], dtp, rate if S.wait else 1.0)
     new["kp"] = st["kp"] + 1.0
     new["kc"], _ = _count(ops, st["kc"], P.n_ctrl)
     new["ko"], _ = _count(ops, st["ko"], P.n_odom)
@@ -1211,6 +1249,8 @@ def trace_row(P, S: Structure, before: dict, after: dict) -> dict:
     t_ref = t - before["t_lost"]
     hd = [getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * before[f"C_{ax}"]
           for ax in "xy"]
+    if S.path:
+        hd, _ = _with_path(ops, P, S, hd, None, before["ru"], 1.0)
     hx, hy = x + P.a * c, y + P.a * s
     clr = [obstacle_clearance(ops, P, before, kind, i, S) for kind, i in obstacle_slots(S)]
     xo, yo, co, so = odometry_pose(before, S)

@@ -274,6 +274,7 @@ class Reference(_Record):
     scenario: str
     coefficients: list[list[float]]
     start: list[float]
+    path: dict[str, Any] | None = None  #: a path reference's spline and timing (``PathSpline.params``)
 
 
 class Config(_Record):

@@ -669,6 +669,7 @@ def _assemble(run: Run, base: dict, chosen: dict, analyses: dict, files: dict, s
         sets=_set_info(study), gate_set=run.gate_set,
         families={k: v.model_dump(mode="json") for k, v in spec.families.items()},
         reference={"scenario": ref.scenario.name, "coefficients": ref.scenario.ref_coefficients.tolist(),
+                   "path": ref.scenario.path.params() if ref.scenario.path is not None else None,
                    "start": _nominal_start(study, ref)},
         objective=asdict(spec.objective), search=spec.search.model_dump(mode="json"),
         config={"profile": spec.config.profile, "plant": asdict(spec.plant()), "robot": asdict(spec.config.robot),

@@ -29,6 +29,7 @@ from ..model.controller import BIG_RANGE, surface_ratios
 from ..model.geometry import footprint_clearance, rect_sdf
 from ..model.lidar import sensor_pose
 from ..model.ops import casadi_ops
+from ..sim import path_slots
 from ..sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
 from ..sim.model import (
     TUNABLE,
@@ -112,7 +113,7 @@ class SmoothProblem:
         plants = [surrogate_plant(sim.plants[m]) for m in pick] if sim.plants else None
         n_box = max(sum(o.kind == "box" for o in sc.obstacle_list()) for sc in scenarios)
         n_circ = max(sum(o.kind == "circle" for o in sc.obstacle_list()) for sc in scenarios)
-        S0 = Structure.of(cfg, n_box, n_circ, plants)
+        S0 = Structure.of(cfg, n_box, n_circ, plants, path=path_slots(scenarios))
         S = replace(S0, sig="tanh", blend=float(blend), quantize=False)
         L = Layout(S)
         ops = casadi_ops(smooth=smooth)
