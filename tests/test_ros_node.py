@@ -218,3 +218,22 @@ def test_the_scan_frame_is_placed_from_tf_or_the_scan_mount_parameter(monkeypatc
     state.transforms = None
     scan("laser")
     assert node.safe.mount[2] == pytest.approx(math.pi)  # kept: a LiDAR does not move on the robot
+
+
+def test_the_node_follows_an_exported_path_reference(monkeypatch):
+    """The corridor study's file: the node's controller follows the path (numpy only), from the robot's start."""
+    from smc_tune.model.scenario import load_scenario
+
+    flat = dict(read_parameters(Path(__file__).parent.parent / "results" / "corridor" / "gains.yaml"))
+    monkeypatch.setenv("ROS_DISTRO", "jazzy")
+    state = ros_standin.install(flat)
+    state.ok = True
+    monkeypatch.syspath_prepend(str(PKG))
+    import smc_tune_ros.node as mod
+
+    node = mod.SMCControllerNode()
+    sc = load_scenario(Path(__file__).parent.parent / "studies" / "scenarios" / "corridor.yaml")
+    for t in (0.0, 10.0, 40.0):
+        (hx, hy), _ = node.safe._base_ref(t)
+        h, _ = sc.reference_at(t)
+        assert (hx, hy) == pytest.approx(tuple(h), abs=1e-9)

@@ -20,6 +20,7 @@ file and integrates ``u`` the same way (numpy only: no scipy on the robot).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -64,10 +65,12 @@ class PathSpline:
 
     @property
     def n_segments(self) -> int:
+        """Spline segments (waypoints less one)."""
         return len(self.x) - 1
 
     @property
     def end(self) -> float:
+        """The last knot: the parameter at the path's end (a lap's length in chord length)."""
         return float(self.x[-1])
 
     def params(self) -> dict:
@@ -78,6 +81,7 @@ class PathSpline:
 
     @classmethod
     def from_params(cls, d: dict) -> "PathSpline":
+        """The spline of :meth:`params`' numbers (a parameter file's ``reference.path.*``)."""
         x = np.asarray(d["knots"], dtype=float)
         K = len(x) - 1
         c = np.stack([np.asarray(d["coef_x"], float).reshape(K, 4).T, np.asarray(d["coef_y"], float).reshape(K, 4).T],
@@ -102,9 +106,9 @@ class PathSpline:
         if table is None or table[0] != dt or len(table[1]) < n:
             us = np.empty(max(n, 2 * len(table[1]) if table else n))
             u = 0.0
-            for i in range(len(us)):  # (a vector of one: the same operations as the simulator's, in numpy)
+            for i in range(len(us)):  # (the same operations as the simulator's, in numpy, on one number)
                 us[i] = u
-                u = float(advance(NP, V, np.array([u]), dt, 1.0)[0])
+                u = float(advance(NP, V, u, dt, 1.0))
             self._table = table = (dt, us)
         ui = np.interp(t / dt, np.arange(len(table[1])), table[1])
         hx, hy, vx, vy = evaluate(NP, V, ui, 1.0)
@@ -145,6 +149,12 @@ def read_points(path, topic: str | None) -> np.ndarray:
             msg = reader.deserialize(raw, conn.msgtype)
             return np.array([(q.pose.position.x, q.pose.position.y) for q in msg.poses], dtype=float).reshape(-1, 2)
     raise ValueError(f"path bag {p}: no message on {topic}")
+
+
+@functools.lru_cache(maxsize=64)
+def cached_spline(points: tuple, speed: float, u_limit: float, w_limit: float, closed: bool) -> PathSpline:
+    """:meth:`PathSpline.through`, once per distinct path (its timing table is then built once too)."""
+    return PathSpline.through(points, speed=speed, u_limit=u_limit, w_limit=w_limit, closed=closed)
 
 
 #: The knot that pads a path of fewer segments than the kernel's slots (a segment that never holds).

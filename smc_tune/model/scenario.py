@@ -149,10 +149,12 @@ class PathRef(_Strict):
         return P
 
     def spline(self):
-        from .pathref import PathSpline
+        """The path's :class:`~smc_tune.model.pathref.PathSpline` (one per distinct path in a process: a
+        family's members share their base's, and its timing table)."""
+        from .pathref import cached_spline
 
-        return PathSpline.through(self.points(), speed=self.speed, u_limit=self.u_limit, w_limit=self.w_limit,
-                                  closed=self.closed)
+        P = self.points()
+        return cached_spline(tuple(map(tuple, P.tolist())), self.speed, self.u_limit, self.w_limit, self.closed)
 
     def coefficients(self):
         # (the closed form's coefficients are zero: a path's reference is its spline, pathref.evaluate)
