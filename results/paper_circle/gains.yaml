@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: d9e115bd302717c0d69d415b5bc353d701a3aebfbd15373d92477708660ccb90
 # toolkit_version: 0.1.0
-# date: 2026-12-18T02:13:46+00:00
+# date: 2026-12-18T02:56:53+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
@@ -46,6 +46,14 @@
       x: [0.5, 0.0, 0.5, 0.1, 0.0]
       y: [0.5, 0.0, 0.5, 0.1, -1.5707963267948966]
       start: [0.0, 0.0, 0.0]
+      path:
+        knots: [0.0]
+        coef_x: [0.0]
+        coef_y: [0.0]
+        speed: 0.0
+        u_limit: 0.19
+        w_limit: 2.37
+        closed: false
     lidar:
       offset_x: -0.032
       range_min: 0.12
