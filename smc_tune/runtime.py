@@ -30,11 +30,12 @@ from .model.controller import (
 )
 from .model.deploy import SafeController, SafetyConfig, anchored
 from .model.params import OPTIONAL, PARAMETERS, read_parameters, reference_of
+from .model.pathref import PathSpline
 
 __all__ = ["SMCController", "SafeController", "SafetyConfig", "Gains", "ControllerSettings", "AvoidanceSettings",
            "PARAMETERS", "OPTIONAL", "read_parameters", "reference_of", "gains_from_parameters",
            "settings_from_parameters", "load_gains", "check_scan", "check_frame", "scan_features", "scan_frame",
-           "sector_returns", "anchored", "yaw_of", "MODULES"]
+           "sector_returns", "anchored", "yaw_of", "PathSpline", "MODULES"]
 
 #: The toolkit's modules a node loads through this one (what a robot-side install must carry).
 MODULES = ("smc_tune", "smc_tune._version", "smc_tune.errors", "smc_tune.model", "smc_tune.model.ops",

@@ -160,3 +160,12 @@ def test_the_exported_file_carries_the_path_and_the_robots_controller_follows_it
     us = np.linspace(0.0, float(u[0]), 20001)
     hx, hy, _, _ = evaluate(NP, sc.path.view(), us)
     assert float(np.hypot(np.diff(hx), np.diff(hy)).sum()) == pytest.approx(0.06, rel=1e-6)
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_the_robots_numpy_only_spline_is_scipys(closed):
+    pts = _circle_points(11) if closed else CORRIDOR
+    a = PathSpline.through(pts, speed=0.05, u_limit=0.19, w_limit=2.37, closed=closed)
+    b = PathSpline.through(pts, speed=0.05, u_limit=0.19, w_limit=2.37, closed=closed, numpy_only=True)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_allclose(b.c, a.c, rtol=0, atol=1e-12)

@@ -237,3 +237,28 @@ def test_the_node_follows_an_exported_path_reference(monkeypatch):
         (hx, hy), _ = node.safe._base_ref(t)
         h, _ = sc.reference_at(t)
         assert (hx, hy) == pytest.approx(tuple(h), abs=1e-9)
+
+
+def test_the_node_follows_a_path_received_on_its_topic_retimed_as_the_toolkit_does(monkeypatch):
+    from smc_tune.model.pathref import PathSpline
+
+    state, mod, node = _start(monkeypatch, path_topic="/plan")
+    assert _tick(node, state, 1.0).linear.x > 0.0  # (the exported reference, anchored)
+    msg = ros_standin.Path()
+    pts = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.3), (1.2, 0.9)]
+    for x, y in pts:
+        ps = ros_standin.PoseStamped()
+        ps.pose.position.x, ps.pose.position.y = x, y
+        msg.poses.append(ps)
+    node.subs["/plan"][1](msg)
+    sp = PathSpline.through(pts, speed=0.05, u_limit=0.19, w_limit=2.37, closed=False)  # (the file has no path)
+    for t in (0.0, 7.0, 20.0):
+        (hx, hy), _ = node.safe.ctrl.reference(t)
+        h, _ = sp.at_time(t)
+        assert (hx, hy) == pytest.approx((h[0, 0], h[1, 0]), abs=1e-9)
+    assert node.safe.t0 is None and node.reference_sent is False  # (its clock starts at the next command)
+    _tick(node, state, 1.1)
+    assert node.safe.t0 == pytest.approx(1.1) and node.reference_sent
+    bad = ros_standin.Path()
+    node.subs["/plan"][1](bad)  # no pose: refused, the path kept
+    assert [m for lv, m in node.logger.lines if lv == "warning" and "refused" in m]

@@ -156,6 +156,14 @@ class SafeController:
         self.t_step = None  # when the law last stepped
         self.jumped = None  # why the inputs were dropped, until fresh ones arrive
 
+    def replace_reference(self, reference) -> None:
+        """Follow ``reference(t) -> (h_d, h_d_dot)`` from the next command on (its clock starting there), as
+        given: in the fixed frame, not anchored (a path received on a topic is already where it is meant)."""
+        self._base_ref = None
+        self.ctrl.reference = reference
+        self.ctrl.reset()
+        self.t0 = self.t_step = None
+
     # -- inputs (never raise: what they carry is checked when a command is asked for) -------------
     def _clock(self, t) -> float:
         t = float(t)

@@ -43,11 +43,24 @@ class PathSpline:
         self.speed, self.u_limit, self.w_limit, self.closed = float(speed), float(u_limit), float(w_limit), bool(closed)
 
     @classmethod
-    def through(cls, points, *, speed: float, u_limit: float, w_limit: float, closed: bool) -> "PathSpline":
-        """The spline through ``points`` (N x 2): chord-length parameter, periodic if ``closed``."""
+    def through(cls, points, *, speed: float, u_limit: float, w_limit: float, closed: bool,
+                numpy_only: bool = False) -> "PathSpline":
+        """The spline through ``points`` (N x 2): chord-length parameter, periodic if ``closed``; scipy's
+        ``CubicSpline``, or with ``numpy_only`` the same spline solved with numpy alone (a node on the robot,
+        :func:`spline_coefficients`)."""
+        P = np.asarray(points, dtype=float)
+        if numpy_only:
+            if closed and np.hypot(*(P[0] - P[-1])) > 1e-12:
+                P = np.vstack([P, P[:1]])
+            d = np.hypot(*np.diff(P, axis=0).T)
+            if len(P) < 2 or (d < 1e-9).any():
+                raise ValueError("a path needs two waypoints at least, no two consecutive ones equal")
+            u = np.concatenate([[0.0], np.cumsum(d)])
+            closed = closed and len(P) > 3
+            return cls(u, spline_coefficients(u, P, closed), speed=speed, u_limit=u_limit, w_limit=w_limit,
+                       closed=closed)
         from scipy.interpolate import CubicSpline  # (construction only: evaluation needs numpy alone)
 
-        P = np.asarray(points, dtype=float)
         if closed and np.hypot(*(P[0] - P[-1])) > 1e-12:
             P = np.vstack([P, P[:1]])
         d = np.hypot(*np.diff(P, axis=0).T)
@@ -149,6 +162,44 @@ def read_points(path, topic: str | None) -> np.ndarray:
             msg = reader.deserialize(raw, conn.msgtype)
             return np.array([(q.pose.position.x, q.pose.position.y) for q in msg.poses], dtype=float).reshape(-1, 2)
     raise ValueError(f"path bag {p}: no message on {topic}")
+
+
+def spline_coefficients(u, P, closed: bool) -> np.ndarray:
+    """Coefficients (4, K, 2) of the cubic spline through ``P`` at knots ``u``: natural ends, or periodic when
+    ``closed`` (``P[-1] == P[0]``); scipy's ``CubicSpline`` with ``bc_type`` ``natural``/``periodic``, solved for
+    the knots' second derivatives with numpy alone."""
+    u, P = np.asarray(u, float), np.asarray(P, float)
+    n = len(u) - 1
+    h = np.diff(u)
+    if n == 1:
+        M = np.zeros((2, 2))
+    elif closed:  # M_0 = M_n; rows i = 0..n-1 wrap around
+        A, r = np.zeros((n, n)), np.zeros((n, 2))
+        for i in range(n):
+            hp, hn = h[i - 1], h[i]  # (h[-1] is the last segment's: the wrap)
+            A[i, (i - 1) % n] += hp
+            A[i, i] += 2.0 * (hp + hn)
+            A[i, (i + 1) % n] += hn
+            r[i] = 6.0 * ((P[i + 1] - P[i]) / hn - (P[i] - P[i - 1 if i > 0 else n - 1]) / hp)
+        M = np.linalg.solve(A, r)
+        M = np.vstack([M, M[:1]])
+    else:
+        A, r = np.zeros((n - 1, n - 1)), np.zeros((n - 1, 2))
+        for i in range(1, n):
+            A[i - 1, i - 1] = 2.0 * (h[i - 1] + h[i])
+            if i > 1:
+                A[i - 1, i - 2] = h[i - 1]
+            if i < n - 1:
+                A[i - 1, i] = h[i]
+            r[i - 1] = 6.0 * ((P[i + 1] - P[i]) / h[i] - (P[i] - P[i - 1]) / h[i - 1])
+        M = np.vstack([np.zeros((1, 2)), np.linalg.solve(A, r), np.zeros((1, 2))])
+    c = np.empty((4, n, 2))
+    hh = h[:, None]
+    c[0] = (M[1:] - M[:-1]) / (6.0 * hh)
+    c[1] = M[:-1] / 2.0
+    c[2] = (P[1:] - P[:-1]) / hh - hh * (2.0 * M[:-1] + M[1:]) / 6.0
+    c[3] = P[:-1]
+    return c
 
 
 @functools.lru_cache(maxsize=64)

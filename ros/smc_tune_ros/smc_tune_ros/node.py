@@ -60,6 +60,9 @@ NODE_PARAMS = (
     ("fixed_frame", "odom", "the frame the pose is read in through tf2 (odom; map under AMCL)"),
     ("base_frame", "base_footprint", "the robot's frame"),
     ("pose_source", "tf", "tf (falling back to the odom topic while no transform is available), or odom"),
+    ("path_topic", "", "a nav_msgs/Path topic to follow instead of the exported reference, re-timed as the toolkit "
+                       "does (speed and limits from the file's reference.path, else path_speed); empty: off"),
+    ("path_speed", 0.05, "the speed along a received path when the file has no path reference [m/s]"),
     ("scan_mount", [-0.032, 0.0, 0.0], "the scan frame's pose (x, y, yaw) in base_frame when tf does not give it "
                                         "[m, m, rad] (the Burger's base_scan: -0.032, 0, 0)"),
 )
@@ -120,6 +123,10 @@ class SMCControllerNode(Node):
         self.pub_mode = self.create_publisher(String, "~/mode", latched)
         self.create_subscription(Odometry, "odom", self.on_odom, 10)
         self.create_subscription(LaserScan, "scan", self.on_scan, qos_profile_sensor_data)
+        self.path_topic = self.get_parameter("path_topic").value
+        self.path_params = p
+        if self.path_topic:
+            self.create_subscription(Path, self.path_topic, self.on_path, 10)
         self.tf = None
         if self.pose_source == "tf":
             try:
@@ -182,6 +189,31 @@ class SMCControllerNode(Node):
     def on_scan(self, msg: LaserScan):
         self.safe.on_scan(self.now(), msg.ranges, mount=self._mount(msg.header.frame_id), angle_min=msg.angle_min,
                           angle_increment=msg.angle_increment, range_min=msg.range_min, range_max=msg.range_max)
+
+    def on_path(self, msg: Path):
+        """A path to follow from now on: a spline through its poses, driven as the toolkit drives it (numpy
+        only); a path of fewer than two distinct points is refused with a warning."""
+        from smc_tune.runtime import PathSpline
+
+        p = self.path_params
+        has = len(p.get("reference.path.knots") or []) >= 2
+        pts = [(q.pose.position.x, q.pose.position.y) for q in msg.poses]
+        try:
+            sp = PathSpline.through(pts, speed=p["reference.path.speed"] if has else
+                                    float(self.get_parameter("path_speed").value),
+                                    u_limit=p["reference.path.u_limit"], w_limit=p["reference.path.w_limit"],
+                                    closed=False, numpy_only=True)
+        except (ValueError, IndexError, TypeError) as exc:
+            self.get_logger().warning(f"path on {self.path_topic} refused: {exc}")
+            return
+
+        def follow(t, sp=sp):
+            h, v = sp.at_time(float(t))
+            return (float(h[0, 0]), float(h[1, 0])), (float(v[0, 0]), float(v[1, 0]))
+
+        self.safe.replace_reference(follow)
+        self.reference_sent = False  # (the new reference is published on ~/reference)
+        self.get_logger().info(f"following a path of {len(pts)} poses from {self.path_topic}")
 
     def _mount(self, frame_id: str):
         """The scan frame's pose in ``base_frame``: from tf once it gives it (kept), else ``scan_mount``."""
