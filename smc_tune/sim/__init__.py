@@ -195,7 +195,7 @@ class Simulator:
     def __init__(self, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
                  n_threads: int = 2, seed: int = 0, plants=None, keys=None, lidar: str = "auto",
                  waiting: bool = False):
-        cfg = config if config is not None else default_config()  # (the same default as simulate())
+        cfg = config or SimConfig()
         scs = [load_scenario(s) for s in (scenarios if isinstance(scenarios, (list, tuple)) else [scenarios])]
         if not scs:
             raise InputError("no scenarios to simulate")
