@@ -61,8 +61,9 @@ def _field(topic, path, k, value):
     return f
 
 
-def _stamps(topic, fn):
-    """Every message's header stamp (and receive time, by the same shift) through ``fn(index, seconds)``."""
+def _stamps(topic, fn, move_receipt: bool = False):
+    """Every message's header stamp through ``fn(index, seconds)`` (with ``move_receipt``, its receive time by
+    the same shift: the message itself arrives then)."""
     def f(by):
         rows = by[topic][2]
         for i, (t, m) in enumerate(rows):
@@ -70,19 +71,8 @@ def _stamps(topic, fn):
             s = st.sec + 1e-9 * st.nanosec
             s2 = fn(i, s)
             sec = int(math.floor(s2))
-            rows[i] = (t + (s2 - s), _set(m, "header.stamp", dataclasses.replace(st, sec=sec,
-                                                                                  nanosec=int((s2 - sec) * 1e9))))
-    return f
-
-
-def _stamps_only(topic, fn):
-    def f(by):
-        rows = by[topic][2]
-        for i, (t, m) in enumerate(rows):
-            st = m.header.stamp
-            s2 = fn(i, st.sec + 1e-9 * st.nanosec)
-            sec = int(math.floor(s2))
-            rows[i] = (t, _set(m, "header.stamp", dataclasses.replace(st, sec=sec, nanosec=int((s2 - sec) * 1e9))))
+            stamp = dataclasses.replace(st, sec=sec, nanosec=int((s2 - sec) * 1e9))
+            rows[i] = (t + (s2 - s) if move_receipt else t, _set(m, "header.stamp", stamp))
     return f
 
 
@@ -134,14 +124,14 @@ REFUSED = [
     ("odometry speeds in cm/s", _field("/odom", OU, range(0, 600), lambda v: 100 * v + 6.0), "beyond 5"),
     ("turn commands in deg/s, one of them fast", _field("/cmd_vel", W, range(0, 300),
                                                         lambda v: math.degrees(v) + 60.0), "beyond 50"),
-    ("odometry stamps reversed", _stamps_only("/odom", lambda i, s: 1e9 - s), "stamps go back"),
-    ("odometry stamps 50 ms back once", _stamps_only("/odom", lambda i, s: s - 0.1 if i == 300 else s),
+    ("odometry stamps reversed", _stamps("/odom", lambda i, s: 1e9 - s), "stamps go back"),
+    ("odometry stamps 50 ms back once", _stamps("/odom", lambda i, s: s - 0.1 if i == 300 else s),
      "stamps go back"),
-    ("odometry stamps all zero", _stamps_only("/odom", lambda i, s: 0.0), "stamps do not advance"),
-    ("odometry stamps in milliseconds", _stamps_only("/odom", lambda i, s: 1000.0 * s), "jump by"),
-    ("odometry stamps jump by 1000 s", _stamps("/odom", lambda i, s: s + (1000.0 if i > 300 else 0.0)),
+    ("odometry stamps all zero", _stamps("/odom", lambda i, s: 0.0), "stamps do not advance"),
+    ("odometry stamps in milliseconds", _stamps("/odom", lambda i, s: 1000.0 * s), "jump by"),
+    ("odometry stamps jump by 1000 s", _stamps("/odom", lambda i, s: s + (1000.0 if i > 300 else 0.0), True),
      "jump by"),
-    ("odometry stamps jump by 1e6 s", _stamps_only("/odom", lambda i, s: s + (1e6 if i > 300 else 0.0)),
+    ("odometry stamps jump by 1e6 s", _stamps("/odom", lambda i, s: s + (1e6 if i > 300 else 0.0)),
      "jump by"),
     ("odometry receive times go back", _times("/odom", lambda i, t: t - 1.0 if i == 200 else t), "go back"),
     ("a command stream that stalls 8 s", _drop("/cmd_vel", lambda i: not 50 <= i < 130), "jump by"),
@@ -153,7 +143,7 @@ REFUSED = [
      "jump by"),
     ("the first commands lost (a recording started mid-run)", _drop("/cmd_vel", lambda i: i >= 5),
      "before the first command"),
-    ("odometry stamps that wander by seconds", _stamps_only("/odom", lambda i, s: s + 3.0 * (i % 2)),
+    ("odometry stamps that wander by seconds", _stamps("/odom", lambda i, s: s + 3.0 * (i % 2)),
      "stamps go back"),
 ]
 

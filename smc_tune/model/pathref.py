@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-__all__ = ["PathSpline", "evaluate", "rate", "advance", "MAX_SEGMENTS", "view_numbers", "number_names", "numbers"]
+__all__ = ["PathSpline", "evaluate", "rate", "advance", "MAX_SEGMENTS", "view_numbers", "number_names", "numbers", "local"]
 
 #: The most spline segments (waypoints) a path may have: the kernel evaluates every segment's mask.
 MAX_SEGMENTS = 48
@@ -297,25 +297,30 @@ def _dudt(ops, V, uw, der, der2):
     return ops.where(ops.or_(V.closed > 0.5, uw < V.end), k, 0.0)  # (an open path stops at its end)
 
 
-def evaluate(ops, V, u, run_rate=1.0):
-    """``(hx, hy, vx, vy)``: the position on the path at parameter ``u`` and its velocity under the timing
-    law (times ``run_rate``: a reference that waits moves at its clock's rate)."""
+def local(ops, V, u):
+    """``(pos, der, k)`` at parameter ``u``: the position, the spline's derivative and the timing law's
+    ``du/dt`` there (one segment look-up for all three)."""
     uw = _wrap(ops, V, u)
     sel, d = _segment(ops, V, uw)
     pos, der, der2 = _derivatives(sel, d)
-    k = _dudt(ops, V, uw, der, der2) * run_rate
+    return pos, der, _dudt(ops, V, uw, der, der2)
+
+
+def evaluate(ops, V, u, run_rate=1.0):
+    """``(hx, hy, vx, vy)``: the position on the path at parameter ``u`` and its velocity under the timing
+    law (times ``run_rate``: a reference that waits moves at its clock's rate)."""
+    pos, der, k = local(ops, V, u)
+    k = k * run_rate
     return pos[0], pos[1], der[0] * k, der[1] * k
 
 
 def rate(ops, V, u):
     """``du/dt`` at ``u``."""
-    uw = _wrap(ops, V, u)
-    sel, d = _segment(ops, V, uw)
-    _, der, der2 = _derivatives(sel, d)
-    return _dudt(ops, V, uw, der, der2)
+    return local(ops, V, u)[2]
 
 
-def advance(ops, V, u, dt, run_rate=1.0):
-    """The path parameter one step ``dt`` on (the midpoint rule; ``run_rate``: the reference clock's rate)."""
-    k1 = rate(ops, V, u) * run_rate
+def advance(ops, V, u, dt, run_rate=1.0, k=None):
+    """The path parameter one step ``dt`` on (the midpoint rule; ``run_rate``: the reference clock's rate;
+    ``k``: ``du/dt`` at ``u`` when the caller has it from :func:`local`)."""
+    k1 = (rate(ops, V, u) if k is None else k) * run_rate
     return u + dt * rate(ops, V, u + 0.5 * dt * k1) * run_rate

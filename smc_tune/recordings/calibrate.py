@@ -527,31 +527,22 @@ def calibrate(rec: Recording, base: PlantConfig, robot: RobotConfig | None = Non
     rng = np.random.default_rng(seed)
     cal = Calibration(base=base, bag={"path": rec.path, "sha256": rec.sha256, "storage": rec.storage,
                                       "duration": round(rec.duration, 3), "topics": rec.names})
-    def stage(name):
-        if progress is not None and name != "timing":
-            progress(prev[0])
-        prev[0] = name
-        _stage["deadline"], _stage["cut"] = time.monotonic() + budget, []
-        return name
-
-    prev = ["timing"]
-
+    stages = (("timing", lambda: (fit_timing(rec, n_boot, rng), {})),
+              ("actuation", lambda: fit_actuation(rec, base, robot, n_boot, rng)),
+              ("wheels", lambda: fit_wheels(rec, robot, n_boot, rng)),
+              ("noise", lambda: fit_noise(rec, n_boot, rng)))
+    cuts = {}
     try:
-        stage("timing")
-        cal.estimates.update(fit_timing(rec, n_boot, rng))
-        cuts = {"timing": list(_stage["cut"])}
-        for name, fn in (("actuation", lambda: fit_actuation(rec, base, robot, n_boot, rng)),
-                         ("wheels", lambda: fit_wheels(rec, robot, n_boot, rng)),
-                         ("noise", lambda: fit_noise(rec, n_boot, rng))):
-            stage(name)
+        for name, fn in stages:
+            _stage["deadline"], _stage["cut"] = time.monotonic() + budget, []
             est, figs = fn()
             cal.estimates.update(est)
             cal.fit.update(figs)
             cuts[name] = list(_stage["cut"])
+            if progress is not None:
+                progress(name)
     finally:
         _stage["deadline"] = math.inf
-    if progress is not None:
-        progress(prev[0])
     short = {k: min(v) for k, v in cuts.items() if v}
     if short:
         cal.fit["bootstrap_cut"] = {k: f"{v} of {n_boot} resamples: the stage's {budget:g} s budget ran out"

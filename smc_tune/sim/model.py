@@ -597,13 +597,15 @@ def _path_view(P, S: Structure):
     return pathref.numbers(lambda n: getattr(P, f"pth_{n}"), S.path)
 
 
-def _with_path(ops, P, S: Structure, hd: list, vd: list | None, u, run_rate):
-    """The closed form's ``hd`` (and ``vd``) replaced by the path's at parameter ``u`` where the case has one."""
-    hx, hy, vx, vy = pathref.evaluate(ops, _path_view(P, S), u, run_rate)
+def _with_path(ops, P, S: Structure, hd: list, vd: list | None, u, run_rate, at=None):
+    """The closed form's ``hd`` (and ``vd``) replaced by the path's at parameter ``u`` where the case has one
+    (``at``: :func:`~smc_tune.model.pathref.local` at ``u``, when the caller has it)."""
+    pos, der, k = pathref.local(ops, _path_view(P, S), u) if at is None else at
     on = P.is_path > 0.5
-    hd = [ops.where(on, hx, hd[0]), ops.where(on, hy, hd[1])]
+    hd = [ops.where(on, pos[0], hd[0]), ops.where(on, pos[1], hd[1])]
     if vd is not None:
-        vd = [ops.where(on, vx, vd[0]), ops.where(on, vy, vd[1])]
+        k = k * run_rate
+        vd = [ops.where(on, der[0] * k, vd[0]), ops.where(on, der[1] * k, vd[1])]
     return hd, vd
 
 
@@ -1107,8 +1109,9 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
     hd = []
     for ax in "xy":
         hd.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * t_ref + getattr(P, f"A_{ax}") * st[f"C_{ax}"])
-    if S.path:
-        hd, _ = _with_path(ops, P, S, hd, None, st["ru"], 1.0)
+    if S.path:  # (one look-up at the path parameter: the position here, du/dt for its step below)
+        at_ru = pathref.local(ops, _path_view(P, S), st["ru"])
+        hd, _ = _with_path(ops, P, S, hd, None, st["ru"], 1.0, at=at_ru)
     ex, ey = hd[0] - (x + P.a * c), hd[1] - (y + P.a * s)
     e2 = ex * ex + ey * ey
     en = ops.sqrt(e2)
@@ -1170,7 +1173,7 @@ def plant_step(ops, P, st: dict, S: Structure, clearances=None, trace: dict | No
         new[f"C_{ax}"] = Cq * rc - Sq * rs
         new[f"S_{ax}"] = Sq * rc + Cq * rs
     if S.path:  # the path parameter moves on at the reference clock's rate
-        new["ru"] = pathref.advance(ops, _path_view(P, S), st["ru"], dtp, rate if S.wait else 1.0)
+        new["ru"] = pathref.advance(ops, _path_view(P, S), st["ru"], dtp, rate if S.wait else 1.0, k=at_ru[2])
     new["kp"] = st["kp"] + 1.0
     new["kc"], _ = _count(ops, st["kc"], P.n_ctrl)
     new["ko"], _ = _count(ops, st["ko"], P.n_odom)
