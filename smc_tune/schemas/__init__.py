@@ -15,6 +15,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from pydantic.json_schema import GenerateJsonSchema
+
 __all__ = ["KINDS", "json_schema", "schema_text", "SCHEMA_DIR"]
 
 SCHEMA_DIR = Path(__file__).parent
@@ -37,9 +39,24 @@ def _model(kind: str):
     raise ValueError(f"unknown file kind {kind!r}; known: {', '.join(KINDS)}")
 
 
+class _Generate(GenerateJsonSchema):
+    """pydantic's generator, with every dataclass closed to unknown keys.
+
+    The settings dataclasses (``AvoidanceSettings``, ``RobotConfig``, ...) refuse an unknown key when validated
+    (``__init__`` has no such argument), but only pydantic 2.14 and later write that into the schema; this states
+    it on every version, so the shipped files do not depend on the installed pydantic.
+    """
+
+    def dataclass_schema(self, schema):
+        out = super().dataclass_schema(schema)
+        if out.get("type") == "object":
+            out.setdefault("additionalProperties", False)
+        return out
+
+
 def json_schema(kind: str) -> dict:
     """The JSON Schema (draft 2020-12) of a file kind."""
-    schema = _model(kind).model_json_schema()
+    schema = _model(kind).model_json_schema(schema_generator=_Generate)
     if kind == "study":
         # ``scenarios: {train: [...], ...}`` is the short form of ``sets`` (fixed scenarios only): either one.
         props = schema["properties"]
