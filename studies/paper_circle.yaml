@@ -16,7 +16,7 @@
 # Tracking is judged where tracking is asked: on every obstacle-free case, the ISE and w's total variation per
 # second are held to at most the paper's gains' on the same case and plant (max_track_ratio, max_smooth_ratio
 # 1.0; the search asks 0.5 % more).  On the layouts: no contact, a 5th-percentile clearance of 2 cm (the search
-# asks 4 cm more of its 32), at most 15 avoidance episodes per obstacle (the rules that track the family best turn
+# asks 1.5 cm more of its 32: the margin trades clearance for the family's ISE, measured in the README), at most 15 avoidance episodes per obstacle (the rules that track the family best turn
 # fast and toggle 10-13 times per box: the trade-off of the report), and a reference that waits must reach 80 % of
 # its path.
 #
@@ -72,7 +72,7 @@ objective:
   epsilon: 0.0
   min_clearance: 0.02
   clearance_quantile: 0.05
-  search_margin: 0.04
+  search_margin: 0.015     # 0.04: ISE 15.6, p5 5.2 cm; 0.015: 14.2, 3.5 cm; 0.01 touched 1 of 1,200 fresh layouts
   max_avoid_per_obstacle: 15
   search_tighten: 0.1
   max_track_ratio: 1.0

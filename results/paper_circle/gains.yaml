@@ -1,14 +1,14 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle
-# study_file_sha256: d9e115bd302717c0d69d415b5bc353d701a3aebfbd15373d92477708660ccb90
+# study_file_sha256: a4a336e7f4c67521b9fd0a811c1c77b115c78a2584c3e689466af2657d8b146a
 # toolkit_version: 0.1.0
-# date: 2026-12-18T02:56:53+00:00
+# date: 2026-12-18T03:44:23+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
-# seed: 0
-# run: cma-es#0
+# seed: 1
+# run: cma-es#1
 # train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/4
 # validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/1
 # test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1
@@ -16,10 +16,10 @@
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.7578355248490979
-    lambda_i: 0.40029531796301787
-    lambda_d: 0.04804307009651977
-    k: 0.004395467517129685
+    lambda_p: 0.555994678837481
+    lambda_i: 0.29347265044816506
+    lambda_d: 0.030824055224433062
+    k: 0.003949604677766722
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,14 +31,14 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.29083708573062794
+      r_o: 0.26164954057362116
       u_avoid: 0.0
-      w_avoid: 2.5726134702541823
+      w_avoid: 2.1991899876092216
       sector_deg: 180.0
       invalid: ignore
-      release: 0.301303609839644
+      release: 0.26164954057362116
       hold_time: 0.0
-      turn: away
+      turn: left
       wait: 'off'
       wait_rate: 0.5
       settle_time: 2.0
