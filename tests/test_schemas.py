@@ -42,3 +42,26 @@ def test_every_shipped_file_is_valid_under_its_schema_and_names_it(kind, path):
         if any(isinstance(v, (int, float)) and not isinstance(v, bool) for v in data.values()) else None
     if num is not None:
         assert list(jsonschema.Draft202012Validator(json_schema(kind)).iter_errors({**data, num: "fast"}))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_settings_object_is_closed_to_unknown_keys_as_validation_is(kind):
+    """pydantic 2.13 wrote no ``additionalProperties: false`` for the settings dataclasses, 2.14 does: the shipped
+    file must say what validation does (an unknown key is refused) on either, so every object of the schema
+    with named properties is closed, and validation agrees for each of them."""
+    schema = json_schema(kind)
+    objects = {name: d for name, d in schema.get("$defs", {}).items() if "properties" in d}
+    objects["(top)"] = schema
+    assert objects
+    for name, d in objects.items():
+        assert d.get("additionalProperties") is False, f"{kind}: {name} is open to unknown keys"
+    # The editor's verdict is the loader's: an unknown key inside a settings dataclass (the avoidance rule,
+    # the robot) is refused by both.
+    if kind == "study":
+        from smc_tune.study import schema as study_schema
+
+        data = yaml.safe_load((ROOT / "studies/paper_circle.yaml").read_text())
+        data["config"]["controller"]["avoidance"]["colour"] = "red"
+        assert list(jsonschema.Draft202012Validator(schema).iter_errors(data))
+        with pytest.raises(Exception, match="colour"):
+            study_schema.StudySpec.model_validate(data)

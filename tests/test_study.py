@@ -455,3 +455,68 @@ def test_a_polish_must_name_an_earlier_optimizer(tmp_path):
     data = {**SMALL, "optimizers": [{"method": "casadi", "polish": "cma-es", "budget": 2}]}
     with pytest.raises(InputError, match="must name an earlier optimizer"):
         load_study(_write(tmp_path, data))
+
+
+def test_a_sweep_that_needs_no_search_result_runs_beside_the_searches_with_the_simulators_numbers(tmp_path):
+    """A sweep under the literal rule is known before the search: its chunks run in the search phase (after the
+    searches were dispatched); one under the best's rule waits for the best.  The points and objectives are the
+    simulator's own: the literal sweep's objective on its one case is that case's ISE."""
+    import numpy as np
+
+    from smc_tune.model.scenario import load_scenario
+    from smc_tune.sim import Simulator
+
+    data = {**SMALL, "optimizers": [SMALL["optimizers"][0], SMALL["optimizers"][3]],
+            "sweeps": [{"name": "lit", "kind": "lhs", "params": {"lambda_p": [0.5, 2], "k": [0.001, 0.1]},
+                        "n": 12, "rule": "literal"},
+                       {"name": "best", "kind": "grid", "params": {"lambda_i": [0.1, 1]}, "n": 4}]}
+    out = tmp_path / "res"
+    run_study(_write(tmp_path, data), quiet=True, out=out)
+    tt = json.loads((out / "summary.json").read_text())["task_times"]
+    assert {t["task"] for t in tt["search"]} >= {"sweep lit", "nelder-mead", "cma-rule"}
+    assert "sweep best" not in {t["task"] for t in tt["search"]}
+    assert "sweep best" in {t["task"] for t in tt["held_out_and_analyses"]}
+    study = load_study(_write(tmp_path, data, "again.yaml"))
+    rows = list(csv_rows(out / "sweeps" / "lit.csv"))
+    X = study.sweep_points(study.spec.sweeps[0])
+    csv_x = np.array([[r[n] for n in ("lambda_p", "lambda_i", "lambda_d", "k")] for r in rows])
+    assert np.allclose(csv_x, X, rtol=1e-9, atol=0)  # (the CSV keeps 10 significant digits)
+    assert len({tuple(x) for x in X}) == 12 and np.all(X[:, 1] == 0.5) and np.all(X[:, 2] == 1e-6)
+    # Latin hypercube: one point in each twelfth of each swept axis (in log).
+    for j, (lo, hi) in ((0, (0.5, 2)), (3, (0.001, 0.1))):
+        cells = np.floor((np.log(X[:, j]) - np.log(lo)) / (np.log(hi) - np.log(lo)) * 12).astype(int)
+        assert sorted(cells) == list(range(12))
+    sc = load_scenario("point_regulation")
+    sim = Simulator([sc], study.spec.sim_config(rule={}), seed=study.spec.seed,
+                    plants=[c.plant for _, cs in study.sets["train"] for c in cs],
+                    keys=[c.key for _, cs in study.sets["train"] for c in cs])
+    ise = sim.run(X).metrics["ise"][:, 0]
+    got = np.array([r["objective"] for r in rows])
+    assert np.allclose(got, ise, rtol=1e-9, atol=0)
+
+
+def csv_rows(path):
+    import csv
+
+    with open(path) as fh:
+        for r in csv.DictReader(fh):
+            yield {k: float(v) for k, v in r.items()}
+
+
+def _stamp(label):
+    return label
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_tasks_go_longest_first_and_fillers_after_every_other(tmp_path, n_jobs):
+    from smc_tune.study import tasks as T
+
+    study = load_study(_write(tmp_path, {**SMALL, "n_jobs": n_jobs}))
+    tasks = {"chunk big": T.Task("chunk big", _stamp, ("chunk big",), 1e6, filler=True),
+             "chunk small": T.Task("chunk small", _stamp, ("chunk small",), 10.0, filler=True),
+             "long": T.Task("long", _stamp, ("long",), 50.0), "short": T.Task("short", _stamp, ("short",), 5.0)}
+    times = []
+    got = T.parallel(study, tasks, quiet=True, times=times)
+    assert got == {k: k for k in tasks}  # every result under its own key, in the order given
+    if n_jobs == 1:  # one lane runs them in the dispatch order
+        assert [label for label, _, _ in times] == ["long", "short", "chunk big", "chunk small"]

@@ -158,7 +158,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> StudyResu
     polished = _polish_phase(run, chosen)
     if polished:
         chosen = _gate_and_choose(run, base, searched["runs"] + polished)
-    analyses = _held_out_phase(run, base, chosen, searched["own"])
+    analyses = _held_out_phase(run, base, chosen, searched["own"], searched["sweeps"])
     files = _write_files(run, analyses, chosen["best"])
     result = _assemble(run, base, chosen, analyses, files, searched["start"])
     result.write(out)
@@ -294,16 +294,19 @@ def _start_phase(run: Run, base: dict) -> dict:
 def _search_phase(run: Run, base: dict, started: dict) -> dict:
     """Phase 1: the searches with their validation, and beside them what does not depend on them (so that no
     lane waits; with a start phase, that phase ran them).  Fills the baseline rows' scores; ``{"runs": [search
-    results], "own": {case: tuning}, "start": the start phase's tuning or None}``."""
+    results], "own": {case: tuning}, "start": the start phase's tuning or None, "sweeps": the results of the sweeps
+    that need no search result (:func:`_early_sweep`), by task key}``."""
     start = started.get(("start",))
-    tasks = _search_tasks(run, None if start is None else start["gains"])
+    tasks = {**_search_tasks(run, None if start is None else start["gains"]), **_sweep_tasks(run, None, early=True)}
     got = {**started, **_interruptible(run, "search", {**tasks, **({} if started else _side_tasks(run, base))})}
-    runs, own = [], {}
+    runs, own, sweeps = [], {}, {}
     for key, res in got.items():
         if key[0] == "start":
             continue
         if key[0] == "search":
             runs.append(res)
+        elif key[0] == "sweep":
+            sweeps[key] = res
         elif key[0] == "baseline":
             row = base[key[1]]
             setattr(row, key[2], _scores(res[row.name]))
@@ -311,7 +314,7 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
             own[key[1]] = res
     for row in base.values():
         row.gate = gate(row.scores(run.gate_set), run.gate_set)
-    return {"runs": runs, "own": own, "start": start}
+    return {"runs": runs, "own": own, "start": start, "sweeps": sweeps}
 
 
 def _polish_phase(run: Run, chosen: dict) -> list:
@@ -451,47 +454,29 @@ def _validation_parts(chosen: dict) -> list:
     return [(row, label) for row in chosen["optimizers"] for label in row.scores("validation")]
 
 
-def sweep_points(study: Study, sw: SweepSpec) -> np.ndarray:
-    """The gain rows of a sweep: a grid, random or Latin-hypercube points over its ranges, the other gains at
-    the baseline's."""
-    base = study.baseline_gains().as_array()
-    names = list(sw.params)
-    lo = np.array([sw.params[n][0] for n in names])
-    hi = np.array([sw.params[n][1] for n in names])
-    if sw.log:
-        lo, hi = np.log(lo), np.log(hi)
-    d = len(names)
-    if sw.kind == "grid":
-        axes = [np.linspace(lo[j], hi[j], sw.n) for j in range(d)]
-        U = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
-    elif sw.kind == "random":
-        U = np.random.default_rng(study.spec.seed).uniform(lo, hi, size=(sw.n, d))
-    else:  # (scipy.stats is imported here: about 0.4 s that a study without such a sweep does not pay)
-        from scipy.stats import qmc
-
-        U = qmc.scale(qmc.LatinHypercube(d=d, seed=study.spec.seed).random(sw.n), lo, hi)
-    V = np.exp(U) if sw.log else U
-    X = np.tile(base, (len(V), 1))
-    for j, n in enumerate(names):
-        X[:, GAIN_NAMES.index(n)] = V[:, j]
-    return X
-
-
 def _sweep_chunks(study: Study, n: int) -> list:
-    """The row indices of a sweep's tasks: two chunks per lane."""
-    return np.array_split(np.arange(n), max(1, min(n, 2 * study.spec.n_jobs)))
+    """The row indices of a sweep's tasks: four chunks per lane (the fillers that even out the lanes' ends)."""
+    return np.array_split(np.arange(n), max(1, min(n, 4 * study.spec.n_jobs)))
 
 
-def _sweep_tasks(run: Run, best) -> dict:
-    """Each sweep in chunks, under the best's rule or the literal one."""
+def _early_sweep(study: Study, sw: SweepSpec) -> bool:
+    """Whether a sweep's rule is known before the search, so that it runs beside the searches rather than after
+    them: the literal rule, or the best's when no optimizer tunes the rule (every result's is then the literal)."""
+    return sw.rule == "literal" or not any(o.tune_rule for o in study.spec.optimizers)
+
+
+def _sweep_tasks(run: Run, best, early: bool = False) -> dict:
+    """Each sweep in chunks, under the best's rule or the literal one: the sweeps that run beside the searches
+    (``early``) or the others."""
     tasks = {}
     for sw in run.study.spec.sweeps:
-        X = sweep_points(run.study, sw)
+        if _early_sweep(run.study, sw) != early:
+            continue
         rule = best.rule if (best is not None and sw.rule == "best") else {}
-        for i, ch in enumerate(_sweep_chunks(run.study, len(X))):
+        for i, ch in enumerate(_sweep_chunks(run.study, sw.n_points)):
             tasks[("sweep", sw.name, i)] = T.Task(f"sweep {sw.name}", T.sweep_chunk,
-                                                  (run.study, X[ch], run.train_cases, rule),
-                                                  float(len(ch) * len(run.train_cases)))
+                                                  (run.study, sw.name, ch, run.train_cases, rule),
+                                                  float(len(ch) * len(run.train_cases)), filler=True)
     return tasks
 
 
@@ -542,13 +527,14 @@ def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
     return tasks
 
 
-def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict) -> dict:
-    """Phase 3: held-out scoring, sweeps, traces, bounds and sensitivity in one parallel call.  Fills the
+def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict, early: dict) -> dict:
+    """Phase 3: held-out scoring, the other sweeps, traces, bounds and sensitivity in one parallel call (``early``:
+    the sweeps' results the search phase has).  Fills the
     rows' test (and the combinations' validation and train) scores, gates and intervals; returns the
     analyses: ``{"sweeps": {name: (values, feasible)}, "traces": [...], "bounds": {...}, "sensitivity"}``."""
     tasks = {**_held_out_tasks(run, base, chosen), **_sweep_tasks(run, chosen["best"]),
              **_analysis_tasks(run, base, chosen, own)}
-    got = _interruptible(run, "held_out_and_analyses", tasks)
+    got = {**early, **_interruptible(run, "held_out_and_analyses", tasks)}
     rows = {r.name: r for r in chosen["combinations"] + chosen["optimizers"]}
     intervals: dict = {}  # row -> set -> part -> intervals
     for key, res in got.items():
@@ -568,11 +554,11 @@ def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict) -> dict:
         r.vs_baseline = {s: intervals.get(r.name, {}).get(s, {}) for s in ("validation", "test") if r.scores(s)}
     sweeps = {}
     for sw in run.study.spec.sweeps:
-        X = sweep_points(run.study, sw)
+        X = np.full((sw.n_points, len(GAIN_NAMES)), np.nan)
         vals, feas = np.full(len(X), np.nan), np.zeros(len(X), bool)
         for i, ch in enumerate(_sweep_chunks(run.study, len(X))):
-            res = got[("sweep", sw.name, i)]
-            vals[ch], feas[ch] = res["value"], res["feasible"]
+            res = got[("sweep", sw.name, i)]  # (the points come back with the values: drawn in the lanes)
+            X[ch], vals[ch], feas[ch] = res["points"], res["value"], res["feasible"]
         sweeps[sw.name] = (X, vals, feas)
     traces = [(item, r) for k, g in _trace_groups(run).items() for item, r in zip(g, got[("traces", k)])]
     bounds = {key[1]: got[key] for key in got if key[0] == "bound"}

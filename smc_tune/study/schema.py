@@ -514,6 +514,31 @@ class Study:
         return [(v.name, v.fixed()) for v in self.spec.search.variants
                 if opt.variants is None or v.name in opt.variants]
 
+    def sweep_points(self, sw: SweepSpec) -> np.ndarray:
+        """The gain rows of a sweep: a grid, random or Latin-hypercube points over its ranges, the other gains at
+        the baseline's."""
+        base = self.baseline_gains().as_array()
+        names = list(sw.params)
+        lo = np.array([sw.params[n][0] for n in names])
+        hi = np.array([sw.params[n][1] for n in names])
+        if sw.log:
+            lo, hi = np.log(lo), np.log(hi)
+        d = len(names)
+        if sw.kind == "grid":
+            axes = [np.linspace(lo[j], hi[j], sw.n) for j in range(d)]
+            U = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+        elif sw.kind == "random":
+            U = np.random.default_rng(self.spec.seed).uniform(lo, hi, size=(sw.n, d))
+        else:  # (scipy.stats is imported here: about 0.4 s that a study without such a sweep does not pay)
+            from scipy.stats import qmc
+
+            U = qmc.scale(qmc.LatinHypercube(d=d, seed=self.spec.seed).random(sw.n), lo, hi)
+        V = np.exp(U) if sw.log else U
+        X = np.tile(base, (len(V), 1))
+        for j, n in enumerate(names):
+            X[:, GAIN_NAMES.index(n)] = V[:, j]
+        return X
+
     def baseline_gains(self) -> Gains:
         """The gains the study compares against: the paper's, or its ``baseline``."""
         b = self.spec.baseline

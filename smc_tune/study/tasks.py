@@ -50,7 +50,9 @@ TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u"
 class Task(NamedTuple):
     """A call for :func:`parallel`: ``fn(*args)``, shown as ``label``; ``cost`` (rough, in rollouts) orders the
     dispatch (the longest first) and is what the progress bar counts; ``watch``, a file the task appends a line
-    to per step of ``per_line`` rollouts (a search's journal), moves the bar while the task runs."""
+    to per step of ``per_line`` rollouts (a search's journal), moves the bar while the task runs; ``filler``
+    marks a share of divisible work (a sweep's chunks), dispatched after every task that is not, so that what
+    cannot be divided starts first and the chunks even out the lanes' ends."""
 
     label: str
     fn: Callable
@@ -58,6 +60,7 @@ class Task(NamedTuple):
     cost: float = 1.0
     watch: str | None = None
     per_line: float = 0.0
+    filler: bool = False
 
 
 class _Progress:
@@ -120,7 +123,8 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
     On the local backend the lanes are this process and ``n_jobs - 1`` joblib
     (loky) workers (:func:`smc_tune.pool.run_lanes`); on Dask, the cluster's
     workers.  Tasks are dispatched longest first (``Task.cost``), so that a long
-    task does not start last and leave the other lanes idle; each result comes
+    task does not start last and leave the other lanes idle, the fillers
+    (``Task.filler``) after the others; each result comes
     back under its task's key.  ``times``, if given, receives ``(label, start,
     seconds)`` of each task as it ends (``start`` on the :func:`time.time`
     clock, the same in every local process).
@@ -140,7 +144,7 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
             times.append((items[i].label, start, took))
         progress.finished_task(i)
 
-    order = sorted(range(len(items)), key=lambda i: -items[i].cost)
+    order = sorted(range(len(items)), key=lambda i: (items[i].filler, -items[i].cost))
     running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
     share = (running, n_jobs) if running else None
     sent: dict = {}  # id -> Shared: the study and the case lists are pickled once, not once per task
@@ -417,11 +421,14 @@ def intervals(study, pairs) -> list:
     return [bootstrap_differences(a, b, n_boot, seed) for a, b in pairs]
 
 
-def sweep_chunk(study, X: np.ndarray, cases, rule) -> dict:
-    """Objective and feasibility of gain rows on the training cases under a fixed rule."""
+def sweep_chunk(study, name: str, rows, cases, rule) -> dict:
+    """Objective and feasibility of the rows ``rows`` of the sweep ``name`` (:meth:`Study.sweep_points`: drawn
+    here, so that the main process does not draw them before the lanes start) on the training cases under a
+    fixed rule; the points too."""
+    X = study.sweep_points(next(sw for sw in study.spec.sweeps if sw.name == name))[rows]
     obj = _objective(study, study.space(False), cases, rule)
     ev = obj.evaluate_x(X)
-    return {"value": ev.value.tolist(), "feasible": ev.feasible.tolist()}
+    return {"points": X, "value": ev.value.tolist(), "feasible": ev.feasible.tolist()}
 
 
 def traces_task(study, cases, runs) -> list:
