@@ -36,6 +36,10 @@ def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
     # The headroom is that of the law tuned on that scenario itself.
     assert b.best_law == "tuned on point_regulation"
     assert b.laws["tuned on point_regulation"] <= b.laws["baseline"] + 1e-9
+    # Its baseline part needs no search result and ran beside the searches; the others after them.
+    tt = json.loads((out / "summary.json").read_text())["task_times"]
+    assert sum(t["task"] == "bound" for t in tt["search"]) == 1
+    assert sum(t["task"] == "bound" for t in tt["held_out_and_analyses"]) == len(b.laws) - 1 >= 2
     assert s.sensitivity["ok"] in (True, False)
     # The report command rewrites it from the results alone.
     (out / "report.md").unlink()

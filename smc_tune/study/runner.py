@@ -158,7 +158,7 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> StudyResu
     polished = _polish_phase(run, chosen)
     if polished:
         chosen = _gate_and_choose(run, base, searched["runs"] + polished)
-    analyses = _held_out_phase(run, base, chosen, searched["own"], searched["sweeps"])
+    analyses = _held_out_phase(run, base, chosen, searched["own"], searched["early"])
     files = _write_files(run, analyses, chosen["best"])
     result = _assemble(run, base, chosen, analyses, files, searched["start"])
     result.write(out)
@@ -294,19 +294,21 @@ def _start_phase(run: Run, base: dict) -> dict:
 def _search_phase(run: Run, base: dict, started: dict) -> dict:
     """Phase 1: the searches with their validation, and beside them what does not depend on them (so that no
     lane waits; with a start phase, that phase ran them).  Fills the baseline rows' scores; ``{"runs": [search
-    results], "own": {case: tuning}, "start": the start phase's tuning or None, "sweeps": the results of the sweeps
-    that need no search result (:func:`_early_sweep`), by task key}``."""
+    results], "own": {case: tuning}, "start": the start phase's tuning or None, "early": by task key, the results
+    of the held-out phase's tasks that need no search result (the sweeps of :func:`_early_sweep`, the baseline's
+    part of each bound)}``."""
     start = started.get(("start",))
-    tasks = {**_search_tasks(run, None if start is None else start["gains"]), **_sweep_tasks(run, None, early=True)}
+    tasks = {**_search_tasks(run, None if start is None else start["gains"]), **_sweep_tasks(run, None, early=True),
+             **_early_bound_tasks(run, base)}
     got = {**started, **_interruptible(run, "search", {**tasks, **({} if started else _side_tasks(run, base))})}
-    runs, own, sweeps = [], {}, {}
+    runs, own, early = [], {}, {}
     for key, res in got.items():
         if key[0] == "start":
             continue
         if key[0] == "search":
             runs.append(res)
-        elif key[0] == "sweep":
-            sweeps[key] = res
+        elif key[0] in ("sweep", "bound"):
+            early[key] = res
         elif key[0] == "baseline":
             row = base[key[1]]
             setattr(row, key[2], _scores(res[row.name]))
@@ -314,7 +316,7 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
             own[key[1]] = res
     for row in base.values():
         row.gate = gate(row.scores(run.gate_set), run.gate_set)
-    return {"runs": runs, "own": own, "start": start, "sweeps": sweeps}
+    return {"runs": runs, "own": own, "start": start, "early": early}
 
 
 def _polish_phase(run: Run, chosen: dict) -> list:
@@ -509,6 +511,14 @@ def _trace_runs(base: dict, best) -> list:
     return [_spec(base["baseline"])] + ([_spec(best)] if best is not None else [])
 
 
+def _early_bound_tasks(run: Run, base: dict) -> dict:
+    """The baseline's part of each obstacle-free case's bound (:func:`~smc_tune.study.tasks.bound_law`): it
+    needs no search result, so it runs beside the searches."""
+    name, g, rule = _spec(base["baseline"])
+    return {("bound", c.scenario.name, 0): T.Task("bound", T.bound_law, (run.study, c, name, g, rule, True), 1000.0)
+            for c in _free_cases(run)}
+
+
 def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
     """Traces (one batched task per obstacle-slot structure), bounds, sensitivity."""
     study, best = run.study, chosen["best"]
@@ -516,12 +526,13 @@ def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
     for k, g in _trace_groups(run).items():  # (the one-step traced kernel is slow)
         tasks[("traces", k)] = T.Task("traces", T.traces_task, (study, [c for _, _, c in g], _trace_runs(base, best)),
                                       40.0 * len(g) * len(_trace_runs(base, best)))
-    for c in _free_cases(run):
-        runs_b = _trace_runs(base, best)
+    for c in _free_cases(run):  # (the baseline's part ran beside the searches: _early_bound_tasks)
+        runs_b = _trace_runs(base, best)[1:]
         if own[c.scenario.name]["gains"] is not None:
             runs_b.append((f"tuned on {c.scenario.name}", np.array(own[c.scenario.name]["gains"]), {}))
-        tasks[("bound", c.scenario.name)] = T.Task("bound", T.bound_task,
-                                                   (study, c, runs_b, best.name if best else None), 3000.0)
+        for i, (name, g, rule) in enumerate(runs_b, start=1):
+            tasks[("bound", c.scenario.name, i)] = T.Task("bound", T.bound_law, (study, c, name, g, rule, True),
+                                                          1000.0)
     if study.spec.analysis.sensitivity and best is not None:
         tasks[("sensitivity",)] = T.Task("sensitivity", T.sensitivity_task, (study, best, run.train_cases), 3000.0)
     return tasks
@@ -529,7 +540,7 @@ def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
 
 def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict, early: dict) -> dict:
     """Phase 3: held-out scoring, the other sweeps, traces, bounds and sensitivity in one parallel call (``early``:
-    the sweeps' results the search phase has).  Fills the
+    the results of its tasks that the search phase ran).  Fills the
     rows' test (and the combinations' validation and train) scores, gates and intervals; returns the
     analyses: ``{"sweeps": {name: (values, feasible)}, "traces": [...], "bounds": {...}, "sensitivity"}``."""
     tasks = {**_held_out_tasks(run, base, chosen), **_sweep_tasks(run, chosen["best"]),
@@ -561,7 +572,9 @@ def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict, early: dict) 
             X[ch], vals[ch], feas[ch] = res["points"], res["value"], res["feasible"]
         sweeps[sw.name] = (X, vals, feas)
     traces = [(item, r) for k, g in _trace_groups(run).items() for item, r in zip(g, got[("traces", k)])]
-    bounds = {key[1]: got[key] for key in got if key[0] == "bound"}
+    bounds = {c.scenario.name: T.bound_of(c, [got[k] for k in sorted(k for k in got
+                                                                     if k[:2] == ("bound", c.scenario.name))])
+              for c in _free_cases(run)}
     for name, b in bounds.items():
         b.pop("scenario")
         if name in own:
