@@ -72,7 +72,7 @@ objective:
   epsilon: 0.0
   min_clearance: 0.02
   clearance_quantile: 0.05
-  search_margin: 0.015     # 0.04: ISE 15.6, p5 5.2 cm; 0.015: 14.2, 3.5 cm; 0.01 touched 1 of 1,200 fresh layouts
+  search_margin: 0.015     # 0.04, 0.025, 0.015 and 0.01 measured side by side: README, "The family's ISE against clearance"
   max_avoid_per_obstacle: 15
   search_tighten: 0.1
   max_track_ratio: 1.0

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import yaml
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from smc_tune.errors import InputError
@@ -57,6 +57,7 @@ def test_disjoint_seeds_give_disjoint_sets():
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), index=st.integers(0, 1000))
+@example(seed=1917, index=211)  # (found by hypothesis: a box kept clear of the base start, not the drawn one)
 def test_a_layout_never_overlaps_the_start_pose_or_another_obstacle(seed, index):
     fam = FamilySpec.model_validate(FAM)
     sc = draw_member(fam, seed, index, BURGER).scenario

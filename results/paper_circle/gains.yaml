@@ -1,14 +1,14 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle
-# study_file_sha256: a4a336e7f4c67521b9fd0a811c1c77b115c78a2584c3e689466af2657d8b146a
+# study_file_sha256: 290125184d0c915c4ecbe2eb026f52d5a2c2432f40ab8c659fb7ebe8d27a4acd
 # toolkit_version: 0.1.0
-# date: 2026-12-18T03:44:23+00:00
+# date: 2026-12-18T04:30:55+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
-# seed: 1
-# run: cma-es#1
+# seed: 0
+# run: cma-es#0
 # train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/4
 # validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/1
 # test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1
@@ -16,10 +16,10 @@
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.555994678837481
-    lambda_i: 0.29347265044816506
-    lambda_d: 0.030824055224433062
-    k: 0.003949604677766722
+    lambda_p: 0.6599481065595728
+    lambda_i: 0.3421594798234646
+    lambda_d: 0.040837238025021455
+    k: 0.0036779476858705075
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +31,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.26164954057362116
+      r_o: 0.26004936102875026
       u_avoid: 0.0
-      w_avoid: 2.1991899876092216
+      w_avoid: 2.548874755299909
       sector_deg: 180.0
       invalid: ignore
-      release: 0.26164954057362116
+      release: 0.26004936102875026
       hold_time: 0.0
       turn: left
       wait: 'off'

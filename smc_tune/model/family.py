@@ -67,8 +67,8 @@ class ObstacleGenerator(_Strict):
     Each obstacle is met at a time drawn uniformly in ``window`` (fractions of
     the duration), sits at the reference point of that time moved sideways by
     a uniform ``lateral`` offset (signed, [m]), and keeps ``min_gap`` from
-    every other obstacle and ``clear_of_start`` from the start pose (edge to
-    axle, bounding circles: a conservative test).
+    every other obstacle and ``clear_of_start`` from the member's own start
+    pose, as drawn (edge to axle, bounding circles: a conservative test).
     """
 
     count: tuple[int, int] = (2, 2)  #: inclusive range of the number of obstacles
@@ -237,12 +237,12 @@ def _radius(kind: str, size: float) -> float:
     return size / math.sqrt(2.0) if kind == "box" else size / 2.0
 
 
-def _layout(gen: ObstacleGenerator, sc: Scenario, rng, fixed) -> list[dict]:
-    """Obstacle specs (scenario-file mappings) of one member."""
+def _layout(gen: ObstacleGenerator, sc: Scenario, rng, fixed, start) -> list[dict]:
+    """Obstacle specs (scenario-file mappings) of one member whose drawn start axle is at ``start`` (x, y)."""
     n = int(rng.integers(gen.count[0], gen.count[1] + 1))
     placed = [(np.array(o.center, dtype=float), (math.hypot(*o.size) / 2 if o.kind == "box" else o.radius))
               for o in fixed]
-    start = np.array([sc.start.x, sc.start.y])
+    start = np.asarray(start, dtype=float)
     out = []
     for _ in range(n):
         for _try in range(500):
@@ -283,16 +283,16 @@ def draw_member(fam: FamilySpec, seed: int, index: int, plant: PlantConfig, name
     r_obs, r_start, r_plant = (np.random.default_rng(s) for s in ss.spawn(3))
     data = base.model_dump(mode="json")
     data["name"] = f"{label}[{seed}:{index}]"
-    if fam.obstacles is not None:
-        fixed = base.obstacle_list() if fam.keep_base_obstacles else []
-        data["obstacles"] = ((data["obstacles"] if fam.keep_base_obstacles else [])
-                             + _layout(fam.obstacles, base, r_obs, fixed))
-        if not fam.keep_base_obstacles:
-            data["random_obstacles"] = None
-    st = fam.start
+    st = fam.start  # (drawn first, from its own stream: the obstacles keep clear of the start the member has)
     data["start"] = {"x": base.start.x + float(r_start.uniform(*st.x)),
                      "y": base.start.y + float(r_start.uniform(*st.y)),
                      "psi": base.start.psi + float(r_start.uniform(*st.psi))}
+    if fam.obstacles is not None:
+        fixed = base.obstacle_list() if fam.keep_base_obstacles else []
+        data["obstacles"] = ((data["obstacles"] if fam.keep_base_obstacles else [])
+                             + _layout(fam.obstacles, base, r_obs, fixed, (data["start"]["x"], data["start"]["y"])))
+        if not fam.keep_base_obstacles:
+            data["random_obstacles"] = None
     sc = scenario_from_dict(data, source=f"family {label}")
     changes = {}
     for k in sorted(fam.plant):  # sorted: the draws do not depend on the order in the file
