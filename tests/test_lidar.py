@@ -181,3 +181,16 @@ def test_one_beam_range_equals_the_vectorised_ray_caster(sx, sy, ang, w, h, yaw,
             assert got == BIG_RANGE or got < 1e-9
         else:
             assert got == pytest.approx(ref, rel=1e-12, abs=1e-12)
+
+
+def test_a_beam_almost_parallel_to_a_box_side_hits_it_at_its_distance_without_a_warning():
+    """A beam whose direction differs from a box side's by a subnormal angle: the slab limits overflow to
+    +-inf (exact), the range is the distance to the near face, and numpy warns of nothing."""
+    import warnings
+
+    lid = LidarConfig(n_beams=1, range_min=1e-9, range_max=1e3)
+    box = Box((1.0, 0.0), (0.2, 0.2), 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = raycast([0.0], [0.0], [1e-310], [box], lid)[0, 0]
+    assert r == pytest.approx(0.9, abs=1e-15)

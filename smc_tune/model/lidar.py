@@ -120,7 +120,9 @@ def raycast(sx, sy, psi, obstacles, cfg: LidarConfig, noise=None):
     ang = psi + np.radians(cfg.beam_angles_deg())[None, :]
     dx, dy = np.cos(ang), np.sin(ang)  # (R, n)
     best = np.full(ang.shape, np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # (a ray parallel or almost parallel to a slab divides by 0 or by a tiny number: +-inf, exact for the
+    # slab test, and decided separately where it is exactly parallel)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for ob in obstacles:
             cx, cy = ob.center
             mx, my = sx - cx, sy - cy
