@@ -515,7 +515,7 @@ def _early_bound_tasks(run: Run, base: dict) -> dict:
     """The baseline's part of each obstacle-free case's bound (:func:`~smc_tune.study.tasks.bound_law`): it
     needs no search result, so it runs beside the searches."""
     name, g, rule = _spec(base["baseline"])
-    return {("bound", c.scenario.name, 0): T.Task("bound", T.bound_law, (run.study, c, name, g, rule, True), 1000.0)
+    return {("bound", c.scenario.name, 0): T.Task("bound", T.bound_law, (run.study, c, name, g, rule), 1000.0)
             for c in _free_cases(run)}
 
 
@@ -531,8 +531,7 @@ def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
         if own[c.scenario.name]["gains"] is not None:
             runs_b.append((f"tuned on {c.scenario.name}", np.array(own[c.scenario.name]["gains"]), {}))
         for i, (name, g, rule) in enumerate(runs_b, start=1):
-            tasks[("bound", c.scenario.name, i)] = T.Task("bound", T.bound_law, (study, c, name, g, rule, True),
-                                                          1000.0)
+            tasks[("bound", c.scenario.name, i)] = T.Task("bound", T.bound_law, (study, c, name, g, rule), 1000.0)
     if study.spec.analysis.sensitivity and best is not None:
         tasks[("sensitivity",)] = T.Task("sensitivity", T.sensitivity_task, (study, best, run.train_cases), 3000.0)
     return tasks

@@ -443,25 +443,23 @@ def traces_task(study, cases, runs) -> list:
     return out
 
 
-def bound_law(study, case, name: str, g, rule, solve: bool) -> dict:
-    """One law's ISE on an obstacle-free case and, with ``solve``, the optimal-control ISE bound solved from its
-    trace (a part of :func:`bound_of`: the laws are parts so that the lanes share the solves, and the
-    baseline's runs beside the searches)."""
+def bound_law(study, case, name: str, g, rule) -> dict:
+    """One law's ISE on an obstacle-free case and the optimal-control ISE bound solved from its trace (a part
+    of :func:`bound_of`: the laws are parts so that the lanes share the solves, and the baseline's runs beside
+    the searches)."""
     cfg = study.spec.sim_config(plant=case.plant, rule=rule)
     sim = Simulator([case.scenario], cfg, seed=study.spec.seed, plants=[case.plant], keys=[case.key])
     tr = sim.run(np.asarray(g, dtype=float)[None, :], traces=True)
-    out = {"name": name, "ise": float(tr.metrics["ise"][0, 0]), "ocp": None}
-    if solve:
-        guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
-        out["ocp"] = ocp_bound(case.scenario, study.spec.sim_config(plant=case.plant), guess=guess)
-    return out
+    guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
+    return {"name": name, "ise": float(tr.metrics["ise"][0, 0]),
+            "ocp": ocp_bound(case.scenario, study.spec.sim_config(plant=case.plant), guess=guess)}
 
 
 def bound_of(case, parts: list) -> dict:
     """Optimal-control ISE bound of an obstacle-free case, and the laws' ISE there, from the :func:`bound_law`
     parts of its laws (in the order of the laws: the first of equal bounds is kept)."""
     laws = {p["name"]: p["ise"] for p in parts}
-    results = [p["ocp"] for p in parts if p["ocp"] is not None]
+    results = [p["ocp"] for p in parts]
     ok = [r for r in results if r["status"] == "optimal"] or results
     b = min(ok, key=lambda r: r["ise"])
     own = [n for n in laws if n.startswith("tuned on ")]
