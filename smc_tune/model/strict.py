@@ -9,6 +9,7 @@ in a numeric place; :func:`refuse_bools` is the ``field_validator("*", mode="bef
 from __future__ import annotations
 
 import dataclasses
+import functools
 import types
 import typing
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
@@ -27,6 +28,16 @@ def _union_args(ann):
     if origin is Union or (hasattr(types, "UnionType") and origin is types.UnionType):
         return [a for a in get_args(ann) if a is not type(None)]
     return None
+
+
+@functools.lru_cache(maxsize=None)
+def _hints(cls) -> dict | None:
+    """A dataclass's or model's resolved field types, once per class (resolving them costs a compile per field,
+    and a drawn family walks the same few classes thousands of times); None if they cannot be resolved."""
+    try:
+        return get_type_hints(cls)
+    except Exception:  # noqa: BLE001 (a type whose hints cannot be resolved is not checked)
+        return None
 
 
 def bool_where_number(ann, value) -> str | None:
@@ -70,9 +81,8 @@ def bool_where_number(ann, value) -> str | None:
         return None
     if isinstance(ann, type) and isinstance(value, dict) and (dataclasses.is_dataclass(ann)
                                                               or hasattr(ann, "model_fields")):
-        try:
-            hints = get_type_hints(ann)
-        except Exception:  # noqa: BLE001 (a type whose hints cannot be resolved is not checked)
+        hints = _hints(ann)
+        if hints is None:
             return None
         for k, item in value.items():
             if k in hints:
