@@ -10,8 +10,12 @@ as it is free, so a caller that orders its calls longest first gets the
 balance of a shared queue.
 
 Calls must be independent and deterministic: which lane runs a call changes
-the wall time only.  Every call is pickled for the workers before the first one
-runs, so a call the main process runs cannot change what a worker receives.
+the wall time only.  Every call is pickled for the workers when it joins the
+queue, before it runs, so a call the main process runs cannot change what a
+worker receives.  A call's result may bring more calls (work that could only
+be made from it): they join the queue at once, so that no lane waits for the
+others to finish before it can start them.  :func:`start_workers` starts the
+workers ahead of the first call, while this process still reads its input.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import signal
 import threading
 from concurrent.futures.process import BrokenProcessPool
 
-__all__ = ["run_lanes", "shutdown_workers"]
+__all__ = ["run_lanes", "start_workers", "shutdown_workers"]
 
 #: Thread-pool variables a worker gets, as joblib's loky backend sets them (cores // lanes each).
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
@@ -36,8 +40,9 @@ IDLE_TIMEOUT = 300
 _pool: dict = {}  # the worker pool of this process: {"key": (workers, env), "executor": ...}
 
 
-def _executor(n_workers: int, n_lanes: int):
-    """This process's worker pool (loky), made once and kept while its size and settings stay the same.
+def _executor(n_workers: int, n_lanes: int, modules: tuple = ()):
+    """This process's worker pool (loky), made once and kept while its size and settings stay the same
+    (``modules``: what a worker imports as it starts, if the pool is made now).
 
     It is the toolkit's own, not joblib's reusable one, so that a program that
     also uses ``joblib.Parallel`` keeps its pool and ours apart."""
@@ -51,8 +56,8 @@ def _executor(n_workers: int, n_lanes: int):
         shutdown_workers()
         ex = None
     if ex is None:
-        ex = ProcessPoolExecutor(max_workers=n_workers, timeout=IDLE_TIMEOUT, env=env, initializer=_watch_parent,
-                                 initargs=(os.getpid(),))
+        ex = ProcessPoolExecutor(max_workers=n_workers, timeout=IDLE_TIMEOUT, env=env, initializer=_warm,
+                                 initargs=(os.getpid(), tuple(modules)))
         _pool.update(key=key, executor=ex)
     return ex
 
@@ -86,63 +91,124 @@ def _call(payload: bytes):
     return fn(*args)
 
 
+def _warm(parent: int, modules: tuple) -> None:
+    """(In a worker, as it starts) watch the parent, then import ``modules``: what its first calls need."""
+    _watch_parent(parent)
+    import importlib
+
+    for m in modules:
+        importlib.import_module(m)
+
+
+def start_workers(n_jobs: int, modules=()) -> None:
+    """Start the ``n_jobs - 1`` workers of :func:`run_lanes` now, each importing ``modules`` as it starts,
+    without waiting for them: a worker takes about a second to start and its imports as long again, which it
+    can spend while this process still reads its input, rather than once the first calls wait for it.  A
+    pool already up with that many workers is kept (and its workers are warm)."""
+    if int(n_jobs) > 1:
+        ex = _executor(int(n_jobs) - 1, int(n_jobs), tuple(modules))
+        ex.submit(len, ())  # (loky starts its processes with the first call)
+
+
 def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
     """Run ``calls``, a list of ``(function, args)``, on ``n_jobs`` lanes; ``on_done(k, result)`` for each.
 
     The lanes take the calls in list order: this process the first, a worker
     the second, and then whichever lane is free the next.  ``on_done`` is called
     as each call ends, from this thread or from the thread that feeds the
-    workers, never from two at once.  ``for_workers(args)``, if given, is what
-    a worker receives instead of ``args`` (for instance arguments pickled once
-    for all the calls); this process always gets ``args`` itself.
+    workers, never from two at once; it may return more calls (an iterable of
+    ``(function, args)``, numbered on from the last), which join the end of the
+    queue: work that could only be made from a result starts as soon as that
+    result is in, on whichever lane is free, and the lanes wait for it while any
+    call that could still make more is running.  ``for_workers(args)``, if given,
+    is what a worker receives instead of ``args`` (for instance arguments pickled
+    once for all the calls); this process always gets ``args`` itself.  Each
+    call is pickled for the workers when it joins the queue, before it runs, so a
+    call the main process runs cannot change what a worker receives.
 
-    The first error raised by a call, in any lane, is raised here once this
-    process's own call has ended (a running call cannot be stopped); no
-    further call is started after it.  On an interrupt the workers keep their
-    current call: :func:`shutdown_workers` ends them.
+    The first error raised by a call or by ``on_done``, in any lane, is raised
+    here once this process's own call has ended (a running call cannot be
+    stopped); no further call is started after it.  On an interrupt the workers
+    keep their current call: :func:`shutdown_workers` ends them.
     """
+    from concurrent.futures import FIRST_COMPLETED, Future, wait
+
     calls = list(calls)
-    n_jobs = max(1, min(int(n_jobs), len(calls)))
-    if n_jobs == 1:
-        for k, (fn, args) in enumerate(calls):
-            on_done(k, fn(*args))
+    n_jobs = max(1, int(n_jobs))
+    if n_jobs == 1 or not calls:
+        k = 0
+        while k < len(calls):
+            fn, args = calls[k]
+            calls.extend(on_done(k, fn(*args)) or ())
+            k += 1
         return
     prepare = for_workers or (lambda a: a)
-    payloads = [pickle.dumps((fn, prepare(args)), protocol=pickle.HIGHEST_PROTOCOL) for fn, args in calls]
-    executor = _executor(n_jobs - 1, n_jobs)
-    todo = collections.deque(range(len(calls)))
-    lock = threading.Lock()
+    payloads: list = []
+    todo: collections.deque = collections.deque()
+    cond = threading.Condition()
     stop = threading.Event()
     failures: list = []
+    state = {"active": 0, "wake": Future()}  # calls running in any lane; set when the feeder has news
+
+    def add(new):  # (under the lock, or before the lanes start)
+        for fn, args in new:
+            payloads.append(pickle.dumps((fn, prepare(args)), protocol=pickle.HIGHEST_PROTOCOL))
+            todo.append(len(calls))
+            calls.append((fn, args))
+
+    given, calls = calls, []
+    add(given)
+    executor = _executor(n_jobs - 1, n_jobs)
+
+    def news():
+        if not state["wake"].done():
+            state["wake"].set_result(None)
 
     def take():
-        with lock:
-            return todo.popleft() if todo and not stop.is_set() else None
+        with cond:
+            while not todo and state["active"] and not stop.is_set():
+                cond.wait(0.5)  # (a timeout: an interrupt is seen within it)
+            if stop.is_set() or not todo:
+                return None
+            state["active"] += 1
+            return todo.popleft()
 
     def finish(k, result):
-        with lock:
-            if not stop.is_set():  # (after an error the caller no longer listens)
-                on_done(k, result)
+        with cond:
+            state["active"] -= 1
+            try:
+                if not stop.is_set():  # (after an error the caller no longer listens)
+                    add(on_done(k, result) or ())
+            finally:
+                cond.notify_all()
+                news()
+
+    def fail(exc):
+        failures.append(exc)
+        stop.set()
+        with cond:
+            cond.notify_all()
 
     def feed():
-        from concurrent.futures import FIRST_COMPLETED, wait
-
         running: dict = {}
         try:
             while True:
-                while len(running) < n_jobs - 1:
-                    k = take()
-                    if k is None:
-                        break
-                    running[executor.submit(_call, payloads[k])] = k
-                if not running:
-                    return
-                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                with cond:
+                    if state["wake"].done():
+                        state["wake"] = Future()
+                    while len(running) < n_jobs - 1 and todo and not stop.is_set():
+                        k = todo.popleft()
+                        state["active"] += 1
+                        running[executor.submit(_call, payloads[k])] = k
+                    if stop.is_set() or not (running or todo or state["active"]):
+                        return
+                    waiting = [*running, state["wake"]]
+                done, _ = wait(waiting, return_when=FIRST_COMPLETED)
                 for f in done:
-                    finish(running.pop(f), f.result())
+                    if f in running:
+                        finish(running.pop(f), f.result())
         except BaseException as exc:  # the call's own error (or a lost worker): raised in the main thread
-            failures.append(exc)
-            stop.set()
+            fail(exc)
             if isinstance(exc, BrokenProcessPool) and _pool.get("executor") is executor:
                 _pool.clear()  # a worker died (killed, out of memory): a new pool next time
 
@@ -158,6 +224,8 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
         feeder.join()
     except BaseException:
         stop.set()
+        with cond:
+            news()
         raise
     if failures:
         raise failures[0]

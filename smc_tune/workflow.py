@@ -17,6 +17,7 @@ from .study.result import StudyResult
 from .study.runner import execute
 from .study.schema import load_study
 from .study.selection import format_summary
+from .study.tasks import start_lanes
 
 __all__ = ["run_study"]
 
@@ -30,7 +31,7 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> S
     results folder (``results/<study name>`` by default); ``quiet`` drops the
     progress bars and the printed summary.
     """
-    study = load_study(path)
+    study = load_study(path, on_valid=start_lanes)  # (the workers start while the sets are drawn)
     result = execute(study, resume=resume, quiet=quiet, out=out)
     folder = Path(out) if out else Path("results") / result.study
     analysis = study.spec.analysis

@@ -142,3 +142,72 @@ def test_workers_end_when_the_main_process_is_killed():
     finally:
         if main.poll() is None:
             main.kill()
+
+
+def test_a_call_made_from_a_result_runs_at_once_on_the_free_lane():
+    """on_done may return more calls: one made from the worker's result runs on the worker while this process's
+    call still sleeps (it need not wait for the others), and its own follow-up after it; every result once."""
+    got, order = {}, []
+
+    def done(k, r):
+        got[k] = r
+        order.append(k)
+        if k == 1:
+            return [(os.getpid, ())]  # call 2, made from call 1's result
+        if k == 2:
+            return [(math.factorial, (r % 5,))]  # call 3, from call 2's
+        return None
+
+    _run([(time.sleep, (0.5,)), (os.getpid, ())], 2)  # (the worker up first: its start is not what is tested)
+    run_lanes([(time.sleep, (1.0,)), (os.getpid, ())], 2, done)
+    assert sorted(got) == [0, 1, 2, 3]
+    assert got[2] == got[1] != os.getpid()  # on the worker: this process was still asleep
+    assert got[3] == math.factorial(got[2] % 5)
+    assert order.index(2) < order.index(0) and order.index(3) < order.index(0)  # done before the sleep ended
+    shutdown_workers()
+
+
+def test_on_one_lane_the_calls_made_from_results_run_after_the_given_ones_in_order():
+    seen = []
+
+    def done(k, r):
+        seen.append((k, r))
+        return [(math.factorial, (4,))] if k == 0 else None
+
+    run_lanes([(math.factorial, (3,)), (math.factorial, (5,))], 1, done)
+    assert seen == [(0, 6), (1, 120), (2, 24)]
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_an_error_in_on_done_is_raised_here_and_nothing_else_starts(n_jobs):
+    started = []
+
+    def done(k, r):
+        started.append(k)
+        raise KeyError("made badly")
+
+    with pytest.raises(KeyError, match="made badly"):
+        run_lanes([(math.factorial, (3,)), (time.sleep, (0.3,)), (math.factorial, (4,))], n_jobs, done)
+    assert len(started) == 1
+    shutdown_workers()
+
+
+def test_started_workers_import_what_they_are_given_before_the_first_call():
+    """start_workers returns at once; the worker it starts has imported the named modules when the first call
+    reaches it (colorsys: a module nothing else here imports), and run_lanes uses that same worker."""
+    from smc_tune import pool
+
+    shutdown_workers()
+    t = time.perf_counter()
+    pool.start_workers(2, ("colorsys",))
+    assert time.perf_counter() - t < 0.5  # (it does not wait for the worker)
+    # (call 1 always goes to the worker: the feeder hands it over as the lanes start)
+    got = _run([(time.sleep, (0.5,)), (eval, ("(__import__('os').getpid(), 'colorsys' in __import__('sys').modules)",))],
+               2)
+    pid, imported = got[1]
+    assert imported and pid != os.getpid()
+    assert [p.pid for p in pool._pool["executor"]._processes.values()] == [pid]
+    pool.start_workers(2, ("wave",))  # a pool already up is kept
+    assert [p.pid for p in pool._pool["executor"]._processes.values()] == [pid]
+    pool.start_workers(1)  # one lane: nothing to start
+    shutdown_workers()

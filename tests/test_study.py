@@ -66,10 +66,12 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     names = {t["task"] for t in tt["search"]}
     assert {"nelder-mead", "cma-es", "casadi", "cma-rule"} <= names and "score test" in names
     assert all(t["seconds"] >= 0 for ph in tt.values() for t in ph)
-    # Each task's start (seconds after the study's start) is ordered with the phases: a timeline.
+    # Each task's start (seconds after the study's start) on one clock: a timeline.  An optimizer's test scores
+    # may start as soon as its own runs are in; what needs the choice (the traces of the best) once every run is.
     ends = {ph: max(t["start"] + t["seconds"] for t in v) for ph, v in tt.items()}
     starts = {ph: min(t["start"] for t in v) for ph, v in tt.items()}
-    assert 0 <= starts["search"] and ends["search"] <= starts["held_out_and_analyses"] + 0.01
+    traces = [t["start"] for t in tt["held_out_and_analyses"] if t["task"] == "traces"]
+    assert 0 <= starts["search"] and traces and min(traces) >= ends["search"] - 0.01
     assert ends["held_out_and_analyses"] <= s.wall_time + 0.01
 
 
@@ -519,4 +521,47 @@ def test_tasks_go_longest_first_and_fillers_after_every_other(tmp_path, n_jobs):
     got = T.parallel(study, tasks, quiet=True, times=times)
     assert got == {k: k for k in tasks}  # every result under its own key, in the order given
     if n_jobs == 1:  # one lane runs them in the dispatch order
-        assert [label for label, _, _ in times] == ["long", "short", "chunk big", "chunk small"]
+        assert [label for _, label, _, _ in times] == ["long", "short", "chunk big", "chunk small"]
+
+
+def _nap(seconds, value):
+    import time
+
+    time.sleep(seconds)
+    return value
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_work_made_from_results_waits_for_what_it_needs_and_nothing_else(tmp_path, n_jobs):
+    """An After's tasks are made from the results it needs, once they are in (another After's needs count once
+    every task it made is in), while the other tasks still run; every result under its key."""
+    from smc_tune.study import tasks as T
+
+    study = load_study(_write(tmp_path, {**SMALL, "n_jobs": n_jobs}))
+    tasks = {"slow": T.Task("slow", _nap, (1.2, 1), 9.0), "quick": T.Task("quick", _nap, (0.05, 2), 5.0)}
+    seen = {}
+
+    def from_quick(results):
+        seen["quick"] = sorted(results)
+        return {"made": T.Task("made", _nap, (0.05, results["quick"] * 10), 1.0)}
+
+    def from_both(results):
+        seen["both"] = sorted(results)
+        return {"last": T.Task("last", _nap, (0.0, results["made"] + results["slow"]), 1.0)}
+
+    after = {"m": T.After(("quick",), from_quick), "n": T.After(("m", "slow"), from_both),
+             "none": T.After(("quick",), lambda results: {})}
+    if n_jobs == 2:  # (the worker up first: its start is not what is tested)
+        from smc_tune.pool import run_lanes
+
+        run_lanes([(_nap, (0.5, 0)), (_nap, (0.0, 0))], 2, lambda k, r: None)
+    times = []
+    got = T.parallel(study, tasks, quiet=True, times=times, after=after)
+    assert got == {"slow": 1, "quick": 2, "made": 20, "last": 21}
+    assert seen["both"] == ["made", "quick", "slow"]
+    at = {key: (start, start + took) for key, _, start, took in times}
+    assert at["last"][0] >= max(at["made"][1], at["slow"][1]) - 0.01
+    if n_jobs == 2:  # made from the quick result while the slow task still ran
+        assert seen["quick"] == ["quick"] and at["made"][1] <= at["slow"][1]
+    with pytest.raises(RuntimeError, match="never made"):
+        T.parallel(study, tasks, quiet=True, after={"x": T.After(("no such task",), from_quick)})

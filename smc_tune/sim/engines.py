@@ -15,6 +15,7 @@ the last bit (``tests/test_sim.py``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -318,14 +319,15 @@ def describe_machine() -> str:
     return "\n".join([platform.machine(), cpu, *cc])
 
 
+@functools.lru_cache(maxsize=1)
 def _source_hash() -> str:
-    import casadi
+    from importlib.metadata import version  # (casadi's version without importing it: 0.2 s a process)
 
     h = hashlib.sha256()
     root = Path(__file__).resolve().parent.parent
     for rel in _SOURCES:
         h.update((root / rel).read_bytes())
-    h.update(casadi.__version__.encode())
+    h.update(version("casadi").encode())
     h.update(" ".join(_CFLAGS).encode())
     return h.hexdigest()[:16]
 
@@ -531,14 +533,14 @@ class CasadiEngine:
         (``profile``: its build with stage timers, :func:`~.lanes.STAGES`)."""
         import ctypes
 
-        import casadi as ca
-
         key = "lanes_" + self._key() + f"_{LANES}" + ("_profile" if profile else "")
         with _lock:
             if key in _loaded:
                 return _loaded[key]
             so = kernel_cache_dir() / f"smc_{key}.so"
             if not so.exists():
+                import casadi as ca  # (only to generate the kernel: a process that loads one needs no casadi)
+
                 g = self.stages(ca)
 
                 def generate(tmp: Path) -> Path:

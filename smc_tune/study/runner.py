@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
+import functools
 import re
 import sys
 import time
@@ -64,7 +65,8 @@ def execute(study, *, resume: bool = False, quiet: bool = False, out=None) -> St
     convention: :func:`smc_tune.pool.shutdown_workers` stops them), and are
     killed if the study fails or is interrupted.
     """
-    study = study if isinstance(study, Study) else load_study(study)
+    study = study if isinstance(study, Study) else load_study(study, on_valid=T.start_lanes)
+    T.start_lanes(study.spec)  # (a pool already up is kept)
     out = Path(out) if out else Path("results") / study.spec.name
     try:
         lock = Lock(out)
@@ -95,6 +97,7 @@ class Run:
     t0_clock: float = field(default_factory=time.time)
     task_times: dict = field(default_factory=dict)  # phase -> [(task, start, seconds)]
     phase_times: dict = field(default_factory=dict)
+    phase_of: dict = field(default_factory=dict)  # task key -> its phase, for the work made from results
 
     @property
     def sets(self) -> dict:
@@ -108,12 +111,21 @@ class Run:
     def train_cases(self) -> list:
         return [c for _, cs in self.sets["train"] for c in cs]
 
-    def parallel(self, phase: str, tasks: dict) -> dict:
-        """Run a phase's ``{key: Task}`` and time it; ``{key: result}``."""
-        t = time.perf_counter()
-        got = T.parallel(self.study, tasks, self.quiet, desc=phase.replace("_", " "),
-                         times=self.task_times.setdefault(phase, [])) if tasks else {}
-        self.phase_times[phase] = time.perf_counter() - t
+    def parallel(self, phase: str, tasks: dict, after: dict | None = None) -> dict:
+        """Run a call's ``{key: Task}`` and the work its ``after`` (:class:`~smc_tune.study.tasks.After`) makes;
+        ``{key: result}``.  Each task's time is filed under its phase (:attr:`phase_of`, else ``phase``), and a
+        phase's time is the span from its first task's start to its last task's end."""
+        times: list = []
+        got = T.parallel(self.study, tasks, self.quiet, desc=phase.replace("_", " "), times=times,
+                         after=after) if tasks or after else {}
+        spans: dict = {}
+        for key, label, start, took in times:
+            ph = self.phase_of.get(key, phase)
+            self.task_times.setdefault(ph, []).append((label, start, took))
+            lo, hi = spans.get(ph, (start, start + took))
+            spans[ph] = (min(lo, start), max(hi, start + took))
+        for ph, (lo, hi) in spans.items():
+            self.phase_times[ph] = hi - lo
         return got
 
 
@@ -153,14 +165,9 @@ def _run_locked(study: Study, out: Path, resume: bool, quiet: bool) -> StudyResu
     run = Run(study, out, resume, quiet)
     _prepare_folder(run)
     base = _baselines(run)
-    searched = _search_phase(run, base, _start_phase(run, base))
-    chosen = _gate_and_choose(run, base, searched["runs"])
-    polished = _polish_phase(run, chosen)
-    if polished:
-        chosen = _gate_and_choose(run, base, searched["runs"] + polished)
-    analyses = _held_out_phase(run, base, chosen, searched["own"], searched["early"])
-    files = _write_files(run, analyses, chosen["best"])
-    result = _assemble(run, base, chosen, analyses, files, searched["start"])
+    found = _search_phase(run, base, _start_phase(run, base))
+    files = _write_files(run, found["analyses"], found["chosen"]["best"])
+    result = _assemble(run, base, found["chosen"], found["analyses"], files, found["start"])
     result.write(out)
     for stale in ("gains.yaml", "gains.json"):
         (out / stale).unlink(missing_ok=True)  # never leave an older export beside a new summary
@@ -234,7 +241,7 @@ def _search_tasks(run: Run, x0=None) -> dict:
     n = len(run.train_cases)
     tasks = {}
     for o in spec.optimizers:
-        if o.polish is not None:  # (a second stage: _polish_phase)
+        if o.polish is not None:  # (a second stage: _polish_tasks, once its source has run)
             continue
         first = spec.seed if o.seed is None else o.seed
         # An IPOPT start costs about as much as 600 evaluations of the exact simulator.
@@ -267,10 +274,10 @@ def _side_tasks(run: Run, base: dict) -> dict:
     return tasks
 
 
-def _interruptible(run: Run, phase: str, tasks: dict) -> dict:
+def _interruptible(run: Run, phase: str, tasks: dict, after: dict | None = None) -> dict:
     """``run.parallel`` of a phase whose interruption leaves a journal to resume from (one clear message)."""
     try:
-        return run.parallel(phase, tasks)
+        return run.parallel(phase, tasks, after)
     except KeyboardInterrupt:
         n = sum(len(read_journal(p)) for p in (run.out / "journal").glob("*.jsonl"))
         how = "terminated (SIGTERM)" if errors.received_signal == "SIGTERM" else "interrupted"
@@ -292,53 +299,103 @@ def _start_phase(run: Run, base: dict) -> dict:
 
 
 def _search_phase(run: Run, base: dict, started: dict) -> dict:
-    """Phase 1: the searches with their validation, and beside them what does not depend on them (so that no
-    lane waits; with a start phase, that phase ran them).  Fills the baseline rows' scores; ``{"runs": [search
-    results], "own": {case: tuning}, "start": the start phase's tuning or None, "early": by task key, the results
-    of the held-out phase's tasks that need no search result (the sweeps of :func:`_early_sweep`, the baseline's
-    part of each bound)}``."""
+    """Phases 1 to 3 in one parallel call, each task dispatched as soon as what it needs is in, so that no lane
+    waits for a phase to end that its next task does not need:
+
+    - the searches with their validation, and beside them what needs no search result (the side tasks, when no
+      start phase ran them; the sweeps of :func:`_early_sweep`; the baseline's part of each bound);
+    - each polish once its source's runs are in (:func:`_polish_tasks`), while the other searches go on;
+    - an optimizer's test scores once its own runs (and the baseline's) are in: its row depends on nothing else;
+    - once every search and polish is in, the gate and the choice (:func:`_gate_and_choose`) and the rest of the
+      held-out scoring and analyses (:func:`_held_out_tasks`, the other sweeps, :func:`_analysis_tasks`).
+
+    Fills the baseline rows' scores and gates; ``{"chosen": the choice, "analyses": :func:`_held_out`'s,
+    "start": the start phase's tuning or None}``."""
+    study = run.study
     start = started.get(("start",))
-    tasks = {**_search_tasks(run, None if start is None else start["gains"]), **_sweep_tasks(run, None, early=True),
-             **_early_bound_tasks(run, base)}
-    got = {**started, **_interruptible(run, "search", {**tasks, **({} if started else _side_tasks(run, base))})}
-    runs, own, early = [], {}, {}
+    _fill_baselines(run, base, started)
+    searches = _search_tasks(run, None if start is None else start["gains"])
+    side = {} if started else _side_tasks(run, base)
+    tasks = {**searches, **_sweep_tasks(run, None, early=True), **_early_bound_tasks(run, base), **side}
+    of: dict = {}  # optimizer label -> the keys of its search tasks
+    for k, t in searches.items():
+        of.setdefault(t.args[1].label, []).append(k)
+    polished: dict = {}  # polish label -> the keys of its tasks (once made)
+    early: set = set()  # the held-out tasks made before the choice
+    box: dict = {}
+
+    def phase(name, ts):
+        run.phase_of.update(dict.fromkeys(ts, name))
+        return ts
+
+    def polish(o, results):
+        polished[o.label] = phase("polish", _polish_tasks(run, o, [results[k] for k in of.get(o.polish, ())]))
+        return polished[o.label]
+
+    def test_of(o, results):
+        _fill_baselines(run, base, results)
+        keys = polished.get(o.label, ()) if o.polish else of.get(o.label, ())
+        rows, _ = _rows_of(run, [results[k] for k in keys])
+        ts = _held_out_tasks(run, base, {"optimizers": rows, "combinations": []}, intervals=False)
+        early.update(ts)
+        return phase("held_out_and_analyses", ts)
+
+    def held_out(results):
+        _fill_baselines(run, base, results)
+        runs = [results[k] for k in searches] + [results[k] for o in study.spec.optimizers
+                                                 for k in polished.get(o.label, ())]
+        box["chosen"] = chosen = _gate_and_choose(run, base, runs)
+        own = {k[1]: v for k, v in {**started, **results}.items() if k[0] == "own"}
+        ts = {**_held_out_tasks(run, base, chosen), **_sweep_tasks(run, chosen["best"]),
+              **_analysis_tasks(run, base, chosen, own)}
+        return phase("held_out_and_analyses", {k: t for k, t in ts.items() if k not in early})
+
+    mine = tuple(k for k in side if k[0] == "baseline")  # (the baseline's test parts: the intervals need them)
+    after = {}
+    for o in study.spec.optimizers:
+        if o.polish is not None:
+            after[("polish", "after", o.label)] = T.After(tuple(of.get(o.polish, ())), functools.partial(polish, o))
+            needs = (("polish", "after", o.label),)
+        else:
+            needs = tuple(of.get(o.label, ()))
+        after[("test", "after", o.label)] = T.After(needs + mine, functools.partial(test_of, o))
+    after[("held out", "after")] = T.After(tuple(searches) + tuple(side) + tuple(
+        n for n in after if n[0] == "polish"), held_out)
+    got = {**started, **_interruptible(run, "search", tasks, after)}
+    chosen = box["chosen"]
+    own = {k[1]: v for k, v in got.items() if k[0] == "own"}
+    return {"chosen": chosen, "analyses": _held_out(run, base, chosen, own, got), "start": start}
+
+
+def _fill_baselines(run: Run, base: dict, got: dict) -> None:
+    """The baseline rows' scores from their tasks' results in ``got`` (those there), and their gates."""
     for key, res in got.items():
-        if key[0] == "start":
-            continue
-        if key[0] == "search":
-            runs.append(res)
-        elif key[0] in ("sweep", "bound"):
-            early[key] = res
-        elif key[0] == "baseline":
+        if key[0] == "baseline":
             row = base[key[1]]
             setattr(row, key[2], _scores(res[row.name]))
-        else:
-            own[key[1]] = res
     for row in base.values():
         row.gate = gate(row.scores(run.gate_set), run.gate_set)
-    return {"runs": runs, "own": own, "start": start, "early": early}
 
 
-def _polish_phase(run: Run, chosen: dict) -> list:
-    """Phase 1b: each ``polish`` optimizer from the result its source chose (gains, under that rule), with its
-    candidates' validation; their search results (empty when the study has none, or a source chose nothing)."""
+def _polish_tasks(run: Run, o, results: list) -> dict:
+    """A ``polish`` optimizer's runs (one per seed) from the result its source chose among ``results``, the
+    source's runs (gains, under that rule), each with its candidates' validation; none if the source chose
+    nothing."""
     study, spec = run.study, run.study.spec
-    rows = {o.name: o for o in chosen["optimizers"]}
+    src = {r.name: r for r in _rows_of(run, results)[0]}.get(o.polish)
+    if src is None:
+        return {}
     checks = _checks(run)
+    x0 = [src.gains[n] for n in GAIN_NAMES]
+    first = spec.seed if o.seed is None else o.seed
     tasks = {}
-    for o in spec.optimizers:
-        src = rows.get(o.polish) if o.polish else None
-        if src is None:
-            continue
-        x0 = [src.gains[n] for n in GAIN_NAMES]
-        first = spec.seed if o.seed is None else o.seed
-        for s in range(first, first + o.seeds):
-            name = T.run_name(o.label, "", s, o.seeds)
-            tasks[("polish", name)] = T.Task(name, T.search_and_check, (
-                study, o, "", dict(src.rule), s, run.train_cases, run.out, run.resume, checks, x0),
-                float(o.budget * len(run.train_cases)), watch=str(run.out / "journal" / f"{name}.jsonl"),
-                per_line=float(len(run.train_cases)))
-    return list(_interruptible(run, "polish", tasks).values()) if tasks else []
+    for s in range(first, first + o.seeds):
+        name = T.run_name(o.label, "", s, o.seeds)
+        tasks[("polish", name)] = T.Task(name, T.search_and_check, (
+            study, o, "", dict(src.rule), s, run.train_cases, run.out, run.resume, checks, x0),
+            float(o.budget * len(run.train_cases)), watch=str(run.out / "journal" / f"{name}.jsonl"),
+            per_line=float(len(run.train_cases)))
+    return tasks
 
 
 @dataclass
@@ -389,10 +446,10 @@ def _optimizer_row(o, runs: list, cands: dict, gate_set: str) -> OptimizerRow:
         verdict=f"passes {gate_set}" if g.passed else f"fails {gate_set}: {g.reason}")
 
 
-def _gate_and_choose(run: Run, base: dict, results: list) -> dict:
-    """Phase 2: every run's candidates through the gate; per run the candidate, per optimizer the run, and
-    overall the row, that pass with the lowest objective on the gate's set.  ``{"optimizers", "best",
-    "combinations"}``: the combinations are the paper's gains with the best's rule, and the reverse."""
+def _rows_of(run: Run, results: list) -> tuple[list, dict]:
+    """Every run's candidates through the gate; per run the candidate, and per optimizer (each with runs in
+    ``results``) the run, that pass with the lowest objective on the gate's set.  ``(optimizer rows,
+    {name: candidate})``: an optimizer's row depends on its own runs only."""
     on = run.gate_set
     cands, by_run = {}, {}
     for r in results:
@@ -405,8 +462,17 @@ def _gate_and_choose(run: Run, base: dict, results: list) -> dict:
     optimizers = []
     for o in run.study.spec.optimizers:
         mine = [runs[r["name"]] for r in results if r["label"] == o.label]
-        if mine:  # (a polish whose source chose nothing, or before its phase, has no run)
+        if mine:  # (a polish whose source chose nothing has no run)
             optimizers.append(_optimizer_row(o, mine, cands, on))
+    return optimizers, cands
+
+
+def _gate_and_choose(run: Run, base: dict, results: list) -> dict:
+    """Phase 2: the optimizers' rows (:func:`_rows_of`) and overall the row that passes with the lowest
+    objective on the gate's set.  ``{"optimizers", "best", "combinations", "front"}``: the combinations are the
+    paper's gains with the best's rule, and the reverse."""
+    on = run.gate_set
+    optimizers, cands = _rows_of(run, results)
     best = choose(optimizers, on)
     front = _front(base["baseline"], cands, on)
     combos = []
@@ -431,9 +497,9 @@ def _front(baseline: Row, cands: dict, on: str) -> list:
 # Held-out scoring and the analyses
 # ---------------------------------------------------------------------------
 
-def _held_out_tasks(run: Run, base: dict, chosen: dict) -> dict:
-    """The shown rows on the test set, the combinations on validation and train, and the optimizers'
-    validation intervals against the baseline (their validation scores are in already)."""
+def _held_out_tasks(run: Run, base: dict, chosen: dict, intervals: bool = True) -> dict:
+    """The shown rows on the test set, the combinations on validation and train, and (``intervals``) the
+    optimizers' validation intervals against the baseline (their validation scores are in already)."""
     # The baseline's part results as the plain dictionaries the tasks compute its intervals with.
     raw = {s: {label: p.model_dump() for label, p in base["baseline"].scores(s).items()} for s in SET_NAMES}
     tasks = {}
@@ -445,7 +511,7 @@ def _held_out_tasks(run: Run, base: dict, chosen: dict) -> dict:
             tasks[("score", row.name, "validation")] = _score(run, row, "validation", raw["validation"])
         tasks[("score", row.name, "train")] = _score(run, row, "train")
     pairs = _validation_parts(chosen)
-    if pairs:
+    if pairs and intervals:
         tasks[("intervals",)] = T.Task("intervals", T.intervals, (run.study, [
             (row.scores("validation")[label].model_dump(), raw["validation"][label]) for row, label in pairs]))
     return tasks
@@ -537,14 +603,11 @@ def _analysis_tasks(run: Run, base: dict, chosen: dict, own: dict) -> dict:
     return tasks
 
 
-def _held_out_phase(run: Run, base: dict, chosen: dict, own: dict, early: dict) -> dict:
-    """Phase 3: held-out scoring, the other sweeps, traces, bounds and sensitivity in one parallel call (``early``:
-    the results of its tasks that the search phase ran).  Fills the
-    rows' test (and the combinations' validation and train) scores, gates and intervals; returns the
-    analyses: ``{"sweeps": {name: (values, feasible)}, "traces": [...], "bounds": {...}, "sensitivity"}``."""
-    tasks = {**_held_out_tasks(run, base, chosen), **_sweep_tasks(run, chosen["best"]),
-             **_analysis_tasks(run, base, chosen, own)}
-    got = {**early, **_interruptible(run, "held_out_and_analyses", tasks)}
+def _held_out(run: Run, base: dict, chosen: dict, own: dict, got: dict) -> dict:
+    """Phase 3's results (held-out scoring, sweeps, traces, bounds and sensitivity; ``got``: every task's result
+    by key) into the rows and the analyses.  Fills the rows' test (and the combinations' validation and train)
+    scores, gates and intervals; returns the analyses: ``{"sweeps": {name: (values, feasible)}, "traces":
+    [...], "bounds": {...}, "sensitivity"}``."""
     rows = {r.name: r for r in chosen["combinations"] + chosen["optimizers"]}
     intervals: dict = {}  # row -> set -> part -> intervals
     for key, res in got.items():

@@ -578,8 +578,11 @@ def _resolve(path: Path, name: str) -> str:
     return name
 
 
-def load_study(path) -> Study:
-    """Read and validate a study file; raises :class:`InputError` naming the field and line."""
+def load_study(path, on_valid=None) -> Study:
+    """Read and validate a study file; raises :class:`InputError` naming the field and line.
+
+    ``on_valid(spec)``, if given, is called once the file's settings are valid, before the sets are drawn
+    (the runner starts its workers there, so that they start while this process draws)."""
     path = Path(path)
     text = read_text(path)
     node, data = load_yaml(path, text)
@@ -594,6 +597,8 @@ def load_study(path) -> Study:
     at = _Where(path, node, legacy="scenarios" in data and "sets" not in data)
     _check_plant(spec, at)
     _check_sets(spec, at)
+    if on_valid is not None:
+        on_valid(spec)
     study = Study(spec=spec, path=path, text=text)
     try:
         study.sets  # draws every member: a layout that cannot be placed is an input error

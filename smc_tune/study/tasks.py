@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..model.controller import GAIN_NAMES, rule_values
-from ..pool import run_lanes
+from ..pool import run_lanes, start_workers
 from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
 from ..tuning.objective import CostSpec, Objective, judge, reference_on
@@ -34,7 +34,7 @@ from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "parallel", "Shared", "core_share", "run_optimizer", "search_and_check", "candidates_of",
+__all__ = ["Task", "After", "parallel", "start_lanes", "worker_imports", "Shared", "core_share", "run_optimizer", "search_and_check", "candidates_of",
            "candidate_name", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_law", "bound_of",
            "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
@@ -92,6 +92,17 @@ class _Progress:
                 self.bar.n = min(self.bar.total, self.done + self._running())
                 self.bar.refresh()
 
+    def added(self, new):
+        """Tasks ``new`` (indices into the items, which the caller has extended) join the bar's total."""
+        if new:
+            with self.lock:
+                for i in new:
+                    t = self.items[i]
+                    self.bar.total += t.cost
+                    if t.watch:
+                        self.base[i] = _lines(t.watch)
+                self.bar.refresh()
+
     def finished_task(self, i):
         with self.lock:
             self.finished.add(i)
@@ -116,68 +127,144 @@ def _lines(path) -> int:
         return 0
 
 
-def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list | None = None) -> dict:
+#: The library each search method runs on (what a worker imports as it starts: :func:`worker_imports`).
+METHOD_LIBRARIES = {"nelder-mead": "scipy.optimize", "cma-es": "cma", "casadi": "casadi"}
+
+
+def worker_imports(spec) -> tuple:
+    """What a worker of the study ``spec`` imports as it starts (:func:`smc_tune.pool.start_workers`): this
+    module, which every task's call names, and the libraries of the study's search methods (pycma alone takes
+    1.3 s, with the scipy.stats it imports); nothing that only the main process or the report needs."""
+    return (__name__, *sorted({METHOD_LIBRARIES[o.method] for o in spec.optimizers if o.method in METHOD_LIBRARIES}))
+
+
+def start_lanes(spec) -> None:
+    """Start the local backend's workers of the study ``spec`` (with :func:`worker_imports`) now, without
+    waiting for them: called as soon as the study file is valid, so that they start while the main process
+    draws the sets, rather than when the first tasks wait for them.  Nothing on one job or on Dask."""
+    if spec.backend == "loky" and spec.n_jobs > 1:
+        start_workers(spec.n_jobs, worker_imports(spec))
+
+
+class After(NamedTuple):
+    """Tasks for :func:`parallel` that can only be made from other tasks' results: once every name in
+    ``needs`` is done, ``make(results)`` (in the main process; ``results``: ``{key: result}`` of every task
+    done so far, to read) returns them as ``{key: Task}`` and they join the queue.  A name is a task's key, or
+    another :class:`After`'s, which is done once every task it made is."""
+
+    needs: tuple
+    make: Callable
+
+
+def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list | None = None,
+             after: dict | None = None) -> dict:
     """Run ``{key: Task}`` on ``n_jobs`` lanes, with a progress bar in rollouts (:class:`_Progress`);
-    ``{key: result}``.
+    ``{key: result}``, of the given tasks and of every task an :class:`After` made.
 
     On the local backend the lanes are this process and ``n_jobs - 1`` joblib
     (loky) workers (:func:`smc_tune.pool.run_lanes`); on Dask, the cluster's
     workers.  Tasks are dispatched longest first (``Task.cost``), so that a long
     task does not start last and leave the other lanes idle, the fillers
-    (``Task.filler``) after the others; each result comes
-    back under its task's key.  ``times``, if given, receives ``(label, start,
-    seconds)`` of each task as it ends (``start`` on the :func:`time.time`
+    (``Task.filler``) after the others; each result comes back under its task's
+    key.  ``after``, ``{name: After}``, is the work made from results: its tasks
+    join the queue (longest first among themselves) as soon as what they need is
+    in, while the others still run.  ``times``, if given, receives ``(key, label,
+    start, seconds)`` of each task as it ends (``start`` on the :func:`time.time`
     clock, the same in every local process).
     """
-    keys = list(tasks)
-    items = [tasks[k] for k in keys]
-    n_jobs = min(study.spec.n_jobs, max(1, len(items)))
+    items, keys = [], []
+    results: dict = {}
+    waiting = dict(after or {})
+    made: dict = {}  # After name -> the keys of the tasks it made
+
+    def done(name) -> bool:
+        return all(done(k) for k in made[name]) if name in made else (name in results and name not in waiting)
+
+    def ready() -> list:
+        """The indices of the tasks the Afters now ready make (an After that makes none is done at once)."""
+        new = []
+        fired = True
+        while fired:
+            fired = False
+            for name, a in list(waiting.items()):
+                if all(done(n) for n in a.needs):
+                    del waiting[name]
+                    ts = a.make(results)
+                    made[name] = list(ts)
+                    for k, t in ts.items():
+                        keys.append(k)
+                        items.append(t)
+                        new.append(len(items) - 1)
+                    fired = True
+        return sorted(new, key=lambda i: (items[i].filler, -items[i].cost))
+
+    for k, t in tasks.items():
+        keys.append(k)
+        items.append(t)
+    first = sorted(range(len(items)), key=lambda i: (items[i].filler, -items[i].cost)) + ready()
+    n_jobs = study.spec.n_jobs if waiting else min(study.spec.n_jobs, max(1, len(items)))
     bar = tqdm(total=sum(t.cost for t in items), desc=f"{study.name} {desc}", unit=" rollouts", unit_scale=True,
                disable=quiet, file=sys.stderr, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt}{unit} "
                                                           "[{elapsed}<{remaining}{postfix}]")
     progress = _Progress(bar, items)
-    results = {}
-
-    def record(i, r, start, took):
-        results[keys[i]] = r
-        if times is not None:
-            times.append((items[i].label, start, took))
-        progress.finished_task(i)
-
-    order = sorted(range(len(items)), key=lambda i: (items[i].filler, -items[i].cost))
     running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
     share = (running, n_jobs) if running else None
     sent: dict = {}  # id -> Shared: the study and the case lists are pickled once, not once per task
+
+    def call(i):
+        return _indexed, (i, share, items[i].fn, *items[i].args)
+
+    def record(i, r, start, took) -> list:
+        """Task ``i``'s result in; the indices of the tasks that it makes ready."""
+        results[keys[i]] = r
+        if times is not None:
+            times.append((keys[i], items[i].label, start, took))
+        progress.finished_task(i)
+        new = ready()
+        progress.added(new)
+        return new
+
     try:
         if study.spec.backend == "dask":
-            _on_dask(study, n_jobs, [(_indexed, (i, share, items[i].fn, *_shared_args(items[i].args, sent)))
-                                     for i in order], record)
+            def on_cluster(i):
+                return _indexed, (i, share, items[i].fn, *_shared_args(items[i].args, sent))
+
+            _on_dask(study, n_jobs, [on_cluster(i) for i in first], lambda *out: [on_cluster(i) for i in record(*out)])
         else:
-            calls = [(_indexed, (i, share, items[i].fn, *items[i].args)) for i in order]
-            run_lanes(calls, n_jobs, lambda k, out: record(*out),
+            run_lanes([call(i) for i in first], n_jobs, lambda k, out: [call(i) for i in record(*out)],
                       for_workers=lambda a: a[:3] + _shared_args(a[3:], sent))
     finally:
         progress.close()
         if running:
             shutil.rmtree(running, ignore_errors=True)
+    if waiting:
+        raise RuntimeError(f"work never made (what it needs never finished): {sorted(map(str, waiting))}")
     return {k: results[k] for k in keys}
 
 
 def _on_dask(study, n_jobs: int, calls, record) -> None:
     """Run ``(fn, args)`` calls on a Dask cluster (the study's scheduler, or a local one), ``record``-ing each
-    result as it ends.  (distributed is imported here: an optional dependency.)"""
-    from distributed import Client, LocalCluster
-    from joblib import Parallel, delayed, parallel_backend
+    result as it ends; the calls ``record`` returns are submitted at once.  (distributed is imported here: an
+    optional dependency.)"""
+    from distributed import Client, LocalCluster, as_completed
 
     if study.spec.dask_scheduler:
         client, cluster = Client(study.spec.dask_scheduler), None
     else:
         cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
+    tag = uuid.uuid4().hex
+
+    def submit(n, fn, args):
+        return client.submit(fn, *args, key=f"smc_tune-{tag}-{n}", pure=False)
+
     try:
-        with parallel_backend("dask"):
-            for out in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(delayed(f)(*a) for f, a in calls):
-                record(*out)
+        futures = as_completed([submit(n, f, a) for n, (f, a) in enumerate(calls)])
+        n = len(calls)
+        for fut in futures:
+            for f, a in record(*fut.result()) or ():
+                futures.add(submit(n, f, a))
+                n += 1
     finally:
         client.close()
         if cluster is not None:
