@@ -565,3 +565,31 @@ def test_work_made_from_results_waits_for_what_it_needs_and_nothing_else(tmp_pat
         assert seen["quick"] == ["quick"] and at["made"][1] <= at["slow"][1]
     with pytest.raises(RuntimeError, match="never made"):
         T.parallel(study, tasks, quiet=True, after={"x": T.After(("no such task",), from_quick)})
+
+
+def test_the_workers_start_once_the_file_is_valid_before_the_sets_are_drawn(tmp_path, monkeypatch):
+    """run_study's loader hands the valid settings to start_lanes before it draws the sets (the worker starts
+    and imports while this process draws); a worker imports this study's search libraries and the tasks module,
+    all of them real modules; one job or Dask starts nothing."""
+    import importlib.util
+
+    from smc_tune import pool
+    from smc_tune.study import schema as S
+    from smc_tune.study import tasks as T
+
+    events = []
+    drawn = S.Study.sets.func
+    monkeypatch.setattr(S.Study, "sets", property(lambda self: (events.append("draw"), drawn(self))[1]))
+    study = load_study(_write(tmp_path, SMALL), on_valid=lambda spec: events.append(("valid", spec.name)))
+    assert events[0] == ("valid", "tiny") and "draw" in events[1:]
+    mods = T.worker_imports(study.spec)
+    assert mods == ("smc_tune.study.tasks", "casadi", "cma", "scipy.optimize")
+    assert all(importlib.util.find_spec(m) is not None for m in mods)
+    only_nm = load_study(_write(tmp_path, {**SMALL, "optimizers": [SMALL["optimizers"][0]]}, "nm.yaml"))
+    assert T.worker_imports(only_nm.spec) == ("smc_tune.study.tasks", "scipy.optimize")
+    pool.shutdown_workers()
+    T.start_lanes(load_study(_write(tmp_path, {**SMALL, "n_jobs": 1}, "one.yaml")).spec)
+    assert "executor" not in pool._pool
+    T.start_lanes(study.spec)
+    assert pool._pool["executor"]._max_workers == 1
+    pool.shutdown_workers()
