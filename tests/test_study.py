@@ -593,3 +593,24 @@ def test_the_workers_start_once_the_file_is_valid_before_the_sets_are_drawn(tmp_
     T.start_lanes(study.spec)
     assert pool._pool["executor"]._max_workers == 1
     pool.shutdown_workers()
+
+
+def test_the_work_made_for_a_guessed_choice_is_kept_only_if_the_choice_stands(tmp_path, monkeypatch):
+    """While the last optimizer's runs go on, the work that needs the choice is made for the choice among the
+    runs in (a lane the last search leaves idle does it).  Kept when the choice stands; when it does not (here
+    forced: the guess never matches), it is made again for the real choice, and the result is the same."""
+    from smc_tune.study import runner
+
+    data = {**SMALL, "n_jobs": 1, "sweeps": [], "start": "free_paths",  # (the side tasks in the start phase)
+            "analysis": {"bound": False, "sensitivity": False, "report": False, "own_budget": 12}}
+    a = run_study(_write(tmp_path, data), quiet=True, out=tmp_path / "a")
+    n_traces = sum(t.task == "traces" for t in a.task_times["held_out_and_analyses"])
+    seen = iter(range(10 ** 6))
+    monkeypatch.setattr(runner, "_same_row", lambda row: f"never the same {next(seen)}")
+    b = run_study(_write(tmp_path, data, "b.yaml"), quiet=True, out=tmp_path / "b")
+    assert sum(t.task == "traces" for t in b.task_times["held_out_and_analyses"]) == 2 * n_traces > 0
+    skip = {"wall_time", "search_time", "phase_times", "task_times", "date", "wall_time_total", "file",
+            "file_sha256", "optimizers"}
+    assert a.model_dump_json(exclude=skip) == b.model_dump_json(exclude=skip)
+    for x, y in zip(a.optimizers, b.optimizers):
+        assert x.model_dump_json(exclude={"wall_time", "runs"}) == y.model_dump_json(exclude={"wall_time", "runs"})

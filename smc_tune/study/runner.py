@@ -3,7 +3,11 @@ held-out scoring and the analyses, then the files.
 
 Each phase takes and returns named values.  The results of a parallel call come
 back under the keys their tasks were given (:func:`smc_tune.study.tasks.parallel`),
-never by position or by label.  The runner writes ``summary.json`` (from the
+never by position or by label.  The phases after the start run as one parallel
+call whose later tasks are made from earlier results as soon as those are in
+(:class:`~smc_tune.study.tasks.After`): a lane never waits for a phase to end
+that its next task does not need, and each task's time is filed under its
+phase.  The runner writes ``summary.json`` (from the
 :class:`~smc_tune.study.result.StudyResult` it returns), the journal, the sweeps
 and the traces; the report and the export are made from the folder afterwards
 (:func:`smc_tune.workflow.run_study`).
@@ -340,15 +344,44 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
         early.update(ts)
         return phase("held_out_and_analyses", ts)
 
+    def runs_in(results) -> list:
+        return [results[k] for k in [*searches, *(k for o in study.spec.optimizers for k in polished.get(o.label, ()))]
+                if k in results]
+
+    def after_choice(chosen, results) -> dict:
+        """The held-out work that needs the choice (the combinations, the traces, the best's sweeps and
+        analyses): the intervals and the optimizers' own test scores aside."""
+        own = {k[1]: v for k, v in {**started, **results}.items() if k[0] == "own"}
+        return {**_held_out_tasks(run, base, {"optimizers": [], "combinations": chosen["combinations"]},
+                                  intervals=False),
+                **_sweep_tasks(run, chosen["best"]), **_analysis_tasks(run, base, chosen, own)}
+
+    def guess(results):
+        """(Once every run but one optimizer's is in) the work that needs the choice, made for the choice among
+        the runs in, so that a lane left idle by the last search does it now; :func:`held_out` keeps it if the
+        choice stands, and makes it again otherwise.  Once only, and never when every run is in."""
+        everything = all(k in results for k in searches) and all(
+            o.label in polished and all(k in results for k in polished[o.label])
+            for o in study.spec.optimizers if o.polish is not None)
+        if "guess" in box or everything:
+            return {}
+        _fill_baselines(run, base, results)
+        chosen = _guess_choice(run, base, runs_in(results))
+        if chosen["best"] is None:
+            return {}
+        ts = after_choice(chosen, results)
+        box["guess"] = (_same_row(chosen["best"]), set(ts))
+        return phase("held_out_and_analyses", {("guess", *k): t for k, t in ts.items()})
+
     def held_out(results):
         _fill_baselines(run, base, results)
-        runs = [results[k] for k in searches] + [results[k] for o in study.spec.optimizers
-                                                 for k in polished.get(o.label, ())]
-        box["chosen"] = chosen = _gate_and_choose(run, base, runs)
-        own = {k[1]: v for k, v in {**started, **results}.items() if k[0] == "own"}
-        ts = {**_held_out_tasks(run, base, chosen), **_sweep_tasks(run, chosen["best"]),
-              **_analysis_tasks(run, base, chosen, own)}
-        return phase("held_out_and_analyses", {k: t for k, t in ts.items() if k not in early})
+        box["chosen"] = chosen = _gate_and_choose(run, base, runs_in(results))
+        ts = {**_held_out_tasks(run, base, chosen), **after_choice(chosen, results)}
+        kept = set()
+        if "guess" in box and chosen["best"] is not None and box["guess"][0] == _same_row(chosen["best"]):
+            kept = box["guess"][1]
+        box["kept"] = kept
+        return phase("held_out_and_analyses", {k: t for k, t in ts.items() if k not in early and k not in kept})
 
     mine = tuple(k for k in side if k[0] == "baseline")  # (the baseline's test parts: the intervals need them)
     after = {}
@@ -359,12 +392,28 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
         else:
             needs = tuple(of.get(o.label, ()))
         after[("test", "after", o.label)] = T.After(needs + mine, functools.partial(test_of, o))
-    after[("held out", "after")] = T.After(tuple(searches) + tuple(side) + tuple(
-        n for n in after if n[0] == "polish"), held_out)
+    every = tuple(searches) + tuple(side) + tuple(n for n in after if n[0] == "polish")
+    for o in study.spec.optimizers:  # (the guess for the choice, while o's runs are the last to go on)
+        its = {("polish", "after", o.label)} if o.polish is not None else set(of.get(o.label, ()))
+        after[("guess", "after", o.label)] = T.After(tuple(n for n in every if n not in its), guess)
+    after[("held out", "after")] = T.After(every, held_out)
     got = {**started, **_interruptible(run, "search", tasks, after)}
+    for k in box["kept"]:  # (the guess was the choice: its results are the held-out phase's)
+        got[k] = got.pop(("guess", *k))
     chosen = box["chosen"]
     own = {k[1]: v for k, v in got.items() if k[0] == "own"}
     return {"chosen": chosen, "analyses": _held_out(run, base, chosen, own, got), "start": start}
+
+
+def _guess_choice(run: Run, base: dict, results: list) -> dict:
+    """The choice among the runs in so far (:func:`_gate_and_choose`): the guess that the last runs will not
+    change it."""
+    return _gate_and_choose(run, base, results)
+
+
+def _same_row(row) -> str:
+    """What the work after the choice depends on of the chosen row: its name, gains and rule (as JSON)."""
+    return row.model_dump_json(include={"name", "gains", "rule"})
 
 
 def _fill_baselines(run: Run, base: dict, got: dict) -> None:
