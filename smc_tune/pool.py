@@ -20,7 +20,7 @@ workers ahead of the first call, while this process still reads its input.
 
 from __future__ import annotations
 
-import collections
+import bisect
 import contextlib
 import os
 import pickle
@@ -110,7 +110,7 @@ def start_workers(n_jobs: int, modules=()) -> None:
         ex.submit(len, ())  # (loky starts its processes with the first call)
 
 
-def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
+def run_lanes(calls, n_jobs: int, on_done, for_workers=None, rank=None) -> None:
     """Run ``calls``, a list of ``(function, args)``, on ``n_jobs`` lanes; ``on_done(k, result)`` for each.
 
     The lanes take the calls in list order: this process the first, a worker
@@ -118,9 +118,10 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
     as each call ends, from this thread or from the thread that feeds the
     workers, never from two at once; it may return more calls (an iterable of
     ``(function, args)``, numbered on from the last), which join the end of the
-    queue: work that could only be made from a result starts as soon as that
-    result is in, on whichever lane is free, and the lanes wait for it while any
-    call that could still make more is running.  ``for_workers(args)``, if given,
+    queue, or with ``rank(k)`` (a sort key of call ``k``) go before every waiting
+    call of a higher rank: work that could only be made from a result starts as
+    soon as that result is in, on whichever lane is free, and the lanes wait for
+    it while any call that could still make more is running.  ``for_workers(args)``, if given,
     is what a worker receives instead of ``args`` (for instance arguments pickled
     once for all the calls); this process always gets ``args`` itself.  Each
     call is pickled for the workers when it joins the queue, before it runs, so a
@@ -136,28 +137,36 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
     calls = list(calls)
     n_jobs = max(1, int(n_jobs))
     if n_jobs == 1 or not calls:
-        k = 0
-        while k < len(calls):
+        todo = list(range(len(calls)))
+        while todo:
+            k = todo.pop(0)
             fn, args = calls[k]
-            calls.extend(on_done(k, fn(*args)) or ())
-            k += 1
+            for call in on_done(k, fn(*args)) or ():
+                calls.append(call)
+                if rank is None:
+                    todo.append(len(calls) - 1)
+                else:
+                    bisect.insort_right(todo, len(calls) - 1, key=rank)
         return
     prepare = for_workers or (lambda a: a)
     payloads: list = []
-    todo: collections.deque = collections.deque()
+    todo: list = []  # the waiting calls, in the order the lanes take them
     cond = threading.Condition()
     stop = threading.Event()
     failures: list = []
     state = {"active": 0, "wake": Future()}  # calls running in any lane; set when the feeder has news
 
-    def add(new):  # (under the lock, or before the lanes start)
+    def add(new, ranked=True):  # (under the lock, or before the lanes start)
         for fn, args in new:
             payloads.append(pickle.dumps((fn, prepare(args)), protocol=pickle.HIGHEST_PROTOCOL))
-            todo.append(len(calls))
             calls.append((fn, args))
+            if rank is None or not ranked:
+                todo.append(len(calls) - 1)
+            else:
+                bisect.insort_right(todo, len(calls) - 1, key=rank)
 
     given, calls = calls, []
-    add(given)
+    add(given, ranked=False)  # (the given calls in their order)
     executor = _executor(n_jobs - 1, n_jobs)
 
     def news():
@@ -171,7 +180,7 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
             if stop.is_set() or not todo:
                 return None
             state["active"] += 1
-            return todo.popleft()
+            return todo.pop(0)
 
     def finish(k, result):
         with cond:
@@ -197,7 +206,7 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None) -> None:
                     if state["wake"].done():
                         state["wake"] = Future()
                     while len(running) < n_jobs - 1 and todo and not stop.is_set():
-                        k = todo.popleft()
+                        k = todo.pop(0)
                         state["active"] += 1
                         running[executor.submit(_call, payloads[k])] = k
                     if stop.is_set() or not (running or todo or state["active"]):

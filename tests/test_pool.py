@@ -211,3 +211,21 @@ def test_started_workers_import_what_they_are_given_before_the_first_call():
     assert [p.pid for p in pool._pool["executor"]._processes.values()] == [pid]
     pool.start_workers(1)  # one lane: nothing to start
     shutdown_workers()
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_with_a_rank_a_call_made_from_a_result_goes_before_the_waiting_calls_of_a_higher_rank(n_jobs):
+    """Calls 0-3 given (in their order, whatever their rank); call 4, made from call 0's result with rank 0, is
+    taken before the waiting calls of rank 1 (on one lane: next)."""
+    ranks = {0: 0, 1: 1, 2: 1, 3: 1, 4: 0}
+    order = []
+
+    def done(k, r):
+        order.append(k)
+        return [(math.factorial, (3,))] if k == 0 else None
+
+    run_lanes([(time.sleep, (0.2,))] + [(math.factorial, (k,)) for k in (1, 2, 3)], n_jobs, done, rank=ranks.get)
+    assert sorted(order) == [0, 1, 2, 3, 4]
+    if n_jobs == 1:
+        assert order == [0, 4, 1, 2, 3]
+    shutdown_workers()

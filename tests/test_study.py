@@ -614,3 +614,15 @@ def test_the_work_made_for_a_guessed_choice_is_kept_only_if_the_choice_stands(tm
     assert a.model_dump_json(exclude=skip) == b.model_dump_json(exclude=skip)
     for x, y in zip(a.optimizers, b.optimizers):
         assert x.model_dump_json(exclude={"wall_time", "runs"}) == y.model_dump_json(exclude={"wall_time", "runs"})
+
+
+def test_work_made_from_a_result_goes_before_the_waiting_fillers(tmp_path):
+    from smc_tune.study import tasks as T
+
+    study = load_study(_write(tmp_path, {**SMALL, "n_jobs": 1}))
+    tasks = {"a": T.Task("a", _stamp, ("a",), 5.0), "f1": T.Task("f1", _stamp, ("f1",), 50.0, filler=True),
+             "f2": T.Task("f2", _stamp, ("f2",), 40.0, filler=True)}
+    after = {"m": T.After(("a",), lambda results: {"m": T.Task("m", _stamp, ("m",), 1.0)})}
+    times = []
+    T.parallel(study, tasks, quiet=True, times=times, after=after)
+    assert [label for _, label, _, _ in times] == ["a", "m", "f1", "f2"]

@@ -167,8 +167,8 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
     task does not start last and leave the other lanes idle, the fillers
     (``Task.filler``) after the others; each result comes back under its task's
     key.  ``after``, ``{name: After}``, is the work made from results: its tasks
-    join the queue (longest first among themselves) as soon as what they need is
-    in, while the others still run.  ``times``, if given, receives ``(key, label,
+    join the queue as soon as what they need is in, while the others still run,
+    ahead of the waiting fillers and of any waiting task shorter than they are.  ``times``, if given, receives ``(key, label,
     start, seconds)`` of each task as it ends (``start`` on the :func:`time.time`
     clock, the same in every local process).
     """
@@ -231,8 +231,15 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
 
             _on_dask(study, n_jobs, [on_cluster(i) for i in first], lambda *out: [on_cluster(i) for i in record(*out)])
         else:
-            run_lanes([call(i) for i in first], n_jobs, lambda k, out: [call(i) for i in record(*out)],
-                      for_workers=lambda a: a[:3] + _shared_args(a[3:], sent))
+            queued = list(first)  # run_lanes' call k is task queued[k]
+
+            def more(k, out):
+                new = record(*out)
+                queued.extend(new)
+                return [call(i) for i in new]
+
+            run_lanes([call(i) for i in first], n_jobs, more, for_workers=lambda a: a[:3] + _shared_args(a[3:], sent),
+                      rank=lambda k: (items[queued[k]].filler, -items[queued[k]].cost))
     finally:
         progress.close()
         if running:
