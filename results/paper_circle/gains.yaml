@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 290125184d0c915c4ecbe2eb026f52d5a2c2432f40ab8c659fb7ebe8d27a4acd
 # toolkit_version: 0.1.0
-# date: 2026-12-18T04:30:55+00:00
+# date: 2026-12-18T06:11:38+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es

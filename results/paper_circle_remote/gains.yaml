@@ -3,7 +3,7 @@
 # study: paper_circle_remote
 # study_file_sha256: 1af0999cbc2e3ad092525cdd9ab09d46f38b00013ef74719177bfc7e55f83645
 # toolkit_version: 0.1.0
-# date: 2026-12-18T04:26:21+00:00
+# date: 2026-12-18T06:12:34+00:00
 # plant_profile: burger_remote
 # result: cma-es
 # method: cma-es
