@@ -583,10 +583,10 @@ def test_the_workers_start_once_the_file_is_valid_before_the_sets_are_drawn(tmp_
     study = load_study(_write(tmp_path, SMALL), on_valid=lambda spec: events.append(("valid", spec.name)))
     assert events[0] == ("valid", "tiny") and "draw" in events[1:]
     mods = T.worker_imports(study.spec)
-    assert mods == ("smc_tune.study.tasks", "casadi", "cma", "scipy.optimize")
+    assert mods == ("smc_tune.study.tasks", "casadi", "cma", "cvxpy", "scipy.optimize")
     assert all(importlib.util.find_spec(m) is not None for m in mods)
     only_nm = load_study(_write(tmp_path, {**SMALL, "optimizers": [SMALL["optimizers"][0]]}, "nm.yaml"))
-    assert T.worker_imports(only_nm.spec) == ("smc_tune.study.tasks", "scipy.optimize")
+    assert T.worker_imports(only_nm.spec) == ("smc_tune.study.tasks", "cvxpy", "scipy.optimize")
     pool.shutdown_workers()
     T.start_lanes(load_study(_write(tmp_path, {**SMALL, "n_jobs": 1}, "one.yaml")).spec)
     assert "executor" not in pool._pool

@@ -133,9 +133,12 @@ METHOD_LIBRARIES = {"nelder-mead": "scipy.optimize", "cma-es": "cma", "casadi": 
 
 def worker_imports(spec) -> tuple:
     """What a worker of the study ``spec`` imports as it starts (:func:`smc_tune.pool.start_workers`): this
-    module, which every task's call names, and the libraries of the study's search methods (pycma alone takes
-    1.3 s, with the scipy.stats it imports); nothing that only the main process or the report needs."""
-    return (__name__, *sorted({METHOD_LIBRARIES[o.method] for o in spec.optimizers if o.method in METHOD_LIBRARIES}))
+    module, which every task's call names, the libraries of the study's search methods (pycma alone takes
+    1.3 s, with the scipy.stats it imports), and cvxpy when there is a search (a candidate off the root
+    condition is projected back onto it: :meth:`~smc_tune.tuning.space.SearchSpace.project`); nothing that
+    only the main process or the report needs."""
+    libs = {METHOD_LIBRARIES[o.method] for o in spec.optimizers if o.method in METHOD_LIBRARIES}
+    return (__name__, *sorted(libs | ({"cvxpy"} if spec.optimizers else set())))
 
 
 def start_lanes(spec) -> None:
