@@ -311,7 +311,9 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     - each polish once its source's runs are in (:func:`_polish_tasks`), while the other searches go on;
     - an optimizer's test scores once its own runs (and the baseline's) are in: its row depends on nothing else;
     - once every search and polish is in, the gate and the choice (:func:`_gate_and_choose`) and the rest of the
-      held-out scoring and analyses (:func:`_held_out_tasks`, the other sweeps, :func:`_analysis_tasks`).
+      held-out scoring and analyses (:func:`_held_out_tasks`, the other sweeps, :func:`_analysis_tasks`);
+      while the last optimizer's runs still go on, the part of it that needs the choice is made for the choice
+      among the runs in (a guess, kept only if the last runs leave the choice standing).
 
     Fills the baseline rows' scores and gates; ``{"chosen": the choice, "analyses": :func:`_held_out`'s,
     "start": the start phase's tuning or None}``."""
