@@ -121,9 +121,11 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None, rank=None) -> None:
     queue, or with ``rank(k)`` (a sort key of call ``k``) go before every waiting
     call of a higher rank: work that could only be made from a result starts as
     soon as that result is in, on whichever lane is free, and the lanes wait for
-    it while any call that could still make more is running.  ``for_workers(args)``, if given,
-    is what a worker receives instead of ``args`` (for instance arguments pickled
-    once for all the calls); this process always gets ``args`` itself.  Each
+    it while any call that could still make more is running.  ``n_jobs`` is not
+    capped at the number of calls (more may come): a caller that knows there
+    will be none caps it.  ``for_workers(args)``, if given, is what a worker
+    receives instead of ``args`` (for instance arguments pickled once for all the
+    calls); this process always gets ``args`` itself.  Each
     call is pickled for the workers when it joins the queue, before it runs, so a
     call the main process runs cannot change what a worker receives.
 
@@ -136,21 +138,25 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None, rank=None) -> None:
 
     calls = list(calls)
     n_jobs = max(1, int(n_jobs))
+    todo: list = []  # the waiting calls, in the order the lanes take them
+
+    def queue(k, ranked=True):
+        if rank is None or not ranked:
+            todo.append(k)
+        else:
+            bisect.insort_right(todo, k, key=rank)
+
     if n_jobs == 1 or not calls:
-        todo = list(range(len(calls)))
+        todo.extend(range(len(calls)))
         while todo:
             k = todo.pop(0)
             fn, args = calls[k]
             for call in on_done(k, fn(*args)) or ():
                 calls.append(call)
-                if rank is None:
-                    todo.append(len(calls) - 1)
-                else:
-                    bisect.insort_right(todo, len(calls) - 1, key=rank)
+                queue(len(calls) - 1)
         return
     prepare = for_workers or (lambda a: a)
     payloads: list = []
-    todo: list = []  # the waiting calls, in the order the lanes take them
     cond = threading.Condition()
     stop = threading.Event()
     failures: list = []
@@ -160,10 +166,7 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None, rank=None) -> None:
         for fn, args in new:
             payloads.append(pickle.dumps((fn, prepare(args)), protocol=pickle.HIGHEST_PROTOCOL))
             calls.append((fn, args))
-            if rank is None or not ranked:
-                todo.append(len(calls) - 1)
-            else:
-                bisect.insort_right(todo, len(calls) - 1, key=rank)
+            queue(len(calls) - 1, ranked)
 
     given, calls = calls, []
     add(given, ranked=False)  # (the given calls in their order)

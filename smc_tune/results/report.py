@@ -53,7 +53,8 @@ def _draw(figs, n_jobs: int) -> None:
     matter: the longest go first, so that no lane is left drawing a long one alone at the end."""
 
     figs = sorted(figs, key=lambda f: -_FIG_SECONDS.get(getattr(f[0], "__name__", ""), 0.5))
-    run_lanes(figs, min(int(n_jobs or 1), os.cpu_count() or 1), lambda k, r: None)  # (at most a lane per figure)
+    lanes = min(int(n_jobs or 1), os.cpu_count() or 1, len(figs))  # (a lane per figure at most)
+    run_lanes(figs, lanes, lambda k, r: None)
 
 
 def _read_csv(path: Path) -> dict:

@@ -69,8 +69,10 @@ def execute(study, *, resume: bool = False, quiet: bool = False, out=None) -> St
     convention: :func:`smc_tune.pool.shutdown_workers` stops them), and are
     killed if the study fails or is interrupted.
     """
-    study = study if isinstance(study, Study) else load_study(study, on_valid=T.start_lanes)
-    T.start_lanes(study.spec)  # (a pool already up is kept)
+    if isinstance(study, Study):
+        T.start_lanes(study.spec)  # (a pool already up, as run_study's loader starts it, is kept)
+    else:
+        study = load_study(study, on_valid=T.start_lanes)  # (the workers start while the sets are drawn)
     out = Path(out) if out else Path("results") / study.spec.name
     try:
         lock = Lock(out)
@@ -338,16 +340,19 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
         polished[o.label] = phase("polish", _polish_tasks(run, o, [results[k] for k in of.get(o.polish, ())]))
         return polished[o.label]
 
+    def runs_of(o) -> tuple:
+        """The keys of an optimizer's runs (a polish's: none until it is made)."""
+        return tuple(polished.get(o.label, ()) if o.polish else of.get(o.label, ()))
+
     def test_of(o, results):
         _fill_baselines(run, base, results)
-        keys = polished.get(o.label, ()) if o.polish else of.get(o.label, ())
-        rows, _ = _rows_of(run, [results[k] for k in keys])
+        rows, _ = _rows_of(run, [results[k] for k in runs_of(o)])
         ts = _held_out_tasks(run, base, {"optimizers": rows, "combinations": []}, intervals=False)
         early.update(ts)
         return phase("held_out_and_analyses", ts)
 
     def runs_in(results) -> list:
-        return [results[k] for k in [*searches, *(k for o in study.spec.optimizers for k in polished.get(o.label, ()))]
+        return [results[k] for k in [*searches, *(k for o in study.spec.optimizers if o.polish for k in runs_of(o))]
                 if k in results]
 
     def after_choice(chosen, results) -> dict:
@@ -358,17 +363,14 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
                                   intervals=False),
                 **_sweep_tasks(run, chosen["best"]), **_analysis_tasks(run, base, chosen, own)}
 
-    def guess(results):
-        """(Once every run but one optimizer's is in) the work that needs the choice, made for the choice among
-        the runs in, so that a lane left idle by the last search does it now; :func:`held_out` keeps it if the
-        choice stands, and makes it again otherwise.  Once only, and never when every run is in."""
-        everything = all(k in results for k in searches) and all(
-            o.label in polished and all(k in results for k in polished[o.label])
-            for o in study.spec.optimizers if o.polish is not None)
-        if "guess" in box or everything:
+    def guess(o, results):
+        """(Once every run but ``o``'s is in) the work that needs the choice, made for the choice among the runs
+        in, so that a lane left idle by the last search does it now; :func:`held_out` keeps it if the choice
+        stands, and makes it again otherwise.  Once only, and never when ``o``'s runs are in too."""
+        if "guess" in box or ((o.polish is None or o.label in polished) and all(k in results for k in runs_of(o))):
             return {}
         _fill_baselines(run, base, results)
-        chosen = _guess_choice(run, base, runs_in(results))
+        chosen = _gate_and_choose(run, base, runs_in(results))
         if chosen["best"] is None:
             return {}
         ts = after_choice(chosen, results)
@@ -397,7 +399,8 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     every = tuple(searches) + tuple(side) + tuple(n for n in after if n[0] == "polish")
     for o in study.spec.optimizers:  # (the guess for the choice, while o's runs are the last to go on)
         its = {("polish", "after", o.label)} if o.polish is not None else set(of.get(o.label, ()))
-        after[("guess", "after", o.label)] = T.After(tuple(n for n in every if n not in its), guess)
+        after[("guess", "after", o.label)] = T.After(tuple(n for n in every if n not in its),
+                                                     functools.partial(guess, o))
     after[("held out", "after")] = T.After(every, held_out)
     got = {**started, **_interruptible(run, "search", tasks, after)}
     for k in box["kept"]:  # (the guess was the choice: its results are the held-out phase's)
@@ -405,12 +408,6 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     chosen = box["chosen"]
     own = {k[1]: v for k, v in got.items() if k[0] == "own"}
     return {"chosen": chosen, "analyses": _held_out(run, base, chosen, own, got), "start": start}
-
-
-def _guess_choice(run: Run, base: dict, results: list) -> dict:
-    """The choice among the runs in so far (:func:`_gate_and_choose`): the guess that the last runs will not
-    change it."""
-    return _gate_and_choose(run, base, results)
 
 
 def _same_row(row) -> str:

@@ -34,9 +34,9 @@ from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "After", "parallel", "start_lanes", "worker_imports", "Shared", "core_share", "run_optimizer", "search_and_check", "candidates_of",
-           "candidate_name", "score_rows", "intervals", "sweep_chunk", "traces_task", "bound_law", "bound_of",
-           "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
+__all__ = ["Task", "After", "parallel", "start_lanes", "worker_imports", "Shared", "core_share", "run_optimizer",
+           "search_and_check", "candidates_of", "candidate_name", "score_rows", "intervals", "sweep_chunk",
+           "traces_task", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
 CASE_METRICS = ("ise", "ise_odom", "iae", "max_error", "ss_rms", "effort", "chattering", "chattering_rate",
@@ -171,9 +171,10 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
     (``Task.filler``) after the others; each result comes back under its task's
     key.  ``after``, ``{name: After}``, is the work made from results: its tasks
     join the queue as soon as what they need is in, while the others still run,
-    ahead of the waiting fillers and of any waiting task shorter than they are.  ``times``, if given, receives ``(key, label,
-    start, seconds)`` of each task as it ends (``start`` on the :func:`time.time`
-    clock, the same in every local process).
+    ahead of the waiting fillers and of any waiting task shorter than they are.
+    ``times``, if given, receives ``(key, label, start, seconds)`` of each task as
+    it ends (``start`` on the :func:`time.time` clock, the same in every local
+    process).
     """
     items, keys = [], []
     results: dict = {}
@@ -181,7 +182,10 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
     made: dict = {}  # After name -> the keys of the tasks it made
 
     def done(name) -> bool:
-        return all(done(k) for k in made[name]) if name in made else (name in results and name not in waiting)
+        return all(done(k) for k in made[name]) if name in made else name in results
+
+    def order(i):  # (the dispatch order: what cannot be divided first, the longest first)
+        return items[i].filler, -items[i].cost
 
     def ready() -> list:
         """The indices of the tasks the Afters now ready make (an After that makes none is done at once)."""
@@ -199,12 +203,12 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
                         items.append(t)
                         new.append(len(items) - 1)
                     fired = True
-        return sorted(new, key=lambda i: (items[i].filler, -items[i].cost))
+        return sorted(new, key=order)
 
     for k, t in tasks.items():
         keys.append(k)
         items.append(t)
-    first = sorted(range(len(items)), key=lambda i: (items[i].filler, -items[i].cost)) + ready()
+    first = sorted(range(len(items)), key=order) + ready()
     n_jobs = study.spec.n_jobs if waiting else min(study.spec.n_jobs, max(1, len(items)))
     bar = tqdm(total=sum(t.cost for t in items), desc=f"{study.name} {desc}", unit=" rollouts", unit_scale=True,
                disable=quiet, file=sys.stderr, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt}{unit} "
@@ -242,7 +246,7 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
                 return [call(i) for i in new]
 
             run_lanes([call(i) for i in first], n_jobs, more, for_workers=lambda a: a[:3] + _shared_args(a[3:], sent),
-                      rank=lambda k: (items[queued[k]].filler, -items[queued[k]].cost))
+                      rank=lambda k: order(queued[k]))
     finally:
         progress.close()
         if running:
