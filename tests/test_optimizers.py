@@ -142,3 +142,26 @@ def test_a_search_that_stalls_says_so_before_its_budget(method):
     assert res.stop_reason.startswith("stagnated") and res.n_evaluations < 400
     with pytest.raises(ValueError, match="stall"):
         minimize(obj, y0, method, budget=10, stall=0)
+
+
+def test_cma_es_trust_keeps_the_gains_near_the_start_and_the_rule_free():
+    """``trust``: every gain the search asks for is within ``trust`` of the (projected) start in log-gains (what
+    it evaluates is that point projected onto the root condition), it does search that box, and the rule
+    coordinates keep their whole range."""
+    from smc_tune.tuning.optimize import trust_box
+
+    sp = SearchSpace({**BOUNDS, "r_o": (0.12, 0.4)}, 0.1)
+    obj = Objective(sp, ["line_obstacle"])
+    y0 = sp.project(np.concatenate([np.log([1.0, 0.3, 0.01, 0.01]), [0.1]]))
+    seen = []
+    res = minimize(obj, y0, "cma-es", budget=48, seed=2, journal=seen.append,
+                   options={"popsize": 8, "sigma0": 0.5, "rule_scale": 2.0, "trust": 0.1})
+    Y = np.array([r["y_asked"] for r in seen])
+    assert len(Y) == res.n_evaluations == 48
+    assert np.abs(Y[:, :4] - y0[:4]).max() <= 0.1 + 1e-12
+    assert np.abs(Y[:, :4] - y0[:4]).max() > 0.05  # it does search the box
+    assert Y[:, 4].max() - Y[:, 4].min() > 0.3  # the rule roams its whole [0, 1]
+    lo, hi = trust_box(sp, y0, None)
+    assert np.array_equal(lo, sp.lower) and np.array_equal(hi, sp.upper)
+    with pytest.raises(ValueError, match="option trust"):
+        minimize(obj, y0, "cma-es", options={"trust": 0.0})

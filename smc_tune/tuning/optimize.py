@@ -26,7 +26,7 @@ from ..model.controller import GAIN_NAMES
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
 
-__all__ = ["minimize", "OptimizeResult", "METHODS", "presample_start"]
+__all__ = ["minimize", "OptimizeResult", "METHODS", "presample_start", "trust_box"]
 
 
 @dataclass(frozen=True)
@@ -193,18 +193,21 @@ def _nelder_mead(tracker: Tracker, y0, seed, *, step, xatol, fatol):
 
 
 def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun, stagnation,
-            rule_scale=0.5):
+            rule_scale=0.5, trust=None):
     """pycma: ask/tell with each population scored in one batched simulator call.
 
     With ``stagnation`` the IPOP restarts (population times ``incpopsize`` each)
     go on until a restart improves the best value by less than that share, or
     the cap (``restarts``, the budget) is reached; the stop reason says which.
+    With ``trust`` the log-gains stay within it of the start's (pycma's bounds);
+    the rule coordinates keep their whole box.
     """
     import cma
 
     space = tracker.objective.space
     y0 = space.project(np.asarray(y0, dtype=float))
-    opts = {"seed": int(seed) + 1, "bounds": [list(space.lower), list(space.upper)],
+    lower, upper = trust_box(space, y0, trust)
+    opts = {"seed": int(seed) + 1, "bounds": [list(lower), list(upper)],
             "maxfevals": tracker.budget, "verbose": -9, "tolfun": tolfun, "tolx": 1e-8,
             "CMA_stds": [1.0] * 4 + [float(rule_scale)] * (space.dim - 4)}
     if popsize:
@@ -242,6 +245,24 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
         return exc.reason, ""
 
 
+def trust_box(space, y0, trust: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The search box of ``space`` with the log-gains (the first four coordinates) kept within ``trust`` of
+    ``y0``'s; the whole box for ``trust=None``.
+
+    >>> from smc_tune.tuning.space import SearchSpace
+    >>> sp = SearchSpace({"lambda_p": (0.1, 10.0), "lambda_i": (0.1, 10.0), "lambda_d": (1e-6, 1.0), "k": (1e-3, 1.0)})
+    >>> lo, hi = trust_box(sp, np.log([1.0, 0.11, 0.01, 0.1]), 0.5)
+    >>> np.round(np.exp(lo), 4).tolist(), np.round(np.exp(hi), 4).tolist()
+    ([0.6065, 0.1, 0.0061, 0.0607], [1.6487, 0.1814, 0.0165, 0.1649])
+    """
+    lo, hi = np.array(space.lower, dtype=float), np.array(space.upper, dtype=float)
+    if trust is not None:
+        y0 = np.asarray(y0, dtype=float)
+        lo[:4] = np.maximum(lo[:4], y0[:4] - trust)
+        hi[:4] = np.minimum(hi[:4], y0[:4] + trust)
+    return lo, hi
+
+
 def _casadi(tracker: Tracker, y0, seed, **options):
     """Exact gradients by AD of a smooth closed loop, IPOPT, multi-start (see smc_tune.tuning.gradient)."""
     return gradient_search(tracker, y0, seed, **options)
@@ -275,6 +296,10 @@ class CMAOptions(_Options):
     rule_scale: float = Field(0.5, gt=0, le=10)
     """Initial step of the rule coordinates (each in [0, 1]) relative to ``sigma0``'s on the log-gains: a
     search that starts at tuned gains (``start: free_paths``, a small ``sigma0``) still explores the rule."""
+    trust: float | None = Field(None, gt=0, le=20)
+    """Search the gains only within this distance of the start in log-gains (a trust region; the rule
+    coordinates keep their whole box): a search that starts at gains tuned on the free paths
+    (``start: free_paths``) stays near the tracking they were tuned for.  None: the whole box."""
 
 
 class CasadiOptions(_Options):
