@@ -216,6 +216,7 @@ def _simulate_family(a, gains, cfg) -> int:
 
     from .errors import format_validation_error, load_yaml
     from .model.family import FamilySpec, draw_cases
+    from .model.scenario import resolve_beside
     from .results.check import family_from, simulate_cases
     from .tuning.objective import CostSpec, judge
 
@@ -232,6 +233,7 @@ def _simulate_family(a, gains, cfg) -> int:
             fam = FamilySpec.model_validate(data)
         except ValidationError as exc:
             raise InputError(format_validation_error(exc, str(p), node)) from None
+        fam = fam.model_copy(update={"base": resolve_beside(p, fam.base)})  # as a study reads it
         name = p.stem
     if a.n < 1:
         raise InputError("--n must be at least 1")

@@ -122,3 +122,23 @@ def test_a_notebook_and_the_command_line_give_the_same_number(capsys):
     cli = json.loads(capsys.readouterr().out)
     api = simulate([[1.0, 0.5, 1e-6, 0.01]], ["paper_circle_free"]).row()
     assert DEFAULT_PROFILE == "burger" and api["ise"] == cli["ise"]
+
+
+def test_simulate_family_reads_its_base_beside_the_family_file(tmp_path, monkeypatch, capsys):
+    """A family file's ``base`` that is a relative scenario file is read beside the family file (as a study
+    reads it), whatever the working folder: the same members as with the absolute path."""
+    import shutil
+
+    d = tmp_path / "mine"
+    d.mkdir()
+    shipped = Path(__file__).parent.parent / "studies" / "scenarios"
+    shutil.copy(shipped / "line_free.yaml", d / "line.yaml")
+    body = "start: {x: [-0.1, 0.1], psi: [-0.5, 0.5]}\n"
+    (d / "rel.yaml").write_text("base: line.yaml\n" + body)
+    (d / "abs.yaml").write_text(f"base: {d / 'line.yaml'}\n" + body)
+    monkeypatch.chdir(tmp_path)
+    got = []
+    for f in ("rel.yaml", "abs.yaml"):
+        assert main(["simulate", "--family", str(Path("mine") / f), "--n", "3", "--json", "--profile", "ideal"]) == 0
+        got.append(json.loads(capsys.readouterr().out))
+    assert got[0]["mean_ise"] == got[1]["mean_ise"] and got[0]["mean_ise"] > 0

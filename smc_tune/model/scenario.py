@@ -16,6 +16,7 @@ simulator kernel serves every scenario.
 from __future__ import annotations
 
 import math
+import os
 import zlib
 from functools import cached_property
 from importlib import resources
@@ -29,7 +30,7 @@ from ..errors import InputError, format_validation_error, load_yaml, shipped_or_
 from .geometry import Box, Circle
 from .strict import bool_message, bool_where_number
 
-__all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
+__all__ = ["Scenario", "load_scenario", "resolve_beside", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
 
 SCENARIO_DIR = resources.files("smc_tune.model") / "scenarios"
 
@@ -317,6 +318,18 @@ class _ReferenceFn:
 def list_scenarios() -> list[str]:
     """Names of the scenarios shipped with the package."""
     return sorted(p.name[:-5] for p in SCENARIO_DIR.iterdir() if p.name.endswith(".yaml"))
+
+
+def resolve_beside(path, name: str) -> str:
+    """``name`` as a file beside ``path`` (a study or family file) when it is a relative file path (has a ``/``
+    or ends in ``.yaml``); a shipped name or an absolute path as it is.
+
+    >>> resolve_beside("studies/s.yaml", "scenarios/a.yaml"), resolve_beside("studies/s.yaml", "paper_circle")
+    ('studies/scenarios/a.yaml', 'paper_circle')
+    """
+    if not os.path.isabs(name) and ("/" in name or name.endswith((".yaml", ".yml"))):
+        return str(Path(path).parent / name)
+    return name
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

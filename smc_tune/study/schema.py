@@ -6,7 +6,6 @@ import dataclasses
 import hashlib
 import re
 import math
-import os
 import typing
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -22,7 +21,7 @@ from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_profile
 from ..model.robot import RobotConfig
-from ..model.scenario import load_scenario
+from ..model.scenario import load_scenario, resolve_beside
 from ..model.strict import bool_message, bool_where_number, refuse_bools
 from ..sim.model import MAX_STEPS, SimConfig, check_timing
 from ..tuning.baseline import paper_gains, paper_start_point
@@ -572,12 +571,6 @@ def _fail(path, node, loc, msg):
     raise InputError(f"{where}: {dotted}: {msg}")
 
 
-def _resolve(path: Path, name: str) -> str:
-    if not os.path.isabs(name) and ("/" in name or name.endswith((".yaml", ".yml"))):
-        return str(path.parent / name)
-    return name
-
-
 def load_study(path, on_valid=None) -> Study:
     """Read and validate a study file; raises :class:`InputError` naming the field and line.
 
@@ -626,7 +619,7 @@ class _Where:
 
 def _check_plant(spec: StudySpec, at: _Where) -> None:
     """The profile, the plant and the simulator's settings; the families' base scenarios (resolved)."""
-    spec.config.profile = _resolve(at.path, spec.config.profile)
+    spec.config.profile = resolve_beside(at.path, spec.config.profile)
     try:
         load_profile(spec.config.profile)
     except InputError as exc:
@@ -644,7 +637,7 @@ def _check_plant(spec: StudySpec, at: _Where) -> None:
     except ValueError as exc:
         at.fail(["config"], str(exc))
     for fname, fam in list(spec.families.items()):
-        base = _resolve(at.path, fam.base)
+        base = resolve_beside(at.path, fam.base)
         try:
             load_scenario(base)
         except InputError as exc:
@@ -669,7 +662,7 @@ def _check_sets(spec: StudySpec, at: _Where) -> None:
                 seen[key] = set_name
                 continue
             for j, name in enumerate(part.scenarios):
-                ref = _resolve(at.path, name)
+                ref = resolve_beside(at.path, name)
                 try:
                     load_scenario(ref)
                 except InputError as exc:
