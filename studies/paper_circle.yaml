@@ -16,20 +16,21 @@
 # Tracking is judged where tracking is asked: on every obstacle-free case, the ISE and w's total variation per
 # second are held to at most the paper's gains' on the same case and plant (max_track_ratio, max_smooth_ratio
 # 1.0; the search asks 0.5 % more).  On the layouts: no contact, a 5th-percentile clearance of 2 cm (the search
-# asks 1.5 cm more of its 32: the margin trades clearance for the family's ISE, measured in the README), at most 15 avoidance episodes per obstacle (the rules that track the family best turn
-# fast and toggle 10-13 times per box: the trade-off of the report), and a reference that waits must reach 80 % of
-# its path.
+# asks 2.5 cm more of its 32: the margin trades clearance for the family's ISE, measured in the README), at
+# most 15 avoidance episodes per obstacle (the rules that track the family best turn fast and toggle 10-15 times
+# per box: the trade-off of the report), and a reference that waits must reach 80 % of its path.
 #
 # The search: the gains are first tuned on the four free paths (start: free_paths); a mixed-integer CMA-ES (two
-# seeds, 60 Latin-hypercube samples of the rule first) searches the gains with the rule's trigger distance R_o,
-# release distance and turn rate, and as integer coordinates the turn direction (left as in the paper, or away)
-# and the reference (runs on as in the paper, or waits after each avoidance episode); every tuned rule stops
+# seeds, 60 Latin-hypercube samples of the rule first) searches the gains (within 5 % of the free-path gains)
+# with the rule's trigger distance R_o, release distance and turn rate, and as integer coordinates the turn
+# direction (left as in the paper, or away) and the reference (runs on as in the paper, or waits after each avoidance episode); every tuned rule stops
 # while it turns (u_avoid = 0) and never drives backwards (reverse: false: the LiDAR rule watches the front only,
 # and the contacts measured with reversing were the robot backing into a box it never saw).  Candidates are raced
 # on the common random numbers (race: true: one whose ISE so far has passed the best one's stops).  Every run
 # ends when it stagnates (no gain of 0.5 % in its best feasible J for 300 evaluations; Nelder-Mead: 100), not on
-# its budget.  Nelder-Mead searches beside it under the left turn; CasADi polishes the CMA-ES result's gains under its rule (IPOPT on the
-# free paths with exact gradients, within 0.3 of it in log-gains, every answer re-scored on the exact simulator).
+# its budget.  Nelder-Mead searches beside it under the left turn; CasADi polishes the CMA-ES result's gains
+# under its rule (IPOPT on the free paths with exact gradients, within 0.3 of it in log-gains, every answer
+# re-scored on the exact simulator).
 # Measured figures: README, "What the paper study finds".
 name: paper_circle
 description: "The paper's circle with 2-3 boxes on the burger plant: gains and rule tuned to hold on held-out layouts and to track free paths at least as well as the paper's gains"
@@ -72,7 +73,7 @@ objective:
   epsilon: 0.0
   min_clearance: 0.02
   clearance_quantile: 0.05
-  search_margin: 0.015     # 0.04, 0.025, 0.015 and 0.01 measured side by side: README, "The family's ISE against clearance"
+  search_margin: 0.025     # 0.04, 0.025, 0.015 and 0.01 measured side by side: README, "The family's ISE against clearance"
   max_avoid_per_obstacle: 15
   search_tighten: 0.1
   max_track_ratio: 1.0
@@ -101,10 +102,12 @@ baseline: paper
 start: free_paths
 optimizers:
   # sigma0 0.15 on the log-gains (they start tuned), rule_scale 3.3: the rule's coordinates still start
-  # with a spread of 0.5 of their range.  A run stops once its best feasible J has not improved by more than
+  # with a spread of 0.5 of their range.  trust 0.05: the gains stay within 5 % of the free-path gains (in
+  # log-gains) while the rule roams its whole box: the free paths decide the law, the layouts the rule (README,
+  # "The family's ISE against free tracking").  A run stops once its best feasible J has not improved by more than
   # 0.5 % for 300 evaluations (stall); the budget is only the cap.
   - {method: cma-es, budget: 1500, stall: 300, seeds: 2, tune_rule: true, mixed: true, presample: 60,
-     options: {popsize: 12, sigma0: 0.15, restarts: 4, stagnation: 0.01, rule_scale: 3.3}}
+     options: {popsize: 12, sigma0: 0.15, restarts: 4, stagnation: 0.01, rule_scale: 3.3, trust: 0.05}}
   - {method: nelder-mead, budget: 400, stall: 100, tune_rule: true, variants: [left]}
   - {name: casadi, method: casadi, polish: cma-es, budget: 20,
      options: {starts: 2, trust: 0.3, surrogate: free, max_iter: 80}}

@@ -1,9 +1,9 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle
-# study_file_sha256: 290125184d0c915c4ecbe2eb026f52d5a2c2432f40ab8c659fb7ebe8d27a4acd
+# study_file_sha256: 54c82a0e1047b601eda5aa09375a464f739f161edff672dcbf530aa1359ba1ae
 # toolkit_version: 0.1.0
-# date: 2026-12-18T06:11:38+00:00
+# date: 2026-12-18T06:59:09+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
@@ -16,10 +16,10 @@
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.6599481065595728
-    lambda_i: 0.3421594798234646
-    lambda_d: 0.040837238025021455
-    k: 0.0036779476858705075
+    lambda_p: 0.628490648973908
+    lambda_i: 0.3786616013335439
+    lambda_d: 0.04219225364094409
+    k: 0.0035730078549868426
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +31,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.26004936102875026
+      r_o: 0.27592830157533255
       u_avoid: 0.0
-      w_avoid: 2.548874755299909
+      w_avoid: 1.3362603424194865
       sector_deg: 180.0
       invalid: ignore
-      release: 0.26004936102875026
+      release: 0.27592830157533255
       hold_time: 0.0
       turn: left
       wait: 'off'
