@@ -626,3 +626,66 @@ def test_work_made_from_a_result_goes_before_the_waiting_fillers(tmp_path):
     times = []
     T.parallel(study, tasks, quiet=True, times=times, after=after)
     assert [label for _, label, _, _ in times] == ["a", "m", "f1", "f2"]
+
+
+def _sleep_then(label, seconds):
+    time.sleep(seconds)
+    return label
+
+
+def test_an_after_may_adopt_a_task_made_before(tmp_path):
+    """``{key: MADE}`` in what an After makes: the task made before by another After is this After's too, so
+    what needs this After waits for that task; adopting a task never made is an error."""
+    from smc_tune.study import tasks as T
+
+    study = load_study(_write(tmp_path, {**SMALL, "n_jobs": 2}))
+    tasks = {"a": T.Task("a", _stamp, ("a",), 5.0), "b": T.Task("b", _stamp, ("b",), 4.0)}
+    after = {"x": T.After(("a",), lambda r: {"m": T.Task("m", _sleep_then, ("m", 0.5), 1.0)}),
+             "y": T.After(("a", "b"), lambda r: {"m": T.MADE}),
+             "z": T.After(("y",), lambda r: {"z": T.Task("z", _stamp, ("z",), 1.0)})}
+    times = []
+    got = T.parallel(study, tasks, quiet=True, times=times, after=after)
+    assert got == {"a": "a", "b": "b", "m": "m", "z": "z"}  # m made (and run) once
+    at = {key: (start, start + took) for key, _, start, took in times}
+    assert at["z"][0] >= at["m"][1] - 0.01
+    with pytest.raises(RuntimeError, match="adopts 'nothing', a task never made"):
+        T.parallel(study, tasks, quiet=True, after={"y": T.After(("a",), lambda r: {"nothing": T.MADE})})
+
+
+POLISHED = {**SMALL, "seed": 2, "sweeps": [], "start": "free_paths",
+            "optimizers": [{"method": "cma-es", "budget": 24, "seeds": 2, "options": {"popsize": 6}},
+                           {"name": "polish", "method": "casadi", "polish": "cma-es", "budget": 3,
+                            "options": {"starts": 1, "trust": 0.2, "surrogate": "free", "max_iter": 10}}],
+            "analysis": {"bound": False, "sensitivity": False, "report": False, "own_budget": 12}}
+
+
+@pytest.mark.parametrize("forced_wrong", [False, True])
+def test_on_two_lanes_a_polish_is_made_from_the_first_source_runs_and_kept_if_the_source_stands(
+        tmp_path, monkeypatch, forced_wrong):
+    """On two lanes, once every search run but one is in, a polish whose source still runs is made from the
+    source's runs in (and the guess of the choice with it).  The source's row stands here when its last run
+    comes in when its chosen run is the one that came in first: the polish made ahead is then the polish (one
+    polish task, its journal in the results folder); otherwise, or forced wrong (the rows never match), the polish
+    is made again.  Either way the result and the polish's journal are the one job's."""
+    from smc_tune.study import runner
+
+    one = run_study(_write(tmp_path, {**POLISHED, "n_jobs": 1}, "one.yaml"), quiet=True, out=tmp_path / "one")
+    assert [t.task for t in one.task_times["polish"]] == ["polish"]
+    if forced_wrong:
+        seen = iter(range(10 ** 6))
+        monkeypatch.setattr(runner, "_same_row", lambda row: f"never the same {next(seen)}")
+    two = run_study(_write(tmp_path, POLISHED, "two.yaml"), quiet=True, out=tmp_path / "two")
+    # The source's row stands when its chosen run is the one whose result came in first (the polish made ahead
+    # came from it; the task times are in the order the results came in).
+    first = next(t.task for t in two.task_times["search"] if t.task.startswith("cma-es"))
+    stands = two.optimizers[0].run == first and not forced_wrong
+    assert [t.task for t in two.task_times["polish"]] == ["polish"] * (1 if stands else 2)
+    journal = tmp_path / "two" / "journal"
+    assert sorted(p.name for p in journal.iterdir()) == ["cma-es#2.jsonl", "cma-es#3.jsonl", "polish.jsonl",
+                                                          "study.json"]
+    assert (journal / "polish.jsonl").read_text() == (tmp_path / "one" / "journal" / "polish.jsonl").read_text()
+    skip = {"wall_time", "search_time", "phase_times", "task_times", "date", "wall_time_total", "file",
+            "file_sha256", "optimizers", "n_jobs"}
+    assert one.model_dump_json(exclude=skip) == two.model_dump_json(exclude=skip)
+    for x, y in zip(one.optimizers, two.optimizers):
+        assert x.model_dump_json(exclude={"wall_time", "runs"}) == y.model_dump_json(exclude={"wall_time", "runs"})

@@ -19,6 +19,7 @@ import csv
 import datetime as _dt
 import functools
 import re
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -315,7 +316,10 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     - once every search and polish is in, the gate and the choice (:func:`_gate_and_choose`) and the rest of the
       held-out scoring and analyses (:func:`_held_out_tasks`, the other sweeps, :func:`_analysis_tasks`);
       while the last optimizer's runs still go on, the part of it that needs the choice is made for the choice
-      among the runs in (a guess, kept only if the last runs leave the choice standing).
+      among the runs in (a guess, kept only if the last runs leave the choice standing);
+    - on two lanes or more, once every search run but one is in: each polish whose source still runs, made
+      from the source's runs in, then the guess of the choice with it (both kept only if the last run leaves the
+      source's row, and then the choice, standing), so that the lane the last run leaves idle does that work.
 
     Fills the baseline rows' scores and gates; ``{"chosen": the choice, "analyses": :func:`_held_out`'s,
     "start": the start phase's tuning or None}``."""
@@ -331,14 +335,47 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     polished: dict = {}  # polish label -> the keys of its tasks (once made)
     early: set = set()  # the held-out tasks made before the choice
     box: dict = {}
+    ahead: dict = {}  # polish label -> (its source's row, as _same_row, the keys of the polish made from it)
+    lanes = study.spec.n_jobs > 1 or study.spec.backend == "dask"
+    scratch = run.out / "journal" / "ahead"  # (the journals of the polishes made ahead; where workers write)
 
     def phase(name, ts):
         run.phase_of.update(dict.fromkeys(ts, name))
         return ts
 
     def polish(o, results):
-        polished[o.label] = phase("polish", _polish_tasks(run, o, [results[k] for k in of.get(o.polish, ())]))
+        src = [results[k] for k in of.get(o.polish, ())]
+        if o.label in ahead and ahead[o.label][0] == _same_row(_polish_source(run, o, src)):
+            polished[o.label] = ahead[o.label][1]  # (the guessed polish is this one)
+            return dict.fromkeys(polished[o.label], T.MADE)
+        polished[o.label] = phase("polish", _polish_tasks(run, o, src))
         return polished[o.label]
+
+    def polish_ahead(last, results):
+        """(Two lanes or more, once every search run but ``last`` is in) each polish whose source has a run
+        still going, made from the source's runs in: :func:`polish` takes it if the source's row stands."""
+        if "ahead" in box:
+            return {}
+        ts = {}
+        for o in study.spec.optimizers:
+            src = [results[k] for k in of.get(o.polish, ()) if k in results]
+            if o.polish is None or len(src) == len(of.get(o.polish, ())) or not src:
+                continue
+            row = _polish_source(run, o, src)
+            if row is None:
+                continue
+            made = {("guess", *k): t for k, t in _polish_tasks(run, o, src, out=scratch).items()}
+            ahead[o.label] = (_same_row(row), tuple(made))
+            ts.update(made)
+        if ts:
+            box["ahead"] = last
+        return phase("polish", ts)
+
+    def choice_ahead(last, results):
+        """The guess of the choice (:func:`guess`) from the runs in and the polishes made ahead."""
+        if box.get("ahead") != last or "guess" in box:
+            return {}
+        return make_guess(results, [*runs_in(results), *(results[k] for _, ks in ahead.values() for k in ks)])
 
     def runs_of(o) -> tuple:
         """The keys of an optimizer's runs (a polish's: none until it is made)."""
@@ -369,8 +406,12 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
         stands, and makes it again otherwise.  Once only, and never when ``o``'s runs are in too."""
         if "guess" in box or ((o.polish is None or o.label in polished) and all(k in results for k in runs_of(o))):
             return {}
+        return make_guess(results, runs_in(results))
+
+    def make_guess(results, runs):
+        """The work that needs the choice, for the choice among ``runs`` (its keys ``("guess", *key)``)."""
         _fill_baselines(run, base, results)
-        chosen = _gate_and_choose(run, base, runs_in(results))
+        chosen = _gate_and_choose(run, base, runs)
         if chosen["best"] is None:
             return {}
         ts = after_choice(chosen, results)
@@ -401,8 +442,22 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
         its = {("polish", "after", o.label)} if o.polish is not None else set(of.get(o.label, ()))
         after[("guess", "after", o.label)] = T.After(tuple(n for n in every if n not in its),
                                                      functools.partial(guess, o))
+    if lanes:
+        for k in searches:
+            after[("ahead", k)] = T.After(tuple(j for j in searches if j != k) + tuple(side),
+                                          functools.partial(polish_ahead, k))
+            after[("ahead", k, "choice")] = T.After((("ahead", k),), functools.partial(choice_ahead, k))
     after[("held out", "after")] = T.After(every, held_out)
-    got = {**started, **_interruptible(run, "search", tasks, after)}
+    try:
+        got = {**started, **_interruptible(run, "search", tasks, after)}
+        for o in study.spec.optimizers:  # (a polish made ahead and taken: its journal and keys are the polish's)
+            if polished.get(o.label) and polished[o.label] == ahead.get(o.label, (None, ()))[1]:
+                for k in polished[o.label]:
+                    got[k[1:]] = got.pop(k)
+                    j = got[k[1:]]["name"] + ".jsonl"
+                    shutil.move(scratch / "journal" / j, run.out / "journal" / j)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     for k in box["kept"]:  # (the guess was the choice: its results are the held-out phase's)
         got[k] = got.pop(("guess", *k))
     chosen = box["chosen"]
@@ -425,14 +480,20 @@ def _fill_baselines(run: Run, base: dict, got: dict) -> None:
         row.gate = gate(row.scores(run.gate_set), run.gate_set)
 
 
-def _polish_tasks(run: Run, o, results: list) -> dict:
+def _polish_source(run: Run, o, results: list):
+    """The row a ``polish`` optimizer starts from: its source's, chosen among ``results`` (None: nothing)."""
+    return {r.name: r for r in _rows_of(run, results)[0]}.get(o.polish)
+
+
+def _polish_tasks(run: Run, o, results: list, out: Path | None = None) -> dict:
     """A ``polish`` optimizer's runs (one per seed) from the result its source chose among ``results``, the
     source's runs (gains, under that rule), each with its candidates' validation; none if the source chose
-    nothing."""
+    nothing.  Journaled under ``out`` (default: the results folder)."""
     study, spec = run.study, run.study.spec
-    src = {r.name: r for r in _rows_of(run, results)[0]}.get(o.polish)
+    src = _polish_source(run, o, results)
     if src is None:
         return {}
+    out = run.out if out is None else out
     checks = _checks(run)
     x0 = [src.gains[n] for n in GAIN_NAMES]
     first = spec.seed if o.seed is None else o.seed
@@ -440,8 +501,8 @@ def _polish_tasks(run: Run, o, results: list) -> dict:
     for s in range(first, first + o.seeds):
         name = T.run_name(o.label, "", s, o.seeds)
         tasks[("polish", name)] = T.Task(name, T.search_and_check, (
-            study, o, "", dict(src.rule), s, run.train_cases, run.out, run.resume, checks, x0),
-            float(o.budget * len(run.train_cases)), watch=str(run.out / "journal" / f"{name}.jsonl"),
+            study, o, "", dict(src.rule), s, run.train_cases, out, run.resume and out == run.out, checks, x0),
+            float(o.budget * len(run.train_cases)), watch=str(out / "journal" / f"{name}.jsonl"),
             per_line=float(len(run.train_cases)))
     return tasks
 
