@@ -200,13 +200,19 @@ def test_plant_variations_are_per_rollout_parameters_of_one_kernel():
             np.testing.assert_array_equal(both.metrics[k][:, m], alone.metrics[k][:, 0], err_msg=f"{k} {m}")
 
 
-def test_rollouts_that_end_at_different_times_give_the_same_numbers_on_any_thread_count():
+@pytest.mark.parametrize("grain", [1, 8, 64])
+def test_rollouts_that_end_at_different_times_give_the_same_numbers_on_any_thread_count(grain, monkeypatch):
+    """Whatever thread takes which blocks (``GRAIN``: a thread's share in 1, 8 or 64 parts, so that a thread
+    takes all its share at once, a few blocks or one at a time), every number is the one thread's."""
     from smc_tune.sim import Simulator, StopRule
+    from smc_tune.sim import engines
 
+    monkeypatch.setattr(engines, "GRAIN", grain)
     # Rows end early (contacts, a stopped candidate) and late: the rows are reordered between chunks.
     cfg = SimConfig(plant=load_profile("ideal"))  # 10 Hz physics: a 500-step chunk is 50 s
     scs = ["paper_circle", "paper_circle_free", "line_obstacle", "point_regulation"]
-    X = np.vstack([G, [[3.0, 0.5, 1e-4, 0.02], [0.7, 0.3, 1e-5, 0.02]]])
+    rng = np.random.default_rng(grain)
+    X = np.vstack([G, [[3.0, 0.5, 1e-4, 0.02], [0.7, 0.3, 1e-5, 0.02]], G * rng.uniform(0.8, 1.2, G.shape)])
     runs = [Simulator(scs, cfg, n_threads=n).run(X, stop=StopRule(allowed=0)).metrics for n in (1, 2, 3)]
     assert runs[0]["stopped"].any() and (runs[0]["stopped"] < 0.5).any()
     for other in runs[1:]:

@@ -64,6 +64,8 @@ __all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir", "machi
 
 #: Physics steps advanced per call of the compiled kernel (between two looks at which rollouts still run).
 CHUNK_STEPS = 500
+#: A thread's share of the blocks is taken in this many parts (see :meth:`CasadiEngine._run_blocks`).
+GRAIN = 8
 
 
 def _traced(step, layout: Layout, Pm, Z0, n_steps: int, every: int | None = None):
@@ -582,8 +584,8 @@ class CasadiEngine:
         Between chunks of ``chunk_steps`` steps the rollouts still running are
         packed into blocks of :data:`~.lanes.LANES` (a rollout that has ended, by
         a contact, divergence, its duration or a stopped candidate, then costs
-        nothing) and the blocks are shared out evenly over the threads, each a
-        call of the lane kernel without the GIL.  Each rollout is computed alone
+        nothing) and the threads take the blocks a few at a time, longest first,
+        each a call of the lane kernel without the GIL.  Each rollout is computed alone
         (lanes never mix): the packing changes the wall time only, never a number.
         """
         per_chunk = self.chunk_steps
@@ -616,19 +618,19 @@ class CasadiEngine:
         return z[:, :nS].T.copy()
 
     def _pack(self, z):
-        """The running rows of ``z`` as blocks dealt to the threads (:meth:`_packing`), and the row of each
-        lane in that order (-1: a padding lane, a copy of a running row marked as ended); ``(None, None)``
-        when no row runs."""
+        """The running rows of ``z`` as blocks, longest first (:meth:`_packing`), and the row of each lane in
+        that order (-1: a padding lane, a copy of a running row marked as ended); ``(None, None)`` when no row
+        runs."""
         L, W = self.layout, LANES
-        rows, order = self._packing(z)
+        rows = self._packing(z)
         n_blocks = -(-len(rows) // W)
         if not n_blocks:
             return None, None
         pad = np.concatenate([rows, np.full(n_blocks * W - len(rows), rows[-1])])
         blocks = z[pad].reshape(n_blocks, W, z.shape[1]).transpose(0, 2, 1).copy()
         blocks[-1, L.n_state + L.pi["t_stop"], len(rows) - (n_blocks - 1) * W:] = -1.0
-        lanes = np.concatenate([rows, np.full(n_blocks * W - len(rows), -1)]).reshape(n_blocks, W)
-        return np.ascontiguousarray(blocks[order]), lanes[order].ravel()
+        lanes = np.concatenate([rows, np.full(n_blocks * W - len(rows), -1)])
+        return np.ascontiguousarray(blocks), lanes
 
     def stage_times(self) -> dict:
         """(The profiling build) the time-stamp ticks (or nanoseconds) spent in each stage of
@@ -643,38 +645,45 @@ class CasadiEngine:
         return {"stages": dict(zip(STAGES, vals[:len(STAGES)])), "total": vals[-2], "block_steps": vals[-1]}
 
     def _packing(self, z):
-        """The rows still running, in the order they fill the blocks, and the order of the blocks over the threads.
-
-        Rows with about as many steps left share a block (a block runs until its longest rollout ends), and
-        the blocks, longest first, are dealt to the threads in turn, so that each thread's share of the
-        work is about the same; each thread's blocks are contiguous in the returned order."""
+        """The rows still running, in the order they fill the blocks: the most steps left first, so that rows
+        with about as many steps left share a block (a block runs until its longest rollout ends) and the
+        blocks come longest first."""
         L = self.layout
         nS = L.n_state
         rows = np.flatnonzero(_running(L, z))
         left = z[rows, nS + L.pi["t_stop"]] / z[rows, nS + L.pi["dtp"]] - z[rows, L.si["kp"]]
-        rows = rows[np.argsort(-left, kind="stable")]
-        n_blocks = -(-len(rows) // LANES)
-        T = min(max(1, int(self.n_threads)), max(1, n_blocks))
-        order = np.concatenate([np.arange(t, n_blocks, T) for t in range(T)]) if n_blocks else np.arange(0)
-        return rows, order
+        return rows[np.argsort(-left, kind="stable")]
 
     def _run_blocks(self, fn, blocks: np.ndarray, n_steps: int, freeze: int = 1) -> None:
-        """``n_steps`` physics steps of every block, in place; dealt as :meth:`_packing` orders them, thread
-        ``t`` takes the ``t``-th contiguous share.  ``freeze``: see :mod:`.lanes`."""
+        """``n_steps`` physics steps of every block, in place.  On ``T`` threads each takes the next
+        :data:`GRAIN` th of a thread's share of the blocks, in their order (longest first), whenever it is free:
+        a thread whose blocks end early takes more, where a fixed share per thread left it waiting for the
+        other (measured on the paper study's layouts, a CMA-ES population on two threads: 1.94-2.00 times one
+        thread's speed, against 1.68-1.84 with the blocks dealt out in advance).  ``freeze``: see
+        :mod:`.lanes`."""
         n_blocks = blocks.shape[0]
         T = min(max(1, int(self.n_threads)), n_blocks)
         base = blocks.ctypes.data
         size = blocks[0].nbytes
-        counts = [len(range(t, n_blocks, T)) for t in range(T)]
-        starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
         if T == 1:
             fn(base, n_blocks, n_steps, freeze)
-        else:
-            pool = _threads(T - 1)
-            futs = [pool.submit(fn, base + int(starts[t]) * size, counts[t], n_steps, freeze) for t in range(1, T)]
-            fn(base, counts[0], n_steps, freeze)
-            for f in futs:
-                f.result()
+            return
+        grain = max(1, n_blocks // (T * GRAIN))
+        starts = iter(range(0, n_blocks, grain))
+        lock = threading.Lock()
+
+        def take():
+            while True:
+                with lock:
+                    s = next(starts, None)
+                if s is None:
+                    return
+                fn(base + s * size, min(grain, n_blocks - s), n_steps, freeze)
+
+        futs = [_threads(T - 1).submit(take) for _ in range(T - 1)]
+        take()
+        for f in futs:
+            f.result()
 
     def run_traced(self, Z0, Pm, n_steps, every=None):
         """Like :meth:`run`, plus traces at the control instants (or every ``every`` steps).
