@@ -72,11 +72,11 @@ def _parser() -> argparse.ArgumentParser:
 
     add("scenarios", "list the shipped scenarios", example="  smc-tune scenarios")
     add("profiles", "list the shipped plant profiles", example="  smc-tune profiles")
-    s = add("schema", "print the JSON Schema of a study, scenario or profile file (for an editor)",
+    s = add("schema", "print the JSON Schema of a study, scenario, profile or family file (for an editor)",
             "Print the JSON Schema of a file kind: an editor (VS Code's YAML extension) then validates and "
             "completes the file (shipped files name it on their first line: # yaml-language-server: $schema=...).",
             "  smc-tune schema study > study.schema.json")
-    s.add_argument("kind", choices=("study", "scenario", "profile"), help="which file kind")
+    s.add_argument("kind", choices=("study", "scenario", "profile", "family"), help="which file kind")
 
     s = add("study", "run a study (also: smc-tune STUDY.yaml)", "Run a study file and write results/<name>/.",
             "  smc-tune studies/paper_circle.yaml\n  smc-tune studies/paper_circle.yaml --resume")

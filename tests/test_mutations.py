@@ -22,6 +22,7 @@ SHIPPED = {
     + sorted((ROOT / "studies" / "scenarios").glob("*.yaml")),
     "profile": [ROOT / "smc_tune" / "model" / "profiles" / f"{n}.yaml" for n in ("burger", "burger_lds02")],
     "gains": [ROOT / "results" / "paper_circle" / "gains.yaml"],
+    "family": sorted((ROOT / "studies" / "families").glob("*.yaml")),
 }
 BAD = {"true": True, "a string": "fast", "NaN": math.nan, "inf": math.inf}
 
@@ -65,7 +66,8 @@ def _command(kind, path) -> list:
     return {"study": ["validate", str(path)],
             "scenario": ["simulate", "--scenario", str(path)],
             "profile": ["simulate", "--profile", str(path), "--scenario", "point_regulation"],
-            "gains": ["simulate", "--gains-file", str(path), "--scenario", "point_regulation"]}[kind]
+            "gains": ["simulate", "--gains-file", str(path), "--scenario", "point_regulation"],
+            "family": ["simulate", "--family", str(path), "--n", "2"]}[kind]
 
 
 MUTANTS = _mutants()

@@ -15,7 +15,8 @@ ROOT = Path(__file__).parent.parent
 SHIPPED = {"study": sorted((ROOT / "studies").glob("*.yaml")),
            "scenario": sorted((ROOT / "smc_tune/model/scenarios").glob("*.yaml"))
            + sorted((ROOT / "studies/scenarios").glob("*.yaml")),
-           "profile": sorted((ROOT / "smc_tune/model/profiles").glob("*.yaml"))}
+           "profile": sorted((ROOT / "smc_tune/model/profiles").glob("*.yaml")),
+           "family": sorted((ROOT / "studies/families").glob("*.yaml"))}
 FILES = [pytest.param(k, f, id=f"{k}:{f.stem}") for k, fs in SHIPPED.items() for f in fs]
 
 

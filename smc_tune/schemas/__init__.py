@@ -1,7 +1,7 @@
-"""JSON Schemas of the toolkit's files (study, scenario, profile), generated from their pydantic models.
+"""JSON Schemas of the toolkit's files (study, scenario, profile, family), generated from their pydantic models.
 
 ``smc-tune schema study`` prints one; the shipped files are in this folder (``study.json``, ``scenario.json``,
-``profile.json``), and every shipped YAML file names its schema on its first line for an editor::
+``profile.json``, ``family.json``: a family file for ``smc-tune simulate --family``), and every shipped YAML file names its schema on its first line for an editor::
 
     # yaml-language-server: $schema=../smc_tune/schemas/study.json
 
@@ -20,7 +20,7 @@ from pydantic.json_schema import GenerateJsonSchema
 __all__ = ["KINDS", "json_schema", "schema_text", "SCHEMA_DIR"]
 
 SCHEMA_DIR = Path(__file__).parent
-KINDS = ("study", "scenario", "profile")
+KINDS = ("study", "scenario", "profile", "family")
 
 
 def _model(kind: str):
@@ -36,6 +36,10 @@ def _model(kind: str):
         from ..model.plant import Profile
 
         return Profile
+    if kind == "family":
+        from ..model.family import FamilySpec
+
+        return FamilySpec
     raise ValueError(f"unknown file kind {kind!r}; known: {', '.join(KINDS)}")
 
 
