@@ -455,7 +455,8 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
                 for k in polished[o.label]:
                     got[k[1:]] = got.pop(k)
                     j = got[k[1:]]["name"] + ".jsonl"
-                    shutil.move(scratch / "journal" / j, run.out / "journal" / j)
+                    if (scratch / "journal" / j).exists():
+                        shutil.move(scratch / "journal" / j, run.out / "journal" / j)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     for k in box["kept"]:  # (the guess was the choice: its results are the held-out phase's)
