@@ -345,7 +345,8 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
 
     def polish(o, results):
         src = [results[k] for k in of.get(o.polish, ())]
-        if o.label in ahead and ahead[o.label][0] == _same_row(_polish_source(run, o, src)):
+        row = _polish_source(run, o, src) if o.label in ahead else None
+        if row is not None and ahead[o.label][0] == _same_row(row):
             polished[o.label] = ahead[o.label][1]  # (the guessed polish is this one)
             return dict.fromkeys(polished[o.label], T.MADE)
         polished[o.label] = phase("polish", _polish_tasks(run, o, src))
