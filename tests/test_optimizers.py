@@ -148,8 +148,6 @@ def test_cma_es_trust_keeps_the_gains_near_the_start_and_the_rule_free():
     """``trust``: every gain the search asks for is within ``trust`` of the (projected) start in log-gains (what
     it evaluates is that point projected onto the root condition), it does search that box, and the rule
     coordinates keep their whole range."""
-    from smc_tune.tuning.optimize import trust_box
-
     sp = SearchSpace({**BOUNDS, "r_o": (0.12, 0.4)}, 0.1)
     obj = Objective(sp, ["line_obstacle"])
     y0 = sp.project(np.concatenate([np.log([1.0, 0.3, 0.01, 0.01]), [0.1]]))
@@ -161,7 +159,7 @@ def test_cma_es_trust_keeps_the_gains_near_the_start_and_the_rule_free():
     assert np.abs(Y[:, :4] - y0[:4]).max() <= 0.1 + 1e-12
     assert np.abs(Y[:, :4] - y0[:4]).max() > 0.05  # it does search the box
     assert Y[:, 4].max() - Y[:, 4].min() > 0.3  # the rule roams its whole [0, 1]
-    lo, hi = trust_box(sp, y0, None)
+    lo, hi = sp.trust_region(y0, None)
     assert np.array_equal(lo, sp.lower) and np.array_equal(hi, sp.upper)
     with pytest.raises(ValueError, match="option trust"):
         minimize(obj, y0, "cma-es", options={"trust": 0.0})

@@ -630,7 +630,7 @@ class CasadiEngine:
         blocks = z[pad].reshape(n_blocks, W, z.shape[1]).transpose(0, 2, 1).copy()
         blocks[-1, L.n_state + L.pi["t_stop"], len(rows) - (n_blocks - 1) * W:] = -1.0
         lanes = np.concatenate([rows, np.full(n_blocks * W - len(rows), -1)])
-        return np.ascontiguousarray(blocks), lanes
+        return blocks, lanes  # (a copy: C-contiguous, as the kernel takes it)
 
     def stage_times(self) -> dict:
         """(The profiling build) the time-stamp ticks (or nanoseconds) spent in each stage of
@@ -658,8 +658,8 @@ class CasadiEngine:
         """``n_steps`` physics steps of every block, in place.  On ``T`` threads each takes the next
         :data:`GRAIN` th of a thread's share of the blocks, in their order (longest first), whenever it is free:
         a thread whose blocks end early takes more, where a fixed share per thread left it waiting for the
-        other (measured on the paper study's layouts, a CMA-ES population on two threads: 1.94-2.00 times one
-        thread's speed, against 1.68-1.84 with the blocks dealt out in advance).  ``freeze``: see
+        other (measured on the paper study's layouts, a CMA-ES population on two threads, alternating with the
+        blocks dealt out in advance: 1.76-1.97 times one thread's speed, against 1.39-1.72).  ``freeze``: see
         :mod:`.lanes`."""
         n_blocks = blocks.shape[0]
         T = min(max(1, int(self.n_threads)), n_blocks)

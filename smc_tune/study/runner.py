@@ -336,6 +336,7 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     early: set = set()  # the held-out tasks made before the choice
     box: dict = {}
     ahead: dict = {}  # polish label -> (its source's row, as _same_row, the keys of the polish made from it)
+    taken: list = []  # the labels whose polish made ahead is the polish
     lanes = study.spec.n_jobs > 1 or study.spec.backend == "dask"
     scratch = run.out / "journal" / "ahead"  # (the journals of the polishes made ahead; where workers write)
 
@@ -348,6 +349,7 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
         row = _polish_source(run, o, src) if o.label in ahead else None
         if row is not None and ahead[o.label][0] == _same_row(row):
             polished[o.label] = ahead[o.label][1]  # (the guessed polish is this one)
+            taken.append(o.label)
             return dict.fromkeys(polished[o.label], T.MADE)
         polished[o.label] = phase("polish", _polish_tasks(run, o, src))
         return polished[o.label]
@@ -451,13 +453,11 @@ def _search_phase(run: Run, base: dict, started: dict) -> dict:
     after[("held out", "after")] = T.After(every, held_out)
     try:
         got = {**started, **_interruptible(run, "search", tasks, after)}
-        for o in study.spec.optimizers:  # (a polish made ahead and taken: its journal and keys are the polish's)
-            if polished.get(o.label) and polished[o.label] == ahead.get(o.label, (None, ()))[1]:
-                for k in polished[o.label]:
-                    got[k[1:]] = got.pop(k)
-                    j = got[k[1:]]["name"] + ".jsonl"
-                    if (scratch / "journal" / j).exists():
-                        shutil.move(scratch / "journal" / j, run.out / "journal" / j)
+        for k in (k for label in taken for k in ahead[label][1]):  # (its journal and keys are the polish's)
+            got[k[1:]] = got.pop(k)
+            j = scratch / "journal" / (got[k[1:]]["name"] + ".jsonl")
+            if j.exists():
+                shutil.move(j, run.out / "journal" / j.name)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     for k in box["kept"]:  # (the guess was the choice: its results are the held-out phase's)

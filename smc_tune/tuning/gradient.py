@@ -246,9 +246,8 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
         solver = prob.solver(max_iter, jit=False)
     rng = np.random.default_rng(seed)
     y0 = space.project(np.asarray(y0, dtype=float))
-    lo, hi = space.lower, space.upper
+    lo, hi = space.trust_region(y0, trust)
     if trust is not None:
-        lo, hi = np.maximum(lo, y0 - trust), np.minimum(hi, y0 + trust)
         try:
             tracker.evaluate(y0[None, :])  # what the polish starts from, on the exact simulator
         except BudgetExhausted as exc:

@@ -26,7 +26,7 @@ from ..model.controller import GAIN_NAMES
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
 
-__all__ = ["minimize", "OptimizeResult", "METHODS", "presample_start", "trust_box"]
+__all__ = ["minimize", "OptimizeResult", "METHODS", "presample_start"]
 
 
 @dataclass(frozen=True)
@@ -206,7 +206,7 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
 
     space = tracker.objective.space
     y0 = space.project(np.asarray(y0, dtype=float))
-    lower, upper = trust_box(space, y0, trust)
+    lower, upper = space.trust_region(y0, trust, gains_only=True)
     opts = {"seed": int(seed) + 1, "bounds": [list(lower), list(upper)],
             "maxfevals": tracker.budget, "verbose": -9, "tolfun": tolfun, "tolx": 1e-8,
             "CMA_stds": [1.0] * 4 + [float(rule_scale)] * (space.dim - 4)}
@@ -243,24 +243,6 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
         return f"restart cap ({restarts}) reached", ""
     except BudgetExhausted as exc:
         return exc.reason, ""
-
-
-def trust_box(space, y0, trust: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """The search box of ``space`` with the log-gains (the first four coordinates) kept within ``trust`` of
-    ``y0``'s; the whole box for ``trust=None``.
-
-    >>> from smc_tune.tuning.space import SearchSpace
-    >>> sp = SearchSpace({"lambda_p": (0.1, 10.0), "lambda_i": (0.1, 10.0), "lambda_d": (1e-6, 1.0), "k": (1e-3, 1.0)})
-    >>> lo, hi = trust_box(sp, np.log([1.0, 0.11, 0.01, 0.1]), 0.5)
-    >>> np.round(np.exp(lo), 4).tolist(), np.round(np.exp(hi), 4).tolist()
-    ([0.6065, 0.1, 0.0061, 0.0607], [1.6487, 0.1814, 0.0165, 0.1649])
-    """
-    lo, hi = np.array(space.lower, dtype=float), np.array(space.upper, dtype=float)
-    if trust is not None:
-        y0 = np.asarray(y0, dtype=float)
-        lo[:4] = np.maximum(lo[:4], y0[:4] - trust)
-        hi[:4] = np.minimum(hi[:4], y0[:4] + trust)
-    return lo, hi
 
 
 def _casadi(tracker: Tracker, y0, seed, **options):

@@ -177,6 +177,25 @@ class SearchSpace:
         inb = np.all((y >= self.lower - tol) & (y <= self.upper + tol), axis=-1)
         return inb & (self.root_constraint(y) <= tol)
 
+    def trust_region(self, y0, trust: float | None, gains_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)``: the box of the search coordinates kept within ``trust`` of ``y0`` (every
+        coordinate, or with ``gains_only`` the four log-gains, the rule's keeping their whole range); the whole
+        box for ``trust=None``.
+
+        >>> sp = SearchSpace({"lambda_p": (0.1, 10.0), "lambda_i": (0.1, 10.0), "lambda_d": (1e-6, 1.0),
+        ...                   "k": (1e-3, 1.0)})
+        >>> lo, hi = sp.trust_region(np.log([1.0, 0.11, 0.01, 0.1]), 0.5)
+        >>> np.round(np.exp(lo), 4).tolist(), np.round(np.exp(hi), 4).tolist()
+        ([0.6065, 0.1, 0.0061, 0.0607], [1.6487, 0.1814, 0.0165, 0.1649])
+        """
+        lo, hi = self.lower.copy(), self.upper.copy()
+        if trust is not None:
+            n = len(GAIN_NAMES) if gains_only else self.dim
+            y0 = np.asarray(y0, dtype=float)
+            lo[:n] = np.maximum(lo[:n], y0[:n] - trust)
+            hi[:n] = np.minimum(hi[:n], y0[:n] + trust)
+        return lo, hi
+
     # -- projection (cvxpy) -----------------------------------------------------
     def project(self, y) -> np.ndarray:
         """Euclidean projection of ``y`` (dim,) or (n, dim) onto the feasible polyhedron.
