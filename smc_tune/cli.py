@@ -598,5 +598,17 @@ def _check_out(out) -> None:
         raise InputError(f"--out: the name {long[0][:40]!r}... is {len(long[0].encode())} bytes long (at most 255)")
 
 
+def script() -> int:
+    """The ``smc-tune`` program (and ``python -m smc_tune.cli``): :func:`main`, then an exit that skips the
+    interpreter's last garbage collections over every object of the process (``gc.freeze``: 0.3 s of a
+    study's 0.4 s exit here; the process ends and the system takes its memory back).  Every file is closed
+    and the ``atexit`` handlers still run.  Not for a program that calls :func:`main` and goes on."""
+    import gc
+
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(script())

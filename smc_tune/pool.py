@@ -92,12 +92,17 @@ def _call(payload: bytes):
 
 
 def _warm(parent: int, modules: tuple) -> None:
-    """(In a worker, as it starts) watch the parent, then import ``modules``: what its first calls need."""
+    """(In a worker, as it starts) watch the parent, then import ``modules``: what its first calls need.
+
+    What the imports made lives as long as the worker, so it is frozen out of the garbage collector's full
+    collections (``gc.freeze``: each would walk it all again)."""
     _watch_parent(parent)
+    import gc
     import importlib
 
     for m in modules:
         importlib.import_module(m)
+    gc.freeze()
 
 
 def start_workers(n_jobs: int, modules=()) -> None:

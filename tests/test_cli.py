@@ -142,3 +142,17 @@ def test_simulate_family_reads_its_base_beside_the_family_file(tmp_path, monkeyp
         assert main(["simulate", "--family", str(Path("mine") / f), "--n", "3", "--json", "--profile", "ideal"]) == 0
         got.append(json.loads(capsys.readouterr().out))
     assert got[0]["mean_ise"] == got[1]["mean_ise"] and got[0]["mean_ise"] > 0
+
+
+def test_the_program_entry_returns_mains_code_and_freezes_the_collector(monkeypatch):
+    """``smc-tune`` is cli.script: main's exit code, then gc.freeze (the exit skips the last full collections)."""
+    import gc
+
+    from smc_tune import cli
+
+    monkeypatch.setattr(cli, "main", lambda argv=None: 7)
+    try:
+        assert cli.script() == 7
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()

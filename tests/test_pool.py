@@ -213,6 +213,19 @@ def test_started_workers_import_what_they_are_given_before_the_first_call():
     shutdown_workers()
 
 
+def test_a_worker_freezes_what_its_start_made_and_this_process_freezes_nothing():
+    """What a worker's imports made is out of its garbage collector's full collections (gc.freeze); run_lanes
+    leaves this process's collector alone (a program that calls it keeps its own)."""
+    import gc
+
+    shutdown_workers()
+    before = gc.get_freeze_count()
+    got = _run([(time.sleep, (0.3,)), (gc.get_freeze_count, ())], 2)
+    assert got[1] > 1000  # (the worker's modules, functions and classes)
+    assert gc.get_freeze_count() == before
+    shutdown_workers()
+
+
 @pytest.mark.parametrize("n_jobs", [1, 2])
 def test_with_a_rank_a_call_made_from_a_result_goes_before_the_waiting_calls_of_a_higher_rank(n_jobs):
     """Calls 0-3 given (in their order, whatever their rank); call 4, made from call 0's result with rank 0, is

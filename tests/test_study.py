@@ -497,6 +497,27 @@ def test_a_sweep_that_needs_no_search_result_runs_beside_the_searches_with_the_s
     assert np.allclose(got, ise, rtol=1e-9, atol=0)
 
 
+@pytest.mark.parametrize("piece", [1, 5, 1000])
+def test_a_sweep_chunk_in_pieces_gives_the_numbers_of_one_batch(monkeypatch, tmp_path, piece):
+    """A sweep chunk evaluates its points in batches of SWEEP_PIECE (each asks for the free cores): the values
+    and feasibility are bit for bit those of one batch of all the points, in their order."""
+    import numpy as np
+
+    from smc_tune.study import tasks
+
+    data = {**SMALL, "scenarios": {"train": ["point_regulation", "paper_circle"], "test": ["paper_circle_free"]}}
+    study = load_study(_write(tmp_path, data))
+    sw = study.spec.sweeps[1]
+    X = study.sweep_points(sw)[::-1]
+    cases = [c for _, cs in study.sets["train"] for c in cs]
+    ev = tasks._objective(study, study.space(False), cases, {}).evaluate_x(X)
+    monkeypatch.setattr(tasks, "SWEEP_PIECE", piece)
+    got = tasks.sweep_chunk(study, X, cases, {})
+    assert np.array_equal(got["points"], X)
+    assert np.array_equal(np.array(got["value"]), ev.value, equal_nan=True)
+    assert got["feasible"] == ev.feasible.tolist()
+
+
 def csv_rows(path):
     import csv
 

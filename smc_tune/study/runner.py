@@ -652,9 +652,10 @@ def _sweep_tasks(run: Run, best, early: bool = False) -> dict:
         if _early_sweep(run.study, sw) != early:
             continue
         rule = best.rule if (best is not None and sw.rule == "best") else {}
-        for i, ch in enumerate(_sweep_chunks(run.study, sw.n_points)):
+        X = run.study.sweep_points(sw)  # (drawn once here: a Latin hypercube imports scipy.stats, 0.4 s a lane
+        for i, ch in enumerate(_sweep_chunks(run.study, sw.n_points)):  # would pay again)
             tasks[("sweep", sw.name, i)] = T.Task(f"sweep {sw.name}", T.sweep_chunk,
-                                                  (run.study, sw.name, ch, run.train_cases, rule),
+                                                  (run.study, X[ch], run.train_cases, rule),
                                                   float(len(ch) * len(run.train_cases)), filler=True)
     return tasks
 
@@ -741,7 +742,7 @@ def _held_out(run: Run, base: dict, chosen: dict, own: dict, got: dict) -> dict:
         X = np.full((sw.n_points, len(GAIN_NAMES)), np.nan)
         vals, feas = np.full(len(X), np.nan), np.zeros(len(X), bool)
         for i, ch in enumerate(_sweep_chunks(run.study, len(X))):
-            res = got[("sweep", sw.name, i)]  # (the points come back with the values: drawn in the lanes)
+            res = got[("sweep", sw.name, i)]  # (the points come back with the values)
             X[ch], vals[ch], feas[ch] = res["points"], res["value"], res["feasible"]
         sweeps[sw.name] = (X, vals, feas)
     traces = [(item, r) for k, g in _trace_groups(run).items() for item, r in zip(g, got[("traces", k)])]

@@ -532,14 +532,22 @@ def intervals(study, pairs) -> list:
     return [bootstrap_differences(a, b, n_boot, seed) for a, b in pairs]
 
 
-def sweep_chunk(study, name: str, rows, cases, rule) -> dict:
-    """Objective and feasibility of the rows ``rows`` of the sweep ``name`` (:meth:`Study.sweep_points`: drawn
-    here, so that the main process does not draw them before the lanes start) on the training cases under a
-    fixed rule; the points too."""
-    X = study.sweep_points(next(sw for sw in study.spec.sweeps if sw.name == name))[rows]
-    obj = _objective(study, study.space(False), cases, rule)
-    ev = obj.evaluate_x(X)
-    return {"points": X, "value": ev.value.tolist(), "feasible": ev.feasible.tolist()}
+#: Sweep points per batch of a sweep chunk (about 0.1 s on one core): the chunk asks for the free cores
+#: (:func:`core_share`) before each, so that a chunk left running alone, as the last of a study is, takes both.
+SWEEP_PIECE = 128
+
+
+def sweep_chunk(study, X, cases, rule) -> dict:
+    """Objective and feasibility of the sweep points ``X`` (rows of :meth:`Study.sweep_points`) on the training
+    cases under a fixed rule; the points too."""
+    X = np.asarray(X, dtype=float)
+    obj = _objective(study, study.space(False), cases, rule, n_threads=_threads(study))
+    value, feasible = [], []
+    for piece in np.array_split(X, max(1, -(-len(X) // SWEEP_PIECE))):
+        ev = obj.evaluate_x(piece)
+        value += ev.value.tolist()
+        feasible += ev.feasible.tolist()
+    return {"points": X, "value": value, "feasible": feasible}
 
 
 def traces_task(study, cases, runs) -> list:
