@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from smc_tune.errors import InputError
 from smc_tune.study import load_study
@@ -495,6 +497,25 @@ def test_a_sweep_that_needs_no_search_result_runs_beside_the_searches_with_the_s
     ise = sim.run(X).metrics["ise"][:, 0]
     got = np.array([r["objective"] for r in rows])
     assert np.allclose(got, ise, rtol=1e-9, atol=0)
+
+
+@given(n=st.integers(1, 20000), n_jobs=st.integers(1, 8))
+@settings(max_examples=60, deadline=None)
+def test_sweep_chunks_cover_every_row_once_and_end_small(n, n_jobs):
+    """Four chunks per lane (fewer when there are fewer points), every row once and in order, none empty,
+    falling in size so that a study ends on its smallest (a seventh of the largest, to rounding)."""
+    import numpy as np
+    from types import SimpleNamespace
+
+    from smc_tune.study.runner import _sweep_chunks
+
+    ch = _sweep_chunks(SimpleNamespace(spec=SimpleNamespace(n_jobs=n_jobs)), n)
+    sizes = [len(c) for c in ch]
+    assert len(ch) == min(n, 4 * n_jobs) and min(sizes) >= 1
+    assert np.array_equal(np.concatenate(ch), np.arange(n))
+    if n >= 100 * len(ch):
+        assert all(a >= b for a, b in zip(sizes, sizes[1:]))
+        assert sizes[-1] == pytest.approx(sizes[0] / 7, rel=0.05)
 
 
 @pytest.mark.parametrize("piece", [1, 5, 1000])

@@ -634,8 +634,18 @@ def _validation_parts(chosen: dict) -> list:
 
 
 def _sweep_chunks(study: Study, n: int) -> list:
-    """The row indices of a sweep's tasks: four chunks per lane (the fillers that even out the lanes' ends)."""
-    return np.array_split(np.arange(n), max(1, min(n, 4 * study.spec.n_jobs)))
+    """The row indices of a sweep's tasks: four chunks per lane, the fillers that even out the lanes' ends.
+
+    Their sizes fall linearly from 1.75 to 0.25 times the mean: dispatched longest first, a study ends on
+    its smallest chunks (a seventh of the largest), so the lanes run out of work at nearly the same time."""
+    m = max(1, min(n, 4 * study.spec.n_jobs))
+    w = np.linspace(1.75, 0.25, m) if m > 1 else np.ones(1)
+    edges = np.round(np.concatenate([[0], np.cumsum(w)]) / w.sum() * n).astype(int)
+    for i in range(1, m):  # (every chunk has a point: m <= n)
+        edges[i] = max(edges[i], edges[i - 1] + 1)
+    for i in range(m - 1, 0, -1):
+        edges[i] = min(edges[i], edges[i + 1] - 1)
+    return [np.arange(a, b) for a, b in zip(edges[:-1], edges[1:])]
 
 
 def _early_sweep(study: Study, sw: SweepSpec) -> bool:

@@ -532,9 +532,10 @@ def intervals(study, pairs) -> list:
     return [bootstrap_differences(a, b, n_boot, seed) for a, b in pairs]
 
 
-#: Sweep points per batch of a sweep chunk (about 0.1 s on one core): the chunk asks for the free cores
-#: (:func:`core_share`) before each, so that a chunk left running alone, as the last of a study is, takes both.
-SWEEP_PIECE = 128
+#: Sweep points per batch of a sweep chunk (about 0.3 s on one core): the chunk asks for the free cores
+#: (:func:`core_share`) before each, so that a chunk left running alone, as the last of a study is, takes
+#: both.  Smaller batches cost more per point (128: 7 %, 64: 10 %, against one batch of 1,500; 256: none).
+SWEEP_PIECE = 256
 
 
 def sweep_chunk(study, X, cases, rule) -> dict:
