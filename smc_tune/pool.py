@@ -15,7 +15,9 @@ queue, before it runs, so a call the main process runs cannot change what a
 worker receives.  A call's result may bring more calls (work that could only
 be made from it): they join the queue at once, so that no lane waits for the
 others to finish before it can start them.  :func:`start_workers` starts the
-workers ahead of the first call, while this process still reads its input.
+workers ahead of the first call, while this process still reads its input, and
+:func:`when_idle` gives a worker that is free with nothing to take the start of
+the work that comes after the calls (the imports of a report's figures).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import signal
 import threading
 from concurrent.futures.process import BrokenProcessPool
 
-__all__ = ["run_lanes", "start_workers", "shutdown_workers"]
+__all__ = ["run_lanes", "start_workers", "when_idle", "shutdown_workers"]
 
 #: Thread-pool variables a worker gets, as joblib's loky backend sets them (cores // lanes each).
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
@@ -38,6 +40,7 @@ IDLE_TIMEOUT = 300
 
 
 _pool: dict = {}  # the worker pool of this process: {"key": (workers, env), "executor": ...}
+_idle: dict = {}  # what a free worker with nothing to take calls: {"call": payload, "given": [executor, n]}
 
 
 def _executor(n_workers: int, n_lanes: int, modules: tuple = ()):
@@ -113,6 +116,33 @@ def start_workers(n_jobs: int, modules=()) -> None:
     if int(n_jobs) > 1:
         ex = _executor(int(n_jobs) - 1, int(n_jobs), tuple(modules))
         ex.submit(len, ())  # (loky starts its processes with the first call)
+
+
+def when_idle(fn, *args) -> None:
+    """Have each worker, the first time it is free in :func:`run_lanes` with no call to take, call
+    ``fn(*args)`` (``fn`` a module-level function; ``None``: nothing, the default).
+
+    For the start of the work that comes after the calls, which a worker would otherwise begin with once that
+    work reaches it: a study that writes a report has its workers import matplotlib this way (0.4-0.8 s each)
+    while the last calls end, instead of at the report's first figure.  The call is a guess, not a task: its
+    result and any error are dropped, and a call given to the worker meanwhile waits for it to end."""
+    _idle.clear()
+    if fn is not None:
+        _idle["call"] = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _give_idle(executor, free: int) -> None:
+    """(The feeder, with nothing to hand out) the :func:`when_idle` call to up to ``free`` free workers, as
+    many in all as the pool has workers."""
+    if "call" not in _idle or free <= 0:
+        return
+    given = _idle.get("given")
+    if given is None or given[0] is not executor:
+        given = _idle["given"] = [executor, 0]
+    workers = _pool["key"][0] if _pool.get("executor") is executor else 1
+    for _ in range(min(free, workers - given[1])):
+        given[1] += 1
+        executor.submit(_call, _idle["call"]).add_done_callback(lambda f: f.exception())
 
 
 def run_lanes(calls, n_jobs: int, on_done, for_workers=None, rank=None) -> None:
@@ -217,6 +247,8 @@ def run_lanes(calls, n_jobs: int, on_done, for_workers=None, rank=None) -> None:
                         k = todo.pop(0)
                         state["active"] += 1
                         running[executor.submit(_call, payloads[k])] = k
+                    if not todo and not stop.is_set():
+                        _give_idle(executor, n_jobs - 1 - len(running))
                     if stop.is_set() or not (running or todo or state["active"]):
                         return
                     waiting = [*running, state["wake"]]

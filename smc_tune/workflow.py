@@ -11,8 +11,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .pool import when_idle
 from .results.export import export_result
-from .results.report import write_report
+from .results.report import import_figure_modules, write_report
 from .study.result import StudyResult
 from .study.runner import execute
 from .study.schema import load_study
@@ -32,7 +33,12 @@ def run_study(path, *, resume: bool = False, quiet: bool = False, out=None) -> S
     progress bars and the printed summary.
     """
     study = load_study(path, on_valid=start_lanes)  # (the workers start while the sets are drawn)
-    result = execute(study, resume=resume, quiet=quiet, out=out)
+    if study.spec.analysis.report:  # (a worker left without a task imports what the figures need)
+        when_idle(import_figure_modules)
+    try:
+        result = execute(study, resume=resume, quiet=quiet, out=out)
+    finally:
+        when_idle(None)
     folder = Path(out) if out else Path("results") / result.study
     analysis = study.spec.analysis
     if analysis.export and result.best is not None:

@@ -242,3 +242,31 @@ def test_with_a_rank_a_call_made_from_a_result_goes_before_the_waiting_calls_of_
     if n_jobs == 1:
         assert order == [0, 4, 1, 2, 3]
     shutdown_workers()
+
+
+def test_a_worker_free_with_nothing_to_take_makes_the_idle_call_once_and_its_errors_are_dropped(tmp_path):
+    """when_idle: the worker that finds the queue empty makes the call once for the pool's life (here: appends a
+    line to a file), while the calls' results are the calls' alone; a failing idle call changes nothing; None
+    stops it."""
+    from smc_tune import pool
+
+    shutdown_workers()
+    mark = tmp_path / "idle.txt"
+    pool.when_idle(eval, f"open({str(mark)!r}, 'a').write('idle\\n')")
+    try:
+        for _ in range(2):
+            got = _run([(time.sleep, (0.4,)), (math.factorial, (4,))], 2)
+            assert got == {0: None, 1: 24}
+        time.sleep(0.2)
+        assert mark.read_text() == "idle\n"  # (once for the pool's one worker)
+        pool.when_idle(eval, "1 / 0")  # re-armed, and failing: dropped
+        assert _run([(time.sleep, (0.4,)), (math.factorial, (5,))], 2) == {0: None, 1: 120}
+        pool.when_idle(None)
+        mark.unlink()
+        pool.when_idle(None)
+        assert _run([(time.sleep, (0.4,)), (math.factorial, (3,))], 2) == {0: None, 1: 6}
+        time.sleep(0.2)
+        assert not mark.exists()
+    finally:
+        pool.when_idle(None)
+        shutdown_workers()

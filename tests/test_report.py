@@ -77,3 +77,27 @@ def test_a_small_study_and_its_report_raise_no_warning_and_the_html_fits_any_scr
     tables = page.count("<table>")
     assert tables >= 3 and page.count("<div class='scroll'><table>") == tables
     assert re.search(r"@media print\{[^}]*\}", page)
+
+
+def test_a_study_that_writes_a_report_has_its_idle_workers_import_the_figure_modules(tmp_path, monkeypatch):
+    """run_study arms pool.when_idle with the report's figure imports while the study runs (a worker left
+    without a task imports matplotlib there, not at the report's first figure), and disarms it after; a study
+    without a report does not arm it.  import_figure_modules puts matplotlib on the Agg back-end."""
+    import matplotlib
+
+    from smc_tune import workflow
+    from smc_tune.results.report import import_figure_modules
+
+    calls = []
+    monkeypatch.setattr(workflow, "when_idle", lambda *a: calls.append(a))
+    study = {"name": "idle", "seed": 0, "n_jobs": 2, "scenarios": {"train": ["point_regulation"]},
+             "optimizers": [{"method": "nelder-mead", "budget": 8}], "sweeps": [],
+             "analysis": {"bound": False, "sensitivity": False, "traces": False}}
+    for report in (True, False):
+        calls.clear()
+        sp = tmp_path / f"s{report}.yaml"
+        sp.write_text(yaml.safe_dump({**study, "analysis": {**study["analysis"], "report": report}}))
+        run_study(sp, quiet=True, out=tmp_path / f"res{report}")
+        assert calls == ([(import_figure_modules,), (None,)] if report else [(None,)])
+    import_figure_modules()
+    assert matplotlib.get_backend().lower() == "agg"

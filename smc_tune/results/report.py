@@ -29,7 +29,7 @@ from ..pool import run_lanes
 from ..study.result import SET_ORDER, Row, StudyResult, load_result
 from ..study.selection import FRONT_RULE, set_objective
 
-__all__ = ["write_report"]
+__all__ = ["write_report", "import_figure_modules"]
 
 GAINS = GAIN_NAMES
 SYMBOL = {"lambda_p": "λp", "lambda_i": "λi", "lambda_d": "λd", "k": "k", "r_o": "R_o",
@@ -92,6 +92,12 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def import_figure_modules() -> None:
+    """Import what drawing a figure needs (matplotlib on the Agg back-end): what a worker that will draw some
+    of a report's figures can do ahead, while a study's last tasks end (:func:`smc_tune.pool.when_idle`)."""
+    _plt()
 
 
 @contextlib.contextmanager
