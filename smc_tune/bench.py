@@ -320,7 +320,7 @@ def core_scaling(rounds: int = 6, seconds: float = 1.0) -> dict:
 
 
 def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"), out=sys.stdout, repeats: int = 2,
-                cold: bool = False):
+                cold: bool = False, probe_rounds: int = 0, probe_seconds: float = 1.0):
     """Each study with n_jobs = 1 and 2: wall times, speed-up, and every row's contacts and ISE per set.
 
     The two settings alternate ``repeats`` times (1, 2, 1, 2, ...): a shared machine's speed drifts by
@@ -334,6 +334,10 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     its worker, and later runs of either find them done.  With ``cold`` every run is a new
     ``smc-tune`` process, timed from its start to its end: what a command-line user waits for,
     imports included.
+
+    With ``probe_rounds``, the kernel's own 2-core ratio (:func:`core_scaling`, that many rounds of
+    ``probe_seconds``) is measured before and after each study: no study's 2-job speed-up can exceed it, and a
+    shared machine's moves by tens of percent within minutes.
     """
     import subprocess
     import tempfile
@@ -346,6 +350,7 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
         walls = {1: math.inf, 2: math.inf}
         every = {1: [], 2: []}
         summaries = {}
+        probes = [core_scaling(probe_rounds, probe_seconds)["ratio"]] if probe_rounds > 0 else []
         for n_jobs in (1, 2) * max(1, repeats):
             with tempfile.TemporaryDirectory() as tmp:
                 p = os.path.join(tmp, "study.yaml")
@@ -366,6 +371,8 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
                     summaries[n_jobs] = run_study(p, quiet=True, out=res)
                     every[n_jobs].append(time.perf_counter() - t0)
                 walls[n_jobs] = min(every[n_jobs])
+        if probe_rounds > 0:
+            probes.append(core_scaling(probe_rounds, probe_seconds)["ratio"])
         s = summaries[2]
         n_eval = sum(o.n_evaluations for o in s.optimizers) + sum(sw.points for sw in s.sweeps.values())
         runs = "; ".join(f"n_jobs={k}: " + ", ".join(f"{w:.1f}" for w in every[k]) + " s" for k in (1, 2))
@@ -375,13 +382,17 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
               f"speed-up {walls[1] / walls[2]:.2f} (fastest of each); pair by pair: median "
               f"{float(np.median(pairs)):.2f}, {min(pairs):.2f} to {max(pairs):.2f} over {len(pairs)} pairs "
               f"(every run: {runs})", file=out)
+        if probes:
+            print(f"  two cores were worth x{probes[0]:.2f} of one for the kernel before these runs and "
+                  f"x{probes[1]:.2f} after (bench cores, {probe_rounds} rounds): the ceiling of the speed-up",
+                  file=out)
         print(format_summary(s), file=out)
         same = all(a.model_dump_json(include={"test", "gains"}) == b.model_dump_json(include={"test", "gains"})
                    for a, b in zip(summaries[1].optimizers, s.optimizers))  # (as JSON: NaN-aware)
         print(f"  identical results for n_jobs 1 and 2: {same}", file=out)
         rows.append({"study": data["name"], "cold": cold, "wall_1": walls[1], "wall_2": walls[2], "runs_1": every[1],
                      "runs_2": every[2], "speedup": walls[1] / walls[2], "pair_speedups": pairs,
-                     "pair_speedup_median": float(np.median(pairs)), "identical": same})
+                     "pair_speedup_median": float(np.median(pairs)), "identical": same, "cores": probes})
     return rows
 
 
@@ -429,6 +440,9 @@ def main(argv=None) -> int:
                     help="study: the study files, comma-separated (default: the two shipped ones)")
     ap.add_argument("--cold", action="store_true",
                     help="study: run each study as a new smc-tune process (imports included), not in this one")
+    ap.add_argument("--probe", type=int, default=4, metavar="ROUNDS",
+                    help="study: measure the kernel's 2-core ratio (as 'cores' does, ROUNDS rounds of 1 s) before "
+                         "and after each study, the ceiling of its speed-up; 0: not (default 4)")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     a = ap.parse_args(argv)
     if a.what == "study":
@@ -436,7 +450,7 @@ def main(argv=None) -> int:
         missing = [x for x in paths if not os.path.isfile(x)]
         if missing:
             ap.error(f"no such study file: {', '.join(missing)}")
-        rows = run_studies(paths, repeats=a.repeats or 2, cold=a.cold)
+        rows = run_studies(paths, repeats=a.repeats or 2, cold=a.cold, probe_rounds=a.probe)
         if a.json:
             print(json.dumps(rows, indent=2))
         return 0

@@ -82,8 +82,10 @@ def test_the_study_bench_times_both_settings_and_finds_the_same_results(tmp_path
     p = tmp_path / "b.yaml"
     p.write_text(yaml.safe_dump(study))
     text = io.StringIO()
-    (row,) = run_studies((str(p),), out=text, repeats=1, cold=cold)
+    (row,) = run_studies((str(p),), out=text, repeats=1, cold=cold, probe_rounds=int(cold), probe_seconds=0.3)
     assert row["cold"] is cold and row["identical"]
+    assert len(row["cores"]) == (2 if cold else 0) and all(0.5 < r < 2.5 for r in row["cores"])
+    assert ("the ceiling of the speed-up" in text.getvalue()) is cold
     assert len(row["runs_1"]) == len(row["runs_2"]) == 1 and min(row["runs_1"] + row["runs_2"]) > 0
     assert row["speedup"] == pytest.approx(row["wall_1"] / row["wall_2"]) == row["pair_speedups"][0]
     assert "identical results for n_jobs 1 and 2: True" in text.getvalue()
