@@ -662,8 +662,10 @@ def _sweep_tasks(run: Run, best, early: bool = False) -> dict:
         if _early_sweep(run.study, sw) != early:
             continue
         rule = best.rule if (best is not None and sw.rule == "best") else {}
-        X = run.study.sweep_points(sw)  # (drawn once here: a Latin hypercube imports scipy.stats, 0.4 s a lane
-        for i, ch in enumerate(_sweep_chunks(run.study, sw.n_points)):  # would pay again)
+        # The points drawn once, here: a Latin hypercube imports scipy.stats (0.4 s), which each lane running
+        # a chunk would pay again if it drew them.
+        X = run.study.sweep_points(sw)
+        for i, ch in enumerate(_sweep_chunks(run.study, sw.n_points)):
             tasks[("sweep", sw.name, i)] = T.Task(f"sweep {sw.name}", T.sweep_chunk,
                                                   (run.study, X[ch], run.train_cases, rule),
                                                   float(len(ch) * len(run.train_cases)), filler=True)
