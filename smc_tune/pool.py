@@ -139,8 +139,7 @@ def _give_idle(executor, free: int) -> None:
     given = _idle.get("given")
     if given is None or given[0] is not executor:
         given = _idle["given"] = [executor, 0]
-    workers = _pool["key"][0] if _pool.get("executor") is executor else 1
-    for _ in range(min(free, workers - given[1])):
+    for _ in range(min(free, _pool["key"][0] - given[1])):  # (the pool's size: _executor's key)
         given[1] += 1
         executor.submit(_call, _idle["call"]).add_done_callback(lambda f: f.exception())
 
