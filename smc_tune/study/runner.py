@@ -639,7 +639,7 @@ def _sweep_chunks(study: Study, n: int) -> list:
     Their sizes fall linearly from 1.75 to 0.25 times the mean: dispatched longest first, a study ends on
     its smallest chunks (a seventh of the largest), so the lanes run out of work at nearly the same time."""
     m = max(1, min(n, 4 * study.spec.n_jobs))
-    w = np.linspace(1.75, 0.25, m) if m > 1 else np.ones(1)
+    w = np.linspace(1.75, 0.25, m)  # (one chunk: all n)
     edges = np.round(np.concatenate([[0], np.cumsum(w)]) / w.sum() * n).astype(int)
     for i in range(1, m):  # (every chunk has a point: m <= n)
         edges[i] = max(edges[i], edges[i - 1] + 1)
