@@ -345,6 +345,9 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     import yaml
 
     rows = []
+    if cold and (n := compile_bytecode()):
+        print(f"(compiled the bytecode of {n} of the toolkit's modules first, as pip install does: this "
+              f"environment did not keep it, and each timed process would compile them again)", file=out)
     for path in paths:
         data = yaml.safe_load(open(path))
         walls = {1: math.inf, 2: math.inf}
@@ -394,6 +397,33 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
                      "runs_2": every[2], "speedup": walls[1] / walls[2], "pair_speedups": pairs,
                      "pair_speedup_median": float(np.median(pairs)), "identical": same, "cores": probes})
     return rows
+
+
+def compile_bytecode(root=None) -> int:
+    """Compile the bytecode of the toolkit's modules (under ``root``, default the installed package) where it is
+    missing or older than its source, as ``pip install`` does; how many modules it compiled.
+
+    A cold run times a new process from its start, imports included.  An installed package has its
+    bytecode (pip compiles it); an editable install gets it from the first import, unless the environment
+    says not to write any (``PYTHONDONTWRITEBYTECODE``, as on this project's machines): then every
+    process compiles the toolkit's 16,000 lines again, 0.15 s or more each, which is no user's cold start."""
+    import compileall
+    import importlib.util
+
+    def stale(p) -> bool:  # (the check the import system makes: the header's source time)
+        try:
+            with open(importlib.util.cache_from_source(str(p)), "rb") as fh:
+                head = fh.read(12)
+        except OSError:
+            return True
+        return head != importlib.util.MAGIC_NUMBER + bytes(4) + (int(p.stat().st_mtime) & 0xFFFFFFFF).to_bytes(4, "little")
+
+    root = Path(root) if root is not None else Path(__file__).resolve().parent
+    todo = [p for p in sorted(root.rglob("*.py")) if stale(p)]
+    for p in todo:
+        if not compileall.compile_file(str(p), force=True, quiet=2):
+            raise RuntimeError(f"cannot compile {p} (a read-only install?)")
+    return len(todo)
 
 
 def _absolute_paths(d: dict, root: str) -> dict:

@@ -92,6 +92,34 @@ def test_the_study_bench_times_both_settings_and_finds_the_same_results(tmp_path
     assert ("new smc-tune process" in text.getvalue()) is cold
 
 
+def test_the_cold_bench_compiles_only_missing_or_stale_bytecode_and_the_import_system_takes_it(tmp_path):
+    """compile_bytecode writes the bytecode the import system looks for (its path, its source time), and only
+    where it is missing or older than the source: run again, it compiles nothing."""
+    import importlib.util
+    import os
+
+    from smc_tune.bench import compile_bytecode
+
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("X = 1\n")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "mod.py").write_text("Y = 2\n")
+    assert compile_bytecode(pkg) == 3
+    assert compile_bytecode(pkg) == 0
+    mod = pkg / "sub" / "mod.py"
+    cached = importlib.util.cache_from_source(str(mod))
+    head = open(cached, "rb").read(16)
+    assert head[:4] == importlib.util.MAGIC_NUMBER and int.from_bytes(head[8:12], "little") == int(mod.stat().st_mtime)
+    mod.write_text("Y = 3\n")
+    os.utime(mod, (mod.stat().st_atime, mod.stat().st_mtime + 5))  # (a later edit)
+    assert compile_bytecode(pkg) == 1
+    code = ("import sys, importlib; sys.path.insert(0, sys.argv[1]); m = importlib.import_module('pkg.sub.mod'); "
+            "print(m.Y, m.__cached__ == importlib.util.cache_from_source(m.__file__))")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["3", "True"]
+
+
 def test_every_command_explains_itself_with_an_example_and_the_main_help_gives_the_exit_codes(capsys):
     from smc_tune import __version__
     from smc_tune.cli import COMMANDS, _parser
