@@ -307,6 +307,9 @@ def _cmd_profiles(a) -> int:
 
 
 def _cmd_study(a) -> int:
+    from .study.workers import start_lanes_early
+
+    start_lanes_early(a.study)  # (first: a worker's start runs beside the imports below and the loading)
     from .workflow import run_study
 
     run_study(a.study, resume=a.resume, quiet=a.quiet, out=a.out)

@@ -18,7 +18,7 @@ from .study.result import StudyResult
 from .study.runner import execute
 from .study.schema import load_study
 from .study.selection import format_summary
-from .study.tasks import start_lanes
+from .study.workers import start_lanes
 
 __all__ = ["run_study"]
 

@@ -17,16 +17,33 @@ paper's gains, and writes
   best result that passes validation; ``report.md``/``report.html``.
 
 Modules: :mod:`.schema` (the file's schema, loading, and its sets as cases),
-:mod:`.tasks` (tasks and parallel execution), :mod:`.journal`, :mod:`.result`
+:mod:`.tasks` (tasks and parallel execution), :mod:`.workers` (the worker processes: their
+imports, and their start from a first look at the file), :mod:`.journal`, :mod:`.result`
 (the typed result and :func:`load_result`), :mod:`.selection` (gate,
 selection, intervals, the plain-text summary) and :mod:`.runner` (the run, as
 its phases).  The report and the export come after, from the folder
 (:func:`smc_tune.workflow.run_study` runs all of it).
+
+The names below are imported on first use (PEP 562), so that importing one light module of the package
+(:mod:`.workers`, which ``smc-tune STUDY`` runs before anything else) does not import the others.
 """
 
-from .result import StudyResult, load_result
-from .runner import execute
-from .schema import Study, StudySpec, load_study
-from .selection import fmt_j, format_summary
+import importlib
 
-__all__ = ["StudySpec", "Study", "StudyResult", "load_study", "load_result", "execute", "format_summary", "fmt_j"]
+#: Where each name of the package is defined.
+_WHERE = {"StudySpec": "schema", "Study": "schema", "load_study": "schema", "StudyResult": "result",
+          "load_result": "result", "execute": "runner", "format_summary": "selection", "fmt_j": "selection"}
+
+__all__ = list(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    globals()[name] = value  # (once: the next look-up finds it)
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -38,6 +38,7 @@ from .journal import Lock, check_identity, identity, read_journal, repair_journa
 from .result import SCHEMA_VERSION, Gate, OptimizerRow, PartScore, Row, RunRecord, StudyResult, VsBaseline
 from .schema import SET_NAMES, Study, SweepSpec, load_study
 from .selection import choose, front_point, gate, mark_front, seed_spread, select_runs
+from .workers import start_lanes
 
 __all__ = ["execute", "study_identity", "OUTPUTS"]
 
@@ -71,9 +72,9 @@ def execute(study, *, resume: bool = False, quiet: bool = False, out=None) -> St
     killed if the study fails or is interrupted.
     """
     if isinstance(study, Study):
-        T.start_lanes(study.spec)  # (a pool already up, as run_study's loader starts it, is kept)
+        start_lanes(study.spec)  # (a pool already up, as run_study's loader starts it, is kept)
     else:
-        study = load_study(study, on_valid=T.start_lanes)  # (the workers start while the sets are drawn)
+        study = load_study(study, on_valid=start_lanes)  # (the workers start while the sets are drawn)
     out = Path(out) if out else Path("results") / study.spec.name
     try:
         lock = Lock(out)

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..model.controller import GAIN_NAMES, rule_values
-from ..pool import run_lanes, start_workers
+from ..pool import run_lanes
 from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
 from ..tuning.objective import CostSpec, Objective, judge, reference_on
@@ -34,7 +34,7 @@ from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "After", "MADE", "parallel", "start_lanes", "worker_imports", "Shared", "core_share", "run_optimizer",
+__all__ = ["Task", "After", "MADE", "parallel", "Shared", "core_share", "run_optimizer",
            "search_and_check", "candidates_of", "candidate_name", "score_rows", "intervals", "sweep_chunk",
            "traces_task", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
@@ -125,28 +125,6 @@ def _lines(path) -> int:
             return sum(chunk.count(b"\n") for chunk in iter(lambda: fh.read(1 << 16), b""))
     except OSError:
         return 0
-
-
-#: The library each search method runs on (what a worker imports as it starts: :func:`worker_imports`).
-METHOD_LIBRARIES = {"nelder-mead": "scipy.optimize", "cma-es": "cma", "casadi": "casadi"}
-
-
-def worker_imports(spec) -> tuple:
-    """What a worker of the study ``spec`` imports as it starts (:func:`smc_tune.pool.start_workers`): this
-    module, which every task's call names, the libraries of the study's search methods (pycma alone takes
-    1.3 s, with the scipy.stats it imports), and cvxpy when there is a search (a candidate off the root
-    condition is projected back onto it: :meth:`~smc_tune.tuning.space.SearchSpace.project`); nothing that
-    only the main process or the report needs."""
-    libs = {METHOD_LIBRARIES[o.method] for o in spec.optimizers if o.method in METHOD_LIBRARIES}
-    return (__name__, *sorted(libs | ({"cvxpy"} if spec.optimizers else set())))
-
-
-def start_lanes(spec) -> None:
-    """Start the local backend's workers of the study ``spec`` (with :func:`worker_imports`) now, without
-    waiting for them: called as soon as the study file is valid, so that they start while the main process
-    draws the sets, rather than when the first tasks wait for them.  Nothing on one job or on Dask."""
-    if spec.backend == "loky" and spec.n_jobs > 1:
-        start_workers(spec.n_jobs, worker_imports(spec))
 
 
 #: In what an :class:`After` makes, ``{key: MADE}``: the task ``key``, made before (by another After), is this
