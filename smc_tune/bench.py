@@ -345,9 +345,13 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     import yaml
 
     rows = []
-    if cold and (n := compile_bytecode()):
-        print(f"(compiled the bytecode of {n} of the toolkit's modules first, as pip install does: this "
+    compiled, failed = compile_bytecode() if cold else (0, 0)
+    if compiled:
+        print(f"(compiled the bytecode of {compiled} of the toolkit's modules first, as pip install does: this "
               f"environment did not keep it, and each timed process would compile them again)", file=out)
+    if failed:
+        print(f"(could not write the bytecode of {failed} of the toolkit's modules: each timed process compiles "
+              f"them again, which a user's install does not)", file=out)
     for path in paths:
         data = yaml.safe_load(open(path))
         walls = {1: math.inf, 2: math.inf}
@@ -399,9 +403,10 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     return rows
 
 
-def compile_bytecode(root=None) -> int:
+def compile_bytecode(root=None) -> tuple[int, int]:
     """Compile the bytecode of the toolkit's modules (under ``root``, default the installed package) where it is
-    missing or older than its source, as ``pip install`` does; how many modules it compiled.
+    missing or older than its source, as ``pip install`` does; ``(compiled, failed)``: how many modules it
+    compiled, and how many it could not (a folder it may not write to).
 
     A cold run times a new process from its start, imports included.  An installed package has its
     bytecode (pip compiles it); an editable install gets it from the first import, unless the environment
@@ -420,10 +425,8 @@ def compile_bytecode(root=None) -> int:
 
     root = Path(root) if root is not None else Path(__file__).resolve().parent
     todo = [p for p in sorted(root.rglob("*.py")) if stale(p)]
-    for p in todo:
-        if not compileall.compile_file(str(p), force=True, quiet=2):
-            raise RuntimeError(f"cannot compile {p} (a read-only install?)")
-    return len(todo)
+    done = sum(bool(compileall.compile_file(str(p), force=True, quiet=2)) for p in todo)
+    return done, len(todo) - done
 
 
 def _absolute_paths(d: dict, root: str) -> dict:

@@ -105,19 +105,23 @@ def test_the_cold_bench_compiles_only_missing_or_stale_bytecode_and_the_import_s
     (pkg / "__init__.py").write_text("X = 1\n")
     (pkg / "sub" / "__init__.py").write_text("")
     (pkg / "sub" / "mod.py").write_text("Y = 2\n")
-    assert compile_bytecode(pkg) == 3
-    assert compile_bytecode(pkg) == 0
+    assert compile_bytecode(pkg) == (3, 0)
+    assert compile_bytecode(pkg) == (0, 0)
     mod = pkg / "sub" / "mod.py"
     cached = importlib.util.cache_from_source(str(mod))
     head = open(cached, "rb").read(16)
     assert head[:4] == importlib.util.MAGIC_NUMBER and int.from_bytes(head[8:12], "little") == int(mod.stat().st_mtime)
     mod.write_text("Y = 3\n")
     os.utime(mod, (mod.stat().st_atime, mod.stat().st_mtime + 5))  # (a later edit)
-    assert compile_bytecode(pkg) == 1
+    assert compile_bytecode(pkg) == (1, 0)
     code = ("import sys, importlib; sys.path.insert(0, sys.argv[1]); m = importlib.import_module('pkg.sub.mod'); "
             "print(m.Y, m.__cached__ == importlib.util.cache_from_source(m.__file__))")
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["3", "True"]
+    (pkg / "ro").mkdir()
+    (pkg / "ro" / "mod.py").write_text("Z = 4\n")
+    (pkg / "ro" / "__pycache__").write_text("")  # (where no bytecode can be written, even by root: counted)
+    assert compile_bytecode(pkg) == (0, 1)
 
 
 def test_every_command_explains_itself_with_an_example_and_the_main_help_gives_the_exit_codes(capsys):
