@@ -114,7 +114,7 @@ def test_the_cold_bench_compiles_only_missing_or_stale_bytecode_and_the_import_s
     mod.write_text("Y = 3\n")
     os.utime(mod, (mod.stat().st_atime, mod.stat().st_mtime + 5))  # (a later edit)
     assert compile_bytecode(pkg) == (1, 0)
-    code = ("import sys, importlib; sys.path.insert(0, sys.argv[1]); m = importlib.import_module('pkg.sub.mod'); "
+    code = ("import sys, importlib.util; sys.path.insert(0, sys.argv[1]); m = importlib.import_module('pkg.sub.mod'); "
             "print(m.Y, m.__cached__ == importlib.util.cache_from_source(m.__file__))")
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["3", "True"]
