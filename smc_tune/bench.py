@@ -7,7 +7,9 @@ best of 3, counting only the steps the rollouts ran; ``--profile`` adds where
 the time goes stage by stage (:func:`stage_profile`), ``--json`` the rows.
 
 ``python -m smc_tune.bench study`` runs the shipped studies at n_jobs = 1 and 2
-(``--cold``: each run a new ``smc-tune`` process).  ``python -m smc_tune.bench
+(``--cold``: each run a new ``smc-tune`` process, with the toolkit's bytecode
+compiled first where it is missing, as an installed package has it:
+:func:`compile_bytecode`).  ``python -m smc_tune.bench
 throughput`` prints rollouts per second on ``paper_circle`` for 1, 64 and 1,024
 rollouts: the compiled engine on the ``ideal`` plant at 100 Hz control and on
 the ``burger`` profile with range noise, the numpy engine, and a plain-Python
@@ -333,7 +335,8 @@ def run_studies(paths=("studies/paper_circle.yaml", "studies/paper_sweep.yaml"),
     first 1-job run pays the imports and kernel loads of this process, the first 2-job run those of
     its worker, and later runs of either find them done.  With ``cold`` every run is a new
     ``smc-tune`` process, timed from its start to its end: what a command-line user waits for,
-    imports included.
+    imports included (the toolkit's bytecode is compiled first where it is missing:
+    :func:`compile_bytecode`).
 
     With ``probe_rounds``, the kernel's own 2-core ratio (:func:`core_scaling`, that many rounds of
     ``probe_seconds``) is measured before and after each study: no study's 2-job speed-up can exceed it, and a
@@ -472,7 +475,8 @@ def main(argv=None) -> int:
     ap.add_argument("--studies", default="studies/paper_circle.yaml,studies/paper_sweep.yaml",
                     help="study: the study files, comma-separated (default: the two shipped ones)")
     ap.add_argument("--cold", action="store_true",
-                    help="study: run each study as a new smc-tune process (imports included), not in this one")
+                    help="study: run each study as a new smc-tune process (imports included, the toolkit's "
+                         "bytecode compiled first where it is missing, as pip install does), not in this one")
     ap.add_argument("--probe", type=int, default=4, metavar="ROUNDS",
                     help="study: measure the kernel's 2-core ratio (as 'cores' does, ROUNDS rounds of 1 s) before "
                          "and after each study, the ceiling of its speed-up; 0: not (default 4)")
