@@ -424,7 +424,8 @@ def compile_bytecode(root=None) -> tuple[int, int]:
                 head = fh.read(12)
         except OSError:
             return True
-        return head != importlib.util.MAGIC_NUMBER + bytes(4) + (int(p.stat().st_mtime) & 0xFFFFFFFF).to_bytes(4, "little")
+        mtime = (int(p.stat().st_mtime) & 0xFFFFFFFF).to_bytes(4, "little")
+        return head != importlib.util.MAGIC_NUMBER + bytes(4) + mtime
 
     root = Path(root) if root is not None else Path(__file__).resolve().parent
     todo = [p for p in sorted(root.rglob("*.py")) if stale(p)]

@@ -661,6 +661,7 @@ def test_the_workers_start_from_a_first_look_at_the_file_as_the_valid_settings_w
 
     assert (W.N_JOBS, W.BACKEND) == (StudySpec.model_fields["n_jobs"].default,
                                      StudySpec.model_fields["backend"].default)
+    assert W.MAX_JOBS == next(m.le for m in StudySpec.model_fields["n_jobs"].metadata if hasattr(m, "le"))
     studies = [_write(tmp_path, SMALL), _write(tmp_path, {**SMALL, "n_jobs": 3}, "three.yaml"),
                _write(tmp_path, {k: v for k, v in SMALL.items() if k != "n_jobs"}, "default.yaml"),
                *sorted((Path(__file__).resolve().parent.parent / "studies").glob("*.yaml"))]

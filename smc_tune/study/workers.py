@@ -13,14 +13,15 @@ from __future__ import annotations
 from ..errors import InputError, load_yaml
 from ..pool import start_workers
 
-__all__ = ["METHOD_LIBRARIES", "N_JOBS", "BACKEND", "worker_modules", "worker_imports", "start_lanes",
+__all__ = ["METHOD_LIBRARIES", "N_JOBS", "BACKEND", "MAX_JOBS", "worker_modules", "worker_imports", "start_lanes",
            "start_lanes_early"]
 
 #: The library each search method runs on (what a worker imports as it starts: :func:`worker_modules`).
 METHOD_LIBRARIES = {"nelder-mead": "scipy.optimize", "cma-es": "cma", "casadi": "casadi"}
 
-#: A study's ``n_jobs`` and ``backend`` when its file names none (the schema's defaults; a test holds them equal).
-N_JOBS, BACKEND = 2, "loky"
+#: A study's ``n_jobs`` and ``backend`` when its file names none, and the most jobs it may ask for (the schema's
+#: default and bound; a test holds them equal).
+N_JOBS, BACKEND, MAX_JOBS = 2, "loky", 256
 
 #: The module that every task's call names.
 TASKS_MODULE = __name__.rpartition(".")[0] + ".tasks"
@@ -67,7 +68,7 @@ def start_lanes_early(path) -> None:
     if not isinstance(raw, dict):
         return
     n_jobs, backend = raw.get("n_jobs", N_JOBS), raw.get("backend", BACKEND)
-    if backend != "loky" or type(n_jobs) is not int or not 1 < n_jobs <= 256:
+    if backend != "loky" or type(n_jobs) is not int or not 1 < n_jobs <= MAX_JOBS:
         return
     optimizers = raw.get("optimizers")
     methods = [o.get("method") for o in optimizers if isinstance(o, dict)] if isinstance(optimizers, list) else []
