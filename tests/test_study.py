@@ -380,7 +380,8 @@ def test_a_search_starts_where_the_law_was_tuned_on_the_free_paths_and_tracking_
     out = tmp_path / "res"
     s = run_study(_write(tmp_path, data), quiet=True, out=out)
     assert set(s.task_times) == {"start", "search", "held_out_and_analyses"}
-    assert {t.task for t in s.task_times["start"]} >= {"start on the free paths", "score train"}
+    assert {t.task for t in s.task_times["start"]} == {"start on the free paths"}  # (its own step's phase)
+    assert "score train" in {t.task for t in s.task_times["search"]}  # (the baseline runs beside it)
     assert s.start is not None and len(s.start.gains) == 4
     recs = [json.loads(line) for line in (out / "journal" / "cma-es.jsonl").open()]
     assert len(recs) == s.optimizers[0].n_evaluations == 20
@@ -507,7 +508,7 @@ def test_sweep_chunks_cover_every_row_once_and_end_small(n, n_jobs):
     import numpy as np
     from types import SimpleNamespace
 
-    from smc_tune.study.runner import _sweep_chunks
+    from smc_tune.study.steps import sweep_chunks as _sweep_chunks
 
     ch = _sweep_chunks(SimpleNamespace(spec=SimpleNamespace(n_jobs=n_jobs)), n)
     sizes = [len(c) for c in ch]
@@ -702,27 +703,6 @@ def test_the_study_package_imports_its_modules_on_first_use():
         package.nothing
 
 
-def test_the_work_made_for_a_guessed_choice_is_kept_only_if_the_choice_stands(tmp_path, monkeypatch):
-    """While the last optimizer's runs go on, the work that needs the choice is made for the choice among the
-    runs in (a lane the last search leaves idle does it).  Kept when the choice stands; when it does not (here
-    forced: the guess never matches), it is made again for the real choice, and the result is the same."""
-    from smc_tune.study import runner
-
-    data = {**SMALL, "n_jobs": 1, "sweeps": [], "start": "free_paths",  # (the side tasks in the start phase)
-            "analysis": {"bound": False, "sensitivity": False, "report": False, "own_budget": 12}}
-    a = run_study(_write(tmp_path, data), quiet=True, out=tmp_path / "a")
-    n_traces = sum(t.task == "traces" for t in a.task_times["held_out_and_analyses"])
-    seen = iter(range(10 ** 6))
-    monkeypatch.setattr(runner, "_same_row", lambda row: f"never the same {next(seen)}")
-    b = run_study(_write(tmp_path, data, "b.yaml"), quiet=True, out=tmp_path / "b")
-    assert sum(t.task == "traces" for t in b.task_times["held_out_and_analyses"]) == 2 * n_traces > 0
-    skip = {"wall_time", "search_time", "phase_times", "task_times", "date", "wall_time_total", "file",
-            "file_sha256", "optimizers"}
-    assert a.model_dump_json(exclude=skip) == b.model_dump_json(exclude=skip)
-    for x, y in zip(a.optimizers, b.optimizers):
-        assert x.model_dump_json(exclude={"wall_time", "runs"}) == y.model_dump_json(exclude={"wall_time", "runs"})
-
-
 def test_work_made_from_a_result_goes_before_the_waiting_fillers(tmp_path):
     from smc_tune.study import tasks as T
 
@@ -735,30 +715,6 @@ def test_work_made_from_a_result_goes_before_the_waiting_fillers(tmp_path):
     assert [label for _, label, _, _ in times] == ["a", "m", "f1", "f2"]
 
 
-def _sleep_then(label, seconds):
-    time.sleep(seconds)
-    return label
-
-
-def test_an_after_may_adopt_a_task_made_before(tmp_path):
-    """``{key: MADE}`` in what an After makes: the task made before by another After is this After's too, so
-    what needs this After waits for that task; adopting a task never made is an error."""
-    from smc_tune.study import tasks as T
-
-    study = load_study(_write(tmp_path, {**SMALL, "n_jobs": 2}))
-    tasks = {"a": T.Task("a", _stamp, ("a",), 5.0), "b": T.Task("b", _stamp, ("b",), 4.0)}
-    after = {"x": T.After(("a",), lambda r: {"m": T.Task("m", _sleep_then, ("m", 0.5), 1.0)}),
-             "y": T.After(("a", "b"), lambda r: {"m": T.MADE}),
-             "z": T.After(("y",), lambda r: {"z": T.Task("z", _stamp, ("z",), 1.0)})}
-    times = []
-    got = T.parallel(study, tasks, quiet=True, times=times, after=after)
-    assert got == {"a": "a", "b": "b", "m": "m", "z": "z"}  # m made (and run) once
-    at = {key: (start, start + took) for key, _, start, took in times}
-    assert at["z"][0] >= at["m"][1] - 0.01
-    with pytest.raises(RuntimeError, match="adopts 'nothing', a task never made"):
-        T.parallel(study, tasks, quiet=True, after={"y": T.After(("a",), lambda r: {"nothing": T.MADE})})
-
-
 POLISHED = {**SMALL, "seed": 2, "sweeps": [], "start": "free_paths",
             "optimizers": [{"method": "cma-es", "budget": 24, "seeds": 2, "options": {"popsize": 6}},
                            {"name": "polish", "method": "casadi", "polish": "cma-es", "budget": 3,
@@ -766,27 +722,13 @@ POLISHED = {**SMALL, "seed": 2, "sweeps": [], "start": "free_paths",
             "analysis": {"bound": False, "sensitivity": False, "report": False, "own_budget": 12}}
 
 
-@pytest.mark.parametrize("forced_wrong", [False, True])
-def test_on_two_lanes_a_polish_is_made_from_the_first_source_runs_and_kept_if_the_source_stands(
-        tmp_path, monkeypatch, forced_wrong):
-    """On two lanes, once every search run but one is in, a polish whose source still runs is made from the
-    source's runs in (and the guess of the choice with it).  The source's row stands here when its last run
-    comes in when its chosen run is the one that came in first: the polish made ahead is then the polish (one
-    polish task, its journal in the results folder); otherwise, or forced wrong (the rows never match), the polish
-    is made again.  Either way the result and the polish's journal are the one job's."""
-    from smc_tune.study import runner
-
+def test_on_two_lanes_a_polish_runs_once_from_its_source_and_gives_the_one_job_result(tmp_path):
+    """A polish is made once its source's runs are in, from the row the source chose: one polish task on one or
+    two lanes, the same journal, and the same result (times aside)."""
     one = run_study(_write(tmp_path, {**POLISHED, "n_jobs": 1}, "one.yaml"), quiet=True, out=tmp_path / "one")
-    assert [t.task for t in one.task_times["polish"]] == ["polish"]
-    if forced_wrong:
-        seen = iter(range(10 ** 6))
-        monkeypatch.setattr(runner, "_same_row", lambda row: f"never the same {next(seen)}")
     two = run_study(_write(tmp_path, POLISHED, "two.yaml"), quiet=True, out=tmp_path / "two")
-    # The source's row stands when its chosen run is the one whose result came in first (the polish made ahead
-    # came from it; the task times are in the order the results came in).
-    first = next(t.task for t in two.task_times["search"] if t.task.startswith("cma-es"))
-    stands = two.optimizers[0].run == first and not forced_wrong
-    assert [t.task for t in two.task_times["polish"]] == ["polish"] * (1 if stands else 2)
+    for r in (one, two):
+        assert [t.task for t in r.task_times["polish"]] == ["polish"]
     journal = tmp_path / "two" / "journal"
     assert sorted(p.name for p in journal.iterdir()) == ["cma-es#2.jsonl", "cma-es#3.jsonl", "polish.jsonl",
                                                           "study.json"]

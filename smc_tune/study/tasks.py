@@ -34,7 +34,7 @@ from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "After", "MADE", "parallel", "Shared", "core_share", "run_optimizer",
+__all__ = ["Task", "After", "parallel", "Shared", "core_share", "run_optimizer",
            "search_and_check", "candidates_of", "candidate_name", "score_rows", "intervals", "sweep_chunk",
            "traces_task", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
@@ -127,17 +127,11 @@ def _lines(path) -> int:
         return 0
 
 
-#: In what an :class:`After` makes, ``{key: MADE}``: the task ``key``, made before (by another After), is this
-#: After's too: it is done once that task is (a guess taken as the work itself).
-MADE = type("Made", (), {"__repr__": lambda self: "MADE"})()
-
-
 class After(NamedTuple):
     """Tasks for :func:`parallel` that can only be made from other tasks' results: once every name in
     ``needs`` is done, ``make(results)`` (in the main process; ``results``: ``{key: result}`` of every task
     done so far, to read) returns them as ``{key: Task}`` and they join the queue.  A name is a task's key, or
-    another :class:`After`'s, which is done once every task it made is.  A value :data:`MADE` adopts a task
-    made before instead of a new one."""
+    another :class:`After`'s, which is done once every task it made is."""
 
     needs: tuple
     make: Callable
@@ -183,10 +177,6 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
                     ts = a.make(results)
                     made[name] = list(ts)
                     for k, t in ts.items():
-                        if t is MADE:
-                            if k not in keys:
-                                raise RuntimeError(f"{name}: adopts {k!r}, a task never made")
-                            continue
                         keys.append(k)
                         items.append(t)
                         new.append(len(items) - 1)
