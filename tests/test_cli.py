@@ -39,15 +39,27 @@ def test_simulate_table(capsys):
     (["simulate", "--scenario", "nowhere"], "unknown scenario"),
     (["simulate", "--scenario", "missing/file.yaml"], "file not found"),
     (["simulate", "--rate", "7"], "whole multiple"),
-    (["simulate", "--scenario", "README.md"], "README.md:14: not valid YAML"),
+    (["simulate", "--scenario", "README.md"], "README.md:{line}: not valid YAML"),
 ])
 def test_bad_input_is_one_message_and_exit_2(args, needle):
     proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", *args], capture_output=True, text=True,
                           cwd=Path(__file__).parent.parent)
     assert proc.returncode == 2
+    if "{line}" in needle:  # (the line PyYAML itself stops at, an independent reading of the file)
+        needle = needle.format(line=_yaml_error_line(Path(__file__).parent.parent / "README.md"))
     assert needle in proc.stderr
     assert "Traceback" not in proc.stderr
     assert proc.stderr.count("\n") == 1
+
+
+def _yaml_error_line(path) -> int:
+    import yaml
+
+    try:
+        yaml.safe_load(Path(path).read_text())
+    except yaml.MarkedYAMLError as exc:
+        return exc.problem_mark.line + 1
+    raise AssertionError(f"{path} is valid YAML")
 
 
 def test_help_everywhere():

@@ -9,8 +9,21 @@ import pytest
 
 import smc_tune
 
-MODULES = ["smc_tune.model.controller", "smc_tune.model.scenario", "smc_tune.sim", "smc_tune.model.family",
-           "smc_tune.tuning.objective", "smc_tune.tuning.gradient", "smc_tune.study.result"]
+def _with_examples() -> list:
+    """Every module of the package whose docstrings hold an example (found, not listed)."""
+    out = []
+    for m in pkgutil.walk_packages(smc_tune.__path__, "smc_tune."):
+        mod = importlib.import_module(m.name)
+        if any(t.examples for t in doctest.DocTestFinder().find(mod)):
+            out.append(m.name)
+    return out
+
+
+MODULES = _with_examples()
+
+
+def test_the_examples_are_found_in_the_modules_that_have_them():
+    assert {"smc_tune.model.controller", "smc_tune.sim", "smc_tune.study.result"} <= set(MODULES)
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -66,3 +66,15 @@ def test_every_settings_object_is_closed_to_unknown_keys_as_validation_is(kind):
         assert list(jsonschema.Draft202012Validator(schema).iter_errors(data))
         with pytest.raises(Exception, match="colour"):
             study_schema.StudySpec.model_validate(data)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_property_of_every_schema_is_described(kind):
+    """Each field's attribute docstring reaches its schema (an editor's hover, the generated reference): no
+    property of any object is left without a description."""
+    schema = json_schema(kind)
+    objects = {"(top)": schema, **schema.get("$defs", {})}
+    bare = [f"{name}.{p}" for name, d in objects.items() for p, v in d.get("properties", {}).items()
+            if not (v.get("description") or "").strip()]
+    assert not bare, f"no description: {bare}"
+    assert sum(len(d.get("properties", {})) for d in objects.values()) > 10

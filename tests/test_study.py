@@ -37,6 +37,11 @@ def _write(tmp_path, data, name="s.yaml"):
     return p
 
 
+def summary_names(summary) -> set:
+    """The optimizers' run names of a summary (their tasks' labels)."""
+    return {r["name"] for o in summary["optimizers"] for r in o["runs"]}
+
+
 def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     p = _write(tmp_path, SMALL)
     out = tmp_path / "res"
@@ -73,7 +78,9 @@ def test_small_study_writes_summary_journal_and_sweeps(tmp_path):
     ends = {ph: max(t["start"] + t["seconds"] for t in v) for ph, v in tt.items()}
     starts = {ph: min(t["start"] for t in v) for ph, v in tt.items()}
     traces = [t["start"] for t in tt["held_out_and_analyses"] if t["task"] == "traces"]
-    assert 0 <= starts["search"] and traces and min(traces) >= ends["search"] - 0.01
+    # (what the choice does not need may go on: sweep chunks, the law's own tuning, the baseline's bound)
+    runs_end = max(t["start"] + t["seconds"] for t in tt["search"] if t["task"] in summary_names(summary))
+    assert 0 <= starts["search"] and traces and min(traces) >= runs_end - 0.01
     assert ends["held_out_and_analyses"] <= s.wall_time + 0.01
 
 

@@ -87,10 +87,14 @@ class Gains:
     checked here.
     """
 
-    lambda_p: float  #: proportional gain of the surface [-]
-    lambda_i: float  #: integral gain [1/s]
-    lambda_d: float  #: derivative gain [s]
-    k: float  #: switching gain [m/s]
+    lambda_p: float
+    """proportional gain of the surface [-]"""
+    lambda_i: float
+    """integral gain [1/s]"""
+    lambda_d: float
+    """derivative gain [s]"""
+    k: float
+    """switching gain [m/s]"""
 
     def __post_init__(self):
         for name in GAIN_NAMES:
@@ -161,18 +165,24 @@ class AvoidanceSettings:
     otherwise the SMC command.
     """
 
-    enabled: bool = True  #: apply the rule at all
-    r_o: float = 0.15  #: trigger distance R_o [m] (the paper's gamma_i = 15 cm)
-    u_avoid: float = 0.05  #: linear velocity while avoiding [m/s]
-    w_avoid: float = 0.5  #: angular velocity magnitude while avoiding [rad/s]
-    sector_deg: float = 180.0  #: width of the front sector, centred on the heading [deg]
+    enabled: bool = True
+    """apply the rule at all"""
+    r_o: float = 0.15
+    """trigger distance R_o [m] (the paper's gamma_i = 15 cm)"""
+    u_avoid: float = 0.05
+    """linear velocity while avoiding [m/s]"""
+    w_avoid: float = 0.5
+    """angular velocity magnitude while avoiding [rad/s]"""
+    sector_deg: float = 180.0
+    """width of the front sector, centred on the heading [deg]"""
     invalid: Literal["ignore", "too_close"] = "ignore"
     """Invalid returns (published as 0.0): ``ignore`` them, or count them as
     ``too_close`` (what a naive ``min(ranges) < R_o`` does)."""
     release: float | None = None
     """Hysteresis: leave avoidance only once the nearest valid front return is
     at least this far [m]; ``None`` means ``r_o`` (the literal rule)."""
-    hold_time: float = 0.0  #: minimum time spent in an avoidance episode [s]
+    hold_time: float = 0.0
+    """minimum time spent in an avoidance episode [s]"""
     turn: Literal["left", "away"] = "left"
     """``left``: always turn counter-clockwise (the paper); ``away``: turn away
     from the side of the nearest return, chosen when the episode starts."""
@@ -239,18 +249,27 @@ def _finite(obj, prefix: str, names) -> None:
 class ControllerSettings:
     """Everything besides the gains that decides the law's output."""
 
-    a: float = 0.1  #: offset of the tracked point ahead of the axle [m]
-    sig: Literal["sign", "sat", "tanh"] = "sign"  #: switching function (the paper: sign)
-    phi: float = 0.05  #: boundary-layer width of ``sat``/``tanh`` [units of s]
-    control_rate: float = 10.0  #: rate of the control loop [Hz]
-    u_max: float = 0.22  #: linear velocity the controller will command at most [m/s]
-    w_max: float = 2.84  #: angular velocity the controller will command at most [rad/s]
-    derivative_filter_tau: float = 0.0  #: low-pass time constant on de and dde; 0 = none [s]
-    anti_windup: bool = False  #: freeze the integral while avoiding or saturated
+    a: float = 0.1
+    """offset of the tracked point ahead of the axle [m]"""
+    sig: Literal["sign", "sat", "tanh"] = "sign"
+    """switching function (the paper: sign)"""
+    phi: float = 0.05
+    """boundary-layer width of ``sat``/``tanh`` [units of s]"""
+    control_rate: float = 10.0
+    """rate of the control loop [Hz]"""
+    u_max: float = 0.22
+    """linear velocity the controller will command at most [m/s]"""
+    w_max: float = 2.84
+    """angular velocity the controller will command at most [rad/s]"""
+    derivative_filter_tau: float = 0.0
+    """low-pass time constant on de and dde; 0 = none [s]"""
+    anti_windup: bool = False
+    """freeze the integral while avoiding or saturated"""
     reverse: bool = True
     """Drive backwards when the law asks (the paper).  ``False``: ``u >= 0``; the LiDAR rule watches the front
     sector only, so a controller that reverses can back into an obstacle it never saw."""
     avoidance: AvoidanceSettings = field(default_factory=AvoidanceSettings)
+    """the LiDAR obstacle-avoidance rule (section 3.2 of the paper) and its variants"""
 
     def __post_init__(self):
         if isinstance(self.avoidance, dict):

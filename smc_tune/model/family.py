@@ -29,12 +29,12 @@ from dataclasses import dataclass, replace
 from typing import Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from ..errors import InputError
 from .plant import PlantConfig, check_plant_fields
 from .scenario import Scenario, load_scenario, scenario_from_dict, scenario_key
-from .strict import refuse_bools
+from .strict import StrictModel
 
 __all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "KEY_RANGE"]
 
@@ -44,14 +44,8 @@ KEY_RANGE = 1 << 26
 Range = tuple[float, float]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_bool_for_numbers(cls, v, info):
-        """A boolean where a number belongs is refused (:mod:`smc_tune.model.strict`)."""
-        return refuse_bools(cls, v, info)
+class _Strict(StrictModel):
+    model_config = ConfigDict(frozen=True)
 
 
 def _ordered(v, what):
@@ -71,13 +65,20 @@ class ObstacleGenerator(_Strict):
     pose, as drawn (edge to axle, bounding circles: a conservative test).
     """
 
-    count: tuple[int, int] = (2, 2)  #: inclusive range of the number of obstacles
-    kind: Literal["box", "circle", "mixed"] = "box"  #: boxes, cylinders, or each drawn at even odds
-    size: Range = (0.10, 0.10)  #: box side or cylinder diameter [m], uniform
-    window: Range = (0.15, 0.9)  #: fraction of the duration in which they are met
-    lateral: Range = (-0.05, 0.05)  #: offset from the path, along its left normal [m]
-    min_gap: float = Field(0.3, ge=0)  #: smallest edge-to-edge distance between obstacles [m]
-    clear_of_start: float = Field(0.25, ge=0)  #: smallest distance from the start axle to an obstacle edge [m]
+    count: tuple[int, int] = (2, 2)
+    """inclusive range of the number of obstacles"""
+    kind: Literal["box", "circle", "mixed"] = "box"
+    """boxes, cylinders, or each drawn at even odds"""
+    size: Range = (0.10, 0.10)
+    """box side or cylinder diameter [m], uniform"""
+    window: Range = (0.15, 0.9)
+    """fraction of the duration in which they are met"""
+    lateral: Range = (-0.05, 0.05)
+    """offset from the path, along its left normal [m]"""
+    min_gap: float = Field(0.3, ge=0)
+    """smallest edge-to-edge distance between obstacles [m]"""
+    clear_of_start: float = Field(0.25, ge=0)
+    """smallest distance from the start axle to an obstacle edge [m]"""
 
     @field_validator("count")
     @classmethod
@@ -109,9 +110,12 @@ class ObstacleGenerator(_Strict):
 class StartSpread(_Strict):
     """Offsets added to the base scenario's start pose, each uniform in its range."""
 
-    x: Range = (0.0, 0.0)  #: [m]
-    y: Range = (0.0, 0.0)  #: [m]
-    psi: Range = (0.0, 0.0)  #: [rad]
+    x: Range = (0.0, 0.0)
+    """[m]"""
+    y: Range = (0.0, 0.0)
+    """[m]"""
+    psi: Range = (0.0, 0.0)
+    """[rad]"""
 
     @model_validator(mode="after")
     def _ranges(self):
@@ -122,6 +126,7 @@ class StartSpread(_Strict):
 
 class Uniform(_Strict):
     uniform: Range
+    """[lo, hi]: drawn uniformly"""
 
     def draw(self, rng):
         lo, hi = _ordered(self.uniform, "uniform")
@@ -129,8 +134,10 @@ class Uniform(_Strict):
 
 
 class Normal(_Strict):
-    normal: Range  #: (mean, standard deviation)
-    clip: Range | None = None  #: drawn values are clipped into this range
+    normal: Range
+    """(mean, standard deviation)"""
+    clip: Range | None = None
+    """drawn values are clipped into this range"""
 
     def draw(self, rng):
         mu, sd = self.normal
@@ -142,6 +149,7 @@ class Normal(_Strict):
 
 class Choice(_Strict):
     choice: list[Union[float, str]] = Field(min_length=1)
+    """one of these values, each equally likely"""
 
     def draw(self, rng):
         return self.choice[int(rng.integers(len(self.choice)))]
@@ -156,11 +164,16 @@ STRUCTURAL = ("scan_rolling",)
 class FamilySpec(_Strict):
     """A family of cases around a base scenario (see the module docstring)."""
 
-    base: str  #: scenario name or path
+    base: str
+    """scenario name or path"""
     description: str = ""
-    obstacles: ObstacleGenerator | None = None  #: None: the base scenario's own obstacles
-    keep_base_obstacles: bool = False  #: with a generator: keep the base's obstacles too
+    """a sentence for the report"""
+    obstacles: ObstacleGenerator | None = None
+    """None: the base scenario's own obstacles"""
+    keep_base_obstacles: bool = False
+    """with a generator: keep the base's obstacles too"""
     start: StartSpread = StartSpread()
+    """how far each member's start pose is spread about the base scenario's"""
     plant: dict[str, Variation] = {}
     """Plant fields drawn per case: ``[lo, hi]`` (uniform), ``{normal: [mean, sd], clip: [lo, hi]}``,
     or ``{choice: [...]}``; the others keep the profile's value."""
@@ -223,8 +236,10 @@ class Case:
     scenario: Scenario
     plant: PlantConfig
     key: int
-    family: str = ""  #: name of the family (or the scenario for a fixed one)
-    index: int = 0  #: member index in its set
+    family: str = ""
+    """name of the family (or the scenario for a fixed one)"""
+    index: int = 0
+    """member index in its set"""
 
 
 def case_key(seed: int, index: int) -> int:

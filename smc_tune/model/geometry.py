@@ -23,9 +23,12 @@ __all__ = ["Box", "Circle", "footprint_clearance", "rect_sdf"]
 class Box:
     """A rectangular obstacle."""
 
-    center: tuple[float, float]  #: centre [m]
-    size: tuple[float, float] = (0.10, 0.10)  #: side lengths along its own x and y [m]
-    yaw: float = 0.0  #: orientation [rad]
+    center: tuple[float, float]
+    """centre [m]"""
+    size: tuple[float, float] = (0.10, 0.10)
+    """side lengths along its own x and y [m]"""
+    yaw: float = 0.0
+    """orientation [rad]"""
 
     def __post_init__(self):
         object.__setattr__(self, "center", tuple(float(v) for v in self.center))
@@ -52,8 +55,10 @@ class Box:
 class Circle:
     """A circular obstacle (a post, a bin)."""
 
-    center: tuple[float, float]  #: centre [m]
-    radius: float = 0.05  #: [m]
+    center: tuple[float, float]
+    """centre [m]"""
+    radius: float = 0.05
+    """[m]"""
 
     def __post_init__(self):
         object.__setattr__(self, "center", tuple(float(v) for v in self.center))

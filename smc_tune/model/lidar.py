@@ -45,12 +45,18 @@ class LidarConfig:
     """The LiDAR's geometry as mounted on the Burger: the LDS-01 by default, the LDS-02 with
     ``profile: burger_lds02`` (its timing and noise: :class:`smc_tune.model.plant.PlantConfig`)."""
 
-    n_beams: int = 360  #: beams per scan
-    angle_increment_deg: float = 1.0  #: [deg]
-    range_min: float = 0.12  #: returns closer than this are invalid: the sensor's physical minimum [m]
-    range_max: float = 3.5  #: [m]
-    offset_x: float = -0.032  #: sensor ahead of the axle centre [m] (negative: behind)
-    model: str = "LDS-01"  #: whose driver's message conventions a recording follows (:data:`MODELS`)
+    n_beams: int = 360
+    """beams per scan"""
+    angle_increment_deg: float = 1.0
+    """[deg]"""
+    range_min: float = 0.12
+    """returns closer than this are invalid: the sensor's physical minimum [m]"""
+    range_max: float = 3.5
+    """[m]"""
+    offset_x: float = -0.032
+    """sensor ahead of the axle centre [m] (negative: behind)"""
+    model: str = "LDS-01"
+    """whose driver's message conventions a recording follows (:data:`MODELS`)"""
 
     def __post_init__(self):
         if self.n_beams <= 0 or self.angle_increment_deg <= 0:

@@ -48,7 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
 from .lidar import LidarConfig
-from .strict import refuse_bools
+from .strict import STRICT, refuse_bools
 
 __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "load_lidar", "list_profiles", "PROFILE_DIR", "Profile",
            "MAX_LATENCY", "lag_alpha"]
@@ -81,30 +81,47 @@ class PlantConfig:
     """Command clip: ``spec`` (0.22 m/s, 2.84 rad/s), ``firmware`` (0.2108, 2.635) or ``none``."""
     wheel_max: float | None = 0.267
     """Each wheel's speed is clipped on its own to this [m/s] (curvature not preserved); ``None``: no clip."""
-    quantize: bool = False  #: truncate u and w to 0.01 steps (int32(v * 100) on the wire)
-    cmd_latency: float = 0.0  #: from cmd_vel to the wheels [s]
-    lag_tau: float = 0.0  #: first-order lag of each wheel's speed [s]; 0 = none
+    quantize: bool = False
+    """truncate u and w to 0.01 steps (int32(v * 100) on the wire)"""
+    cmd_latency: float = 0.0
+    """from cmd_vel to the wheels [s]"""
+    lag_tau: float = 0.0
+    """first-order lag of each wheel's speed [s]; 0 = none"""
     odom_rate: float | None = None
     """Odometry publication rate [Hz]; ``None``: at every physics step."""
-    odom_latency: float = 0.0  #: from an odometry sample to its arrival at the controller [s]
-    scan_rate: float = 5.0  #: LiDAR rotations (scans) per second [Hz]
+    odom_latency: float = 0.0
+    """from an odometry sample to its arrival at the controller [s]"""
+    scan_rate: float = 5.0
+    """LiDAR rotations (scans) per second [Hz]"""
     scan_rolling: bool = False
     """Each beam at its own instant and pose, the scan delivered after the rotation (else a snapshot)."""
-    scan_latency: float = 0.0  #: from the end of a scan to its arrival at the controller [s]
+    scan_latency: float = 0.0
+    """from the end of a scan to its arrival at the controller [s]"""
     cmd_latency_jitter: float = 0.0
     """Each cmd_vel message arrives up to this much later than ``cmd_latency``, uniformly (Wi-Fi); messages keep
     their order (DDS delivers a writer's messages in order: a late one holds back the next) [s]."""
-    scan_latency_jitter: float = 0.0  #: the same for scans [s]
-    scan_phase: float = 0.0  #: start of the first rotation (snapshot: first scan) after t = 0 [s]
-    scan_drop: float = 0.0  #: probability that a scan is lost [-]
-    control_jitter: float = 0.0  #: each control callback runs late by U[0, jitter) [s] (< one physics step)
-    noise_sigma: float = 0.0  #: LiDAR range noise, standard deviation [m]
-    slip_left: float = 0.0  #: systematic slip of the left wheel (fraction of its speed lost) [-]
-    slip_right: float = 0.0  #: systematic slip of the right wheel [-]
-    slip_sigma: float = 0.0  #: random slip of each wheel per control period, standard deviation [-]
-    wheel_scale_left: float = 1.0  #: true / nominal radius of the left wheel [-]
-    wheel_scale_right: float = 1.0  #: true / nominal radius of the right wheel [-]
-    track_scale: float = 1.0  #: true / nominal wheel separation [-]
+    scan_latency_jitter: float = 0.0
+    """the same for scans [s]"""
+    scan_phase: float = 0.0
+    """start of the first rotation (snapshot: first scan) after t = 0 [s]"""
+    scan_drop: float = 0.0
+    """probability that a scan is lost [-]"""
+    control_jitter: float = 0.0
+    """each control callback runs late by U[0, jitter) [s] (< one physics step)"""
+    noise_sigma: float = 0.0
+    """LiDAR range noise, standard deviation [m]"""
+    slip_left: float = 0.0
+    """systematic slip of the left wheel (fraction of its speed lost) [-]"""
+    slip_right: float = 0.0
+    """systematic slip of the right wheel [-]"""
+    slip_sigma: float = 0.0
+    """random slip of each wheel per control period, standard deviation [-]"""
+    wheel_scale_left: float = 1.0
+    """true / nominal radius of the left wheel [-]"""
+    wheel_scale_right: float = 1.0
+    """true / nominal radius of the right wheel [-]"""
+    track_scale: float = 1.0
+    """true / nominal wheel separation [-]"""
 
     def __post_init__(self):
         for f in fields(self):
@@ -204,11 +221,14 @@ def check_plant_fields(names) -> None:
 class Profile(BaseModel):
     """A profile file: a named :class:`PlantConfig` with the source of each number."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(**STRICT, frozen=True)
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    """the profile's name (``--profile NAME``, ``config.profile``)"""
     description: str = ""
+    """a sentence for ``smc-tune profiles``"""
     plant: PlantConfig = PlantConfig()
+    """the plant: timing, latencies, lag, odometry, slip, scale errors and limits"""
     lidar: LidarConfig = LidarConfig()
     """The LiDAR (the LDS-01 unless the profile names another: ``burger_lds02``)."""
     sources: dict[str, str] = {}

@@ -20,14 +20,20 @@ class RobotConfig:
     """Geometry of the Burger: wheels and collision footprint (the realism is
     :class:`smc_tune.model.plant.PlantConfig`)."""
 
-    wheel_radius: float = 0.033  #: [m]
-    track: float = 0.160  #: wheel separation [m]
+    wheel_radius: float = 0.033
+    """[m]"""
+    track: float = 0.160
+    """wheel separation [m]"""
     footprint: Literal["rect", "circle"] = "rect"
     """Collision shape: the 0.138 x 0.178 m rectangle (``rect``) or a circle."""
-    radius: float = 0.105  #: radius of the circular footprint [m]
-    length: float = 0.138  #: rectangle length along the heading [m]
-    width: float = 0.178  #: rectangle width across the heading [m]
-    rect_offset: float = -0.032  #: rectangle centre ahead of the axle [m] (negative: behind)
+    radius: float = 0.105
+    """radius of the circular footprint [m]"""
+    length: float = 0.138
+    """rectangle length along the heading [m]"""
+    width: float = 0.178
+    """rectangle width across the heading [m]"""
+    rect_offset: float = -0.032
+    """rectangle centre ahead of the axle [m] (negative: behind)"""
 
     def __post_init__(self):
         if self.footprint not in ("rect", "circle"):

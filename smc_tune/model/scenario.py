@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
 from .geometry import Box, Circle
-from .strict import bool_message, bool_where_number
+from .strict import STRICT, bool_message, bool_where_number
 
 __all__ = ["Scenario", "load_scenario", "resolve_beside", "list_scenarios", "scenario_key", "SCENARIO_DIR"]
 
@@ -38,7 +38,7 @@ Vec2 = tuple[float, float]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(**STRICT, frozen=True)
 
     @model_validator(mode="before")
     @classmethod
@@ -57,19 +57,27 @@ class _Strict(BaseModel):
 class Pose(_Strict):
     """Axle-centre pose."""
 
-    x: float = 0.0  #: [m]
-    y: float = 0.0  #: [m]
-    psi: float = 0.0  #: heading [rad]
+    x: float = 0.0
+    """[m]"""
+    y: float = 0.0
+    """[m]"""
+    psi: float = 0.0
+    """heading [rad]"""
 
 
 class CircleRef(_Strict):
     """``h_d = center + radius (cos(omega t + phase), sin(omega t + phase))``."""
 
     kind: Literal["circle"]
-    center: Vec2 = (0.0, 0.0)  #: [m]
-    radius: float = Field(gt=0)  #: [m]
-    omega: float = Field(0.1)  #: angular rate, signed [rad/s]
-    phase: float = 0.0  #: [rad]
+    """a circle of ``radius`` about ``center``"""
+    center: Vec2 = (0.0, 0.0)
+    """[m]"""
+    radius: float = Field(gt=0)
+    """[m]"""
+    omega: float = Field(0.1)
+    """angular rate, signed [rad/s]"""
+    phase: float = 0.0
+    """[rad]"""
 
     def coefficients(self):
         cx, cy = self.center
@@ -81,10 +89,15 @@ class FigureEightRef(_Strict):
     """``h_d = center + (ax sin(omega t), ay sin(2 omega t))`` (a lemniscate of Gerono)."""
 
     kind: Literal["figure_eight"]
-    center: Vec2 = (0.0, 0.0)  #: [m]
-    ax: float = Field(gt=0)  #: half-width along x [m]
-    ay: float = Field(gt=0)  #: half-height along y [m]
-    omega: float = Field(0.05, gt=0)  #: [rad/s]
+    """a figure-eight (a lemniscate of Gerono)"""
+    center: Vec2 = (0.0, 0.0)
+    """[m]"""
+    ax: float = Field(gt=0)
+    """half-width along x [m]"""
+    ay: float = Field(gt=0)
+    """half-height along y [m]"""
+    omega: float = Field(0.05, gt=0)
+    """[rad/s]"""
 
     def coefficients(self):
         cx, cy = self.center
@@ -96,8 +109,11 @@ class LineRef(_Strict):
     """``h_d = start + velocity t``."""
 
     kind: Literal["line"]
-    start: Vec2 = (0.0, 0.0)  #: [m]
-    velocity: Vec2  #: [m/s]
+    """a straight line at constant velocity"""
+    start: Vec2 = (0.0, 0.0)
+    """[m]"""
+    velocity: Vec2
+    """[m/s]"""
 
     def coefficients(self):
         return ([self.start[0], self.velocity[0], 0, 0, 0], [self.start[1], self.velocity[1], 0, 0, 0])
@@ -107,7 +123,9 @@ class PointRef(_Strict):
     """Position regulation: ``h_d = position``."""
 
     kind: Literal["point"]
-    position: Vec2  #: [m]
+    """a fixed point to regulate to"""
+    position: Vec2
+    """[m]"""
 
     def coefficients(self):
         return ([self.position[0], 0, 0, 0, 0], [self.position[1], 0, 0, 0, 0])
@@ -120,14 +138,23 @@ class PathRef(_Strict):
     relative to the scenario file."""
 
     kind: Literal["path"]
-    waypoints: list[Vec2] | None = Field(None, min_length=2)  #: [m]
-    file: str | None = None  #: a CSV file of x,y lines [m] (a header line is skipped)
-    bag: str | None = None  #: a rosbag2 folder holding a nav_msgs/Path
-    topic: str = "/plan"  #: the bag's topic
-    speed: float = Field(0.05, gt=0, le=0.22)  #: along the path where no limit binds [m/s]
-    closed: bool = False  #: a lap (periodic spline) or a path that ends at its last point
-    u_limit: float = Field(0.19, gt=0, le=0.22)  #: the robot's speed the timing law keeps within [m/s]
-    w_limit: float = Field(2.37, gt=0, le=2.84)  #: its turn rate the timing law keeps within [rad/s]
+    """a path through waypoints (a list, a CSV file or a nav_msgs/Path in a bag), fitted by a spline"""
+    waypoints: list[Vec2] | None = Field(None, min_length=2)
+    """[m]"""
+    file: str | None = None
+    """a CSV file of x,y lines [m] (a header line is skipped)"""
+    bag: str | None = None
+    """a rosbag2 folder holding a nav_msgs/Path"""
+    topic: str = "/plan"
+    """the bag's topic"""
+    speed: float = Field(0.05, gt=0, le=0.22)
+    """along the path where no limit binds [m/s]"""
+    closed: bool = False
+    """a lap (periodic spline) or a path that ends at its last point"""
+    u_limit: float = Field(0.19, gt=0, le=0.22)
+    """the robot's speed the timing law keeps within [m/s]"""
+    w_limit: float = Field(2.37, gt=0, le=2.84)
+    """its turn rate the timing law keeps within [rad/s]"""
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -167,9 +194,13 @@ ReferenceSpec = Annotated[Union[CircleRef, FigureEightRef, LineRef, PointRef, Pa
 
 class BoxSpec(_Strict):
     kind: Literal["box"]
-    center: Vec2  #: [m]
-    size: Vec2 = (0.10, 0.10)  #: [m]
-    yaw: float = 0.0  #: [rad]
+    """a rectangular box"""
+    center: Vec2
+    """[m]"""
+    size: Vec2 = (0.10, 0.10)
+    """[m]"""
+    yaw: float = 0.0
+    """[rad]"""
 
     @field_validator("size")
     @classmethod
@@ -184,8 +215,11 @@ class BoxSpec(_Strict):
 
 class CircleSpec(_Strict):
     kind: Literal["circle"]
-    center: Vec2  #: [m]
-    radius: float = Field(0.05, gt=0)  #: [m]
+    """a round obstacle (a cylinder)"""
+    center: Vec2
+    """[m]"""
+    radius: float = Field(0.05, gt=0)
+    """[m]"""
 
     def build(self):
         return Circle(self.center, self.radius)
@@ -198,12 +232,19 @@ class RandomObstacles(_Strict):
     """Obstacles dropped on the reference path at random times, from a seed."""
 
     count: int = Field(ge=1, le=64)
+    """how many obstacles"""
     seed: int = 0
+    """the seed of their times, offsets and sizes"""
     kind: Literal["box", "circle"] = "box"
-    size: float = Field(0.10, gt=0)  #: box side or circle diameter [m]
-    window: Vec2 = (0.15, 0.9)  #: fraction of the duration in which they are met
-    lateral_sigma: float = Field(0.03, ge=0)  #: offset from the path [m]
-    min_spacing: float = Field(0.4, ge=0)  #: between obstacle centres [m]
+    """``box`` or ``circle``"""
+    size: float = Field(0.10, gt=0)
+    """box side or circle diameter [m]"""
+    window: Vec2 = (0.15, 0.9)
+    """fraction of the duration in which they are met"""
+    lateral_sigma: float = Field(0.03, ge=0)
+    """offset from the path [m]"""
+    min_spacing: float = Field(0.4, ge=0)
+    """between obstacle centres [m]"""
 
 
 class Scenario(_Strict):
@@ -211,13 +252,21 @@ class Scenario(_Strict):
 
     # (a file name too: no path separator or control character; a family's members add "[seed:index]")
     name: str = Field(min_length=1, max_length=96, pattern=r"^[^/\\\x00-\x1f]+$")
+    """the scenario's name (a family's members add ``[seed:index]``)"""
     description: str = ""
-    duration: float = Field(gt=0, le=3600)  #: [s] (an hour at most)
+    """a sentence for the listings and the report"""
+    duration: float = Field(gt=0, le=3600)
+    """[s] (an hour at most)"""
     start: Pose = Pose()
+    """the robot's start pose (the axle centre)"""
     reference: ReferenceSpec
-    obstacles: list[ObstacleSpec] = Field([], max_length=64)  #: (the simulator casts every beam on each)
+    """the reference the tracked point follows: a circle, figure-eight, line, point or path"""
+    obstacles: list[ObstacleSpec] = Field([], max_length=64)
+    """(the simulator casts every beam on each)"""
     random_obstacles: RandomObstacles | None = None
-    settle_time: float = Field(20.0, ge=0)  #: steady-state metrics start here [s]
+    """obstacles dropped on the reference path at random times, from a seed"""
+    settle_time: float = Field(20.0, ge=0)
+    """steady-state metrics start here [s]"""
 
     @model_validator(mode="after")
     def _check(self):

@@ -4,6 +4,10 @@ YAML reads ``true`` as a boolean, and Python's ``bool`` is an ``int``, so withou
 becomes (1, 3) and ``cmd_latency: true`` a latency of one second.  :func:`bool_where_number` walks a value
 against its type (numbers, tuples, lists, mappings, unions, dataclasses, models) and names the first boolean
 in a numeric place; :func:`refuse_bools` is the ``field_validator("*", mode="before")`` every input model uses.
+
+:data:`STRICT` is the one configuration of every input file's model, and :class:`StrictModel` the base that
+carries it with that check: unknown keys refused, no NaN or infinity, and each field's attribute docstring
+its description, in ``help()``, an editor's hover and the shipped JSON Schemas alike.
 """
 
 from __future__ import annotations
@@ -14,7 +18,13 @@ import types
 import typing
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
-__all__ = ["bool_where_number", "bool_message", "refuse_bools"]
+from pydantic import BaseModel, ConfigDict, field_validator
+
+__all__ = ["bool_where_number", "bool_message", "refuse_bools", "STRICT", "StrictModel"]
+
+#: The configuration of every input file's model: an unknown key is an error, NaN and infinity are refused,
+#: and a field's attribute docstring is its description (help, hover, JSON Schema).
+STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, use_attribute_docstrings=True)
 
 _NUMBERS = (int, float)
 
@@ -129,3 +139,16 @@ def _steps(path: str):
         else:
             i += 1
     return out
+
+
+class StrictModel(BaseModel):
+    """The base of the input files' models: :data:`STRICT`, and a boolean where a number belongs refused at
+    its field (:func:`refuse_bools`)."""
+
+    model_config = STRICT
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, v, info):
+        """``seed: true`` is not the number 1, nor ``count: [true, 3]`` a range."""
+        return refuse_bools(cls, v, info)

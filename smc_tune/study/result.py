@@ -44,7 +44,8 @@ Number = float | None  # (a non-finite number is written as null: JSON has no Na
 
 
 class _Record(BaseModel):
-    model_config = ConfigDict(extra="forbid", populate_by_name=True, ser_json_inf_nan="null")
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, ser_json_inf_nan="null",
+                              use_attribute_docstrings=True)
 
 
 class Gate(_Record):
@@ -79,16 +80,26 @@ class PartScore(_Record):
     tv_w_rate: Number
     chattering_rate: Number
     avoid_per_obstacle: Number
-    track_ratio: Number = None  #: the largest cost / the reference's on an obstacle-free case
-    smooth_ratio: Number = None  #: the largest w variation rate / the reference's on an obstacle-free case
-    switch_ratio: Number = None  #: the largest w sign-switch rate / the reference's on an obstacle-free case
-    switch_rate: Number = None  #: w's sign switches per second driven, mean over cases
-    ise_track: Number = None  #: the ISE where the tracking is settled (outside episodes and settle windows), mean
-    ise_mean: Number = None  #: the ISE against the reference the controller follows, mean over the free of contact
-    extra_path: Number = None  #: the detour: path driven beyond the reference's, mean over the obstacle cases [m]
-    rejoin_time: Number = None  #: the longest time to rejoin within 5 cm after an episode, mean over them [s]
-    time_lost: Number = None  #: time a waiting reference held, mean [s]
-    progress_min: Number = None  #: the least share of its path a waiting reference reached
+    track_ratio: Number = None
+    """the largest cost / the reference's on an obstacle-free case"""
+    smooth_ratio: Number = None
+    """the largest w variation rate / the reference's on an obstacle-free case"""
+    switch_ratio: Number = None
+    """the largest w sign-switch rate / the reference's on an obstacle-free case"""
+    switch_rate: Number = None
+    """w's sign switches per second driven, mean over cases"""
+    ise_track: Number = None
+    """the ISE where the tracking is settled (outside episodes and settle windows), mean"""
+    ise_mean: Number = None
+    """the ISE against the reference the controller follows, mean over the free of contact"""
+    extra_path: Number = None
+    """the detour: path driven beyond the reference's, mean over the obstacle cases [m]"""
+    rejoin_time: Number = None
+    """the longest time to rejoin within 5 cm after an episode, mean over them [s]"""
+    time_lost: Number = None
+    """time a waiting reference held, mean [s]"""
+    progress_min: Number = None
+    """the least share of its path a waiting reference reached"""
     case_names: list[str]
     cases: dict[str, list[Number]]
 
@@ -124,14 +135,18 @@ class Row(_Record):
     gains: dict[str, float]
     rule: dict[str, Any] = {}
     root_margin: float
-    source: str | None = None  #: (the baseline) where its gains come from
-    profile: str | None = None  #: (a baseline on another plant) that plant's profile
-    from_: str | None = Field(default=None, alias="from")  #: (a combination) the row whose rule or gains it takes
+    source: str | None = None
+    """(the baseline) where its gains come from"""
+    profile: str | None = None
+    """(a baseline on another plant) that plant's profile"""
+    from_: str | None = Field(default=None, alias="from")
+    """(a combination) the row whose rule or gains it takes"""
     train: Scores | None = None
     validation: Scores | None = None
     test: Scores | None = None
     gate: Gate | None = None
-    vs_baseline: dict[str, dict[str, VsBaseline]] | None = None  #: set -> part -> intervals
+    vs_baseline: dict[str, dict[str, VsBaseline]] | None = None
+    """set -> part -> intervals"""
 
     def scores(self, set_name: str) -> Scores:
         """The row's part scores on a set (empty where it was not scored there)."""
@@ -157,7 +172,8 @@ class Candidate(_Record):
     n_eval: int
     fun: Number
     gate: Gate
-    train: dict[str, str] | None = None  #: part -> contacts k/N on the gate's set (train or validation)
+    train: dict[str, str] | None = None
+    """part -> contacts k/N on the gate's set (train or validation)"""
     validation: dict[str, str] | None = None
 
 
@@ -167,20 +183,23 @@ class RunRecord(_Record):
     name: str
     seed: int
     variant: str
-    fun: Number  #: training J of the chosen candidate
+    fun: Number
+    """training J of the chosen candidate"""
     feasible: bool
     n_evaluations: int
     wall_time: float
     stop_reason: str
     rule: dict[str, Any]
     gains: dict[str, float]
-    final_fun: Number  #: training J where the search ended
+    final_fun: Number
+    """training J where the search ended"""
     final_feasible: bool
     candidate: str
     n_eval: int
     candidates: list[Candidate]
     gate: Gate
-    train: dict[str, PartBrief] | None = None  #: (the gate's set)
+    train: dict[str, PartBrief] | None = None
+    """(the gate's set)"""
     validation: dict[str, PartBrief] | None = None
 
     def scores(self, set_name: str) -> dict[str, PartBrief]:
@@ -192,24 +211,39 @@ class FrontPoint(_Record):
     """A validated point of the trade-off (a run's candidate, or the baseline for reference), scored on the
     gate's set.  Free-path numbers are ratios to the baseline's on the same obstacle-free cases."""
 
-    index: int  #: its number in the report's table (``smc-tune export --pick N``)
+    index: int
+    """its number in the report's table (``smc-tune export --pick N``)"""
     name: str
     gains: dict[str, float]
     rule: dict[str, Any] = {}
-    passed: bool  #: passes the gate's set (only those can be on the front)
-    on_front: bool  #: no other passing point is at least as good in every objective and better in one
-    contacts: str  #: k/N over the gate's set
-    free_track: Number = None  #: the largest ISE / the baseline's on an obstacle-free case (objective, min)
-    family_ise: Number = None  #: the mean ISE over the obstacle parts, against the reference followed (min)
-    clearance_p5: Number = None  #: the least 5th-percentile clearance of a part [m] (max)
-    chattering: Number = None  #: the largest w variation rate / the baseline's on a free case (min)
-    switch_ratio: Number = None  #: the largest w sign-switch rate / the baseline's on a free case
-    toggles: Number = None  #: avoidance episodes per obstacle, mean over the obstacle parts
-    w_rate_obstacles: Number = None  #: w's total variation per second on the obstacle parts [rad/s^2]
-    extra_path: Number = None  #: the detour: mean extra path on the obstacle parts [m]
-    rejoin_time: Number = None  #: mean longest time to rejoin within 5 cm [s]
-    progress_min: Number = None  #: the least progress of a waiting reference
-    objective: Number = None  #: the gate's objective (the mean of the parts' objectives)
+    passed: bool
+    """passes the gate's set (only those can be on the front)"""
+    on_front: bool
+    """no other passing point is at least as good in every objective and better in one"""
+    contacts: str
+    """k/N over the gate's set"""
+    free_track: Number = None
+    """the largest ISE / the baseline's on an obstacle-free case (objective, min)"""
+    family_ise: Number = None
+    """the mean ISE over the obstacle parts, against the reference followed (min)"""
+    clearance_p5: Number = None
+    """the least 5th-percentile clearance of a part [m] (max)"""
+    chattering: Number = None
+    """the largest w variation rate / the baseline's on a free case (min)"""
+    switch_ratio: Number = None
+    """the largest w sign-switch rate / the baseline's on a free case"""
+    toggles: Number = None
+    """avoidance episodes per obstacle, mean over the obstacle parts"""
+    w_rate_obstacles: Number = None
+    """w's total variation per second on the obstacle parts [rad/s^2]"""
+    extra_path: Number = None
+    """the detour: mean extra path on the obstacle parts [m]"""
+    rejoin_time: Number = None
+    """mean longest time to rejoin within 5 cm [s]"""
+    progress_min: Number = None
+    """the least progress of a waiting reference"""
+    objective: Number = None
+    """the gate's objective (the mean of the parts' objectives)"""
 
 
 class Spread(_Record):
@@ -231,7 +265,8 @@ class OptimizerRow(Row):
     n_evaluations: int
     wall_time: float
     stop_reason: str
-    history: list[tuple[int, Number, list[float] | None]]  #: (evaluation, best feasible J, its x)
+    history: list[tuple[int, Number, list[float] | None]]
+    """(evaluation, best feasible J, its x)"""
     message: str
     replayed: int
     tune_rule: bool
@@ -244,7 +279,8 @@ class OptimizerRow(Row):
     fun: Number
     feasible: bool
     candidate: str
-    candidates: list[Candidate]  #: (of the chosen run)
+    candidates: list[Candidate]
+    """(of the chosen run)"""
     run: str
     spread: Spread
     runs: list[RunRecord]
@@ -274,7 +310,8 @@ class Reference(_Record):
     scenario: str
     coefficients: list[list[float]]
     start: list[float]
-    path: dict[str, Any] | None = None  #: a path reference's spline and timing (``PathSpline.params``)
+    path: dict[str, Any] | None = None
+    """a path reference's spline and timing (``PathSpline.params``)"""
 
 
 class Config(_Record):
@@ -397,8 +434,10 @@ class StudyResult(_Record):
     traces: TracesInfo | None = None
     bounds: dict[str, Bound] | None = None
     sensitivity: dict[str, Any] | None = None
-    start: OwnTuning | None = None  #: (``start: free_paths``) the gains tuned on the free paths, where searches began
-    front: list[FrontPoint] = []  #: every validated candidate and the baseline, with the Pareto front marked
+    start: OwnTuning | None = None
+    """(``start: free_paths``) the gains tuned on the free paths, where searches began"""
+    front: list[FrontPoint] = []
+    """every validated candidate and the baseline, with the Pareto front marked"""
     wall_time_total: float
 
     def rows(self) -> list[Row]:

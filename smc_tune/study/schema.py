@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
 from ..model.controller import GAIN_NAMES, ControllerSettings, Gains, with_rule
@@ -22,7 +22,7 @@ from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_profile
 from ..model.robot import RobotConfig
 from ..model.scenario import load_scenario, resolve_beside
-from ..model.strict import bool_message, bool_where_number, refuse_bools
+from ..model.strict import StrictModel, bool_message, bool_where_number
 from ..sim.model import MAX_STEPS, SimConfig, check_timing
 from ..tuning.baseline import paper_gains, paper_start_point
 from ..tuning.objective import CostSpec
@@ -44,14 +44,7 @@ MAX_BATCH_BYTES = 4 * 2**30
 STATE_BYTES = 2 * 8 * 400
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_bool_for_numbers(cls, v, info):
-        """``seed: true`` is not the number 1, nor ``count: [true, 3]`` a range: :mod:`smc_tune.model.strict`."""
-        return refuse_bools(cls, v, info)
+_Strict = StrictModel
 
 
 #: A Dask scheduler's address: a protocol, a host (name, IPv4, or [IPv6]) and a port.
@@ -97,11 +90,16 @@ def _true_booleans(cls, raw, where: str):
 
 
 class ConfigSpec(_Strict):
-    profile: str = "burger"  #: plant profile: a shipped name (smc_tune/model/profiles) or a YAML path
-    plant: dict[str, Any] = {}  #: fields of the profile's PlantConfig to change
+    profile: str = "burger"
+    """plant profile: a shipped name (smc_tune/model/profiles) or a YAML path"""
+    plant: dict[str, Any] = {}
+    """fields of the profile's PlantConfig to change"""
     robot: RobotConfig = RobotConfig()
-    lidar: dict[str, Any] = {}  #: fields of the profile's LiDAR (the LDS-01, or the profile's own) to change
+    """the robot's geometry and limits (the Burger's by default)"""
+    lidar: dict[str, Any] = {}
+    """fields of the profile's LiDAR (the LDS-01, or the profile's own) to change"""
     controller: ControllerSettings = ControllerSettings()
+    """the controller's settings besides the gains: offset point, switching function, rates, limits, avoidance rule"""
 
     _controller_booleans = field_validator("controller", mode="before")(
         lambda cls, v: _true_booleans(ControllerSettings, v, "controller"))
@@ -132,8 +130,11 @@ class FamilyPart(_Strict):
     """``n`` members of a named family drawn from ``seed``."""
 
     family: str
+    """the name of a family of the study's ``families``"""
     n: int = Field(ge=1, le=100_000)
+    """members to draw"""
     seed: int = Field(ge=0, lt=MAX_SEED)
+    """the seed member i is drawn from (with i): two sets never share a family's seed"""
 
     @property
     def label(self) -> str:
@@ -144,6 +145,7 @@ class ScenarioPart(_Strict):
     """Fixed scenarios (each a family of one) on the study's plant."""
 
     scenarios: list[str] = Field(min_length=1)
+    """shipped scenario names or scenario files (relative to the study file)"""
 
     @property
     def label(self) -> str:
@@ -164,8 +166,11 @@ class SetsSpec(_Strict):
     gates the export) and ``test`` (reported only).  Each is one part or a list of parts."""
 
     train: list[Part] = Field(min_length=1)
+    """what the searches see: one part or a list of parts"""
     validation: list[Part] = []
+    """what chooses the best and gates the export (empty: the training set gates)"""
     test: list[Part] = []
+    """reported only: never seen by a search or the choice"""
 
     _wrap = field_validator("train", "validation", "test", mode="before")(lambda cls, v: _as_list(v))
 
@@ -183,13 +188,21 @@ class VariantSpec(_Strict):
     """A categorical variant of the avoidance rule: fixed settings a task searches the rest under."""
 
     name: str = Field(pattern=NAME_PATTERN, max_length=64)
+    """the variant's name, shown in the run names (``cma-es[away]``)"""
     turn: Literal["left", "away"] | None = None
-    wait: Literal["off", "after", "during"] | None = None  #: a reference that waits (see AvoidanceSettings.wait)
-    hold_time: float | None = Field(None, ge=0)  #: fixed minimum episode [s] (not searched)
-    wait_rate: float | None = Field(None, ge=0, le=1)  #: fixed clock rate of a waiting reference (not searched)
-    settle_time: float | None = Field(None, ge=0, le=60)  #: fixed settle window [s] (not searched)
-    hysteresis: bool | None = None  #: false: release at R_o (no hysteresis, ``release`` not searched)
-    reverse: bool | None = None  #: false: the controller never drives backwards (u >= 0) under this variant
+    """fixed turn direction while avoiding: ``left`` (the paper) or ``away`` from the nearest return"""
+    wait: Literal["off", "after", "during"] | None = None
+    """a reference that waits (see AvoidanceSettings.wait)"""
+    hold_time: float | None = Field(None, ge=0)
+    """fixed minimum episode [s] (not searched)"""
+    wait_rate: float | None = Field(None, ge=0, le=1)
+    """fixed clock rate of a waiting reference (not searched)"""
+    settle_time: float | None = Field(None, ge=0, le=60)
+    """fixed settle window [s] (not searched)"""
+    hysteresis: bool | None = None
+    """false: release at R_o (no hysteresis, ``release`` not searched)"""
+    reverse: bool | None = None
+    """false: the controller never drives backwards (u >= 0) under this variant"""
 
     def fixed(self) -> dict:
         """The rule settings this variant fixes."""
@@ -216,9 +229,13 @@ def mixed_categories(variants) -> tuple:
 class SearchSpec(_Strict):
     bounds: dict[str, tuple[float, float]] = {
         "lambda_p": (0.05, 20.0), "lambda_i": (0.005, 10.0), "lambda_d": (1e-7, 1.0), "k": (1e-4, 0.5)}
-    root_margin: float = Field(0.05, ge=0, lt=1)  #: delta in 4 ld li <= (1 - delta) lp^2
-    rule: dict[str, tuple[float, float]] = {}  #: avoidance settings searched when an optimizer has tune_rule
-    variants: list[VariantSpec] = []  #: categorical rule variants: one task each per tune_rule optimizer
+    """each gain's search interval [lo, hi] (lo > 0: searched in logarithms)"""
+    root_margin: float = Field(0.05, ge=0, lt=1)
+    """delta in 4 ld li <= (1 - delta) lp^2"""
+    rule: dict[str, tuple[float, float]] = {}
+    """avoidance settings searched when an optimizer has tune_rule"""
+    variants: list[VariantSpec] = []
+    """categorical rule variants: one task each per tune_rule optimizer"""
 
     @field_validator("bounds")
     @classmethod
@@ -259,13 +276,20 @@ class SearchSpec(_Strict):
 
 
 class OptimizerSpec(_Strict):
-    method: str  #: a key of smc_tune.tuning.optimize.METHODS
-    name: str | None = Field(None, pattern=NAME_PATTERN, max_length=64)  #: label (default: the method)
-    budget: int = Field(500, ge=1)  #: simulator evaluations at most (a cap: methods may stop on convergence)
-    seed: int | None = Field(None, ge=0, lt=MAX_SEED)  #: first seed (default: the study's seed)
-    seeds: int = Field(1, ge=1, le=64)  #: independent runs, seeds seed, seed+1, ...
-    tune_rule: bool = False  #: also search the rule settings of search.rule (under each variant)
-    variants: list[str] | None = None  #: which of search.variants it runs under (default: all)
+    method: str
+    """a key of smc_tune.tuning.optimize.METHODS"""
+    name: str | None = Field(None, pattern=NAME_PATTERN, max_length=64)
+    """label (default: the method)"""
+    budget: int = Field(500, ge=1)
+    """simulator evaluations at most (a cap: methods may stop on convergence)"""
+    seed: int | None = Field(None, ge=0, lt=MAX_SEED)
+    """first seed (default: the study's seed)"""
+    seeds: int = Field(1, ge=1, le=64)
+    """independent runs, seeds seed, seed+1, ..."""
+    tune_rule: bool = False
+    """also search the rule settings of search.rule (under each variant)"""
+    variants: list[str] | None = None
+    """which of search.variants it runs under (default: all)"""
     mixed: bool = False
     """The variants' categorical settings (turn direction, a reference that waits) as coordinates of each run
     (mixed-integer CMA-ES: every run searches every combination of them) instead of one run per variant."""
@@ -277,11 +301,13 @@ class OptimizerSpec(_Strict):
     evaluations (stop reason "stagnated: ..."); the budget stays the cap.  None: run to the budget or to the
     method's own convergence."""
     stall_tol: float = Field(0.005, gt=0, lt=1)
+    """with ``stall``: the share of the best feasible J an improvement must exceed to count"""
     presample: int = Field(0, ge=0, le=10_000)
     """(With ``tune_rule``) Latin-hypercube samples of the rule coordinates at the start gains, scored in one
     batch before the search, which then starts at the best of them (part of the budget): a search over a
     rule whose good settings are a narrow region starts in it rather than among contacts everywhere."""
     options: dict = {}
+    """the method's own options (``smc-tune optimizers`` lists them with their defaults)"""
 
     @field_validator("method")
     @classmethod
@@ -306,11 +332,17 @@ class OptimizerSpec(_Strict):
 
 class SweepSpec(_Strict):
     name: str = Field(pattern=NAME_PATTERN, max_length=64)
+    """the sweep's name (its file is ``sweeps/<name>.csv``)"""
     kind: Literal["grid", "random", "lhs"] = "grid"
-    params: dict[str, tuple[float, float]]  #: the gains swept (the others stay at the baseline)
-    n: int = Field(15, ge=2, le=10000)  #: points per axis (grid) or in all (random, lhs)
-    log: bool = True  #: sample the logarithms of the gains
-    rule: Literal["literal", "best"] = "best"  #: sweep under the literal rule or the best result's rule
+    """``grid`` (n points per axis), ``random`` or ``lhs`` (Latin hypercube; n points in all)"""
+    params: dict[str, tuple[float, float]]
+    """the gains swept (the others stay at the baseline)"""
+    n: int = Field(15, ge=2, le=10000)
+    """points per axis (grid) or in all (random, lhs)"""
+    log: bool = True
+    """sample the logarithms of the gains"""
+    rule: Literal["literal", "best"] = "best"
+    """sweep under the literal rule or the best result's rule"""
 
     @field_validator("params")
     @classmethod
@@ -337,30 +369,44 @@ GainVec = tuple[float, float, float, float]
 class AnalysisSpec(_Strict):
     """What is computed after the searches (all on by default)."""
 
-    traces: bool = True  #: per-step traces of the baseline and the best on the obstacle cases
-    overlay: int = Field(12, ge=0, le=200)  #: held-out runs drawn in the family overlay figure
+    traces: bool = True
+    """per-step traces of the baseline and the best on the obstacle cases"""
+    overlay: int = Field(12, ge=0, le=200)
+    """held-out runs drawn in the family overlay figure"""
     candidates: int = Field(5, ge=1, le=50)
     """Per run, how many of its last improvements validation chooses among (the last one included)."""
-    bound: bool = True  #: optimal-control ISE bound of every obstacle-free scenario
+    bound: bool = True
+    """optimal-control ISE bound of every obstacle-free scenario"""
     own_budget: int = Field(1200, ge=12, le=100_000)
     """Evaluations of the law's own tuning on each obstacle-free scenario (CMA-ES), whose ISE the bound's
     headroom is measured with."""
-    sensitivity: bool = True  #: quadratic model and tolerance box around the best gains
-    sensitivity_loss: float = Field(0.05, gt=0, lt=1)  #: loss the tolerance box may cost
-    bootstrap: int = Field(2000, ge=0, le=100_000)  #: resamples of the 95 % intervals (0: none)
-    export: bool = True  #: gains.yaml (ROS 2) and gains.json of the best result that passes validation
-    report: bool = True  #: report.md, report.html and figures
+    sensitivity: bool = True
+    """quadratic model and tolerance box around the best gains"""
+    sensitivity_loss: float = Field(0.05, gt=0, lt=1)
+    """loss the tolerance box may cost"""
+    bootstrap: int = Field(2000, ge=0, le=100_000)
+    """resamples of the 95 % intervals (0: none)"""
+    export: bool = True
+    """gains.yaml (ROS 2) and gains.json of the best result that passes validation"""
+    report: bool = True
+    """report.md, report.html and figures"""
 
 
 class StudySpec(_Strict):
     """The study file's schema."""
 
     name: str = Field(pattern=NAME_PATTERN, max_length=64)
+    """the study's name: its results folder is ``results/<name>``"""
     description: str = Field("", max_length=10_000)
+    """a sentence for the report's heading"""
     seed: int = Field(0, ge=0, lt=MAX_SEED)
+    """the seed of every search, sweep and interval (each set draws its cases from its own seed)"""
     n_jobs: int = Field(2, ge=1, le=256)
+    """lanes the study's tasks run on: this process and n_jobs - 1 worker processes (or Dask workers)"""
     backend: Literal["loky", "dask"] = "loky"
-    dask_scheduler: str | None = None  #: address of a Dask scheduler (backend: dask); none: a local cluster
+    """``loky``: worker processes on this machine; ``dask``: a Dask cluster (``dask_scheduler``, or a local one)"""
+    dask_scheduler: str | None = None
+    """address of a Dask scheduler (backend: dask); none: a local cluster"""
 
     @field_validator("dask_scheduler")
     @classmethod
@@ -370,7 +416,9 @@ class StudySpec(_Strict):
                              f"ws://, wss://, ucx://; e.g. tcp://10.0.0.5:8786)")
         return v
     config: ConfigSpec = ConfigSpec()
+    """the plant, robot, LiDAR and controller settings every case starts from"""
     families: dict[str, FamilySpec] = {}
+    """named families of cases (obstacle layouts, start spread, plant variations) the sets draw from"""
 
     @field_validator("families")
     @classmethod
@@ -380,18 +428,26 @@ class StudySpec(_Strict):
             raise ValueError(f"family names are letters, digits, '_', '.' and '-', 64 at most; got {bad[0][:80]!r}")
         return v
     sets: SetsSpec
+    """the train, validation and test sets (disjoint seeds)"""
     objective: CostSpec = CostSpec()
+    """what a set's score is (the cost and its aggregation) and what makes it feasible (the constraints)"""
     search: SearchSpec = SearchSpec()
+    """the search space: gain bounds, the root-condition margin, rule settings and rule variants"""
     baseline: Literal["paper"] | GainVec = "paper"
+    """the gains every row is compared with: ``paper`` (1, 0.5, 1e-6, 0.01) or four numbers"""
     start: Literal["paper", "paper_start", "free_paths"] | GainVec = "paper_start"
     """Where the searches start: the paper's gains, its hand-tuning start point (1, 1, 0.1), given gains, or
     ``free_paths``: the gains first tuned (CMA-ES from the paper's start point, ``analysis.own_budget``
     evaluations) on the training set's obstacle-free cases, so that the searches over the obstacle family
     begin where the law already tracks."""
-    repair_start: bool = True  #: project an infeasible start onto the feasible set (else: an error)
+    repair_start: bool = True
+    """project an infeasible start onto the feasible set (else: an error)"""
     optimizers: list[OptimizerSpec] = Field(min_length=1)
+    """the searches to run, each with its method, budget and seeds"""
     sweeps: list[SweepSpec] = []
+    """sweeps of the objective over the gains (grid, random or Latin hypercube), for the report"""
     analysis: AnalysisSpec = AnalysisSpec()
+    """what is computed after the search (report, export, traces, bounds, sensitivity) and its budgets"""
 
     _objective_booleans = field_validator("objective", mode="before")(
         lambda cls, v: _true_booleans(CostSpec, v, "objective"))

@@ -62,14 +62,17 @@ class Run:
 
     @property
     def sets(self) -> dict:
+        """The study's sets: name -> ``[(part label, cases), ...]``."""
         return self.study.sets
 
     @property
     def gate_set(self) -> str:
+        """The set that gates and chooses: validation, or train when there is none."""
         return "validation" if self.sets["validation"] else "train"
 
     @property
     def train_cases(self) -> list:
+        """Every training case, in order (what the searches see)."""
         return [c for _, cs in self.sets["train"] for c in cs]
 
     @property
@@ -119,6 +122,8 @@ def scores_of(parts: dict) -> dict:
 
 
 def intervals_of(parts: dict) -> dict:
+    """The intervals against the baseline that a scoring task computed with the part results (those that have
+    them), as records."""
     return {label: VsBaseline.model_validate(p["vs_baseline"]) for label, p in parts.items() if "vs_baseline" in p}
 
 

@@ -46,16 +46,26 @@ WEIGHTABLE = ("effort", "chattering", "time_avoiding", "iae", "itae", "ss_rms", 
 class CostSpec:
     """How rollouts become a number."""
 
-    cost: str = "ise"  #: base metric per scenario
-    weights: dict = field(default_factory=dict)  #: extra metric -> weight
-    aggregate: str = "mean"  #: 'mean', 'worst' or 'cvar'
-    alpha: float = 0.8  #: CVaR level: the mean of the worst (1 - alpha) share of scenarios
-    min_clearance: float = 0.0  #: the clearance quantile must be at least this [m]
-    penalty: float = 1.0e3  #: added to J for an infeasible candidate
-    epsilon: float = 0.0  #: largest share of cases allowed to touch an obstacle (chance constraint)
-    clearance_quantile: float = 0.0  #: which quantile of the clearances is held to min_clearance (0: the least)
-    max_tv_w_rate: float | None = None  #: total variation of w per second driven, mean over cases [rad/s^2]
-    max_avoid_per_obstacle: float | None = None  #: avoidance episodes per obstacle, mean over cases
+    cost: str = "ise"
+    """base metric per scenario"""
+    weights: dict = field(default_factory=dict)
+    """extra metric -> weight"""
+    aggregate: str = "mean"
+    """'mean', 'worst' or 'cvar'"""
+    alpha: float = 0.8
+    """CVaR level: the mean of the worst (1 - alpha) share of scenarios"""
+    min_clearance: float = 0.0
+    """the clearance quantile must be at least this [m]"""
+    penalty: float = 1.0e3
+    """added to J for an infeasible candidate"""
+    epsilon: float = 0.0
+    """largest share of cases allowed to touch an obstacle (chance constraint)"""
+    clearance_quantile: float = 0.0
+    """which quantile of the clearances is held to min_clearance (0: the least)"""
+    max_tv_w_rate: float | None = None
+    """total variation of w per second driven, mean over cases [rad/s^2]"""
+    max_avoid_per_obstacle: float | None = None
+    """avoidance episodes per obstacle, mean over cases"""
     search_margin: float = 0.0
     """Clearance [m] the search demands beyond ``min_clearance`` on the training set only, so that what
     it finds keeps ``min_clearance`` on cases it has not seen (validation and test are judged without it)."""
@@ -291,25 +301,38 @@ def set_statistics(metrics: dict, spec: "CostSpec", costs=None) -> dict:
 class Evaluation:
     """Scores of a batch of candidates."""
 
-    y: np.ndarray  #: coordinates as evaluated (after repair), (n, dim)
-    x: np.ndarray  #: physical values (n, dim)
-    value: np.ndarray  #: J (unpenalized), (n,)
-    penalized: np.ndarray  #: what optimizers see, (n,)
-    feasible: np.ndarray  #: (n,) bool
-    reason: list  #: '' or why infeasible, per candidate
-    per_scenario: dict  #: metric -> (n, M)
+    y: np.ndarray
+    """coordinates as evaluated (after repair), (n, dim)"""
+    x: np.ndarray
+    """physical values (n, dim)"""
+    value: np.ndarray
+    """J (unpenalized), (n,)"""
+    penalized: np.ndarray
+    """what optimizers see, (n,)"""
+    feasible: np.ndarray
+    """(n,) bool"""
+    reason: list
+    """'' or why infeasible, per candidate"""
+    per_scenario: dict
+    """metric -> (n, M)"""
 
 
 @dataclass(frozen=True)
 class Verdict:
     """What the constraints and the aggregate say of candidates, from their rollouts' metrics."""
 
-    value: np.ndarray  #: J (unpenalized; NaN when no case is collision-free), (n,)
-    penalized: np.ndarray  #: what optimizers see, (n,)
-    feasible: np.ndarray  #: (n,) bool
-    reason: list  #: '' or why infeasible, per candidate
-    stats: dict  #: :func:`set_statistics`
-    metrics: dict  #: the simulator's metrics with the derived ones, (n, M) each
+    value: np.ndarray
+    """J (unpenalized; NaN when no case is collision-free), (n,)"""
+    penalized: np.ndarray
+    """what optimizers see, (n,)"""
+    feasible: np.ndarray
+    """(n,) bool"""
+    reason: list
+    """'' or why infeasible, per candidate"""
+    stats: dict
+    """:func:`set_statistics`"""
+    metrics: dict
+    """the simulator's metrics with the derived ones, (n, M) each"""
 
 
 def case_costs(metrics: dict, spec: CostSpec) -> np.ndarray:

@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError
 
 from .. import errors
 from ..errors import BudgetExhausted, Stagnated
-from ..model.strict import refuse_bools
+from ..model.strict import StrictModel
 from ..model.controller import GAIN_NAMES
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
@@ -33,20 +33,32 @@ __all__ = ["minimize", "OptimizeResult", "METHODS", "presample_start"]
 class OptimizeResult:
     """Outcome of one search (immutable)."""
 
-    method: str  #: registry name
-    seed: int  #: seed of the method's randomness
-    x: dict  #: best feasible candidate (physical units), or the least bad one if none is feasible
-    y: np.ndarray  #: its search coordinates
-    fun: float  #: its objective J (unpenalized)
-    feasible: bool  #: whether any evaluated candidate was feasible
-    reason: str  #: why the returned candidate is infeasible ('' if feasible)
-    n_evaluations: int  #: simulator evaluations charged to the budget (cached ones included)
-    wall_time: float  #: [s]
-    stop_reason: str  #: why the method stopped
-    root_margin: float  #: 1 - 4 lambda_d lambda_i / lambda_p^2 of the result
+    method: str
+    """registry name"""
+    seed: int
+    """seed of the method's randomness"""
+    x: dict
+    """best feasible candidate (physical units), or the least bad one if none is feasible"""
+    y: np.ndarray
+    """its search coordinates"""
+    fun: float
+    """its objective J (unpenalized)"""
+    feasible: bool
+    """whether any evaluated candidate was feasible"""
+    reason: str
+    """why the returned candidate is infeasible ('' if feasible)"""
+    n_evaluations: int
+    """simulator evaluations charged to the budget (cached ones included)"""
+    wall_time: float
+    """[s]"""
+    stop_reason: str
+    """why the method stopped"""
+    root_margin: float
+    """1 - 4 lambda_d lambda_i / lambda_p^2 of the result"""
     history: list = field(default_factory=list)
     """(evaluations, best feasible J so far, its physical vector) at every improvement."""
-    message: str = ""  #: extra information from the back-end
+    message: str = ""
+    """extra information from the back-end"""
 
     def gains(self) -> list:
         """The result's gains ``[lambda_p, lambda_i, lambda_d, k]``."""
@@ -250,27 +262,26 @@ def _casadi(tracker: Tracker, y0, seed, **options):
     return gradient_search(tracker, y0, seed, **options)
 
 
-class _Options(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_bool_for_numbers(cls, v, info):
-        """``sigma0: true`` is not 1.0 (:mod:`smc_tune.model.strict`)."""
-        return refuse_bools(cls, v, info)
+class _Options(StrictModel):
+    """An optimizer's options (:data:`~smc_tune.model.strict.STRICT`: an unknown option is an error)."""
 
 
 class NelderMeadOptions(_Options):
-    step: float = Field(0.5, gt=0, le=20)  #: initial simplex edge in log-gains (at most 20: e^20 is 5e8 times)
+    step: float = Field(0.5, gt=0, le=20)
+    """initial simplex edge in log-gains (at most 20: e^20 is 5e8 times)"""
     xatol: float = Field(1e-4, gt=0)
     fatol: float = Field(1e-7, gt=0)
 
 
 class CMAOptions(_Options):
-    sigma0: float = Field(0.5, gt=0, le=20)  #: initial step size in search coordinates (log-gains)
-    popsize: int | None = Field(None, ge=2)  #: default: pycma's 4 + 3 ln(dim)
-    restarts: int = Field(0, ge=0)  #: IPOP restarts (doubling the population)
-    bipop: bool = False  #: BIPOP: alternate large and small populations over the restarts
+    sigma0: float = Field(0.5, gt=0, le=20)
+    """initial step size in search coordinates (log-gains)"""
+    popsize: int | None = Field(None, ge=2)
+    """default: pycma's 4 + 3 ln(dim)"""
+    restarts: int = Field(0, ge=0)
+    """IPOP restarts (doubling the population)"""
+    bipop: bool = False
+    """BIPOP: alternate large and small populations over the restarts"""
     incpopsize: float = Field(2.0, ge=1)
     tolfun: float = Field(1e-9, gt=0)
     stagnation: float | None = Field(None, gt=0, lt=1)
@@ -285,11 +296,16 @@ class CMAOptions(_Options):
 
 
 class CasadiOptions(_Options):
-    starts: int = Field(3, ge=1)  #: IPOP starts: x0, then random points (from the seed)
-    smooth: float = Field(0.01, gt=0)  #: width of the smooth sign/min/max
-    blend: float = Field(0.01, gt=0)  #: width of the avoidance blend [m]
-    max_iter: int = Field(60, ge=1)  #: IPOPT iterations per start
-    jit: bool = True  #: compile the NLP to C (cached)
+    starts: int = Field(3, ge=1)
+    """IPOP starts: x0, then random points (from the seed)"""
+    smooth: float = Field(0.01, gt=0)
+    """width of the smooth sign/min/max"""
+    blend: float = Field(0.01, gt=0)
+    """width of the avoidance blend [m]"""
+    max_iter: int = Field(60, ge=1)
+    """IPOPT iterations per start"""
+    jit: bool = True
+    """compile the NLP to C (cached)"""
     trust: float | None = Field(None, gt=0, le=20)
     """Search only within this distance of the start in every coordinate (log-gains): a polish of another
     search's answer stays where that answer's safety was checked.  None: the whole box."""
