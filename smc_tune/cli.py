@@ -20,7 +20,7 @@ from .errors import InputError, Interrupted
 
 __all__ = ["main"]
 
-COMMANDS = ("simulate", "scenarios", "profiles", "schema", "study", "validate", "report", "export", "check",
+COMMANDS = ("simulate", "scenarios", "profiles", "optimizers", "schema", "study", "validate", "report", "export", "check",
             "calibrate", "record", "compare")
 
 
@@ -72,11 +72,16 @@ def _parser() -> argparse.ArgumentParser:
 
     add("scenarios", "list the shipped scenarios", example="  smc-tune scenarios")
     add("profiles", "list the shipped plant profiles", example="  smc-tune profiles")
+    add("optimizers", "list the search methods with their options, defaults and meanings",
+        "List every search method a study's optimizers may name (method:), its library, and each of its options "
+        "(options:) with its default and meaning.", "  smc-tune optimizers")
     s = add("schema", "print the JSON Schema of a study, scenario, profile or family file (for an editor)",
             "Print the JSON Schema of a file kind: an editor (VS Code's YAML extension) then validates and "
             "completes the file (shipped files name it on their first line: # yaml-language-server: $schema=...).",
             "  smc-tune schema study > study.schema.json")
     s.add_argument("kind", choices=("study", "scenario", "profile", "family"), help="which file kind")
+    s.add_argument("--doc", action="store_true", help="the kind's field reference in Markdown instead "
+                   "(every field's type, default and meaning)")
 
     s = add("study", "run a study (also: smc-tune STUDY.yaml)", "Run a study file and write results/<name>/.",
             "  smc-tune studies/paper_circle.yaml\n  smc-tune studies/paper_circle.yaml --resume")
@@ -292,9 +297,16 @@ def _cmd_scenarios(a) -> int:
 
 
 def _cmd_schema(a) -> int:
-    from .schemas import schema_text
+    from .schemas import reference, schema_text
 
-    sys.stdout.write(schema_text(a.kind))
+    sys.stdout.write(reference(a.kind) if a.doc else schema_text(a.kind))
+    return 0
+
+
+def _cmd_optimizers(a) -> int:
+    from .tuning.optimize import describe_methods
+
+    sys.stdout.write(describe_methods())
     return 0
 
 
@@ -307,9 +319,6 @@ def _cmd_profiles(a) -> int:
 
 
 def _cmd_study(a) -> int:
-    from .study.workers import start_lanes_early
-
-    start_lanes_early(a.study)  # (first: a worker's start runs beside the imports below and the loading)
     from .workflow import run_study
 
     run_study(a.study, resume=a.resume, quiet=a.quiet, out=a.out)
@@ -535,7 +544,7 @@ def main(argv=None) -> int:
         ap.print_help()
         return 2
     handler = {"simulate": _cmd_simulate, "scenarios": _cmd_scenarios, "profiles": _cmd_profiles,
-               "schema": _cmd_schema,
+               "optimizers": _cmd_optimizers, "schema": _cmd_schema,
                "study": _cmd_study,
                "validate": _cmd_validate, "report": _cmd_report, "export": _cmd_export,
                "check": _cmd_check, "calibrate": _cmd_calibrate, "record": _cmd_record,

@@ -163,3 +163,34 @@ def test_cma_es_trust_keeps_the_gains_near_the_start_and_the_rule_free():
     assert np.array_equal(lo, sp.lower) and np.array_equal(hi, sp.upper)
     with pytest.raises(ValueError, match="option trust"):
         minimize(obj, y0, "cma-es", options={"trust": 0.0})
+
+
+def test_the_method_registry_is_the_one_source_of_a_methods_facts():
+    """Each method's options model, library, cost rule and mixed support live on its record: the study's checks,
+    the scheduler and the workers read them there."""
+    import importlib.util
+
+    from smc_tune.study.workers import worker_modules
+
+    assert set(METHODS) == {"nelder-mead", "cma-es", "casadi"}
+    for m in METHODS.values():
+        assert importlib.util.find_spec(m.library) is not None
+        assert m.library in worker_modules([m.name])
+    assert [m.name for m in METHODS.values() if m.mixed] == ["cma-es"]
+    # The dispatch cost: the budget, or (IPOPT) 600 rollouts per start, with the options' default start count.
+    assert METHODS["cma-es"].cost(1500, {}) == 1500.0
+    assert METHODS["casadi"].cost(3, {"starts": 2}) == 1200.0
+    assert METHODS["casadi"].cost(3, {}) == 600.0 * METHODS["casadi"].options.model_fields["starts"].default
+
+
+def test_smc_tune_optimizers_prints_every_option_with_its_default_and_meaning(capsys):
+    from smc_tune.cli import main
+
+    assert main(["optimizers"]) == 0
+    out = capsys.readouterr().out
+    for m in METHODS.values():
+        assert f"{m.name} ({m.library})" in out
+        for name, f in m.options.model_fields.items():
+            assert (f.description or "").strip(), f"{m.name}.{name} has no description"
+            default = "none" if f.default is None else repr(f.default)
+            assert f"    {name} = {default}: " in out

@@ -78,3 +78,16 @@ def test_every_property_of_every_schema_is_described(kind):
             if not (v.get("description") or "").strip()]
     assert not bare, f"no description: {bare}"
     assert sum(len(d.get("properties", {})) for d in objects.values()) > 10
+
+
+def test_the_field_reference_is_generated_from_the_schemas_and_current():
+    """docs/study-file.md is ``python -m smc_tune.schemas --doc``'s output: every field of every kind, with its
+    description (its docstring in the code) and default."""
+    from smc_tune.schemas import reference_document
+
+    doc = (Path(__file__).parent.parent / "docs" / "study-file.md").read_text()
+    assert doc == reference_document(), "run: python -m smc_tune.schemas --doc > docs/study-file.md"
+    assert "| `root_margin` | number | `0.05` | delta in 4 ld li <= (1 - delta) lp^2 |" in doc
+    for kind in KINDS:
+        for name in json_schema(kind)["properties"]:
+            assert f"| `{name}` |" in doc

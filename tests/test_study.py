@@ -645,61 +645,8 @@ def test_the_workers_start_once_the_file_is_valid_before_the_sets_are_drawn(tmp_
     pool.shutdown_workers()
 
 
-def _early_pool(path):
-    """(workers, the modules they import as they start) of the pool start_lanes_early starts for ``path``,
-    or None when it starts none."""
-    from smc_tune import pool
-    from smc_tune.study import workers as W
-
-    pool.shutdown_workers()
-    W.start_lanes_early(path)
-    ex = pool._pool.get("executor")
-    try:
-        return None if ex is None else (ex._max_workers, ex._initargs[1])
-    finally:
-        pool.shutdown_workers()
-
-
-def test_the_workers_start_from_a_first_look_at_the_file_as_the_valid_settings_would_start_them(tmp_path):
-    """start_lanes_early reads n_jobs, backend and the methods from the raw file, with the schema's defaults
-    where the file names none: the same pool, with the same imports, as start_lanes of the validated settings
-    (which then keeps it), on this file and on every shipped study."""
-    from smc_tune.study import workers as W
-    from smc_tune.study.schema import StudySpec
-
-    assert (W.N_JOBS, W.BACKEND) == (StudySpec.model_fields["n_jobs"].default,
-                                     StudySpec.model_fields["backend"].default)
-    assert W.MAX_JOBS == next(m.le for m in StudySpec.model_fields["n_jobs"].metadata if hasattr(m, "le"))
-    studies = [_write(tmp_path, SMALL), _write(tmp_path, {**SMALL, "n_jobs": 3}, "three.yaml"),
-               _write(tmp_path, {k: v for k, v in SMALL.items() if k != "n_jobs"}, "default.yaml"),
-               *sorted((Path(__file__).resolve().parent.parent / "studies").glob("*.yaml"))]
-    for p in studies:
-        spec = load_study(p).spec
-        want = (spec.n_jobs - 1, W.worker_imports(spec)) if spec.backend == "loky" and spec.n_jobs > 1 else None
-        assert _early_pool(p) == want, p.name
-
-
-@pytest.mark.parametrize("text", [
-    "n_jobs: 1\noptimizers: [{method: cma-es}]\n",  # one job
-    "backend: dask\nn_jobs: 4\n",  # Dask's workers are the cluster's
-    "n_jobs: true\n", "n_jobs: '2'\n", "n_jobs: 0\n", "n_jobs: 9999\n",  # not a number of jobs
-    "- n_jobs: 2\n", "just text\n", "n_jobs: [2\n", "",  # not a mapping, or not YAML
-])
-def test_a_first_look_that_finds_no_jobs_to_start_starts_nothing_and_raises_nothing(tmp_path, text):
-    p = tmp_path / "s.yaml"
-    p.write_text(text)
-    assert _early_pool(p) is None
-    assert _early_pool(tmp_path / "missing.yaml") is None
-
-
-def test_the_study_package_imports_its_modules_on_first_use():
-    """Importing smc_tune.study.workers (what smc-tune STUDY runs first) imports neither the schema, the runner
-    nor any search library; the package's names still resolve, and an unknown one is an AttributeError."""
-    code = ("import sys, smc_tune.study.workers; heavy = [m for m in ('smc_tune.study.schema', "
-            "'smc_tune.study.runner', 'smc_tune.study.tasks', 'pydantic', 'scipy', 'cvxpy', 'casadi', 'cma') "
-            "if m in sys.modules]; print(heavy)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "[]"
+def test_the_study_package_names_resolve_on_first_use():
+    """The package's names are imported on first use (PEP 562); an unknown one is an AttributeError."""
     import smc_tune.study as package
     from smc_tune.study.runner import execute
     from smc_tune.study.schema import load_study as loader

@@ -7,17 +7,19 @@
 
 The schema states the shapes and types; the checks that need the whole file (the root condition over the bounds,
 disjoint seeds, a rate the plant can take) are ``smc-tune validate``'s.  ``python -m smc_tune.schemas`` writes
-the files again (a test checks that they are current).
+the files again (a test checks that they are current), and ``python -m smc_tune.schemas --doc`` prints the field
+reference (``docs/study-file.md``) generated from them: every field's description is its docstring in the code.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from pydantic.json_schema import GenerateJsonSchema
 
-__all__ = ["KINDS", "json_schema", "schema_text", "SCHEMA_DIR"]
+__all__ = ["KINDS", "json_schema", "schema_text", "SCHEMA_DIR", "reference", "reference_document"]
 
 SCHEMA_DIR = Path(__file__).parent
 KINDS = ("study", "scenario", "profile", "family")
@@ -85,3 +87,84 @@ def write_all() -> None:
     for k in KINDS:
         (SCHEMA_DIR / f"{k}.json").write_text(schema_text(k))
         print(f"wrote {SCHEMA_DIR / f'{k}.json'}")
+
+
+def _cell(text: str) -> str:
+    return " ".join(str(text).split()).replace("|", "\\|")
+
+
+def _type(p: dict, kind: str) -> str:
+    """A property's type, as a reader says it (a record's name links to its table)."""
+    if "$ref" in p:
+        name = p["$ref"].rsplit("/", 1)[-1]
+        return f"[{name}](#{kind}-{name.lower()})"
+    if "const" in p:
+        return f"`{json.dumps(p['const'])}`"
+    if "enum" in p:
+        return " or ".join(f"`{json.dumps(v)}`" for v in p["enum"])
+    for key in ("anyOf", "oneOf"):
+        if key in p:
+            return " or ".join(_type(x, kind) for x in p[key])
+    t = p.get("type")
+    if t == "array":
+        if "prefixItems" in p:
+            return "[" + ", ".join(_type(x, kind) for x in p["prefixItems"]) + "]"
+        return f"list of {_type(p.get('items', {}), kind)}"
+    if t == "object":
+        extra = p.get("additionalProperties")
+        return f"mapping of name to {_type(extra, kind)}" if isinstance(extra, dict) else "mapping"
+    return {"number": "number", "integer": "whole number", "string": "text", "boolean": "true or false",
+            "null": "null"}.get(t, "any")
+
+
+def _reached(schema: dict) -> list:
+    """The records of a schema in the order a reader meets them: the top, then each as it is first named."""
+    defs = schema.get("$defs", {})
+    order, todo = [], [("(top)", schema)]
+    while todo:
+        name, d = todo.pop(0)
+        if name in (n for n, _ in order):
+            continue
+        order.append((name, d))
+        for ref in re.findall(r'"\$ref": "#/\$defs/([^"]+)"', json.dumps(d)):
+            if ref in defs and ref not in (n for n, _ in order):
+                todo.append((ref, defs[ref]))
+    return order
+
+
+def reference(kind: str) -> str:
+    """A file kind's field reference in Markdown, from its JSON Schema: a table per record with each field's
+    type, default and description (``python -m smc_tune.schemas --doc``)."""
+    schema = json_schema(kind)
+    out = [f"## The {kind} file", ""]
+    for name, d in _reached(schema):
+        if "properties" not in d:
+            continue
+        title, anchor = (f"{kind} file", f"{kind}-file") if name == "(top)" else (name, f"{kind}-{name.lower()}")
+        out += [f'<a id="{anchor}"></a>', "", f"### {title}", ""]
+        if d.get("description") and name != "(top)":
+            out += [_cell(d["description"]), ""]
+        out += ["| field | type | default | what it is |", "|---|---|---|---|"]
+        required = set(d.get("required", ()))
+        for p, v in d["properties"].items():
+            if p in required:
+                default = "required"
+            elif "default" not in v:
+                default = ""
+            elif "$ref" in v and isinstance(v["default"], dict):
+                default = "its fields' defaults"  # (the record's own table gives them)
+            else:
+                default = f"`{_cell(json.dumps(v['default']))}`"
+            out.append(f"| `{p}` | {_type(v, kind)} | {default} | {_cell(v.get('description', ''))} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def reference_document() -> str:
+    """``docs/study-file.md``: every file kind's reference, generated (a test holds the shipped one current)."""
+    head = ["# The toolkit's files, field by field", "",
+            "Generated from the JSON Schemas by `python -m smc_tune.schemas --doc > docs/study-file.md`; each "
+            "description is the field's docstring in the code. The checks that need the whole file (the root "
+            "condition over the bounds, disjoint seeds, a rate the plant can take) are `smc-tune validate`'s.",
+            "", "Contents: " + ", ".join(f"[{k} file](#the-{k}-file)" for k in KINDS) + ".", ""]
+    return "\n".join(head + [reference(k) for k in KINDS]).rstrip("\n") + "\n"

@@ -17,15 +17,15 @@ paper's gains, and writes
   best result that passes validation; ``report.md``/``report.html``.
 
 Modules: :mod:`.schema` (the file's schema, loading, and its sets as cases),
-:mod:`.tasks` (tasks and parallel execution), :mod:`.workers` (the worker processes: their
-imports, and their start from a first look at the file), :mod:`.journal`, :mod:`.result`
-(the typed result and :func:`load_result`), :mod:`.selection` (gate,
-selection, intervals, the plain-text summary) and :mod:`.runner` (the run, as
-its phases).  The report and the export come after, from the folder
+:mod:`.tasks` (tasks and parallel execution), :mod:`.workers` (the worker processes and their
+imports), :mod:`.graph` (a study as a graph of steps, and its scheduler), :mod:`.steps` (the steps a study
+is made of), :mod:`.journal`, :mod:`.result` (the typed result and :func:`load_result`),
+:mod:`.selection` (gate, selection, intervals, the plain-text summary) and :mod:`.runner` (the run: its
+graph, then the files).  The report and the export come after, from the folder
 (:func:`smc_tune.workflow.run_study` runs all of it).
 
-The names below are imported on first use (PEP 562), so that importing one light module of the package
-(:mod:`.workers`, which ``smc-tune STUDY`` runs before anything else) does not import the others.
+The names below are imported on first use (PEP 562), so that importing one module of the package (the
+result, for a report) does not import the runner and the simulator with it.
 """
 
 import importlib

@@ -497,8 +497,9 @@ class StudySpec(_Strict):
                                  f"search.variants has: {', '.join(known) or 'none'}")
             if o.mixed:
                 mine = [v for v in self.search.variants if o.variants is None or v.name in o.variants]
-                if not o.tune_rule or o.method != "cma-es":
-                    raise ValueError(f"optimizer {o.label}: mixed: true needs method: cma-es and tune_rule: true")
+                if not o.tune_rule or not METHODS[o.method].mixed:
+                    takes = ", ".join(m.name for m in METHODS.values() if m.mixed)
+                    raise ValueError(f"optimizer {o.label}: mixed: true needs method: {takes} and tune_rule: true")
                 cats = mixed_categories(mine)
                 other = [{k: x for k, x in v.fixed().items() if k not in CATEGORIES} for v in mine]
                 if not cats or any(d != other[0] for d in other):

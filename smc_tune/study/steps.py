@@ -31,6 +31,7 @@ import numpy as np
 
 from ..model.controller import GAIN_NAMES, Gains
 from ..model.plant import load_profile
+from ..tuning.optimize import METHODS
 from . import tasks as T
 from .graph import Step
 from .result import Gate, OptimizerRow, PartScore, Row, RunRecord, VsBaseline
@@ -269,7 +270,7 @@ class Search(Step):
                 name = T.run_name(o.label, vname, s, o.seeds)
                 tasks[name] = T.Task(name, T.search_and_check, (
                     study, o, vname, fixed, s, run.train_cases, run.out, run.resume, run.checks, x0),
-                    search_cost(o) * n, watch=str(run.out / "journal" / f"{name}.jsonl"), per_line=float(n))
+                    METHODS[o.method].cost(o.budget, o.options) * n, watch=str(run.out / "journal" / f"{name}.jsonl"), per_line=float(n))
         return tasks
 
     def value(self, values, results):
@@ -311,12 +312,6 @@ class Polish(Step):
 
     def value(self, values, results):
         return list(results.values())
-
-
-def search_cost(o) -> float:
-    """A search run's cost per training case, in rollouts (what orders the dispatch): its budget; an IPOPT
-    start costs about as much as 600 evaluations of the exact simulator."""
-    return 600.0 * o.options.get("starts", 3) if o.method == "casadi" else float(o.budget)
 
 
 def runs_step(o) -> str:

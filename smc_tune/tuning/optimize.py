@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -26,7 +27,7 @@ from ..model.controller import GAIN_NAMES
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
 
-__all__ = ["minimize", "OptimizeResult", "METHODS", "presample_start"]
+__all__ = ["minimize", "OptimizeResult", "Method", "METHODS", "describe_methods", "presample_start"]
 
 
 @dataclass(frozen=True)
@@ -270,7 +271,9 @@ class NelderMeadOptions(_Options):
     step: float = Field(0.5, gt=0, le=20)
     """initial simplex edge in log-gains (at most 20: e^20 is 5e8 times)"""
     xatol: float = Field(1e-4, gt=0)
+    """stop once the simplex is this small in every coordinate (and ``fatol`` holds)"""
     fatol: float = Field(1e-7, gt=0)
+    """stop once the simplex's values differ by at most this (and ``xatol`` holds)"""
 
 
 class CMAOptions(_Options):
@@ -283,7 +286,9 @@ class CMAOptions(_Options):
     bipop: bool = False
     """BIPOP: alternate large and small populations over the restarts"""
     incpopsize: float = Field(2.0, ge=1)
+    """the factor a restart multiplies the population by"""
     tolfun: float = Field(1e-9, gt=0)
+    """pycma's tolfun: stop once the best values of recent iterations differ by less than this"""
     stagnation: float | None = Field(None, gt=0, lt=1)
     """Restart (IPOP) until a restart improves the best by less than this share; None: all ``restarts``."""
     rule_scale: float = Field(0.5, gt=0, le=10)
@@ -297,7 +302,7 @@ class CMAOptions(_Options):
 
 class CasadiOptions(_Options):
     starts: int = Field(3, ge=1)
-    """IPOP starts: x0, then random points (from the seed)"""
+    """IPOPT starts: x0, then random points (from the seed)"""
     smooth: float = Field(0.01, gt=0)
     """width of the smooth sign/min/max"""
     blend: float = Field(0.01, gt=0)
@@ -314,17 +319,61 @@ class CasadiOptions(_Options):
     the smooth avoidance blend is not needed).  The exact re-check is always on every training case."""
 
 
-#: name -> (function, options schema)
-METHODS = {
-    "nelder-mead": (_nelder_mead, NelderMeadOptions),
-    "cma-es": (_cma_es, CMAOptions),
-    "casadi": (_casadi, CasadiOptions),
-}
+@dataclass(frozen=True)
+class Method:
+    """A search method of :func:`minimize` and what the rest of the toolkit needs to know of it: the one
+    registry (:data:`METHODS`) that the study file's checks, the scheduler and the workers read."""
+
+    name: str
+    run: Callable
+    """``run(tracker, y0, seed, **options)``: the search, journaled and budgeted through the tracker"""
+    options: type
+    """its options' model (each field documented: ``smc-tune optimizers`` prints them)"""
+    library: str
+    """the library it runs on (what a worker imports as it starts)"""
+    summary: str
+    """one line on what it does"""
+    mixed: bool = False
+    """takes the categorical rule settings as integer coordinates (``mixed: true``)"""
+    cost_per_start: float | None = None
+    """a run's cost per training case in simulator rollouts, per start, where it is not its budget (an IPOPT
+    start costs about as much as 600 evaluations of the exact simulator)"""
+
+    def cost(self, budget: int, options: dict) -> float:
+        """A run's rough cost per training case, in rollouts (what orders the dispatch, longest first)."""
+        if self.cost_per_start is None:
+            return float(budget)
+        return self.cost_per_start * options.get("starts", self.options.model_fields["starts"].default)
+
+
+#: The search methods, by name.
+METHODS = {m.name: m for m in (
+    Method("nelder-mead", _nelder_mead, NelderMeadOptions, "scipy.optimize",
+           "scipy's Nelder-Mead simplex in the search coordinates (log-gains, rule in [0, 1])"),
+    Method("cma-es", _cma_es, CMAOptions, "cma",
+           "pycma's CMA-ES, each population one batched simulator call; IPOP or BIPOP restarts", mixed=True),
+    Method("casadi", _casadi, CasadiOptions, "casadi",
+           "IPOPT with exact gradients of a smooth surrogate of the simulator (CasADi), multi-start; every "
+           "answer re-scored on the exact simulator", cost_per_start=600.0),
+)}
+
+
+def describe_methods() -> str:
+    """Every method with its library and options (default and meaning): ``smc-tune optimizers``."""
+    out = []
+    for m in METHODS.values():
+        out.append(f"{m.name} ({m.library}){' - mixed: true' if m.mixed else ''}")
+        out.append(f"  {m.summary}")
+        for name, f in m.options.model_fields.items():
+            default = "none" if f.default is None else repr(f.default)
+            out.append(f"    {name} = {default}: {' '.join((f.description or '').split())}")
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
 
 
 def check_options(method: str, options: dict) -> dict:
     """Validated options of a method (defaults filled in); ValueError names a bad or unknown one."""
-    schema = METHODS[method][1]
+    schema = METHODS[method].options
     accepted = set(schema.model_fields)
     unknown = sorted(set(options) - accepted)
     if unknown:
@@ -386,7 +435,7 @@ def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 
     """
     if method not in METHODS:
         raise ValueError(f"unknown optimizer {method!r}; known: {', '.join(METHODS)}")
-    fn = METHODS[method][0]
+    fn = METHODS[method].run
     options = check_options(method, dict(options or {}))
     if budget < 1:
         raise ValueError("budget must be >= 1")
