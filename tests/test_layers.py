@@ -108,3 +108,19 @@ def test_no_import_circle():
     for m in sorted(edges):
         if m not in state:
             visit(m)
+
+
+def test_no_function_over_80_lines_where_a_study_is_run():
+    """study/, results/ and tuning/ read as steps: no function there is over 80 lines."""
+    import ast
+
+    root = Path(__file__).resolve().parent.parent / "smc_tune"
+    long = []
+    for folder in ("study", "results", "tuning"):
+        for p in sorted((root / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(p.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = node.end_lineno - node.lineno + 1
+                    if n > 80:
+                        long.append(f"{p.relative_to(root)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, long

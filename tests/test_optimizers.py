@@ -194,3 +194,30 @@ def test_smc_tune_optimizers_prints_every_option_with_its_default_and_meaning(ca
             assert (f.description or "").strip(), f"{m.name}.{name} has no description"
             default = "none" if f.default is None else repr(f.default)
             assert f"    {name} = {default}: " in out
+
+
+def test_the_smooth_cost_is_the_objectives_cost_and_refuses_what_it_cannot_smooth(tmp_path):
+    """The gradient method's per-case cost is the objective's (the cost plus its weighted metrics, as
+    objective.case_costs adds them), computed by hand here; a cost it cannot smooth is refused, at the study's
+    load with exit 2 and one message."""
+    import yaml
+
+    from smc_tune.errors import InputError
+    from smc_tune.study.schema import load_study
+    from smc_tune.tuning.gradient import smooth_cost, unsmoothable
+    from smc_tune.tuning.objective import CostSpec
+
+    st = {"ise_x": 1.5, "ise_y": 0.25, "iae": 3.0, "itae": 7.0, "effort": 2.0, "tv_u": 0.5, "tv_w": 4.0,
+          "t_avoid": 9.0}
+    assert smooth_cost(CostSpec(), st) == 1.75
+    spec = CostSpec(cost="iae", weights={"effort": 0.5, "chattering": 0.1, "time_avoiding": 2.0})
+    assert smooth_cost(spec, st) == pytest.approx(3.0 + 0.5 * 2.0 + 0.1 * 4.5 + 2.0 * 9.0, rel=1e-15)
+    assert unsmoothable(CostSpec(cost="ise_track", weights={"tv_w_rate": 1.0})) == ["ise_track", "tv_w_rate"]
+    with pytest.raises(ValueError, match="cannot smooth ise_track"):
+        smooth_cost(CostSpec(cost="ise_track"), st)
+    data = {"name": "g", "scenarios": {"train": ["point_regulation"]}, "objective": {"cost": "ise_track"},
+            "optimizers": [{"method": "casadi", "budget": 2}]}
+    p = tmp_path / "g.yaml"
+    p.write_text(yaml.safe_dump(data))
+    with pytest.raises(InputError, match="the gradient method cannot smooth the objective's ise_track"):
+        load_study(p)

@@ -26,6 +26,7 @@ from ..model.strict import StrictModel, bool_message, bool_where_number
 from ..sim.model import MAX_STEPS, SimConfig, check_timing
 from ..tuning.baseline import paper_gains, paper_start_point
 from ..tuning.objective import CostSpec
+from ..tuning.gradient import SMOOTH_METRICS, unsmoothable
 from ..tuning.optimize import METHODS, check_options
 from ..tuning.space import CATEGORIES, RULE_NAMES, SearchSpace
 
@@ -495,6 +496,10 @@ class StudySpec(_Strict):
             if bad:
                 raise ValueError(f"optimizer {o.label}: unknown variant(s) {', '.join(bad)}; "
                                  f"search.variants has: {', '.join(known) or 'none'}")
+            if o.method == "casadi" and unsmoothable(self.objective):
+                raise ValueError(f"optimizer {o.label}: the gradient method cannot smooth the objective's "
+                                 f"{', '.join(unsmoothable(self.objective))}; it smooths "
+                                 f"{', '.join(SMOOTH_METRICS)}")
             if o.mixed:
                 mine = [v for v in self.search.variants if o.variants is None or v.name in o.variants]
                 if not o.tune_rule or not METHODS[o.method].mixed:

@@ -137,6 +137,42 @@ class After(NamedTuple):
     make: Callable
 
 
+class _Queue:
+    """The tasks of one :func:`parallel` call (keys and tasks in the order they joined) and the work its
+    :class:`After`\\ s make as their needs come in."""
+
+    def __init__(self, tasks: dict, after: dict | None):
+        self.keys, self.items = list(tasks), list(tasks.values())
+        self.results: dict = {}
+        self.waiting = dict(after or {})
+        self.made: dict = {}  # After name -> the keys of the tasks it made
+
+    def order(self, i):
+        """The dispatch order: what cannot be divided first, the longest first."""
+        return self.items[i].filler, -self.items[i].cost
+
+    def done(self, name) -> bool:
+        return all(self.done(k) for k in self.made[name]) if name in self.made else name in self.results
+
+    def ready(self) -> list:
+        """The indices of the tasks the Afters now ready make (an After that makes none is done at once)."""
+        new = []
+        fired = True
+        while fired:
+            fired = False
+            for name, a in list(self.waiting.items()):
+                if all(self.done(n) for n in a.needs):
+                    del self.waiting[name]
+                    ts = a.make(self.results)
+                    self.made[name] = list(ts)
+                    for k, t in ts.items():
+                        self.keys.append(k)
+                        self.items.append(t)
+                        new.append(len(self.items) - 1)
+                    fired = True
+        return sorted(new, key=self.order)
+
+
 def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list | None = None,
              after: dict | None = None) -> dict:
     """Run ``{key: Task}`` on ``n_jobs`` lanes, with a progress bar in rollouts (:class:`_Progress`);
@@ -154,40 +190,10 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
     it ends (``start`` on the :func:`time.time` clock, the same in every local
     process).
     """
-    items, keys = [], []
-    results: dict = {}
-    waiting = dict(after or {})
-    made: dict = {}  # After name -> the keys of the tasks it made
-
-    def done(name) -> bool:
-        return all(done(k) for k in made[name]) if name in made else name in results
-
-    def order(i):  # (the dispatch order: what cannot be divided first, the longest first)
-        return items[i].filler, -items[i].cost
-
-    def ready() -> list:
-        """The indices of the tasks the Afters now ready make (an After that makes none is done at once)."""
-        new = []
-        fired = True
-        while fired:
-            fired = False
-            for name, a in list(waiting.items()):
-                if all(done(n) for n in a.needs):
-                    del waiting[name]
-                    ts = a.make(results)
-                    made[name] = list(ts)
-                    for k, t in ts.items():
-                        keys.append(k)
-                        items.append(t)
-                        new.append(len(items) - 1)
-                    fired = True
-        return sorted(new, key=order)
-
-    for k, t in tasks.items():
-        keys.append(k)
-        items.append(t)
-    first = sorted(range(len(items)), key=order) + ready()
-    n_jobs = study.spec.n_jobs if waiting else min(study.spec.n_jobs, max(1, len(items)))
+    q = _Queue(tasks, after)
+    items = q.items
+    first = sorted(range(len(items)), key=q.order) + q.ready()
+    n_jobs = study.spec.n_jobs if q.waiting else min(study.spec.n_jobs, max(1, len(items)))
     bar = tqdm(total=sum(t.cost for t in items), desc=f"{study.name} {desc}", unit=" rollouts", unit_scale=True,
                disable=quiet, file=sys.stderr, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt}{unit} "
                                                           "[{elapsed}<{remaining}{postfix}]")
@@ -196,25 +202,23 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
     share = (running, n_jobs) if running else None
     sent: dict = {}  # id -> Shared: the study and the case lists are pickled once, not once per task
 
-    def call(i):
-        return _indexed, (i, share, items[i].fn, *items[i].args)
+    def call(i, shared: bool = False):
+        args = _shared_args(items[i].args, sent) if shared else items[i].args
+        return _indexed, (i, share, items[i].fn, *args)
 
     def record(i, r, start, took) -> list:
         """Task ``i``'s result in; the indices of the tasks that it makes ready."""
-        results[keys[i]] = r
+        q.results[q.keys[i]] = r
         if times is not None:
-            times.append((keys[i], items[i].label, start, took))
+            times.append((q.keys[i], items[i].label, start, took))
         progress.finished_task(i)
-        new = ready()
+        new = q.ready()
         progress.added(new)
         return new
 
     try:
         if study.spec.backend == "dask":
-            def on_cluster(i):
-                return _indexed, (i, share, items[i].fn, *_shared_args(items[i].args, sent))
-
-            _on_dask(study, n_jobs, [on_cluster(i) for i in first], lambda *out: [on_cluster(i) for i in record(*out)])
+            _on_dask(study, n_jobs, [call(i, True) for i in first], lambda *out: [call(i, True) for i in record(*out)])
         else:
             queued = list(first)  # run_lanes' call k is task queued[k]
 
@@ -224,14 +228,14 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
                 return [call(i) for i in new]
 
             run_lanes([call(i) for i in first], n_jobs, more, for_workers=lambda a: a[:3] + _shared_args(a[3:], sent),
-                      rank=lambda k: order(queued[k]))
+                      rank=lambda k: q.order(queued[k]))
     finally:
         progress.close()
         if running:
             shutil.rmtree(running, ignore_errors=True)
-    if waiting:
-        raise RuntimeError(f"work never made (what it needs never finished): {sorted(map(str, waiting))}")
-    return {k: results[k] for k in keys}
+    if q.waiting:
+        raise RuntimeError(f"work never made (what it needs never finished): {sorted(map(str, q.waiting))}")
+    return {k: q.results[k] for k in q.keys}
 
 
 def _on_dask(study, n_jobs: int, calls, record) -> None:

@@ -42,7 +42,7 @@ from ..sim.model import (
     plant_step,
 )
 
-__all__ = ["SmoothProblem", "gradient_search"]
+__all__ = ["SmoothProblem", "gradient_search", "SMOOTH_METRICS", "smooth_cost", "unsmoothable"]
 
 
 def _smooth_features(ops, P, st, S, width):
@@ -93,6 +93,49 @@ def _smooth_step(ops, P, st, S, feat):
     st1 = odometry_publish(ops, P, st, S)
     ruled = control_event(ops, P, st1, S, scan=feat)
     return plant_step(ops, P, ruled, S, clearances=[])
+
+
+#: The metrics the smooth problem can express, as functions of a rollout's final state: under the objective's
+#: own names (:data:`~smc_tune.tuning.objective.COSTS`, :data:`~smc_tune.tuning.objective.WEIGHTABLE`).  A cost
+#: or weight not here has no smooth counterpart (``ise_track``'s episode windows, ``max_error``, the derived
+#: rates), and a gradient search of it is refused (:func:`unsmoothable`).
+SMOOTH_METRICS = {
+    "ise": lambda st: st["ise_x"] + st["ise_y"],
+    "iae": lambda st: st["iae"],
+    "itae": lambda st: st["itae"],
+    "effort": lambda st: st["effort"],
+    "chattering": lambda st: st["tv_u"] + st["tv_w"],
+    "time_avoiding": lambda st: st["t_avoid"],
+}
+
+
+def unsmoothable(spec) -> list:
+    """The cost and weights of an objective (a :class:`~smc_tune.tuning.objective.CostSpec`) that the smooth
+    problem cannot express (none: it can search it)."""
+    return [n for n in (spec.cost, *spec.weights) if n not in SMOOTH_METRICS]
+
+
+def smooth_cost(spec, st: dict):
+    """A case's cost in the smooth problem: the objective's cost plus its weighted metrics
+    (:func:`~smc_tune.tuning.objective.case_costs`), from the final state ``st``."""
+    bad = unsmoothable(spec)
+    if bad:
+        raise ValueError(f"the gradient method cannot smooth {', '.join(bad)}; it smooths "
+                         f"{', '.join(SMOOTH_METRICS)}")
+    cost = SMOOTH_METRICS[spec.cost](st)
+    for name, w in spec.weights.items():
+        cost = cost + w * SMOOTH_METRICS[name](st)
+    return cost
+
+
+def _smooth_aggregate(ca, costs: list, spec):
+    """The cases' costs aggregated as the objective does: the mean, or a smooth maximum for the worst case and
+    CVaR."""
+    cvec = ca.vertcat(*costs)
+    if spec.aggregate == "mean" or len(costs) == 1:
+        return ca.sum1(cvec) / len(costs)
+    tau = 0.05
+    return tau * ca.log(ca.sum1(ca.exp((cvec - ca.mmax(cvec)) / tau))) + ca.mmax(cvec)
 
 
 class SmoothProblem:
@@ -159,27 +202,9 @@ class SmoothProblem:
                 col[L.pi["release"]] = rule["r_o"]
             z0 = ca.vertcat(ca.DM(Z0[:, 0 if m == 0 else m]), ca.DM(1.0))
             zN = F(z0, ca.vertcat(*col))
-            stN = {n: zN[i] for i, n in enumerate(L.state)}
-            cost = stN["ise_x"] + stN["ise_y"]
-            for name, w in spec.weights.items():
-                if name == "effort":
-                    cost = cost + w * stN["effort"]
-                elif name == "chattering":
-                    cost = cost + w * (stN["tv_u"] + stN["tv_w"])
-                elif name == "time_avoiding":
-                    cost = cost + w * stN["t_avoid"]
-                elif name == "iae":
-                    cost = cost + w * stN["iae"]
-                elif name == "itae":
-                    cost = cost + w * stN["itae"]
-            costs.append(cost)
+            costs.append(smooth_cost(spec, {n: zN[i] for i, n in enumerate(L.state)}))
             clears.append(zN[L.n_state] if S.n_box + S.n_circle else None)
-        cvec = ca.vertcat(*costs)
-        if spec.aggregate == "mean" or len(costs) == 1:
-            J = ca.sum1(cvec) / len(costs)
-        else:  # worst case and CVaR: a smooth maximum
-            tau = 0.05
-            J = tau * ca.log(ca.sum1(ca.exp((cvec - ca.mmax(cvec)) / tau))) + ca.mmax(cvec)
+        J = _smooth_aggregate(ca, costs, spec)
         g = [4 * ld * li - (1 - space.margin) * lp ** 2]
         self.has_clearance = any(c is not None for c in clears)
         for cl in clears:
