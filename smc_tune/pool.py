@@ -1,9 +1,9 @@
 """Independent calls on ``n_jobs`` lanes: this process and ``n_jobs - 1`` worker processes.
 
 A study's main process has nothing else to do while its tasks run, and it is
-warm: its imports are done (pycma alone takes 2-3 s, with scipy.stats and
-matplotlib) and its compiled kernels are loaded, while a new worker spends its
-first seconds on both.  So it takes tasks itself: ``n_jobs`` 2 starts one
+warm: its imports are done (the search libraries, scipy.stats, matplotlib) and
+its compiled kernels are loaded, while a new worker spends its first seconds on
+both.  So it takes tasks itself: ``n_jobs`` 2 starts one
 worker (loky, the process pool under joblib) and the main process begins the
 first task at once.  Each lane takes the next call in the given order as soon
 as it is free, so a caller that orders its calls longest first gets the

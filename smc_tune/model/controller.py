@@ -71,6 +71,8 @@ BIG_RANGE = 1.0e3
 """Stand-in distance [m] for 'no valid return' (finite, so averages stay finite)."""
 
 GAIN_NAMES = ("lambda_p", "lambda_i", "lambda_d", "k")
+#: How many gains there are: a search's first coordinates, the columns of a gain batch.
+N_GAINS = len(GAIN_NAMES)
 
 
 MAX_GAIN = 1e6  #: larger gains are typing errors, and overflow the law's arithmetic
@@ -129,6 +131,10 @@ class Gains:
     def as_array(self) -> np.ndarray:
         """``[lambda_p, lambda_i, lambda_d, k]``."""
         return np.array([self.lambda_p, self.lambda_i, self.lambda_d, self.k])
+
+    def as_dict(self) -> dict:
+        """``{name: value}`` in :data:`GAIN_NAMES`' order (as a result's rows and the parameter file hold them)."""
+        return {n: getattr(self, n) for n in GAIN_NAMES}
 
     @classmethod
     def from_array(cls, x) -> "Gains":

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..model.controller import N_GAINS
 from ..model.lidar import LidarConfig, raycast, sensor_pose, step_beams
 from ..model.ops import NP
 from ..sim import SimConfig, Simulator
@@ -69,17 +70,17 @@ def simulate_run(gains, scenario, config: SimConfig, *, seed: int = 0, plant=Non
     """One rollout traced at every physics step (the kernel, seed and key of ``smc-tune simulate``)."""
     sim = Simulator([scenario], config, seed=seed, plants=None if plant is None else [plant],
                     keys=None if key is None else [key])
-    res = sim.run(np.asarray(gains, float).reshape(1, 4), traces=True, trace_every_step=True)
+    res = sim.run(np.asarray(gains, float).reshape(1, N_GAINS), traces=True, trace_every_step=True)
     tr = {k: v[0, 0] for k, v in res.traces.items()}
     m = {k: float(v[0, 0]) for k, v in res.metrics.items()}
-    pl = plant or config.plant
-    f = pl.physics_hz(config.controller.control_rate)
+    on = config if plant is None else config.with_plant(plant)
+    f = on.physics_rate
     end = m["collision_time"] if m["collided"] > 0.5 else scenario.duration
     n = min(len(tr["t"]), int(round(end * f)) + 1)
     return RecordedRun(t=tr["t"][:n], x=tr["x"][:n], y=tr["y"][:n], psi=tr["psi"][:n], xo=tr["xo"][:n],
                        yo=tr["yo"][:n], psio=tr["psio"][:n], u=tr["u"][:n], w=tr["w"][:n],
                        u_cmd=tr["u_cmd"][:n], w_cmd=tr["w_cmd"][:n], tau=tr["tau"][:n], metrics=m,
-                       n_ctrl=int(round(f / config.controller.control_rate)), physics_rate=f)
+                       n_ctrl=on.steps_per_control, physics_rate=f)
 
 
 def _scans(run: RecordedRun, scenario, config: SimConfig, plant, rng):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import replaced_whole
-from ..model.controller import GAIN_NAMES
+from ..model.controller import GAIN_NAMES, N_GAINS
 from ..model.family import FamilySpec, draw_member
 from ..model.plant import PlantConfig
 from ..model.scenario import load_scenario
@@ -255,7 +255,7 @@ def _fig_front(path, result: StudyResult, exported: str | None):
 
 def _best_path(o):
     """Gains of the best-so-far candidates of an optimizer, from its history."""
-    pts = [x[:4] for _, b, x in o.history if x is not None]
+    pts = [x[:N_GAINS] for _, b, x in o.history if x is not None]
     return np.array(pts) if pts else None
 
 

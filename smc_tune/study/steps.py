@@ -606,8 +606,8 @@ class _Candidate:
     """One of a run's last improvements, scored on the gate's set (and train)."""
 
     name: str
-    search: dict  # the run's result (T.run_optimizer)
-    point: dict  # n_eval, fun, gains, rule
+    search: T.SearchOutcome
+    point: T.SearchPoint
     by_set: dict  # set name -> part scores
     gate: Gate
 
@@ -615,17 +615,17 @@ class _Candidate:
         return self.by_set.get(set_name) or {}
 
 
-def _run_record(r: dict, mine: list, gate_set: str) -> RunRecord:
+def _run_record(r: T.SearchOutcome, mine: list, gate_set: str) -> RunRecord:
     """One run: its candidate that passes with the lowest objective on the gate's set, and every candidate."""
     pick = select_runs(mine, gate_set)
     brief = {lb: {k: getattr(p, k) for k in ("objective", "collisions", "clearance_p5", "feasible")}
              for lb, p in pick.scores(gate_set).items()}
     return RunRecord(
-        name=r["name"], seed=r["seed"], variant=r["variant"], fun=pick.point["fun"],
-        feasible=bool(r["candidates"]) or r["feasible"], n_evaluations=r["n_evaluations"], wall_time=r["wall_time"],
-        stop_reason=r["stop_reason"], rule=pick.point["rule"], gains=pick.point["gains"], final_fun=r["fun"],
-        final_feasible=r["feasible"], candidate=pick.name, n_eval=pick.point["n_eval"], gate=pick.gate,
-        candidates=[{"n_eval": c.point["n_eval"], "fun": c.point["fun"], "gate": c.gate,
+        name=r.name, seed=r.seed, variant=r.variant, fun=pick.point.fun,
+        feasible=bool(r.candidates) or r.feasible, n_evaluations=r.n_evaluations, wall_time=r.wall_time,
+        stop_reason=r.stop_reason, rule=pick.point.rule, gains=pick.point.gains.as_dict(), final_fun=r.fun,
+        final_feasible=r.feasible, candidate=pick.name, n_eval=pick.point.n_eval, gate=pick.gate,
+        candidates=[{"n_eval": c.point.n_eval, "fun": c.point.fun, "gate": c.gate,
                      gate_set: {lb: p.collisions for lb, p in c.scores(gate_set).items()}} for c in mine],
         **{gate_set: brief})
 
@@ -637,14 +637,14 @@ def _optimizer_row(o, runs: list, cands: dict, gate_set: str) -> OptimizerRow:
     r = c.search
     g = c.gate
     return OptimizerRow(
-        **make_row(o.label, "optimizer", c.point["gains"], c.point["rule"]).model_dump(
+        **make_row(o.label, "optimizer", c.point.gains.as_dict(), c.point.rule).model_dump(
             include={"name", "kind", "gains", "rule", "root_margin"}),
         **c.by_set, gate=g,
-        method=r["method"], seed=r["seed"], n_evaluations=sum(x.n_evaluations for x in runs),
-        wall_time=sum(x.wall_time for x in runs), stop_reason=r["stop_reason"], history=r["history"],
-        message=r["message"], replayed=r["replayed"], tune_rule=r["tune_rule"], label=r["label"],
-        variant=r["variant"], run_name=r["name"], final_fun=r["fun"], final_feasible=r["feasible"],
-        n_eval=c.point["n_eval"], fun=c.point["fun"], feasible=chosen.feasible, candidate=chosen.candidate,
+        method=r.method, seed=r.seed, n_evaluations=sum(x.n_evaluations for x in runs),
+        wall_time=sum(x.wall_time for x in runs), stop_reason=r.stop_reason, history=r.history,
+        message=r.message, replayed=r.replayed, tune_rule=r.tune_rule, label=r.label,
+        variant=r.variant, run_name=r.name, final_fun=r.fun, final_feasible=r.feasible,
+        n_eval=c.point.n_eval, fun=c.point.fun, feasible=chosen.feasible, candidate=chosen.candidate,
         candidates=chosen.candidates, run=chosen.name, spread=seed_spread(runs), runs=runs,
         verdict=f"passes {gate_set}" if g.passed else f"fails {gate_set}: {g.reason}")
 
@@ -656,15 +656,15 @@ def rows_of(run: Run, results: list) -> tuple[list, dict]:
     on = run.gate_set
     cands, by_run = {}, {}
     for r in results:
-        for c in T.candidates_of(r):
-            name = T.candidate_name(r, c)
-            by_set = {s: scores_of(got[name]) for s, got in r["scores"].items()}
+        for c in r.checked:
+            name = r.candidate_name(c)
+            by_set = {s: scores_of(got[name]) for s, got in r.scores.items()}
             cands[name] = _Candidate(name, r, c, by_set, gate(by_set.get(on), on))
-            by_run.setdefault(r["name"], []).append(cands[name])
-    runs = {r["name"]: _run_record(r, by_run[r["name"]], on) for r in results}
+            by_run.setdefault(r.name, []).append(cands[name])
+    runs = {r.name: _run_record(r, by_run[r.name], on) for r in results}
     optimizers = []
     for o in run.study.spec.optimizers:
-        mine = [runs[r["name"]] for r in results if r["label"] == o.label]
+        mine = [runs[r.name] for r in results if r.label == o.label]
         if mine:  # (a polish whose source chose nothing has no run)
             optimizers.append(_optimizer_row(o, mine, cands, on))
     return optimizers, cands
@@ -680,7 +680,7 @@ def gate_and_choose(run: Run, results: list) -> Choice:
     points = [front_point(0, baseline.name, baseline.gains, baseline.rule, baseline.scores(on),
                           bool(baseline.gate and baseline.gate.passed))]
     for c in cands.values():  # (every validated candidate, in the order found, each numbered)
-        points.append(front_point(len(points), c.name, c.point["gains"], c.point["rule"], c.scores(on),
+        points.append(front_point(len(points), c.name, c.point.gains.as_dict(), c.point.rule, c.scores(on),
                                   c.gate.passed))
     combos = []
     if best is not None and best.rule:

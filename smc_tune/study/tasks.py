@@ -18,13 +18,14 @@ import threading
 import time
 import uuid
 from collections import OrderedDict
+from dataclasses import dataclass, field, replace
 from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from tqdm import tqdm
 
-from ..model.controller import GAIN_NAMES, rule_values
+from ..model.controller import GAIN_NAMES, N_GAINS, Gains, rule_values
 from ..pool import run_lanes
 from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
@@ -34,8 +35,8 @@ from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "After", "parallel", "Shared", "core_share", "run_optimizer",
-           "search_and_check", "candidates_of", "candidate_name", "score_rows", "intervals", "sweep_chunk",
+__all__ = ["Task", "After", "parallel", "Shared", "core_share", "SearchPoint", "SearchOutcome", "run_optimizer",
+           "search_and_check", "score_rows", "intervals", "sweep_chunk",
            "traces_task", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
@@ -380,7 +381,63 @@ def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
     return label + (f"[{variant}]" if variant else "") + (f"#{seed}" if n_seeds > 1 else "")
 
 
-def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, x0=None) -> dict:
+@dataclass(frozen=True)
+class SearchPoint:
+    """A point a search found: the evaluation that found it, its training J, its gains and its rule (a
+    candidate for validation, or where the search ended)."""
+
+    n_eval: int
+    fun: float | None
+    gains: Gains
+    rule: dict
+
+    def row(self, name: str) -> tuple:
+        """``(name, gains, rule)``, as the scoring tasks take a row."""
+        return name, self.gains.as_array(), self.rule
+
+
+@dataclass(frozen=True)
+class SearchOutcome:
+    """One search run: an optimizer under one rule variant and one seed (:func:`run_optimizer`), its last
+    improvements for validation to choose among, and (:func:`search_and_check`) their scores."""
+
+    name: str
+    """the run's name (:func:`run_name`), and its journal's"""
+    label: str
+    variant: str
+    tune_rule: bool
+    method: str
+    seed: int
+    fun: float | None
+    """the training J where the search ended"""
+    feasible: bool
+    n_evaluations: int
+    wall_time: float
+    stop_reason: str
+    message: str
+    history: list
+    """``(evaluation, best feasible J, its coordinates)`` at each improvement"""
+    replayed: int
+    """evaluations replayed from the journal (a resume)"""
+    end: SearchPoint
+    """where the search ended"""
+    candidates: tuple
+    """its last improvements (:class:`SearchPoint`), the latest first"""
+    scores: dict = field(default_factory=dict)
+    """set name -> candidate name -> part -> result (:func:`score_rows`)"""
+
+    @property
+    def checked(self) -> tuple:
+        """The points validation chooses among: the last improvements, or the end when it kept none."""
+        return self.candidates or (self.end,)
+
+    def candidate_name(self, c: SearchPoint) -> str:
+        """``cma-es#1@420``: a candidate, by the evaluation that found it."""
+        return f"{self.name}@{c.n_eval}"
+
+
+def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool,
+                  x0=None) -> SearchOutcome:
     """One search: an optimizer under one rule variant and one seed, on the training cases, from the gains
     ``x0`` (default: the study's start)."""
     space = study.space(opt.tune_rule, fixed, mixed=opt.mixed, variants=opt.variants)
@@ -392,7 +449,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
         # A mixed search starts between the choices of each categorical setting (the coordinate's middle).
         current = {**rule_values(cs), **{n: (len(ch) - 1) / 2.0 for n, ch in space.choices.items()}}
         y0 = np.concatenate([y0, [space._to_y1(n, current[n]) for n in space.rule_names]])
-        y0[4:] = np.clip(y0[4:], 0.0, 1.0)
+        y0[N_GAINS:] = np.clip(y0[N_GAINS:], 0.0, 1.0)
     name = run_name(opt.label, variant, seed, opt.seeds)
     path = out / "journal" / f"{name}.jsonl"
     cache = read_journal(path) if resume else {}
@@ -405,37 +462,28 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
         journal.close()
     if resume:
         order_journal(path)  # (evaluations made again take their original places)
-    d = res.to_dict()
-    searched = space.rule_of(d["x"])
-    d.update(replayed=len(cache), name=name, label=opt.label, variant=variant, tune_rule=opt.tune_rule,
-             rule={**fixed, **searched}, gains={n: d["x"][n] for n in GAIN_NAMES})
+    history = [list(h) for h in res.history]
     # The last improvements of the search, for validation to choose among (a later one may fit the
     # training cases more closely than it holds on others).
-    cands = []
-    for n_eval, fun, x in reversed(d["history"]):
-        if x is None or fun is None or any(c["n_eval"] == n_eval or c["x"] == x for c in cands):
+    cands, seen = [], []
+    for n_eval, fun, x in reversed(history):
+        if x is None or fun is None or any(c.n_eval == n_eval for c in cands) or x in seen:
             continue
         xd = dict(zip(space.names, x))
-        cands.append({"n_eval": n_eval, "fun": fun, "x": x, "gains": {g: xd[g] for g in GAIN_NAMES},
-                      "rule": {**fixed, **space.rule_of(xd)}})
+        cands.append(SearchPoint(n_eval, fun, Gains(*(xd[g] for g in GAIN_NAMES)), {**fixed, **space.rule_of(xd)}))
+        seen.append(x)
         if len(cands) >= study.spec.analysis.candidates:
             break
-    d["candidates"] = cands
-    return d
-
-
-def candidates_of(r: dict) -> list:
-    """A run's candidates for validation: its last improvements, or its final point when it kept none."""
-    return r["candidates"] or [{"n_eval": r["n_evaluations"], "fun": r["fun"], "gains": r["gains"], "rule": r["rule"]}]
-
-
-def candidate_name(r: dict, c: dict) -> str:
-    """``cma-es#1@420``: a run's candidate, by the evaluation that found it."""
-    return f"{r['name']}@{c['n_eval']}"
+    end = SearchPoint(res.n_evaluations, res.fun, Gains(*(res.x[g] for g in GAIN_NAMES)),
+                      {**fixed, **space.rule_of(res.x)})
+    return SearchOutcome(name=name, label=opt.label, variant=variant, tune_rule=opt.tune_rule, method=res.method,
+                         seed=res.seed, fun=res.fun, feasible=res.feasible, n_evaluations=res.n_evaluations,
+                         wall_time=res.wall_time, stop_reason=res.stop_reason, message=res.message,
+                         history=history, replayed=len(cache), end=end, candidates=tuple(cands))
 
 
 def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, checks,
-                     x0=None) -> dict:
+                     x0=None) -> SearchOutcome:
     """One search (:func:`run_optimizer`), then its candidates scored on ``checks`` (``[(set name,
     parts), ...]``, the validation and training sets) in the same task, in ``scores``.
 
@@ -444,9 +492,8 @@ def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, ou
     validation, where one worker would wait for the other's last search.
     """
     r = run_optimizer(study, opt, variant, fixed, seed, cases, out, resume, x0)
-    rows = [(candidate_name(r, c), [c["gains"][g] for g in GAIN_NAMES], c["rule"]) for c in candidates_of(r)]
-    r["scores"] = {set_name: score_rows(study, rows, parts) for set_name, parts in checks}
-    return r
+    rows = [c.row(r.candidate_name(c)) for c in r.checked]
+    return replace(r, scores={set_name: score_rows(study, rows, parts) for set_name, parts in checks})
 
 
 def _part_result(v, b: int, names) -> dict:

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from .. import errors
-from ..model.controller import GAIN_NAMES
+from ..model.controller import GAIN_NAMES, N_GAINS
 from ..model.ops import casadi_ops
 from ..model.robot import arc_series_terms, integrate_arc, max_turn
 
@@ -162,13 +162,13 @@ def sensitivity(objective, x_best, *, radius: float = 0.2, n_samples: int = 48, 
     from scipy.stats import qmc
 
     x_best = np.asarray(x_best, dtype=float)
-    y0 = np.log(x_best[:4])
+    y0 = np.log(x_best[:N_GAINS])
     ev0 = objective.evaluate_x([x_best])
     J0 = float(ev0.value[0])
     # Gains at a constraint's edge (a clearance just at its minimum) leave few feasible
     # samples: halve the sampling box until at least half of them are feasible.
     for _ in range(4):
-        U = qmc.scale(qmc.LatinHypercube(d=4, seed=seed).random(n_samples), -radius, radius)
+        U = qmc.scale(qmc.LatinHypercube(d=N_GAINS, seed=seed).random(n_samples), -radius, radius)
         X = np.tile(x_best, (n_samples, 1))
         X[:, :4] = np.exp(y0 + U)
         ev = objective.evaluate_x(X)

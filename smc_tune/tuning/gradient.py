@@ -25,7 +25,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import BudgetExhausted
-from ..model.controller import BIG_RANGE, surface_ratios
+from ..model.controller import BIG_RANGE, N_GAINS, surface_ratios
 from ..model.geometry import footprint_clearance, rect_sdf
 from ..model.lidar import sensor_pose
 from ..model.ops import casadi_ops
@@ -162,11 +162,11 @@ class SmoothProblem:
         ops = casadi_ops(smooth=smooth)
         y = ca.MX.sym("y", space.dim)
         # Physical values of the search coordinates.
-        lp, li, ld, k = (ca.exp(y[j]) for j in range(4))
+        lp, li, ld, k = (ca.exp(y[j]) for j in range(N_GAINS))
         rule = {n: space.bounds[n][0] + (space.bounds[n][1] - space.bounds[n][0]) * y[j]
-                for j, n in enumerate(space.rule_names, start=4)}
+                for j, n in enumerate(space.rule_names, start=N_GAINS)}
         # Per-scenario parameter columns, with the searched entries replaced symbolically.
-        base = L.param_matrix(np.ones((1, 4)), cfg, scenarios, plants=plants, keys=keys,
+        base = L.param_matrix(np.ones((1, N_GAINS)), cfg, scenarios, plants=plants, keys=keys,
                               seed=sim.seed)  # (n_params, M)
         Z0 = L.initial_state(scenarios, 1, cfg, plants)
         phi_eff = smooth if S0.sig == "sign" else None

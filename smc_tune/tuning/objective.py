@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.controller import N_GAINS
 from ..sim import SimConfig, Simulator, StopRule
 from .space import SearchSpace
 
@@ -592,7 +593,7 @@ class Objective:
         x = np.atleast_2d(np.asarray(x, dtype=float))
         if self.threads is not None:
             self.sim.set_threads(self.threads())
-        overrides = {n: self.space.sim_values(n, x[:, j]) for j, n in enumerate(self.space.rule_names, start=4)} or None
+        overrides = {n: self.space.sim_values(n, x[:, j]) for j, n in enumerate(self.space.rule_names, start=N_GAINS)} or None
         res = self.sim.run(x[:, :4], overrides=overrides, stop=self.stop_rule() if self.stop_early else None)
         v = judge(res.metrics, self.spec, self.sim.scenarios, self.reference())
         self.n_evaluations += x.shape[0]

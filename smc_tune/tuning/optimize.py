@@ -23,7 +23,7 @@ from pydantic import Field, ValidationError
 from .. import errors
 from ..errors import BudgetExhausted, Stagnated
 from ..model.strict import StrictModel
-from ..model.controller import GAIN_NAMES
+from ..model.controller import GAIN_NAMES, N_GAINS
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
 
@@ -64,14 +64,6 @@ class OptimizeResult:
     def gains(self) -> list:
         """The result's gains ``[lambda_p, lambda_i, lambda_d, k]``."""
         return [self.x[n] for n in GAIN_NAMES]
-
-    def to_dict(self) -> dict:
-        """The result as plain values (JSON-ready), as the study's tasks return it."""
-        return {"method": self.method, "seed": self.seed, "x": self.x, "y": list(map(float, self.y)),
-                "fun": self.fun, "feasible": self.feasible, "reason": self.reason,
-                "n_evaluations": self.n_evaluations, "wall_time": self.wall_time,
-                "stop_reason": self.stop_reason, "root_margin": self.root_margin,
-                "history": [list(h) for h in self.history], "message": self.message}
 
 
 class Tracker:
@@ -222,7 +214,7 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
     lower, upper = space.trust_region(y0, trust, gains_only=True)
     opts = {"seed": int(seed) + 1, "bounds": [list(lower), list(upper)],
             "maxfevals": tracker.budget, "verbose": -9, "tolfun": tolfun, "tolx": 1e-8,
-            "CMA_stds": [1.0] * 4 + [float(rule_scale)] * (space.dim - 4)}
+            "CMA_stds": [1.0] * N_GAINS + [float(rule_scale)] * (space.dim - N_GAINS)}
     if popsize:
         opts["popsize"] = int(popsize)
     if space.categorical_indices:
@@ -391,13 +383,13 @@ def presample_start(tracker: Tracker, y0, n: int, seed: int) -> np.ndarray:
     coordinates (the gains at ``y0``'s) scored in one batch through ``tracker`` (journaled, counted in the
     budget); the one the optimizers would rank first (the lowest penalized value)."""
     space = tracker.objective.space
-    k = space.dim - 4
+    k = space.dim - N_GAINS
     y0 = np.asarray(y0, dtype=float)
     if n <= 0 or k == 0:
         return y0
     from scipy.stats import qmc  # (about 0.4 s to import: only a search that presamples pays it)
 
-    lo, hi = space.lower[4:], space.upper[4:]
+    lo, hi = space.lower[N_GAINS:], space.upper[N_GAINS:]
     Y = np.tile(y0, (n + 1, 1))
     Y[1:, 4:] = lo + qmc.LatinHypercube(d=k, seed=seed).random(n) * (hi - lo)
     return Y[int(np.argmin(tracker.evaluate(Y)))]

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.controller import GAIN_NAMES, Gains
+from ..model.controller import GAIN_NAMES, N_GAINS, Gains
 
 __all__ = ["SearchSpace", "Candidate", "CATEGORIES"]
 
@@ -129,7 +129,7 @@ class SearchSpace:
         y = np.asarray(y, dtype=float)
         x = np.empty_like(y)
         x[..., :4] = np.exp(y[..., :4])
-        for j, n in enumerate(self.rule_names, start=4):
+        for j, n in enumerate(self.rule_names, start=N_GAINS):
             lo, hi = self.bounds[n]
             if n in self.categorical:
                 x[..., j] = np.clip(np.floor(y[..., j] + 0.5), lo, hi)  # the index of a choice
@@ -158,7 +158,7 @@ class SearchSpace:
     def candidate(self, y) -> Candidate:
         """The candidate at search coordinates ``y``: its gains and rule settings."""
         x = self.to_x(y)
-        return Candidate(Gains(*x[:4]), self.rule_of(dict(zip(self.rule_names, x[4:]))))
+        return Candidate(Gains(*x[:N_GAINS]), self.rule_of(dict(zip(self.rule_names, x[N_GAINS:]))))
 
     # -- constraints -----------------------------------------------------------
     def root_constraint(self, y) -> np.ndarray:
