@@ -337,41 +337,6 @@ def test_shared_arguments_are_pickled_once_and_read_once_per_worker():
     assert len(T._KEPT) == T._KEEP
 
 
-def test_a_task_takes_the_cores_no_other_task_is_using(tmp_path, monkeypatch):
-    """core_share: n_jobs // (tasks running now), at least 1, and 1 outside a study; a scoring task asks it
-    for its simulator's kernel threads (both cores when it is the last one running)."""
-    import smc_tune.sim as sim_mod
-    from smc_tune.study import tasks as T
-
-    assert T.core_share() == 1  # not in a study's task
-    folder = tmp_path / "running"
-    folder.mkdir()
-    monkeypatch.setattr(T, "_RUNNING", (str(folder), 2))
-    seen = []
-    real = sim_mod.Simulator
-
-    class Probe(real):
-        def __init__(self, *a, n_threads=2, **k):
-            seen.append(n_threads)
-            super().__init__(*a, n_threads=n_threads, **k)
-
-    monkeypatch.setattr(T, "Simulator", Probe)  # (the name the tasks module calls)
-    study = load_study(Path(__file__).parent.parent / "studies" / "paper_circle.yaml")
-    part = [("train", [c for _, cs in study.sets["train"] for c in cs])]  # 13 rollouts: the threads split them
-    row = [("paper", [1.0, 0.5, 1e-6, 0.01], {})]
-    for busy, threads in ((1, 2), (2, 1), (3, 1)):
-        for f in folder.iterdir():
-            f.unlink()
-        for i in range(busy):
-            (folder / f"task-{i}").touch()
-        assert T.core_share() == threads
-        got = T.score_rows(study, row, part)
-        assert seen[-1] == threads
-        if busy == 1:
-            first = got
-        assert json.dumps(got, sort_keys=True) == json.dumps(first, sort_keys=True)  # the wall time only
-
-
 def test_a_search_starts_where_the_law_was_tuned_on_the_free_paths_and_tracking_is_judged_there(tmp_path):
     """start: free_paths tunes the gains on the training set's obstacle-free cases first (a phase of its own, the
     side tasks beside it); every search starts at those gains; the tracking ratio to the paper's gains is in the

@@ -245,12 +245,6 @@ class Simulator:
             self._engine = CasadiEngine(self.layout, n_threads=self.n_threads)
         return self._engine
 
-    def set_threads(self, n: int) -> None:
-        """Threads of the compiled engine from the next call on (the numbers do not depend on them)."""
-        self.n_threads = max(1, int(n))
-        if self._engine is not None:
-            self._engine.n_threads = self.n_threads
-
     def run(self, gains, *, overrides: dict | None = None, traces: bool = False,
             progress=None, stop_after_contacts: int | None = None, stop: StopRule | None = None,
             trace_every_step: bool = False) -> BatchResult:

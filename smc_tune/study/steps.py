@@ -371,14 +371,19 @@ class ChoiceStep(Step):
         return gate_and_choose(run, runs)
 
 
+class _AfterChoice(Step):
+    """A step of the held-out phase that needs the choice alone."""
+
+    needs = ("choice",)
+    phase = HELD_OUT
+
+
 @dataclass(frozen=True, eq=False)
-class HeldOut(Step):
+class HeldOut(_AfterChoice):
     """The combinations on every set (the test's with intervals), and the optimizers' validation intervals."""
 
     run: Run
     name = "held-out"
-    needs = ("choice",)
-    phase = HELD_OUT
 
     def tasks(self, values):
         run, chosen = self.run, values["choice"]
@@ -535,14 +540,12 @@ def trace_groups(run: Run) -> dict:
 
 
 @dataclass(frozen=True, eq=False)
-class Traces(Step):
+class Traces(_AfterChoice):
     """Per-control-step traces of the baseline and the best on the traced cases; ``[((set, part, case),
     result), ...]``."""
 
     run: Run
     name = "traces"
-    needs = ("choice",)
-    phase = HELD_OUT
 
     def _runs(self, best) -> list:
         return [spec_of(self.run.base["baseline"])] + ([spec_of(best)] if best is not None else [])
@@ -558,13 +561,11 @@ class Traces(Step):
 
 
 @dataclass(frozen=True, eq=False)
-class Sensitivity(Step):
+class Sensitivity(_AfterChoice):
     """The sensitivity of the training objective around the best row (None without a best)."""
 
     run: Run
     name = "sensitivity"
-    needs = ("choice",)
-    phase = HELD_OUT
 
     def tasks(self, values):
         best = values["choice"].best

@@ -6,14 +6,10 @@ given its seed, so ``n_jobs`` changes the wall time only.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
 import pickle
-import shutil
 import sys
-import tempfile
 import threading
 import time
 import uuid
@@ -35,7 +31,7 @@ from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "After", "parallel", "Shared", "core_share", "SearchPoint", "SearchOutcome", "run_optimizer",
+__all__ = ["Task", "After", "parallel", "Shared", "SearchPoint", "SearchOutcome", "run_optimizer",
            "search_and_check", "score_rows", "intervals", "sweep_chunk",
            "traces_task", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
@@ -199,13 +195,11 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
                disable=quiet, file=sys.stderr, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt}{unit} "
                                                           "[{elapsed}<{remaining}{postfix}]")
     progress = _Progress(bar, items)
-    running = tempfile.mkdtemp(prefix="smc_tune-tasks-") if study.spec.backend == "loky" else None
-    share = (running, n_jobs) if running else None
     sent: dict = {}  # id -> Shared: the study and the case lists are pickled once, not once per task
 
     def call(i, shared: bool = False):
         args = _shared_args(items[i].args, sent) if shared else items[i].args
-        return _indexed, (i, share, items[i].fn, *args)
+        return _indexed, (i, items[i].fn, *args)
 
     def record(i, r, start, took) -> list:
         """Task ``i``'s result in; the indices of the tasks that it makes ready."""
@@ -228,12 +222,10 @@ def parallel(study, tasks: dict, quiet: bool, desc: str = "search", times: list 
                 queued.extend(new)
                 return [call(i) for i in new]
 
-            run_lanes([call(i) for i in first], n_jobs, more, for_workers=lambda a: a[:3] + _shared_args(a[3:], sent),
+            run_lanes([call(i) for i in first], n_jobs, more, for_workers=lambda a: a[:2] + _shared_args(a[2:], sent),
                       rank=lambda k: q.order(queued[k]))
     finally:
         progress.close()
-        if running:
-            shutil.rmtree(running, ignore_errors=True)
     if q.waiting:
         raise RuntimeError(f"work never made (what it needs never finished): {sorted(map(str, q.waiting))}")
     return {k: q.results[k] for k in q.keys}
@@ -319,23 +311,10 @@ def _shared_args(args, sent: dict) -> tuple:
     return tuple(out)
 
 
-def _indexed(i, share, fn, *args):
-    """Task ``i``: ``(i, result, start, seconds)``, holding a file in the folder of running tasks while it runs."""
-    global _RUNNING
-    mark = None
-    if share is not None:
-        _RUNNING = share
-        mark = os.path.join(share[0], f"{os.getpid()}-{i}")
-        with contextlib.suppress(OSError):
-            open(mark, "w").close()
+def _indexed(i, fn, *args):
+    """Task ``i``: ``(i, result, start, seconds)``."""
     start, t0 = time.time(), time.perf_counter()
-    try:
-        r = fn(*args)
-    finally:
-        if mark is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(mark)
-        _RUNNING = None
+    r = fn(*args)
     return i, r, start, time.perf_counter() - t0
 
 
@@ -345,35 +324,6 @@ def _objective(study, space, cases, rule=None, spec: CostSpec | None = None, sto
                                 n_threads=n_threads, seed=study.spec.seed, stop_early=stop_early,
                                 reference=study.baseline_gains().as_array())
 
-
-
-
-#: (folder of running tasks, n_jobs) in a worker of :func:`parallel` (local backend), else None.
-_RUNNING = None
-
-
-def core_share() -> int:
-    """Kernel threads for this task's next batch: the ``n_jobs`` cores shared by the tasks running now.
-
-    Every task of :func:`parallel` holds a file in a folder while it runs, so
-    while two tasks run on two cores each gets one thread (more would only
-    contend), and the last one left gets both.  The numbers are the same for
-    any thread count.
-    """
-    if _RUNNING is None:
-        return 1
-    folder, n_jobs = _RUNNING
-    try:
-        busy = len(os.listdir(folder))
-    except OSError:
-        busy = 1
-    return max(1, n_jobs // max(1, busy))
-
-
-def _threads(study):
-    """Kernel threads of a task (a search, a tuning, the sensitivity samples, a scoring): :func:`core_share`,
-    asked before each batch.  (On Dask, one thread: a cluster's workers are its cores.)"""
-    return core_share if study.spec.backend == "loky" else 1
 
 
 def run_name(label: str, variant: str, seed: int, n_seeds: int) -> str:
@@ -441,8 +391,7 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
     """One search: an optimizer under one rule variant and one seed, on the training cases, from the gains
     ``x0`` (default: the study's start)."""
     space = study.space(opt.tune_rule, fixed, mixed=opt.mixed, variants=opt.variants)
-    obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True,
-                     n_threads=_threads(study))
+    obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True)
     y0 = np.log(study.start_gains() if x0 is None else np.asarray(x0, dtype=float))
     if opt.tune_rule:
         cs = study.spec.sim_config(rule=fixed).controller
@@ -528,9 +477,7 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
     out = {}
     for key, members in groups.items():
         rule = json.loads(key)
-        threads = _threads(study)  # (both cores when the task runs alone, as the last of a phase may)
-        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule),
-                        n_threads=threads() if callable(threads) else threads,
+        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule), n_threads=1,
                         seed=study.spec.seed, plants=[c.plant for c in cases], keys=[c.key for c in cases])
         res = sim.run(np.array([g for _, g in members]))
         for label, lo, hi in bounds:
@@ -551,9 +498,8 @@ def intervals(study, pairs) -> list:
     return [bootstrap_differences(a, b, n_boot, seed) for a, b in pairs]
 
 
-#: Sweep points per batch of a sweep chunk (about 0.3 s on one core): the chunk asks for the free cores
-#: (:func:`core_share`) before each, so that a chunk left running alone, as the last of a study is, takes
-#: both.  Smaller batches cost more per point (128: 7 %, 64: 10 %, against one batch of 1,500; 256: none).
+#: Sweep points per batch of a sweep chunk: a chunk's memory stays bounded (a batch holds every rollout's
+#: state), and smaller batches cost more per point (128: 7 %, 64: 10 %, against one batch of 1,500; 256: none).
 SWEEP_PIECE = 256
 
 
@@ -561,7 +507,7 @@ def sweep_chunk(study, X, cases, rule) -> dict:
     """Objective and feasibility of the sweep points ``X`` (rows of :meth:`Study.sweep_points`) on the training
     cases under a fixed rule; the points too."""
     X = np.asarray(X, dtype=float)
-    obj = _objective(study, study.space(False), cases, rule, n_threads=_threads(study))
+    obj = _objective(study, study.space(False), cases, rule)
     value, feasible = [], []
     for piece in np.array_split(X, max(1, -(-len(X) // SWEEP_PIECE))):
         ev = obj.evaluate_x(piece)
@@ -615,7 +561,7 @@ def tune_on_case(study, case, budget: int, seed: int) -> dict:
 def tune_on_cases(study, cases, budget: int, seed: int) -> dict:
     """The law's own best on obstacle-free cases (CMA-ES over the gains, the study's objective and
     constraints): the headroom of the bound, and the ``free_paths`` start of the searches."""
-    obj = _objective(study, study.space(False), cases, n_threads=_threads(study))
+    obj = _objective(study, study.space(False), cases)
     res = minimize(obj, np.log(study.start_gains()), "cma-es", budget=budget, seed=seed,
                    options={"popsize": 12, "sigma0": 0.5, "restarts": 2, "stagnation": 1e-3})
     return {"gains": [res.x[n] for n in GAIN_NAMES], "fun": res.fun, "stop_reason": res.stop_reason}
@@ -626,7 +572,7 @@ def sensitivity_task(study, best, cases) -> dict:
     rule settings it searched (:func:`smc_tune.tuning.analysis.sensitivity`)."""
     fixed = {k: v for k, v in best.rule.items() if k not in study.spec.search.rule or not best.tune_rule}
     space = study.space(best.tune_rule, fixed)
-    obj = _objective(study, space, cases, fixed, n_threads=_threads(study))
+    obj = _objective(study, space, cases, fixed)
     x = np.array([best.gains[n] for n in GAIN_NAMES] + [best.rule[n] for n in space.rule_names])
     sens = sensitivity(obj, x, loss=study.spec.analysis.sensitivity_loss, seed=study.spec.seed)
     sens["around"] = best.name

@@ -515,10 +515,8 @@ class Objective:
     scenarios : list of scenario names/paths/objects
     config : SimConfig
     spec : CostSpec
-    n_threads : int or callable
-        Threads of the compiled engine, or a function returning them, asked
-        before every batch (a study gives a task the cores no other task is
-        using: see :func:`smc_tune.study.tasks.core_share`).
+    n_threads : int
+        Threads of the compiled engine.
     plants, keys : lists, optional
         Per case: its plant and the key of its random draws (see :class:`~smc_tune.sim.Simulator`).
     stop_early : bool
@@ -542,8 +540,6 @@ class Objective:
         self._reference = None
         self.spec = spec or CostSpec()
         self.stop_early = stop_early
-        self.threads = n_threads if callable(n_threads) else None
-        n_threads = n_threads() if callable(n_threads) else n_threads
         self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine, plants=plants,
                              keys=keys, waiting="wait" in space.categorical)
         self.n_evaluations = 0
@@ -591,10 +587,8 @@ class Objective:
     def evaluate_x(self, x) -> Evaluation:
         """Score physical vectors ``x`` (n, dim) as they are (no repair)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        if self.threads is not None:
-            self.sim.set_threads(self.threads())
         overrides = {n: self.space.sim_values(n, x[:, j]) for j, n in enumerate(self.space.rule_names, start=N_GAINS)} or None
-        res = self.sim.run(x[:, :4], overrides=overrides, stop=self.stop_rule() if self.stop_early else None)
+        res = self.sim.run(x[:, :N_GAINS], overrides=overrides, stop=self.stop_rule() if self.stop_early else None)
         v = judge(res.metrics, self.spec, self.sim.scenarios, self.reference())
         self.n_evaluations += x.shape[0]
         y = np.array([self.space.to_y(row) for row in x])
