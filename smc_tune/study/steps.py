@@ -23,7 +23,7 @@ study's result.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -216,8 +216,6 @@ class BaselineScores(Step):
 
 
 def _on_plant(case, plant):
-    from dataclasses import replace
-
     return replace(case, plant=replace(plant))
 
 
