@@ -39,7 +39,8 @@ from .model.ops import SCALAR
 from .model.plant import load_profile
 from .model.scenario import load_scenario
 from .sim import SimConfig, Simulator, simulate
-from .sim.model import Layout, Structure, physics_step
+from .sim.layout import Layout, Structure
+from .sim.step import physics_step
 from .study import format_summary, load_result, load_study
 from .tuning.baseline import paper_gains
 from .workflow import run_study

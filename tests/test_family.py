@@ -293,7 +293,7 @@ def test_the_stop_rule_ends_only_candidates_that_are_infeasible_anyway(engine):
 
 def test_the_clearance_test_counts_the_order_statistic_and_the_contacts_still_allowed():
     from smc_tune.sim import StopRule
-    from smc_tune.sim.model import Layout, Structure
+    from smc_tune.sim.layout import Layout, Structure
 
     L = Layout(Structure(n_box=1, n_circle=0, sig="sign", invalid="ignore", avoidance=True, footprint="rect",
                          arc_terms=5))

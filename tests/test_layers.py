@@ -78,7 +78,7 @@ GRAPH = {m: _imports(m) for m in MODULES}
 
 def test_the_walker_sees_imports_inside_functions():
     assert "smc_tune.results.report" in GRAPH["smc_tune.cli"]  # (the CLI imports its commands' modules lazily)
-    assert "smc_tune.model.controller" in GRAPH["smc_tune.sim.model"]
+    assert "smc_tune.model.controller" in GRAPH["smc_tune.sim.step"]
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))

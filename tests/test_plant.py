@@ -12,7 +12,7 @@ from smc_tune.model.plant import PLANT_FIELDS, PlantConfig, list_profiles, load_
 from smc_tune.model.scenario import scenario_from_dict
 from smc_tune.sim import SimConfig, simulate
 from smc_tune.sim.engines import NumpyEngine
-from smc_tune.sim.model import Layout, Structure
+from smc_tune.sim.layout import Layout, Structure
 
 # A plant with the realistic timing grid but no randomness: 100 Hz physics, 10 Hz control.
 GRID = PlantConfig(physics_rate=100.0)

@@ -9,7 +9,7 @@ from smc_tune.model.robot import RobotConfig
 from smc_tune.model.scenario import list_scenarios, load_scenario, scenario_from_dict
 from smc_tune.sim import DIVERGED_VALUE, METRICS, SimConfig, simulate
 from smc_tune.sim.engines import NumpyEngine
-from smc_tune.sim.model import Layout, Structure
+from smc_tune.sim.layout import Layout, Structure
 
 G = np.array([[1.0, 0.5, 1e-6, 0.01], [2.0, 0.8, 0.05, 0.05], [0.7, 0.3, 0.1, 0.0]])
 

@@ -18,7 +18,7 @@ from ..errors import InputError
 from ..model.controller import Gains
 from ..model.scenario import load_scenario
 from .engines import CasadiEngine, NumpyEngine, StopRule
-from .model import CLEARANCE_CAP, MAX_STEPS, METRICS, Layout, SimConfig, Structure
+from .layout import CLEARANCE_CAP, MAX_STEPS, METRICS, Layout, SimConfig, Structure
 
 DIVERGED_VALUE = 1.0e12
 """Finite stand-in for a metric that a diverged rollout made non-finite."""
@@ -367,7 +367,7 @@ def simulate(gains, scenarios, config: SimConfig | None = None, *, engine: str =
         Called with the number of control periods just simulated.
     overrides : dict, optional
         Per-row values of avoidance settings (see
-        :data:`smc_tune.sim.model.TUNABLE`), each an array of B numbers.
+        :data:`smc_tune.sim.layout.TUNABLE`), each an array of B numbers.
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""Two engines that run :func:`~smc_tune.sim.model.physics_step` over many rollouts.
+"""Two engines that run :func:`~smc_tune.sim.step.physics_step` over many rollouts.
 
 Both evaluate the same model functions (written once against an ``ops``
 back-end, :mod:`smc_tune.model.ops`), with every realism option, and agree to
@@ -32,33 +32,27 @@ import numpy as np
 from ..model.lidar import combine_features
 from ..model.ops import NP, casadi_ops
 from .lanes import LANES, STAGES, driver_source, lane_source
-from .model import (
+from .layout import Layout
+from .sensors import (
     FAR_FEATURES,
-    TRACE_KEYS,
-    Layout,
-    control_event,
-    control_now,
+    beam_may_hit,
+    beam_obstacle_range,
+    beam_own_features,
+    beam_turn,
+    carry_names,
     in_wedge,
-    obstacle_clearance,
     obstacle_seen,
     obstacle_slots,
     obstacle_window_features,
     odometry_publish,
-    physics_step,
-    plant_step,
-    _carry_names,
-    beam_may_hit,
-    beam_own_features,
-    beam_obstacle_range,
-    beam_turn,
     raycast_start,
     rolling_window,
     scan_accumulate,
     scan_now,
     scan_publish,
     scan_publish_now,
-    trace_row,
 )
+from .step import TRACE_KEYS, control_event, control_now, obstacle_clearance, physics_step, plant_step, trace_row
 
 __all__ = ["NumpyEngine", "CasadiEngine", "StopRule", "kernel_cache_dir", "machine_tag"]
 
@@ -268,7 +262,7 @@ def _running(layout, z) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 _SOURCES = ("model/ops.py", "model/rng.py", "model/controller.py", "model/robot.py", "model/plant.py",
-            "model/geometry.py", "model/lidar.py", "sim/model.py",
+            "model/geometry.py", "model/lidar.py", "sim/layout.py", "sim/sensors.py", "sim/step.py",
             "sim/engines.py", "sim/lanes.py")
 _CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fPIC",
            "-shared")  # no FMA contraction: the same IEEE arithmetic as numpy, to the last bit
@@ -517,7 +511,7 @@ class CasadiEngine:
         a4, f4 = ca.SX.sym("acc", 4), ca.SX.sym("f", 4)
         moving = [i for i in range(n_carry) if not ca.is_equal(turn[i], cl[i])]
         return SimpleNamespace(
-            n_carry=n_carry, moving=moving, index={k: i for i, k in enumerate(_carry_names(S))},
+            n_carry=n_carry, moving=moving, index={k: i for i, k in enumerate(carry_names(S))},
             hits=fn_sx(ca, f"smc_beamhit{wi}", [c], [ops.as_float(h) for h in beam_may_hit(ops, cl, S)]),
             casts=[fn_sx(ca, f"smc_cast{wi}_{q}", [c], [beam_obstacle_range(ops, cl, S, q)]) for q in range(n_slot)],
             turn=fn_sx(ca, f"smc_beamturn{wi}", [c], [turn[i] for i in moving]),

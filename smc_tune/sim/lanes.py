@@ -28,7 +28,8 @@ from __future__ import annotations
 import re
 
 from ..model.controller import BIG_RANGE
-from .model import CLEARANCE_CAP, FAR_FEATURES
+from .layout import CLEARANCE_CAP
+from .sensors import FAR_FEATURES
 
 __all__ = ["LANES", "lane_source", "driver_source"]
 

@@ -1,6 +1,6 @@
 """Recorded commands through the plant, open loop: the wheels, the true pose and the odometry.
 
-What the closed loop of :mod:`smc_tune.sim.model` does after the law has
+What the closed loop of :mod:`smc_tune.sim.step` does after the law has
 spoken, for commands that come from a recording instead of the law: each
 ``cmd_vel`` is truncated to 0.01 steps and clipped as the firmware does
 (:func:`smc_tune.model.robot.wheel_speeds`), reaches the wheels ``cmd_latency`` after

@@ -23,7 +23,7 @@ from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_prof
 from ..model.robot import RobotConfig
 from ..model.scenario import load_scenario, resolve_beside
 from ..model.strict import StrictModel, bool_message, bool_where_number
-from ..sim.model import MAX_STEPS, SimConfig, check_timing
+from ..sim.layout import MAX_STEPS, check_timing, SimConfig
 from ..tuning.baseline import paper_gains, paper_start_point
 from ..tuning.objective import CostSpec
 from ..tuning.gradient import SMOOTH_METRICS, unsmoothable

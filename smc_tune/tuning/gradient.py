@@ -1,6 +1,6 @@
 """Gradient-based tuning: the closed loop as a CasADi graph, its exact gradient, IPOPT.
 
-The smooth surrogate is the simulator's own model code (:mod:`smc_tune.sim.model`)
+The smooth surrogate is the simulator's own model code (:mod:`smc_tune.sim.step`)
 evaluated with the smooth CasADi back-end: ``sign`` becomes ``tanh(s / w)``,
 ``min``/``max``/``abs`` their smooth versions, the avoidance switch a logistic
 blend of the two commands, and the LiDAR's nearest front return a smooth
@@ -31,16 +31,9 @@ from ..model.lidar import sensor_pose
 from ..model.ops import casadi_ops
 from ..sim import path_slots
 from ..sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
-from ..sim.model import (
-    TUNABLE,
-    Layout,
-    Structure,
-    _obstacle,
-    control_event,
-    obstacle_slots,
-    odometry_publish,
-    plant_step,
-)
+from ..sim.layout import TUNABLE, Layout, Structure
+from ..sim.sensors import obstacle, obstacle_slots, odometry_publish
+from ..sim.step import control_event, plant_step
 
 __all__ = ["SmoothProblem", "gradient_search", "SMOOTH_METRICS", "smooth_cost", "unsmoothable"]
 
@@ -51,7 +44,7 @@ def _smooth_features(ops, P, st, S, width):
     c, s = st["c"], st["s"]
     d_best, th_best = None, None
     for kind, i in obstacle_slots(S):
-        ob = _obstacle(P, kind, i)
+        ob = obstacle(P, kind, i)
         dx, dy = ob.cx - sx, ob.cy - sy
         if kind == "box":
             lx = ob.c * (sx - ob.cx) + ob.s * (sy - ob.cy)
@@ -181,7 +174,7 @@ class SmoothProblem:
         clr = None
         for kind, i in obstacle_slots(S):
             d = footprint_clearance(ops, P.footprint, st["x"], st["y"], st["c"], st["s"],
-                                    _obstacle(P, kind, i), kind, S.footprint)
+                                    obstacle(P, kind, i), kind, S.footprint)
             clr = d if clr is None else ops.fmin(clr, d)
         cm = xs[L.n_state]
         act = ops.as_float(st["kp"] * P.dtp < P.t_stop)
