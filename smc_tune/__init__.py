@@ -4,8 +4,9 @@ controller for the TurtleBot3 Burger.
 The package is built in floors, each importing only those below it
 (``tests/test_layers.py`` checks it):
 
-* :mod:`smc_tune.model`: robot, plant, LiDAR, controller and avoidance rule, scenarios, families,
-  the deployment parameter file;
+* :mod:`smc_tune.runtime`: what runs on the robot: the law and avoidance rule, the scan reduction, the deployable
+  controller, the parameter file, the path reference (numpy and PyYAML only);
+* :mod:`smc_tune.model`: robot, plant, LiDAR, scenarios, families;
 * :mod:`smc_tune.sim`: the batch simulator;
 * :mod:`smc_tune.tuning`: search coordinates, objective, optimizers, bound and sensitivity;
 * :mod:`smc_tune.study`: the study file, its phases, and its typed result (:func:`load_result`);
@@ -15,6 +16,8 @@ The package is built in floors, each importing only those below it
 """
 
 from ._version import __version__
-from .model.controller import AvoidanceSettings, ControllerSettings, Gains, SMCController, load_gains
+from .runtime.controller import SMCController
+from .runtime.params import load_gains
+from .runtime.records import AvoidanceSettings, ControllerSettings, Gains
 
 __all__ = ["Gains", "ControllerSettings", "AvoidanceSettings", "SMCController", "load_gains", "__version__"]

@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .model.controller import ControllerSettings
-from .model.ops import SCALAR
+from .runtime.records import ControllerSettings
+from .runtime.ops import SCALAR
 from .model.plant import load_profile
 from .model.scenario import load_scenario
 from .sim import SimConfig, Simulator, simulate

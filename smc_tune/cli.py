@@ -219,7 +219,7 @@ def _simulate_family(a, gains, cfg) -> int:
     """``simulate --family``: the controller on n members of a family, summarised."""
     from pydantic import ValidationError
 
-    from .errors import format_validation_error, load_yaml
+    from .files import format_validation_error, load_yaml
     from .model.family import FamilySpec, draw_cases
     from .model.scenario import resolve_beside
     from .results.check import family_from, simulate_cases
@@ -267,20 +267,20 @@ def _simulate_family(a, gains, cfg) -> int:
 
 def _controller_of(a):
     """``(gains, settings)`` of ``--gains-file`` (its rule and settings too) or ``--gains`` (the paper's)."""
-    from .model.controller import ControllerSettings
+    from .runtime.records import ControllerSettings
     from .tuning.baseline import paper_gains
 
     if a.gains is not None and a.gains_file is not None:
         raise InputError("give --gains or --gains-file, not both")
     if a.gains_file is not None:
-        from .model.controller import load_gains
+        from .runtime.params import load_gains
 
         return load_gains(a.gains_file, with_settings=True)
     return (paper_gains() if a.gains is None else _parse_gains(a.gains)), ControllerSettings()
 
 
 def _parse_gains(text):
-    from .model.controller import Gains
+    from .runtime.records import Gains
 
     try:
         return Gains.parse(text)
@@ -441,7 +441,7 @@ def _say_recorded(path, case, run) -> None:
 
 def _record_results(a) -> int:
     """One bag per row of a study's summary, on member ``--case`` of its test family."""
-    from .model.controller import with_rule
+    from .runtime.law import with_rule
     from .model.family import draw_member
     from .recordings.record import record_run
     from .results.check import family_from
@@ -489,7 +489,7 @@ def _cmd_compare(a) -> int:
     if (a.gains_file is None) != (a.scenario is None):
         raise InputError("a closed-loop comparison needs both --gains-file and --scenario")
     if a.gains_file is not None:
-        from .model.controller import load_gains
+        from .runtime.params import load_gains
         from .model.scenario import load_scenario
 
         gains, settings = load_gains(a.gains_file, with_settings=True)

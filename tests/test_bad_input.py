@@ -320,7 +320,7 @@ def test_a_sweep_too_large_for_memory_and_a_file_of_too_many_keys_are_refused(tm
 
 
 def test_the_nesting_limit_is_exact():
-    from smc_tune.errors import MAX_DEPTH, load_yaml
+    from smc_tune.files import MAX_DEPTH, load_yaml
 
     def flow(d):
         return "a: " + "[" * (d - 1) + "]" * (d - 1) + "\n"  # the top mapping is one level
@@ -368,7 +368,7 @@ def test_yaml_aliases_are_refused_at_once_everywhere_a_file_is_read(tmp_path, ca
 ])
 def test_a_gains_file_of_the_wrong_shape_is_one_message(tmp_path, capsys, name, text, needle):
     from smc_tune.cli import main
-    from smc_tune.model.controller import load_gains
+    from smc_tune.runtime.params import load_gains
 
     p = tmp_path / name
     p.write_text(text)
@@ -404,7 +404,7 @@ def test_export_refuses_a_node_name_ros_would_not_take_and_writes_nothing(tmp_pa
 
 def test_export_takes_a_namespaced_node_name_and_reads_it_back(tmp_path):
     from smc_tune.cli import main
-    from smc_tune.model.params import read_parameters
+    from smc_tune.runtime.params import read_parameters
 
     out = tmp_path / "g.yaml"
     assert main(["export", str(Path(__file__).parent.parent / "results" / "paper_circle"), "--node",

@@ -3,7 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.model.controller import AvoidanceSettings, ControllerSettings, Gains, SMCController, scan_features
+from smc_tune.runtime.controller import SMCController
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings, Gains
+from smc_tune.runtime.scan import scan_features
 from smc_tune.model.plant import PlantConfig
 from smc_tune.model.scenario import scenario_from_dict
 from smc_tune.sim import SimConfig, simulate
@@ -97,7 +99,7 @@ def test_controller_needs_a_reference_and_increasing_time():
 def test_a_controller_that_never_reverses_turns_to_a_target_behind_it_instead():
     # The target 0.5 m behind: the law asks u = c vx + s vy < 0; with reverse false u is held at 0 and the same w
     # turns the robot toward the target, which it then reaches driving forward.
-    from smc_tune.model.controller import with_rule
+    from smc_tune.runtime.law import with_rule
 
     g = [1.0, 0.5, 0.0, 0.0]
     behind = lambda t: ((-0.4, 0.05), (0.0, 0.0))  # noqa: E731

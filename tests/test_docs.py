@@ -23,7 +23,7 @@ MODULES = _with_examples()
 
 
 def test_the_examples_are_found_in_the_modules_that_have_them():
-    assert {"smc_tune.model.controller", "smc_tune.sim", "smc_tune.study.result"} <= set(MODULES)
+    assert {"smc_tune.runtime.controller", "smc_tune.sim", "smc_tune.study.result"} <= set(MODULES)
 
 
 @pytest.mark.parametrize("name", MODULES)
@@ -48,7 +48,7 @@ def _public(mod):
 
 def test_every_public_module_function_and_class_has_a_docstring():
     names = [m.name for m in pkgutil.walk_packages(smc_tune.__path__, "smc_tune.")]
-    assert "smc_tune.study.result" in names and "smc_tune.model.controller" in names
+    assert "smc_tune.study.result" in names and "smc_tune.runtime.controller" in names
     missing = []
     for name in names:
         mod = importlib.import_module(name)

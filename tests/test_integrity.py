@@ -14,9 +14,10 @@ import pytest
 import yaml
 
 from smc_tune.errors import InputError
-from smc_tune.model.controller import SMCController, load_gains
-from smc_tune.model.deploy import SafeController, SafetyConfig, anchored
-from smc_tune.model.params import read_parameters
+from smc_tune.runtime.controller import SMCController
+from smc_tune.runtime.params import load_gains
+from smc_tune.runtime.deploy import anchored, SafeController, SafetyConfig
+from smc_tune.runtime.params import read_parameters
 from smc_tune.workflow import run_study
 from smc_tune.study.journal import Lock, checksum, scan_journal
 
@@ -319,7 +320,7 @@ def test_a_full_disk_leaves_no_part_file_and_names_the_file_it_could_not_write(t
     import errno
 
     from smc_tune.cli import main
-    from smc_tune.errors import replaced_whole
+    from smc_tune.files import replaced_whole
 
     target = tmp_path / "summary.json"
     target.write_text("old")

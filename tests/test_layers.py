@@ -13,9 +13,9 @@ ROOT = Path(__file__).resolve().parent.parent / "smc_tune"
 
 #: The floors, lowest first: a module may import its own floor and those below it.
 LAYERS = (
-    ("base", ("smc_tune._version", "smc_tune.errors", "smc_tune.pool")),
-    ("model", ("smc_tune.model",)),
+    ("base", ("smc_tune._version", "smc_tune.errors", "smc_tune.files", "smc_tune.pool")),
     ("runtime", ("smc_tune.runtime",)),  # what a node on the robot imports: the model's deployable part
+    ("model", ("smc_tune.model",)),
     ("simulator", ("smc_tune.sim",)),
     ("tuning", ("smc_tune.tuning",)),
     ("study", ("smc_tune.study",)),
@@ -78,7 +78,7 @@ GRAPH = {m: _imports(m) for m in MODULES}
 
 def test_the_walker_sees_imports_inside_functions():
     assert "smc_tune.results.report" in GRAPH["smc_tune.cli"]  # (the CLI imports its commands' modules lazily)
-    assert "smc_tune.model.controller" in GRAPH["smc_tune.sim.step"]
+    assert "smc_tune.runtime.law" in GRAPH["smc_tune.sim.step"]
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))
@@ -86,6 +86,15 @@ def test_no_module_imports_a_floor_above_its_own(module):
     mine = _layer(module)
     up = sorted(t for t in GRAPH[module] if _layer(t) > mine and not module.startswith(t + "."))
     assert not up, f"{module} ({LAYERS[mine][0]}) imports {up} from a floor above"
+
+
+def test_the_runtime_folder_imports_nothing_of_the_toolkit_but_its_floor():
+    """What a node on the robot loads is the folder ``smc_tune/runtime`` and the modules it names as below it."""
+    from smc_tune.runtime import BELOW
+
+    for module in (m for m in MODULES if m == "smc_tune.runtime" or m.startswith("smc_tune.runtime.")):
+        outside = sorted(t for t in GRAPH[module] if not t.startswith("smc_tune.runtime") and t not in BELOW)
+        assert not outside, f"{module} imports {outside}: a node on the robot would need them"
 
 
 def test_no_import_circle():

@@ -10,8 +10,10 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.model.controller import AvoidanceSettings, SMCController, scan_features, scan_frame
-from smc_tune.model.deploy import SafeController
+from smc_tune.runtime.controller import SMCController
+from smc_tune.runtime.records import AvoidanceSettings
+from smc_tune.runtime.scan import scan_features, scan_frame
+from smc_tune.runtime.deploy import SafeController
 from smc_tune.model.geometry import Box
 from smc_tune.model.lidar import LidarConfig, raycast
 from smc_tune.model.plant import LIDAR_FIELDS, PLANT_FIELDS, load_lidar, read_profile
@@ -171,8 +173,9 @@ def test_the_lidar_the_rule_was_tuned_with_floors_the_returns():
 def test_the_parameter_file_carries_the_tuned_lidar_and_an_older_one_reads_as_the_lds01(tmp_path):
     import yaml
 
-    from smc_tune.model.controller import ControllerSettings, Gains, parameters_of
-    from smc_tune.model.params import read_parameters, write_ros2
+    from smc_tune.runtime.params import parameters_of
+    from smc_tune.runtime.records import ControllerSettings, Gains
+    from smc_tune.runtime.params import read_parameters, write_ros2
 
     flat = parameters_of(Gains(1.0, 0.5, 1e-6, 0.01), ControllerSettings(), lidar=LDS02)
     p = write_ros2(tmp_path / "g.yaml", flat)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from smc_tune.model.controller import Gains
+from smc_tune.runtime.records import Gains
 from smc_tune.sim import SimConfig, simulate
 from smc_tune.tuning.objective import CostSpec, Objective, aggregate
 from smc_tune.tuning.space import SearchSpace

@@ -1,4 +1,4 @@
-"""A reference along the user's own path (smc_tune.model.pathref): checked against the waypoints, a finely
+"""A reference along the user's own path (smc_tune.runtime.pathref): checked against the waypoints, a finely
 sampled closed form of speed and curvature, the circle reference it approximates, and the engines' equality."""
 
 import math
@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from smc_tune.errors import InputError
-from smc_tune.model.ops import NP
-from smc_tune.model.pathref import PathSpline, advance, evaluate
+from smc_tune.runtime.ops import NP
+from smc_tune.runtime.pathref import advance, evaluate, PathSpline
 from smc_tune.model.plant import load_profile
 from smc_tune.model.scenario import load_scenario, scenario_from_dict
 from smc_tune.sim import SimConfig, simulate
@@ -139,8 +139,10 @@ def test_a_bad_path_is_one_message(tmp_path, ref, needle):
 def test_the_exported_file_carries_the_path_and_the_robots_controller_follows_it(tmp_path):
     """Export a path reference, read it back with the runtime (numpy only), and the deployable controller's
     reference is the simulator's; the integration of the path parameter is the simulator's midpoint rule."""
-    from smc_tune.model.controller import ControllerSettings, Gains, SMCController, parameters_of
-    from smc_tune.model.params import read_parameters, write_ros2
+    from smc_tune.runtime.controller import SMCController
+    from smc_tune.runtime.params import parameters_of
+    from smc_tune.runtime.records import ControllerSettings, Gains
+    from smc_tune.runtime.params import read_parameters, write_ros2
 
     sc = scenario_from_dict({"name": "c", "duration": 30.0, "settle_time": 5.0,
                              "reference": {"kind": "path", "waypoints": CORRIDOR, "speed": 0.06}})

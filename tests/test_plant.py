@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from smc_tune.errors import InputError
-from smc_tune.model.controller import AvoidanceSettings, ControllerSettings
-from smc_tune.model.ops import NP
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
+from smc_tune.runtime.ops import NP
 from smc_tune.model.plant import PLANT_FIELDS, PlantConfig, list_profiles, load_profile, read_profile
 from smc_tune.model.scenario import scenario_from_dict
 from smc_tune.sim import SimConfig, simulate

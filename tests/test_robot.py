@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smc_tune.model.ops import NP
+from smc_tune.runtime.ops import NP
 from smc_tune.model.plant import LIMIT_SETS, PlantConfig
 from smc_tune.model.robot import RobotConfig, actuate, arc_series_terms, integrate_arc
 

@@ -240,7 +240,7 @@ def test_the_node_follows_an_exported_path_reference(monkeypatch):
 
 
 def test_the_node_follows_a_path_received_on_its_topic_retimed_as_the_toolkit_does(monkeypatch):
-    from smc_tune.model.pathref import PathSpline
+    from smc_tune.runtime.pathref import PathSpline
 
     state, mod, node = _start(monkeypatch, path_topic="/plan")
     assert _tick(node, state, 1.0).linear.x > 0.0  # (the exported reference, anchored)

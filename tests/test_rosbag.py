@@ -12,7 +12,7 @@ import pytest
 
 from smc_tune.cli import main
 from smc_tune.errors import InputError
-from smc_tune.model.controller import ControllerSettings
+from smc_tune.runtime.records import ControllerSettings
 from smc_tune.model.plant import load_profile, read_profile
 from smc_tune.model.scenario import load_scenario, scenario_from_dict
 from smc_tune.recordings.bag import Messages, read_bag, write_bag

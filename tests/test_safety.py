@@ -9,8 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smc_tune.model.controller import SMCController, scan_features
-from smc_tune.model.deploy import JUMP, MAX_POSE, SafeController, SafetyConfig
+from smc_tune.runtime.controller import SMCController
+from smc_tune.runtime.scan import scan_features
+from smc_tune.runtime.deploy import JUMP, MAX_POSE, SafeController, SafetyConfig
 
 GAINS = [1.0, 0.5, 1e-6, 0.01]
 
@@ -122,7 +123,7 @@ def test_a_clock_that_jumps_back_stops_the_robot_until_fresh_inputs_come():
 
 
 def test_settings_beyond_the_robot_and_a_bad_start_are_refused_by_name():
-    from smc_tune.model.controller import ControllerSettings
+    from smc_tune.runtime.records import ControllerSettings
 
     fast = SMCController(GAINS, ControllerSettings(u_max=100.0), reference=lambda t: ((0, 0), (0, 0)))
     with pytest.raises(ValueError, match="controller.u_max 100 m/s is beyond the robot's 0.22 m/s"):
@@ -169,7 +170,7 @@ def _box_scan(n, angle_min, inc, range_min, box_at=(0.6, 0.25), half=0.05):
 def test_scans_as_each_driver_sends_them_give_the_nearest_return_of_the_box(name, n, angle_min, inc, range_min):
     """The controller reads every layout (none is refused) and finds the box's nearest return and its bearing
     to the beam, as an exact ray cast of the same beams gives them; an LDS-02 0.0 straight ahead is no return."""
-    from smc_tune.model.controller import AvoidanceSettings
+    from smc_tune.runtime.records import AvoidanceSettings
 
     r = _box_scan(n, angle_min, inc, range_min)
     s = _safe()
@@ -194,7 +195,7 @@ def test_the_controller_reads_the_simulators_lidar_as_the_simulator_does():
     """The LDS-01 scan the simulator's LiDAR casts of a box (smc_tune.model.lidar.raycast) equals the independent
     slab test of the same beams, and the controller's features of it are the simulator's own reading (the nearest
     valid return and its bearing): the beam layouts above coincide with it where their angles do."""
-    from smc_tune.model.controller import AvoidanceSettings
+    from smc_tune.runtime.records import AvoidanceSettings
     from smc_tune.model.geometry import Box
     from smc_tune.model.lidar import LidarConfig, raycast
 

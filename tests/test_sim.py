@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.model.controller import AvoidanceSettings, ControllerSettings
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 from smc_tune.model.plant import PlantConfig, load_profile
 from smc_tune.model.robot import RobotConfig
 from smc_tune.model.scenario import list_scenarios, load_scenario, scenario_from_dict

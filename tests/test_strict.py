@@ -15,7 +15,7 @@ NUMBERS = (int, float)
 
 
 def _models():
-    from smc_tune.model.controller import AvoidanceSettings, ControllerSettings
+    from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
     from smc_tune.model.family import FamilySpec, ObstacleGenerator, StartSpread
     from smc_tune.model.lidar import LidarConfig
     from smc_tune.model.plant import PlantConfig, Profile

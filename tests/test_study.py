@@ -376,7 +376,7 @@ def test_a_polish_starts_at_its_sources_result_and_the_front_is_exportable(tmp_p
     start scored first on the exact simulator, IPOPT kept within the trust box); the trade-off lists every
     validated point, its front is non-dominated among the passing ones, and export --pick writes a point."""
     from smc_tune.results.export import export_result
-    from smc_tune.model.controller import load_gains
+    from smc_tune.runtime.params import load_gains
     from smc_tune.study.selection import FRONT_OBJECTIVES
 
     data = {"name": "polished", "seed": 1, "n_jobs": 1, "config": {"profile": "ideal"},

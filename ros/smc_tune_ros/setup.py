@@ -9,14 +9,14 @@ from setuptools import setup
 PACKAGE = "smc_tune_ros"
 HERE = os.path.dirname(os.path.abspath(__file__))
 TOOLKIT = os.path.relpath(os.path.join(HERE, "..", "..", "smc_tune"), HERE)
-# The runtime's modules (smc_tune.runtime.MODULES) are in these two packages; the node imports nothing else of
-# the toolkit (the other modules installed beside them are never imported on the robot).
+# The runtime's modules (smc_tune.runtime.MODULES) are its folder and the toolkit's base modules; the node imports
+# nothing else of the toolkit (the other top-level modules installed beside them are never imported on the robot).
 
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=[PACKAGE, "smc_tune", "smc_tune.model"],
-    package_dir={"smc_tune": TOOLKIT, "smc_tune.model": os.path.join(TOOLKIT, "model")},
+    packages=[PACKAGE, "smc_tune", "smc_tune.runtime"],
+    package_dir={"smc_tune": TOOLKIT, "smc_tune.runtime": os.path.join(TOOLKIT, "runtime")},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

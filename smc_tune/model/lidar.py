@@ -5,7 +5,7 @@ Two ways to see obstacles, which must agree:
 * :func:`raycast` casts every beam against every obstacle (numpy, vectorised
   over rollouts, beams and obstacles) and publishes ranges as the driver does:
   a return under ``range_min`` or beyond ``range_max`` is 0.0.  Gaussian range
-  noise is applied before that test.  :func:`smc_tune.model.controller.scan_features`
+  noise is applied before that test.  :func:`smc_tune.runtime.scan.scan_features`
   then reduces the scan.
 * :func:`geometric_features` computes the same three features directly from
   the obstacle geometry, without beams, for the compiled hot loop.  Each
@@ -27,7 +27,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .controller import BIG_RANGE
+from ..runtime.records import BIG_RANGE
 
 __all__ = ["LidarConfig", "MODELS", "raycast", "geometric_features", "sensor_pose", "beam_range", "beam_features",
            "step_beams"]
@@ -372,7 +372,7 @@ def geometric_features(ops, sx, sy, c, s, boxes, circles, L):
     Returns
     -------
     d_near, theta_near, invalid_any
-        As :func:`smc_tune.model.controller.scan_features` returns them.
+        As :func:`smc_tune.runtime.scan.scan_features` returns them.
     """
     acc = None
     for b in boxes:

@@ -46,7 +46,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
+from ..errors import InputError
+from ..files import format_validation_error, load_yaml, shipped_or_path
 from .lidar import LidarConfig
 from .strict import STRICT, refuse_bools
 

@@ -20,7 +20,7 @@ variance: bounded by ``2 sqrt(3)`` (about 3.46 sigma), which lets the
 simulator skip obstacles that no noisy beam can bring within reach.
 
 >>> import numpy as np
->>> from smc_tune.model.ops import NP
+>>> from smc_tune.runtime.ops import NP
 >>> u = uniform(NP, key(NP, 0, 1, 2), np.arange(20000.0))
 >>> bool(abs(u.mean() - 0.5) < 0.01)
 True

@@ -2,7 +2,7 @@
 
 Numbers are those of ``shared/facts/turtlebot3.md`` (ROBOTIS' turtlebot3 and
 OpenCR firmware sources).  Functions take an ``ops`` back-end
-(:mod:`smc_tune.model.ops`) so the numpy reference simulator and the compiled kernel
+(:mod:`smc_tune.runtime.ops`) so the numpy reference simulator and the compiled kernel
 share them.
 """
 

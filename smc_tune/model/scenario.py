@@ -26,7 +26,8 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from ..errors import InputError, format_validation_error, load_yaml, shipped_or_path
+from ..errors import InputError
+from ..files import format_validation_error, load_yaml, shipped_or_path
 from .geometry import Box, Circle
 from .strict import STRICT, bool_message, bool_where_number
 
@@ -134,7 +135,7 @@ class PointRef(_Strict):
 class PathRef(_Strict):
     """The user's own path: a cubic spline through waypoints (given here, in a CSV file of ``x,y`` lines, or as
     the first ``nav_msgs/Path`` on ``topic`` of a rosbag2 folder), driven at ``speed`` and slowed where its
-    curvature would ask more than ``u_limit``/``w_limit`` (:mod:`smc_tune.model.pathref`).  A file or bag path is
+    curvature would ask more than ``u_limit``/``w_limit`` (:mod:`smc_tune.runtime.pathref`).  A file or bag path is
     relative to the scenario file."""
 
     kind: Literal["path"]
@@ -166,7 +167,7 @@ class PathRef(_Strict):
 
     def points(self) -> np.ndarray:
         """The waypoints (N x 2)."""
-        from .pathref import MAX_SEGMENTS, read_points
+        from ..runtime.pathref import MAX_SEGMENTS, read_points
 
         P = np.asarray(self.waypoints, dtype=float) if self.waypoints is not None else \
             read_points(self.file, None) if self.file is not None else read_points(self.bag, self.topic)
@@ -177,9 +178,9 @@ class PathRef(_Strict):
         return P
 
     def spline(self):
-        """The path's :class:`~smc_tune.model.pathref.PathSpline` (one per distinct path in a process: a
+        """The path's :class:`~smc_tune.runtime.pathref.PathSpline` (one per distinct path in a process: a
         family's members share their base's, and its timing table)."""
-        from .pathref import cached_spline
+        from ..runtime.pathref import cached_spline
 
         P = self.points()
         return cached_spline(tuple(map(tuple, P.tolist())), self.speed, self.u_limit, self.w_limit, self.closed)
@@ -289,7 +290,7 @@ class Scenario(_Strict):
 
     @cached_property
     def path(self):
-        """The :class:`~smc_tune.model.pathref.PathSpline` of a path reference (None for a closed form)."""
+        """The :class:`~smc_tune.runtime.pathref.PathSpline` of a path reference (None for a closed form)."""
         return self.reference.spline() if self.reference.kind == "path" else None
 
     def reference_at(self, t):
@@ -306,7 +307,7 @@ class Scenario(_Strict):
         return np.array(hd), np.array(vd)
 
     def reference_fn(self):
-        """``t -> (h_d, h_d_dot)`` for :class:`smc_tune.model.controller.SMCController`."""
+        """``t -> (h_d, h_d_dot)`` for :class:`smc_tune.runtime.controller.SMCController`."""
         return _ReferenceFn(self)
 
     # -- obstacles ---------------------------------------------------------

@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, load_yaml
+from ..errors import InputError
+from ..files import load_yaml
 
 __all__ = ["Recording", "read_bag", "write_bag", "typestore", "bag_hash", "CMD_TYPES", "TRUTH_TYPES"]
 

@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
-from ..errors import InputError, replaced_whole
+from ..errors import InputError
+from ..files import replaced_whole
 from ..model.plant import LIMIT_SETS, PlantConfig, Profile
 from ..model.robot import RobotConfig
 from ..sim.openloop import wheel_response, wheel_targets

@@ -44,9 +44,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..model.controller import N_GAINS
+from ..runtime.records import N_GAINS
 from ..model.lidar import LidarConfig, raycast, sensor_pose, step_beams
-from ..model.ops import NP
+from ..runtime.ops import NP
 from ..sim import SimConfig, Simulator
 from ..sim.openloop import Trajectory
 from .bag import Messages, write_bag

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..errors import InputError
-from ..model.controller import load_gains
+from ..runtime.params import load_gains
 from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..sim import SimConfig, Simulator
 from ..study.result import StudyResult, load_result

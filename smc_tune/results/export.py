@@ -1,5 +1,5 @@
 """Export a study's tuned gains for deployment: the gated choice, written as a ROS 2 parameter file or JSON
-(the file format is :mod:`smc_tune.model.params`)."""
+(the file format is :mod:`smc_tune.runtime.params`)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ from pathlib import Path
 
 from .._version import __version__
 from ..errors import InputError
-from ..model.controller import Gains, parameters_of, with_rule
-from ..model.params import write_json, write_ros2
+from ..runtime.law import with_rule
+from ..runtime.params import parameters_of
+from ..runtime.records import Gains
+from ..runtime.params import write_json, write_ros2
 from ..study.result import load_result
 
 __all__ = ["export_result"]

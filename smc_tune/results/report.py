@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import replaced_whole
-from ..model.controller import GAIN_NAMES, N_GAINS
+from ..files import replaced_whole
+from ..runtime.records import GAIN_NAMES, N_GAINS
 from ..model.family import FamilySpec, draw_member
 from ..model.plant import PlantConfig
 from ..model.scenario import load_scenario

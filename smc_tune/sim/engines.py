@@ -1,7 +1,7 @@
 """Two engines that run :func:`~smc_tune.sim.step.physics_step` over many rollouts.
 
 Both evaluate the same model functions (written once against an ``ops``
-back-end, :mod:`smc_tune.model.ops`), with every realism option, and agree to
+back-end, :mod:`smc_tune.runtime.ops`), with every realism option, and agree to
 the last bit (``tests/test_sim.py``).
 
 * :class:`NumpyEngine` evaluates one physics step on arrays of rollouts per
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.lidar import combine_features
-from ..model.ops import NP, casadi_ops
+from ..runtime.ops import NP, casadi_ops
 from .lanes import LANES, STAGES, driver_source, lane_source
 from .layout import Layout
 from .sensors import (
@@ -261,9 +261,9 @@ def _running(layout, z) -> np.ndarray:
 # Compiled engine
 # ---------------------------------------------------------------------------
 
-_SOURCES = ("model/ops.py", "model/rng.py", "model/controller.py", "model/robot.py", "model/plant.py",
-            "model/geometry.py", "model/lidar.py", "sim/layout.py", "sim/sensors.py", "sim/step.py",
-            "sim/engines.py", "sim/lanes.py")
+_SOURCES = ("runtime/ops.py", "runtime/records.py", "runtime/law.py", "runtime/pathref.py", "model/rng.py",
+            "model/robot.py", "model/plant.py", "model/geometry.py", "model/lidar.py", "sim/layout.py",
+            "sim/sensors.py", "sim/step.py", "sim/engines.py", "sim/lanes.py")
 _CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fPIC",
            "-shared")  # no FMA contraction: the same IEEE arithmetic as numpy, to the last bit
 _lock = threading.Lock()

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import re
 
-from ..model.controller import BIG_RANGE
+from ..runtime.records import BIG_RANGE
 from .layout import CLEARANCE_CAP
 from .sensors import FAR_FEATURES
 

@@ -23,10 +23,12 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..model import pathref, rng
-from ..model.controller import BIG_RANGE, LAW_MEMORY, ControllerSettings, law_params, surface_ratios
+from ..model import rng
+from ..runtime import pathref
+from ..runtime.law import LAW_MEMORY, law_params, surface_ratios
+from ..runtime.records import BIG_RANGE, ControllerSettings
 from ..model.lidar import LidarConfig, sector_beams, snapshot_windows
-from ..model.ops import NP
+from ..runtime.ops import NP
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig, arc_series_terms, max_turn
 from ..model.scenario import scenario_key
@@ -158,7 +160,7 @@ class Structure:
     q_odom: int = 1
     q_scan: int = 1
     blend: float = 0.0
-    """> 0: the smooth avoidance blend of :func:`~smc_tune.model.controller.law_update` (gradients only)."""
+    """> 0: the smooth avoidance blend of :func:`~smc_tune.runtime.law.law_update` (gradients only)."""
     path: int = 0  #: spline segment slots of path references (0: every reference is a closed form)
 
     @classmethod

@@ -24,7 +24,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.signal import lfilter
 
-from ..model.ops import NP
+from ..runtime.ops import NP
 from ..model.plant import PlantConfig, lag_alpha
 from ..model.robot import RobotConfig, wheel_speeds
 

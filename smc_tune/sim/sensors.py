@@ -15,8 +15,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..model import pathref, rng
-from ..model.controller import BIG_RANGE
+from ..model import rng
+from ..runtime import pathref
+from ..runtime.records import BIG_RANGE
 from ..model.lidar import (
     beam_features,
     beam_range,
@@ -27,7 +28,7 @@ from ..model.lidar import (
     sensor_pose,
     step_beams,
 )
-from ..model.ops import NP
+from ..runtime.ops import NP
 from .layout import BOX_FIELDS, CIRCLE_FIELDS, EPS_T, ODOM_PAYLOAD, SCAN_ACC, SCAN_PAYLOAD, Structure
 
 __all__ = ["sensor_events"]
@@ -54,13 +55,13 @@ def step_counter(ops, c, n):
 
 
 def path_view(P, S: Structure):
-    """The path numbers of a case (:mod:`smc_tune.model.pathref`), as the kernel's parameters."""
+    """The path numbers of a case (:mod:`smc_tune.runtime.pathref`), as the kernel's parameters."""
     return pathref.numbers(lambda n: getattr(P, f"pth_{n}"), S.path)
 
 
 def with_path(ops, P, S: Structure, hd: list, vd: list | None, u, run_rate, at=None):
     """The closed form's ``hd`` (and ``vd``) replaced by the path's at parameter ``u`` where the case has one
-    (``at``: :func:`~smc_tune.model.pathref.local` at ``u``, when the caller has it)."""
+    (``at``: :func:`~smc_tune.runtime.pathref.local` at ``u``, when the caller has it)."""
     pos, der, k = pathref.local(ops, path_view(P, S), u) if at is None else at
     on = P.is_path > 0.5
     hd = [ops.where(on, pos[0], hd[0]), ops.where(on, pos[1], hd[1])]

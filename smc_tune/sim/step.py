@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import pathref, rng
-from ..model.controller import BIG_RANGE, LAW_MEMORY, law_update, reference_rate, reference_runs, settled
+from ..model import rng
+from ..runtime import pathref
+from ..runtime.law import LAW_MEMORY, law_update, reference_rate, reference_runs, settled
+from ..runtime.records import BIG_RANGE
 from ..model.geometry import footprint_clearance
 from ..model.lidar import combine_features
-from ..model.ops import NP
+from ..runtime.ops import NP
 from ..model.robot import integrate_arc, wheel_speeds
 from .layout import CLEARANCE_CAP, CMD_PAYLOAD, ODOM_PAYLOAD, REJOIN_RADIUS, SCAN_PAYLOAD, Structure
 from .sensors import (FAR_FEATURES, obstacle, obstacle_radius, obstacle_slots, obstacle_window_features, odometry_pose,

@@ -16,7 +16,8 @@ import json
 import os
 from pathlib import Path
 
-from ..errors import InputError, replaced_whole
+from ..errors import InputError
+from ..files import replaced_whole
 from ..tuning.optimize import Tracker
 
 __all__ = ["Journal", "read_journal", "order_journal", "checksum", "write_identity", "check_identity", "Lock", "RECORD_KEYS"]

@@ -24,8 +24,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..errors import InputError, format_validation_error, replaced_whole
-from ..model.controller import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
+from ..errors import InputError
+from ..files import format_validation_error, replaced_whole
+from ..runtime.records import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig

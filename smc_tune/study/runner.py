@@ -20,8 +20,9 @@ import numpy as np
 
 from .. import errors
 from .._version import __version__
-from ..errors import InputError, Interrupted, replaced_whole
-from ..model.controller import GAIN_NAMES
+from ..errors import InputError, Interrupted
+from ..files import replaced_whole
+from ..runtime.records import GAIN_NAMES
 from ..pool import shutdown_workers
 from . import tasks as T
 from .graph import run_graph

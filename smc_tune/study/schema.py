@@ -15,8 +15,10 @@ from typing import Any, Literal, Union
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from ..errors import InputError, format_validation_error, load_yaml, read_text, yaml_line
-from ..model.controller import GAIN_NAMES, ControllerSettings, Gains, with_rule
+from ..errors import InputError
+from ..files import format_validation_error, load_yaml, read_text, yaml_line
+from ..runtime.law import with_rule
+from ..runtime.records import GAIN_NAMES, ControllerSettings, Gains
 from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_profile

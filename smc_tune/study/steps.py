@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model.controller import GAIN_NAMES, Gains
+from ..runtime.records import GAIN_NAMES, Gains
 from ..model.plant import load_profile
 from ..tuning.optimize import METHODS
 from . import tasks as T

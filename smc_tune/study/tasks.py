@@ -21,7 +21,8 @@ from typing import NamedTuple
 import numpy as np
 from tqdm import tqdm
 
-from ..model.controller import GAIN_NAMES, N_GAINS, Gains, rule_values
+from ..runtime.law import rule_values
+from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
 from ..pool import run_lanes
 from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity

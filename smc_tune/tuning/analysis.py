@@ -19,8 +19,8 @@ import math
 import numpy as np
 
 from .. import errors
-from ..model.controller import GAIN_NAMES, N_GAINS
-from ..model.ops import casadi_ops
+from ..runtime.records import GAIN_NAMES, N_GAINS
+from ..runtime.ops import casadi_ops
 from ..model.robot import arc_series_terms, integrate_arc, max_turn
 
 __all__ = ["ocp_bound", "sensitivity"]

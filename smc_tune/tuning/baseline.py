@@ -11,7 +11,7 @@ from importlib import resources
 import numpy as np
 import yaml
 
-from ..model.controller import Gains
+from ..runtime.records import Gains
 from ..sim import SimConfig, simulate
 
 __all__ = ["paper_gains", "paper_start_point", "k_sweep"]

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.controller import N_GAINS
+from ..runtime.records import N_GAINS
 from ..sim import SimConfig, Simulator, StopRule
 from .space import SearchSpace
 

@@ -23,7 +23,7 @@ from pydantic import Field, ValidationError
 from .. import errors
 from ..errors import BudgetExhausted, Stagnated
 from ..model.strict import StrictModel
-from ..model.controller import GAIN_NAMES, N_GAINS
+from ..runtime.records import GAIN_NAMES, N_GAINS
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
 

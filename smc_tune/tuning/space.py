@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.controller import GAIN_NAMES, N_GAINS, Gains
+from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
 
 __all__ = ["SearchSpace", "Candidate", "CATEGORIES"]
 

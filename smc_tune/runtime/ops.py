@@ -7,7 +7,7 @@ returns the same namespace over CasADi ``SX`` symbols, from which the
 compiled batch kernel and the automatic-differentiation gradient are built.
 
 Only numpy is imported here: CasADi is imported when :func:`casadi_ops` is
-called, so ``smc_tune.model.controller`` stays importable on a robot without it.
+called, so ``smc_tune.runtime.controller`` stays importable on a robot without it.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ written with a decimal point.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -26,10 +27,12 @@ from pathlib import Path
 
 import yaml
 
-from ..errors import InputError, load_yaml, read_text, yaml_line
+from ..errors import InputError
+from ..files import load_yaml, read_text, yaml_line
+from .records import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
 
 __all__ = ["PARAMETERS", "OPTIONAL", "PARAMETER_TYPES", "write_ros2", "write_json", "read_parameters",
-           "reference_of"]
+           "reference_of", "parameters_of", "gains_from_parameters", "settings_from_parameters", "load_gains"]
 
 #: (dotted name, type, description).  Types are those of ROS 2 parameters.
 PARAMETERS = (
@@ -239,7 +242,7 @@ def read_parameters(path) -> dict:
 
 def reference_of(flat: dict):
     """``t -> (h_d, h_d_dot)`` from the exported reference: a path's spline and timing law when the file holds
-    one (``reference.path.*``, :mod:`smc_tune.model.pathref`), else the generic closed-form coefficients."""
+    one (``reference.path.*``, :mod:`smc_tune.runtime.pathref`), else the generic closed-form coefficients."""
     if len(flat.get("reference.path.knots") or []) >= 2:
         from .pathref import PathSpline
 
@@ -260,3 +263,74 @@ def reference_of(flat: dict):
         return tuple(out), tuple(vel)
 
     return ref
+
+
+def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, start=(0.0, 0.0, 0.0),
+                  lidar=None, path: dict | None = None) -> dict:
+    """Flat ``dotted name -> value`` of everything in :data:`~smc_tune.runtime.params.PARAMETERS`.
+
+    The one mapping between the file and the records: a gain or a controller
+    setting under its own name, an avoidance setting under ``avoidance.``
+    (``avoidance.release`` resolved: R_o without hysteresis), the reference's
+    coefficients and start under ``reference.`` (:func:`settings_from_parameters`
+    reads them back), and the LiDAR the rule was tuned with under ``lidar.`` (``lidar``: a mapping or record
+    with ``offset_x`` and ``range_min``; default the Burger's LDS-01), which a deployment reads to place a scan
+    from another frame (:func:`scan_frame`) and to floor its returns.
+    """
+    av = settings.avoidance
+    ref = reference if reference is not None else [[0.0] * 5, [0.0] * 5]
+    lid = lidar if isinstance(lidar, dict) else (dataclasses.asdict(lidar) if lidar is not None else {})
+    special = {"avoidance.release": av.release_distance, "reference.x": [float(v) for v in ref[0]],
+               "reference.y": [float(v) for v in ref[1]], "reference.start": [float(v) for v in start],
+               "lidar.offset_x": float(lid.get("offset_x", -0.032)),
+               "lidar.range_min": float(lid.get("range_min", 0.12))}
+    pth = path or {}  # (a path reference's spline; without one, the file's "no path")
+    special.update({"reference.path.knots": [float(v) for v in pth.get("knots", [0.0])],
+                    "reference.path.coef_x": [float(v) for v in pth.get("coef_x", [0.0])],
+                    "reference.path.coef_y": [float(v) for v in pth.get("coef_y", [0.0])],
+                    "reference.path.speed": float(pth.get("speed", 0.0)),
+                    "reference.path.u_limit": float(pth.get("u_limit", 0.19)),
+                    "reference.path.w_limit": float(pth.get("w_limit", 2.37)),
+                    "reference.path.closed": bool(pth.get("closed", False))})
+    out = {}
+    for name, typ, _ in PARAMETERS:
+        group, _, field_name = name.rpartition(".")
+        if name in special:
+            v = special[name]
+        elif group == "avoidance":
+            v = getattr(av, field_name)
+        else:
+            v = getattr(gains if name in GAIN_NAMES else settings, name)
+        out[name] = float(v) if typ is float else (bool(v) if typ is bool else v)
+    return out
+
+
+def gains_from_parameters(flat: dict) -> Gains:
+    """The gains of a flat parameter dictionary (as :func:`parameters_of` writes it)."""
+    return Gains(*(flat[n] for n in GAIN_NAMES))
+
+
+def settings_from_parameters(flat: dict) -> ControllerSettings:
+    """The controller settings of a flat parameter dictionary (as :func:`parameters_of` writes it; other groups,
+    such as ``reference.`` or a node's ``safety.``, are not settings and are left out)."""
+    av = AvoidanceSettings(**{n.partition(".")[2]: v for n, v in flat.items() if n.startswith("avoidance.")})
+    fields = {f.name for f in dataclasses.fields(ControllerSettings)} - {"avoidance"}
+    return ControllerSettings(**{n: v for n, v in flat.items() if n in fields}, avoidance=av)
+
+
+def load_gains(path, with_settings: bool = False):
+    """Read gains (and, with ``with_settings``, the controller settings) from an exported file.
+
+    >>> import tempfile, os
+    >>> from smc_tune.runtime.records import Gains, ControllerSettings
+    >>> p = os.path.join(tempfile.mkdtemp(), "g.yaml")
+    >>> _ = write_ros2(p, parameters_of(Gains(1, 0.5, 1e-6, 0.01), ControllerSettings()))
+    >>> load_gains(p)
+    Gains(lambda_p=1.0, lambda_i=0.5, lambda_d=1e-06, k=0.01)
+    """
+    flat = read_parameters(path)
+    try:
+        gains = gains_from_parameters(flat)
+        return (gains, settings_from_parameters(flat)) if with_settings else gains
+    except ValueError as exc:
+        raise InputError(f"{path}: {exc}") from None

@@ -1,6 +1,6 @@
 """The deployment's decisions, without ROS: what a controller node commands, and when it stops.
 
-:class:`SafeController` wraps :class:`~smc_tune.model.controller.SMCController` with the
+:class:`SafeController` wraps :class:`~smc_tune.runtime.controller.SMCController` with the
 rules a node on the robot must follow (``ros/smc_tune_ros/smc_tune_ros/node.py`` is a
 thin rclpy shell around it, and the tests drive it directly).  It cannot be
 talked into moving unsafely:
@@ -16,7 +16,7 @@ talked into moving unsafely:
 * **no scan, no motion**: until the first scan arrives the robot does not move,
   unless ``drive_blind`` is set (avoidance is then off until scans arrive);
 * **a blind or malformed scan stops it**: a scan whose layout or limits make no
-  sense (:func:`~smc_tune.model.controller.check_scan`: any beam count is fine),
+  sense (:func:`~smc_tune.runtime.scan.check_scan`: any beam count is fine),
   or with fewer than ``min_returns`` valid returns in the avoidance sector (a dead
   or misconfigured LiDAR: all 0.0, NaN or -1), gives a zero command, or with
   ``blind: crawl`` the tracking command slowed to ``crawl_speed``; returns at or
@@ -26,7 +26,7 @@ talked into moving unsafely:
 * **a scan from another frame is placed where the rule was tuned**: with the scan
   frame's pose in the base frame (``mount``, from tf), every return is moved into the
   tuned sensor frame (``lidar.offset_x``) before the sector and the nearest return
-  are decided (:func:`~smc_tune.model.controller.scan_frame`);
+  are decided (:func:`~smc_tune.runtime.scan.scan_frame`);
 * **the reference is anchored at the robot's pose when it starts**: the exported
   reference assumes the robot starts at ``reference.start`` (the scenario's start
   pose); with ``anchor_reference`` the reference is moved rigidly so that this
@@ -47,7 +47,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .controller import SMCController, check_scan, scan_frame, sector_returns
+from .controller import SMCController
+from .scan import check_scan, scan_frame, sector_returns
 
 __all__ = ["SafetyConfig", "SafeController", "anchored", "MAX_STALE"]
 
