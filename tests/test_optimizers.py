@@ -221,3 +221,26 @@ def test_the_smooth_cost_is_the_objectives_cost_and_refuses_what_it_cannot_smoot
     p.write_text(yaml.safe_dump(data))
     with pytest.raises(InputError, match="the gradient method cannot smooth the objective's ise_track"):
         load_study(p)
+
+
+def test_a_method_on_the_search_contract_gets_a_projected_start_and_its_budget_caught(monkeypatch):
+    """A method written to :class:`~smc_tune.tuning.optimize.Search` is handed a feasible start, and may evaluate
+    until the budget ends it: :func:`minimize` catches the end and reports it, with the method's notes."""
+    from dataclasses import replace
+
+    from smc_tune.tuning import optimize
+
+    sp, obj, y0 = _problem()
+    seen = {}
+
+    def walk(tracker, start, seed, **options):  # (a random walk that never stops by itself)
+        seen["start"] = start.copy()
+        rng = np.random.default_rng(seed)
+        tracker.notes.append("walking")
+        while True:
+            tracker.evaluate(sp.project(start + 0.1 * rng.standard_normal((3, sp.dim))))
+
+    monkeypatch.setitem(optimize.METHODS, "walk", replace(optimize.METHODS["nelder-mead"], name="walk", run=walk))
+    res = minimize(obj, y0, "walk", budget=7, seed=1)
+    assert np.allclose(seen["start"], sp.project(y0)) and sp.root_margin(np.exp(seen["start"])) >= 0.1 - 1e-9
+    assert (res.stop_reason, res.message, res.n_evaluations) == ("budget", "walking", 7)

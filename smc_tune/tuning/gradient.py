@@ -24,7 +24,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..errors import BudgetExhausted
 from ..runtime.law import surface_ratios
 from ..runtime.records import BIG_RANGE, N_GAINS
 from ..model.geometry import footprint_clearance, rect_sdf
@@ -264,18 +263,14 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
     except RuntimeError:  # no working C compiler: CasADi's virtual machine
         solver = prob.solver(max_iter, jit=False)
     rng = np.random.default_rng(seed)
-    y0 = space.project(np.asarray(y0, dtype=float))
     lo, hi = space.trust_region(y0, trust)
     if trust is not None:
-        try:
-            tracker.evaluate(y0[None, :])  # what the polish starts from, on the exact simulator
-        except BudgetExhausted as exc:
-            return exc.reason, "the budget ended before the first IPOPT start"
+        tracker.evaluate(y0[None, :])  # what the polish starts from, on the exact simulator
     inits = [y0]
     for _ in range(int(starts) - 1):
         inits.append(space.project(rng.uniform(lo, hi)))
     n_g = prob.g.shape[0]
-    messages = []
+    messages = tracker.notes
 
     for y_init in inits:
         try:
@@ -286,11 +281,8 @@ def gradient_search(tracker, y0, seed, *, starts: int = 3, smooth: float = 0.01,
         except RuntimeError as exc:  # IPOPT failed on this start: keep the start itself
             y_star, status = y_init, f"failed: {exc}"
         messages.append(status)
-        try:
-            # The exact simulator's score is what counts (IPOPT may step a hair outside its bounds).
-            tracker.evaluate(np.clip(space.project(y_star), lo, hi)[None, :])
-        except BudgetExhausted as exc:
-            return exc.reason, "; ".join(messages)
+        # The exact simulator's score is what counts (IPOPT may step a hair outside its bounds).
+        tracker.evaluate(np.clip(space.project(y_star), lo, hi)[None, :])
     return convergence_verdict(messages), "; ".join(messages)
 
 

@@ -14,8 +14,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from collections.abc import Callable
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from pydantic import Field, ValidationError
@@ -27,7 +26,7 @@ from ..runtime.records import GAIN_NAMES, N_GAINS
 from .gradient import gradient_search
 from .objective import Evaluation, Objective
 
-__all__ = ["minimize", "OptimizeResult", "Method", "METHODS", "describe_methods", "presample_start"]
+__all__ = ["minimize", "OptimizeResult", "Search", "Method", "METHODS", "describe_methods", "presample_start"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +80,7 @@ class Tracker:
         self.best_feasible = None  # (value, y, x, reason)
         self.best_any = None  # (penalized, y, x, reason, value)
         self.history = []
+        self.notes = []  # what a method says of its progress (IPOPT's status per start): the result's message
 
     @staticmethod
     def key(y) -> str:
@@ -177,24 +177,35 @@ class Tracker:
 # Methods
 # ---------------------------------------------------------------------------
 
+class Search(Protocol):
+    """The contract of a search method (:attr:`Method.run`).
+
+    ``search(tracker, y0, seed, **options) -> (stop_reason, message)``: ``y0`` is a feasible start in the
+    search coordinates (:func:`minimize` has projected it, and presampled the rule if asked); every candidate
+    is scored through ``tracker.evaluate(Y)`` (rows of search coordinates; penalized values back), which
+    journals, replays a resumed run and counts the budget.  When the budget is spent (or the search stalls)
+    ``tracker.evaluate`` raises :class:`~smc_tune.errors.BudgetExhausted` and the method lets it go:
+    :func:`minimize` catches it, and the stop reason is the exception's.  A method that ends by itself
+    returns why; it may leave notes on its progress in ``tracker.notes`` (the result's message).
+    """
+
+    def __call__(self, tracker: "Tracker", y0: np.ndarray, seed: int, **options) -> tuple[str, str]: ...
+
+
 def _nelder_mead(tracker: Tracker, y0, seed, *, step, xatol, fatol):
     """scipy's Nelder-Mead in search coordinates (deterministic: the seed is unused)."""
     from scipy.optimize import minimize as sp_minimize
 
     space = tracker.objective.space
-    y0 = space.project(np.asarray(y0, dtype=float))
     simplex = [y0]
     for j in range(space.dim):
         v = y0.copy()
         v[j] += step if j < 4 else 0.25
         simplex.append(v)
-    try:
-        res = sp_minimize(lambda y: float(tracker.evaluate(y)[0]), y0, method="Nelder-Mead",
-                          options={"maxfev": tracker.budget, "xatol": xatol, "fatol": fatol,
-                                   "initial_simplex": np.array(simplex), "adaptive": space.dim > 4})
-        return "converged" if res.success else res.message, str(res.message)
-    except BudgetExhausted as exc:
-        return exc.reason, ""
+    res = sp_minimize(lambda y: float(tracker.evaluate(y)[0]), y0, method="Nelder-Mead",
+                      options={"maxfev": tracker.budget, "xatol": xatol, "fatol": fatol,
+                               "initial_simplex": np.array(simplex), "adaptive": space.dim > 4})
+    return "converged" if res.success else res.message, str(res.message)
 
 
 def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, incpopsize, tolfun, stagnation,
@@ -210,7 +221,6 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
     import cma
 
     space = tracker.objective.space
-    y0 = space.project(np.asarray(y0, dtype=float))
     lower, upper = space.trust_region(y0, trust, gains_only=True)
     opts = {"seed": int(seed) + 1, "bounds": [list(lower), list(upper)],
             "maxfevals": tracker.budget, "verbose": -9, "tolfun": tolfun, "tolx": 1e-8,
@@ -225,29 +235,26 @@ def _cma_es(tracker: Tracker, y0, seed, *, sigma0, popsize, restarts, bipop, inc
     def batch(X):
         return list(tracker.evaluate(np.array(X)))
 
-    try:
-        if stagnation is None or bipop:
-            _, es = cma.fmin2(None, list(y0), float(sigma0), opts, parallel_objective=batch,
-                              restarts=int(restarts), bipop=bool(bipop), incpopsize=incpopsize)
-            stop = ", ".join(f"{k}" for k in es.stop()) or "stopped"
-            return stop, ""
-        best = math.inf
-        pop = int(popsize or cma.CMAOptions().eval("popsize", loc={"N": space.dim}))  # pycma's default
-        for r in range(int(restarts) + 1):
-            es = cma.CMAEvolutionStrategy(list(y0), float(sigma0),
-                                          {**opts, "popsize": pop, "seed": int(seed) + 1 + 1000 * r})
-            while not es.stop():
-                X = es.ask()
-                es.tell(X, batch(X))
-            new = min(best, float(es.result.fbest))
-            if r > 0 and best - new <= stagnation * abs(best):
-                return (f"converged: restart {r} (population {pop}) improved the best by less than "
-                        f"{stagnation:g}"), ""
-            best = new
-            pop = int(math.ceil(pop * incpopsize))
-        return f"restart cap ({restarts}) reached", ""
-    except BudgetExhausted as exc:
-        return exc.reason, ""
+    if stagnation is None or bipop:
+        _, es = cma.fmin2(None, list(y0), float(sigma0), opts, parallel_objective=batch,
+                          restarts=int(restarts), bipop=bool(bipop), incpopsize=incpopsize)
+        stop = ", ".join(f"{k}" for k in es.stop()) or "stopped"
+        return stop, ""
+    best = math.inf
+    pop = int(popsize or cma.CMAOptions().eval("popsize", loc={"N": space.dim}))  # pycma's default
+    for r in range(int(restarts) + 1):
+        es = cma.CMAEvolutionStrategy(list(y0), float(sigma0),
+                                      {**opts, "popsize": pop, "seed": int(seed) + 1 + 1000 * r})
+        while not es.stop():
+            X = es.ask()
+            es.tell(X, batch(X))
+        new = min(best, float(es.result.fbest))
+        if r > 0 and best - new <= stagnation * abs(best):
+            return (f"converged: restart {r} (population {pop}) improved the best by less than "
+                    f"{stagnation:g}"), ""
+        best = new
+        pop = int(math.ceil(pop * incpopsize))
+    return f"restart cap ({restarts}) reached", ""
 
 
 def _casadi(tracker: Tracker, y0, seed, **options):
@@ -317,8 +324,8 @@ class Method:
     registry (:data:`METHODS`) that the study file's checks, the scheduler and the workers read."""
 
     name: str
-    run: Callable
-    """``run(tracker, y0, seed, **options)``: the search, journaled and budgeted through the tracker"""
+    run: Search
+    """the search (:class:`Search`: journaled and budgeted through the tracker)"""
     options: type
     """its options' model (each field documented: ``smc-tune optimizers`` prints them)"""
     library: str
@@ -438,6 +445,10 @@ def minimize(objective: Objective, y0, method: str = "cma-es", *, budget: int = 
     t0 = time.perf_counter()
     if presample >= budget:
         raise ValueError(f"presample ({presample}) must be below the budget ({budget})")
-    y0 = presample_start(tracker, np.asarray(y0, dtype=float), int(presample), int(seed))
-    stop, msg = fn(tracker, y0, int(seed), **options)
+    try:
+        y0 = presample_start(tracker, objective.space.project(np.asarray(y0, dtype=float)), int(presample),
+                             int(seed))
+        stop, msg = fn(tracker, y0, int(seed), **options)
+    except BudgetExhausted as exc:  # (the budget spent, or the search stalled: the one place it is caught)
+        stop, msg = exc.reason, "; ".join(tracker.notes)
     return tracker.result(method, int(seed), t0, stop, msg)
