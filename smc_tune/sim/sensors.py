@@ -362,7 +362,8 @@ def scan_publish(ops, P, st: dict, S: Structure, window_feats) -> dict:
     keep = rng.uniform(ops, P.h_drop, ops.fmax(number, 0.0)) >= P.drop if S.drop else None
     arrive = t + P.scan_lat
     if S.lat_jitter:
-        arrive = queue_in_order(ops, st, "sq_", arrive + P.scan_jit * rng.uniform(ops, P.h_scan_lat, ops.fmax(number, 0.0)))
+        jitter = P.scan_jit * rng.uniform(ops, P.h_scan_lat, ops.fmax(number, 0.0))
+        arrive = queue_in_order(ops, st, "sq_", arrive + jitter)
     queue_push(ops, st, new, "sq_", SCAN_PAYLOAD, done, arrive, S.q_scan, keep)
     return new
 

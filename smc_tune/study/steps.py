@@ -259,16 +259,16 @@ class Search(Step):
     def tasks(self, values):
         run, study, o = self.run, self.run.study, self.opt
         start = values.get("start")
-        x0 = None if start is None else start["gains"]
+        x0 = None if start is None else Gains(*start["gains"])
         n = len(run.train_cases)
         first = study.spec.seed if o.seed is None else o.seed
         tasks = {}
         for vname, fixed in study.variants(o):
             for s in range(first, first + o.seeds):
-                name = T.run_name(o.label, vname, s, o.seeds)
-                tasks[name] = T.Task(name, T.search_and_check, (
-                    study, o, vname, fixed, s, run.train_cases, run.out, run.resume, run.checks, x0),
-                    METHODS[o.method].cost(o.budget, o.options) * n, watch=str(run.out / "journal" / f"{name}.jsonl"), per_line=float(n))
+                job = T.SearchJob(o, vname, fixed, s, run.train_cases, run.out, run.resume, tuple(run.checks), x0)
+                tasks[job.name] = T.Task(job.name, T.search_and_check, (study, job),
+                                         METHODS[o.method].cost(o.budget, o.options) * n, watch=str(job.journal),
+                                         per_line=float(n))
         return tasks
 
     def value(self, values, results):
@@ -297,15 +297,14 @@ class Polish(Step):
         src = {r.name: r for r in rows_of(run, values[self.needs[0]])[0]}.get(o.polish)
         if src is None:
             return {}
-        x0 = [src.gains[n] for n in GAIN_NAMES]
+        x0 = Gains(**{n: src.gains[n] for n in GAIN_NAMES})
         first = study.spec.seed if o.seed is None else o.seed
+        n = len(run.train_cases)
         tasks = {}
         for s in range(first, first + o.seeds):
-            name = T.run_name(o.label, "", s, o.seeds)
-            tasks[name] = T.Task(name, T.search_and_check, (
-                study, o, "", dict(src.rule), s, run.train_cases, run.out, run.resume, run.checks, x0),
-                float(o.budget * len(run.train_cases)), watch=str(run.out / "journal" / f"{name}.jsonl"),
-                per_line=float(len(run.train_cases)))
+            job = T.SearchJob(o, "", dict(src.rule), s, run.train_cases, run.out, run.resume, tuple(run.checks), x0)
+            tasks[job.name] = T.Task(job.name, T.search_and_check, (study, job), float(o.budget * n),
+                                     watch=str(job.journal), per_line=float(n))
         return tasks
 
     def value(self, values, results):

@@ -16,14 +16,15 @@ import uuid
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from collections.abc import Callable
-from typing import NamedTuple
+from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 from tqdm import tqdm
 
+from ..pool import run_lanes
 from ..runtime.law import rule_values
 from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
-from ..pool import run_lanes
 from ..sim import Simulator
 from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
 from ..tuning.objective import CostSpec, Objective, judge, reference_on
@@ -32,7 +33,7 @@ from .journal import Journal, order_journal, read_journal
 from .schema import Study
 from .selection import bootstrap_differences
 
-__all__ = ["Task", "After", "parallel", "Shared", "SearchPoint", "SearchOutcome", "run_optimizer",
+__all__ = ["Task", "After", "parallel", "Shared", "SearchPoint", "SearchOutcome", "SearchJob", "run_optimizer",
            "search_and_check", "score_rows", "intervals", "sweep_chunk",
            "traces_task", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
@@ -387,30 +388,63 @@ class SearchOutcome:
         return f"{self.name}@{c.n_eval}"
 
 
-def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool,
-                  x0=None) -> SearchOutcome:
-    """One search: an optimizer under one rule variant and one seed, on the training cases, from the gains
-    ``x0`` (default: the study's start)."""
+@dataclass(frozen=True)
+class SearchJob:
+    """One search to run: an optimizer under one rule variant and one seed, on the training cases, from a start;
+    its candidates then scored on ``checks`` (:func:`search_and_check`)."""
+
+    opt: Any
+    """the optimizer's entry of the study file (:class:`~smc_tune.study.schema.OptimizerSpec`)"""
+    variant: str
+    """the rule variant's name ('' for none)"""
+    fixed: dict
+    """the rule settings the variant fixes"""
+    seed: int
+    cases: list
+    """the training cases"""
+    out: Path
+    """the results folder (the journal is under it)"""
+    resume: bool
+    """replay the journal of an interrupted run"""
+    checks: tuple = ()
+    """``((set name, parts), ...)``: where the candidates are scored (the validation and training sets)"""
+    x0: Gains | None = None
+    """where the search starts (None: the study's start)"""
+
+    @property
+    def name(self) -> str:
+        """The run's name (:func:`run_name`), and its journal's."""
+        return run_name(self.opt.label, self.variant, self.seed, self.opt.seeds)
+
+    @property
+    def journal(self) -> Path:
+        """The run's journal file."""
+        return Path(self.out) / "journal" / f"{self.name}.jsonl"
+
+
+def run_optimizer(study, job: SearchJob) -> SearchOutcome:
+    """One search (:class:`SearchJob`): an optimizer under one rule variant and one seed, on the training cases,
+    from the job's start."""
+    opt, fixed, seed, cases = job.opt, job.fixed, job.seed, job.cases
     space = study.space(opt.tune_rule, fixed, mixed=opt.mixed, variants=opt.variants)
     obj = _objective(study, space, cases, fixed, study.spec.objective.for_search(), stop_early=True)
-    y0 = np.log(study.start_gains() if x0 is None else np.asarray(x0, dtype=float))
+    y0 = np.log(study.start_gains() if job.x0 is None else job.x0.as_array())
     if opt.tune_rule:
         cs = study.spec.sim_config(rule=fixed).controller
         # A mixed search starts between the choices of each categorical setting (the coordinate's middle).
         current = {**rule_values(cs), **{n: (len(ch) - 1) / 2.0 for n, ch in space.choices.items()}}
         y0 = np.concatenate([y0, [space._to_y1(n, current[n]) for n in space.rule_names]])
         y0[N_GAINS:] = np.clip(y0[N_GAINS:], 0.0, 1.0)
-    name = run_name(opt.label, variant, seed, opt.seeds)
-    path = out / "journal" / f"{name}.jsonl"
-    cache = read_journal(path) if resume else {}
-    journal = Journal(path, resume)
+    name, path = job.name, job.journal
+    cache = read_journal(path) if job.resume else {}
+    journal = Journal(path, job.resume)
     try:
         res = minimize(obj, y0, opt.method, budget=opt.budget, seed=seed, options=opt.options,
                        stall=opt.stall, stall_tol=opt.stall_tol,
                        journal=journal, cache=cache, presample=opt.presample)
     finally:
         journal.close()
-    if resume:
+    if job.resume:
         order_journal(path)  # (evaluations made again take their original places)
     history = [list(h) for h in res.history]
     # The last improvements of the search, for validation to choose among (a later one may fit the
@@ -426,24 +460,23 @@ def run_optimizer(study, opt, variant: str, fixed: dict, seed: int, cases, out, 
             break
     end = SearchPoint(res.n_evaluations, res.fun, Gains(*(res.x[g] for g in GAIN_NAMES)),
                       {**fixed, **space.rule_of(res.x)})
-    return SearchOutcome(name=name, label=opt.label, variant=variant, tune_rule=opt.tune_rule, method=res.method,
+    return SearchOutcome(name=name, label=opt.label, variant=job.variant, tune_rule=opt.tune_rule, method=res.method,
                          seed=res.seed, fun=res.fun, feasible=res.feasible, n_evaluations=res.n_evaluations,
                          wall_time=res.wall_time, stop_reason=res.stop_reason, message=res.message,
                          history=history, replayed=len(cache), end=end, candidates=tuple(cands))
 
 
-def search_and_check(study, opt, variant: str, fixed: dict, seed: int, cases, out, resume: bool, checks,
-                     x0=None) -> SearchOutcome:
-    """One search (:func:`run_optimizer`), then its candidates scored on ``checks`` (``[(set name,
-    parts), ...]``, the validation and training sets) in the same task, in ``scores``.
+def search_and_check(study, job: SearchJob) -> SearchOutcome:
+    """One search (:func:`run_optimizer`), then its candidates scored on the job's ``checks`` (the validation
+    and training sets) in the same task, in ``scores``.
 
     A run's validation needs its own candidates only, so it starts as soon as the
     run ends, on the same worker: no phase boundary between the searches and the
     validation, where one worker would wait for the other's last search.
     """
-    r = run_optimizer(study, opt, variant, fixed, seed, cases, out, resume, x0)
+    r = run_optimizer(study, job)
     rows = [c.row(r.candidate_name(c)) for c in r.checked]
-    return replace(r, scores={set_name: score_rows(study, rows, parts) for set_name, parts in checks})
+    return replace(r, scores={set_name: score_rows(study, rows, parts) for set_name, parts in job.checks})
 
 
 def _part_result(v, b: int, names) -> dict:
