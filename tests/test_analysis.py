@@ -48,3 +48,31 @@ def test_ocp_bound_is_below_every_law_and_its_commands_are_admissible():
 def test_ocp_bound_rejects_obstacles():
     with pytest.raises(ValueError, match="obstacles"):
         ocp_bound(load_scenario("paper_circle"), SimConfig())
+
+
+def test_sensitivity_of_a_known_quadratic_recovers_its_curvature_and_closed_form_box():
+    """On J(y) = J0 + y' diag(h) y / 2 in log-gains around x (y = log gains - log x), the record gives J0, the
+    stiffest gain as the most sensitive direction, and the box r_i = sqrt(2 loss J0 / (4 h_i)) whose corners lose
+    exactly ``loss``."""
+    from types import SimpleNamespace
+
+    from smc_tune.tuning.analysis import Sensitivity, sensitivity
+
+    x0 = np.array([1.5, 0.8, 0.01, 0.05])
+    h, J0, loss = np.array([4.0, 1.0, 0.25, 2.0]), 2.0, 0.05
+
+    class Quadratic:
+        def evaluate_x(self, X):
+            y = np.log(np.asarray(X, dtype=float)) - np.log(x0)
+            v = J0 + 0.5 * np.einsum("ni,i,ni->n", y, h, y)
+            return SimpleNamespace(value=v, feasible=np.ones(len(v), dtype=bool))
+
+    s = sensitivity(Quadratic(), x0, loss=loss, seed=1)
+    assert isinstance(s, Sensitivity) and s.ok and s.J0 == pytest.approx(J0)
+    assert s.r2 > 0.9999 and np.allclose(np.diag(s.hessian), h, atol=1e-3)
+    assert max(s.most_sensitive.direction.items(), key=lambda kv: abs(kv[1]))[0] == "lambda_p"
+    assert s.most_sensitive.curvature == pytest.approx(4.0, rel=1e-3)
+    r = np.sqrt(2 * loss * J0 / (4 * h))
+    np.testing.assert_allclose(list(s.box_log_halfwidth.values()), r, rtol=1e-3)
+    assert s.predicted_max_loss == pytest.approx(loss, rel=1e-3) and s.simulated_max_loss == pytest.approx(loss, rel=1e-3)
+    assert s.corners == s.corners_feasible == 16

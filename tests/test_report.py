@@ -40,7 +40,7 @@ def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
     tt = json.loads((out / "summary.json").read_text())["task_times"]
     assert sum(t["task"] == "bound" for t in tt["search"]) == 1
     assert sum(t["task"] == "bound" for t in tt["held_out_and_analyses"]) == len(b.laws) - 1 >= 2
-    assert s.sensitivity["ok"] in (True, False)
+    assert s.sensitivity.ok in (True, False)
     # The report command rewrites it from the results alone.
     (out / "report.md").unlink()
     proc = subprocess.run([sys.executable, "-m", "smc_tune.cli", "report", str(out)], capture_output=True,

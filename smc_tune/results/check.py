@@ -19,10 +19,10 @@ from tqdm import tqdm
 
 from ..errors import InputError
 from ..runtime.params import load_gains
-from ..model.family import FamilySpec, draw_cases, fixed_cases
+from ..model.family import draw_cases, fixed_cases
 from ..sim import SimConfig, Simulator
 from ..study.result import StudyResult, load_result
-from ..tuning.objective import CostSpec, judge, reference_on
+from ..tuning.objective import judge, reference_on
 
 __all__ = ["check_result", "CheckResult", "simulate_cases", "family_from"]
 
@@ -60,7 +60,7 @@ def family_from(result: StudyResult, name: str | None = None):
         return None, None, used
     if name not in result.families:
         raise InputError(f"no family {name!r} in the study; it has: {', '.join(result.families) or 'none'}")
-    return name, FamilySpec.model_validate(result.families[name]), used
+    return name, result.families[name], used
 
 
 def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0, desc: str | None = None):
@@ -101,7 +101,7 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
     config = SimConfig(robot=result.config.robot_config(), lidar=result.config.lidar_config(), plant=plant)
     sim, res = simulate_cases(gains.as_array(), settings, cases, config, seed=seed,
                               desc=None if quiet else f"check on {len(cases)} cases")
-    spec = CostSpec(**result.objective)
+    spec = result.objective
     ref = reference_on(cases, replace(config, controller=result.config.controller_settings()),
                        result.baseline.gains_array(), spec, seed)
     v = judge(res.metrics, spec, sim.scenarios, ref)

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..files import replaced_whole
 from ..runtime.records import GAIN_NAMES, N_GAINS
-from ..model.family import FamilySpec, draw_member
+from ..model.family import draw_member
 from ..model.plant import PlantConfig
 from ..model.scenario import load_scenario
 from ..pool import run_lanes
@@ -490,17 +490,17 @@ def _section_intro(rp: _Report) -> None:
     rp.doc.p(" · ".join(f"**{s}**: " + "; ".join(f"{p.label}, {p.n} case(s)" for p in r.parts(s))
                         for s in SET_ORDER if r.parts(s)))
     rp.doc.p(f"Plant: the `{Path(str(r.config.profile)).stem}` profile, with each family's variations drawn per "
-             f"case. Objective: {ob['cost']} ({ob['aggregate']} over the collision-free cases of a set). Feasible: "
-             f"at most {ob.get('epsilon', 0):g} of the cases touch an obstacle, the "
-             f"{ob.get('clearance_quantile', 0):g}-quantile of the clearance at least {ob['min_clearance']} m"
-             + (f", w's total variation at most {ob['max_tv_w_rate']} rad/s per second"
-                if ob.get("max_tv_w_rate") else "")
-             + (f", at most {ob['max_avoid_per_obstacle']} avoidance episodes per obstacle"
-                if ob.get("max_avoid_per_obstacle") else "")
-             + (f", on every obstacle-free case a cost at most {ob['max_track_ratio']:g}x the paper's gains' there"
-                if ob.get("max_track_ratio") else "")
-             + (f", and w's total variation at most {ob['max_smooth_ratio']:g}x theirs"
-                if ob.get("max_smooth_ratio") else "")
+             f"case. Objective: {ob.cost} ({ob.aggregate} over the collision-free cases of a set). Feasible: "
+             f"at most {ob.epsilon:g} of the cases touch an obstacle, the "
+             f"{ob.clearance_quantile:g}-quantile of the clearance at least {ob.min_clearance} m"
+             + (f", w's total variation at most {ob.max_tv_w_rate} rad/s per second"
+                if ob.max_tv_w_rate else "")
+             + (f", at most {ob.max_avoid_per_obstacle} avoidance episodes per obstacle"
+                if ob.max_avoid_per_obstacle else "")
+             + (f", on every obstacle-free case a cost at most {ob.max_track_ratio:g}x the paper's gains' there"
+                if ob.max_track_ratio else "")
+             + (f", and w's total variation at most {ob.max_smooth_ratio:g}x theirs"
+                if ob.max_smooth_ratio else "")
              + f". The best result is chosen on the {rp.gate_set} set among the results that pass it; the test set "
              "is reported only. A run that touches an obstacle stops there: it has a contact, not a score, so no "
              f"percentage is ever given against it. Study file sha256 `{r.file_sha256[:12]}`, smc_tune "
@@ -536,7 +536,7 @@ def _section_rows(rp: _Report) -> None:
            for r in rp.result.rows() for s in SET_ORDER for label, p in r.scores(s).items()]
     rp.doc.table(head, trs)
     rp.doc.p("Mean and CVaR ISE are over the cases that did not touch an obstacle (CVaR: the mean of the worst "
-             f"{100 * (1 - rp.result.objective['alpha']):.0f} %); clearances are exact below 0.15 m and shown as "
+             f"{100 * (1 - rp.result.objective.alpha):.0f} %); clearances are exact below 0.15 m and shown as "
              "0.15 m above it; chattering is the total variation of u and w per second driven.")
 
 
@@ -709,26 +709,27 @@ def _section_sensitivity(rp: _Report) -> None:
     sens = rp.result.sensitivity
     if not sens:
         return
-    rp.doc.h(2, f"Sensitivity around {sens.get('around')}")
-    if not sens.get("ok"):
-        rp.doc.p(f"Not computed: {sens.get('reason')}.")
+    rp.doc.h(2, f"Sensitivity around {sens.around}")
+    if not sens.ok:
+        rp.doc.p(f"Not computed: {sens.reason}.")
         return
 
     def d(v):
-        return ", ".join(f"{c:+.2f} {SYMBOL[n]}" for n, c in v["direction"].items())
+        return ", ".join(f"{c:+.2f} {SYMBOL[n]}" for n, c in v.direction.items())
 
-    rp.doc.p(f"A convex quadratic model (PSD Hessian, cvxpy) fitted to {sens['n_feasible']} feasible samples within "
-             f"±{sens['radius']} in log-gains (R² = {sens['r2']:.3f}). Most sensitive direction (curvature "
-             f"{sens['most_sensitive']['curvature']:.3g}): {d(sens['most_sensitive'])}; least sensitive "
-             f"({sens['least_sensitive']['curvature']:.3g}): {d(sens['least_sensitive'])} (in log-gains).")
+    most, least = sens.most_sensitive, sens.least_sensitive
+    rp.doc.p(f"A convex quadratic model (PSD Hessian, cvxpy) fitted to {sens.n_feasible} feasible samples within "
+             f"±{sens.radius} in log-gains (R² = {sens.r2:.3f}). Most sensitive direction (curvature "
+             f"{most.curvature:.3g}): {d(most)}; least sensitive ({least.curvature:.3g}): {d(least)} (in "
+             f"log-gains).")
     rp.doc.table(["gain", "low", "high", "tolerance"],
-                 [[SYMBOL[n], _fmt(lo), _fmt(hi), f"±{100 * (math.exp(sens['box_log_halfwidth'][n]) - 1):.0f} %"]
-                  for n, (lo, hi) in sens["box"].items()])
-    sim_loss = sens.get("simulated_max_loss")
+                 [[SYMBOL[n], _fmt(lo), _fmt(hi), f"±{100 * (math.exp(sens.box_log_halfwidth[n]) - 1):.0f} %"]
+                  for n, (lo, hi) in sens.box.items()])
+    sim_loss = sens.simulated_max_loss
     worst = f"the feasible ones lose at most {100 * sim_loss:.1f} %" if sim_loss is not None else "none is feasible"
-    rp.doc.p(f"Tolerance box for at most {100 * sens['loss']:.0f} % loss: the model predicts "
-             f"{100 * sens['predicted_max_loss']:.1f} % at its worst corner; simulating the {sens['corners']} "
-             f"corners, {sens['corners_feasible']} of {sens['corners']} are feasible and {worst}.")
+    rp.doc.p(f"Tolerance box for at most {100 * sens.loss:.0f} % loss: the model predicts "
+             f"{100 * sens.predicted_max_loss:.1f} % at its worst corner; simulating the {sens.corners} "
+             f"corners, {sens.corners_feasible} of {sens.corners} are feasible and {worst}.")
 
 
 SECTIONS = (_section_intro, _section_verdict, _section_rows, _section_intervals, _section_gains, _section_seeds,
@@ -770,5 +771,5 @@ def _case_scenario(result: StudyResult, case_name: str):
         return _scenario(case_name)
     fam_name, rest = case_name.split("[", 1)
     seed, index = (int(v) for v in rest.rstrip("]").split(":"))
-    fam = FamilySpec.model_validate(result.families[fam_name])
+    fam = result.families[fam_name]
     return draw_member(fam, seed, index, PlantConfig(), name=fam_name, base=_scenario(fam.base)).scenario

@@ -27,9 +27,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from ..errors import InputError
 from ..files import format_validation_error, replaced_whole
 from ..runtime.records import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
+from ..model.family import FamilySpec
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig
+from ..tuning.analysis import Sensitivity
+from ..tuning.objective import CostSpec
+from .schema import SearchSpec
 
 __all__ = ["SCHEMA_VERSION", "StudyResult", "Row", "OptimizerRow", "RunRecord", "Candidate", "PartScore", "FrontPoint",
            "PartBrief", "Gate", "Interval", "VsBaseline", "Spread", "PartInfo", "SetInfo", "Reference", "Config",
@@ -420,10 +424,10 @@ class StudyResult(_Record):
     task_times: dict[str, list[TaskTime]]
     sets: dict[str, SetInfo]
     gate_set: str
-    families: dict[str, dict[str, Any]]
+    families: dict[str, FamilySpec]
     reference: Reference
-    objective: dict[str, Any]
-    search: dict[str, Any]
+    objective: CostSpec
+    search: SearchSpec
     config: Config
     baseline: Row
     baseline_ideal: Row | None = None
@@ -434,7 +438,7 @@ class StudyResult(_Record):
     comparison: dict[str, str]
     traces: TracesInfo | None = None
     bounds: dict[str, Bound] | None = None
-    sensitivity: dict[str, Any] | None = None
+    sensitivity: Sensitivity | None = None
     start: OwnTuning | None = None
     """(``start: free_paths``) the gains tuned on the free paths, where searches began"""
     front: list[FrontPoint] = []

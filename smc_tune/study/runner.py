@@ -257,7 +257,6 @@ def _assemble(run: Run, chosen: Choice, analyses: dict, files: dict, start, time
     phase_times = {ph: hi - lo for ph, (lo, hi) in spans.items()}
     ref = run.train_cases[0]
     wall = time.perf_counter() - run.t0
-    sens = analyses["sensitivity"]
     return StudyResult(
         schema_version=SCHEMA_VERSION, study=spec.name, description=spec.description, file=str(study.path),
         file_sha256=study.file_hash, toolkit_version=__version__,
@@ -266,11 +265,11 @@ def _assemble(run: Run, chosen: Choice, analyses: dict, files: dict, start, time
         task_times={ph: [{"task": t, "start": round(st - run.t0_clock, 3), "seconds": round(w, 3)}
                          for t, st, w in v] for ph, v in task_times.items()},
         sets=_set_info(study), gate_set=run.gate_set,
-        families={k: v.model_dump(mode="json") for k, v in spec.families.items()},
+        families=dict(spec.families),
         reference={"scenario": ref.scenario.name, "coefficients": ref.scenario.ref_coefficients.tolist(),
                    "path": ref.scenario.path.params() if ref.scenario.path is not None else None,
                    "start": _nominal_start(study, ref)},
-        objective=asdict(spec.objective), search=spec.search.model_dump(mode="json"),
+        objective=spec.objective, search=spec.search,
         config={"profile": spec.config.profile, "plant": asdict(spec.plant()), "robot": asdict(spec.config.robot),
                 "lidar": asdict(spec.lidar()), "controller": asdict(spec.config.controller)},
         baseline=base["baseline"], baseline_ideal=base.get("ideal"), combinations=chosen.combinations,
@@ -280,5 +279,5 @@ def _assemble(run: Run, chosen: Choice, analyses: dict, files: dict, start, time
                         "tuned_gains_literal_rule": "tuned gains + literal rule"} if chosen.combinations else {}),
                     **({"tuned_gains_tuned_rule": best.name} if best else {})},
         traces=files["traces"], bounds=analyses["bounds"] or None,
-        sensitivity=dict(sens) if sens is not None else None, start=start, front=chosen.front,
+        sensitivity=analyses["sensitivity"], start=start, front=chosen.front,
         wall_time_total=time.perf_counter() - run.t0)

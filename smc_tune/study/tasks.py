@@ -26,7 +26,7 @@ from ..pool import run_lanes
 from ..runtime.law import rule_values
 from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
 from ..sim import Simulator
-from ..tuning.analysis import guess_from_traces, ocp_bound, sensitivity
+from ..tuning.analysis import Sensitivity, guess_from_traces, ocp_bound, sensitivity
 from ..tuning.objective import CostSpec, Objective, judge, reference_on
 from ..tuning.optimize import minimize
 from .journal import Journal, order_journal, read_journal
@@ -601,7 +601,7 @@ def tune_on_cases(study, cases, budget: int, seed: int) -> dict:
     return {"gains": [res.x[n] for n in GAIN_NAMES], "fun": res.fun, "stop_reason": res.stop_reason}
 
 
-def sensitivity_task(study, best, cases) -> dict:
+def sensitivity_task(study, best, cases) -> Sensitivity:
     """The sensitivity of the training objective around the best row (an ``OptimizerRow``): its gains and the
     rule settings it searched (:func:`smc_tune.tuning.analysis.sensitivity`)."""
     fixed = {k: v for k, v in best.rule.items() if k not in study.spec.search.rule or not best.tune_rule}
@@ -609,5 +609,4 @@ def sensitivity_task(study, best, cases) -> dict:
     obj = _objective(study, space, cases, fixed)
     x = np.array([best.gains[n] for n in GAIN_NAMES] + [best.rule[n] for n in space.rule_names])
     sens = sensitivity(obj, x, loss=study.spec.analysis.sensitivity_loss, seed=study.spec.seed)
-    sens["around"] = best.name
-    return sens
+    return replace(sens, around=best.name)

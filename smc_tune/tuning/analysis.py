@@ -15,15 +15,16 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from .. import errors
-from ..runtime.records import GAIN_NAMES, N_GAINS
-from ..runtime.ops import casadi_ops
 from ..model.robot import arc_series_terms, integrate_arc, max_turn
+from ..runtime.ops import casadi_ops
+from ..runtime.records import GAIN_NAMES, N_GAINS
 
-__all__ = ["ocp_bound", "sensitivity"]
+__all__ = ["ocp_bound", "sensitivity", "Sensitivity", "Direction"]
 
 
 def ocp_bound(scenario, cfg, *, guess=None, max_iter: int = 500) -> dict:
@@ -144,8 +145,54 @@ def _largest_box(g, H, budget, r_cap):
     return np.asarray(r.value, dtype=float)
 
 
+@dataclass(frozen=True)
+class Direction:
+    """A principal direction of the quadratic model: its curvature, and the direction (unit, in log-gains)."""
+
+    curvature: float
+    direction: dict
+    """gain name -> component"""
+
+
+@dataclass(frozen=True)
+class Sensitivity:
+    """What :func:`sensitivity` found around a point: a convex quadratic model of J in log-gains, and the box of
+    gains that loses at most ``loss`` of J, checked by simulating its corners (``ok`` False: too few feasible
+    samples to fit one, and ``reason`` says so; the model's fields are then None)."""
+
+    ok: bool
+    J0: float | None
+    """J at the point"""
+    reason: str = ""
+    around: str | None = None
+    """the row it was computed around"""
+    radius: float | None = None
+    """half-width of the sampling box in log-gains (halved until half the samples were feasible)"""
+    n_samples: int | None = None
+    n_feasible: int | None = None
+    r2: float | None = None
+    """the model's fit to the feasible samples"""
+    gradient: dict | None = None
+    hessian: list | None = None
+    eigenvalues: list | None = None
+    most_sensitive: Direction | None = None
+    least_sensitive: Direction | None = None
+    loss: float | None = None
+    """the relative loss the tolerance box may cost"""
+    box_log_halfwidth: dict | None = None
+    box: dict | None = None
+    """gain name -> [low, high] of the tolerance box"""
+    box_capped: list | None = None
+    """per gain: the box's half-width reached its cap (the model is not extrapolated far beyond its samples)"""
+    predicted_max_loss: float | None = None
+    simulated_max_loss: float | None = None
+    """over the corners that have a score (None: none has)"""
+    corners_feasible: int | None = None
+    corners: int | None = None
+
+
 def sensitivity(objective, x_best, *, radius: float = 0.2, n_samples: int = 48, loss: float = 0.05,
-                seed: int = 0, r_cap: float = 1.5) -> dict:
+                seed: int = 0, r_cap: float = 1.5) -> Sensitivity:
     """Quadratic model of J around ``x_best`` in log-gains, and its tolerance box.
 
     Parameters
@@ -178,8 +225,8 @@ def sensitivity(objective, x_best, *, radius: float = 0.2, n_samples: int = 48, 
         radius /= 2
     D, J = U[keep], ev.value[keep]
     if len(J) < 16:
-        return {"ok": False, "reason": f"only {len(J)} of {n_samples} samples were feasible "
-                f"down to a radius of {radius:.3g} in log-gains", "J0": J0}
+        return Sensitivity(ok=False, J0=J0, reason=f"only {len(J)} of {n_samples} samples were feasible down to a "
+                           f"radius of {radius:.3g} in log-gains")
     r_cap = min(r_cap, 4 * radius)  # do not extrapolate the model far beyond its samples
     c, g, H, r2 = _fit_quadratic(D, J)
     w, V = np.linalg.eigh(H)
@@ -196,20 +243,15 @@ def sensitivity(objective, x_best, *, radius: float = 0.2, n_samples: int = 48, 
         vec = vec * np.sign(vec[np.argmax(np.abs(vec))])
         return {n: float(v) for n, v in zip(GAIN_NAMES, vec)}
 
-    return {
-        "ok": True, "J0": J0, "radius": radius, "n_samples": n_samples, "n_feasible": int(keep.sum()),
-        "r2": r2, "gradient": {n: float(v) for n, v in zip(GAIN_NAMES, g)},
-        "hessian": H.tolist(), "eigenvalues": w.tolist(),
-        "most_sensitive": {"curvature": float(w[-1]), "direction": direction(V[:, -1])},
-        "least_sensitive": {"curvature": float(w[0]), "direction": direction(V[:, 0])},
-        "loss": loss,
-        "box_log_halfwidth": {n: float(v) for n, v in zip(GAIN_NAMES, r)},
-        "box": {n: [float(x_best[j] * math.exp(-r[j])), float(x_best[j] * math.exp(r[j]))]
-                for j, n in enumerate(GAIN_NAMES)},
-        "box_capped": [bool(v >= r_cap - 1e-6) for v in r],
-        "predicted_max_loss": float(pred.max() / J0 - 1),
+    return Sensitivity(
+        ok=True, J0=J0, radius=radius, n_samples=n_samples, n_feasible=int(keep.sum()), r2=r2,
+        gradient={n: float(v) for n, v in zip(GAIN_NAMES, g)}, hessian=H.tolist(), eigenvalues=w.tolist(),
+        most_sensitive=Direction(float(w[-1]), direction(V[:, -1])),
+        least_sensitive=Direction(float(w[0]), direction(V[:, 0])), loss=loss,
+        box_log_halfwidth={n: float(v) for n, v in zip(GAIN_NAMES, r)},
+        box={n: [float(x_best[j] * math.exp(-r[j])), float(x_best[j] * math.exp(r[j]))]
+             for j, n in enumerate(GAIN_NAMES)},
+        box_capped=[bool(v >= r_cap - 1e-6) for v in r], predicted_max_loss=float(pred.max() / J0 - 1),
         # Over the corners that have a score (a corner that touches an obstacle has none).
-        "simulated_max_loss": (float(np.max(evc.value[evc.feasible]) / J0 - 1) if evc.feasible.any() else None),
-        "corners_feasible": int(evc.feasible.sum()),
-        "corners": len(corners),
-    }
+        simulated_max_loss=(float(np.max(evc.value[evc.feasible]) / J0 - 1) if evc.feasible.any() else None),
+        corners_feasible=int(evc.feasible.sum()), corners=len(corners))
