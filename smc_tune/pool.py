@@ -14,10 +14,16 @@ the wall time only.  Every call is pickled for the workers when it joins the
 queue, before it runs, so a call the main process runs cannot change what a
 worker receives.  A call's result may bring more calls (work that could only
 be made from it): they join the queue at once, so that no lane waits for the
-others to finish before it can start them.  :func:`start_workers` starts the
-workers ahead of the first call, while this process still reads its input, and
-:func:`when_idle` gives a worker that is free with nothing to take the start of
-the work that comes after the calls (the imports of a report's figures).
+others to finish before it can start them.
+
+The one scheduling trick kept, the **warm start**, is here and behind one switch
+(:data:`WARM_START`): :func:`start_workers` starts the workers ahead of the
+first call, each importing what its first calls need, while this process still
+reads its input, and :func:`when_idle` gives a worker that is free with nothing
+to take the start of the work that comes after the calls (the imports of a
+report's figures).  Measured off and on (``docs/benchmarks.md``), it saves
+5-9 % of the paper study's wall time on 2 jobs; off, the workers start with the
+first calls and import what each call needs as it runs it.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ __all__ = ["run_lanes", "start_workers", "when_idle", "shutdown_workers"]
 #: Thread-pool variables a worker gets, as joblib's loky backend sets them (cores // lanes each).
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
                 "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+#: The warm start (see above): on unless the environment sets ``SMC_TUNE_WARM_START=0`` (to measure it off).
+WARM_START = os.environ.get("SMC_TUNE_WARM_START", "1") != "0"
 #: Seconds an idle worker waits for more work before it ends (joblib's default).
 IDLE_TIMEOUT = 300
 
@@ -60,7 +68,7 @@ def _executor(n_workers: int, n_lanes: int, modules: tuple = ()):
         ex = None
     if ex is None:
         ex = ProcessPoolExecutor(max_workers=n_workers, timeout=IDLE_TIMEOUT, env=env, initializer=_warm,
-                                 initargs=(os.getpid(), tuple(modules)))
+                                 initargs=(os.getpid(), tuple(modules) if WARM_START else ()))
         _pool.update(key=key, executor=ex)
     return ex
 
@@ -112,8 +120,9 @@ def start_workers(n_jobs: int, modules=()) -> None:
     """Start the ``n_jobs - 1`` workers of :func:`run_lanes` now, each importing ``modules`` as it starts,
     without waiting for them: a worker takes about a second to start and its imports as long again, which it
     can spend while this process still reads its input, rather than once the first calls wait for it.  A
-    pool already up with that many workers is kept (and its workers are warm)."""
-    if int(n_jobs) > 1:
+    pool already up with that many workers is kept (and its workers are warm).  Nothing with the warm start
+    off (:data:`WARM_START`)."""
+    if WARM_START and int(n_jobs) > 1:
         ex = _executor(int(n_jobs) - 1, int(n_jobs), tuple(modules))
         ex.submit(len, ())  # (loky starts its processes with the first call)
 
@@ -125,9 +134,10 @@ def when_idle(fn, *args) -> None:
     For the start of the work that comes after the calls, which a worker would otherwise begin with once that
     work reaches it: a study that writes a report has its workers import matplotlib this way (0.4-0.8 s each)
     while the last calls end, instead of at the report's first figure.  The call is a guess, not a task: its
-    result and any error are dropped, and a call given to the worker meanwhile waits for it to end."""
+    result and any error are dropped, and a call given to the worker meanwhile waits for it to end.  Nothing
+    with the warm start off (:data:`WARM_START`)."""
     _idle.clear()
-    if fn is not None:
+    if fn is not None and WARM_START:
         _idle["call"] = pickle.dumps((fn, args), protocol=pickle.HIGHEST_PROTOCOL)
 
 

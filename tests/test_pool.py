@@ -270,3 +270,22 @@ def test_a_worker_free_with_nothing_to_take_makes_the_idle_call_once_and_its_err
     finally:
         pool.when_idle(None)
         shutdown_workers()
+
+
+def test_with_the_warm_start_switched_off_nothing_starts_ahead_and_the_calls_still_run(tmp_path):
+    """``SMC_TUNE_WARM_START=0``: start_workers starts no worker, when_idle keeps no call, and run_lanes starts
+    its workers with the first calls (the same results)."""
+    import subprocess
+    import sys
+
+    code = ("from smc_tune import pool\n"
+            "assert pool.WARM_START is False\n"
+            "pool.start_workers(2, ('colorsys',)); assert 'executor' not in pool._pool\n"
+            "pool.when_idle(print, 'idle'); assert not pool._idle\n"
+            "got = {}\n"
+            "pool.run_lanes([(pow, (2, 3)), (pow, (3, 2))], 2, lambda k, r: got.__setitem__(k, r))\n"
+            "assert got == {0: 8, 1: 9}, got\n"
+            "pool.shutdown_workers()\n")
+    env = {**os.environ, "SMC_TUNE_WARM_START": "0"}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
