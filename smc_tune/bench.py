@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .runtime.records import ControllerSettings
-from .runtime.ops import SCALAR
 from .model.plant import load_profile
 from .model.scenario import load_scenario
+from .runtime.ops import SCALAR
+from .runtime.records import ControllerSettings
 from .sim import SimConfig, Simulator, simulate
 from .sim.layout import Layout, Structure
 from .sim.step import physics_step

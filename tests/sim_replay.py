@@ -1,7 +1,7 @@
 """Replay a simulated run through the deployable controller, as a robot would feed it (shared by tests)."""
 
-from smc_tune.runtime.controller import SMCController
 from smc_tune.model.lidar import LidarConfig, raycast, sensor_pose
+from smc_tune.runtime.controller import SMCController
 from smc_tune.sim import simulate
 
 

@@ -8,10 +8,10 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from smc_tune.runtime.controller import SMCController
-from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 from smc_tune.model.geometry import Box, footprint_clearance
+from smc_tune.runtime.controller import SMCController
 from smc_tune.runtime.ops import NP
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 
 FP = SimpleNamespace(radius=0.105, hl=0.069, hw=0.089, off=-0.032)
 

@@ -3,11 +3,11 @@ import math
 import numpy as np
 import pytest
 
+from smc_tune.model.plant import PlantConfig
+from smc_tune.model.scenario import scenario_from_dict
 from smc_tune.runtime.controller import SMCController
 from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings, Gains
 from smc_tune.runtime.scan import scan_features
-from smc_tune.model.plant import PlantConfig
-from smc_tune.model.scenario import scenario_from_dict
 from smc_tune.sim import SimConfig, simulate
 
 UNLIMITED = SimConfig(plant=PlantConfig(limits="none", wheel_max=None),

@@ -8,8 +8,8 @@ import yaml
 from smc_tune import SMCController, load_gains
 from smc_tune.errors import InputError
 from smc_tune.runtime.params import parameters_of
-from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings, Gains
 from smc_tune.runtime.params import PARAMETERS, read_parameters, write_json, write_ros2
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings, Gains
 
 ROOT = Path(__file__).parent.parent
 G = Gains(2.0, 1.0, 0.001, 0.02)

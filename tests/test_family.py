@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 from smc_tune.errors import InputError
 from smc_tune.model.family import FamilySpec, case_key, draw_cases, draw_member
 from smc_tune.model.geometry import footprint_clearance
-from smc_tune.runtime.ops import NP
 from smc_tune.model.plant import load_profile
 from smc_tune.model.robot import RobotConfig
 from smc_tune.model.scenario import load_scenario
+from smc_tune.runtime.ops import NP
 from smc_tune.study import load_study
 from smc_tune.tuning.objective import CostSpec, aggregate, judge, quantile
 

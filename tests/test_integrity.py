@@ -15,11 +15,11 @@ import yaml
 
 from smc_tune.errors import InputError
 from smc_tune.runtime.controller import SMCController
-from smc_tune.runtime.params import load_gains
 from smc_tune.runtime.deploy import anchored, SafeController, SafetyConfig
+from smc_tune.runtime.params import load_gains
 from smc_tune.runtime.params import read_parameters
-from smc_tune.workflow import run_study
 from smc_tune.study.journal import Lock, checksum, scan_journal
+from smc_tune.workflow import run_study
 
 # Cheap: the ideal plant, one training scenario, one optimizer.
 TINY = {"name": "tiny", "seed": 1, "n_jobs": 1, "config": {"profile": "ideal"},

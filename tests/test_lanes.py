@@ -9,8 +9,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from smc_tune.runtime.records import ControllerSettings
 from smc_tune.model.plant import load_lidar, load_profile
+from smc_tune.runtime.records import ControllerSettings
 from smc_tune.sim import METRICS, SimConfig, Simulator, simulate
 from smc_tune.sim.engines import _CFLAGS, _inline_helpers, compile_cached
 from smc_tune.sim.lanes import LANES, lane_source

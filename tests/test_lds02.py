@@ -10,13 +10,13 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.runtime.controller import SMCController
-from smc_tune.runtime.records import AvoidanceSettings
-from smc_tune.runtime.scan import scan_features, scan_frame
-from smc_tune.runtime.deploy import SafeController
 from smc_tune.model.geometry import Box
 from smc_tune.model.lidar import LidarConfig, raycast
 from smc_tune.model.plant import LIDAR_FIELDS, PLANT_FIELDS, load_lidar, read_profile
+from smc_tune.runtime.controller import SMCController
+from smc_tune.runtime.deploy import SafeController
+from smc_tune.runtime.records import AvoidanceSettings
+from smc_tune.runtime.scan import scan_features, scan_frame
 
 LDS02 = load_lidar("burger_lds02")
 BOX = Box(center=(0.45, 0.08), size=(0.1, 0.1))

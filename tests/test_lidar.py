@@ -5,11 +5,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from smc_tune.runtime.records import BIG_RANGE, AvoidanceSettings
-from smc_tune.runtime.scan import scan_features
 from smc_tune.model.geometry import Box, Circle
 from smc_tune.model.lidar import LidarConfig, geometric_features, raycast, sector_numbers
 from smc_tune.runtime.ops import NP
+from smc_tune.runtime.records import BIG_RANGE, AvoidanceSettings
+from smc_tune.runtime.scan import scan_features
 
 LID = LidarConfig()
 

@@ -8,10 +8,10 @@ import pytest
 import yaml
 
 from smc_tune.errors import InputError
-from smc_tune.runtime.ops import NP
-from smc_tune.runtime.pathref import advance, evaluate, PathSpline
 from smc_tune.model.plant import load_profile
 from smc_tune.model.scenario import load_scenario, scenario_from_dict
+from smc_tune.runtime.ops import NP
+from smc_tune.runtime.pathref import advance, evaluate, PathSpline
 from smc_tune.sim import SimConfig, simulate
 
 CORRIDOR = [[0.0, 0.0], [0.8, 0.0], [1.4, 0.1], [1.7, 0.5], [1.8, 1.2], [1.8, 2.0]]

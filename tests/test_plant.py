@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from smc_tune.errors import InputError
-from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
-from smc_tune.runtime.ops import NP
 from smc_tune.model.plant import PLANT_FIELDS, PlantConfig, list_profiles, load_profile, read_profile
 from smc_tune.model.scenario import scenario_from_dict
+from smc_tune.runtime.ops import NP
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 from smc_tune.sim import SimConfig, simulate
 from smc_tune.sim.engines import NumpyEngine
 from smc_tune.sim.layout import Layout, Structure

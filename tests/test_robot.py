@@ -4,9 +4,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smc_tune.runtime.ops import NP
 from smc_tune.model.plant import LIMIT_SETS, PlantConfig
 from smc_tune.model.robot import RobotConfig, actuate, arc_series_terms, integrate_arc
+from smc_tune.runtime.ops import NP
 
 
 @given(u=st.floats(-0.3, 0.3), w=st.floats(-3.0, 3.0), psi=st.floats(-math.pi, math.pi),

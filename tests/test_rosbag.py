@@ -12,13 +12,13 @@ import pytest
 
 from smc_tune.cli import main
 from smc_tune.errors import InputError
-from smc_tune.runtime.records import ControllerSettings
 from smc_tune.model.plant import load_profile, read_profile
 from smc_tune.model.scenario import load_scenario, scenario_from_dict
 from smc_tune.recordings.bag import Messages, read_bag, write_bag
 from smc_tune.recordings.calibrate import _arc_increments, calibrate
 from smc_tune.recordings.compare import compare, relative_errors
 from smc_tune.recordings.record import record_run
+from smc_tune.runtime.records import ControllerSettings
 from smc_tune.sim import SimConfig, simulate
 from smc_tune.sim.openloop import replay
 
@@ -429,3 +429,15 @@ def test_each_calibration_stage_keeps_to_its_time_budget_and_says_when_it_cut_th
     assert "bootstrap_cut" not in full.fit
     assert set(cut.fit["bootstrap_cut"]) >= {"timing", "actuation", "wheels"}
     assert all(v.startswith("10 of 60 resamples") for v in cut.fit["bootstrap_cut"].values())
+
+
+def test_the_open_loop_replay_takes_the_simulators_physics_grid_by_default():
+    """On a plant without a physics rate of its own (the ideal one) the simulator steps at the control rate;
+    the replay of recorded commands steps on that same grid, and on the plant's own rate when it has one."""
+    from smc_tune.model.plant import PlantConfig
+    from smc_tune.sim import SimConfig
+
+    for plant in (PlantConfig(), PlantConfig(physics_rate=200.0)):
+        r = replay([0.0], [0.1], [0.0], plant, t_end=1.0)
+        assert r.t[1] - r.t[0] == pytest.approx(SimConfig(plant=plant).physics_dt, rel=1e-12)
+    assert replay([0.0], [0.1], [0.0], PlantConfig(), t_end=1.0, control_rate=20.0).t[1] == pytest.approx(0.05)

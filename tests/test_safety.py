@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smc_tune.runtime.controller import SMCController
-from smc_tune.runtime.scan import scan_features
 from smc_tune.runtime.deploy import JUMP, MAX_POSE, SafeController, SafetyConfig
+from smc_tune.runtime.scan import scan_features
 
 GAINS = [1.0, 0.5, 1e-6, 0.01]
 

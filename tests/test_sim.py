@@ -3,10 +3,10 @@ import math
 import numpy as np
 import pytest
 
-from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 from smc_tune.model.plant import PlantConfig, load_profile
 from smc_tune.model.robot import RobotConfig
 from smc_tune.model.scenario import list_scenarios, load_scenario, scenario_from_dict
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 from smc_tune.sim import DIVERGED_VALUE, METRICS, SimConfig, simulate
 from smc_tune.sim.engines import NumpyEngine
 from smc_tune.sim.layout import Layout, Structure

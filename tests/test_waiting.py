@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings, Gains
 from smc_tune.model.scenario import load_scenario
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings, Gains
 from smc_tune.sim import SimConfig, Simulator, simulate
 
 from sim_replay import replay

@@ -17,10 +17,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from smc_tune.model.scenario import load_scenario  # noqa: E402
 from smc_tune.runtime.controller import with_rule  # noqa: E402
 from smc_tune.runtime.params import load_gains
 from smc_tune.runtime.records import ControllerSettings
-from smc_tune.model.scenario import load_scenario  # noqa: E402
 from smc_tune.sim import SimConfig, default_config, simulate  # noqa: E402
 
 HERE = Path(__file__).resolve().parent

@@ -44,9 +44,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..runtime.records import N_GAINS
 from ..model.lidar import LidarConfig, raycast, sensor_pose, step_beams
 from ..runtime.ops import NP
+from ..runtime.records import N_GAINS
 from ..sim import SimConfig, Simulator
 from ..sim.openloop import Trajectory
 from .bag import Messages, write_bag

@@ -18,8 +18,8 @@ import numpy as np
 from tqdm import tqdm
 
 from ..errors import InputError
-from ..runtime.params import load_gains
 from ..model.family import draw_cases, fixed_cases
+from ..runtime.params import load_gains
 from ..sim import SimConfig, Simulator
 from ..study.result import StudyResult, load_result
 from ..tuning.objective import judge, reference_on

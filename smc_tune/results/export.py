@@ -10,8 +10,8 @@ from .._version import __version__
 from ..errors import InputError
 from ..runtime.law import with_rule
 from ..runtime.params import parameters_of
-from ..runtime.records import Gains
 from ..runtime.params import write_json, write_ros2
+from ..runtime.records import Gains
 from ..study.result import load_result
 
 __all__ = ["export_result"]

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from ..files import replaced_whole
-from ..runtime.records import GAIN_NAMES, N_GAINS
 from ..model.family import draw_member
 from ..model.plant import PlantConfig
 from ..model.scenario import load_scenario
 from ..pool import run_lanes
+from ..runtime.records import GAIN_NAMES, N_GAINS
 from ..study.result import SET_ORDER, Row, StudyResult, load_result
 from ..study.selection import FRONT_RULE, set_objective
 

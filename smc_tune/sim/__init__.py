@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from ..runtime.records import Gains
 from ..model.scenario import load_scenario
+from ..runtime.records import Gains
 from .engines import CasadiEngine, NumpyEngine, StopRule
 from .layout import CLEARANCE_CAP, MAX_STEPS, METRICS, Layout, SimConfig, Structure
 

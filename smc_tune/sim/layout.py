@@ -24,14 +24,14 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..model import rng
-from ..runtime import pathref
-from ..runtime.law import LAW_MEMORY, law_params, surface_ratios
-from ..runtime.records import BIG_RANGE, ControllerSettings
 from ..model.lidar import LidarConfig, sector_beams, snapshot_windows
-from ..runtime.ops import NP
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig, arc_series_terms, max_turn
 from ..model.scenario import scenario_key
+from ..runtime import pathref
+from ..runtime.law import LAW_MEMORY, law_params, surface_ratios
+from ..runtime.ops import NP
+from ..runtime.records import BIG_RANGE, ControllerSettings
 
 __all__ = ["SimConfig", "Structure", "Layout", "METRICS", "check_timing"]
 

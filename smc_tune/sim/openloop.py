@@ -24,9 +24,10 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.signal import lfilter
 
-from ..runtime.ops import NP
 from ..model.plant import PlantConfig, lag_alpha
 from ..model.robot import RobotConfig, wheel_speeds
+from ..runtime.ops import NP
+from ..runtime.records import ControllerSettings
 
 __all__ = ["wheel_targets", "wheel_response", "replay", "Trajectory"]
 
@@ -112,13 +113,16 @@ class Trajectory:
 
 
 def replay(t_send, u, w, plant: PlantConfig, robot: RobotConfig | None = None, *, start=(0.0, 0.0, 0.0),
-           t0: float = 0.0, t_end: float | None = None, dt: float | None = None) -> Trajectory:
+           t0: float = 0.0, t_end: float | None = None, dt: float | None = None,
+           control_rate: float | None = None) -> Trajectory:
     """Commands sent at ``t_send`` (from ``t0``, the robot at rest at ``start``) through the plant.
 
-    ``dt``: the grid (default the plant's physics step, as the simulator).
+    ``dt``: the grid (default the plant's physics step at ``control_rate``, as the simulator takes it:
+    :meth:`~smc_tune.model.plant.PlantConfig.physics_hz`; ``control_rate`` defaults to the controller's).
     """
     robot = robot or RobotConfig()
-    dt = dt or 1.0 / (plant.physics_rate or 100.0)
+    rate = ControllerSettings().control_rate if control_rate is None else control_rate
+    dt = dt or 1.0 / plant.physics_hz(rate)
     t_send = np.asarray(t_send, float) - t0
     t_end = (float(np.max(t_send)) + 1.0 if t_end is None else t_end - t0)
     n = int(math.ceil(t_end / dt - 1e-9))

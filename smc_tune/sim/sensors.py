@@ -16,8 +16,6 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..model import rng
-from ..runtime import pathref
-from ..runtime.records import BIG_RANGE
 from ..model.lidar import (
     beam_features,
     beam_range,
@@ -28,7 +26,9 @@ from ..model.lidar import (
     sensor_pose,
     step_beams,
 )
+from ..runtime import pathref
 from ..runtime.ops import NP
+from ..runtime.records import BIG_RANGE
 from .layout import BOX_FIELDS, CIRCLE_FIELDS, EPS_T, ODOM_PAYLOAD, SCAN_ACC, SCAN_PAYLOAD, Structure
 
 __all__ = ["sensor_events"]

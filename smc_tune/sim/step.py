@@ -25,13 +25,13 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import rng
-from ..runtime import pathref
-from ..runtime.law import LAW_MEMORY, law_update, reference_rate, reference_runs, settled
-from ..runtime.records import BIG_RANGE
 from ..model.geometry import footprint_clearance
 from ..model.lidar import combine_features
-from ..runtime.ops import NP
 from ..model.robot import integrate_arc, wheel_speeds
+from ..runtime import pathref
+from ..runtime.law import LAW_MEMORY, law_update, reference_rate, reference_runs, settled
+from ..runtime.ops import NP
+from ..runtime.records import BIG_RANGE
 from .layout import CLEARANCE_CAP, CMD_PAYLOAD, ODOM_PAYLOAD, REJOIN_RADIUS, SCAN_PAYLOAD, Structure
 from .sensors import (FAR_FEATURES, obstacle, obstacle_radius, obstacle_slots, obstacle_window_features, odometry_pose,
                       path_view, queue_in_order, queue_newest, queue_push, scan_now, sensor_events, step_counter,

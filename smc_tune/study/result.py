@@ -26,11 +26,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..errors import InputError
 from ..files import format_validation_error, replaced_whole
-from ..runtime.records import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
 from ..model.family import FamilySpec
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig
+from ..runtime.records import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
 from ..tuning.analysis import Sensitivity
 from ..tuning.objective import CostSpec
 from .schema import SearchSpec

@@ -22,8 +22,8 @@ from .. import errors
 from .._version import __version__
 from ..errors import InputError, Interrupted
 from ..files import replaced_whole
-from ..runtime.records import GAIN_NAMES
 from ..pool import shutdown_workers
+from ..runtime.records import GAIN_NAMES
 from . import tasks as T
 from .graph import run_graph
 from .journal import Lock, check_identity, identity, read_journal, repair_journal, write_identity

@@ -17,18 +17,18 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError
 from ..files import format_validation_error, load_yaml, read_text, yaml_line
-from ..runtime.law import with_rule
-from ..runtime.records import GAIN_NAMES, ControllerSettings, Gains
 from ..model.family import FamilySpec, draw_cases, fixed_cases
 from ..model.lidar import LidarConfig
 from ..model.plant import PlantConfig, check_plant_fields, load_lidar, load_profile
 from ..model.robot import RobotConfig
 from ..model.scenario import load_scenario, resolve_beside
 from ..model.strict import StrictModel, bool_message, bool_where_number
+from ..runtime.law import with_rule
+from ..runtime.records import GAIN_NAMES, ControllerSettings, Gains
 from ..sim.layout import MAX_STEPS, check_timing, SimConfig
 from ..tuning.baseline import paper_gains, paper_start_point
-from ..tuning.objective import CostSpec
 from ..tuning.gradient import SMOOTH_METRICS, unsmoothable
+from ..tuning.objective import CostSpec
 from ..tuning.optimize import METHODS, check_options
 from ..tuning.space import CATEGORIES, RULE_NAMES, SearchSpace
 

@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from ..runtime.records import GAIN_NAMES, Gains
 from ..model.plant import load_profile
+from ..runtime.records import GAIN_NAMES, Gains
 from ..tuning.optimize import METHODS
 from . import tasks as T
 from .graph import Step

@@ -24,11 +24,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..runtime.law import surface_ratios
-from ..runtime.records import BIG_RANGE, N_GAINS
 from ..model.geometry import footprint_clearance, rect_sdf
 from ..model.lidar import sensor_pose
+from ..runtime.law import surface_ratios
 from ..runtime.ops import casadi_ops
+from ..runtime.records import BIG_RANGE, N_GAINS
 from ..sim import path_slots
 from ..sim.engines import _CFLAGS, _inline_helpers, compile_cached, kernel_cache_dir
 from ..sim.layout import TUNABLE, Layout, Structure
