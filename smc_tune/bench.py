@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .model.family import case_columns
 from .model.plant import load_profile
 from .model.scenario import load_scenario
 from .runtime.ops import SCALAR
@@ -168,7 +169,7 @@ def study_workload(path="studies/paper_circle.yaml", results=None):
     cases = [c for _, part in study.sets["train"] for c in part]
     groups = {"family": [c for c in cases if c.scenario.obstacle_list()],
               "free": [c for c in cases if not c.scenario.obstacle_list()]}
-    return ({k: ([c.scenario for c in v], [c.plant for c in v], [c.key for c in v]) for k, v in groups.items() if v},
+    return ({k: tuple(case_columns(v).values()) for k, v in groups.items() if v},
             cfg, np.asarray(gains, dtype=float), what)
 
 

@@ -306,3 +306,20 @@ def test_the_clearance_test_counts_the_order_statistic_and_the_contacts_still_al
     assert StopRule(allowed=1, clearance=0.05, below=2).decided(L, Z, 4).tolist() == [False]
     Z[L.si["collided"], 1] = 1.0  # ... once it is used up, the two close cases decide it
     assert StopRule(allowed=1, clearance=0.05, below=2).decided(L, Z, 4).tolist() == [True]
+
+
+def test_a_simulator_of_cases_runs_what_their_scenarios_plants_and_keys_give():
+    """``Simulator.of_cases`` is the explicit constructor with the cases unzipped (``case_columns``): the same
+    metrics to the bit."""
+    from smc_tune.model.family import case_columns
+    from smc_tune.sim import Simulator
+
+    spec = FamilySpec(base="paper_circle", plant={"cmd_latency": [0.02, 0.05]},
+                      start={"x": [-0.03, 0.03], "y": [0.0, 0.0], "psi": [0.0, 0.0]})
+    cases = draw_cases(spec, 3, 3, load_profile("burger"), "f")
+    cols = case_columns(cases)
+    assert [c.key for c in cases] == cols["keys"] and len(set(cols["keys"])) == 3
+    g = np.array([[1.0, 0.5, 1e-6, 0.01]])
+    a = Simulator.of_cases(cases, seed=5).run(g).metrics["ise"]
+    b = Simulator(cols["scenarios"], seed=5, plants=cols["plants"], keys=cols["keys"]).run(g).metrics["ise"]
+    np.testing.assert_array_equal(a, b)

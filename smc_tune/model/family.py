@@ -36,7 +36,7 @@ from .plant import PlantConfig, check_plant_fields
 from .scenario import Scenario, load_scenario, scenario_from_dict, scenario_key
 from .strict import StrictModel
 
-__all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "KEY_RANGE"]
+__all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "case_columns", "KEY_RANGE"]
 
 KEY_RANGE = 1 << 26
 """Random keys of cases are whole numbers below this (the simulator's exact hash)."""
@@ -240,6 +240,14 @@ class Case:
     """name of the family (or the scenario for a fixed one)"""
     index: int = 0
     """member index in its set"""
+
+
+def case_columns(cases) -> dict:
+    """Cases as the simulator takes them: ``{"scenarios": [...], "plants": [...], "keys": [...]}`` (the one place
+    a list of cases is unzipped: ``Simulator.of_cases``, ``Objective.from_cases``)."""
+    cases = list(cases)
+    return {"scenarios": [c.scenario for c in cases], "plants": [c.plant for c in cases],
+            "keys": [c.key for c in cases]}
 
 
 def case_key(seed: int, index: int) -> int:

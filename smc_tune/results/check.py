@@ -67,8 +67,7 @@ def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0, des
     """Metrics of one controller on cases (each with its plant and draws); ``desc``: show a progress bar (in
     physics steps, on standard error) with this label."""
     cfg = replace(config, controller=settings)
-    sim = Simulator([c.scenario for c in cases], cfg, seed=seed, plants=[c.plant for c in cases],
-                    keys=[c.key for c in cases])
+    sim = Simulator.of_cases(cases, cfg, seed=seed)
     with tqdm(total=sim.n_steps, desc=desc, unit=" steps", unit_scale=True, disable=desc is None,
               file=sys.stderr, leave=False) as bar:
         return sim, sim.run(np.asarray(gains, dtype=float)[None, :], progress=lambda k: bar.update(k))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..model.family import case_columns
 from ..model.scenario import load_scenario
 from ..runtime.records import Gains
 from .engines import CasadiEngine, NumpyEngine, StopRule
@@ -191,6 +192,11 @@ class Simulator:
     (default: a hash of its name), so that every gain vector meets the same draws; ``waiting`` compiles the
     kernel for a reference that waits even when ``config`` has none (a search that sets it per candidate).
     """
+
+    @classmethod
+    def of_cases(cls, cases, config: SimConfig | None = None, **kw) -> "Simulator":
+        """A simulator over :class:`~smc_tune.model.family.Case` objects (their scenarios, plants and keys)."""
+        return cls(config=config, **case_columns(cases), **kw)
 
     def __init__(self, scenarios, config: SimConfig | None = None, *, engine: str = "auto",
                  n_threads: int = 2, seed: int = 0, plants=None, keys=None, lidar: str = "auto",

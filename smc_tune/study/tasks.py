@@ -511,8 +511,7 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
     out = {}
     for key, members in groups.items():
         rule = json.loads(key)
-        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule), n_threads=1,
-                        seed=study.spec.seed, plants=[c.plant for c in cases], keys=[c.key for c in cases])
+        sim = Simulator.of_cases(cases, study.spec.sim_config(rule=rule), n_threads=1, seed=study.spec.seed)
         res = sim.run(np.array([g for _, g in members]))
         for label, lo, hi in bounds:
             sl = {k: v[:, lo:hi] for k, v in res.metrics.items()}
@@ -554,8 +553,7 @@ def traces_task(study, cases, runs) -> list:
     """Per-control-step traces of ``(name, gains, rule)`` runs on cases: one batched call per rule."""
     out = [{"scenario": c.scenario.name, "traces": {}} for c in cases]
     for name, g, rule in runs:
-        sim = Simulator([c.scenario for c in cases], study.spec.sim_config(rule=rule), seed=study.spec.seed,
-                        plants=[c.plant for c in cases], keys=[c.key for c in cases])
+        sim = Simulator.of_cases(cases, study.spec.sim_config(rule=rule), seed=study.spec.seed)
         tr = sim.run(np.asarray(g, dtype=float)[None, :], traces=True).traces
         for m in range(len(cases)):
             out[m]["traces"][name] = {k: tr[k][0, m] for k in TRACE_COLUMNS}
@@ -567,7 +565,7 @@ def bound_law(study, case, name: str, g, rule) -> dict:
     of :func:`bound_of`: the laws are parts so that the lanes share the solves, and the baseline's runs beside
     the searches)."""
     cfg = study.spec.sim_config(plant=case.plant, rule=rule)
-    sim = Simulator([case.scenario], cfg, seed=study.spec.seed, plants=[case.plant], keys=[case.key])
+    sim = Simulator.of_cases([case], cfg, seed=study.spec.seed)
     tr = sim.run(np.asarray(g, dtype=float)[None, :], traces=True)
     guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
     return {"name": name, "ise": float(tr.metrics["ise"][0, 0]),

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.family import case_columns
 from ..runtime.records import N_GAINS
 from ..sim import SimConfig, Simulator, StopRule
 from .space import SearchSpace
@@ -371,8 +372,7 @@ def reference_on(cases, config: SimConfig, gains, spec: CostSpec, seed: int = 0)
     free = [i for i, c in enumerate(cases) if not c.scenario.obstacle_list()]
     if free:
         fc = [cases[i] for i in free]
-        sim = Simulator([c.scenario for c in fc], config, seed=seed, plants=[c.plant for c in fc],
-                        keys=[c.key for c in fc])
+        sim = Simulator.of_cases(fc, config, seed=seed)
         ref = reference_metrics(sim.run(np.asarray(gains, dtype=float)[None, :]).metrics, spec, sim.scenarios)
         for k in out:
             out[k][free] = ref[k]
@@ -550,8 +550,8 @@ class Objective:
     @classmethod
     def from_cases(cls, space: SearchSpace, cases, config: SimConfig, spec: CostSpec | None = None, **kw):
         """An objective over :class:`~smc_tune.model.family.Case` objects (their scenarios, plants and keys)."""
-        return cls(space, [c.scenario for c in cases], config, spec, plants=[c.plant for c in cases],
-                   keys=[c.key for c in cases], **kw)
+        cols = case_columns(cases)
+        return cls(space, cols.pop("scenarios"), config, spec, **cols, **kw)
 
     @property
     def scenario_names(self) -> tuple:
