@@ -27,6 +27,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from ..runtime.burger import LDS01_RANGE_MIN, LIDAR_OFFSET_X
 from ..runtime.records import BIG_RANGE
 
 __all__ = ["LidarConfig", "MODELS", "raycast", "geometric_features", "sensor_pose", "beam_range", "beam_features",
@@ -49,11 +50,11 @@ class LidarConfig:
     """beams per scan"""
     angle_increment_deg: float = 1.0
     """[deg]"""
-    range_min: float = 0.12
+    range_min: float = LDS01_RANGE_MIN
     """returns closer than this are invalid: the sensor's physical minimum [m]"""
     range_max: float = 3.5
     """[m]"""
-    offset_x: float = -0.032
+    offset_x: float = LIDAR_OFFSET_X
     """sensor ahead of the axle centre [m] (negative: behind)"""
     model: str = "LDS-01"
     """whose driver's message conventions a recording follows (:data:`MODELS`)"""

@@ -48,6 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ..errors import InputError
 from ..files import format_validation_error, load_yaml, shipped_or_path
+from ..runtime.burger import U_MAX, W_MAX
 from .lidar import LidarConfig
 from .strict import STRICT, refuse_bools
 
@@ -57,7 +58,7 @@ __all__ = ["PlantConfig", "LIMIT_SETS", "load_profile", "load_lidar", "list_prof
 #: Command limits ``(u_max [m/s], w_max [rad/s])`` of the published sets.
 LIMIT_SETS = {
     # Specification / teleop (the paper's Table 1).
-    "spec": (0.22, 2.84),
+    "spec": (U_MAX, W_MAX),
     # OpenCR firmware clamp: r * 2 pi * 61/60 and that over half the track.
     "firmware": (0.033 * 2 * math.pi * 61 / 60, 0.033 * 2 * math.pi * 61 / 60 / 0.080),
 }

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from ..errors import InputError
 from ..files import format_validation_error, load_yaml, shipped_or_path
+from ..runtime.burger import PATH_U_LIMIT, PATH_W_LIMIT, U_MAX, W_MAX
 from .geometry import Box, Circle
 from .strict import STRICT, bool_message, bool_where_number
 
@@ -148,13 +149,13 @@ class PathRef(_Strict):
     """a rosbag2 folder holding a nav_msgs/Path"""
     topic: str = "/plan"
     """the bag's topic"""
-    speed: float = Field(0.05, gt=0, le=0.22)
+    speed: float = Field(0.05, gt=0, le=U_MAX)
     """along the path where no limit binds [m/s]"""
     closed: bool = False
     """a lap (periodic spline) or a path that ends at its last point"""
-    u_limit: float = Field(0.19, gt=0, le=0.22)
+    u_limit: float = Field(PATH_U_LIMIT, gt=0, le=U_MAX)
     """the robot's speed the timing law keeps within [m/s]"""
-    w_limit: float = Field(2.37, gt=0, le=2.84)
+    w_limit: float = Field(PATH_W_LIMIT, gt=0, le=W_MAX)
     """its turn rate the timing law keeps within [rad/s]"""
 
     @model_validator(mode="after")

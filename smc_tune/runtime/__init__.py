@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from .burger import LIDAR_OFFSET_X
 from .controller import SMCController
 from .deploy import SafeController, SafetyConfig, anchored
 from .params import (OPTIONAL, PARAMETERS, gains_from_parameters, load_gains, read_parameters, reference_of,
@@ -28,7 +29,7 @@ from .scan import check_frame, check_scan, scan_features, scan_frame, sector_ret
 __all__ = ["SMCController", "SafeController", "SafetyConfig", "Gains", "ControllerSettings", "AvoidanceSettings",
            "PARAMETERS", "OPTIONAL", "read_parameters", "reference_of", "gains_from_parameters",
            "settings_from_parameters", "load_gains", "check_scan", "check_frame", "scan_features", "scan_frame",
-           "sector_returns", "anchored", "yaw_of", "PathSpline", "MODULES"]
+           "sector_returns", "anchored", "yaw_of", "PathSpline", "LIDAR_OFFSET_X", "MODULES", "BELOW"]
 
 #: The toolkit's modules outside this folder that a node loads through it (the layering test holds the folder to
 #: these and to numpy and PyYAML).

@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .burger import LDS01_RANGE_MIN, LIDAR_OFFSET_X, U_MAX, W_MAX
 from .controller import SMCController
 from .scan import check_scan, scan_frame, sector_returns
 
@@ -71,9 +72,9 @@ class SafetyConfig:
     min_returns: int = 1  #: valid returns the avoidance sector must hold, else the scan is blind
     blind: str = "stop"  #: on a blind scan: 'stop', or 'crawl' (the tracking command slowed to crawl_speed)
     crawl_speed: float = 0.03  #: [m/s]
-    range_floor: float = 0.12  #: returns at or below are invalid whatever range_min says [m] (LDS-01: 0.12)
-    u_limit: float = 0.22  #: the robot's specified linear speed [m/s]: controller.u_max may not exceed it
-    w_limit: float = 2.84  #: the robot's specified turn rate [rad/s]: controller.w_max may not exceed it
+    range_floor: float = LDS01_RANGE_MIN  #: returns at or below are invalid whatever range_min says [m] (LDS-01: 0.12)
+    u_limit: float = U_MAX  #: the robot's specified linear speed [m/s]: controller.u_max may not exceed it
+    w_limit: float = W_MAX  #: the robot's specified turn rate [rad/s]: controller.w_max may not exceed it
 
     def __post_init__(self):
         def number(n, lo, hi, lo_open=True):
@@ -127,7 +128,7 @@ class SafeController:
     def __init__(self, ctrl: SMCController, start=(0.0, 0.0, 0.0), safety: SafetyConfig | None = None,
                  lidar: dict | None = None):
         self.ctrl = ctrl
-        lid = {"offset_x": -0.032, "range_min": 0.12, **(lidar or {})}
+        lid = {"offset_x": LIDAR_OFFSET_X, "range_min": LDS01_RANGE_MIN, **(lidar or {})}
         for k in ("offset_x", "range_min"):
             v = lid[k]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -243,7 +244,7 @@ class SafeController:
                 fields = {k: float(v) for k, v in self.scan_fields.items()}
                 check_scan(len(scan), **fields)  # (the message's own limits must make sense)
                 floor = max(sf.range_floor, self.lidar["range_min"])
-                fields["range_min"] = max(fields.get("range_min", 0.12), floor + 1e-9)
+                fields["range_min"] = max(fields.get("range_min", LDS01_RANGE_MIN), floor + 1e-9)
                 if self.mount is not None:
                     fields["frame"] = scan_frame(self.mount, self.lidar["offset_x"])
             except (TypeError, ValueError, OverflowError) as exc:

@@ -29,6 +29,7 @@ import yaml
 
 from ..errors import InputError
 from ..files import load_yaml, read_text, yaml_line
+from .burger import LDS01_RANGE_MIN, LIDAR_OFFSET_X, PATH_U_LIMIT, PATH_W_LIMIT
 from .records import GAIN_NAMES, AvoidanceSettings, ControllerSettings, Gains
 
 __all__ = ["PARAMETERS", "OPTIONAL", "PARAMETER_TYPES", "write_ros2", "write_json", "read_parameters",
@@ -74,12 +75,12 @@ PARAMETERS = (
     ("lidar.offset_x", float, "the LiDAR ahead of the axle centre in the tuning [m] (the Burger's base_scan: -0.032)"),
     ("lidar.range_min", float, "the LiDAR's physical minimum range in the tuning [m] (LDS-01 0.12, LDS-02 0.16)"),
 )
-#: Parameters an older export may lack, and the value they then take.
-OPTIONAL = {"reference.start": [0.0, 0.0, 0.0], "reverse": True, "avoidance.wait": "off", "avoidance.wait_rate": 0.3,
-            "avoidance.settle_time": 1.0, "lidar.offset_x": -0.032, "lidar.range_min": 0.12,
-            "reference.path.knots": [0.0], "reference.path.coef_x": [0.0], "reference.path.coef_y": [0.0],
-            "reference.path.speed": 0.0, "reference.path.u_limit": 0.19, "reference.path.w_limit": 2.37,
-            "reference.path.closed": False}
+#: Parameters an older export may lack.  They take the value an export of the default settings writes
+#: (:data:`OPTIONAL`, made from :func:`parameters_of` at the end of this module: the records' defaults).
+OPTIONAL_NAMES = ("reference.start", "reverse", "avoidance.wait", "avoidance.wait_rate", "avoidance.settle_time",
+                  "lidar.offset_x", "lidar.range_min", "reference.path.knots", "reference.path.coef_x",
+                  "reference.path.coef_y", "reference.path.speed", "reference.path.u_limit",
+                  "reference.path.w_limit", "reference.path.closed")
 PARAMETER_TYPES = {name: typ for name, typ, _ in PARAMETERS}
 
 
@@ -282,15 +283,15 @@ def parameters_of(gains: Gains, settings: ControllerSettings, reference=None, st
     lid = lidar if isinstance(lidar, dict) else (dataclasses.asdict(lidar) if lidar is not None else {})
     special = {"avoidance.release": av.release_distance, "reference.x": [float(v) for v in ref[0]],
                "reference.y": [float(v) for v in ref[1]], "reference.start": [float(v) for v in start],
-               "lidar.offset_x": float(lid.get("offset_x", -0.032)),
-               "lidar.range_min": float(lid.get("range_min", 0.12))}
+               "lidar.offset_x": float(lid.get("offset_x", LIDAR_OFFSET_X)),
+               "lidar.range_min": float(lid.get("range_min", LDS01_RANGE_MIN))}
     pth = path or {}  # (a path reference's spline; without one, the file's "no path")
     special.update({"reference.path.knots": [float(v) for v in pth.get("knots", [0.0])],
                     "reference.path.coef_x": [float(v) for v in pth.get("coef_x", [0.0])],
                     "reference.path.coef_y": [float(v) for v in pth.get("coef_y", [0.0])],
                     "reference.path.speed": float(pth.get("speed", 0.0)),
-                    "reference.path.u_limit": float(pth.get("u_limit", 0.19)),
-                    "reference.path.w_limit": float(pth.get("w_limit", 2.37)),
+                    "reference.path.u_limit": float(pth.get("u_limit", PATH_U_LIMIT)),
+                    "reference.path.w_limit": float(pth.get("w_limit", PATH_W_LIMIT)),
                     "reference.path.closed": bool(pth.get("closed", False))})
     out = {}
     for name, typ, _ in PARAMETERS:
@@ -334,3 +335,8 @@ def load_gains(path, with_settings: bool = False):
         return (gains, settings_from_parameters(flat)) if with_settings else gains
     except ValueError as exc:
         raise InputError(f"{path}: {exc}") from None
+
+
+#: Parameters an older export may lack (:data:`OPTIONAL_NAMES`), and the value they then take.
+OPTIONAL = {n: v for n, v in parameters_of(Gains(1.0, 0.5, 1e-6, 0.01), ControllerSettings()).items()
+            if n in OPTIONAL_NAMES}

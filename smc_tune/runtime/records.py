@@ -12,6 +12,8 @@ from typing import Literal
 
 import numpy as np
 
+from .burger import U_MAX, W_MAX
+
 __all__ = ["Gains", "ControllerSettings", "AvoidanceSettings", "GAIN_NAMES", "N_GAINS", "BIG_RANGE"]
 
 
@@ -168,10 +170,10 @@ class AvoidanceSettings:
             raise ValueError(f"avoidance.wait_rate must be in [0, 1], got {self.wait_rate}")
         if self.r_o <= 0:
             raise ValueError(f"avoidance.r_o must be > 0, got {self.r_o}")
-        if not 0 <= self.u_avoid <= 0.22:
-            raise ValueError(f"avoidance.u_avoid must be in [0, 0.22] m/s, got {self.u_avoid}")
-        if not 0 < self.w_avoid <= 2.84:
-            raise ValueError(f"avoidance.w_avoid must be in (0, 2.84] rad/s, got {self.w_avoid}")
+        if not 0 <= self.u_avoid <= U_MAX:
+            raise ValueError(f"avoidance.u_avoid must be in [0, {U_MAX}] m/s, got {self.u_avoid}")
+        if not 0 < self.w_avoid <= W_MAX:
+            raise ValueError(f"avoidance.w_avoid must be in (0, {W_MAX}] rad/s, got {self.w_avoid}")
         if not 0 < self.sector_deg <= 360:
             raise ValueError(f"avoidance.sector_deg must be in (0, 360], got {self.sector_deg}")
         if self.release is not None and self.release < self.r_o:
@@ -215,9 +217,9 @@ class ControllerSettings:
     """boundary-layer width of ``sat``/``tanh`` [units of s]"""
     control_rate: float = 10.0
     """rate of the control loop [Hz]"""
-    u_max: float = 0.22
+    u_max: float = U_MAX
     """linear velocity the controller will command at most [m/s]"""
-    w_max: float = 2.84
+    w_max: float = W_MAX
     """angular velocity the controller will command at most [rad/s]"""
     derivative_filter_tau: float = 0.0
     """low-pass time constant on de and dde; 0 = none [s]"""

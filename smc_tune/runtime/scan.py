@@ -11,13 +11,14 @@ import math
 
 import numpy as np
 
+from .burger import LDS01_RANGE_MIN
 from .records import BIG_RANGE, AvoidanceSettings
 
 __all__ = ["scan_features", "sector_returns", "check_scan", "check_frame", "scan_frame"]
 
 
 def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0,
-                  angle_increment: float = math.radians(1.0), range_min: float = 0.12,
+                  angle_increment: float = math.radians(1.0), range_min: float = LDS01_RANGE_MIN,
                   range_max: float = 3.5, frame=None):
     """Reduce LaserScan ``ranges`` to the features the avoidance rule reads.
 
@@ -88,7 +89,7 @@ def _sector(r, settings: AvoidanceSettings, angle_min, angle_increment, range_mi
 
 
 def sector_returns(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0,
-                   angle_increment: float = math.radians(1.0), range_min: float = 0.12,
+                   angle_increment: float = math.radians(1.0), range_min: float = LDS01_RANGE_MIN,
                    range_max: float = 3.5, frame=None) -> int:
     """How many beams of the avoidance sector returned a valid range (the fields as :func:`scan_features`'s)."""
     r = np.asarray(ranges, dtype=float)
@@ -103,7 +104,7 @@ MIN_INCREMENT = 1e-4
 
 
 def check_scan(n: int, *, angle_min: float = 0.0, angle_increment: float = math.radians(1.0),
-               range_min: float = 0.12, range_max: float = 3.5) -> None:
+               range_min: float = LDS01_RANGE_MIN, range_max: float = 3.5) -> None:
     """Raise ``ValueError`` naming what is wrong with a scan's layout or limits; any beam count is fine.
 
     Beam ``i`` is at ``angle_min + i * angle_increment`` (the LaserScan convention): the LDS-01's 360 beams of one

@@ -36,24 +36,29 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 
-from smc_tune.runtime import (OPTIONAL, PARAMETERS, SafeController, SafetyConfig, SMCController,
+from smc_tune.runtime import (LIDAR_OFFSET_X, OPTIONAL, PARAMETERS, SafeController, SafetyConfig, SMCController,
                               gains_from_parameters, reference_of, settings_from_parameters, yaw_of)
 
 # ROS 2 needs a typed default for every declared parameter.
 _DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}
+_SAFE = SafetyConfig()  # (the defaults of the safety parameters: SafetyConfig's own)
 #: ``(name, default, description, range or None, changeable at run time)`` of the safety parameters.
 SAFETY = (
-    ("safety.max_odom_age", 0.25, "odometry older than this stops the robot [s]", (1e-3, 2.0), True),
-    ("safety.max_scan_age", 0.5, "a scan older than this stops the robot [s]", (1e-3, 2.0), True),
-    ("safety.max_ahead", 0.05, "an input received this far ahead of the clock stops the robot [s]", (0.0, 1.0), True),
-    ("safety.drive_blind", False, "move before the first scan (avoidance off until one arrives)", None, True),
-    ("safety.anchor_reference", True, "move the reference to the robot's pose at start", None, False),
-    ("safety.min_returns", 1, "valid returns the avoidance sector must hold, else the scan is blind", None, True),
-    ("safety.blind", "stop", "on a blind scan: stop, or crawl", None, True),
-    ("safety.crawl_speed", 0.03, "speed on a blind scan with blind: crawl [m/s]", (1e-3, 0.1), True),
-    ("safety.range_floor", 0.12, "returns at or below are invalid whatever range_min says [m]", (0.0, 1.0), True),
-    ("safety.u_limit", 0.22, "the robot's linear speed limit [m/s]", (1e-3, 10.0), False),
-    ("safety.w_limit", 2.84, "the robot's turn-rate limit [rad/s]", (1e-3, 50.0), False),
+    ("safety.max_odom_age", _SAFE.max_odom_age, "odometry older than this stops the robot [s]", (1e-3, 2.0), True),
+    ("safety.max_scan_age", _SAFE.max_scan_age, "a scan older than this stops the robot [s]", (1e-3, 2.0), True),
+    ("safety.max_ahead", _SAFE.max_ahead,
+     "an input received this far ahead of the clock stops the robot [s]", (0.0, 1.0), True),
+    ("safety.drive_blind", _SAFE.drive_blind,
+     "move before the first scan (avoidance off until one arrives)", None, True),
+    ("safety.anchor_reference", _SAFE.anchor_reference, "move the reference to the robot's pose at start", None, False),
+    ("safety.min_returns", _SAFE.min_returns,
+     "valid returns the avoidance sector must hold, else the scan is blind", None, True),
+    ("safety.blind", _SAFE.blind, "on a blind scan: stop, or crawl", None, True),
+    ("safety.crawl_speed", _SAFE.crawl_speed, "speed on a blind scan with blind: crawl [m/s]", (1e-3, 0.1), True),
+    ("safety.range_floor", _SAFE.range_floor,
+     "returns at or below are invalid whatever range_min says [m]", (0.0, 1.0), True),
+    ("safety.u_limit", _SAFE.u_limit, "the robot's linear speed limit [m/s]", (1e-3, 10.0), False),
+    ("safety.w_limit", _SAFE.w_limit, "the robot's turn-rate limit [rad/s]", (1e-3, 50.0), False),
 )
 NODE_PARAMS = (
     ("cmd_vel_stamped", "auto", "TwistStamped on cmd_vel: auto (stamped on every distribution but Humble), true, false"),
@@ -63,7 +68,7 @@ NODE_PARAMS = (
     ("path_topic", "", "a nav_msgs/Path topic to follow instead of the exported reference, re-timed as the toolkit "
                        "does (speed and limits from the file's reference.path, else path_speed); empty: off"),
     ("path_speed", 0.05, "the speed along a received path when the file has no path reference [m/s]"),
-    ("scan_mount", [-0.032, 0.0, 0.0], "the scan frame's pose (x, y, yaw) in base_frame when tf does not give it "
+    ("scan_mount", [LIDAR_OFFSET_X, 0.0, 0.0], "the scan frame's pose (x, y, yaw) in base_frame when tf does not give it "
                                         "[m, m, rad] (the Burger's base_scan: -0.032, 0, 0)"),
 )
 
