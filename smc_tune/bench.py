@@ -38,7 +38,7 @@ from .model.family import case_columns
 from .model.plant import load_profile
 from .model.scenario import load_scenario
 from .runtime.ops import SCALAR
-from .runtime.records import ControllerSettings
+from .runtime.records import N_GAINS, ControllerSettings
 from .sim import SimConfig, Simulator, simulate
 from .sim.layout import Layout, Structure
 from .sim.step import physics_step
@@ -70,7 +70,7 @@ def scalar_loop(scenario, cfg: SimConfig, gains, seconds: float | None = None) -
 
 
 def _gains(R, rng):
-    G = np.tile(PAPER_GAINS, (R, 1)) * rng.uniform(0.8, 1.2, size=(R, 4))
+    G = np.tile(PAPER_GAINS, (R, 1)) * rng.uniform(0.8, 1.2, size=(R, N_GAINS))
     G[:, 2] = 1e-6
     return G
 

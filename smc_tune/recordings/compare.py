@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import InputError
 from ..model.plant import PlantConfig
 from ..model.robot import RobotConfig
+from ..runtime.records import N_GAINS
 from ..sim import SimConfig, Simulator
 from ..sim.openloop import replay
 from .bag import Recording
@@ -130,7 +131,7 @@ def _closed_loop(rec, plant, robot, gains, settings, scenario, seed, lidar=None)
         "duration": float(min(scenario.duration, t[-1]))})
     cfg = SimConfig(plant=plant, robot=robot, controller=settings, **({"lidar": lidar} if lidar else {}))
     sim = Simulator([sc], cfg, seed=seed)
-    tr = sim.run(np.asarray(gains, float).reshape(1, 4), traces=True).traces
+    tr = sim.run(np.asarray(gains, float).reshape(1, N_GAINS), traces=True).traces
     ts = tr["t"][0, 0]
     key = ("x", "y", "psi") if use_truth else ("xo", "yo", "psio")
     px, py, pp = (tr[k][0, 0] for k in key)

@@ -217,7 +217,7 @@ def sensitivity(objective, x_best, *, radius: float = 0.2, n_samples: int = 48, 
     for _ in range(4):
         U = qmc.scale(qmc.LatinHypercube(d=N_GAINS, seed=seed).random(n_samples), -radius, radius)
         X = np.tile(x_best, (n_samples, 1))
-        X[:, :4] = np.exp(y0 + U)
+        X[:, :N_GAINS] = np.exp(y0 + U)
         ev = objective.evaluate_x(X)
         keep = ev.feasible
         if keep.sum() >= n_samples // 2:
@@ -232,9 +232,9 @@ def sensitivity(objective, x_best, *, radius: float = 0.2, n_samples: int = 48, 
     w, V = np.linalg.eigh(H)
     r = _largest_box(g, H, loss * J0, r_cap)
     # Check the box: simulate its corners.
-    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=4))) * r
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=N_GAINS))) * r
     Xc = np.tile(x_best, (len(corners), 1))
-    Xc[:, :4] = np.exp(y0 + corners)
+    Xc[:, :N_GAINS] = np.exp(y0 + corners)
     evc = objective.evaluate_x(Xc)
     pred = c + corners @ g + 0.5 * np.einsum("ni,ij,nj->n", corners, H, corners)
 

@@ -200,7 +200,7 @@ def _nelder_mead(tracker: Tracker, y0, seed, *, step, xatol, fatol):
     simplex = [y0]
     for j in range(space.dim):
         v = y0.copy()
-        v[j] += step if j < 4 else 0.25
+        v[j] += step if j < N_GAINS else 0.25
         simplex.append(v)
     res = sp_minimize(lambda y: float(tracker.evaluate(y)[0]), y0, method="Nelder-Mead",
                       options={"maxfev": tracker.budget, "xatol": xatol, "fatol": fatol,
@@ -398,7 +398,7 @@ def presample_start(tracker: Tracker, y0, n: int, seed: int) -> np.ndarray:
 
     lo, hi = space.lower[N_GAINS:], space.upper[N_GAINS:]
     Y = np.tile(y0, (n + 1, 1))
-    Y[1:, 4:] = lo + qmc.LatinHypercube(d=k, seed=seed).random(n) * (hi - lo)
+    Y[1:, N_GAINS:] = lo + qmc.LatinHypercube(d=k, seed=seed).random(n) * (hi - lo)
     return Y[int(np.argmin(tracker.evaluate(Y)))]
 
 
