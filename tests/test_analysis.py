@@ -35,14 +35,14 @@ def test_ocp_bound_is_below_every_law_and_its_commands_are_admissible():
     res = simulate([[1.0, 0.5, 1e-6, 0.01], [3.0, 2.0, 0.01, 0.05]], [sc], cfg, engine="numpy", traces=True)
     tr = {k: v[0, 0] for k, v in res.traces.items()}
     b = ocp_bound(sc, cfg, guess=guess_from_traces(tr))
-    assert b["status"] == "optimal"
-    assert b["ise"] <= res.metrics["ise"].min() + 1e-9
+    assert b.status == "optimal"
+    assert b.ise <= res.metrics["ise"].min() + 1e-9
     # A lower bound from geometry: the tracked point moves at most 0.22 m/s toward the goal,
     # so |e(t)| >= |e0| - 0.22 t.  ISE >= sum over samples of that, squared.
     e0 = math.hypot(1.0 - 0.1, 0.5)
     t = np.arange(300) * 0.1
     floor = np.sum(np.maximum(e0 - 0.22 * t, 0.0) ** 2) * 0.1
-    assert b["ise"] >= floor * 0.9
+    assert b.ise >= floor * 0.9
 
 
 def test_ocp_bound_rejects_obstacles():

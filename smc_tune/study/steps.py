@@ -259,7 +259,7 @@ class Search(Step):
     def tasks(self, values):
         run, study, o = self.run, self.run.study, self.opt
         start = values.get("start")
-        x0 = None if start is None else Gains(*start["gains"])
+        x0 = None if start is None else Gains(*start.gains)
         n = len(run.train_cases)
         first = study.spec.seed if o.seed is None else o.seed
         tasks = {}
@@ -505,17 +505,14 @@ class Bound(Step):
         run, c = self.run, self.case
         best, own = values["choice"].best, values[f"own {c.scenario.name}"]
         laws = [spec_of(best)] if best is not None else []
-        if own["gains"] is not None:
-            laws.append((f"tuned on {c.scenario.name}", np.array(own["gains"]), {}))
+        if own.gains is not None:
+            laws.append((f"tuned on {c.scenario.name}", np.array(own.gains), {}))
         return {i: T.Task("bound", T.bound_law, (run.study, c, name, g, rule), 1000.0)
                 for i, (name, g, rule) in enumerate(laws, start=1)}
 
     def value(self, values, results):
         c = self.case.scenario.name
-        b = T.bound_of(self.case, [values[f"bound baseline {c}"], *results.values()])
-        b.pop("scenario")
-        b["own_tuning"] = values[f"own {c}"]
-        return b
+        return T.bound_of([values[f"bound baseline {c}"], *results.values()], values[f"own {c}"])
 
 
 def trace_groups(run: Run) -> dict:

@@ -26,16 +26,17 @@ from ..pool import run_lanes
 from ..runtime.law import rule_values
 from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
 from ..sim import Simulator
-from ..tuning.analysis import Sensitivity, guess_from_traces, ocp_bound, sensitivity
+from ..tuning.analysis import OCPBound, Sensitivity, guess_from_traces, ocp_bound, sensitivity
 from ..tuning.objective import CostSpec, Objective, judge, reference_on
 from ..tuning.optimize import minimize
 from .journal import Journal, order_journal, read_journal
+from .result import Bound, OwnTuning
 from .schema import Study
 from .selection import bootstrap_differences
 
 __all__ = ["Task", "After", "parallel", "Shared", "SearchPoint", "SearchOutcome", "SearchJob", "run_optimizer",
            "search_and_check", "score_rows", "intervals", "sweep_chunk",
-           "traces_task", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
+           "traces_task", "LawOnBound", "bound_law", "bound_of", "sensitivity_task", "CASE_METRICS", "TRACE_COLUMNS"]
 
 #: Per-case metrics kept in the summary (lists over the cases of a part).
 CASE_METRICS = ("ise", "ise_odom", "iae", "max_error", "ss_rms", "effort", "chattering", "chattering_rate",
@@ -560,7 +561,15 @@ def traces_task(study, cases, runs) -> list:
     return out
 
 
-def bound_law(study, case, name: str, g, rule) -> dict:
+class LawOnBound(NamedTuple):
+    """One law's ISE on an obstacle-free case, and the bound solved from its trace (:func:`bound_law`)."""
+
+    name: str
+    ise: float
+    ocp: OCPBound
+
+
+def bound_law(study, case, name: str, g, rule) -> LawOnBound:
     """One law's ISE on an obstacle-free case and the optimal-control ISE bound solved from its trace (a part
     of :func:`bound_of`: the laws are parts so that the lanes share the solves, and the baseline's runs beside
     the searches)."""
@@ -568,35 +577,36 @@ def bound_law(study, case, name: str, g, rule) -> dict:
     sim = Simulator.of_cases([case], cfg, seed=study.spec.seed)
     tr = sim.run(np.asarray(g, dtype=float)[None, :], traces=True)
     guess = guess_from_traces({k: v[0, 0] for k, v in tr.traces.items()})
-    return {"name": name, "ise": float(tr.metrics["ise"][0, 0]),
-            "ocp": ocp_bound(case.scenario, study.spec.sim_config(plant=case.plant), guess=guess)}
+    return LawOnBound(name, float(tr.metrics["ise"][0, 0]),
+                      ocp_bound(case.scenario, study.spec.sim_config(plant=case.plant), guess=guess))
 
 
-def bound_of(case, parts: list) -> dict:
+def bound_of(parts: list, own: OwnTuning | None = None) -> Bound:
     """Optimal-control ISE bound of an obstacle-free case, and the laws' ISE there, from the :func:`bound_law`
-    parts of its laws (in the order of the laws: the first of equal bounds is kept)."""
-    laws = {p["name"]: p["ise"] for p in parts}
-    results = [p["ocp"] for p in parts]
-    ok = [r for r in results if r["status"] == "optimal"] or results
-    b = min(ok, key=lambda r: r["ise"])
-    own = [n for n in laws if n.startswith("tuned on ")]
-    law = own[0] if own else min(laws, key=laws.get)
-    return {"scenario": case.scenario.name, "ise": b["ise"], "status": b["status"], "laws": laws,
-            "best_law": law, "ratio": laws[law] / b["ise"] if b["ise"] > 0 else math.inf, "limits": b["limits"]}
+    parts of its laws (in the order of the laws: the first of equal bounds is kept); ``own``: the law tuned on
+    the case, kept with it."""
+    laws = {p.name: p.ise for p in parts}
+    results = [p.ocp for p in parts]
+    ok = [r for r in results if r.status == "optimal"] or results
+    b = min(ok, key=lambda r: r.ise)
+    mine = [n for n in laws if n.startswith("tuned on ")]
+    law = mine[0] if mine else min(laws, key=laws.get)
+    return Bound(ise=b.ise, status=b.status, laws=laws, best_law=law,
+                 ratio=laws[law] / b.ise if b.ise > 0 else math.inf, limits=b.limits, own_tuning=own)
 
 
-def tune_on_case(study, case, budget: int, seed: int) -> dict:
+def tune_on_case(study, case, budget: int, seed: int) -> OwnTuning:
     """The law's own best on one obstacle-free case (CMA-ES over the gains), for the headroom."""
     return tune_on_cases(study, [case], budget, seed)
 
 
-def tune_on_cases(study, cases, budget: int, seed: int) -> dict:
+def tune_on_cases(study, cases, budget: int, seed: int) -> OwnTuning:
     """The law's own best on obstacle-free cases (CMA-ES over the gains, the study's objective and
     constraints): the headroom of the bound, and the ``free_paths`` start of the searches."""
     obj = _objective(study, study.space(False), cases)
     res = minimize(obj, np.log(study.start_gains()), "cma-es", budget=budget, seed=seed,
                    options={"popsize": 12, "sigma0": 0.5, "restarts": 2, "stagnation": 1e-3})
-    return {"gains": [res.x[n] for n in GAIN_NAMES], "fun": res.fun, "stop_reason": res.stop_reason}
+    return OwnTuning(gains=[res.x[n] for n in GAIN_NAMES], fun=res.fun, stop_reason=res.stop_reason)
 
 
 def sensitivity_task(study, best, cases) -> Sensitivity:

@@ -24,7 +24,7 @@ from ..model.robot import arc_series_terms, integrate_arc, max_turn
 from ..runtime.ops import casadi_ops
 from ..runtime.records import GAIN_NAMES, N_GAINS
 
-__all__ = ["ocp_bound", "sensitivity", "Sensitivity", "Direction"]
+__all__ = ["ocp_bound", "OCPBound", "sensitivity", "Sensitivity", "Direction"]
 
 
 def ocp_bound(scenario, cfg, *, guess=None, max_iter: int = 500) -> dict:
@@ -96,8 +96,8 @@ def ocp_bound(scenario, cfg, *, guess=None, max_iter: int = 500) -> dict:
             raise KeyboardInterrupt from None
         status = opti.stats().get("return_status", "failed")
         value = float(opti.debug.value(opti.f))
-    return {"scenario": scenario.name, "ise": value, "status": status, "n_steps": N,
-            "limits": {"u_max": u_max, "w_max": w_max, "wheel_max": V if math.isfinite(V) else None}}
+    return OCPBound(scenario=scenario.name, ise=value, status=status, n_steps=N,
+                    limits={"u_max": u_max, "w_max": w_max, "wheel_max": V if math.isfinite(V) else None})
 
 
 def guess_from_traces(tr: dict) -> dict:
@@ -143,6 +143,20 @@ def _largest_box(g, H, budget, r_cap):
     prob = cp.Problem(cp.Maximize(cp.sum(cp.log(r))), cons)
     prob.solve(solver=cp.CLARABEL)
     return np.asarray(r.value, dtype=float)
+
+
+@dataclass(frozen=True)
+class OCPBound:
+    """The lowest ISE any admissible command sequence reaches on an obstacle-free scenario (:func:`ocp_bound`)."""
+
+    scenario: str
+    ise: float
+    status: str
+    """IPOPT's ('optimal', or its return status when it did not converge)"""
+    n_steps: int
+    """control periods of the horizon"""
+    limits: dict
+    """the command limits it was solved under (``u_max``, ``w_max``, ``wheel_max`` or None)"""
 
 
 @dataclass(frozen=True)
