@@ -59,16 +59,16 @@ def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2
             "validation_contacts": counts("validation"), "test_contacts": counts("test"),
             "gate": (f"passes {gate_set}" if passed else f"FAILS {gate_set}, exported with --force: "
                      f"{row.gate.reason if row.gate else 'not gated'}")}
-    return _write(result, results_dir, row.gains, row.rule, prov, fmt, node, out)
+    return _write(result, results_dir, row.as_gains(), row.rule, prov, fmt, node, out)
 
 
-def _write(result, results_dir: Path, gains: dict, rule: dict | None, provenance: dict, fmt: str, node: str,
+def _write(result, results_dir: Path, gains: Gains, rule: dict | None, provenance: dict, fmt: str, node: str,
            out) -> Path:
     """The parameter file of ``gains`` under ``rule`` (the study's settings and reference), with the study's
     provenance and ``provenance``'s lines."""
     settings = with_rule(result.config.controller_settings(), rule or {})
     ref = result.reference
-    flat = parameters_of(Gains(**gains), settings, ref.coefficients, ref.start, lidar=result.config.lidar,
+    flat = parameters_of(gains, settings, ref.coefficients, ref.start, lidar=result.config.lidar,
                          path=ref.path)
     prov = {"study": result.study, "study_file_sha256": result.file_sha256, "toolkit_version": __version__,
             "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -95,4 +95,4 @@ def _export_point(result, results_dir: Path, pick: int, fmt: str, node: str, out
     prov = {"result": f"trade-off point {pick}: {p.name}" + (" (on the front)" if p.on_front else ""),
             f"{gate_set}_contacts": p.contacts, "test_contacts": "not scored (check it: smc-tune check)",
             "gate": (f"passes {gate_set}" if p.passed else f"FAILS {gate_set}, exported with --force")}
-    return _write(result, results_dir, p.gains, p.rule, prov, fmt, node, out)
+    return _write(result, results_dir, Gains(**p.gains), p.rule, prov, fmt, node, out)

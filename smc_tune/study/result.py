@@ -157,9 +157,13 @@ class Row(_Record):
         """The row's part scores on a set (empty where it was not scored there)."""
         return getattr(self, set_name) or {}
 
+    def as_gains(self) -> Gains:
+        """The row's gains as the controller takes them."""
+        return Gains(**self.gains)
+
     def gains_array(self):
         """The gains as ``(lambda_p, lambda_i, lambda_d, k)``."""
-        return Gains(**self.gains).as_array()
+        return self.as_gains().as_array()
 
 
 class PartBrief(_Record):
