@@ -110,12 +110,16 @@ def _parser() -> argparse.ArgumentParser:
     s = add("check", "re-check an exported controller on a fresh held-out family",
             "Simulate the exported controller of a study on fresh members of its held-out family and say "
             "whether it holds (exit 0) or not (exit 1).",
-            "  smc-tune check results/paper_circle --n 200")
+            "  smc-tune check results/paper_circle --n 200\n  smc-tune check results/paper_circle --profile gazebo")
     s.add_argument("results", help="a study's results folder")
     s.add_argument("--n", type=int, default=200, help="fresh members (default 200)")
     s.add_argument("--seed", type=_seed, default=None, help="seed of the fresh set (default: one the study never used)")
     s.add_argument("--gains-file", default=None, help="gains file to check (default: results/<study>/gains.yaml)")
     s.add_argument("--family", default=None, help="which of the study's families (default: its held-out one)")
+    s.add_argument("--profile", default=None,
+                   help="check on this set-up's plant and LiDAR instead of the study's (a shipped profile: gazebo, "
+                        "burger, burger_remote, burger_lds02, ideal; or a profile file); the family's layouts and "
+                        "start spread, without its plant variations")
     s = add("calibrate", "fit a plant profile to a ROS 2 recording (rosbag2)",
             "Fit the plant parameters a rosbag2 recording of the robot determines (command latency, wheel lag, "
             "limits, truncation, wheel and track scales, slip, odometry and scan timing, range noise) and write "
@@ -514,7 +518,7 @@ def _cmd_check(a) -> int:
     from .results.check import check_result
 
     res, spec = check_result(a.results, n=a.n, seed=a.seed, gains_file=a.gains_file, family=a.family,
-                             quiet=False)
+                             profile=a.profile, quiet=False)
     print(res.text(spec.min_clearance, spec.clearance_quantile))
     return 0 if res.holds else 1
 

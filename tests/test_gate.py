@@ -3,11 +3,14 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
 
 from smc_tune.workflow import run_study
+
+ROOT = Path(__file__).resolve().parent.parent
 
 CLI = [sys.executable, "-m", "smc_tune.cli"]
 FAM = {"base": "paper_circle", "obstacles": {"count": [2, 2], "size": [0.1, 0.1], "lateral": [-0.03, 0.03]},
@@ -103,3 +106,25 @@ def test_simulate_gains_file_reproduces_the_summary_and_check_says_whether_it_ho
     assert f"contacts {n_col}/6" in chk.stdout and "seed 1003" in chk.stdout
     bad = subprocess.run(CLI + ["check", str(out), "--seed", "2"], capture_output=True, text=True)
     assert bad.returncode == 2 and "one the study's sets used" in bad.stderr
+
+
+def test_check_on_another_set_up_uses_its_plant_and_lidar_and_no_family_plant_draws(monkeypatch):
+    """``check --profile gazebo``: every fresh member runs on the gazebo plant itself (the family's layouts, none
+    of its plant variations) with the gazebo LiDAR, and the verdict names the set-up."""
+    from smc_tune.model.plant import load_lidar, load_profile
+    from smc_tune.results import check
+
+    seen = {}
+    real = check.simulate_cases
+
+    def spy(gains, settings, cases, config, seed=0, desc=None):
+        seen.update(cases=cases, config=config)
+        return real(gains, settings, cases, config, seed=seed, desc=desc)
+
+    monkeypatch.setattr(check, "simulate_cases", spy)
+    res, _ = check.check_result(ROOT / "results" / "paper_circle", n=3, profile="gazebo")
+    assert len(seen["cases"]) == 3 and all(c.plant == load_profile("gazebo") for c in seen["cases"])
+    assert seen["config"].lidar == load_lidar("gazebo") and seen["config"].plant == load_profile("gazebo")
+    assert res.profile == "gazebo" and "on the gazebo plant" in res.text(0.02, 0.05)
+    plain, _ = check.check_result(ROOT / "results" / "paper_circle", n=3)
+    assert plain.profile == "" and "plant" not in plain.text(0.02, 0.05).split("(seed")[0]

@@ -69,6 +69,27 @@ def test_the_remote_profile_names_its_sources_and_spans_the_reported_wifi_latenc
     assert p.scan_latency_jitter > 0 and p.cmd_latency_jitter > 0
 
 
+def test_the_gazebo_profile_names_its_sources_and_is_exact_where_the_simulator_is():
+    """turtlebot3_gazebo's Burger: every number sourced; no clamp, truncation, latency or lag; exact 30 Hz
+    odometry (no slip, true radii and track), so the odometry's ISE is the true pose's to the bit; a free run
+    commands what the law asks, unclipped, and the LiDAR publishes +inf for no return."""
+    from smc_tune.model.lidar import MODELS
+    from smc_tune.model.plant import load_lidar
+
+    prof = read_profile("gazebo")
+    for f in PLANT_FIELDS:
+        assert f in prof.sources and len(prof.sources[f]) > 10, f
+    p = prof.plant
+    assert (p.limits, p.wheel_max, p.quantize, p.cmd_latency, p.lag_tau) == ("none", None, False, 0.0, 0.0)
+    assert p.odom_rate == 30.0 and not p.scan_rolling and p.noise_sigma == 0.01
+    assert not p.odometry_differs
+    lid = load_lidar("gazebo")
+    assert MODELS[lid.model][2] == math.inf and (lid.range_min, lid.range_max, lid.offset_x) == (0.12, 3.5, -0.032)
+    cfg = SimConfig(plant=load_profile("gazebo"), lidar=lid)
+    res = simulate([[1.0, 0.5, 1e-6, 0.01]], ["paper_circle_free"], cfg, seed=0)
+    assert res.metrics["ise_odom"][0, 0] == res.metrics["ise"][0, 0]
+
+
 def test_a_bad_profile_names_the_field_and_line(tmp_path):
     p = tmp_path / "p.yaml"
     p.write_text("name: p\nplant:\n  cmd_latency: 0.1\n  odom_rat: 20.0\n")

@@ -37,8 +37,10 @@ __all__ = ["LidarConfig", "MODELS", "raycast", "geometric_features", "sensor_pos
 #: The LiDAR models a profile may name, and how each one's driver publishes a scan: the ``range_min`` and
 #: ``range_max`` fields of its messages (``None``: the sensor's own) and the range of a beam without a valid
 #: return.  LDS-01: hls_lfcd_lds_driver publishes its limits and 0.0; LDS-02: ld08_driver publishes
-#: ``range_min = 0.0``, ``range_max = 100.0`` and NaN for a beam with no point (``LiPkg::ToLaserscan``).
-MODELS = {"LDS-01": (None, None, 0.0), "LDS-02": (0.0, 100.0, float("nan"))}
+#: ``range_min = 0.0``, ``range_max = 100.0`` and NaN for a beam with no point (``LiPkg::ToLaserscan``);
+#: Gazebo: the simulated ``hls_lfcd_lds`` (a gz-sim ``gpu_lidar`` bridged by ros_gz) publishes the sensor's
+#: limits and +inf for a beam that hits nothing.
+MODELS = {"LDS-01": (None, None, 0.0), "LDS-02": (0.0, 100.0, float("nan")), "Gazebo": (None, None, float("inf"))}
 
 
 @dataclass(frozen=True)

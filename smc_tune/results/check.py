@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from ..errors import InputError
 from ..model.family import draw_cases, fixed_cases
+from ..model.plant import load_lidar, load_profile
 from ..runtime.params import load_gains
 from ..sim import SimConfig, Simulator
 from ..study.result import StudyResult, load_result
@@ -38,13 +39,16 @@ class CheckResult:
     reason: str
     family: str
     seed: int
+    profile: str = ""
+    """the set-up checked on ('' : the study's own plant, with the family's variations)"""
 
     def text(self, min_clearance: float, q: float) -> str:
         """The verdict in one paragraph: holds or not, contacts k/N, the clearance quantile against its limit, the mean
         ISE."""
         head = "HOLDS" if self.holds else "DOES NOT HOLD"
         ise = "no collision-free case" if not np.isfinite(self.mean_ise) else f"{self.mean_ise:.4f}"
-        return (f"{head} on {self.n_cases} fresh cases of {self.family} (seed {self.seed}): contacts "
+        on = f" on the {self.profile} plant" if self.profile else ""
+        return (f"{head} on {self.n_cases} fresh cases of {self.family}{on} (seed {self.seed}): contacts "
                 f"{self.n_collided}/{self.n_cases}, {q:g}-quantile of the clearance {self.clearance_q:.3f} m "
                 f"(needs {min_clearance} m), 5th-percentile clearance {self.clearance_p5:.3f} m, mean ISE {ise}"
                 + ("" if self.holds else f"\n  why: {self.reason}"))
@@ -74,8 +78,12 @@ def simulate_cases(gains, settings, cases, config: SimConfig, seed: int = 0, des
 
 
 def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_file=None,
-                 family: str | None = None, quiet: bool = True) -> tuple:
-    """Re-score the exported controller on a fresh family set; returns ``(CheckResult, CostSpec)``."""
+                 family: str | None = None, profile: str | None = None, quiet: bool = True) -> tuple:
+    """Re-score the exported controller on a fresh family set; returns ``(CheckResult, CostSpec)``.
+
+    ``profile``: check on that set-up instead of the study's plant (a shipped profile's name, such as
+    ``gazebo`` or ``burger_remote``, or a profile file): its plant and LiDAR for every member, with the
+    family's layouts and start spread but not its plant variations (the set-up is what is checked)."""
     results_dir = Path(results_dir)
     result = load_result(results_dir)
     gf = Path(gains_file) if gains_file else results_dir / "gains.yaml"
@@ -84,7 +92,11 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
                          f"'smc-tune export --force' writes one)")
     gains, settings = load_gains(gf, with_settings=True)
     name, fam, used = family_from(result, family)
-    plant = result.config.plant_config()
+    plant, lidar = result.config.plant_config(), result.config.lidar_config()
+    if profile is not None:
+        plant, lidar = load_profile(profile), load_lidar(profile)
+        if fam is not None:
+            fam = fam.model_copy(update={"plant": {}})
     if seed is None:
         seed = max(used, default=0) + 1000  # a seed no set of the study used
     elif seed in used:
@@ -97,7 +109,7 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
         if n < 1:
             raise InputError("--n must be at least 1")
         cases = draw_cases(fam, n, seed, plant, name=name)
-    config = SimConfig(robot=result.config.robot_config(), lidar=result.config.lidar_config(), plant=plant)
+    config = SimConfig(robot=result.config.robot_config(), lidar=lidar, plant=plant)
     sim, res = simulate_cases(gains.as_array(), settings, cases, config, seed=seed,
                               desc=None if quiet else f"check on {len(cases)} cases")
     spec = result.objective
@@ -107,5 +119,6 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
     st = v.stats
     out = CheckResult(holds=bool(v.feasible[0]), n_cases=len(cases), n_collided=int(st["n_collided"][0]),
                       clearance_q=float(st["clearance_q"][0]), clearance_p5=float(st["clearance_p5"][0]),
-                      mean_ise=float(st["mean"][0]), reason=v.reason[0], family=name, seed=seed)
+                      mean_ise=float(st["mean"][0]), reason=v.reason[0], family=name, seed=seed,
+                      profile="" if profile is None else Path(str(profile)).stem)
     return out, spec
