@@ -47,7 +47,8 @@ def _parser() -> argparse.ArgumentParser:
     sp = add("simulate", "simulate one gain vector on one scenario and print metrics",
              "Simulate gains on a scenario (or a family) and print the metrics.",
              "  smc-tune simulate --gains-file results/paper_circle/gains.yaml --scenario figure_eight\n"
-             "  smc-tune simulate --gains 1,0.5,1e-6,0.01 --family results/paper_circle --n 200")
+             "  smc-tune simulate --gains 1,0.5,1e-6,0.01 --family results/paper_circle --n 200\n"
+             "  smc-tune simulate --gains-file results/paper_circle/gains.yaml --scenario figure_eight --draws 12")
     sp.add_argument("--scenario", default="paper_circle", help="shipped scenario name or YAML path")
     sp.add_argument("--gains", default=None,
                     help="lambda_p,lambda_i,lambda_d,k (default: the paper's baseline)")
@@ -68,6 +69,10 @@ def _parser() -> argparse.ArgumentParser:
                          "to the last bit")
     sp.add_argument("--footprint", choices=("rect", "circle"), default=None,
                     help="the robot's footprint for contacts (default: the study's, a rectangle)")
+    sp.add_argument("--draws", type=int, default=1,
+                    help="compare with the paper's gains over this many paired draws of the random effects (the "
+                         "same noise, slip and jitter for both; 12 is a sound start): contacts, wins k/N, the "
+                         "mean ISE ratio and its 95 %% paired-bootstrap interval (default 1: one run's metrics)")
     sp.add_argument("--json", action="store_true", help="print one JSON object of metrics")
 
     add("scenarios", "list the shipped scenarios", example="  smc-tune scenarios")
@@ -199,6 +204,8 @@ def _cmd_simulate(a) -> int:
     from .sim import simulate
 
     sc = load_scenario(a.scenario)
+    if a.draws != 1:
+        return _simulate_draws(a, gains, cfg, sc)
     res = simulate([gains], [sc], cfg, engine=a.engine, seed=a.seed)
     row = res.to_json_dict()
     if a.json:
@@ -216,6 +223,18 @@ def _cmd_simulate(a) -> int:
     for k, v in row.items():
         val = "-" if v is None else f"{v:.6g}"
         print(f"  {k:<16} {val:>12}   {metric_docs[k]}")
+    return 0
+
+
+def _simulate_draws(a, gains, cfg, sc) -> int:
+    """``simulate --draws N``: the controller against the paper's gains over N paired draws."""
+    from .results.check import paired_draws
+
+    if a.draws < 1:
+        raise InputError(f"--draws must be at least 1, got {a.draws}")
+    v = paired_draws(gains, cfg.controller, sc, cfg, a.draws, a.seed, profile=Path(str(a.profile)).stem,
+                     engine=a.engine)
+    print(json.dumps(v.to_dict()) if a.json else v.text())
     return 0
 
 

@@ -39,6 +39,8 @@ def test_simulate_table(capsys):
     (["simulate", "--scenario", "nowhere"], "unknown scenario"),
     (["simulate", "--scenario", "missing/file.yaml"], "file not found"),
     (["simulate", "--rate", "7"], "whole multiple"),
+    (["simulate", "--draws", "0"], "--draws must be at least 1"),
+    (["check", "results/paper_circle", "--profile", "nosuch"], "unknown plant profile 'nosuch'"),
     (["simulate", "--scenario", "README.md"], "README.md:{line}: not valid YAML"),
 ])
 def test_bad_input_is_one_message_and_exit_2(args, needle):
@@ -202,3 +204,15 @@ def test_the_program_entry_returns_mains_code_and_freezes_the_collector(monkeypa
         assert gc.get_freeze_count() > 0
     finally:
         gc.unfreeze()
+
+
+def test_simulate_over_paired_draws_prints_the_verdict_and_its_json():
+    """``--draws N``: the paper's gains against themselves tie on every draw (wins 0/N, ratio 1.000)."""
+    root = Path(__file__).parent.parent
+    txt = subprocess.run([sys.executable, "-m", "smc_tune.cli", "simulate", "--scenario", "point_regulation",
+                          "--draws", "3"], capture_output=True, text=True, cwd=root, check=True).stdout
+    assert "3 paired draws" in txt and "ratio 1.000 [95 % CI 1.000, 1.000]; wins 0/3" in txt
+    js = json.loads(subprocess.run([sys.executable, "-m", "smc_tune.cli", "simulate", "--scenario",
+                                    "point_regulation", "--draws", "3", "--json"], capture_output=True, text=True,
+                                   cwd=root, check=True).stdout)
+    assert (js["draws"], js["wins"], js["mean_ratio"], js["contacts"]) == (3, 0, 1.0, 0) and len(js["ise"]) == 3

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -128,3 +129,34 @@ def test_check_on_another_set_up_uses_its_plant_and_lidar_and_no_family_plant_dr
     assert res.profile == "gazebo" and "on the gazebo plant" in res.text(0.02, 0.05)
     plain, _ = check.check_result(ROOT / "results" / "paper_circle", n=3)
     assert plain.profile == "" and "plant" not in plain.text(0.02, 0.05).split("(seed")[0]
+
+
+def test_paired_draws_are_the_same_draws_for_both_and_their_verdict_is_counted_from_them():
+    """Draw i of both controllers is the run keyed ``case_key(seed, i)``: each ISE equals an independent
+    one-case simulation with that key; wins, the mean ratio and its interval are counted from those numbers; a
+    controller against itself ties on every draw (0 wins, ratio 1 exactly)."""
+    from smc_tune.model.family import case_key
+    from smc_tune.model.plant import load_profile
+    from smc_tune.model.scenario import load_scenario
+    from smc_tune.results.check import paired_draws
+    from smc_tune.runtime.params import load_gains
+    from smc_tune.runtime.records import ControllerSettings
+    from smc_tune.sim import SimConfig, simulate
+    from smc_tune.tuning.baseline import paper_gains
+
+    g, cs = load_gains(ROOT / "results" / "paper_circle" / "gains.yaml", with_settings=True)
+    sc, cfg, n, seed = load_scenario("point_regulation"), SimConfig(plant=load_profile("burger")), 5, 3
+    v = paired_draws(g, cs, sc, cfg, n, seed)
+    for i in range(n):
+        one = simulate([g.as_array()], [sc], SimConfig(plant=cfg.plant, controller=cs), seed=seed,
+                       keys=[case_key(seed, i)])
+        base = simulate([paper_gains().as_array()], [sc], SimConfig(plant=cfg.plant, controller=ControllerSettings()),
+                        seed=seed, keys=[case_key(seed, i)])
+        assert v.ise[i] == one.metrics["ise"][0, 0] and v.base_ise[i] == base.metrics["ise"][0, 0]
+    assert np.ptp(v.base_ise) > 0  # (the burger plant's slip and noise move the ISE from draw to draw)
+    assert v.wins == int(np.sum(v.ise < v.base_ise)) and v.mean_ratio == pytest.approx(v.ise.mean() / v.base_ise.mean())
+    lo, hi = v.ratio_ci95
+    assert lo <= v.mean_ratio <= hi
+    same = paired_draws(paper_gains(), ControllerSettings(), sc, cfg, n, seed)
+    assert same.wins == 0 and same.mean_ratio == 1.0 and same.ratio_ci95 == (1.0, 1.0)
+    assert "wins 0/5" in same.text() and same.to_dict()["draws"] == 5
