@@ -657,3 +657,28 @@ def test_on_two_lanes_a_polish_runs_once_from_its_source_and_gives_the_one_job_r
     assert one.model_dump_json(exclude=skip) == two.model_dump_json(exclude=skip)
     for x, y in zip(one.optimizers, two.optimizers):
         assert x.model_dump_json(exclude={"wall_time", "runs"}) == y.model_dump_json(exclude={"wall_time", "runs"})
+
+
+def test_the_literal_baseline_is_the_papers_rule_as_written_whatever_the_study_sets():
+    """The baseline rows run the paper's rule (R_o 0.15 m, 0.05 m/s and 0.5 rad/s while avoiding, turning left):
+    a study's own ``controller.avoidance`` (here the shipped one's stop-and-turn, u_avoid 0) is the start of its
+    tuned rule, not the paper's; so the baseline's settings are ``smc-tune simulate``'s and one contact time
+    holds everywhere."""
+    from smc_tune.runtime.law import with_rule
+    from smc_tune.runtime.records import ControllerSettings
+    from smc_tune.study import load_study
+    from smc_tune.study.steps import Run, baseline_rows
+    from smc_tune.tuning.baseline import paper_rule
+
+    rule = paper_rule()
+    assert (rule["r_o"], rule["u_avoid"], rule["w_avoid"], rule["turn"], rule["wait"]) == (0.15, 0.05, 0.5, "left",
+                                                                                             "off")
+    st = load_study(Path(__file__).resolve().parent.parent / "studies" / "paper_circle.yaml")
+    assert st.spec.sim_config().controller.avoidance.u_avoid == 0.0  # (the study's own starting rule)
+    from dataclasses import replace
+
+    lit, paper = with_rule(st.spec.sim_config().controller, rule), ControllerSettings()
+    assert lit.avoidance.release_distance == paper.avoidance.release_distance == 0.15  # (None: R_o itself)
+    assert replace(lit, avoidance=replace(lit.avoidance, release=None)) == paper
+    rows = baseline_rows(Run(st, out=Path("/nonexistent"), resume=False, quiet=True))
+    assert rows["baseline"].rule == rule and rows["ideal"].rule == rule

@@ -3,7 +3,7 @@
 # study: corridor
 # study_file_sha256: b302754ab124c78a5fb2f44d91e717156a170f87ec9aa9ccb49a0e8883c565ee
 # toolkit_version: 0.1.0
-# date: 2026-12-18T06:13:02+00:00
+# date: 2026-12-21T18:53:07+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
@@ -16,10 +16,10 @@
 # reference: of the training scenario: corridor_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 2.6231190890087834
-    lambda_i: 0.5473293593370124
-    lambda_d: 0.23004757238896592
-    k: 0.002176341405575977
+    lambda_p: 2.623119089008793
+    lambda_i: 0.5473293593370223
+    lambda_d: 0.23004757238896675
+    k: 0.002176341405575925
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +31,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.27184922988094656
+      r_o: 0.27184922988096305
       u_avoid: 0.0
-      w_avoid: 2.136158503996526
+      w_avoid: 2.1361585039965645
       sector_deg: 180.0
       invalid: ignore
-      release: 0.27184922988094656
+      release: 0.27184922988096305
       hold_time: 0.0
       turn: left
       wait: 'off'

@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 54c82a0e1047b601eda5aa09375a464f739f161edff672dcbf530aa1359ba1ae
 # toolkit_version: 0.1.0
-# date: 2026-12-18T07:58:51+00:00
+# date: 2026-12-21T18:52:30+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
@@ -16,10 +16,10 @@
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.628490648973908
-    lambda_i: 0.3786616013335439
-    lambda_d: 0.04219225364094409
-    k: 0.0035730078549868426
+    lambda_p: 0.6284906489739096
+    lambda_i: 0.378661601333544
+    lambda_d: 0.042192253640943485
+    k: 0.0035730078549868175
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +31,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.27592830157533255
+      r_o: 0.2759283015753313
       u_avoid: 0.0
-      w_avoid: 1.3362603424194865
+      w_avoid: 1.336260342419549
       sector_deg: 180.0
       invalid: ignore
-      release: 0.27592830157533255
+      release: 0.2759283015753313
       hold_time: 0.0
       turn: left
       wait: 'off'

@@ -3,7 +3,7 @@
 # study: paper_circle_remote
 # study_file_sha256: 1af0999cbc2e3ad092525cdd9ab09d46f38b00013ef74719177bfc7e55f83645
 # toolkit_version: 0.1.0
-# date: 2026-12-18T06:12:34+00:00
+# date: 2026-12-21T18:54:20+00:00
 # plant_profile: burger_remote
 # result: cma-es
 # method: cma-es
@@ -16,10 +16,10 @@
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.831737308716605
-    lambda_i: 0.42506967389989037
-    lambda_d: 0.06952608908994884
-    k: 0.002378046937895245
+    lambda_p: 0.8317373087166012
+    lambda_i: 0.42506967389989214
+    lambda_d: 0.06952608908994906
+    k: 0.0023780469378952914
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +31,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.35377517140161047
+      r_o: 0.3537751714016101
       u_avoid: 0.0
       w_avoid: 0.6690732601645084
       sector_deg: 180.0
       invalid: ignore
-      release: 0.35377517140161047
+      release: 0.3537751714016101
       hold_time: 0.0
       turn: left
       wait: 'off'

@@ -570,7 +570,9 @@ def _section_gains(rp: _Report) -> None:
                     getattr(r, "n_evaluations", "-"), _fmt(r.wall_time) if hasattr(r, "wall_time") else "-",
                     getattr(r, "stop_reason", "-")])
     rp.doc.table(head, trs)
-    rp.doc.p("Rule settings left blank are the study's (the paper's literal rule: turn left, no hysteresis).")
+    rp.doc.p("Rule settings left blank are the study's own (its file's `controller.avoidance`). The baseline rows "
+             "and *tuned gains + literal rule* run the paper's rule as written: R_o 0.15 m, 0.05 m/s and 0.5 rad/s "
+             "while avoiding, turning left, the reference running on.")
 
 
 def _section_seeds(rp: _Report) -> None:
@@ -628,7 +630,8 @@ def _section_front(rp: _Report) -> None:
     shown = [p for p in r.front if p.on_front or p.index == 0 or p.name == exported]
     trs = []
     for p in shown:
-        rule = ", ".join(f"{k} {_num(v) if isinstance(v, float) else v}" for k, v in p.rule.items()) or "literal"
+        rule = "the paper's, as written" if p.index == 0 else (
+            ", ".join(f"{k} {_num(v) if isinstance(v, float) else v}" for k, v in p.rule.items()) or "the study's")
         trs.append([str(p.index), p.name + (" **(exported)**" if p.name == exported else ""),
                     "yes" if p.on_front else "", "yes" if p.passed else "**no**", p.contacts,
                     _num(p.free_track), _num(p.chattering), _num(p.switch_ratio), _num(p.family_ise),

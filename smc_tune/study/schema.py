@@ -345,7 +345,7 @@ class SweepSpec(_Strict):
     log: bool = True
     """sample the logarithms of the gains"""
     rule: Literal["literal", "best"] = "best"
-    """sweep under the literal rule or the best result's rule"""
+    """sweep under the paper's literal rule (as written: R_o 0.15 m, 0.05 m/s and 0.5 rad/s while avoiding) or the best result's rule"""
 
     @field_validator("params")
     @classmethod

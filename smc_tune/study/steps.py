@@ -31,6 +31,7 @@ import numpy as np
 
 from ..model.plant import load_profile
 from ..runtime.records import GAIN_NAMES, Gains
+from ..tuning.baseline import paper_rule
 from ..tuning.optimize import METHODS
 from . import tasks as T
 from .graph import Step
@@ -104,9 +105,10 @@ def baseline_rows(run: Run) -> dict:
     spec = run.study.spec
     g = run.study.baseline_gains()
     gains = {n: getattr(g, n) for n in GAIN_NAMES}
-    rows = {"baseline": make_row("baseline", "baseline", gains, source=str(spec.baseline))}
+    rule = paper_rule()  # (the paper's as written, not the study's starting rule)
+    rows = {"baseline": make_row("baseline", "baseline", gains, rule, source=str(spec.baseline))}
     if spec.plant() != load_profile("ideal"):
-        rows["ideal"] = make_row("baseline (ideal plant)", "baseline", gains, source=str(spec.baseline),
+        rows["ideal"] = make_row("baseline (ideal plant)", "baseline", gains, rule, source=str(spec.baseline),
                                  profile="ideal")
     return rows
 
@@ -421,7 +423,8 @@ def sweep_chunks(study: Study, n: int) -> list:
 
 def early_sweep(study: Study, sw: SweepSpec) -> bool:
     """Whether a sweep's rule is known before the search, so that it runs beside the searches rather than after
-    them: the literal rule, or the best's when no optimizer tunes the rule (every result's is then the literal)."""
+    them: the paper's literal rule, or the best's when no optimizer tunes the rule (every result's is then the
+    study's own)."""
     return sw.rule == "literal" or not any(o.tune_rule for o in study.spec.optimizers)
 
 
@@ -448,7 +451,10 @@ class Sweep(Step):
     def tasks(self, values):
         run, sw = self.run, self.sweep
         best = values["choice"].best if "choice" in self.needs else None
-        rule = best.rule if (best is not None and sw.rule == "best") else {}
+        if sw.rule == "literal":
+            rule = paper_rule()
+        else:  # (the best's; before the choice only when no optimizer tunes the rule: every row's is the study's)
+            rule = best.rule if best is not None else {}
         X = run.study.sweep_points(sw)  # (drawn once here, not in each lane)
         return {i: T.Task(f"sweep {sw.name}", T.sweep_chunk, (run.study, X[ch], run.train_cases, rule),
                           float(len(ch) * len(run.train_cases)), filler=True)
@@ -680,5 +686,5 @@ def gate_and_choose(run: Run, results: list) -> Choice:
     combos = []
     if best is not None and best.rule:
         combos = [make_row("paper gains + tuned rule", "combination", baseline.gains, best.rule, from_=best.name),
-                  make_row("tuned gains + literal rule", "combination", best.gains, {}, from_=best.name)]
+                  make_row("tuned gains + literal rule", "combination", best.gains, paper_rule(), from_=best.name)]
     return Choice(optimizers, best, combos, mark_front(points))

@@ -11,10 +11,11 @@ from importlib import resources
 import numpy as np
 import yaml
 
-from ..runtime.records import Gains
+from ..runtime.law import rule_values
+from ..runtime.records import ControllerSettings, Gains
 from ..sim import SimConfig, simulate
 
-__all__ = ["paper_gains", "paper_start_point", "k_sweep"]
+__all__ = ["paper_gains", "paper_rule", "paper_start_point", "k_sweep"]
 
 
 def _data() -> dict:
@@ -24,6 +25,14 @@ def _data() -> dict:
 def paper_gains() -> Gains:
     """The paper's hand-tuned gains with the documented k."""
     return Gains(**_data()["gains"])
+
+
+def paper_rule() -> dict:
+    """The paper's avoidance rule as written (section 3.2: R_o 0.15 m, 0.05 m/s and 0.5 rad/s while avoiding,
+    turning left, the reference running on), under the names a row's rule takes: the records' defaults, whatever
+    a study sets for its own rule (a study's ``controller.avoidance`` is the start of its tuned rule, not the
+    paper's)."""
+    return rule_values(ControllerSettings())
 
 
 def paper_start_point() -> Gains:
