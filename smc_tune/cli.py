@@ -228,7 +228,7 @@ def _cmd_simulate(a) -> int:
 
 def _simulate_draws(a, gains, cfg, sc) -> int:
     """``simulate --draws N``: the controller against the paper's gains over N paired draws."""
-    from .results.check import paired_draws
+    from .study.draws import paired_draws
 
     if a.draws < 1:
         raise InputError(f"--draws must be at least 1, got {a.draws}")

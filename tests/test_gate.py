@@ -138,7 +138,7 @@ def test_paired_draws_are_the_same_draws_for_both_and_their_verdict_is_counted_f
     from smc_tune.model.family import case_key
     from smc_tune.model.plant import load_profile
     from smc_tune.model.scenario import load_scenario
-    from smc_tune.results.check import paired_draws
+    from smc_tune.study.draws import paired_draws
     from smc_tune.runtime.params import load_gains
     from smc_tune.runtime.records import ControllerSettings
     from smc_tune.sim import SimConfig, simulate
@@ -160,3 +160,26 @@ def test_paired_draws_are_the_same_draws_for_both_and_their_verdict_is_counted_f
     same = paired_draws(paper_gains(), ControllerSettings(), sc, cfg, n, seed)
     assert same.wins == 0 and same.mean_ratio == 1.0 and same.ratio_ci95 == (1.0, 1.0)
     assert "wins 0/5" in same.text() and same.to_dict()["draws"] == 5
+
+
+def test_the_summary_holds_the_export_against_the_paper_over_paired_draws_as_simulate_gives_them(tmp_path):
+    """``analysis.draws``: each obstacle-free held-out case once, N draws on the burger plant; the numbers are
+    those of ``smc-tune simulate --gains-file gains.yaml --draws N`` on the same case and seed, to the bit; the
+    report shows them."""
+    data = {"name": "draws", "n_jobs": 1, "seed": 4,
+            "sets": {"train": {"scenarios": ["point_regulation"]}, "validation": {"scenarios": ["paper_circle_free"]},
+                     "test": {"scenarios": ["point_regulation"]}},
+            "optimizers": [{"method": "cma-es", "budget": 12, "options": {"popsize": 6}}],
+            "analysis": {"bound": False, "sensitivity": False, "traces": False, "draws": 5}}
+    s, out = _run(tmp_path, data)
+    assert s.best is not None and (out / "gains.yaml").exists()
+    assert [(d.scenario, d.set, d.draws, d.seed) for d in s.draws] == [("paper_circle_free", "validation", 5, 4),
+                                                                       ("point_regulation", "test", 5, 4)]
+    for d in s.draws:
+        proc = subprocess.run(CLI + ["simulate", "--gains-file", str(out / "gains.yaml"), "--scenario", d.scenario,
+                                     "--draws", "5", "--seed", "4", "--json"], capture_output=True, text=True,
+                              check=True)
+        js = json.loads(proc.stdout)
+        assert js["ise"] == d.ise and js["paper_ise"] == d.paper_ise and js["wins"] == d.wins
+        assert np.ptp(d.paper_ise) > 0  # (five different draws)
+    assert "## Free paths over paired draws" in (out / "report.md").read_text()

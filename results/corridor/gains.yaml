@@ -3,7 +3,7 @@
 # study: corridor
 # study_file_sha256: b302754ab124c78a5fb2f44d91e717156a170f87ec9aa9ccb49a0e8883c565ee
 # toolkit_version: 0.1.0
-# date: 2026-12-21T18:53:07+00:00
+# date: 2026-12-21T19:06:41+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es

@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 54c82a0e1047b601eda5aa09375a464f739f161edff672dcbf530aa1359ba1ae
 # toolkit_version: 0.1.0
-# date: 2026-12-21T18:52:30+00:00
+# date: 2026-12-21T19:06:04+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es

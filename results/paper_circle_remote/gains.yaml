@@ -3,7 +3,7 @@
 # study: paper_circle_remote
 # study_file_sha256: 1af0999cbc2e3ad092525cdd9ab09d46f38b00013ef74719177bfc7e55f83645
 # toolkit_version: 0.1.0
-# date: 2026-12-21T18:54:20+00:00
+# date: 2026-12-21T19:07:53+00:00
 # plant_profile: burger_remote
 # result: cma-es
 # method: cma-es

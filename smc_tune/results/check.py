@@ -10,7 +10,6 @@ quantile at least ``min_clearance``.
 
 from __future__ import annotations
 
-import math
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,14 +18,14 @@ import numpy as np
 from tqdm import tqdm
 
 from ..errors import InputError
-from ..model.family import case_key, draw_cases, fixed_cases
+from ..model.family import draw_cases, fixed_cases
 from ..model.plant import load_lidar, load_profile
 from ..runtime.params import load_gains
 from ..sim import SimConfig, Simulator
 from ..study.result import StudyResult, load_result
 from ..tuning.objective import judge, reference_on
 
-__all__ = ["check_result", "CheckResult", "simulate_cases", "family_from", "paired_draws", "PairedDraws"]
+__all__ = ["check_result", "CheckResult", "simulate_cases", "family_from"]
 
 
 @dataclass(frozen=True)
@@ -123,108 +122,3 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
                       mean_ise=float(st["mean"][0]), reason=v.reason[0], family=name, seed=seed,
                       profile="" if profile is None else Path(str(profile)).stem)
     return out, spec
-
-
-@dataclass(frozen=True)
-class PairedDraws:
-    """Two controllers on the same ``n`` draws of the random effects of one scenario (common random numbers:
-    draw ``i`` is the same noise, slip and jitter for both), and the verdict a user needs: contacts k/N each,
-    wins k/N, the ratio of mean ISEs and its 95 % paired-bootstrap interval (over the draws where neither touched
-    anything: a run with a contact has no score)."""
-
-    scenario: str
-    profile: str
-    seed: int
-    ise: np.ndarray
-    """(n,) the controller's ISE per draw (NaN where it touched)"""
-    base_ise: np.ndarray
-    """(n,) the paper's gains' ISE on the same draws"""
-    collided: np.ndarray
-    base_collided: np.ndarray
-    ratio_ci95: tuple | None
-    """the 95 % paired-bootstrap interval of mean ISE / the paper's mean ISE (None with fewer than 2 scored draws)"""
-
-    @property
-    def n(self) -> int:
-        """Draws."""
-        return len(self.ise)
-
-    @property
-    def scored(self) -> np.ndarray:
-        """The draws where neither controller touched anything."""
-        return ~self.collided & ~self.base_collided
-
-    @property
-    def wins(self) -> int:
-        """Scored draws on which the controller's ISE is below the paper's gains'."""
-        return int(np.sum(self.ise[self.scored] < self.base_ise[self.scored]))
-
-    @property
-    def mean_ratio(self) -> float:
-        """Mean ISE over the scored draws, over the paper's gains' there (NaN if none is scored)."""
-        ok = self.scored
-        return float(np.mean(self.ise[ok]) / np.mean(self.base_ise[ok])) if ok.any() else math.nan
-
-    def text(self) -> str:
-        """The verdict in a few lines."""
-        ok = self.scored
-        head = (f"{self.scenario} on the {self.profile} plant, {self.n} paired draws of the random effects (seed "
-                f"{self.seed}): contacts {int(self.collided.sum())}/{self.n}, the paper's gains "
-                f"{int(self.base_collided.sum())}/{self.n}")
-        if not ok.any():
-            return head + "\n  no draw where neither touched: no tracking comparison"
-        ci = ("" if self.ratio_ci95 is None else
-              f" [95 % CI {self.ratio_ci95[0]:.3f}, {self.ratio_ci95[1]:.3f}]")
-        return (head + f"\n  mean ISE {np.mean(self.ise[ok]):.5g} against the paper's gains' "
-                f"{np.mean(self.base_ise[ok]):.5g}: ratio {self.mean_ratio:.3f}{ci}; wins {self.wins}/{int(ok.sum())}"
-                + (f" (over the {int(ok.sum())} draws where neither touched)" if not ok.all() else ""))
-
-    def to_dict(self) -> dict:
-        """JSON-ready numbers (NaN as None)."""
-        def num(v):
-            return float(v) if np.isfinite(v) else None
-
-        return {"scenario": self.scenario, "profile": self.profile, "seed": self.seed, "draws": self.n,
-                "contacts": int(self.collided.sum()), "paper_contacts": int(self.base_collided.sum()),
-                "scored": int(self.scored.sum()), "wins": self.wins, "mean_ratio": num(self.mean_ratio),
-                "ratio_ci95": None if self.ratio_ci95 is None else [float(x) for x in self.ratio_ci95],
-                "ise": [num(v) for v in self.ise], "paper_ise": [num(v) for v in self.base_ise]}
-
-
-def _ratio_interval(a: np.ndarray, b: np.ndarray, seed: int, n_resamples: int = 2000) -> tuple | None:
-    """95 % paired-bootstrap interval (scipy.stats.bootstrap, percentile) of mean(a) / mean(b)."""
-    if len(a) < 2:
-        return None
-    if np.ptp(a) == 0 and np.ptp(b) == 0:
-        r = float(np.mean(a) / np.mean(b))
-        return (r, r)
-    from scipy.stats import bootstrap
-
-    res = bootstrap((a, b), lambda x, y, axis: np.mean(x, axis=axis) / np.mean(y, axis=axis), paired=True,
-                    vectorized=True, n_resamples=n_resamples, confidence_level=0.95, method="percentile",
-                    random_state=np.random.default_rng(seed))
-    return (float(res.confidence_interval.low), float(res.confidence_interval.high))
-
-
-def paired_draws(gains, settings, scenario, config: SimConfig, n: int, seed: int = 0, *, base_gains=None,
-                 base_settings=None, profile: str = "", engine: str = "auto") -> PairedDraws:
-    """``gains`` (under ``settings``) against the paper's gains (``base_gains``, under ``base_settings``: default
-    the paper's gains with the default settings, as ``smc-tune simulate`` runs them) on ``n`` draws of the random
-    effects of ``scenario``: draw ``i`` is keyed ``case_key(seed, i)``, the same for both."""
-    from ..runtime.records import ControllerSettings
-    from ..tuning.baseline import paper_gains
-
-    if n < 1:
-        raise InputError("--draws must be at least 1")
-    base_gains = paper_gains() if base_gains is None else base_gains
-    base_settings = ControllerSettings() if base_settings is None else base_settings
-    keys = [case_key(seed, i) for i in range(n)]
-    out = []
-    for g, cs in ((gains, settings), (base_gains, base_settings)):
-        sim = Simulator([scenario] * n, replace(config, controller=cs), seed=seed, keys=keys, engine=engine)
-        m = sim.run(np.asarray(g.as_array() if hasattr(g, "as_array") else g, dtype=float)[None, :]).metrics
-        out.append((np.asarray(m["ise"][0], dtype=float), np.asarray(m["collided"][0]) > 0.5))
-    (ise, col), (bise, bcol) = out
-    ok = ~col & ~bcol
-    return PairedDraws(scenario=sim.scenarios[0].name, profile=profile, seed=seed, ise=ise, base_ise=bise,
-                       collided=col, base_collided=bcol, ratio_ci95=_ratio_interval(ise[ok], bise[ok], seed))

@@ -557,6 +557,27 @@ def _section_intervals(rp: _Report) -> None:
                  "touched an obstacle; a part of one case has no interval.")
 
 
+def _section_draws(rp: _Report) -> None:
+    draws = rp.result.draws
+    if not draws:
+        return
+    best = rp.result.best or "the exported controller"
+    rp.doc.h(2, "Free paths over paired draws")
+    trs = []
+    for d in draws:
+        ci = "-" if d.ratio_ci95 is None else f"[{d.ratio_ci95[0]:.3f}, {d.ratio_ci95[1]:.3f}]"
+        ratio = "-" if d.mean_ratio is None else f"{d.mean_ratio:.3f}"
+        trs.append([d.scenario, d.set, f"{d.contacts}/{d.draws}", f"{d.paper_contacts}/{d.draws}",
+                    f"**{d.wins}/{d.scored}**", ratio, ci])
+    rp.doc.table(["case", "set", f"contacts ({best})", "contacts (paper's gains)", "wins", "mean ISE ratio",
+                  "95 % CI"], trs)
+    rp.doc.p(f"{best} against the paper's gains (their rule as written) on the same {draws[0].draws} draws of the "
+             "random effects (slip, noise, jitter) of every obstacle-free validation and test case, each on its own "
+             "plant (`analysis.draws`). A win is a draw with a lower ISE; the ratio is of the mean ISEs over the "
+             "draws where neither touched anything, its interval a paired bootstrap over the draws. `smc-tune "
+             "simulate --gains-file gains.yaml --scenario S --draws N` repeats one row.")
+
+
 def _section_gains(rp: _Report) -> None:
     rp.doc.h(2, "Gains and rule")
     rows = rp.result.rows()
@@ -735,7 +756,7 @@ def _section_sensitivity(rp: _Report) -> None:
              f"corners, {sens.corners_feasible} of {sens.corners} are feasible and {worst}.")
 
 
-SECTIONS = (_section_intro, _section_verdict, _section_rows, _section_intervals, _section_gains, _section_seeds,
+SECTIONS = (_section_intro, _section_verdict, _section_rows, _section_intervals, _section_draws, _section_gains, _section_seeds,
             _section_front, _section_trajectories, _section_convergence, _section_bound, _section_sensitivity)
 
 

@@ -401,6 +401,30 @@ class Bound(_Record):
     own_tuning: OwnTuning | None = None
 
 
+class DrawsVerdict(_Record):
+    """The exported controller against the paper's gains over paired draws of one obstacle-free case
+    (:func:`smc_tune.study.draws.paired_draws`)."""
+
+    set: str
+    part: str
+    scenario: str
+    profile: str
+    seed: int
+    draws: int
+    contacts: int
+    paper_contacts: int
+    scored: int
+    """draws where neither touched anything"""
+    wins: int
+    """scored draws with a lower ISE than the paper's gains'"""
+    mean_ratio: Number
+    """mean ISE over the scored draws, over the paper's gains' there"""
+    ratio_ci95: list[float] | None
+    """its 95 % paired-bootstrap interval"""
+    ise: list[Number]
+    paper_ise: list[Number]
+
+
 class TaskTime(_Record):
     """One task of a phase: its label, its start (seconds after the study's) and how long it took."""
 
@@ -443,6 +467,8 @@ class StudyResult(_Record):
     traces: TracesInfo | None = None
     bounds: dict[str, Bound] | None = None
     sensitivity: Sensitivity | None = None
+    draws: list[DrawsVerdict] = []
+    """the export against the paper's gains over paired draws of each obstacle-free validation and test case"""
     start: OwnTuning | None = None
     """(``start: free_paths``) the gains tuned on the free paths, where searches began"""
     front: list[FrontPoint] = []

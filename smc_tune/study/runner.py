@@ -169,7 +169,7 @@ def _analyses(run: Run, values: dict) -> tuple[Choice, dict]:
     return chosen, {"sweeps": {sw.name: values[f"sweep {sw.name}"] for sw in spec.sweeps},
                     "traces": values["traces"],
                     "bounds": {c.scenario.name: values[f"bound {c.scenario.name}"] for c in free_cases(run)},
-                    "sensitivity": values.get("sensitivity")}
+                    "sensitivity": values.get("sensitivity"), "draws": values.get("draws", [])}
 
 
 # ---------------------------------------------------------------------------
@@ -279,5 +279,5 @@ def _assemble(run: Run, chosen: Choice, analyses: dict, files: dict, start, time
                         "tuned_gains_literal_rule": "tuned gains + literal rule"} if chosen.combinations else {}),
                     **({"tuned_gains_tuned_rule": best.name} if best else {})},
         traces=files["traces"], bounds=analyses["bounds"] or None,
-        sensitivity=analyses["sensitivity"], start=start, front=chosen.front,
+        sensitivity=analyses["sensitivity"], draws=analyses["draws"], start=start, front=chosen.front,
         wall_time_total=time.perf_counter() - run.t0)

@@ -389,6 +389,10 @@ class AnalysisSpec(_Strict):
     """loss the tolerance box may cost"""
     bootstrap: int = Field(2000, ge=0, le=100_000)
     """resamples of the 95 % intervals (0: none)"""
+    draws: int = Field(12, ge=0, le=1000)
+    """Paired draws of the random effects on which the exported controller and the paper's gains are compared on
+    every obstacle-free case of the validation and test sets (wins k/N, the mean ISE ratio and its interval, in the
+    summary and the report); 0: none."""
     export: bool = True
     """gains.yaml (ROS 2) and gains.json of the best result that passes validation"""
     report: bool = True

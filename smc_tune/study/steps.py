@@ -34,6 +34,7 @@ from ..runtime.records import GAIN_NAMES, Gains
 from ..tuning.baseline import paper_rule
 from ..tuning.optimize import METHODS
 from . import tasks as T
+from .draws import draws_task
 from .graph import Step
 from .result import Gate, OptimizerRow, PartScore, Row, RunRecord, VsBaseline
 from .schema import SET_NAMES, Study, SweepSpec
@@ -578,6 +579,36 @@ class Sensitivity(_AfterChoice):
         return results.get("s")
 
 
+@dataclass(frozen=True, eq=False)
+class PairedFreeDraws(_AfterChoice):
+    """The best against the paper's gains over paired draws of every obstacle-free validation and test case
+    (``analysis.draws`` of them; nothing without a best)."""
+
+    run: Run
+    name = "draws"
+
+    def items(self) -> list:
+        """``(set, part, case)`` of every obstacle-free case of the held-out sets, once each by scenario."""
+        seen, out = set(), []
+        for s in ("validation", "test"):
+            for label, cs in self.run.sets[s]:
+                for c in cs:
+                    if not c.scenario.obstacle_list() and c.scenario.name not in seen:
+                        seen.add(c.scenario.name)
+                        out.append((s, label, c))
+        return out
+
+    def tasks(self, values):
+        best, items = values["choice"].best, self.items()
+        if best is None or not items:
+            return {}
+        n = self.run.study.spec.analysis.draws
+        return {"d": T.Task("paired draws", draws_task, (self.run.study, best, items), 2.0 * n * len(items))}
+
+    def value(self, values, results):
+        return results.get("d", [])
+
+
 def declare(run: Run) -> list[Step]:
     """The graph of a study: its steps, in the order their first tasks are offered to the lanes (the scheduler
     then dispatches what cannot be divided first, the longest first)."""
@@ -595,6 +626,8 @@ def declare(run: Run) -> list[Step]:
     steps.append(Traces(run))
     if spec.analysis.sensitivity:
         steps.append(Sensitivity(run))
+    if spec.analysis.draws:
+        steps.append(PairedFreeDraws(run))
     return steps
 
 
