@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..model.family import case_key
+from ..runtime.records import Gains
 from ..sim import SimConfig, Simulator
 
 __all__ = ["PairedDraws", "paired_draws", "draws_task"]
@@ -102,7 +103,7 @@ def _ratio_interval(a: np.ndarray, b: np.ndarray, seed: int, n_resamples: int = 
     return (float(res.confidence_interval.low), float(res.confidence_interval.high))
 
 
-def paired_draws(gains, settings, scenario, config: SimConfig, n: int, seed: int = 0, *, base_gains=None,
+def paired_draws(gains: Gains, settings, scenario, config: SimConfig, n: int, seed: int = 0, *, base_gains=None,
                  base_settings=None, profile: str = "", engine: str = "auto") -> PairedDraws:
     """``gains`` (under ``settings``) against the paper's gains (``base_gains``, under ``base_settings``: default
     the paper's gains with the default settings, as ``smc-tune simulate`` runs them) on ``n`` draws of the random
@@ -118,7 +119,7 @@ def paired_draws(gains, settings, scenario, config: SimConfig, n: int, seed: int
     out = []
     for g, cs in ((gains, settings), (base_gains, base_settings)):
         sim = Simulator([scenario] * n, replace(config, controller=cs), seed=seed, keys=keys, engine=engine)
-        m = sim.run(np.asarray(g.as_array() if hasattr(g, "as_array") else g, dtype=float)[None, :]).metrics
+        m = sim.run(g.as_array()[None, :]).metrics
         out.append((np.asarray(m["ise"][0], dtype=float), np.asarray(m["collided"][0]) > 0.5))
     (ise, col), (bise, bcol) = out
     ok = ~col & ~bcol

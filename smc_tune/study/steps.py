@@ -156,17 +156,21 @@ def raw_baseline(run: Run) -> dict:
     return {s: {label: p.model_dump() for label, p in run.base["baseline"].scores(s).items()} for s in SET_NAMES}
 
 
+def obstacle_free(run: Run, sets=SET_NAMES) -> list:
+    """``(set, part, case)`` of the obstacle-free cases of ``sets``, once each by scenario (its first)."""
+    seen, out = set(), []
+    for s in sets:
+        for label, cs in run.sets[s]:
+            for c in cs:
+                if not c.scenario.obstacle_list() and c.scenario.name not in seen:
+                    seen.add(c.scenario.name)
+                    out.append((s, label, c))
+    return out
+
+
 def free_cases(run: Run) -> list:
     """The obstacle-free cases of every set, once each by scenario (for the bound and the law's own tuning)."""
-    if not run.study.spec.analysis.bound:
-        return []
-    seen = {}
-    for s in SET_NAMES:
-        for _, cs in run.sets[s]:
-            for c in cs:
-                if not c.scenario.obstacle_list():
-                    seen.setdefault(c.scenario.name, c)
-    return list(seen.values())
+    return [c for _, _, c in obstacle_free(run)] if run.study.spec.analysis.bound else []
 
 
 # ---------------------------------------------------------------------------
@@ -587,19 +591,8 @@ class PairedFreeDraws(_AfterChoice):
     run: Run
     name = "draws"
 
-    def items(self) -> list:
-        """``(set, part, case)`` of every obstacle-free case of the held-out sets, once each by scenario."""
-        seen, out = set(), []
-        for s in ("validation", "test"):
-            for label, cs in self.run.sets[s]:
-                for c in cs:
-                    if not c.scenario.obstacle_list() and c.scenario.name not in seen:
-                        seen.add(c.scenario.name)
-                        out.append((s, label, c))
-        return out
-
     def tasks(self, values):
-        best, items = values["choice"].best, self.items()
+        best, items = values["choice"].best, obstacle_free(self.run, ("validation", "test"))
         if best is None or not items:
             return {}
         n = self.run.study.spec.analysis.draws
