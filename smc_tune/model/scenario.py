@@ -15,6 +15,7 @@ simulator kernel serves every scenario.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import zlib
@@ -348,11 +349,18 @@ class Scenario(_Strict):
 
 
 def scenario_key(sc) -> int:
-    """The default key of a scenario's random draws: a stable hash of its name (below 2**26).
+    """The default key of a scenario's random draws: a stable hash of what it is (below 2**26).
 
-    So a scenario meets the same draws whatever batch or position it is simulated in.
+    Its duration, start, reference (a path's points, wherever they were read from), obstacles and settle time;
+    never its name, description or the file it came from, so a scenario renamed or moved meets the same draws,
+    whatever batch or position it is simulated in.
     """
-    return zlib.crc32(sc.name.encode()) % (1 << 26)
+    data = sc.model_dump(mode="json", exclude={"name", "description"})
+    if sc.reference.kind == "path":
+        ref = data["reference"]
+        ref.update(waypoints=sc.reference.points().tolist(), file=None, bag=None, topic=None)
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return zlib.crc32(text.encode()) % (1 << 26)
 
 
 class _ReferenceFn:
