@@ -1,6 +1,7 @@
 """Families, chance constraints, CVaR, the validation gate, and re-checking from the command line."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -323,3 +324,49 @@ def test_a_simulator_of_cases_runs_what_their_scenarios_plants_and_keys_give():
     a = Simulator.of_cases(cases, seed=5).run(g).metrics["ise"]
     b = Simulator(cols["scenarios"], seed=5, plants=cols["plants"], keys=cols["keys"]).run(g).metrics["ise"]
     np.testing.assert_array_equal(a, b)
+
+
+def test_a_scenarios_random_key_is_its_content_so_a_rename_changes_no_number(tmp_path):
+    """``scenario_key`` hashes what a scenario is (not its name, description or file): the same path under
+    another name gives the same key and the same ISE on the burger plant; another path another key."""
+    from smc_tune.model.scenario import scenario_key
+    from smc_tune.sim import SimConfig, simulate
+
+    data = yaml.safe_load(open("studies/scenarios/line_free.yaml"))
+    a, b = dict(data), dict(data, name="renamed", description="the same line under another name")
+    pa, pb = tmp_path / "a.yaml", tmp_path / "sub" / "b.yaml"
+    pb.parent.mkdir()
+    pa.write_text(yaml.safe_dump(a))
+    pb.write_text(yaml.safe_dump(b))
+    sa, sb = load_scenario(str(pa)), load_scenario(str(pb))
+    assert scenario_key(sa) == scenario_key(sb)
+    g = np.array([[1.0, 0.5, 1e-6, 0.01]])
+    cfg = SimConfig(plant=load_profile("burger"))
+    ia, ib = (simulate(g, [s], config=cfg).metrics["ise"][0, 0] for s in (sa, sb))
+    assert ia == ib
+    moved = load_scenario(str(pa)).model_copy(update={"duration": sa.duration - 1.0})
+    assert scenario_key(moved) != scenario_key(sa)
+
+
+def test_a_part_runs_its_scenarios_on_its_own_profile_and_draws(tmp_path):
+    """``draws: n`` gives n cases of each scenario, keyed ``draw_keys``; ``profile: P`` runs the part on P's
+    plant (with the study's plant changes) and names the set-up in its label and case names."""
+    from smc_tune.model.family import draw_keys
+
+    p = _study(tmp_path, sets={"train": [{"family": "boxes", "n": 2, "seed": 1},
+                                         {"scenarios": ["point_regulation"], "draws": 3},
+                                         {"scenarios": ["point_regulation"], "profile": "gazebo", "draws": 2}]})
+    st_ = load_study(p)
+    (_, fam), (l1, burger), (l2, gz) = st_.sets["train"]
+    assert l1 == "point_regulation" and l2 == "point_regulation on gazebo"
+    assert [c.key for c in burger] == draw_keys(burger[0].scenario, 3) == [c.key for c in gz] + [burger[2].key]
+    # (gazebo's snapshot scans take the study's rolling ones: a free case's LiDAR sees nothing)
+    gazebo = replace(load_profile("gazebo"), scan_rolling=True)
+    assert all(c.plant == st_.spec.plant() for c in burger) and all(c.plant == gazebo for c in gz)
+    assert [c.scenario.name for c in gz] == ["point_regulation on gazebo", "point_regulation on gazebo #1"]
+    bad = _study(tmp_path, sets={"train": {"scenarios": ["point_regulation"], "profile": "nope"}})
+    with pytest.raises(InputError, match=r"sets.train.0.profile"):
+        load_study(bad)
+    layouts = _study(tmp_path, sets={"train": {"family": "boxes", "n": 2, "seed": 1, "profile": "gazebo"}})
+    with pytest.raises(InputError, match=r"sets.train.0.profile: gazebo has snapshot scans .* obstacle-free"):
+        load_study(layouts)

@@ -132,12 +132,13 @@ def test_check_on_another_set_up_uses_its_plant_and_lidar_and_no_family_plant_dr
 
 
 def test_paired_draws_are_the_same_draws_for_both_and_their_verdict_is_counted_from_them():
-    """Draw i of both controllers is the run keyed ``case_key(seed, i)``: each ISE equals an independent
+    """Draw i of both controllers is the run keyed ``draw_keys(scenario, n)[i]`` (its content key, then
+    ``case_key(content key, i)``) under the seed: each ISE equals an independent
     one-case simulation with that key; wins, the mean ratio and its interval are counted from those numbers; a
     controller against itself ties on every draw (0 wins, ratio 1 exactly)."""
     from smc_tune.model.family import case_key
     from smc_tune.model.plant import load_profile
-    from smc_tune.model.scenario import load_scenario
+    from smc_tune.model.scenario import load_scenario, scenario_key
     from smc_tune.study.draws import paired_draws
     from smc_tune.runtime.params import load_gains
     from smc_tune.runtime.records import ControllerSettings
@@ -147,11 +148,12 @@ def test_paired_draws_are_the_same_draws_for_both_and_their_verdict_is_counted_f
     g, cs = load_gains(ROOT / "results" / "paper_circle" / "gains.yaml", with_settings=True)
     sc, cfg, n, seed = load_scenario("point_regulation"), SimConfig(plant=load_profile("burger")), 5, 3
     v = paired_draws(g, cs, sc, cfg, n, seed)
+    keys = [scenario_key(sc)] + [case_key(scenario_key(sc), i) for i in range(1, n)]
     for i in range(n):
         one = simulate([g.as_array()], [sc], SimConfig(plant=cfg.plant, controller=cs), seed=seed,
-                       keys=[case_key(seed, i)])
+                       keys=[keys[i]])
         base = simulate([paper_gains().as_array()], [sc], SimConfig(plant=cfg.plant, controller=ControllerSettings()),
-                        seed=seed, keys=[case_key(seed, i)])
+                        seed=seed, keys=[keys[i]])
         assert v.ise[i] == one.metrics["ise"][0, 0] and v.base_ise[i] == base.metrics["ise"][0, 0]
     assert np.ptp(v.base_ise) > 0  # (the burger plant's slip and noise move the ISE from draw to draw)
     assert v.wins == int(np.sum(v.ise < v.base_ise)) and v.mean_ratio == pytest.approx(v.ise.mean() / v.base_ise.mean())

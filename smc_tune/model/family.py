@@ -36,7 +36,8 @@ from .plant import PlantConfig, check_plant_fields
 from .scenario import Scenario, load_scenario, scenario_from_dict, scenario_key
 from .strict import StrictModel
 
-__all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "case_columns", "KEY_RANGE"]
+__all__ = ["FamilySpec", "ObstacleGenerator", "StartSpread", "Case", "draw_cases", "fixed_cases", "case_columns", "draw_keys",
+           "KEY_RANGE"]
 
 KEY_RANGE = 1 << 26
 """Random keys of cases are whole numbers below this (the simulator's exact hash)."""
@@ -240,6 +241,10 @@ class Case:
     """name of the family (or the scenario for a fixed one)"""
     index: int = 0
     """member index in its set"""
+    setup: str = ""
+    """the set-up (plant profile) it runs on, when not the study's"""
+    member: bool = False
+    """a family's member (False: a fixed scenario, or one of its draws)"""
 
 
 def case_columns(cases) -> dict:
@@ -253,6 +258,14 @@ def case_columns(cases) -> dict:
 def case_key(seed: int, index: int) -> int:
     """Key of member ``index`` of seed ``seed``: a whole number below :data:`KEY_RANGE`."""
     return int(np.random.SeedSequence([int(seed), int(index), 0x5EED]).generate_state(1)[0] % KEY_RANGE)
+
+
+def draw_keys(sc: Scenario, n: int) -> list[int]:
+    """The keys of ``n`` draws of the random effects on a fixed scenario: draw 0 is
+    :func:`~smc_tune.model.scenario.scenario_key` (by content: what ``smc-tune simulate`` meets on it), draw
+    ``i`` ``case_key(scenario_key, i)``."""
+    key = scenario_key(sc)
+    return [key if i == 0 else case_key(key, i) for i in range(n)]
 
 
 def _radius(kind: str, size: float) -> float:
@@ -325,7 +338,7 @@ def draw_member(fam: FamilySpec, seed: int, index: int, plant: PlantConfig, name
         pl = replace(plant, **changes)
     except (ValueError, TypeError) as exc:
         raise InputError(f"family {label}: member {index} of seed {seed}: plant {exc}") from None
-    return Case(scenario=sc, plant=pl, key=case_key(seed, index), family=label, index=index)
+    return Case(scenario=sc, plant=pl, key=case_key(seed, index), family=label, index=index, member=True)
 
 
 def draw_cases(fam: FamilySpec, n: int, seed: int, plant: PlantConfig, name: str = "") -> list[Case]:
@@ -336,10 +349,18 @@ def draw_cases(fam: FamilySpec, n: int, seed: int, plant: PlantConfig, name: str
     return [draw_member(fam, seed, i, plant, name, base) for i in range(n)]
 
 
-def fixed_cases(scenarios, plant: PlantConfig) -> list[Case]:
-    """Fixed scenarios as families of one, on the profile's plant, keyed on their names."""
+def fixed_cases(scenarios, plant: PlantConfig, draws: int = 1, on: str = "") -> list[Case]:
+    """Fixed scenarios as families of one, on the profile's plant, ``draws`` cases each.
+
+    Draw ``d`` is keyed ``draw_keys(scenario, draws)[d]`` (:func:`draw_keys`); a draw past the first is named
+    ``"name #d"`` (and ``on``, a set-up's name, is added to every name when given), which changes no number."""
+    if draws < 1:
+        raise InputError("a set needs at least one draw of each scenario")
     out = []
     for i, s in enumerate(scenarios):
         sc = load_scenario(s)
-        out.append(Case(scenario=sc, plant=plant, key=scenario_key(sc), family=sc.name, index=i))
+        for d, key in enumerate(draw_keys(sc, draws)):
+            name = sc.name + (f" on {on}" if on else "") + (f" #{d}" if d else "")
+            copy = sc if name == sc.name else sc.model_copy(update={"name": name})
+            out.append(Case(scenario=copy, plant=plant, key=key, family=sc.name, index=i * draws + d, setup=on))
     return out

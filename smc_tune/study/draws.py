@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from ..model.family import case_key
+from ..model.family import draw_keys
+from ..model.scenario import load_scenario
 from ..runtime.records import Gains
 from ..sim import SimConfig, Simulator
 
@@ -107,7 +109,8 @@ def paired_draws(gains: Gains, settings, scenario, config: SimConfig, n: int, se
                  base_settings=None, profile: str = "", engine: str = "auto") -> PairedDraws:
     """``gains`` (under ``settings``) against the paper's gains (``base_gains``, under ``base_settings``: default
     the paper's gains with the default settings, as ``smc-tune simulate`` runs them) on ``n`` draws of the random
-    effects of ``scenario``: draw ``i`` is keyed ``case_key(seed, i)``, the same for both."""
+    effects of ``scenario``, the same for both: draw ``i`` is keyed ``draw_keys(scenario, n)[i]`` (by its
+    content, as a study's ``draws: n`` of it) under the simulator's ``seed``."""
     from ..runtime.records import ControllerSettings
     from ..tuning.baseline import paper_gains
 
@@ -115,7 +118,7 @@ def paired_draws(gains: Gains, settings, scenario, config: SimConfig, n: int, se
         raise InputError("--draws must be at least 1")
     base_gains = paper_gains() if base_gains is None else base_gains
     base_settings = ControllerSettings() if base_settings is None else base_settings
-    keys = [case_key(seed, i) for i in range(n)]
+    keys = draw_keys(load_scenario(scenario), n)
     out = []
     for g, cs in ((gains, settings), (base_gains, base_settings)):
         sim = Simulator([scenario] * n, replace(config, controller=cs), seed=seed, keys=keys, engine=engine)
@@ -143,6 +146,6 @@ def draws_task(study, best, items) -> list:
     for set_name, part, case in items:
         cfg = replace(base_cfg, plant=case.plant)
         v = paired_draws(best.as_gains(), mine, case.scenario, cfg, n, seed, base_gains=study.baseline_gains(),
-                         base_settings=paper, profile=str(spec.config.profile))
+                         base_settings=paper, profile=case.setup or Path(spec.config.profile).stem)
         out.append({"set": set_name, "part": part, **v.to_dict()})
     return out

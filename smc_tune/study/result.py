@@ -305,6 +305,10 @@ class PartInfo(_Record):
     family: str | None = None
     seed: int | None = None
     scenarios: list[str] | None = None
+    draws: int | None = None
+    """(fixed scenarios) cases per scenario, each its own draw of the random effects"""
+    profile: str | None = None
+    """the set-up the part runs on, when not the study's profile"""
 
 
 class SetInfo(_Record):

@@ -138,21 +138,33 @@ class FamilyPart(_Strict):
     """members to draw"""
     seed: int = Field(ge=0, lt=MAX_SEED)
     """the seed member i is drawn from (with i): two sets never share a family's seed"""
+    profile: str | None = None
+    """the set-up the members run on: a plant profile (shipped name or YAML path) in place of the study's, with
+    the study's ``config.plant`` changes and the family's variations (the LiDAR stays the study's; its scans
+    must roll, or not, as the study's do)"""
 
     @property
     def label(self) -> str:
-        return f"{self.family} (seed {self.seed})"
+        return f"{self.family} (seed {self.seed})" + (f" on {Path(self.profile).stem}" if self.profile else "")
 
 
 class ScenarioPart(_Strict):
-    """Fixed scenarios (each a family of one) on the study's plant."""
+    """Fixed scenarios (each a family of one) on the study's plant, or on a profile's."""
 
     scenarios: list[str] = Field(min_length=1)
     """shipped scenario names or scenario files (relative to the study file)"""
+    draws: int = Field(1, ge=1, le=1000)
+    """cases per scenario, each with its own draw of the random effects (slip, noise, jitter, scan drops): the
+    ratios to the baseline are judged on their mean (common random numbers: the baseline meets the same draws)"""
+    profile: str | None = None
+    """the set-up they run on: a plant profile (shipped name or YAML path) in place of the study's, with the
+    study's ``config.plant`` changes (the LiDAR stays the study's; a profile whose scans roll where the study's
+    do not, or the other way round, takes obstacle-free scenarios only, which run on the study's scan model)"""
 
     @property
     def label(self) -> str:
-        return ", ".join(Path(s).stem for s in self.scenarios) if len(self.scenarios) <= 2 else "fixed scenarios"
+        names = ", ".join(Path(s).stem for s in self.scenarios) if len(self.scenarios) <= 2 else "fixed scenarios"
+        return names + (f" on {Path(self.profile).stem}" if self.profile else "")
 
 
 Part = Union[FamilyPart, ScenarioPart]
@@ -519,9 +531,10 @@ class StudySpec(_Strict):
                                      f"{', '.join(v.name for v in mine) or 'none'}")
         return self
 
-    def plant(self) -> PlantConfig:
-        """The profile with the study's changes (raises ``ValueError``, or InputError for the profile)."""
-        return replace(load_profile(self.config.profile), **self.config.plant)
+    def plant(self, profile: str | None = None) -> PlantConfig:
+        """The profile (the study's, or ``profile``) with the study's changes (raises ``ValueError``, or
+        InputError for the profile)."""
+        return replace(load_profile(profile or self.config.profile), **self.config.plant)
 
     def lidar(self) -> LidarConfig:
         """The profile's LiDAR with the study's changes (raises ``ValueError``, or InputError for the profile)."""
@@ -620,16 +633,38 @@ class Study:
             return paper_start_point().as_array()
         return np.array(s, dtype=float)
 
+    def part_plant(self, part) -> PlantConfig:
+        """The plant a part runs on: its profile's (with the study's changes) or the study's.  A profile whose
+        scans roll where the study's are snapshots (or the other way round) takes the study's scan model: one
+        batch simulates one scan model, and a part on such a profile is obstacle-free (``load_study`` refuses
+        it otherwise), where the LiDAR sees nothing; rolling scans need 4 physics steps per rotation, so a
+        coarser physics grid is refined to the first whole multiple of the control rate that has them (the
+        same motion: between control instants the commands and the arcs they drive are the same)."""
+        plant, rolling = self.spec.plant(part.profile), self.spec.plant().scan_rolling
+        if plant.scan_rolling == rolling:
+            return plant
+        plant = replace(plant, scan_rolling=rolling)
+        rate = self.spec.config.controller.control_rate
+        f = plant.physics_hz(rate)
+        if rolling and f < 4 * plant.scan_rate:
+            plant = replace(plant, physics_rate=rate * math.ceil(4 * plant.scan_rate / rate - 1e-9))
+        return plant
+
     @cached_property
     def sets(self) -> dict:
         """``set name -> [(part label, [Case, ...]), ...]`` for train, validation and test (drawn once,
         here): each part a family drawn from its seed, or fixed scenarios."""
-        spec, plant = self.spec, self.spec.plant()
-        return {name: [(part.label, draw_cases(spec.families[part.family], part.n, part.seed, plant,
-                                               name=part.family) if isinstance(part, FamilyPart)
-                        else fixed_cases(part.scenarios, plant))
-                       for part in getattr(spec.sets, name)]
-                for name in SET_NAMES}
+        spec = self.spec
+
+        def cases(part):
+            on = Path(part.profile).stem if part.profile else ""
+            if isinstance(part, ScenarioPart):
+                return fixed_cases(part.scenarios, self.part_plant(part), part.draws, on)
+            cs = draw_cases(spec.families[part.family], part.n, part.seed, self.part_plant(part),
+                            name=part.family + (f" on {on}" if on else ""))
+            return [replace(c, setup=on) for c in cs]
+
+        return {name: [(part.label, cases(part)) for part in getattr(spec.sets, name)] for name in SET_NAMES}
 
 
 def _fail(path, node, loc, msg):
@@ -718,6 +753,22 @@ def _check_sets(spec: StudySpec, at: _Where) -> None:
     seen = {}
     for set_name in SET_NAMES:
         for i, part in enumerate(getattr(spec.sets, set_name)):
+            if part.profile is not None:
+                part.profile = resolve_beside(at.path, part.profile)
+                try:
+                    spec.plant(part.profile)
+                except InputError as exc:
+                    at.fail(at.part(set_name, i, "profile"), str(exc))
+                except (ValueError, TypeError) as exc:
+                    at.fail(at.part(set_name, i, "profile"), f"with the study's config.plant: {exc}")
+                rolls = spec.plant(part.profile).scan_rolling
+                if rolls != spec.plant().scan_rolling and (isinstance(part, FamilyPart) or any(
+                        load_scenario(resolve_beside(at.path, n)).obstacle_list() for n in part.scenarios)):
+                    scans = {True: "rolling", False: "snapshot"}
+                    at.fail(at.part(set_name, i, "profile"),
+                            f"{Path(part.profile).stem} has {scans[rolls]} scans and the study's profile "
+                            f"{scans[not rolls]} ones: one batch simulates one scan model, so a part on it may "
+                            f"only hold obstacle-free scenarios (run its layouts in a study on that profile)")
             if isinstance(part, FamilyPart):
                 if part.family not in spec.families:
                     at.fail(at.part(set_name, i, "family"), f"unknown family {part.family!r}; the study's "

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..model.plant import load_profile
+from ..model.scenario import scenario_key
 from ..runtime.records import GAIN_NAMES, Gains
 from ..tuning.baseline import paper_rule
 from ..tuning.optimize import METHODS
@@ -157,13 +158,15 @@ def raw_baseline(run: Run) -> dict:
 
 
 def obstacle_free(run: Run, sets=SET_NAMES) -> list:
-    """``(set, part, case)`` of the obstacle-free cases of ``sets``, once each by scenario (its first)."""
+    """``(set, part, case)`` of the obstacle-free cases of ``sets``, once each by scenario content and set-up
+    (its first draw)."""
     seen, out = set(), []
     for s in sets:
         for label, cs in run.sets[s]:
             for c in cs:
-                if not c.scenario.obstacle_list() and c.scenario.name not in seen:
-                    seen.add(c.scenario.name)
+                key = (scenario_key(c.scenario), c.setup)
+                if not c.scenario.obstacle_list() and key not in seen:
+                    seen.add(key)
                     out.append((s, label, c))
     return out
 
@@ -527,21 +530,27 @@ class Bound(Step):
 
 
 def trace_groups(run: Run) -> dict:
-    """The traced cases by obstacle-slot structure (has obstacles -> [(set, part, case)]): every fixed
-    scenario, a family's first member (the test set's first ``analysis.overlay``), once each."""
+    """The traced cases by batch structure (whether they have obstacles, and their physics steps per control
+    period: ``"obstacles 10"`` -> [(set, part, case)]): every fixed scenario on each set-up (its first draw),
+    a family's first member (the test set's first ``analysis.overlay``), once each."""
     spec = run.study.spec
     groups: dict = {}
     if not spec.analysis.traces:
         return groups
     seen = set()
+    rate = spec.config.controller.control_rate
     for s in SET_NAMES:
         for label, cs in run.sets[s]:
-            fam = any(c.family != c.scenario.name for c in cs)
+            fam = any(c.member for c in cs)
             for c in (cs[: (spec.analysis.overlay if s == "test" else 1)] if fam else cs):
-                if c.scenario.name not in seen:
-                    seen.add(c.scenario.name)
-                    groups.setdefault(len(c.scenario.obstacle_list()) > 0, []).append((s, label, c))
+                key = (scenario_key(c.scenario), c.setup)
+                if key not in seen:
+                    seen.add(key)
+                    what = "obstacles" if c.scenario.obstacle_list() else "free"
+                    steps = round(c.plant.physics_hz(rate) / rate)
+                    groups.setdefault(f"{what} {steps}", []).append((s, label, c))
     return groups
+
 
 
 @dataclass(frozen=True, eq=False)
