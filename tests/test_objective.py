@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -163,3 +165,68 @@ def test_racing_is_off_where_it_would_not_be_exact():
     assert CostSpec(race=True, weights={"effort": 1.0}).race_rows(5) is None
     assert CostSpec(race=True).race_rows(5) == ("ise_x", "ise_y")
     assert CostSpec(race=False).race_rows(5) is None
+
+
+def test_the_ratios_over_draws_are_ratios_of_the_means_over_each_worlds_draws():
+    """Cases that are draws of one world (same scenario content, same plant: ``draw_groups``) are judged on the
+    ratio of their mean cost to the reference's mean over the same draws; another plant is another world.
+    Checked against the means computed here, and the constraint counts each world once."""
+    from smc_tune.model.family import fixed_cases
+    from smc_tune.model.plant import load_profile
+    from smc_tune.sim import Simulator
+    from smc_tune.tuning.objective import draw_groups, judge, reference_metrics
+
+    burger = load_profile("burger")
+    gazebo = replace(load_profile("gazebo"), scan_rolling=True)  # (one scan model per batch; no obstacles here)
+    cases = (fixed_cases(["point_regulation"], burger, draws=4)
+             + fixed_cases(["point_regulation"], gazebo, draws=2, on="gazebo"))
+    scs, plants = [c.scenario for c in cases], [c.plant for c in cases]
+    groups = draw_groups(scs, plants)
+    assert groups.tolist() == [0, 0, 0, 0, 1, 1]
+    assert len({c.key for c in cases[:4]}) == 4 and [c.key for c in cases[4:]] == [c.key for c in cases[:2]]
+    assert scs[1].name == "point_regulation #1"
+    assert scs[4].name == "point_regulation on gazebo" and cases[4].setup == "gazebo"
+    paper, other = np.array([1.0, 0.5, 1e-6, 0.01]), np.array([1.6, 0.4, 1e-6, 0.02])
+    sim = Simulator.of_cases(cases, SimConfig())
+    m = sim.run(np.array([paper, other])).metrics
+    assert np.ptp(m["ise"][0, :4]) > 0  # (the draws differ)
+    spec = CostSpec(max_track_ratio=1.0, epsilon=0.99)
+    ref = reference_metrics({k: v[:1] for k, v in m.items()}, spec, scs)
+    v = judge(m, spec, scs, ref, groups)
+    want = [m["ise"][1, g].mean() / m["ise"][0, g].mean() for g in (slice(0, 4), slice(4, 6))]
+    assert v.stats["track_ratio"][1] == pytest.approx(max(want), rel=1e-12)
+    assert v.stats["track_ratio"][0] == pytest.approx(1.0, rel=1e-12)
+    per_draw = judge(m, spec, scs, ref)  # draw by draw: the largest single draw's ratio
+    assert per_draw.stats["track_ratio"][1] == pytest.approx((m["ise"][1] / m["ise"][0]).max(), rel=1e-12)
+    # The violation counts each world once, whatever its number of draws.
+    tight = CostSpec(max_track_ratio=min(want) / 2, epsilon=0.99)
+    pen = judge(m, tight, scs, ref, groups).penalized[1] - judge(m, tight, scs, ref, groups).value[1]
+    excess = sum(w / (min(want) / 2) - 1.0 for w in want)
+    assert pen == pytest.approx(tight.penalty * (1.0 + excess), rel=1e-9)
+
+
+def test_the_switch_limit_grants_its_allowance_over_the_reference_count():
+    """``max_switch_ratio`` with ``switch_allowance`` a: a candidate passes where its w sign switches are at most
+    ratio x (the reference's + a) on each free case, counted here from the simulator's ``w_switches``."""
+    from smc_tune.tuning.objective import judge, reference_metrics
+
+    cases = ["point_regulation"]
+    paper, busy = np.array([1.0, 0.5, 1e-6, 0.01]), np.array([2.4, 1.2, 0.02, 0.03])
+    m = simulate([paper, busy], cases, config=SimConfig()).metrics
+    sw = m["w_switches"][:, 0]
+    assert sw[1] > sw[0]  # (the second switches more: the law near its goal point)
+    from smc_tune.model.scenario import load_scenario
+
+    scs = [load_scenario("point_regulation")]
+    for allowance in (0.0, float(sw[1] - sw[0]) - 1.0, float(sw[1] - sw[0])):
+        spec = CostSpec(max_switch_ratio=1.0, switch_allowance=allowance, epsilon=0.99)
+        ref = reference_metrics({k: v[:1] for k, v in m.items()}, spec, scs)
+        v = judge(m, spec, scs, ref)
+        assert bool(v.feasible[1]) == bool(sw[1] <= sw[0] + allowance)
+        dur = scs[0].duration  # (rates per second; a reference with none is floored at 1e-12)
+        assert v.stats["switch_ratio"][1] == pytest.approx(sw[1] / dur / max((sw[0] + allowance) / dur, 1e-12),
+                                                           rel=1e-9)
+        if not v.feasible[1]:
+            assert "w reverses" in v.reason[1] and (allowance == 0 or f"+ {allowance:g})" in v.reason[1])
+    with pytest.raises(ValueError, match="switch_allowance"):
+        CostSpec(switch_allowance=-1.0)

@@ -23,7 +23,7 @@ from ..model.plant import load_lidar, load_profile
 from ..runtime.params import load_gains
 from ..sim import SimConfig, Simulator
 from ..study.result import StudyResult, load_result
-from ..tuning.objective import judge, reference_on
+from ..tuning.objective import draw_groups, judge, reference_on
 
 __all__ = ["check_result", "CheckResult", "simulate_cases", "family_from"]
 
@@ -115,7 +115,7 @@ def check_result(results_dir, *, n: int = 200, seed: int | None = None, gains_fi
     spec = result.objective
     ref = reference_on(cases, replace(config, controller=result.config.controller_settings()),
                        result.baseline.gains_array(), spec, seed)
-    v = judge(res.metrics, spec, sim.scenarios, ref)
+    v = judge(res.metrics, spec, sim.scenarios, ref, draw_groups(sim.scenarios, [c.plant for c in cases]))
     st = v.stats
     out = CheckResult(holds=bool(v.feasible[0]), n_cases=len(cases), n_collided=int(st["n_collided"][0]),
                       clearance_q=float(st["clearance_q"][0]), clearance_p5=float(st["clearance_p5"][0]),

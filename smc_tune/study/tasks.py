@@ -27,7 +27,7 @@ from ..runtime.law import rule_values
 from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
 from ..sim import Simulator
 from ..tuning.analysis import OCPBound, Sensitivity, guess_from_traces, ocp_bound, sensitivity
-from ..tuning.objective import CostSpec, Objective, judge, reference_on
+from ..tuning.objective import CostSpec, Objective, draw_groups, judge, reference_on
 from ..tuning.optimize import minimize
 from .journal import Journal, order_journal, read_journal
 from .result import Bound, OwnTuning
@@ -516,7 +516,8 @@ def score_rows(study, rows, parts, spec: CostSpec | None = None, against: dict |
         res = sim.run(np.array([g for _, g in members]))
         for label, lo, hi in bounds:
             sl = {k: v[:, lo:hi] for k, v in res.metrics.items()}
-            v = judge(sl, spec, sim.scenarios[lo:hi], None if ref is None else {k: r[lo:hi] for k, r in ref.items()})
+            v = judge(sl, spec, sim.scenarios[lo:hi], None if ref is None else {k: r[lo:hi] for k, r in ref.items()},
+                      draw_groups(sim.scenarios[lo:hi], [c.plant for c in cases[lo:hi]]))
             for b, (name, _) in enumerate(members):
                 out.setdefault(name, {})[label] = _part_result(v, b, sim.names[lo:hi])
     if against:

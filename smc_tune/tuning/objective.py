@@ -30,12 +30,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.family import case_columns
+from ..model.scenario import scenario_key
 from ..runtime.records import N_GAINS
 from ..sim import SimConfig, Simulator, StopRule
 from .space import SearchSpace
 
 __all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge", "case_costs", "derived_metrics",
-           "set_statistics", "quantile", "reference_metrics", "reference_on"]
+           "set_statistics", "quantile", "reference_metrics", "reference_on", "draw_groups"]
 
 #: Metrics an objective may weight (``tv_w_rate`` and ``avoid_per_obstacle`` are derived per case).
 #: Base costs a study can name (per-case metrics of the simulator).
@@ -90,7 +91,12 @@ class CostSpec:
     duration): a controller that creeps, or waits behind an obstacle for ever, is not a result."""
     max_switch_ratio: float | None = None
     """On every obstacle-free case, the sign switches of w per second may be at most this multiple of the
-    reference controller's there (chattering as the count of reversals, beside ``max_smooth_ratio``'s size)."""
+    reference controller's there (chattering as the count of reversals, beside ``max_smooth_ratio``'s size),
+    with ``switch_allowance`` added to the reference's count."""
+    switch_allowance: float = 0.0
+    """Sign switches of w per run added to the reference controller's before ``max_switch_ratio`` compares:
+    the limit is ``switches <= max_switch_ratio * (reference's + switch_allowance)``, so that a few reversals
+    where the reference has none (at a goal point, at the start) are not read as chattering."""
     race: bool = False
     """Race a search's candidates on the common random numbers: a candidate whose mean cost so far (the ISE only
     grows) has passed the best feasible one's is stopped, since it can no longer win; the search ranks it by
@@ -109,7 +115,8 @@ class CostSpec:
     def __post_init__(self):
         for n in ("alpha", "min_clearance", "penalty", "epsilon", "clearance_quantile", "max_tv_w_rate",
                   "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio", "search_margin",
-                  "search_ratio_tighten", "search_tighten", "stop_clearance", "min_progress", "max_switch_ratio"):
+                  "search_ratio_tighten", "search_tighten", "stop_clearance", "min_progress", "max_switch_ratio",
+                  "switch_allowance"):
             v = getattr(self, n)
             if v is None and (n.startswith("max_") or n == "min_progress"):
                 continue
@@ -143,6 +150,8 @@ class CostSpec:
             raise ValueError(f"objective.search_margin must be >= 0, got {self.search_margin}")
         if not 0 <= self.stop_clearance <= 1:
             raise ValueError(f"objective.stop_clearance must be in [0, 1], got {self.stop_clearance}")
+        if self.switch_allowance < 0:
+            raise ValueError(f"objective.switch_allowance must be >= 0, got {self.switch_allowance}")
         for n in ("search_tighten", "search_ratio_tighten"):
             if not 0 <= getattr(self, n) < 1:
                 raise ValueError(f"objective.{n} must be in [0, 1), got {getattr(self, n)}")
@@ -355,11 +364,44 @@ def reference_metrics(metrics: dict, spec: CostSpec, scenarios) -> dict:
             "switch_rate": np.where(free, m["switch_rate"][0], np.nan)}
 
 
-def _ratios(values, ref) -> np.ndarray:
-    """``values / ref`` on the cases where ``ref`` is known (NaN elsewhere), (n, M)."""
-    ref = np.asarray(ref, dtype=float)[None, :]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(np.isnan(ref), np.nan, values / np.maximum(ref, 1e-12))
+def draw_groups(scenarios, plants=None) -> np.ndarray:
+    """The group of each case, ``(M,)`` whole numbers: cases that are draws of one world (the same scenario
+    content, :func:`~smc_tune.model.scenario.scenario_key`, on the same plant) share one, and the ratios to the
+    reference controller are judged on a group's mean over its draws, not draw by draw."""
+    seen: dict = {}
+    return np.array([seen.setdefault((scenario_key(sc), None if plants is None else repr(plants[m])), len(seen))
+                     for m, sc in enumerate(scenarios)], dtype=int)
+
+
+def _ratios(values, ref, groups=None) -> np.ndarray:
+    """``values / ref`` on the cases where ``ref`` is known (NaN elsewhere), (n, M): with ``groups``
+    (:func:`draw_groups`), each case holds its group's ratio of means, ``mean(values) / mean(ref)`` over the
+    group's cases."""
+    values = np.asarray(values, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    if groups is None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(np.isnan(ref)[None, :], np.nan, values / np.maximum(ref, 1e-12)[None, :])
+    out = np.full(values.shape, np.nan)
+    for g in np.unique(groups):
+        idx = np.flatnonzero(groups == g)
+        known = idx[~np.isnan(ref[idx])]
+        if not known.size:
+            continue
+        v = values[:, known]
+        ok = ~np.isnan(v)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(ok.any(axis=1), np.where(ok, v, 0.0).sum(axis=1) / ok.sum(axis=1), np.nan)
+        out[:, known] = (mean / max(float(ref[known].mean()), 1e-12))[:, None]
+    return out
+
+
+def _group_weights(groups, M: int) -> np.ndarray:
+    """``1 / (cases in its group)`` per case: a sum of per-case values so weighted counts each group once."""
+    if groups is None:
+        return np.ones(M)
+    counts = np.bincount(groups)
+    return 1.0 / counts[groups]
 
 
 def reference_on(cases, config: SimConfig, gains, spec: CostSpec, seed: int = 0) -> dict | None:
@@ -379,11 +421,13 @@ def reference_on(cases, config: SimConfig, gains, spec: CostSpec, seed: int = 0)
     return out
 
 
-def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = None) -> Verdict:
+def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = None, groups=None) -> Verdict:
     """Aggregate, chance constraint, clearance quantile and smoothness of (n, M) rollout metrics.
 
     With ``max_track_ratio`` or ``max_smooth_ratio`` set, ``reference`` (:func:`reference_metrics` of the
     reference controller on the same cases) is needed when the cases include an obstacle-free one.
+    ``groups`` (:func:`draw_groups`; default: every case its own): the ratios to the reference are those of a
+    group's means over its draws (common random numbers: the reference met the same draws).
     """
     m = {k: np.array(v, dtype=float) for k, v in metrics.items()}
     m.update(derived_metrics(m, [sc.duration for sc in scenarios], [len(sc.obstacle_list()) for sc in scenarios]))
@@ -411,19 +455,25 @@ def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = Non
         prog = np.where(m["collided"] > 0.5, 1.0, m["progress"])
         rough += np.sum(np.maximum(sp.min_progress - prog, 0.0), axis=1) / sp.min_progress
     free = np.array([not sc.obstacle_list() for sc in scenarios])
+    durations = np.array([sc.duration for sc in scenarios])
     for key in RATIOS:
         st[key] = np.full(n, np.nan)
+    ratios: dict = {}
     if sp.needs_reference and free.any():
         if reference is None:
             raise ValueError("max_track_ratio, max_smooth_ratio and max_switch_ratio need the reference "
                              "controller's metrics on the obstacle-free cases")
+        weight = _group_weights(groups, M)[None, :]
         for key, (ref_key, limit) in _ratio_limits(sp).items():
-            r = _ratios(costs if key == "track_ratio" else m[ref_key], reference[ref_key])
+            base = reference[ref_key]
+            if key == "switch_ratio" and sp.switch_allowance:
+                base = np.asarray(base, dtype=float) + sp.switch_allowance / durations
+            r = _ratios(costs if key == "track_ratio" else m[ref_key], base, groups)
+            ratios[ref_key] = r
             st[key] = _nan_rows(r, np.max)
             if limit is not None:
-                rough += np.nansum(np.maximum(np.nan_to_num(r, nan=0.0) / limit - 1.0, 0.0), axis=1)
+                rough += np.nansum(np.maximum(np.nan_to_num(r, nan=0.0) / limit - 1.0, 0.0) * weight, axis=1)
     feasible = ~((n_col > allowed) | (st["n_diverged"] > 0) | short | (rough > 0) | stopped.any(axis=1))
-    durations = np.array([sc.duration for sc in scenarios])
     cut = np.where(m["collided"] > 0.5, 1.0 + 1.0 - np.nan_to_num(m["collision_time"]) / durations, 0.0)
     # Contacts beyond the allowed number count; the least bad ones (the latest) are forgiven.
     cut_sorted = np.sort(cut, axis=1)  # a contact's cut is >= 1, a collision-free case's 0
@@ -444,7 +494,7 @@ def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = Non
     names = [sc.name for sc in scenarios]
     ref = reference or {}
     reasons = [("raced out: its cost passed the best candidate's so far" if raced[b] else
-                (_reason(m, st, sp, names, b, allowed, rough[b] > 0, ref, costs)
+                (_reason(m, st, sp, names, b, allowed, rough[b] > 0, ratios)
                  or "certainly infeasible (rollouts ended early)")) if not feasible[b] else "" for b in range(n)]
     return Verdict(value=J, penalized=pen, feasible=feasible, reason=reasons, stats=st, metrics=m)
 
@@ -459,7 +509,7 @@ def _ratio_limits(sp: CostSpec) -> dict:
     return {k: (RATIOS[k], limits[k]) for k in RATIOS}
 
 
-def _reason(m, st, sp: CostSpec, names, b, allowed, rough, ref=None, costs=None) -> str:
+def _reason(m, st, sp: CostSpec, names, b, allowed, rough, ratios=None) -> str:
     M = len(names)
     why = []
     div = [mm for mm in range(M) if m["diverged"][b, mm] > 0.5]
@@ -492,17 +542,20 @@ def _reason(m, st, sp: CostSpec, names, b, allowed, rough, ref=None, costs=None)
                 mm = int(np.argmin(prog))
                 why.append(f"the reference reached {prog[mm]:.0%} of its path on {names[mm]} "
                            f"(at least {sp.min_progress:.0%})")
-        for what, key, values, limit in (("tracks", "cost", costs, sp.max_track_ratio),
-                                         ("w varies", "tv_w_rate", m["tv_w_rate"], sp.max_smooth_ratio),
-                                         ("w reverses", "switch_rate", m["switch_rate"], sp.max_switch_ratio)):
-            if limit is None or key not in (ref or {}):
+        for what, key, limit in (("tracks", "cost", sp.max_track_ratio),
+                                 ("w varies", "tv_w_rate", sp.max_smooth_ratio),
+                                 ("w reverses", "switch_rate", sp.max_switch_ratio)):
+            if limit is None or key not in (ratios or {}):
                 continue
-            r = _ratios(values[b:b + 1], ref[key])[0]
+            r = ratios[key][b]
             bad = [mm for mm in range(M) if not np.isnan(r[mm]) and r[mm] > limit]
             if bad:
                 mm = max(bad, key=lambda i: r[i])
-                why.append(f"{what} {r[mm]:.2f}x the reference's on {names[mm]} (allowed {limit:g}x"
-                           + (f"; {len(bad)} free cases over" if len(bad) > 1 else "") + ")")
+                n_bad = len({names[i] for i in bad})
+                whose = ("the reference's" if key != "switch_rate" or not sp.switch_allowance else
+                         f"(the reference's + {sp.switch_allowance:g})")
+                why.append(f"{what} {r[mm]:.2f}x {whose} on {names[mm]} (allowed {limit:g}x"
+                           + (f"; {n_bad} free cases over" if n_bad > 1 else "") + ")")
     return "; ".join(why)
 
 
@@ -542,6 +595,8 @@ class Objective:
         self.stop_early = stop_early
         self.sim = Simulator(scenarios, config, n_threads=n_threads, seed=seed, engine=engine, plants=plants,
                              keys=keys, waiting="wait" in space.categorical)
+        #: The cases that are draws of one world (:func:`draw_groups`): judged on their mean.
+        self.groups = draw_groups(self.sim.scenarios, plants)
         self.n_evaluations = 0
         #: (racing, with ``spec.race`` and ``stop_early``) the best feasible J so far: a candidate whose cost
         #: passes it stops.  The search's :class:`~smc_tune.tuning.optimize.Tracker` sets it before each batch.
@@ -589,7 +644,7 @@ class Objective:
         x = np.atleast_2d(np.asarray(x, dtype=float))
         overrides = {n: self.space.sim_values(n, x[:, j]) for j, n in enumerate(self.space.rule_names, start=N_GAINS)} or None
         res = self.sim.run(x[:, :N_GAINS], overrides=overrides, stop=self.stop_rule() if self.stop_early else None)
-        v = judge(res.metrics, self.spec, self.sim.scenarios, self.reference())
+        v = judge(res.metrics, self.spec, self.sim.scenarios, self.reference(), self.groups)
         self.n_evaluations += x.shape[0]
         y = np.array([self.space.to_y(row) for row in x])
         return Evaluation(y=y, x=x, value=v.value, penalized=v.penalized, feasible=v.feasible, reason=v.reason,
