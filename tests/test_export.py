@@ -92,6 +92,27 @@ def test_bad_files_are_clear(tmp_path):
         load_gains(tmp_path / "none.yaml")
 
 
+def test_the_gains_file_names_the_set_ups_its_gate_held_on():
+    """``gated_set_ups``: each profile of the gate set's parts (the study's for a part without one) with the
+    parts it holds there."""
+    from smc_tune.results.export import set_ups
+    from smc_tune.study.result import PartInfo
+
+    class R:
+        class config:
+            profile = "burger"
+
+        @staticmethod
+        def parts(name):
+            return [PartInfo(label="boxes (seed 2)", n=4, cases=[], family="boxes", seed=2),
+                    PartInfo(label="cw", n=8, cases=[], scenarios=["cw"], draws=8),
+                    PartInfo(label="cw on gazebo", n=1, cases=[], scenarios=["cw"], profile="gazebo"),
+                    PartInfo(label="cw on burger_remote", n=4, cases=[], scenarios=["cw"],
+                             profile="/x/burger_remote.yaml")]
+
+    assert set_ups(R, "validation") == "burger: boxes (seed 2), cw; gazebo: cw; burger_remote: cw"
+
+
 def test_cli_export_from_a_study(tmp_path):
     import subprocess
     import sys
@@ -113,5 +134,6 @@ def test_cli_export_from_a_study(tmp_path):
     assert prov["study"] == "ex" and prov["study_file_sha256"] == s.file_sha256
     assert prov["result"] == "cma-es" and prov["seed"] == 0
     assert prov["gate"] == "passes train" and prov["train_contacts"] == "point_regulation 0/1"
+    assert prov["gated_set_ups"] == "burger: point_regulation"
     g = load_gains(tmp_path / "g.json")
     assert g.lambda_p == pytest.approx(s.optimizers[0].gains["lambda_p"])

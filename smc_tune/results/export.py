@@ -58,8 +58,20 @@ def export_result(results_dir, *, optimizer: str | None = None, fmt: str = "ros2
             "run": getattr(row, "run", ""), "train_contacts": counts("train"),
             "validation_contacts": counts("validation"), "test_contacts": counts("test"),
             "gate": (f"passes {gate_set}" if passed else f"FAILS {gate_set}, exported with --force: "
-                     f"{row.gate.reason if row.gate else 'not gated'}")}
+                     f"{row.gate.reason if row.gate else 'not gated'}"),
+            "gated_set_ups": set_ups(result, gate_set)}
     return _write(result, results_dir, row.as_gains(), row.rule, prov, fmt, node, out)
+
+
+def set_ups(result, set_name: str) -> str:
+    """The set-ups (plant profiles) a set's parts run on, each with the parts it holds there: what a gate
+    on that set vouches for, e.g. ``"burger: circle_boxes (seed 2), circle_cw_free; gazebo: circle_cw_free"``."""
+    study = Path(str(result.config.profile)).stem
+    on: dict = {}
+    for p in result.parts(set_name):
+        where = Path(p.profile).stem if p.profile else study
+        on.setdefault(where, []).append(p.label.removesuffix(f" on {where}"))
+    return "; ".join(f"{k}: {', '.join(v)}" for k, v in on.items()) or "-"
 
 
 def _write(result, results_dir: Path, gains: Gains, rule: dict | None, provenance: dict, fmt: str, node: str,
@@ -94,5 +106,6 @@ def _export_point(result, results_dir: Path, pick: int, fmt: str, node: str, out
                          f"constraint): it is not exported; --force exports it anyway")
     prov = {"result": f"trade-off point {pick}: {p.name}" + (" (on the front)" if p.on_front else ""),
             f"{gate_set}_contacts": p.contacts, "test_contacts": "not scored (check it: smc-tune check)",
-            "gate": (f"passes {gate_set}" if p.passed else f"FAILS {gate_set}, exported with --force")}
+            "gate": (f"passes {gate_set}" if p.passed else f"FAILS {gate_set}, exported with --force"),
+            "gated_set_ups": set_ups(result, gate_set)}
     return _write(result, results_dir, Gains(**p.gains), p.rule, prov, fmt, node, out)
