@@ -29,13 +29,13 @@ families:
 sets:
   train:
     - {family: corridor_boxes, n: 16, seed: 1}
-    - {scenarios: [scenarios/corridor.yaml]}
+    - {scenarios: [scenarios/corridor.yaml], draws: 4}
   validation:
     - {family: corridor_boxes, n: 24, seed: 2}
-    - {scenarios: [scenarios/corridor.yaml]}
+    - {scenarios: [scenarios/corridor.yaml], draws: 8}
   test:
     - {family: corridor_boxes, n: 100, seed: 3}
-    - {scenarios: [scenarios/corridor.yaml]}
+    - {scenarios: [scenarios/corridor.yaml], draws: 12}
 objective:
   cost: ise
   aggregate: mean

@@ -8,17 +8,25 @@
 #
 # Three disjoint sets, each from its own seed:
 #   train       32 layouts and four obstacle-free paths (the paper's circle, the figure-eight, point
-#               regulation, a straight line): what the optimizers see (every candidate meets the same draws)
-#   validation  40 layouts and a held-out free circle (clockwise, 0.4 m): chooses and gates what is exported
-#   test        200 layouts, the shipped scenarios and a user's own path (scenarios/my_diagonal.yaml):
-#               reported only
+#               regulation, a straight line), each on 3 draws of the plant's random effects (slip, noise,
+#               jitter, scan drops): what the optimizers see (every candidate meets the same draws)
+#   validation  40 layouts and a held-out free circle (clockwise, 0.4 m) on 8 draws: chooses and gates what is
+#               exported
+#   test        200 layouts, the shipped scenarios, a user's own path (scenarios/my_diagonal.yaml), paths a
+#               user brings (scenarios/l_path.yaml, scenarios/rounded_rect_lap.yaml) and the corridor path,
+#               each free path on 12 draws; and the three shipped free paths on the other set-ups a user runs
+#               (gazebo, ideal: 1 draw, they have no random effect on a free path; burger_remote: 12):
+#               reported only.  This study's controller is the robot's (`gated_set_ups` in gains.yaml): the
+#               remote PC has its own study; tuning Gazebo's lag-free plant into the same search was tried and
+#               left no feasible candidate (docs/paper-study.md).
 #
-# Tracking is judged where tracking is asked: on every obstacle-free case, the ISE and w's total variation per
-# second are held to at most the paper's gains' on the same case and plant (max_track_ratio, max_smooth_ratio
-# 1.0; the search asks 0.5 % more).  On the layouts: no contact, a 5th-percentile clearance of 2 cm (the search
-# asks 2.5 cm more of its 32: the margin trades clearance for the family's ISE, measured in the README), at
-# most 15 avoidance episodes per obstacle (the rules that track the family best turn fast and toggle 10-15 times
-# per box: the trade-off of the report), and a reference that waits must reach 80 % of its path.
+# Tracking is judged where tracking is asked: on every obstacle-free case, the ISE, w's total variation per
+# second and w's sign switches are held to at most the paper's gains' on the same case, plant and draws, as the
+# ratio of the means over a path's draws (max_track_ratio, max_smooth_ratio, max_switch_ratio 1.0, the switches
+# with 10 to spare; the search asks 0.5 % more).  On the layouts: no contact, a 5th-percentile clearance of 2 cm
+# (the search asks 2.5 cm more of its 32: the margin trades clearance for the family's ISE, measured in the
+# README), at most 15 avoidance episodes per obstacle (the rules that track the family best turn fast and toggle
+# 10-15 times per box: the trade-off of the report), and a reference that waits must reach 80 % of its path.
 #
 # The search: the gains are first tuned on the four free paths (start: free_paths); a mixed-integer CMA-ES (two
 # seeds, 60 Latin-hypercube samples of the rule first) searches the gains (within 5 % of the free-path gains)
@@ -57,16 +65,22 @@ families:
 sets:
   train:
     - {family: circle_boxes, n: 32, seed: 1}
-    - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml]}
+    - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml], draws: 3}
   validation:
     - {family: circle_boxes, n: 40, seed: 2}
-    - {scenarios: [scenarios/circle_cw_free.yaml]}
+    - {scenarios: [scenarios/circle_cw_free.yaml], draws: 8}
   test:
     - {family: circle_boxes, n: 200, seed: 3}
     - {scenarios: [paper_circle]}
-    - {scenarios: [paper_circle_free]}
-    - {scenarios: [random_obstacles, line_obstacle, figure_eight, point_regulation]}
-    - {scenarios: [scenarios/my_diagonal.yaml]}
+    - {scenarios: [paper_circle_free], draws: 12}
+    - {scenarios: [random_obstacles, line_obstacle]}
+    - {scenarios: [figure_eight, point_regulation], draws: 12}
+    - {scenarios: [scenarios/my_diagonal.yaml], draws: 12}
+    - {scenarios: [scenarios/l_path.yaml, scenarios/rounded_rect_lap.yaml], draws: 12}
+    - {scenarios: [scenarios/corridor.yaml], draws: 12}
+    - {scenarios: [paper_circle_free, figure_eight, point_regulation], profile: gazebo}
+    - {scenarios: [paper_circle_free, figure_eight, point_regulation], profile: ideal}
+    - {scenarios: [paper_circle_free, figure_eight, point_regulation], profile: burger_remote, draws: 12}
 objective:
   cost: ise
   aggregate: mean
@@ -79,6 +93,8 @@ objective:
   max_track_ratio: 1.0
   min_progress: 0.8
   max_smooth_ratio: 1.0
+  max_switch_ratio: 1.0
+  switch_allowance: 10     # w sign switches per run beyond the paper gains' count: a few where they have none (at a goal point) are not chattering
   search_ratio_tighten: 0.005
   race: true
   stop_clearance: 0.5       # near misses run to the end so that the search can rank them

@@ -32,16 +32,17 @@ families:
 sets:
   train:
     - {family: circle_boxes, n: 48, seed: 1}
-    - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml]}
+    - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml], draws: 3}
   validation:
     - {family: circle_boxes, n: 40, seed: 2}
-    - {scenarios: [scenarios/circle_cw_free.yaml]}
+    - {scenarios: [scenarios/circle_cw_free.yaml], draws: 8}
   test:
     - {family: circle_boxes, n: 200, seed: 3}
     - {scenarios: [paper_circle]}
-    - {scenarios: [paper_circle_free]}
-    - {scenarios: [random_obstacles, line_obstacle, figure_eight, point_regulation]}
-    - {scenarios: [scenarios/my_diagonal.yaml]}
+    - {scenarios: [paper_circle_free], draws: 12}
+    - {scenarios: [random_obstacles, line_obstacle]}
+    - {scenarios: [figure_eight, point_regulation], draws: 12}
+    - {scenarios: [scenarios/my_diagonal.yaml], draws: 12}
 objective:
   cost: ise
   aggregate: mean
