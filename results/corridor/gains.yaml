@@ -1,25 +1,26 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: corridor
-# study_file_sha256: b302754ab124c78a5fb2f44d91e717156a170f87ec9aa9ccb49a0e8883c565ee
+# study_file_sha256: 5d657bb836d974af202563a5fdc3f8021372b42e96ce1df32187b129e1fe936e
 # toolkit_version: 0.1.0
-# date: 2026-12-21T19:06:41+00:00
+# date: 2026-12-21T20:17:02+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
-# seed: 1
-# run: cma-es#1
-# train_contacts: corridor_boxes (seed 1) 0/16, corridor 0/1
-# validation_contacts: corridor_boxes (seed 2) 0/24, corridor 0/1
-# test_contacts: corridor_boxes (seed 3) 0/100, corridor 0/1
+# seed: 0
+# run: cma-es#0
+# train_contacts: corridor_boxes (seed 1) 0/16, corridor 0/4
+# validation_contacts: corridor_boxes (seed 2) 0/24, corridor 0/8
+# test_contacts: corridor_boxes (seed 3) 0/100, corridor 0/12
 # gate: passes validation
+# gated_set_ups: burger: corridor_boxes (seed 2), corridor
 # reference: of the training scenario: corridor_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 2.623119089008793
-    lambda_i: 0.5473293593370223
-    lambda_d: 0.23004757238896675
-    k: 0.002176341405575925
+    lambda_p: 0.887055552375984
+    lambda_i: 4.37582916568467
+    lambda_d: 0.007617193323233674
+    k: 0.0037081649690248876
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +32,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.27184922988096305
+      r_o: 0.3088616793412476
       u_avoid: 0.0
-      w_avoid: 2.1361585039965645
+      w_avoid: 1.7973275140968241
       sector_deg: 180.0
       invalid: ignore
-      release: 0.27184922988096305
+      release: 0.5956605820629162
       hold_time: 0.0
       turn: left
       wait: 'off'

@@ -1,25 +1,26 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle
-# study_file_sha256: 54c82a0e1047b601eda5aa09375a464f739f161edff672dcbf530aa1359ba1ae
+# study_file_sha256: f775da41e32a9f227660e6db3758d77cfd0ee54768e2f59bd2a54da18d2012e0
 # toolkit_version: 0.1.0
-# date: 2026-12-21T19:06:04+00:00
+# date: 2026-12-21T20:19:25+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
 # seed: 0
 # run: cma-es#0
-# train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/4
-# validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/1
-# test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1
+# train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/12
+# validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/8
+# test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/12, random_obstacles, line_obstacle 0/2, figure_eight, point_regulation 0/24, my_diagonal 0/12, l_path, rounded_rect_lap 0/24, corridor 0/12, fixed scenarios on gazebo 0/3, fixed scenarios on ideal 0/3, fixed scenarios on burger_remote 0/36
 # gate: passes validation
+# gated_set_ups: burger: circle_boxes (seed 2), circle_cw_free
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.6284906489739096
-    lambda_i: 0.378661601333544
-    lambda_d: 0.042192253640943485
-    k: 0.0035730078549868175
+    lambda_p: 1.4386935149297801
+    lambda_i: 0.899862557568548
+    lambda_d: 0.09289018838913259
+    k: 0.0029084076259296297
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +32,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.2759283015753313
+      r_o: 0.2646140818992593
       u_avoid: 0.0
-      w_avoid: 1.336260342419549
+      w_avoid: 1.1999170364793537
       sector_deg: 180.0
       invalid: ignore
-      release: 0.2759283015753313
+      release: 0.2646140818992593
       hold_time: 0.0
       turn: left
       wait: 'off'

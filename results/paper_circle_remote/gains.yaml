@@ -1,25 +1,26 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle_remote
-# study_file_sha256: 1af0999cbc2e3ad092525cdd9ab09d46f38b00013ef74719177bfc7e55f83645
+# study_file_sha256: 3f6d81a4c66b2ac809d17508a8cd0520e7b2b73508f30a0a3aba63e5e4e656e6
 # toolkit_version: 0.1.0
-# date: 2026-12-21T19:07:53+00:00
+# date: 2026-12-21T20:19:15+00:00
 # plant_profile: burger_remote
-# result: cma-es
-# method: cma-es
-# seed: 1
-# run: cma-es#1
-# train_contacts: circle_boxes (seed 1) 0/48, fixed scenarios 0/4
-# validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/1
-# test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/1, fixed scenarios 0/4, my_diagonal 0/1
+# result: nelder-mead
+# method: nelder-mead
+# seed: 0
+# run: nelder-mead[left]
+# train_contacts: circle_boxes (seed 1) 0/48, fixed scenarios 0/12
+# validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/8
+# test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/12, random_obstacles, line_obstacle 0/2, figure_eight, point_regulation 0/24, my_diagonal 0/12
 # gate: passes validation
+# gated_set_ups: burger_remote: circle_boxes (seed 2), circle_cw_free
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.8317373087166012
-    lambda_i: 0.42506967389989214
-    lambda_d: 0.06952608908994906
-    k: 0.0023780469378952914
+    lambda_p: 0.8498417019796238
+    lambda_i: 0.36513530723343096
+    lambda_d: 0.03866220825315151
+    k: 0.0029733022239152016
     a: 0.1
     sig: sign
     phi: 0.05
@@ -31,12 +32,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.3537751714016101
+      r_o: 0.24600008401475512
       u_avoid: 0.0
-      w_avoid: 0.6690732601645084
+      w_avoid: 0.33899653446387534
       sector_deg: 180.0
       invalid: ignore
-      release: 0.3537751714016101
+      release: 0.24600008401475512
       hold_time: 0.0
       turn: left
       wait: 'off'
