@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..model.plant import PlantConfig
+from ..model.scenario import scenario_key
 from ..model.robot import RobotConfig
 from ..runtime.records import N_GAINS
 from ..sim import SimConfig, Simulator
@@ -130,7 +131,8 @@ def _closed_loop(rec, plant, robot, gains, settings, scenario, seed, lidar=None)
         update={"x": float(meas[0][0]), "y": float(meas[1][0]), "psi": float(meas[2][0])}),
         "duration": float(min(scenario.duration, t[-1]))})
     cfg = SimConfig(plant=plant, robot=robot, controller=settings, **({"lidar": lidar} if lidar else {}))
-    sim = Simulator([sc], cfg, seed=seed)
+    # (keyed as the scenario the run was recorded from: the same draws, though its start and duration moved)
+    sim = Simulator([sc], cfg, seed=seed, keys=[scenario_key(scenario)])
     tr = sim.run(np.asarray(gains, float).reshape(1, N_GAINS), traces=True).traces
     ts = tr["t"][0, 0]
     key = ("x", "y", "psi") if use_truth else ("xo", "yo", "psio")

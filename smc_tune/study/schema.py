@@ -10,10 +10,10 @@ import typing
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Discriminator, Field, Tag, ValidationError, field_validator, model_validator
 
 from ..errors import InputError
 from ..files import format_validation_error, load_yaml, read_text, yaml_line
@@ -167,7 +167,15 @@ class ScenarioPart(_Strict):
         return names + (f" on {Path(self.profile).stem}" if self.profile else "")
 
 
-Part = Union[FamilyPart, ScenarioPart]
+def _part_kind(v) -> str:
+    """Which kind of part a mapping is (``family`` names a family; anything else is fixed scenarios), so that
+    a bad field is reported against that kind alone."""
+    has = (lambda k: k in v) if isinstance(v, dict) else (lambda k: hasattr(v, k))
+    return "family" if has("family") else "scenarios"
+
+
+Part = Annotated[Union[Annotated[FamilyPart, Tag("family")], Annotated[ScenarioPart, Tag("scenarios")]],
+                 Discriminator(_part_kind)]
 
 
 def _as_list(v):
