@@ -136,4 +136,7 @@ def test_cli_export_from_a_study(tmp_path):
     assert prov["gate"] == "passes train" and prov["train_contacts"] == "point_regulation 0/1"
     assert prov["gated_set_ups"] == "burger: point_regulation"
     g = load_gains(tmp_path / "g.json")
+    lo, hi = (float(v) for v in prov["stable_rates"].split("rates ")[1].split(" Hz")[0].split("-"))
+    for f in (lo, hi):  # the rates where the sampled loop's margin is zero, to the 3 digits written
+        assert g.discrete_margin(1 / f) == pytest.approx(0, abs=0.01)
     assert g.lambda_p == pytest.approx(s.optimizers[0].gains["lambda_p"])

@@ -262,3 +262,12 @@ def test_the_node_follows_a_path_received_on_its_topic_retimed_as_the_toolkit_do
     bad = ros_standin.Path()
     node.subs["/plan"][1](bad)  # no pose: refused, the path kept
     assert [m for lv, m in node.logger.lines if lv == "warning" and "refused" in m]
+
+
+def test_the_node_warns_when_its_control_rate_is_where_the_gains_chatter_without_lag(monkeypatch):
+    # The shipped export is stable without lag at 10 Hz; at 40 Hz its derivative side breaks (Gains.stable_rates).
+    _, _, node = _start(monkeypatch)
+    assert not [m for lv, m in node.logger.lines if lv == "warning" and "control_rate" in m]
+    _, _, fast = _start(monkeypatch, control_rate=40.0)
+    msgs = [m for lv, m in fast.logger.lines if lv == "warning" and "control_rate 40 Hz is outside" in m]
+    assert len(msgs) == 1 and "Gazebo" in msgs[0]

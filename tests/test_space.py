@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smc_tune.runtime.records import Gains
+from smc_tune.runtime.records import Gains, discrete_margin
 from smc_tune.tuning.space import SearchSpace
 
 WIDE = {"lambda_p": (1e-3, 1e3), "lambda_i": (1e-3, 1e3), "lambda_d": (1e-9, 1e3), "k": (1e-4, 1.0)}
@@ -120,3 +120,78 @@ def test_mixed_categories_are_what_the_variants_differ_in():
           VariantSpec(name="b", turn="away", wait="after", reverse=False)]
     assert mixed_categories(vs) == {"turn": ("left", "away"), "wait": ("off", "after")}
     assert mixed_categories(vs[:1]) == {}
+
+
+def _loop_radius(lp, li, ld, T):
+    """Largest root modulus of one axis of the law's sampled loop on a lag-free plant, from its recursion
+    e[n+1] = e[n] - T (ki e[n] + kd (e[n] - 2 e[n-1] + e[n-2]) / T^2), as the companion matrix's eigenvalues."""
+    ki, kd = li / lp, ld / lp
+    c = kd / T
+    A = np.array([[1 - T * ki - c, 2 * c, -c], [1, 0, 0], [0, 1, 0]])
+    return np.abs(np.linalg.eigvals(A)).max()
+
+
+@given(lp=st.floats(0.2, 5.0), li=st.floats(0.01, 3.0), ld=st.floats(1e-6, 0.3), T=st.sampled_from([0.05, 0.1, 0.2]))
+@settings(max_examples=200, deadline=None)
+def test_the_discrete_margin_is_the_sampled_loop_stability_boundary(lp, li, ld, T):
+    # Jury's test, checked against the recursion's eigenvalues: stable exactly when the margin is positive.
+    m = discrete_margin(lp, li, ld, T)
+    if abs(m) > 1e-6 and T * li / lp < 2:
+        assert (m > 0) == (_loop_radius(lp, li, ld, T) < 1)
+
+
+def test_the_discrete_margin_predicts_chattering_on_the_ideal_plant():
+    # Across the boundary lambda_d = (2 T lp - T^2 li) / 4 the ideal plant's w starts flipping every period.
+    from smc_tune.sim import SimConfig, simulate
+
+    lp, li, T = 1.4387, 0.8999, 0.1
+    edge = (2 * T * lp - T**2 * li) / 4
+    res = simulate([(lp, li, 0.8 * edge, 0.0029), (lp, li, 1.1 * edge, 0.0029)], ["figure_eight"], SimConfig(),
+                   engine="numpy")
+    sw = res.metrics["w_switches"][:, 0]
+    assert discrete_margin(lp, li, 0.8 * edge, T) > 0 > discrete_margin(lp, li, 1.1 * edge, T)
+    assert sw[0] <= 10 and sw[1] > 500  # 1,000 control periods
+
+
+@given(y=st.lists(st.floats(-4, 3), min_size=4, max_size=4), d=st.sampled_from([0.0, 0.3, 0.5]))
+@settings(max_examples=40, deadline=None)
+def test_projection_under_the_discrete_condition_matches_scipy(y, d):
+    from scipy.optimize import minimize as sp_min
+
+    sp = SearchSpace(WIDE, 0.05, discrete=(0.1, d))
+    y = np.asarray(y)
+    got = sp.project(y)
+    assert sp.is_feasible(got, tol=1e-9)
+    x = sp.to_x(got)
+    assert discrete_margin(x[0], x[1], x[2], 0.1) >= d - 1e-7
+    cons = [{"type": "ineq", "fun": lambda v: -sp.root_constraint(v)},
+            {"type": "ineq", "fun": lambda v: -sp.discrete_constraint(v)}]
+    ref = sp_min(lambda v: np.sum((v - y) ** 2), np.clip(y, sp.lower, sp.upper), method="SLSQP",
+                 bounds=list(zip(sp.lower, sp.upper)), constraints=cons, options={"ftol": 1e-14, "maxiter": 500}).x
+    assert np.sum((got - y) ** 2) <= np.sum((ref - y) ** 2) + 1e-6
+
+
+def test_a_bad_discrete_setting_is_named():
+    with pytest.raises(ValueError, match="discrete"):
+        SearchSpace(WIDE, 0.05, discrete=(0.0, 0.3))
+
+
+@given(lp=st.floats(0.2, 5.0), li=st.floats(0.01, 3.0), ld=st.floats(1e-6, 0.3))
+@settings(max_examples=100, deadline=None)
+def test_stable_rates_are_where_the_discrete_margin_is_zero(lp, li, ld):
+    if lp**2 <= 4 * li * ld * 1.001:
+        return
+    lo, hi = Gains(lp, li, ld, 0.0).stable_rates()
+    assert discrete_margin(lp, li, ld, 1 / lo) == pytest.approx(0, abs=1e-9)
+    assert discrete_margin(lp, li, ld, 1 / hi) == pytest.approx(0, abs=1e-9)
+    assert discrete_margin(lp, li, ld, 2 / (lo + hi) if math.isfinite(hi) else 1.0 / (2 * lo)) > 0
+
+
+def test_the_controller_warns_at_a_rate_where_its_gains_chatter_without_lag():
+    from smc_tune.runtime.controller import SMCController
+    from smc_tune.runtime.records import ControllerSettings
+
+    lagged = (1.4387, 0.8999, 0.0929, 0.0029)  # stable on the robot only through its wheel lag
+    assert "outside 0.327-7.42 Hz" in SMCController(lagged).rate_warning
+    assert SMCController(lagged, ControllerSettings(control_rate=5.0)).rate_warning is None
+    assert SMCController((1.0, 0.5, 1e-6, 0.01)).rate_warning is None

@@ -85,6 +85,8 @@ def _write(result, results_dir: Path, gains: Gains, rule: dict | None, provenanc
     prov = {"study": result.study, "study_file_sha256": result.file_sha256, "toolkit_version": __version__,
             "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "plant_profile": Path(str(result.config.profile)).stem, **provenance,
+            "stable_rates": "without wheel lag (Gazebo) the sampled loop is stable at control rates "
+                            "{:.3g}-{:.3g} Hz".format(*gains.stable_rates()),
             "reference": "of the training scenario: " + ref.scenario}
     if out is None:
         out = results_dir / ("gains.yaml" if fmt == "ros2" else "gains.json")

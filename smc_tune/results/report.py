@@ -25,7 +25,7 @@ from ..model.family import draw_member
 from ..model.plant import PlantConfig
 from ..model.scenario import load_scenario
 from ..pool import run_lanes
-from ..runtime.records import GAIN_NAMES, N_GAINS
+from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
 from ..study.result import SET_ORDER, Row, StudyResult, load_result
 from ..study.selection import FRONT_RULE, set_objective
 
@@ -583,17 +583,22 @@ def _section_gains(rp: _Report) -> None:
     rows = rp.result.rows()
     rule_keys = sorted({k for r in rows for k in r.rule})
     head = ["", *[SYMBOL[g] for g in GAINS], *[SYMBOL.get(k, k) for k in rule_keys], "root margin",
-            "evaluations", "time [s]", "stop"]
+            "sampled-loop margin", "evaluations", "time [s]", "stop"]
+    period = rp.result.config.controller_settings().period
     trs = []
     for r in rows:
         rule = [r.rule.get(k) if isinstance(r.rule.get(k), str) else _fmt(r.rule.get(k)) for k in rule_keys]
         trs.append([r.name, *[_fmt(r.gains[g]) for g in GAINS], *rule, _fmt(r.root_margin, 3),
+                    _fmt(Gains(**r.gains).discrete_margin(period), 3),
                     getattr(r, "n_evaluations", "-"), _fmt(r.wall_time) if hasattr(r, "wall_time") else "-",
                     getattr(r, "stop_reason", "-")])
     rp.doc.table(head, trs)
     rp.doc.p("Rule settings left blank are the study's own (its file's `controller.avoidance`). The baseline rows "
              "and *tuned gains + literal rule* run the paper's rule as written: R_o 0.15 m, 0.05 m/s and 0.5 rad/s "
-             "while avoiding, turning left, the reference running on.")
+             "while avoiding, turning left, the reference running on. The sampled-loop margin is "
+             f"1 - (4 λd + T² λi) / (2 T λp) at the control period T = {period:g} s: where it is negative the "
+             "law's commands flip sign every period on a plant without lag (Gazebo, the ideal plant), however well they "
+             "track on the robot, whose wheel lag hides it (`search.discrete_margin` holds it in the search).")
 
 
 def _section_seeds(rp: _Report) -> None:

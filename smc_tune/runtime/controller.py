@@ -59,6 +59,19 @@ class SMCController:
         self._P = law_params(gains, self.settings)
         self.reset()
 
+    @property
+    def rate_warning(self) -> str | None:
+        """Why these gains may chatter at this control rate, or ``None``: outside :meth:`Gains.stable_rates` the
+        law's sampled loop is unstable on a plant without lag (Gazebo), and its w flips sign every period there
+        (the real robot's wheel lag may hide it)."""
+        lo, hi = self.gains.stable_rates()
+        f = self.settings.control_rate
+        if lo < f < hi:
+            return None
+        return (f"control_rate {f:g} Hz is outside {lo:.3g}-{hi:.3g} Hz, where these gains' sampled loop is stable "
+                f"without wheel lag (4 lambda_d + T^2 lambda_i < 2 T lambda_p): expect w to flip sign every period "
+                f"in Gazebo; run at a rate inside it, or tune with search.discrete_margin")
+
     @classmethod
     def from_file(cls, path, reference: Reference | None = None) -> "SMCController":
         """Build the controller from an exported gains file (ROS 2 YAML or JSON).

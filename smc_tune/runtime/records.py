@@ -14,7 +14,7 @@ import numpy as np
 
 from .burger import U_MAX, W_MAX
 
-__all__ = ["Gains", "ControllerSettings", "AvoidanceSettings", "GAIN_NAMES", "N_GAINS", "BIG_RANGE"]
+__all__ = ["Gains", "discrete_margin", "ControllerSettings", "AvoidanceSettings", "GAIN_NAMES", "N_GAINS", "BIG_RANGE"]
 
 
 
@@ -30,6 +30,30 @@ N_GAINS = len(GAIN_NAMES)
 WAITS = ("off", "after", "during")
 
 MAX_GAIN = 1e6  #: larger gains are typing errors, and overflow the law's arithmetic
+
+
+def discrete_margin(lp, li, ld, period):
+    """The margin of the law's sampled loop: ``1 - (4 lambda_d + T^2 lambda_i) / (2 T lambda_p)``.
+
+    On a plant that moves the tracked point exactly as commanded over a control period ``T`` (no command
+    latency, no wheel lag: Gazebo's diff drive, the ideal profile), each axis of the law's error obeys, with
+    the backward differences of :mod:`.law` and ``k`` left out,
+
+        e[n+1] = e[n] - T (ki e[n] + kd (e[n] - 2 e[n-1] + e[n-2]) / T^2),   ki = li/lp, kd = ld/lp,
+
+    whose characteristic polynomial is ``z^3 + (b + c - 1) z^2 - 2 c z + c`` with ``b = T ki``, ``c = kd / T``.
+    By Jury's test it is stable exactly when ``4 c + b < 2`` (for ``b`` in (0, 2) the other three conditions
+    follow from this one), i.e. ``4 lambda_d + T^2 lambda_i < 2 T lambda_p``.  Where it fails, a root leaves
+    the unit circle at ``z = -1``: a command whose sign flips every period, the chattering a lag hides (the
+    robot's wheel lag and latency stabilise gains Gazebo does not).  A faster control rate (smaller ``T``)
+    *tightens* it: ``lambda_d < T lambda_p / 2`` as ``T -> 0``.  Floats, arrays or CasADi symbols alike.
+
+    >>> round(discrete_margin(1.0, 0.5, 1e-6, 0.1), 4)   # the paper's gains at 10 Hz
+    0.975
+    >>> discrete_margin(1.4387, 0.8999, 0.0929, 0.1) < 0  # a lag-tuned lambda_d: chatters without the lag
+    True
+    """
+    return 1.0 - (4.0 * ld + period**2 * li) / (2.0 * period * lp)
 
 
 @dataclass(frozen=True)
@@ -81,6 +105,27 @@ class Gains:
     def root_margin(self) -> float:
         """``1 - 4 lambda_d lambda_i / lambda_p^2``, in (0, 1]; 0 is the boundary."""
         return 1.0 - 4.0 * self.lambda_d * self.lambda_i / self.lambda_p**2
+
+    def discrete_margin(self, period: float) -> float:
+        """``1 - (4 lambda_d + T^2 lambda_i) / (2 T lambda_p)`` at control period ``T`` [s]: > 0 where the law's
+        sampled loop is stable on a plant that moves the tracked point as commanded (Gazebo, no lag); see
+        :func:`discrete_margin`."""
+        return discrete_margin(self.lambda_p, self.lambda_i, self.lambda_d, period)
+
+    def stable_rates(self) -> tuple[float, float]:
+        """``(f_lo, f_hi)`` [Hz]: the control rates whose sampled loop is stable on a lag-free plant
+        (``discrete_margin > 0``).  ``4 lambda_d + T^2 lambda_i < 2 T lambda_p`` holds for ``T`` between the
+        roots ``(lambda_p -+ sqrt(lambda_p^2 - 4 lambda_i lambda_d)) / lambda_i``, real by the root condition:
+        too slow a rate lets the integral term overshoot, too fast a one the derivative term.
+
+        >>> lo, hi = Gains(1.0, 0.5, 0.01, 0.0).stable_rates()
+        >>> round(lo, 4), round(hi, 2)
+        (0.2513, 49.75)
+        """
+        r = math.sqrt(self.lambda_p**2 - 4.0 * self.lambda_i * self.lambda_d)
+        t_lo = 4.0 * self.lambda_d / (self.lambda_p + r)  # (the smaller root, written without cancellation)
+        t_hi = (self.lambda_p + r) / self.lambda_i
+        return 1.0 / t_hi, (math.inf if t_lo == 0 else 1.0 / t_lo)
 
     def as_array(self) -> np.ndarray:
         """``[lambda_p, lambda_i, lambda_d, k]``."""

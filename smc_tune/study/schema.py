@@ -255,6 +255,8 @@ class SearchSpec(_Strict):
     """each gain's search interval [lo, hi] (lo > 0: searched in logarithms)"""
     root_margin: float = Field(0.05, ge=0, lt=1)
     """delta in 4 ld li <= (1 - delta) lp^2"""
+    discrete_margin: float | None = Field(None, ge=0, lt=1)
+    """delta_T in 4 ld + T^2 li <= (1 - delta_T) 2 T lp at the control period T: the sampled loop is stable on a plant without lag (Gazebo, ideal) and its commands do not flip sign every period; null: not held (the robot's lag hides what breaks it)"""
     rule: dict[str, tuple[float, float]] = {}
     """avoidance settings searched when an optimizer has tune_rule"""
     variants: list[VariantSpec] = []
@@ -504,6 +506,18 @@ class StudySpec(_Strict):
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"sweep names must be unique (each writes sweeps/<name>.csv); repeated: {', '.join(dup)}")
+        dm = self.search.discrete_margin
+        if dm is not None:
+            T = 1.0 / self.config.controller.control_rate
+            (_, lp), (li, _), (ld, _) = (self.search.bounds[n] for n in ("lambda_p", "lambda_i", "lambda_d"))
+            if not 4 * ld + T**2 * li < (1 - dm) * 2 * T * lp:
+                raise ValueError(f"search: no point of the bounds meets the sampled loop's condition 4 lambda_d + "
+                                 f"T^2 lambda_i < 2 T lambda_p (T = {T:g} s, discrete_margin {dm}): even the "
+                                 f"largest lambda_p ({lp:g}) and the smallest lambda_i, lambda_d ({li:g}, {ld:g}) "
+                                 f"break it; widen the bounds or lower discrete_margin")
+            if self.config.controller.derivative_filter_tau > 0:
+                raise ValueError("search.discrete_margin: the condition is that of the unfiltered law; it needs "
+                                 "config.controller.derivative_filter_tau: 0")
         if any(o.tune_rule for o in self.optimizers) and not self.search.rule:
             raise ValueError("an optimizer has tune_rule: true but search.rule names no setting")
         for i, o in enumerate(self.optimizers):
@@ -588,7 +602,9 @@ class Study:
             b.update({k: v for k, v in self.spec.search.rule.items() if k not in (fixed or {})})
         cats = mixed_categories([v for v in self.spec.search.variants
                                  if variants is None or v.name in variants]) if mixed else {}
-        return SearchSpace(b, self.spec.search.root_margin, categorical=cats)
+        dm = self.spec.search.discrete_margin
+        disc = None if dm is None else (1.0 / self.spec.config.controller.control_rate, dm)
+        return SearchSpace(b, self.spec.search.root_margin, categorical=cats, discrete=disc)
 
     def variants(self, opt: OptimizerSpec) -> list:
         """``(name, fixed settings)`` of the rule variants an optimizer runs under (one for a ``mixed`` optimizer:

@@ -199,6 +199,9 @@ class SmoothProblem:
             clears.append(zN[L.n_state] if S.n_box + S.n_circle else None)
         J = _smooth_aggregate(ca, costs, spec)
         g = [4 * ld * li - (1 - space.margin) * lp ** 2]
+        if space.discrete is not None:
+            T, dm = space.discrete
+            g.append(4 * ld + T**2 * li - (1 - dm) * 2 * T * lp)
         self.has_clearance = any(c is not None for c in clears)
         for cl in clears:
             if cl is not None:

@@ -13,12 +13,21 @@ with margin ``delta`` is one linear inequality.  (In the gains themselves it is
 *not* convex: ``(1, 4, 0)`` and ``(1, 0, 4)`` are feasible, their midpoint is
 not; so the Euclidean projection is taken in ``y``, where it is a convex QP.)
 
+The sampled loop's condition (:func:`smc_tune.runtime.records.discrete_margin`),
+``4 lambda_d + T^2 lambda_i <= (1 - delta_T) 2 T lambda_p``, is in ``y``
+
+    log(4 exp(y_d) + T^2 exp(y_i)) - y_p <= log(2 T (1 - delta_T)),
+
+a log-sum-exp below a linear function: convex too, so the projection stays one
+convex (exponential-cone) problem.
+
 Constraint convention: ``g(x) <= 0`` is feasible, everywhere.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,13 +65,16 @@ class SearchSpace:
         settings of :data:`RULE_NAMES` to search.
     margin : float
         ``delta`` in ``4 lambda_d lambda_i <= (1 - delta) lambda_p^2``, in [0, 1).
+    discrete : (period, margin), optional
+        Also hold the sampled loop's condition at control period ``T`` [s] with margin ``delta_T`` in [0, 1):
+        ``discrete_margin(gains, T) >= delta_T``.  ``None``: only the root condition.
     categorical : tuple of str, or dict of str -> choices
         Categorical settings of :data:`CATEGORIES` searched too (mixed-integer), each
         over all its choices or those given: coordinate ``y`` in ``[0, n - 1]`` for ``n`` choices, rounded to the
         index of a choice (``turn``: 0 left, 1 away; ``wait``: 0 off, 1 after, 2 during).  They come last.
     """
 
-    def __init__(self, bounds: dict, margin: float = 0.05, categorical: tuple = ()):
+    def __init__(self, bounds: dict, margin: float = 0.05, categorical: tuple = (), discrete: tuple | None = None):
         missing = [n for n in GAIN_NAMES if n not in bounds]
         if missing:
             raise ValueError(f"search bounds missing for {', '.join(missing)}")
@@ -78,6 +90,12 @@ class SearchSpace:
             raise ValueError(f"root margin must be in [0, 1), got {margin}")
         self.bounds = {n: (float(lo), float(hi)) for n, (lo, hi) in bounds.items()}
         self.margin = float(margin)
+        if discrete is not None:
+            period, dmargin = map(float, discrete)
+            if not (period > 0 and math.isfinite(period)) or not 0 <= dmargin < 1:
+                raise ValueError(f"discrete: need a period > 0 and a margin in [0, 1), got {discrete}")
+            discrete = (period, dmargin)
+        self.discrete = discrete
         bad = [n for n in categorical if n not in CATEGORIES]
         if bad:
             raise ValueError(f"unknown categorical setting(s): {', '.join(bad)}; known: {', '.join(CATEGORIES)}")
@@ -166,6 +184,15 @@ class SearchSpace:
         y = np.asarray(y, dtype=float)
         return y[..., 2] + y[..., 1] - 2 * y[..., 0] - math.log((1 - self.margin) / 4)
 
+    def discrete_constraint(self, y) -> np.ndarray:
+        """``g(y) <= 0`` form of the sampled loop's condition with margin (zeros when it is not held)."""
+        y = np.asarray(y, dtype=float)
+        if self.discrete is None:
+            return np.zeros(y.shape[:-1])
+        T, d = self.discrete
+        return np.logaddexp(y[..., 2] + math.log(4.0), y[..., 1] + 2 * math.log(T)) - y[..., 0] \
+            - math.log(2 * T * (1 - d))
+
     def root_margin(self, x) -> np.ndarray:
         """``1 - 4 lambda_d lambda_i / lambda_p^2`` of physical vectors (..., dim)."""
         x = np.asarray(x, dtype=float)
@@ -175,7 +202,7 @@ class SearchSpace:
         """Whether coordinates lie within the bounds and meet the root condition (to ``tol``)."""
         y = np.asarray(y, dtype=float)
         inb = np.all((y >= self.lower - tol) & (y <= self.upper + tol), axis=-1)
-        return inb & (self.root_constraint(y) <= tol)
+        return inb & (self.root_constraint(y) <= tol) & (self.discrete_constraint(y) <= tol)
 
     def trust_region(self, y0, trust: float | None, gains_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)``: the box of the search coordinates kept within ``trust`` of ``y0`` (every
@@ -219,20 +246,30 @@ class SearchSpace:
             p = cp.Parameter(self.dim)
             cons = [v >= self.lower, v <= self.upper,
                     v[2] + v[1] - 2 * v[0] <= math.log((1 - self.margin) / 4)]
+            if self.discrete is not None:
+                T, d = self.discrete
+                cons.append(cp.log_sum_exp(cp.hstack([v[2] + math.log(4.0), v[1] + 2 * math.log(T)])) - v[0]
+                            <= math.log(2 * T * (1 - d)))
             prob = cp.Problem(cp.Minimize(cp.sum_squares(v - p)), cons)
             self._proj = (prob, v, p)
         prob, v, p = self._proj
         p.value = row
-        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12,
-                   tol_ktratio=1e-10)
+        # (The exponential cone of the sampled-loop condition is solved to 1e-9, the polyhedron to 1e-12; an
+        # answer Clarabel calls inaccurate at that is still within it, and is tightened onto the set below.)
+        tol, kt = (1e-12, 1e-10) if self.discrete is None else (1e-9, 1e-8)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol, tol_ktratio=kt)
         if v.value is None:
             raise RuntimeError(f"projection failed: {prob.status}")
         z = np.asarray(v.value, dtype=float)
+        z[3:] = row[3:]  # (no condition couples k and the rule: their projection is the clip below, exactly)
         # Tighten onto the set against the solver's tolerance.
         z = np.clip(z, self.lower, self.upper)
-        excess = self.root_constraint(z)
+        # (Raising log lambda_p eases both conditions.)
+        excess = max(self.root_constraint(z) / 2, self.discrete_constraint(z))
         if excess > 0:
-            z[0] += excess / 2 + 1e-12
+            z[0] += excess + 1e-12
             z = np.clip(z, self.lower, self.upper)
         return z
 

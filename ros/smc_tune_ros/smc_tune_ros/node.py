@@ -108,6 +108,8 @@ class SMCControllerNode(Node):
                              "gains.yaml (the file smc-tune export wrote)")
         settings = settings_from_parameters(p)
         ctrl = SMCController(gains_from_parameters(p), settings, reference=reference_of(p))
+        if ctrl.rate_warning:
+            self.get_logger().warning(ctrl.rate_warning)
         self.safe = SafeController(ctrl, start=p["reference.start"], safety=self._safety({}),
                                    lidar={"offset_x": p["lidar.offset_x"], "range_min": p["lidar.range_min"]})
         mount = self.get_parameter("scan_mount").value
