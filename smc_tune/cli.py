@@ -60,8 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--n", type=int, default=50, help="members of the family (default 50)")
     sp.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
     sp.add_argument("--profile", default="burger",
-                    help="plant profile: a shipped name (burger, burger_remote, burger_lds02, ideal) or a YAML path "
-                         "(default burger, as smc_tune.simulate in Python)")
+                    help="plant profile: a shipped name (burger, burger_remote, burger_lds02, gazebo, ideal) or a "
+                         "YAML path (default burger, as smc_tune.simulate in Python)")
     sp.add_argument("--seed", type=_seed, default=0,
                     help="seed of the random effects (noise, slip, jitter) and of the family's members")
     sp.add_argument("--engine", choices=("auto", "numpy", "casadi"), default="auto",

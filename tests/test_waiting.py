@@ -98,12 +98,29 @@ def _speed(sc):
     return abs(C[0, 2] * C[0, 3])  # a circle: radius times rate (the axes in quadrature)
 
 
-def test_w_switches_count_the_sign_changes_of_the_command():
+def _switches(w, eps=0.01):
+    """Sign changes of w among the commands of at least ``eps``, counted independently of the simulator."""
+    s = np.sign(w[np.abs(w) >= eps])
+    return int(np.sum(s[1:] != s[:-1]))
+
+
+@pytest.mark.parametrize("engine", ["numpy", "casadi"])
+def test_w_switches_count_the_sign_changes_of_the_command(engine):
     sc = load_scenario("paper_circle_free")
-    res = simulate([PAPER], [sc], _cfg(), engine="numpy", traces=True)
-    w = res.traces["w_cmd"][0, 0]
-    assert res.metrics["w_switches"][0, 0] == np.sum(w[1:] * w[:-1] < 0)
+    res = simulate([PAPER, (1.4387, 0.8999, 0.048, 0.0029)], [sc], _cfg(), engine=engine, traces=True)
+    for b in range(2):
+        w = res.traces["w_cmd"][b, 0]
+        assert res.metrics["w_switches"][b, 0] == _switches(w)
     assert res.metrics["w_switches"][0, 0] > 0
+
+
+def test_w_switches_leave_out_commands_below_the_firmware_resolution():
+    # At a goal point the tuned gains' w dies out in flips of a few mrad/s, which the robot's 0.01 steps make 0.
+    sc = load_scenario("point_regulation")
+    res = simulate([(1.4387, 0.8999, 0.03, 0.0029)], [sc], SimConfig(), engine="numpy", traces=True)
+    w = res.traces["w_cmd"][0, 0]
+    raw = int(np.sum(w[1:] * w[:-1] < 0))
+    assert raw > 50 and res.metrics["w_switches"][0, 0] == _switches(w) <= 2
 
 
 # (The engines' bit-for-bit agreement with a waiting reference, on the remote plant: tests/test_sim.py.)

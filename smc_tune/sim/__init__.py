@@ -58,7 +58,8 @@ metric_docs = {
     "extra_path": "path driven by the axle less the path the reference travelled [m]",
     "rejoin_time": "longest time from the end of an avoidance episode until the tracked point is back within "
                    "5 cm of the reference (to the end of the run if never) [s]",
-    "w_switches": "sign changes of the commanded w between control instants",
+    "w_switches": "sign changes of the commanded w between commands of at least 0.01 rad/s (the firmware's "
+                  "resolution: a smaller w is 0 on the robot)",
 }
 
 

@@ -41,6 +41,7 @@ FAR = 1.0e4  # where padding obstacles live [m]
 NEVER = -1.0e9  # arrival time of the messages a queue starts with [s]
 EPS_T = 1e-9  # time tolerance of event comparisons [s]
 REJOIN_RADIUS = 0.05  # back on the path: the tracked point within this of the reference [m]
+W_RESOLUTION = 0.01  # w's sign switches count commands of at least this [rad/s]: the firmware's 0.01 steps
 
 
 #: The most physics steps one rollout may take (an hour at 555 Hz): beyond it a simulation is a mistake in the
@@ -272,7 +273,8 @@ METRIC_STATE = ("ise_x", "ise_y", "ise_ox", "ise_oy", "iae", "itae", "emax", "ss
                 "tv_w", "up", "wp", "t_avoid", "n_avoid", "clear_min", "collided", "t_col", "x_col", "y_col",
                 "diverged", "t_div",
                 # the reference's held time; settled ISE; robot's and reference's path; rejoin; w's sign switches
-                "t_lost", "ise_tr", "path_r", "rj_on", "rj_cur", "rj_max", "w_sw")
+                "t_lost", "ise_tr", "path_r", "rj_on", "rj_cur", "rj_max", "w_sw",
+                "w_sg")  # the sign of the last w command of at least W_RESOLUTION
 OSC_STATE = tuple(f"{n}_{ax}" for ax in "xy" for n in ("C", "S"))
 SCAN_ACC = ("sa_d", "sa_th", "sa_b", "sa_n")
 

@@ -32,7 +32,7 @@ from ..runtime import pathref
 from ..runtime.law import LAW_MEMORY, law_update, reference_rate, reference_runs, settled
 from ..runtime.ops import NP
 from ..runtime.records import BIG_RANGE
-from .layout import CLEARANCE_CAP, CMD_PAYLOAD, ODOM_PAYLOAD, REJOIN_RADIUS, SCAN_PAYLOAD, Structure
+from .layout import CLEARANCE_CAP, CMD_PAYLOAD, ODOM_PAYLOAD, REJOIN_RADIUS, SCAN_PAYLOAD, W_RESOLUTION, Structure
 from .sensors import (FAR_FEATURES, obstacle, obstacle_radius, obstacle_slots, obstacle_window_features, odometry_pose,
                       path_view, queue_in_order, queue_newest, queue_push, scan_now, sensor_events, step_counter,
                       time_of, window_raycast, with_path)
@@ -115,7 +115,10 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
     # The end of an episode starts the rejoin clock (unless one already runs); w's sign switches.
     ended = act * st["mode"] * (1.0 - avoiding)
     new["rj_on"] = ops.fmax(st["rj_on"], ended)
-    new["w_sw"] = st["w_sw"] + act * ops.as_float(w_cmd * st["w_cmd"] < 0.0)
+    # (A switch is between commands of at least W_RESOLUTION: a smaller w is 0 on the robot.)
+    sg = ops.where(w_cmd >= W_RESOLUTION, 1.0, ops.where(w_cmd <= -W_RESOLUTION, -1.0, 0.0))
+    new["w_sw"] = st["w_sw"] + act * ops.as_float(sg * st["w_sg"] < 0.0)
+    new["w_sg"] = ops.where(sg != 0.0, sg, st["w_sg"])
     if trace is not None:
         for key, val in (("u_cmd", u_cmd), ("w_cmd", w_cmd), ("mode", avoiding), ("sx", info["sx"]),
                          ("sy", info["sy"]), ("d_near", feat[0]), ("tau", tau)):
