@@ -7,18 +7,20 @@
 # studies/paper_circle_remote.yaml.)
 #
 # Three disjoint sets, each from its own seed:
-#   train       32 layouts and four obstacle-free paths (the paper's circle, the figure-eight, point
-#               regulation, a straight line), each on 3 draws of the plant's random effects (slip, noise,
-#               jitter, scan drops): what the optimizers see (every candidate meets the same draws)
-#   validation  40 layouts and a held-out free circle (clockwise, 0.4 m) on 8 draws: chooses and gates what is
-#               exported
+#   train       32 layouts and five obstacle-free paths (the paper's circle, the figure-eight, point
+#               regulation, a straight line, a path with two corners: scenarios/zigzag_free.yaml), each on 3
+#               draws of the plant's random effects (slip, noise, jitter, scan drops): what the optimizers see
+#               (every candidate meets the same draws)
+#   validation  40 layouts and a held-out free circle (clockwise, 0.4 m) on 8 draws, and the same circle on
+#               the gazebo and ideal plants (1 draw: no random effect reaches a free path there): chooses and
+#               gates what is exported, so the gate vouches for Gazebo's free paths too
 #   test        200 layouts, the shipped scenarios, a user's own path (scenarios/my_diagonal.yaml), paths a
 #               user brings (scenarios/l_path.yaml, scenarios/rounded_rect_lap.yaml) and the corridor path,
 #               each free path on 12 draws; and the three shipped free paths on the other set-ups a user runs
 #               (gazebo, ideal: 1 draw, they have no random effect on a free path; burger_remote: 12):
-#               reported only.  This study's controller is the robot's (`gated_set_ups` in gains.yaml): the
-#               remote PC has its own study; tuning Gazebo's lag-free plant into the same search was tried and
-#               left no feasible candidate (docs/paper-study.md).
+#               reported only.  The layouts run on the burger plant only (one batch holds one scan model, and
+#               Gazebo's scans are snapshots): `smc-tune check --profile gazebo` checks them there; the remote
+#               PC has its own study (`gated_set_ups` in gains.yaml says where the gate held).
 #
 # Tracking is judged where tracking is asked: on every obstacle-free case, the ISE, w's total variation per
 # second and w's sign switches are held to at most the paper's gains' on the same case, plant and draws, as the
@@ -28,7 +30,13 @@
 # README), at most 15 avoidance episodes per obstacle (the rules that track the family best turn fast and toggle
 # 10-15 times per box: the trade-off of the report), and a reference that waits must reach 80 % of its path.
 #
-# The search: the gains are first tuned on the four free paths (start: free_paths); a mixed-integer CMA-ES (two
+# No chattering on a plant without lag: the gains keep 4 lambda_d + T^2 lambda_i <= 0.5 * 2 T lambda_p at the
+# 10 Hz control period (search.discrete_margin 0.5, the sampled loop's stability condition with half to spare;
+# docs/tuning.md): the robot's wheel lag and latency hide a lambda_d that makes w flip sign every period in
+# Gazebo, so the ideal and gazebo free paths of the test set would otherwise find it only after the search.
+# w's sign switches count commands of at least 0.01 rad/s, the firmware's resolution.
+#
+# The search: the gains are first tuned on the five free paths (start: free_paths); a mixed-integer CMA-ES (two
 # seeds, 60 Latin-hypercube samples of the rule first) searches the gains (within 5 % of the free-path gains)
 # with the rule's trigger distance R_o, release distance and turn rate, and as integer coordinates the turn
 # direction (left as in the paper, or away) and the reference (runs on as in the paper, or waits after each avoidance episode); every tuned rule stops
@@ -65,10 +73,13 @@ families:
 sets:
   train:
     - {family: circle_boxes, n: 32, seed: 1}
-    - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml], draws: 3}
+    - {scenarios: [paper_circle_free, figure_eight, point_regulation, scenarios/line_free.yaml,
+                   scenarios/zigzag_free.yaml], draws: 3}
   validation:
     - {family: circle_boxes, n: 40, seed: 2}
     - {scenarios: [scenarios/circle_cw_free.yaml], draws: 8}
+    - {scenarios: [scenarios/circle_cw_free.yaml], profile: gazebo}
+    - {scenarios: [scenarios/circle_cw_free.yaml], profile: ideal}
   test:
     - {family: circle_boxes, n: 200, seed: 3}
     - {scenarios: [paper_circle]}
@@ -105,6 +116,7 @@ search:
     lambda_d: [1.0e-7, 1.0]
     k: [1.0e-4, 0.5]
   root_margin: 0.05
+  discrete_margin: 0.5     # 4 ld + T^2 li <= 0.5 * 2 T lp: no sign flip every period on Gazebo or the ideal plant
   rule:
     r_o: [0.12, 0.5]
     release: [0.12, 0.6]

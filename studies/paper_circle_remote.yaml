@@ -65,6 +65,7 @@ search:
     lambda_d: [1.0e-7, 1.0]
     k: [1.0e-4, 0.5]
   root_margin: 0.05
+  discrete_margin: 0.5     # 4 ld + T^2 li <= 0.5 * 2 T lp: no sign flip every period on Gazebo or the ideal plant
   rule:
     r_o: [0.12, 0.5]
     release: [0.12, 0.6]
