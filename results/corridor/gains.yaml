@@ -1,9 +1,9 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: corridor
-# study_file_sha256: 5d657bb836d974af202563a5fdc3f8021372b42e96ce1df32187b129e1fe936e
+# study_file_sha256: 4504c01d3c33c729cd96cce7ddd3d7be172bbed7889247ea8e759ed473e987b5
 # toolkit_version: 0.1.0
-# date: 2026-12-21T20:17:02+00:00
+# date: 2026-12-21T21:05:15+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
@@ -14,13 +14,14 @@
 # test_contacts: corridor_boxes (seed 3) 0/100, corridor 0/12
 # gate: passes validation
 # gated_set_ups: burger: corridor_boxes (seed 2), corridor
+# stable_rates: without wheel lag (Gazebo) the sampled loop is stable at control rates 0.333-21.1 Hz
 # reference: of the training scenario: corridor_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 0.887055552375984
-    lambda_i: 4.37582916568467
-    lambda_d: 0.007617193323233674
-    k: 0.0037081649690248876
+    lambda_p: 1.5674224972574082
+    lambda_i: 1.0269900270600045
+    lambda_d: 0.036618087341801935
+    k: 0.007543644537137857
     a: 0.1
     sig: sign
     phi: 0.05
@@ -32,12 +33,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.3088616793412476
+      r_o: 0.29923567996985684
       u_avoid: 0.0
-      w_avoid: 1.7973275140968241
+      w_avoid: 1.8115490100776475
       sector_deg: 180.0
       invalid: ignore
-      release: 0.5956605820629162
+      release: 0.29923567996985684
       hold_time: 0.0
       turn: left
       wait: 'off'

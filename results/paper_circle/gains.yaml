@@ -1,26 +1,27 @@
 # smc_tune: tuned sliding-mode controller gains for a TurtleBot3 Burger
 # load with: ros2 launch smc_tune_ros smc_controller.launch.py params_file:=gains.yaml
 # study: paper_circle
-# study_file_sha256: f775da41e32a9f227660e6db3758d77cfd0ee54768e2f59bd2a54da18d2012e0
+# study_file_sha256: 6f09486385304c719e64f4fde0cfb00b5b68493f7c0b22c3d3549f95dfc212df
 # toolkit_version: 0.1.0
-# date: 2026-12-21T20:19:25+00:00
+# date: 2026-12-21T21:03:05+00:00
 # plant_profile: burger
-# result: cma-es
-# method: cma-es
+# result: nelder-mead
+# method: nelder-mead
 # seed: 0
-# run: cma-es#0
-# train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/12
-# validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/8
+# run: nelder-mead[left]
+# train_contacts: circle_boxes (seed 1) 0/32, fixed scenarios 0/15
+# validation_contacts: circle_boxes (seed 2) 0/40, circle_cw_free 0/8, circle_cw_free on gazebo 0/1, circle_cw_free on ideal 0/1
 # test_contacts: circle_boxes (seed 3) 0/200, paper_circle 0/1, paper_circle_free 0/12, random_obstacles, line_obstacle 0/2, figure_eight, point_regulation 0/24, my_diagonal 0/12, l_path, rounded_rect_lap 0/24, corridor 0/12, fixed scenarios on gazebo 0/3, fixed scenarios on ideal 0/3, fixed scenarios on burger_remote 0/36
 # gate: passes validation
-# gated_set_ups: burger: circle_boxes (seed 2), circle_cw_free
+# gated_set_ups: burger: circle_boxes (seed 2), circle_cw_free; gazebo: circle_cw_free; ideal: circle_cw_free
+# stable_rates: without wheel lag (Gazebo) the sampled loop is stable at control rates 0.296-20.9 Hz
 # reference: of the training scenario: circle_boxes[1:0]
 /**:
   ros__parameters:
-    lambda_p: 1.4386935149297801
-    lambda_i: 0.899862557568548
-    lambda_d: 0.09289018838913259
-    k: 0.0029084076259296297
+    lambda_p: 1.6285066663607553
+    lambda_i: 0.94918720011744
+    lambda_d: 0.03833969860096435
+    k: 0.005827721254709768
     a: 0.1
     sig: sign
     phi: 0.05
@@ -32,12 +33,12 @@
     reverse: false
     avoidance:
       enabled: true
-      r_o: 0.2646140818992593
+      r_o: 0.2341709175787235
       u_avoid: 0.0
-      w_avoid: 1.1999170364793537
+      w_avoid: 0.4122163772761318
       sector_deg: 180.0
       invalid: ignore
-      release: 0.2646140818992593
+      release: 0.2341709175787235
       hold_time: 0.0
       turn: left
       wait: 'off'
