@@ -306,6 +306,13 @@ def local(ops, V, u):
     return pos, der, _dudt(ops, V, uw, der, der2)
 
 
+def geometry(ops, V, u):
+    """``(pos, der, der2)`` at parameter ``u``: the position and the spline's first and second derivatives
+    (the path's shape alone, whatever its timing)."""
+    sel, d = _segment(ops, V, _wrap(ops, V, u))
+    return _derivatives(sel, d)
+
+
 def evaluate(ops, V, u, run_rate=1.0):
     """``(hx, hy, vx, vy)``: the position on the path at parameter ``u`` and its velocity under the timing
     law (times ``run_rate``: a reference that waits moves at its clock's rate)."""

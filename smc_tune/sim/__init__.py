@@ -19,7 +19,7 @@ from ..model.family import case_columns
 from ..model.scenario import load_scenario
 from ..runtime.records import Gains
 from .engines import CasadiEngine, NumpyEngine, StopRule
-from .layout import CLEARANCE_CAP, MAX_STEPS, METRICS, Layout, SimConfig, Structure
+from .layout import CLEARANCE_CAP, DETOUR_FAR, MAX_STEPS, METRICS, Layout, SimConfig, Structure
 
 DIVERGED_VALUE = 1.0e12
 """Finite stand-in for a metric that a diverged rollout made non-finite."""
@@ -60,6 +60,15 @@ metric_docs = {
                    "5 cm of the reference (to the end of the run if never) [s]",
     "w_switches": "sign changes of the commanded w between commands of at least 0.01 rad/s (the firmware's "
                   "resolution: a smaller w is 0 on the robot)",
+    "contour_ise": "int d^2 dt at the control instants, d the tracked point's distance from the path (the "
+                   "contour or cross-track error: from the nearest point of the path, not the moving reference) "
+                   "[m^2 s]",
+    "contour_max": "largest distance of the tracked point from the path at a control instant [m]",
+    "detours": "detours: from the start of an avoidance episode until the rule has released and the tracked "
+               "point is back within 5 cm of the path (the episodes inside one count once)",
+    "detours_wide": f"detours that took the tracked point farther than {DETOUR_FAR} m from the path",
+    "detours_looped": "detours in which the robot turned a full turn (2 pi) more than the path's tangent: a loop",
+    "detour_distance": "largest distance of the tracked point from the path in any detour [m] (0: none)",
 }
 
 
@@ -104,7 +113,8 @@ class BatchResult:
 
 #: Metrics that score the tracking; a rollout that touched an obstacle has none (NaN).
 TRACKING_METRICS = ("ise", "ise_x", "ise_y", "ise_odom", "iae", "itae", "max_error", "ss_rms", "effort", "tv_u",
-                    "tv_w", "chattering", "ise_track", "extra_path", "rejoin_time", "w_switches")
+                    "tv_w", "chattering", "ise_track", "extra_path", "rejoin_time", "w_switches", "contour_ise",
+                    "contour_max")
 
 
 def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, durations, ref_lengths=None) -> dict:
@@ -133,6 +143,9 @@ def _finalize(layout: Layout, Z: np.ndarray, B: int, M: int, durations, ref_leng
     out["extra_path"] = st["path_r"] - ref_lengths(st["t_lost"]) if ref_lengths is not None else np.nan * st["path_r"]
     out["rejoin_time"] = np.maximum(st["rj_max"], st["rj_cur"])
     out["w_switches"] = st["w_sw"]
+    out["contour_ise"], out["contour_max"] = st["xte_sq"], st["xte_mx"]
+    out["detours"], out["detours_wide"], out["detours_looped"] = st["n_det"], st["n_far"], st["n_loop"]
+    out["detour_distance"] = st["det_mx"]
     out = {k: np.array(out[k], dtype=float) for k in METRICS}
     # A rollout that diverged keeps its flag; its metrics are made finite
     # (DIVERGED_VALUE) so that no average is poisoned.

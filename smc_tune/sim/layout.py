@@ -42,6 +42,10 @@ NEVER = -1.0e9  # arrival time of the messages a queue starts with [s]
 EPS_T = 1e-9  # time tolerance of event comparisons [s]
 REJOIN_RADIUS = 0.05  # back on the path: the tracked point within this of the reference [m]
 W_RESOLUTION = 0.01  # w's sign switches count commands of at least this [rad/s]: the firmware's 0.01 steps
+DETOUR_FAR = 0.35  # a detour that takes the tracked point farther than this from the path is a wide one [m]
+#: The largest Newton step of the contour's path parameter per control period: [s] on a closed form, [m] on a path.
+CONTOUR_STEP = (2.0, 0.2)
+CONTOUR_NEWTON = 2  # Newton steps of the contour's path parameter per control period
 
 
 #: The most physics steps one rollout may take (an hour at 555 Hz): beyond it a simulation is a mistake in the
@@ -250,7 +254,7 @@ MISC_PARAMS = ("dt", "inv_dt", "t_end", "t_stop", "settle_from", "fp_radius", "f
                "fp_rb", "lidar_off", "l_inc", "l_half", "l_rmin", "l_rmax", "l_nsector", "reach_noise")
 # Reference per axis: p0 + v t + A cos(w t + f); the oscillator's one-physics-step rotation (rc, rs).
 # (rcw, rsw): the rotation at the clock rate of a reference that waits (wait_rate).
-REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A", "Aw", "w", "rc", "rs", "rcw", "rsw"))
+REF_PARAMS = tuple(f"{n}_{ax}" for ax in "xy" for n in ("p0", "v", "A", "Aw", "w", "f", "rc", "rs", "rcw", "rsw"))
 BOX_FIELDS = ("cx", "cy", "hx", "hy", "c", "s", "rb")  # rb: radius of the bounding circle
 CIRCLE_FIELDS = ("cx", "cy", "r")
 
@@ -274,7 +278,12 @@ METRIC_STATE = ("ise_x", "ise_y", "ise_ox", "ise_oy", "iae", "itae", "emax", "ss
                 "diverged", "t_div",
                 # the reference's held time; settled ISE; robot's and reference's path; rejoin; w's sign switches
                 "t_lost", "ise_tr", "path_r", "rj_on", "rj_cur", "rj_max", "w_sw",
-                "w_sg")  # the sign of the last w command of at least W_RESOLUTION
+                "w_sg",  # the sign of the last w command of at least W_RESOLUTION
+                # the contour: the path parameter nearest the tracked point, the heading and the path's tangent
+                # at the last control instant, the squared distance's integral and its largest value; the detour
+                # under way (on, largest distance, turn beyond the path's, wide, looped) and the detours so far
+                "cu", "hc_p", "hs_p", "tc_p", "ts_p", "xte_sq", "xte_mx",
+                "dt_on", "dt_d", "dt_r", "dt_f", "dt_l", "n_det", "n_far", "n_loop", "det_mx")
 OSC_STATE = tuple(f"{n}_{ax}" for ax in "xy" for n in ("C", "S"))
 SCAN_ACC = ("sa_d", "sa_th", "sa_b", "sa_n")
 
@@ -282,7 +291,8 @@ SCAN_ACC = ("sa_d", "sa_th", "sa_b", "sa_n")
 METRICS = ("ise", "ise_x", "ise_y", "ise_odom", "iae", "itae", "max_error", "ss_rms", "effort", "tv_u", "tv_w",
            "chattering", "collided", "collision_time", "collision_x", "collision_y", "min_clearance",
            "time_avoiding", "n_avoid", "diverged", "divergence_time",
-           "ise_track", "time_lost", "progress", "extra_path", "rejoin_time", "w_switches")
+           "ise_track", "time_lost", "progress", "extra_path", "rejoin_time", "w_switches",
+           "contour_ise", "contour_max", "detours", "detours_wide", "detours_looped", "detour_distance")
 
 
 def _queue_fields(prefix: str, payload, q: int) -> list:
@@ -292,6 +302,22 @@ def _queue_fields(prefix: str, payload, q: int) -> list:
 CMD_PAYLOAD = ("vr", "vl")
 ODOM_PAYLOAD = ("x", "y", "c", "s")
 SCAN_PAYLOAD = ("d", "th", "inv")
+
+
+def nearest_parameter(sc, h, n: int = 2000) -> float:
+    """The reference's path parameter nearest the point ``h``, among ``n`` samples of the whole path (a
+    closed form's time over the scenario's duration [s], a path's chord length [m]): where the contour's
+    local projection starts (:func:`smc_tune.sim.step.contour_event`)."""
+    if sc.path is not None:
+        from ..runtime.ops import NP
+
+        u = np.linspace(0.0, sc.path.end, n)
+        hx, hy, _, _ = pathref.evaluate(NP, sc.path.view(), u)
+    else:
+        u = np.linspace(0.0, sc.duration, n)
+        C = np.asarray(sc.ref_coefficients, dtype=float)
+        hx, hy = (C[i, 0] + C[i, 1] * u + C[i, 2] * np.cos(C[i, 3] * u + C[i, 4]) for i in range(2))
+    return float(u[int(np.argmin((hx - h[0]) ** 2 + (hy - h[1]) ** 2))])
 
 
 class Layout:
@@ -419,9 +445,9 @@ class Layout:
                 raise ValueError(f"scenario {sc.name} has a path reference: the structure has no path slots")
             C = sc.ref_coefficients
             for ax, row in zip("xy", C):
-                p0, v, A, w, _ = row
+                p0, v, A, w, f = row
                 slow = w * dtp * cs.avoidance.wait_rate
-                vals.update({f"p0_{ax}": p0, f"v_{ax}": v, f"A_{ax}": A, f"Aw_{ax}": A * w, f"w_{ax}": w,
+                vals.update({f"p0_{ax}": p0, f"v_{ax}": v, f"A_{ax}": A, f"Aw_{ax}": A * w, f"w_{ax}": w, f"f_{ax}": f,
                              f"rc_{ax}": math.cos(w * dtp), f"rs_{ax}": math.sin(w * dtp),
                              f"rcw_{ax}": math.cos(slow), f"rsw_{ax}": math.sin(slow)})
             boxes = [o for o in sc.obstacle_list() if o.kind == "box"]
@@ -473,6 +499,10 @@ class Layout:
             for ax, row in zip("xy", sc.ref_coefficients):
                 f = row[4]
                 z[si[f"C_{ax}"], m], z[si[f"S_{ax}"], m] = math.cos(f), math.sin(f)
+            h0 = (sc.start.x + cfg.controller.a * pose[2], sc.start.y + cfg.controller.a * pose[3])
+            z[si["cu"], m] = nearest_parameter(sc, h0)
+            z[si["hc_p"], m], z[si["hs_p"], m] = pose[2], pose[3]
+            z[si["tc_p"], m] = 1.0
         for prefix, q in (("cq_", S.q_cmd), ("oq_", S.q_odom), ("sq_", S.q_scan)):
             for i in range(q):
                 z[si[f"{prefix}t{i}"]] = NEVER

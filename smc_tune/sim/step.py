@@ -32,7 +32,8 @@ from ..runtime import pathref
 from ..runtime.law import LAW_MEMORY, law_update, reference_rate, reference_runs, settled
 from ..runtime.ops import NP
 from ..runtime.records import BIG_RANGE
-from .layout import CLEARANCE_CAP, CMD_PAYLOAD, ODOM_PAYLOAD, REJOIN_RADIUS, SCAN_PAYLOAD, W_RESOLUTION, Structure
+from .layout import (CLEARANCE_CAP, CMD_PAYLOAD, CONTOUR_NEWTON, CONTOUR_STEP, DETOUR_FAR, ODOM_PAYLOAD, REJOIN_RADIUS, SCAN_PAYLOAD,
+                     W_RESOLUTION, Structure)
 from .sensors import (FAR_FEATURES, obstacle, obstacle_radius, obstacle_slots, obstacle_window_features, odometry_pose,
                       path_view, queue_in_order, queue_newest, queue_push, scan_now, sensor_events, step_counter,
                       time_of, window_raycast, with_path)
@@ -119,11 +120,90 @@ def control_event(ops, P, st: dict, S: Structure, trace: dict | None = None, sca
     sg = ops.where(w_cmd >= W_RESOLUTION, 1.0, ops.where(w_cmd <= -W_RESOLUTION, -1.0, 0.0))
     new["w_sw"] = st["w_sw"] + act * ops.as_float(sg * st["w_sg"] < 0.0)
     new["w_sg"] = ops.where(sg != 0.0, sg, st["w_sg"])
+    contour_event(ops, P, st, new, S, act, avoiding)
     if trace is not None:
         for key, val in (("u_cmd", u_cmd), ("w_cmd", w_cmd), ("mode", avoiding), ("sx", info["sx"]),
                          ("sy", info["sy"]), ("d_near", feat[0]), ("tau", tau)):
             trace[key] = val
     return new
+
+
+def path_point(ops, P, S: Structure, u):
+    """``(pos, der, der2)``: the reference's path at parameter ``u`` and its first two derivatives there,
+    whatever its clock: the closed form ``p0 + v u + A cos(w u + f)`` at time ``u`` [s], or a path's spline at
+    ``u`` [m]."""
+    pos, der, der2 = [], [], []
+    for ax in "xy":
+        w = getattr(P, f"w_{ax}")
+        ph = w * u + getattr(P, f"f_{ax}")
+        co = ops.cos(ph)
+        pos.append(getattr(P, f"p0_{ax}") + getattr(P, f"v_{ax}") * u + getattr(P, f"A_{ax}") * co)
+        der.append(getattr(P, f"v_{ax}") - getattr(P, f"Aw_{ax}") * ops.sin(ph))
+        der2.append(-getattr(P, f"Aw_{ax}") * w * co)
+    if S.path:
+        geo = pathref.geometry(ops, path_view(P, S), u)
+        on = P.is_path > 0.5
+        pos, der, der2 = ([ops.where(on, g[a], c[a]) for a in range(2)] for g, c in zip(geo, (pos, der, der2)))
+    return pos, der, der2
+
+
+def contour_event(ops, P, st: dict, new: dict, S: Structure, act, avoiding) -> None:
+    """The contour at a control instant: the tracked point's distance from the path (not from the moving
+    reference point), and the detours.
+
+    The path parameter ``cu`` nearest the tracked point moves by :data:`CONTOUR_NEWTON` Newton steps per control
+    period from where it was (at most :data:`CONTOUR_STEP`, never below 0, on an open path never past its end): a local
+    projection, so a figure-eight's crossing keeps its branch.  A **detour** starts with an avoidance episode
+    and ends when the rule has released and the tracked point is back within ``REJOIN_RADIUS`` of the path;
+    the episodes inside one count once.  Per detour: the largest distance from the path, and the robot's
+    turn beyond the path tangent's (``2 pi`` is a loop).  Rollouts that have ended are left as they are.
+    """
+    x, y, c, s = st["x"], st["y"], st["c"], st["s"]
+    hx, hy = x + P.a * c, y + P.a * s
+    u = st["cu"]
+    lim = CONTOUR_STEP[0] if not S.path else ops.where(P.is_path > 0.5, CONTOUR_STEP[1], CONTOUR_STEP[0])
+    pos, der, der2 = path_point(ops, P, S, u)
+    for _ in range(CONTOUR_NEWTON):
+        # Newton on d/du |h - p(u)|^2 / 2 = 0, its curvature term held to half the Gauss-Newton one (near or
+        # beyond the centre of curvature the exact step would be huge or uphill).
+        rx, ry = hx - pos[0], hy - pos[1]
+        g = rx * der[0] + ry * der[1]
+        n2 = der[0] * der[0] + der[1] * der[1]
+        hess = n2 - (rx * der2[0] + ry * der2[1])
+        hess = ops.fmax(hess, 0.5 * n2)
+        step = ops.fmin(ops.fmax(g / (hess + 1e-12), -lim), lim)
+        u = ops.fmax(u + act * step, 0.0)
+        if S.path:
+            open_path = ops.and_(P.is_path > 0.5, P.pth_closed < 0.5)
+            u = ops.where(open_path, ops.fmin(u, P.pth_end), u)
+        pos, der, der2 = path_point(ops, P, S, u)
+    dx, dy = hx - pos[0], hy - pos[1]
+    xte = ops.sqrt(dx * dx + dy * dy)
+    # Turns since the last control instant: the robot's, and the path tangent's (held where the path stands).
+    first = ops.as_float(st["kk"] < 0.5)
+    dpsi = (1.0 - first) * ops.atan2(s * st["hc_p"] - c * st["hs_p"], c * st["hc_p"] + s * st["hs_p"])
+    nt = ops.sqrt(der[0] * der[0] + der[1] * der[1])
+    moving = nt > 1e-9
+    tc = ops.where(moving, der[0] / ops.fmax(nt, 1e-9), st["tc_p"])
+    ts = ops.where(moving, der[1] / ops.fmax(nt, 1e-9), st["ts_p"])
+    dth = (1.0 - first) * ops.atan2(ts * st["tc_p"] - tc * st["ts_p"], tc * st["tc_p"] + ts * st["ts_p"])
+    new.update(cu=u, hc_p=c, hs_p=s, tc_p=tc, ts_p=ts)
+    new["xte_sq"] = st["xte_sq"] + act * P.dt * xte * xte
+    new["xte_mx"] = ops.fmax(st["xte_mx"], act * xte)
+    # The detour under way.
+    start = act * avoiding * (1.0 - st["dt_on"])
+    on = ops.fmax(st["dt_on"], start)
+    d = ops.fmax(st["dt_d"] * (1.0 - start), on * act * xte)
+    r = (st["dt_r"] * (1.0 - start) + on * act * (dpsi - dth))
+    wide = ops.fmax(st["dt_f"] * (1.0 - start), on * ops.as_float(d > DETOUR_FAR))
+    looped = ops.fmax(st["dt_l"] * (1.0 - start), on * ops.as_float(ops.fabs(r) >= 2.0 * np.pi))
+    new["n_det"] = st["n_det"] + start
+    new["n_far"] = st["n_far"] + wide - st["dt_f"] * (1.0 - start)
+    new["n_loop"] = st["n_loop"] + looped - st["dt_l"] * (1.0 - start)
+    new["det_mx"] = ops.fmax(st["det_mx"], d)
+    done = on * act * (1.0 - avoiding) * ops.as_float(xte < REJOIN_RADIUS)
+    keep = 1.0 - done
+    new.update(dt_on=on * keep, dt_d=d * keep, dt_r=r * keep, dt_f=wide * keep, dt_l=looped * keep)
 
 
 # ---------------------------------------------------------------------------
