@@ -132,7 +132,9 @@ def _metrics(collided, ise=None, clear=None):
             "tv_w": np.full((1, M), 9.0), "chattering": np.full((1, M), 18.0), "n_avoid": np.full((1, M), 4.0),
             "w_switches": np.full((1, M), 30.0), "ise_track": np.where(collided > 0.5, np.nan, ise),
             "extra_path": np.zeros((1, M)), "rejoin_time": np.zeros((1, M)), "time_lost": np.zeros((1, M)),
-            "progress": np.ones((1, M))}
+            "progress": np.ones((1, M)), "contour_ise": np.where(collided > 0.5, np.nan, ise),
+            "detours": np.full((1, M), 2.0), "detours_wide": np.zeros((1, M)), "detours_looped": np.zeros((1, M)),
+            "detour_distance": np.full((1, M), 0.2)}
 
 
 @pytest.mark.parametrize("N", [10, 16, 50])

@@ -230,3 +230,30 @@ def test_the_switch_limit_grants_its_allowance_over_the_reference_count():
             assert "w reverses" in v.reason[1] and (allowance == 0 or f"+ {allowance:g})" in v.reason[1])
     with pytest.raises(ValueError, match="switch_allowance"):
         CostSpec(switch_allowance=-1.0)
+
+
+def test_wide_and_looped_detours_are_shares_of_the_sets_detours_and_constraints():
+    from smc_tune.tuning.objective import set_statistics
+
+    # Two candidates on three cases (the last obstacle-free): 1 of 4 and 3 of 4 detours wide, by hand.
+    n_avoid = np.array([[3.0, 4.0, 0.0], [6.0, 2.0, 0.0]])
+    m = {k: np.zeros((2, 3)) for k in ("collided", "diverged", "ise", "min_clearance", "tv_w_rate", "progress",
+                                        "chattering_rate", "switch_rate", "ise_track", "extra_path",
+                                        "rejoin_time", "time_lost", "contour_ise", "detour_distance")}
+    m.update(avoid_per_obstacle=np.array([[1.5, 2.0, np.nan]] * 2),
+             detours_per_obstacle=np.array([[1.0, 1.0, np.nan]] * 2), n_avoid=n_avoid, detours=np.array([[2.0, 2.0, 0.0], [2.0, 2.0, 0.0]]),
+             detours_wide=np.array([[1.0, 0.0, 0.0], [2.0, 1.0, 0.0]]),
+             detours_looped=np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+             detour_distance=np.array([[0.4, 0.2, 0.0], [0.5, 0.6, 0.0]]))
+    st = set_statistics(m, CostSpec())
+    np.testing.assert_allclose(st["wide_share"], [0.25, 0.75])
+    np.testing.assert_allclose(st["looped_share"], [0.0, 0.25])
+    np.testing.assert_allclose(st["detour_distance"], [0.4, 0.6])
+    # As constraints, on the simulator: a limit of 0 refuses a rule whose detours go wide.
+    sp = SearchSpace({**BOUNDS, "r_o": (0.12, 0.5)})
+    x = [1.0, 0.5, 1e-6, 0.01, 0.4]  # R_o = 0.4 m: its detours pass 0.35 m from the path
+    ev = Objective(sp, ["paper_circle"]).evaluate_x([x])
+    wide = ev.per_scenario["detours_wide"][0, 0] / ev.per_scenario["detours"][0, 0]
+    assert ev.feasible[0] and 0 < wide
+    strict = Objective(sp, ["paper_circle"], spec=CostSpec(max_wide_share=wide / 2)).evaluate_x([x])
+    assert not strict.feasible[0] and "of the detours farther than 0.35 m from the path" in strict.reason[0]

@@ -24,8 +24,13 @@ def test_study_report_has_tables_figures_and_a_self_contained_html(tmp_path):
     md = (out / "report.md").read_text()
     for needle in ("## Gains and rule", "## Every row on every set", "## Verdict", "## Convergence",
                    "## Landscape", "## Optimal-control bound", "root margin", "figures/trajectory_0.png",
-                   "paper gains + tuned rule", "tuned gains + literal rule", "paired bootstrap"):
+                   "paper gains + tuned rule", "tuned gains + literal rule", "paired bootstrap", "## Detours",
+                   "sampled-loop margin"):
         assert needle in md, needle
+    # The detours table says what the summary holds: line_obstacle's detours per box, row by row.
+    for r in s.rows():
+        p = r.scores("train")["line_obstacle"]
+        assert f"| {r.name} | train | line_obstacle | {p.avoid_per_obstacle:.2f} | {p.detours_per_obstacle:.2f} |" in md
     for fig in ("trajectory_0", "u", "w", "ex", "ey", "convergence", "landscape_pi"):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
     html = (out / "report.html").read_text()

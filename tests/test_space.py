@@ -155,20 +155,37 @@ def test_the_discrete_margin_predicts_chattering_on_the_ideal_plant():
 
 @given(y=st.lists(st.floats(-4, 3), min_size=4, max_size=4), d=st.sampled_from([0.0, 0.3, 0.5]))
 @settings(max_examples=40, deadline=None)
-def test_projection_under_the_discrete_condition_matches_scipy(y, d):
-    from scipy.optimize import minimize as sp_min
+def test_projection_under_the_discrete_condition_meets_the_kkt_conditions(y, d):
+    # The problem is convex, so the KKT conditions at the answer prove it the projection: 2 (z - y) is minus a
+    # non-negative combination of the active constraints' gradients (the root condition's, the sampled loop's
+    # log-sum-exp, the bounds'), found by non-negative least squares.
+    from scipy.optimize import nnls
 
-    sp = SearchSpace(WIDE, 0.05, discrete=(0.1, d))
+    T = 0.1
+    sp = SearchSpace(WIDE, 0.05, discrete=(T, d))
     y = np.asarray(y)
-    got = sp.project(y)
-    assert sp.is_feasible(got, tol=1e-9)
-    x = sp.to_x(got)
-    assert discrete_margin(x[0], x[1], x[2], 0.1) >= d - 1e-7
-    cons = [{"type": "ineq", "fun": lambda v: -sp.root_constraint(v)},
-            {"type": "ineq", "fun": lambda v: -sp.discrete_constraint(v)}]
-    ref = sp_min(lambda v: np.sum((v - y) ** 2), np.clip(y, sp.lower, sp.upper), method="SLSQP",
-                 bounds=list(zip(sp.lower, sp.upper)), constraints=cons, options={"ftol": 1e-14, "maxiter": 500}).x
-    assert np.sum((got - y) ** 2) <= np.sum((ref - y) ** 2) + 1e-6
+    z = sp.project(y)
+    assert sp.is_feasible(z, tol=1e-9)
+    x = sp.to_x(z)
+    assert discrete_margin(x[0], x[1], x[2], T) >= d - 1e-7
+    a, b = z[2] + math.log(4.0), z[1] + 2 * math.log(T)
+    w2, w1 = np.exp(a - np.logaddexp(a, b)), np.exp(b - np.logaddexp(a, b))
+    grads = []
+    if sp.root_constraint(z) > -1e-6:
+        grads.append([-2.0, 1.0, 1.0, 0.0])
+    if sp.discrete_constraint(z) > -1e-6:
+        grads.append([-1.0, w1, w2, 0.0])
+    for j in range(4):
+        if z[j] <= sp.lower[j] + 1e-9:
+            grads.append(-np.eye(4)[j])
+        if z[j] >= sp.upper[j] - 1e-9:
+            grads.append(np.eye(4)[j])
+    if not grads:
+        np.testing.assert_allclose(z, y, atol=1e-12)
+        return
+    _, residual = nnls(np.array(grads).T, -2 * (z - y))
+    # (The exponential cone is solved to 1e-9 in the gap: the stationarity residual is within 1e-4 of the step.)
+    assert residual <= 1e-4 * max(1.0, np.linalg.norm(z - y))
 
 
 def test_a_bad_discrete_setting_is_named():

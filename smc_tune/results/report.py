@@ -293,12 +293,15 @@ def _fig_landscape(path, out, result: StudyResult, sweep_name, sweep):
 
 
 def _fig_overlay(path, out, result: StudyResult, files, scenario_of):
-    """Held-out runs of a family drawn over each other, contacts marked."""
+    """Held-out runs of a family drawn over each other, contacts marked, and where the tracked point is more
+    than 0.35 m from the path (its distance from the nearest of the reference's traced points: a k-d tree)."""
+    from scipy.spatial import cKDTree
+
     rows = sorted({f.row for f in files})
     colors = {"baseline": "#d62728"}
     with _figure(path, (5.4 * len(rows), 5.2), dpi=80, ncols=len(rows), squeeze=False) as (fig, axes):
         for ax, row in zip(axes[0], rows):
-            n_hit = 0
+            n_hit = n_far = 0
             mine = [f for f in files if f.row == row]
             for f in mine:
                 tr = _read_csv(out / result.traces.dir / f.file)
@@ -307,16 +310,36 @@ def _fig_overlay(path, out, result: StudyResult, files, scenario_of):
                     _obstacles(ax, sc, fc="#8d6e63", ec="none", alpha=0.25)
                 hit = np.flatnonzero(tr["clearance"] < 0)
                 end = hit[0] + 1 if hit.size else len(tr["t"])
-                ax.plot(tr["hx"][:end], tr["hy"][:end], color=colors.get(row, "#1f77b4"), lw=0.7, alpha=0.7)
+                hx, hy = tr["hx"][:end], tr["hy"][:end]
+                ax.plot(hx, hy, color=colors.get(row, "#1f77b4"), lw=0.7, alpha=0.7)
+                d, _ = cKDTree(np.column_stack([tr["hdx"], tr["hdy"]])).query(np.column_stack([hx, hy]))
+                far = (d > 0.35) & _in_detour(tr["mode"][:end] > 0.5, d)
+                if far.any():
+                    n_far += 1
+                    ax.plot(hx[far], hy[far], ".", color="#ff7f0e", ms=2)
                 if hit.size:
                     n_hit += 1
                     ax.plot(tr["x"][hit[0]], tr["y"][hit[0]], "kx", ms=7, mew=2)
             ax.plot(tr["hdx"], tr["hdy"], "k--", lw=0.8)
             ax.set_aspect("equal")
-            ax.set_title(f"{row}: {n_hit}/{len(mine)} runs touch (x)", fontsize=9)
+            ax.set_title(f"{row}: {n_hit}/{len(mine)} touch (x), {n_far}/{len(mine)} detour > 0.35 m from the "
+                         "path (orange)", fontsize=9)
             ax.set_xlabel("x [m]")
             ax.grid(alpha=0.3)
         axes[0][0].set_ylabel("y [m]")
+
+
+def _in_detour(mode, d, rejoin: float = 0.05) -> np.ndarray:
+    """Where a trace is inside a detour: from an avoidance episode's start until the rule has released and the
+    tracked point is back within ``rejoin`` of the path (``d``: its distance from the path)."""
+    out = np.zeros(len(mode), dtype=bool)
+    on = False
+    for k in range(len(mode)):
+        on = on or bool(mode[k])
+        out[k] = on
+        if on and not mode[k] and d[k] < rejoin:
+            on = False
+    return out
 
 
 def _fig_spread(path, result: StudyResult):
@@ -540,6 +563,29 @@ def _section_rows(rp: _Report) -> None:
              "0.15 m above it; chattering is the total variation of u and w per second driven.")
 
 
+def _section_detours(rp: _Report) -> None:
+    rows = [(r, s, label, p) for r in rp.result.rows() for s in SET_ORDER for label, p in r.scores(s).items()
+            if p.detours_per_obstacle is not None and math.isfinite(p.detours_per_obstacle)]
+    if not rows:
+        return
+    rp.doc.h(2, "Detours")
+    head = ["", "set", "part", "episodes / box", "detours / box", "wider than 0.35 m", "with a loop",
+            "farthest from the path [m]", "contour ISE"]
+
+    def share(v):
+        return "-" if v is None or not math.isfinite(v) else f"{100 * v:.1f} %"
+
+    trs = [[r.name, s, label, _num(p.avoid_per_obstacle, 2), _num(p.detours_per_obstacle, 2), share(p.wide_share),
+            share(p.looped_share), _num(p.detour_distance), _num(p.contour_ise)] for r, s, label, p in rows]
+    rp.doc.table(head, trs)
+    rp.doc.p("A detour runs from the start of an avoidance episode until the rule has released and the tracked "
+             "point is back within 5 cm of the path; the episodes inside it (the rule toggling) count once. Its "
+             "distance is the tracked point's from the nearest point of the path (not from the reference point, "
+             "which runs on), and a loop is a full turn (2π) of the robot beyond the path tangent's own within "
+             "one detour. The contour ISE integrates that distance squared over the run (the cases free of "
+             "contact). A person's detour round a box: one per box, well within 0.35 m, no loop.")
+
+
 def _section_intervals(rp: _Report) -> None:
     rp.doc.h(2, "Against the paper's gains: paired bootstrap 95 % intervals")
     trs = []
@@ -702,7 +748,8 @@ def _section_trajectories(rp: _Report) -> None:
         scenarios = {f.case: rp.scenario_of(f.case) for f in fam}
         rp.figure(_fig_overlay, "family_overlay.png", rp.out, rp.result, fam, scenarios.get,
                   caption=f"The first {len(scenarios)} test cases of {fam[0].part}, each with its own boxes "
-                  "(shaded) and plant; x marks a contact, where the run stops.")
+                  "(shaded) and plant; x marks a contact, where the run stops; orange, where a detour takes the "
+                  "tracked point more than 0.35 m from the path.")
 
 
 def _section_convergence(rp: _Report) -> None:
@@ -761,8 +808,8 @@ def _section_sensitivity(rp: _Report) -> None:
              f"corners, {sens.corners_feasible} of {sens.corners} are feasible and {worst}.")
 
 
-SECTIONS = (_section_intro, _section_verdict, _section_rows, _section_intervals, _section_draws, _section_gains, _section_seeds,
-            _section_front, _section_trajectories, _section_convergence, _section_bound, _section_sensitivity)
+SECTIONS = (_section_intro, _section_verdict, _section_rows, _section_detours, _section_intervals, _section_draws,
+            _section_gains, _section_seeds, _section_front, _section_trajectories, _section_convergence, _section_bound, _section_sensitivity)
 
 
 def write_report(results_dir) -> Path:

@@ -105,6 +105,17 @@ class PartScore(_Record):
     """time a waiting reference held, mean [s]"""
     progress_min: Number = None
     """the least share of its path a waiting reference reached"""
+    contour_ise: Number = None
+    """the contour (cross-track) ISE: the tracked point's squared distance from the path, integrated, mean"""
+    detours_per_obstacle: Number = None
+    """detours (an avoidance episode until back within 5 cm of the path) per obstacle, mean over the obstacle
+    cases"""
+    wide_share: Number = None
+    """the share of the detours that took the tracked point farther than 0.35 m from the path"""
+    looped_share: Number = None
+    """the share of the detours with a full turn beyond the path's (a loop)"""
+    detour_distance: Number = None
+    """the largest distance from the path in any detour [m]"""
     case_names: list[str]
     cases: dict[str, list[Number]]
 

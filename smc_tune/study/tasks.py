@@ -41,7 +41,8 @@ __all__ = ["Task", "After", "parallel", "Shared", "SearchPoint", "SearchOutcome"
 #: Per-case metrics kept in the summary (lists over the cases of a part).
 CASE_METRICS = ("ise", "ise_odom", "iae", "max_error", "ss_rms", "effort", "chattering", "chattering_rate",
                 "tv_w_rate", "n_avoid", "time_avoiding", "collided", "collision_time", "collision_x",
-                "collision_y", "min_clearance", "diverged")
+                "collision_y", "min_clearance", "diverged", "contour_ise", "detours", "detours_wide",
+                "detours_looped", "detour_distance")
 
 TRACE_COLUMNS = ("t", "x", "y", "psi", "hx", "hy", "hdx", "hdy", "ex", "ey", "u", "w", "mode", "d_near",
                  "clearance")

@@ -40,9 +40,10 @@ __all__ = ["CostSpec", "Objective", "Evaluation", "Verdict", "aggregate", "judge
 
 #: Metrics an objective may weight (``tv_w_rate`` and ``avoid_per_obstacle`` are derived per case).
 #: Base costs a study can name (per-case metrics of the simulator).
-COSTS = ("ise", "ise_track", "ise_odom", "iae", "itae", "max_error", "ss_rms")
+COSTS = ("ise", "ise_track", "ise_odom", "iae", "itae", "max_error", "ss_rms", "contour_ise")
 WEIGHTABLE = ("effort", "chattering", "time_avoiding", "iae", "itae", "ss_rms", "tv_w_rate", "avoid_per_obstacle",
-              "ise", "extra_path", "rejoin_time", "time_lost")
+              "ise", "extra_path", "rejoin_time", "time_lost", "contour_ise", "contour_max", "detour_distance",
+              "detours_per_obstacle")
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,13 @@ class CostSpec:
     """total variation of w per second driven, mean over cases [rad/s^2]"""
     max_avoid_per_obstacle: float | None = None
     """avoidance episodes per obstacle, mean over cases"""
+    max_wide_share: float | None = None
+    """On the cases with obstacles, the share of detours (an avoidance episode until the tracked point is back
+    within 5 cm of the path) that take the tracked point farther than 0.35 m from the path may be at most this
+    (0.05: 95 % of detours stay within 0.35 m)"""
+    max_looped_share: float | None = None
+    """On the cases with obstacles, the share of detours in which the robot turns a full turn beyond the
+    path's own (a loop) may be at most this"""
     search_margin: float = 0.0
     """Clearance [m] the search demands beyond ``min_clearance`` on the training set only, so that what
     it finds keeps ``min_clearance`` on cases it has not seen (validation and test are judged without it)."""
@@ -114,7 +122,8 @@ class CostSpec:
 
     def __post_init__(self):
         for n in ("alpha", "min_clearance", "penalty", "epsilon", "clearance_quantile", "max_tv_w_rate",
-                  "max_avoid_per_obstacle", "max_track_ratio", "max_smooth_ratio", "search_margin",
+                  "max_avoid_per_obstacle", "max_wide_share", "max_looped_share", "max_track_ratio",
+                  "max_smooth_ratio", "search_margin",
                   "search_ratio_tighten", "search_tighten", "stop_clearance", "min_progress", "max_switch_ratio",
                   "switch_allowance"):
             v = getattr(self, n)
@@ -260,8 +269,10 @@ def derived_metrics(metrics: dict, durations, n_obstacles) -> dict:
     nob = np.asarray(n_obstacles, dtype=float)[None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         per_obs = np.where(nob > 0, metrics["n_avoid"] / np.where(nob > 0, nob, 1.0), np.nan)
+        det_obs = np.where(nob > 0, metrics["detours"] / np.where(nob > 0, nob, 1.0), np.nan)
     return {"tv_w_rate": metrics["tv_w"] / driven, "chattering_rate": metrics["chattering"] / driven,
-            "avoid_per_obstacle": per_obs, "switch_rate": metrics["w_switches"] / driven}
+            "avoid_per_obstacle": per_obs, "switch_rate": metrics["w_switches"] / driven,
+            "detours_per_obstacle": det_obs}
 
 
 def _nan_rows(a, how=np.mean) -> np.ndarray:
@@ -282,8 +293,10 @@ def set_statistics(metrics: dict, spec: "CostSpec", costs=None) -> dict:
     ``clearance_q`` (the spec's quantile of the collision-free clearances),
     ``clearance_p5`` (their 5th percentile), ``tv_w_rate``, ``chattering_rate`` and
     ``avoid_per_obstacle``, ``switch_rate`` (means over cases); the detour, means over the cases with obstacles:
-    ``extra_path`` [m], ``rejoin_time`` [s]; ``ise_track`` and ``ise_mean`` (means of those metrics),
-    ``time_lost`` (mean) and ``progress_min`` (the least progress of a collision-free case).
+    ``extra_path`` [m], ``rejoin_time`` [s], ``detours_per_obstacle`` (mean), ``wide_share`` and
+    ``looped_share`` (of all the set's detours: NaN where there is none), ``detour_distance`` (the largest);
+    ``ise_track``, ``ise_mean`` and ``contour_ise`` (means of those metrics), ``time_lost`` (mean) and
+    ``progress_min`` (the least progress of a collision-free case).
     """
     c = metrics[spec.cost] if costs is None else costs
     B, M = c.shape
@@ -305,7 +318,20 @@ def set_statistics(metrics: dict, spec: "CostSpec", costs=None) -> dict:
         "rejoin_time": _nan_rows(np.where(has_obs, metrics["rejoin_time"], np.nan)),
         "time_lost": _nan_rows(metrics["time_lost"]),
         "progress_min": _nan_rows(np.where(col, np.nan, metrics["progress"]), np.min),
+        "contour_ise": _nan_rows(metrics["contour_ise"]),
+        "detours_per_obstacle": _nan_rows(metrics["detours_per_obstacle"]),
+        "wide_share": _share(metrics["detours_wide"], metrics["detours"], has_obs),
+        "looped_share": _share(metrics["detours_looped"], metrics["detours"], has_obs),
+        "detour_distance": _nan_rows(np.where(has_obs, metrics["detour_distance"], np.nan), np.max),
     }
+
+
+def _share(part, whole, where) -> np.ndarray:
+    """Per row, ``sum(part) / sum(whole)`` over the cases ``where`` holds (NaN where ``whole`` sums to 0)."""
+    num = np.where(where, part, 0.0).sum(axis=1)
+    den = np.where(where, whole, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
 
 
 @dataclass(frozen=True)
@@ -451,6 +477,9 @@ def judge(metrics: dict, spec: CostSpec, scenarios, reference: dict | None = Non
         rough += np.maximum(tvw / sp.max_tv_w_rate - 1.0, 0.0)
     if sp.max_avoid_per_obstacle is not None:
         rough += np.maximum(apo / sp.max_avoid_per_obstacle - 1.0, 0.0)
+    for key, limit in (("wide_share", sp.max_wide_share), ("looped_share", sp.max_looped_share)):
+        if limit is not None:
+            rough += np.maximum(np.nan_to_num(st[key], nan=0.0) - limit, 0.0)
     if sp.min_progress is not None:
         prog = np.where(m["collided"] > 0.5, 1.0, m["progress"])
         rough += np.sum(np.maximum(sp.min_progress - prog, 0.0), axis=1) / sp.min_progress
@@ -536,6 +565,10 @@ def _reason(m, st, sp: CostSpec, names, b, allowed, rough, ratios=None) -> str:
         if sp.max_avoid_per_obstacle is not None and st["avoid_per_obstacle"][b] > sp.max_avoid_per_obstacle:
             why.append(f"{st['avoid_per_obstacle'][b]:.1f} avoidance episodes per obstacle > "
                        f"{sp.max_avoid_per_obstacle}")
+        for what, key, limit in (("farther than 0.35 m from the path", "wide_share", sp.max_wide_share),
+                                 ("with a loop", "looped_share", sp.max_looped_share)):
+            if limit is not None and np.nan_to_num(st[key][b], nan=0.0) > limit:
+                why.append(f"{st[key][b]:.0%} of the detours {what} > {limit:.0%}")
         if sp.min_progress is not None:
             prog = np.where(m["collided"][b] > 0.5, 1.0, m["progress"][b])
             if prog.min() < sp.min_progress:
