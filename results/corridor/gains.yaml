@@ -3,7 +3,7 @@
 # study: corridor
 # study_file_sha256: 4504c01d3c33c729cd96cce7ddd3d7be172bbed7889247ea8e759ed473e987b5
 # toolkit_version: 0.1.0
-# date: 2026-12-21T21:05:15+00:00
+# date: 2026-12-21T21:33:31+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es

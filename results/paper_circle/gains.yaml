@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 6f09486385304c719e64f4fde0cfb00b5b68493f7c0b22c3d3549f95dfc212df
 # toolkit_version: 0.1.0
-# date: 2026-12-21T21:03:05+00:00
+# date: 2026-12-21T21:31:58+00:00
 # plant_profile: burger
 # result: nelder-mead
 # method: nelder-mead
