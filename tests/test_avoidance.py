@@ -204,3 +204,50 @@ def test_tuned_rule_keeps_a_positive_clearance_from_both_boxes():
         d = [footprint_clearance(NP, FP, tr["x"][i], tr["y"][i], tr["c"][i], tr["s"][i], _box_ns(b), "box",
                                  "rect") for i in range(len(tr["t"]))]
         assert min(d) > 0.0
+
+
+# -- the barrier filter (style: filter) -----------------------------------------------------------------------
+
+def _filter(d, bearing=0, gamma=1.0, r_o=0.3, turn="left", v_ref=(0.15, 0.0)):
+    """One step of the filter, the robot at the origin heading +x, the reference 1 m ahead and moving at
+    ``v_ref``, one return at ``d`` and ``bearing`` [deg]; ``(u, w, avoiding, the law's unfiltered (u, w))``."""
+    av = dict(style="filter", r_o=r_o, release=1.0, gamma=gamma, turn=turn, sector_deg=360.0)
+    ref = lambda t: ((1.0, 0.0), v_ref)  # noqa: E731
+    ctrl = SMCController([1.0, 0.5, 0.0, 0.0], ControllerSettings(avoidance=AvoidanceSettings(**av)), reference=ref)
+    free = SMCController([1.0, 0.5, 0.0, 0.0], ControllerSettings(avoidance=AvoidanceSettings(enabled=False)),
+                         reference=ref)
+    scan = _scan(**{f"b{bearing % 360}": d})
+    u, w = ctrl.step(0.0, (0.0, 0.0, 0.0), scan)
+    return u, w, ctrl.avoiding, free.step(0.0, (0.0, 0.0, 0.0), scan)
+
+
+@pytest.mark.parametrize("d", [0.35, 0.5, 0.8])
+def test_the_filter_lets_the_tracked_point_close_no_faster_than_the_barrier_allows(d):
+    # Straight at a return dead ahead the law asks 0.15 + 0.5 * 0.9 m/s of the tracked point (clipped to 0.22 on u);
+    # the filter allows gamma (d - R_o) towards it and gives the rest to a slide to the left: v_y = a w.
+    u, w, on, (u0, w0) = _filter(d)
+    allowed = 1.0 * (d - 0.3)
+    asked = 0.15 + 0.5 * 0.9
+    assert on and u == pytest.approx(min(allowed, 0.22)) and w0 == pytest.approx(0.0)
+    assert w == pytest.approx(min((asked - allowed) / 0.1, 2.84))
+
+
+def test_the_filter_leaves_the_law_alone_where_the_barrier_is_not_reached():
+    u, w, on, (u0, w0) = _filter(1.5)  # beyond the release distance, its horizon
+    assert not on and (u, w) == pytest.approx((u0, w0))
+    u, w, on, (u0, w0) = _filter(0.6, bearing=180)  # behind the robot: the law moves away from it
+    assert not on and (u, w) == pytest.approx((u0, w0))
+
+
+def test_the_filter_slides_away_from_the_side_of_the_return():
+    assert _filter(0.5, bearing=10, turn="away")[1] < 0 < _filter(0.5, bearing=-10, turn="away")[1]
+    assert _filter(0.5, bearing=10, turn="left")[1] > 0
+
+
+def test_a_pause_in_the_filters_action_shorter_than_hold_time_is_the_same_episode():
+    av = AvoidanceSettings(style="filter", r_o=0.3, release=1.0, gamma=1.0, sector_deg=360.0, hold_time=0.25)
+    ctrl = SMCController([1.0, 0.5, 0.0, 0.0], ControllerSettings(avoidance=av),
+                         reference=lambda t: ((1.0, 0.0), (0.15, 0.0)))
+    out = _run(ctrl, [_scan(b0=0.35)] + [_scan(b0=1.5)] * 4)
+    # It acts at t = 0; the return is past the release distance from 0.1 s; the episode holds at 0.1 and 0.2 s.
+    assert [o[0] for o in out] == [True, True, True, False, False]

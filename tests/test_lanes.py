@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from smc_tune.model.plant import load_lidar, load_profile
-from smc_tune.runtime.records import ControllerSettings
+from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 from smc_tune.sim import METRICS, SimConfig, Simulator, simulate
 from smc_tune.sim.engines import _CFLAGS, _inline_helpers, compile_cached
 from smc_tune.sim.lanes import LANES, lane_source
@@ -92,14 +92,19 @@ def test_a_statement_it_does_not_know_is_refused():
     SimConfig(plant=load_profile("burger")),
     SimConfig(controller=ControllerSettings(control_rate=100.0), plant=load_profile("ideal")),
     SimConfig(plant=load_profile("burger_lds02"), lidar=load_lidar("burger_lds02")),
-], ids=["burger", "ideal", "burger_lds02"])
+    SimConfig(plant=load_profile("burger"), controller=ControllerSettings(avoidance=AvoidanceSettings(
+        style="filter", r_o=0.2, release=0.3, gamma=1.0, sector_deg=360.0, turn="away"))),
+], ids=["burger", "ideal", "burger_lds02", "barrier filter"])
 def test_blocks_of_lanes_give_what_each_rollout_gives_alone_and_what_numpy_gives(cfg):
     """Five gain rows on a box and a cylinder met early and a free path (fifteen rollouts: not a whole number of
     blocks; contacts at different times and runs that go on, so blocks are packed again as rollouts end), on one
     and two threads."""
     scs = [_early("box", 14.0), _early("circle", 14.0), _short("paper_circle_free", 14.0)]
     ref = simulate(G, scs, cfg, engine="numpy").metrics
-    assert ref["collided"].any() and not ref["collided"].all()  # some touch, some do not
+    if cfg.controller.avoidance.style == "switch":
+        assert ref["collided"].any() and not ref["collided"].all()  # some touch, some do not
+    else:
+        assert ref["n_avoid"].any() and not ref["collided"].any()  # the barrier acts, and nothing touches
     for threads in (1, 2):
         got = simulate(G, scs, cfg, n_threads=threads).metrics
         for k in METRICS:

@@ -65,7 +65,7 @@ def test_bad_bounds_are_named():
     with pytest.raises(ValueError, match="lower bound must be > 0"):
         SearchSpace({**WIDE, "k": (0.0, 1.0)})
     with pytest.raises(ValueError, match="unknown search parameter"):
-        SearchSpace({**WIDE, "gamma": (0.0, 1.0)})
+        SearchSpace({**WIDE, "omega": (0.0, 1.0)})
 
 
 def test_rule_settings_are_scaled_to_the_unit_interval():

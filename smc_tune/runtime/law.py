@@ -29,7 +29,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .records import WAITS, ControllerSettings
+from .records import STYLES, WAITS, ControllerSettings
 
 __all__ = ["law_update", "law_memory", "law_params", "surface_ratios", "rule_values", "with_rule", "RULE_FIELDS"]
 
@@ -84,12 +84,13 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
         r_o=av.r_o, release=av.release_distance, hold=av.hold_time,
         u_avoid=av.u_avoid, w_avoid=av.w_avoid, turn_away=float(av.turn == "away"),
         wait=float(WAITS.index(av.wait)), settle=av.settle_time, wait_rate=av.wait_rate,
+        style=float(STYLES.index(av.style)), gamma=av.gamma,
     )
 
 
 #: Rule settings a study may set per result: searched ones (numbers) and a variant's (any type).
 RULE_FIELDS = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "turn", "wait", "wait_rate", "settle_time",
-               "enabled", "phi", "reverse")
+               "enabled", "phi", "reverse", "style", "gamma")
 #: Rule fields that are controller settings (the rest are avoidance settings).
 _CONTROLLER_RULE_FIELDS = ("phi", "reverse")
 
@@ -128,7 +129,7 @@ def rule_values(settings: ControllerSettings) -> dict:
     av = settings.avoidance
     return {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time, "u_avoid": av.u_avoid,
             "w_avoid": av.w_avoid, "turn": av.turn, "wait": av.wait, "wait_rate": av.wait_rate,
-            "settle_time": av.settle_time,
+            "settle_time": av.settle_time, "style": av.style, "gamma": av.gamma,
             "enabled": av.enabled, "phi": settings.phi, "reverse": settings.reverse}
 
 
@@ -236,7 +237,8 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         t_in = mem["t_in"]
 
     # Integral of the error, optionally frozen (anti-windup).
-    freeze = (P.anti_windup > 0.5) * ops.as_float(ops.or_(avoiding > 0.5, mem["sat_prev"] > 0.5))
+    was = ops.where(P.style > 0.5, mode, avoiding) if avoidance else avoiding  # (the filter's: the last step's)
+    freeze = (P.anti_windup > 0.5) * ops.as_float(ops.or_(was > 0.5, mem["sat_prev"] > 0.5))
     ix = mem["ix"] + (1.0 - freeze) * ex * dt
     iy = mem["iy"] + (1.0 - freeze) * ey * dt
 
@@ -246,17 +248,38 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     # (ki = li/lp and kd = ld/lp are precomputed by the caller.)
     vx = hd_dot[0] + P.ki * ex + P.kd * ddex + P.k * _sig(ops, sx, sig, P.phi)
     vy = hd_dot[1] + P.ki * ey + P.kd * ddey + P.k * _sig(ops, sy, sig, P.phi)
+    if avoidance:
+        # The barrier filter (style: filter): within the release distance the tracked point approaches the
+        # nearest return no faster than gamma (d - R_o); what the law asks beyond that is taken off along the
+        # direction n of the return and given to a slide along n turned left (or away from the return's side).
+        d_near, theta_near = feat[0], feat[1]
+        th = theta_near * (np.pi / 180.0)
+        cth, sth = ops.cos(th), ops.sin(th)
+        nx, ny = c * cth - s_ * sth, s_ * cth + c * sth
+        excess = ops.as_float(d_near < P.release) * ops.fmax(vx * nx + vy * ny - P.gamma * (d_near - P.r_o), 0.0)
+        side = ops.where(ops.and_(P.turn_away > 0.5, theta_near > 0), -1.0, 1.0)
+        filt = P.style > 0.5
+        vx = ops.where(filt, vx - excess * (nx + side * ny), vx)
+        vy = ops.where(filt, vy - excess * (ny - side * nx), vy)
+        # Its episode: while it acts, and on while the return is within the release distance or it acted
+        # less than hold_time ago (t_in: the time since it last acted).
+        acts = excess > 1e-12
+        since = ops.where(acts, 0.0, mem["t_in"] + dt)
+        f_on = ops.as_float(ops.or_(acts, ops.and_(mode > 0.5, ops.or_(d_near < P.release,
+                                                                       since < P.hold - 1e-9))))
+        avoiding = ops.where(filt, f_on, avoiding)
+        t_in = ops.where(filt, f_on * since, t_in)
     # J^-1 = [[c, s], [-s/a, c/a]]  (det J = a)
     u_smc = c * vx + s_ * vy
     w_smc = (c * vy - s_ * vx) * P.inv_a
     sat = ops.as_float(ops.or_(ops.fabs(u_smc) > P.u_max, ops.fabs(w_smc) > P.w_max))
 
     if avoidance and blend is not None:
-        u = avoiding * P.u_avoid + (1.0 - avoiding) * u_smc
-        w = avoiding * turn_dir * P.w_avoid + (1.0 - avoiding) * w_smc
+        u = ops.where(filt, u_smc, avoiding * P.u_avoid + (1.0 - avoiding) * u_smc)
+        w = ops.where(filt, w_smc, avoiding * turn_dir * P.w_avoid + (1.0 - avoiding) * w_smc)
     elif avoidance:
-        u = ops.where(avoiding > 0.5, P.u_avoid, u_smc)
-        w = ops.where(avoiding > 0.5, turn_dir * P.w_avoid, w_smc)
+        u = ops.where(ops.and_(avoiding > 0.5, ops.not_(filt)), P.u_avoid, u_smc)
+        w = ops.where(ops.and_(avoiding > 0.5, ops.not_(filt)), turn_dir * P.w_avoid, w_smc)
     else:
         u, w = u_smc, w_smc
     u = ops.fmin(ops.fmax(u, P.u_min), P.u_max)

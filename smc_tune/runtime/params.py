@@ -62,6 +62,8 @@ PARAMETERS = (
     ("avoidance.wait", str, "a reference that waits: off, after (each avoidance episode) or during (and after)"),
     ("avoidance.wait_rate", float, "the waiting reference's clock rate, a share of real time"),
     ("avoidance.settle_time", float, "settle window after an avoidance episode [s]"),
+    ("avoidance.style", str, "switch (the paper: the rule takes over below r_o) or filter (a barrier on the law)"),
+    ("avoidance.gamma", float, "the barrier filter's rate: the gap to r_o closes no faster than gamma times it [1/s]"),
     ("reference.x", list, "x_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.y", list, "y_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
@@ -78,6 +80,7 @@ PARAMETERS = (
 #: Parameters an older export may lack.  They take the value an export of the default settings writes
 #: (:data:`OPTIONAL`, made from :func:`parameters_of` at the end of this module: the records' defaults).
 OPTIONAL_NAMES = ("reference.start", "reverse", "avoidance.wait", "avoidance.wait_rate", "avoidance.settle_time",
+                  "avoidance.style", "avoidance.gamma",
                   "lidar.offset_x", "lidar.range_min", "reference.path.knots", "reference.path.coef_x",
                   "reference.path.coef_y", "reference.path.speed", "reference.path.u_limit",
                   "reference.path.w_limit", "reference.path.closed")

@@ -28,6 +28,8 @@ N_GAINS = len(GAIN_NAMES)
 
 #: What the reference does while the rule avoids (:attr:`AvoidanceSettings.wait`).
 WAITS = ("off", "after", "during")
+#: Styles of the avoidance rule (the index is the simulator's value): the paper's switch, or a barrier filter.
+STYLES = ("switch", "filter")
 
 MAX_GAIN = 1e6  #: larger gains are typing errors, and overflow the law's arithmetic
 
@@ -201,10 +203,19 @@ class AvoidanceSettings:
     settle_time: float = 1.0
     """[s] after an avoidance episode during which the tracking is not yet judged (``ise_track``) and, with
     ``wait``, the reference still holds."""
+    style: Literal["switch", "filter"] = "switch"
+    """``switch`` (the paper): below ``r_o`` the rule takes over with ``u_avoid`` and a turn of ``w_avoid``;
+    ``filter``: the law keeps command and a barrier filters its tracked-point velocity: within ``release`` of
+    the nearest return it approaches it no faster than ``gamma (d - r_o)``, and what it may not spend towards
+    the return becomes a slide round it (to the left, or away from the return's side): one smooth detour.
+    ``u_avoid`` and ``w_avoid`` do not apply to it; its episode lasts while it acts, while the return is
+    within ``release`` and until ``hold_time`` after it last acted (a pause in one detour is not a new one)."""
+    gamma: float = 1.0
+    """the barrier's rate with ``style: filter`` [1/s]: how fast the gap to ``r_o`` may close"""
 
     def __post_init__(self):
         _finite(self, "avoidance", ("r_o", "u_avoid", "w_avoid", "sector_deg", "release", "hold_time",
-                                    "settle_time", "wait_rate"))
+                                    "settle_time", "wait_rate", "gamma"))
         if not isinstance(self.enabled, (bool, np.bool_)):
             raise ValueError(f"avoidance.enabled must be true or false, got {self.enabled!r}")
         if self.wait not in WAITS:
@@ -231,6 +242,10 @@ class AvoidanceSettings:
             raise ValueError(f"avoidance.invalid must be 'ignore' or 'too_close', got {self.invalid!r}")
         if self.turn not in ("left", "away"):
             raise ValueError(f"avoidance.turn must be 'left' or 'away', got {self.turn!r}")
+        if self.style not in STYLES:
+            raise ValueError(f"avoidance.style must be one of {', '.join(STYLES)}, got {self.style!r}")
+        if not 0 < self.gamma <= 100:
+            raise ValueError(f"avoidance.gamma must be in (0, 100] 1/s, got {self.gamma}")
 
     @property
     def release_distance(self) -> float:

@@ -226,11 +226,13 @@ class VariantSpec(_Strict):
     """false: release at R_o (no hysteresis, ``release`` not searched)"""
     reverse: bool | None = None
     """false: the controller never drives backwards (u >= 0) under this variant"""
+    style: Literal["switch", "filter"] | None = None
+    """the rule's style (see AvoidanceSettings.style): the paper's switch or the barrier filter"""
 
     def fixed(self) -> dict:
         """The rule settings this variant fixes."""
         out = {}
-        for n in ("turn", "wait", "hold_time", "wait_rate", "settle_time", "reverse"):
+        for n in ("turn", "wait", "hold_time", "wait_rate", "settle_time", "reverse", "style"):
             if getattr(self, n) is not None:
                 out[n] = getattr(self, n)
         if self.hysteresis is False:
