@@ -3,7 +3,7 @@
 # study: corridor
 # study_file_sha256: 4504c01d3c33c729cd96cce7ddd3d7be172bbed7889247ea8e759ed473e987b5
 # toolkit_version: 0.1.0
-# date: 2026-12-21T21:33:31+00:00
+# date: 2026-12-21T22:11:55+00:00
 # plant_profile: burger
 # result: cma-es
 # method: cma-es
@@ -44,6 +44,8 @@
       wait: 'off'
       wait_rate: 0.5
       settle_time: 2.0
+      style: switch
+      gamma: 1.0
     reference:
       x: [0.0, 0.0, 0.0, 0.0, 0.0]
       y: [0.0, 0.0, 0.0, 0.0, 0.0]

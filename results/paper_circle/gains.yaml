@@ -3,7 +3,7 @@
 # study: paper_circle
 # study_file_sha256: 6f09486385304c719e64f4fde0cfb00b5b68493f7c0b22c3d3549f95dfc212df
 # toolkit_version: 0.1.0
-# date: 2026-12-21T21:31:58+00:00
+# date: 2026-12-21T22:10:17+00:00
 # plant_profile: burger
 # result: nelder-mead
 # method: nelder-mead
@@ -44,6 +44,8 @@
       wait: 'off'
       wait_rate: 0.5
       settle_time: 2.0
+      style: switch
+      gamma: 1.0
     reference:
       x: [0.5, 0.0, 0.5, 0.1, 0.0]
       y: [0.5, 0.0, 0.5, 0.1, -1.5707963267948966]

@@ -3,7 +3,7 @@
 # study: paper_circle_remote
 # study_file_sha256: 7ff067b8873136268d65017b8fe8ab952fe765eee92b79edaf77504477cbb5b8
 # toolkit_version: 0.1.0
-# date: 2026-12-21T21:36:20+00:00
+# date: 2026-12-21T22:09:07+00:00
 # plant_profile: burger_remote
 # result: cma-es
 # method: cma-es
@@ -44,6 +44,8 @@
       wait: after
       wait_rate: 0.5
       settle_time: 2.0
+      style: switch
+      gamma: 1.0
     reference:
       x: [0.5, 0.0, 0.5, 0.1, 0.0]
       y: [0.5, 0.0, 0.5, 0.1, -1.5707963267948966]
