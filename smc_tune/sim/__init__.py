@@ -1,7 +1,7 @@
 """Batch simulator: B gain vectors x M scenarios in one call.
 
 >>> from smc_tune.sim import simulate
->>> res = simulate([[1.0, 0.5, 1e-6, 0.1]], ["paper_circle_free"], engine="numpy")
+>>> res = simulate([[1.0, 0.5, 1e-6, 0.1]], ["paper_circle_free"])
 >>> res.metrics["ise"].shape
 (1, 1)
 """
