@@ -251,3 +251,71 @@ def test_a_pause_in_the_filters_action_shorter_than_hold_time_is_the_same_episod
     out = _run(ctrl, [_scan(b0=0.35)] + [_scan(b0=1.5)] * 4)
     # It acts at t = 0; the return is past the release distance from 0.1 s; the episode holds at 0.1 and 0.2 s.
     assert [o[0] for o in out] == [True, True, True, False, False]
+
+
+# -- the detour (style: detour) -------------------------------------------------------------------------------
+
+def _detour_step(q, turn="left", offset=0.05, feat=(9.9, 0.0, 0.0), v=(0.1, 0.0), e=(0.0, 0.0)):
+    """One control period of the law with a remembered return at ``q`` (relative to the reference), the robot
+    heading +x with its tracked point ``e`` behind the reference, the reference moving at ``v``; the keep-out
+    disk's radius r_o + offset = 0.2 m; the new memory."""
+    from smc_tune.runtime.law import law_memory, law_params, law_update
+    from smc_tune.runtime.ops import NP
+    from smc_tune.runtime.records import Gains
+
+    s = ControllerSettings(avoidance=AvoidanceSettings(style="detour", r_o=0.15, release=0.3, offset=offset,
+                                                        offset_time=0.01, turn=turn))
+    mem = law_memory()
+    mem.update(have=np.float64(1.0), orx=np.float64(q[0]), ory=np.float64(q[1]))
+    P = law_params(Gains(1.0, 0.5, 1e-6, 0.01), s)
+    _, _, new, _ = law_update(NP, P, mem, e, v, (1.0, 0.0), 0.1, feat)
+    return new
+
+
+@pytest.mark.parametrize("ahead", [0.0, 0.05, 0.15, 0.19])
+def test_the_detour_moves_the_reference_to_the_keep_out_disks_edge(ahead):
+    # The return `ahead` m ahead of the reference on the path; after one period (the reference 1 cm on) the moved
+    # reference is on the disk's edge beside the path: sqrt(R^2 - along^2) to the left (lag 1: offset_time < T).
+    new = _detour_step((ahead + 0.01, 0.0))
+    along = ahead
+    assert new["ofx"] == pytest.approx(0.0, abs=1e-12)
+    assert new["ofy"] == pytest.approx(np.sqrt(0.2 ** 2 - along ** 2), rel=1e-9)
+    assert new["mode"] == 1.0 and new["orx"] == pytest.approx(ahead)
+
+
+def test_the_detour_leaves_the_reference_alone_outside_the_disk_and_before_any_return():
+    assert _detour_step((0.26, 0.0))["ofy"] == 0.0          # 25 cm ahead: outside a 20 cm disk
+    assert _detour_step((-0.30, 0.0))["ofy"] == 0.0         # passed
+    from smc_tune.runtime.law import law_memory
+    assert law_memory()["have"] == 0.0                      # nothing seen yet: no disk at all
+
+
+def test_the_detour_goes_away_from_the_side_of_the_path_the_return_is_on():
+    # A return 3 cm left of the path: away goes right, by what puts the reference on the disk's edge
+    # (lateral -3 cm from the centre, so the edge is sqrt(R^2 - along^2) - 0.03 m to the right of the path).
+    right = _detour_step((0.06, 0.03), turn="away")
+    assert right["turn_dir"] == -1.0
+    assert right["ofy"] == pytest.approx(-(np.sqrt(0.2 ** 2 - 0.05 ** 2) - 0.03), rel=1e-9)
+    left = _detour_step((0.06, 0.03), turn="left")
+    assert left["ofy"] == pytest.approx(np.sqrt(0.2 ** 2 - 0.05 ** 2) + 0.03, rel=1e-9)
+
+
+def test_a_return_seen_within_release_is_remembered_relative_to_the_reference():
+    # Seen at 0.25 m dead ahead of the robot (whose tracked point is a = 0.1 m ahead, on the reference): 0.15 m
+    # ahead of the reference.
+    new = _detour_step((0.0, 0.0), feat=(0.25, 0.0, 0.0))
+    assert (new["orx"], new["ory"]) == pytest.approx((0.15, 0.0))
+
+
+def test_from_afar_the_detour_tracks_the_disks_tangent_point():
+    # The tracked point 1 m behind the reference on the path, the remembered return 0.5 m ahead of the tracked
+    # point: the line of sight crosses the disk (radius 0.2), so the target is the tangent point seen from h:
+    # at sqrt(0.5^2 - 0.2^2) along the direction turned left by asin(0.2 / 0.5).  The move is target - e.
+    new = _detour_step((-0.5 + 0.01, 0.0), e=(1.0, 0.0))
+    tl, a = np.sqrt(0.5 ** 2 - 0.2 ** 2), np.arcsin(0.2 / 0.5)
+    assert new["ofx"] == pytest.approx(tl * np.cos(a) - 1.0, rel=1e-9)
+    assert new["ofy"] == pytest.approx(tl * np.sin(a), rel=1e-9)
+    assert new["mode"] == 1.0
+    # Away from the return's side: it lies 2 cm left of the line of sight, so the robot passes it on the right.
+    right = _detour_step((-0.5 + 0.01, 0.02), e=(1.0, 0.0), turn="away")
+    assert right["turn_dir"] == -1.0 and right["ofy"] < 0.0

@@ -82,6 +82,22 @@ def test_the_deployable_barrier_filter_gives_the_simulators_commands():
     assert n_avoid > 10
 
 
+def test_the_deployable_detour_gives_the_simulators_commands():
+    from smc_tune.model.scenario import load_scenario
+    from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
+
+    from sim_replay import replay
+
+    cfg = SimConfig(controller=ControllerSettings(avoidance=AvoidanceSettings(
+        style="detour", r_o=0.15, release=0.3, gamma=0.5, offset=0.2, offset_time=0.6, turn="away")))
+    n_avoid = 0
+    for k, tr, (u, w), ctrl in replay(Gains(1.0, 0.5, 1e-6, 0.01), load_scenario("paper_circle"), cfg):
+        assert u == pytest.approx(tr["u_cmd"][k], abs=1e-9)
+        assert w == pytest.approx(tr["w_cmd"][k], abs=1e-9)
+        n_avoid += ctrl.avoiding
+    assert n_avoid > 10
+
+
 def test_gains_validate_the_root_condition():
     with pytest.raises(ValueError, match="root condition"):
         Gains(1.0, 1.0, 0.3, 0.1)

@@ -94,7 +94,9 @@ def test_a_statement_it_does_not_know_is_refused():
     SimConfig(plant=load_profile("burger_lds02"), lidar=load_lidar("burger_lds02")),
     SimConfig(plant=load_profile("burger"), controller=ControllerSettings(avoidance=AvoidanceSettings(
         style="filter", r_o=0.2, release=0.3, gamma=1.0, sector_deg=360.0, turn="away"))),
-], ids=["burger", "ideal", "burger_lds02", "barrier filter"])
+    SimConfig(plant=load_profile("burger"), controller=ControllerSettings(avoidance=AvoidanceSettings(
+        style="detour", r_o=0.15, release=0.3, gamma=0.5, offset=0.2, offset_time=0.6, turn="away"))),
+], ids=["burger", "ideal", "burger_lds02", "barrier filter", "detour"])
 def test_blocks_of_lanes_give_what_each_rollout_gives_alone_and_what_numpy_gives(cfg):
     """Five gain rows on a box and a cylinder met early and a free path (fifteen rollouts: not a whole number of
     blocks; contacts at different times and runs that go on, so blocks are packed again as rollouts end), on one

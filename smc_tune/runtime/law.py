@@ -46,8 +46,14 @@ LAW_MEMORY = (
     "turn_dir",            # +1 left, -1 right (held over an episode)
     "sat_prev",            # 1 if the previous SMC command saturated
     "t_wait",              # > 0 while avoiding and for settle_time after [s]: the tracking is not settled
+    "ofx", "ofy",          # the detour's move of the tracked reference [m] (style: detour)
+    "orx", "ory",          # the last return seen within release, relative to the reference [m]
+    "have",                # 1 once a return was seen
 )
 
+
+#: A detour's move of the reference [m] below which its episode has ended.
+DETOUR_MOVED = 0.005
 
 #: Settings of a reference that waits (the index is the simulator's value).
 SETTLED_BELOW = 1e-6  #: ``t_wait`` below this [s] is settled (the decrements leave float residues)
@@ -84,13 +90,14 @@ def law_params(gains, settings: ControllerSettings) -> SimpleNamespace:
         r_o=av.r_o, release=av.release_distance, hold=av.hold_time,
         u_avoid=av.u_avoid, w_avoid=av.w_avoid, turn_away=float(av.turn == "away"),
         wait=float(WAITS.index(av.wait)), settle=av.settle_time, wait_rate=av.wait_rate,
-        style=float(STYLES.index(av.style)), gamma=av.gamma,
+        style=float(STYLES.index(av.style)), gamma=av.gamma, offset=av.offset, offset_time=av.offset_time,
     )
 
 
 #: Rule settings a study may set per result: searched ones (numbers) and a variant's (any type).
 RULE_FIELDS = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "turn", "wait", "wait_rate", "settle_time",
-               "enabled", "phi", "reverse", "style", "gamma")
+               "enabled", "phi", "reverse", "style", "gamma",
+               "offset", "offset_time")
 #: Rule fields that are controller settings (the rest are avoidance settings).
 _CONTROLLER_RULE_FIELDS = ("phi", "reverse")
 
@@ -130,6 +137,7 @@ def rule_values(settings: ControllerSettings) -> dict:
     return {"r_o": av.r_o, "release": av.release_distance, "hold_time": av.hold_time, "u_avoid": av.u_avoid,
             "w_avoid": av.w_avoid, "turn": av.turn, "wait": av.wait, "wait_rate": av.wait_rate,
             "settle_time": av.settle_time, "style": av.style, "gamma": av.gamma,
+            "offset": av.offset, "offset_time": av.offset_time,
             "enabled": av.enabled, "phi": settings.phi, "reverse": settings.reverse}
 
 
@@ -195,17 +203,6 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     def rate(x):
         return x * inv_dt if inv_dt is not None else x / dt
 
-    alpha = P.deriv_alpha
-
-    # Derivatives of the measured error: backward differences, optional filter,
-    # zero until enough samples exist.
-    have1 = ops.as_float(nk >= 1)
-    have2 = ops.as_float(nk >= 2)
-    dex = have1 * (mem["dpx"] + alpha * (rate(ex - mem["epx"]) - mem["dpx"]))
-    dey = have1 * (mem["dpy"] + alpha * (rate(ey - mem["epy"]) - mem["dpy"]))
-    ddex = have2 * (mem["ddx"] + alpha * (rate(dex - mem["dpx"]) - mem["ddx"]))
-    ddey = have2 * (mem["ddy"] + alpha * (rate(dey - mem["dpy"]) - mem["ddy"]))
-
     # Avoidance decision (section 3.2) with optional hysteresis and hold time.
     mode = mem["mode"]
     if avoidance and blend is not None:
@@ -236,6 +233,86 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         turn_dir = mem["turn_dir"]
         t_in = mem["t_in"]
 
+    # The detour (style: detour): the law tracks the reference moved out of a keep-out disk of radius
+    # `r_o + offset` (beyond the barrier's distance, so that the moved reference is one the barrier lets it reach)
+    # round the last return seen within `release` (remembered relative to the reference while unseen), sideways
+    # to the path on one side (the path's left, or away from the return's side, chosen as the episode starts),
+    # the move smoothed by a first-order lag of `offset_time`.  As the reference passes the obstacle its moved
+    # copy runs round the disk's edge: one smooth detour.  The barrier below (as style: filter's, at r_o) guards
+    # what the disk does not cover (catching up from afar).
+    if avoidance and blend is None:
+        det = P.style > 1.5
+        d_near, theta_near = feat[0], feat[1]
+        nv = ops.sqrt(hd_dot[0] * hd_dot[0] + hd_dot[1] * hd_dot[1])
+        moving = nv > 1e-3
+        inv_nv = 1.0 / ops.fmax(nv, 1e-3)
+        # The path's direction (the heading's when the reference stands still) and left normal.
+        tx = ops.where(moving, hd_dot[0] * inv_nv, c)
+        ty = ops.where(moving, hd_dot[1] * inv_nv, s_)
+        nlx, nly = -ty, tx
+        # The return relative to the reference (the tracked point is `a` ahead of the axle centre).
+        th = theta_near * (np.pi / 180.0)
+        cth, sth = ops.cos(th), ops.sin(th)
+        seen = ops.and_(det, d_near < P.release)
+        qx = ops.where(seen, d_near * (c * cth - s_ * sth) - P.a * c - ex, mem["orx"] - hd_dot[0] * dt)
+        qy = ops.where(seen, d_near * (s_ * cth + c * sth) - P.a * s_ - ey, mem["ory"] - hd_dot[1] * dt)
+        have = ops.where(seen, 1.0, mem["have"])
+        # Where the reference is relative to it: along the path and to its left.
+        along = -(qx * tx + qy * ty)
+        lat = -(qx * nlx + qy * nly)
+        rk = P.r_o + P.offset                               # the disk's radius: beyond the barrier's distance
+        need = ops.sqrt(ops.fmax(rk * rk - along * along, 0.0))
+        inside = ops.and_(have > 0.5, along * along + lat * lat < rk * rk)
+        # From afar (the reference beyond the disk, the line of sight from the tracked point h to it through
+        # the disk): the target is the tangent point of the disk seen from h, on the side the line passes.
+        hox, hoy = -ex - qx, -ey - qy                      # h - o
+        dh = ops.sqrt(hox * hox + hoy * hoy)
+        ee = ex * ex + ey * ey
+        sc = ops.fmin(ops.fmax(-(hox * ex + hoy * ey) / ops.fmax(ee, 1e-12), 0.0), 1.0)
+        cx, cy = hox + sc * ex, hoy + sc * ey               # the line's nearest point - o
+        blocked = ops.and_(ops.and_(have > 0.5, ops.not_(inside)),
+                           ops.and_(cx * cx + cy * cy < rk * rk, dh > rk))
+        start = ops.and_(ops.or_(inside, blocked), mem["mode"] < 0.5)
+        # (away: the side of the return the tracked point is on -- the reference's when it tracks; from afar the
+        # side the line of sight passes it on)
+        pass_side = ops.where(-ex * hoy + ey * hox < 0.0, 1.0, -1.0)
+        away = ops.where(inside, ops.where(lat < 0.0, -1.0, 1.0), pass_side)
+        side = ops.where(start, ops.where(P.turn_away > 0.5, away, 1.0), mem["turn_dir"])
+        push = ops.as_float(inside) * ops.fmax(need - side * lat, 0.0)
+        inv_dh = 1.0 / ops.fmax(dh, 1e-9)
+        ux, uy = -hox * inv_dh, -hoy * inv_dh              # from h towards o
+        sa = rk * inv_dh
+        ca = ops.sqrt(ops.fmax(1.0 - sa * sa, 0.0))
+        tl = dh * ca                                        # the tangent's length
+        tgx = tl * (ca * ux - side * sa * uy)               # u turned by side * asin(R / |h - o|)
+        tgy = tl * (ca * uy + side * sa * ux)
+        dx = ops.where(blocked, tgx - ex, side * push * nlx)
+        dy = ops.where(blocked, tgy - ey, side * push * nly)
+        lag = ops.fmin(dt / P.offset_time, 1.0)
+        ofx = mem["ofx"] + (dx - mem["ofx"]) * lag
+        ofy = mem["ofy"] + (dy - mem["ofy"]) * lag
+        ofx, ofy = ops.where(det, ofx, 0.0), ops.where(det, ofy, 0.0)
+        ex = ex + ofx
+        ey = ey + ofy
+        moved = ops.or_(ops.or_(push > 1e-9, blocked), ofx * ofx + ofy * ofy > DETOUR_MOVED ** 2)
+        avoiding = ops.where(det, ops.as_float(ops.and_(det, moved)), avoiding)
+        turn_dir = ops.where(det, side, turn_dir)
+        t_in = ops.where(det, 0.0, t_in)
+        orx, ory = ops.where(det, qx, 0.0), ops.where(det, qy, 0.0)
+        have = ops.where(det, have, 0.0)
+    else:
+        ofx, ofy, orx, ory, have = mem["ofx"], mem["ofy"], mem["orx"], mem["ory"], mem["have"]
+
+    alpha = P.deriv_alpha
+    # Derivatives of the measured error: backward differences, optional filter,
+    # zero until enough samples exist.
+    have1 = ops.as_float(nk >= 1)
+    have2 = ops.as_float(nk >= 2)
+    dex = have1 * (mem["dpx"] + alpha * (rate(ex - mem["epx"]) - mem["dpx"]))
+    dey = have1 * (mem["dpy"] + alpha * (rate(ey - mem["epy"]) - mem["dpy"]))
+    ddex = have2 * (mem["ddx"] + alpha * (rate(dex - mem["dpx"]) - mem["ddx"]))
+    ddey = have2 * (mem["ddy"] + alpha * (rate(dey - mem["dpy"]) - mem["ddy"]))
+
     # Integral of the error, optionally frozen (anti-windup).
     was = ops.where(P.style > 0.5, mode, avoiding) if avoidance else avoiding  # (the filter's: the last step's)
     freeze = (P.anti_windup > 0.5) * ops.as_float(ops.or_(was > 0.5, mem["sat_prev"] > 0.5))
@@ -258,28 +335,31 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         nx, ny = c * cth - s_ * sth, s_ * cth + c * sth
         excess = ops.as_float(d_near < P.release) * ops.fmax(vx * nx + vy * ny - P.gamma * (d_near - P.r_o), 0.0)
         side = ops.where(ops.and_(P.turn_away > 0.5, theta_near > 0), -1.0, 1.0)
-        filt = P.style > 0.5
-        vx = ops.where(filt, vx - excess * (nx + side * ny), vx)
-        vy = ops.where(filt, vy - excess * (ny - side * nx), vy)
+        filt = ops.and_(P.style > 0.5, P.style < 1.5)
+        barrier = P.style > 0.5   # (the detour's too, sliding to its side)
+        side = ops.where(filt, side, turn_dir)
+        vx = ops.where(barrier, vx - excess * (nx + side * ny), vx)
+        vy = ops.where(barrier, vy - excess * (ny - side * nx), vy)
         # Its episode: while it acts, and on while the return is within the release distance or it acted
         # less than hold_time ago (t_in: the time since it last acted).
         acts = excess > 1e-12
         since = ops.where(acts, 0.0, mem["t_in"] + dt)
         f_on = ops.as_float(ops.or_(acts, ops.and_(mode > 0.5, ops.or_(d_near < P.release,
                                                                        since < P.hold - 1e-9))))
-        avoiding = ops.where(filt, f_on, avoiding)
+        avoiding = ops.where(filt, f_on, ops.where(barrier, ops.as_float(ops.or_(avoiding > 0.5, acts)), avoiding))
         t_in = ops.where(filt, f_on * since, t_in)
+        keeps = P.style > 0.5   # the filter and the detour: the law keeps command
     # J^-1 = [[c, s], [-s/a, c/a]]  (det J = a)
     u_smc = c * vx + s_ * vy
     w_smc = (c * vy - s_ * vx) * P.inv_a
     sat = ops.as_float(ops.or_(ops.fabs(u_smc) > P.u_max, ops.fabs(w_smc) > P.w_max))
 
     if avoidance and blend is not None:
-        u = ops.where(filt, u_smc, avoiding * P.u_avoid + (1.0 - avoiding) * u_smc)
-        w = ops.where(filt, w_smc, avoiding * turn_dir * P.w_avoid + (1.0 - avoiding) * w_smc)
+        u = ops.where(keeps, u_smc, avoiding * P.u_avoid + (1.0 - avoiding) * u_smc)
+        w = ops.where(keeps, w_smc, avoiding * turn_dir * P.w_avoid + (1.0 - avoiding) * w_smc)
     elif avoidance:
-        u = ops.where(ops.and_(avoiding > 0.5, ops.not_(filt)), P.u_avoid, u_smc)
-        w = ops.where(ops.and_(avoiding > 0.5, ops.not_(filt)), turn_dir * P.w_avoid, w_smc)
+        u = ops.where(ops.and_(avoiding > 0.5, ops.not_(keeps)), P.u_avoid, u_smc)
+        w = ops.where(ops.and_(avoiding > 0.5, ops.not_(keeps)), turn_dir * P.w_avoid, w_smc)
     else:
         u, w = u_smc, w_smc
     u = ops.fmin(ops.fmax(u, P.u_min), P.u_max)
@@ -294,6 +374,7 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         "ix": ix, "iy": iy, "epx": ex, "epy": ey, "dpx": dex, "dpy": dey,
         "ddx": ddex, "ddy": ddey, "nk": ops.where(nk < 1.5, nk + 1.0, 2.0), "mode": avoiding,
         "t_in": t_in, "turn_dir": turn_dir, "sat_prev": sat, "t_wait": t_wait,
+        "ofx": ofx, "ofy": ofy, "orx": orx, "ory": ory, "have": have,
     }
     info = {"sx": sx, "sy": sy, "u_smc": u_smc, "w_smc": w_smc}
     return u, w, mem_new, info

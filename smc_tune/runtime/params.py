@@ -62,8 +62,11 @@ PARAMETERS = (
     ("avoidance.wait", str, "a reference that waits: off, after (each avoidance episode) or during (and after)"),
     ("avoidance.wait_rate", float, "the waiting reference's clock rate, a share of real time"),
     ("avoidance.settle_time", float, "settle window after an avoidance episode [s]"),
-    ("avoidance.style", str, "switch (the paper: the rule takes over below r_o) or filter (a barrier on the law)"),
+    ("avoidance.style", str, "switch (the paper: the rule takes over below r_o), filter (a barrier on the law) or "
+                             "detour (the law tracks the reference moved out of a disk round the last return)"),
     ("avoidance.gamma", float, "the barrier filter's rate: the gap to r_o closes no faster than gamma times it [1/s]"),
+    ("avoidance.offset", float, "how far beyond r_o the detour's keep-out disk round the last return reaches [m]"),
+    ("avoidance.offset_time", float, "the time constant of the detour offset's first-order lag [s]"),
     ("reference.x", list, "x_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.y", list, "y_d(t) = c0 + c1 t + c2 cos(c3 t + c4) [m]"),
     ("reference.start", list, "pose (x, y, psi) the reference assumes the robot starts at [m, m, rad]"),
@@ -80,7 +83,7 @@ PARAMETERS = (
 #: Parameters an older export may lack.  They take the value an export of the default settings writes
 #: (:data:`OPTIONAL`, made from :func:`parameters_of` at the end of this module: the records' defaults).
 OPTIONAL_NAMES = ("reference.start", "reverse", "avoidance.wait", "avoidance.wait_rate", "avoidance.settle_time",
-                  "avoidance.style", "avoidance.gamma",
+                  "avoidance.style", "avoidance.gamma", "avoidance.offset", "avoidance.offset_time",
                   "lidar.offset_x", "lidar.range_min", "reference.path.knots", "reference.path.coef_x",
                   "reference.path.coef_y", "reference.path.speed", "reference.path.u_limit",
                   "reference.path.w_limit", "reference.path.closed")

@@ -29,7 +29,7 @@ N_GAINS = len(GAIN_NAMES)
 #: What the reference does while the rule avoids (:attr:`AvoidanceSettings.wait`).
 WAITS = ("off", "after", "during")
 #: Styles of the avoidance rule (the index is the simulator's value): the paper's switch, or a barrier filter.
-STYLES = ("switch", "filter")
+STYLES = ("switch", "filter", "detour")
 
 MAX_GAIN = 1e6  #: larger gains are typing errors, and overflow the law's arithmetic
 
@@ -203,19 +203,31 @@ class AvoidanceSettings:
     settle_time: float = 1.0
     """[s] after an avoidance episode during which the tracking is not yet judged (``ise_track``) and, with
     ``wait``, the reference still holds."""
-    style: Literal["switch", "filter"] = "switch"
+    style: Literal["switch", "filter", "detour"] = "switch"
     """``switch`` (the paper): below ``r_o`` the rule takes over with ``u_avoid`` and a turn of ``w_avoid``;
     ``filter``: the law keeps command and a barrier filters its tracked-point velocity: within ``release`` of
     the nearest return it approaches it no faster than ``gamma (d - r_o)``, and what it may not spend towards
     the return becomes a slide round it (to the left, or away from the return's side): one smooth detour.
     ``u_avoid`` and ``w_avoid`` do not apply to it; its episode lasts while it acts, while the return is
-    within ``release`` and until ``hold_time`` after it last acted (a pause in one detour is not a new one)."""
+    within ``release`` and until ``hold_time`` after it last acted (a pause in one detour is not a new one).
+    ``detour``: the law keeps command and tracks the reference moved out of a keep-out disk of radius
+    ``r_o + offset`` round the last return seen within ``release`` (remembered relative to the reference once out of
+    sight), sideways to the path (its left, or away from the side the return is on), the move a first-order lag
+    of ``offset_time``; when the robot comes from afar and its line of sight to the reference crosses the disk,
+    it tracks the disk's tangent point instead; the barrier of ``filter`` at ``r_o`` and ``gamma`` guards what
+    the disk misses; its episode lasts while the reference is moved."""
     gamma: float = 1.0
     """the barrier's rate with ``style: filter`` [1/s]: how fast the gap to ``r_o`` may close"""
+    offset: float = 0.2
+    """with ``style: detour``: how far beyond ``r_o`` the keep-out disk round the last return seen reaches [m]
+    (its radius is ``r_o + offset``: the moved reference stays where the barrier lets the robot go)"""
+    offset_time: float = 1.0
+    """with ``style: detour``: the time constant [s] of the first-order lag by which the tracked reference moves
+    out to the disk's edge and back"""
 
     def __post_init__(self):
         _finite(self, "avoidance", ("r_o", "u_avoid", "w_avoid", "sector_deg", "release", "hold_time",
-                                    "settle_time", "wait_rate", "gamma"))
+                                    "settle_time", "wait_rate", "gamma", "offset", "offset_time"))
         if not isinstance(self.enabled, (bool, np.bool_)):
             raise ValueError(f"avoidance.enabled must be true or false, got {self.enabled!r}")
         if self.wait not in WAITS:
@@ -246,6 +258,10 @@ class AvoidanceSettings:
             raise ValueError(f"avoidance.style must be one of {', '.join(STYLES)}, got {self.style!r}")
         if not 0 < self.gamma <= 100:
             raise ValueError(f"avoidance.gamma must be in (0, 100] 1/s, got {self.gamma}")
+        if not 0 <= self.offset <= 2.0:
+            raise ValueError(f"avoidance.offset must be in [0, 2] m, got {self.offset}")
+        if not 0.01 <= self.offset_time <= 60.0:
+            raise ValueError(f"avoidance.offset_time must be in [0.01, 60] s, got {self.offset_time}")
 
     @property
     def release_distance(self) -> float:

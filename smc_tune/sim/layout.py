@@ -243,7 +243,7 @@ def _window_beams(lid: LidarConfig, w) -> int:
 LAW_PARAMS = ("lp", "li", "ld", "k", "ki", "kd", "inv_a", "a", "phi", "u_max", "u_min", "w_max", "deriv_alpha",
               "anti_windup",
               "r_o", "release", "hold", "u_avoid", "w_avoid", "turn_away", "wait", "settle",
-              "wait_rate", "style", "gamma")
+              "wait_rate", "style", "gamma", "offset", "offset_time")
 ROBOT_PARAMS = ("ru_max", "rw_max", "wheel_max", "half_track", "inv_track", "lag_alpha")
 PLANT_PARAMS = ("dtp", "n_ctrl", "n_odom", "n_scan", "scan_phase", "cmd_lat", "odom_lat", "scan_lat", "jitter",
                 "drop", "sigma", "slip_l", "slip_r", "slip_sigma", "scale_l", "scale_r", "inv_track_true",
@@ -265,6 +265,8 @@ TUNABLE = {
     "hold_time": "hold",     # minimum avoidance episode [s]
     "u_avoid": "u_avoid",    # [m/s]
     "gamma": "gamma",        # the barrier filter's rate [1/s]
+    "offset": "offset",      # the detour's offset from the path [m]
+    "offset_time": "offset_time",  # the detour offset's time constant [s]
     "w_avoid": "w_avoid",    # [rad/s]
     "phi": "phi",            # boundary layer of sat/tanh
     "turn": "turn_away",     # 0: turn left (the paper), 1: away from the nearest return

@@ -226,8 +226,8 @@ class VariantSpec(_Strict):
     """false: release at R_o (no hysteresis, ``release`` not searched)"""
     reverse: bool | None = None
     """false: the controller never drives backwards (u >= 0) under this variant"""
-    style: Literal["switch", "filter"] | None = None
-    """the rule's style (see AvoidanceSettings.style): the paper's switch or the barrier filter"""
+    style: Literal["switch", "filter", "detour"] | None = None
+    """the rule's style (see AvoidanceSettings.style): the paper's switch, the barrier filter or the detour"""
 
     def fixed(self) -> dict:
         """The rule settings this variant fixes."""

@@ -36,7 +36,8 @@ from ..runtime.records import GAIN_NAMES, N_GAINS, Gains
 
 __all__ = ["SearchSpace", "Candidate", "CATEGORIES"]
 
-RULE_NAMES = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "wait_rate", "settle_time", "phi", "gamma")
+RULE_NAMES = ("r_o", "release", "hold_time", "u_avoid", "w_avoid", "wait_rate", "settle_time", "phi", "gamma",
+              "offset", "offset_time")
 #: Categorical rule settings a search may take as a coordinate, with their choices (the index is the value).
 CATEGORIES = {"turn": ("left", "away"), "wait": ("off", "after", "during")}
 
