@@ -26,9 +26,18 @@
 # second and w's sign switches are held to at most the paper's gains' on the same case, plant and draws, as the
 # ratio of the means over a path's draws (max_track_ratio, max_smooth_ratio, max_switch_ratio 1.0, the switches
 # with 10 to spare; the search asks 0.5 % more).  On the layouts: no contact, a 5th-percentile clearance of 2 cm
-# (the search asks 2.5 cm more of its 32: the margin trades clearance for the family's ISE, measured in the
-# README), at most 15 avoidance episodes per obstacle (the rules that track the family best turn fast and toggle
-# 10-15 times per box: the trade-off of the report), and a reference that waits must reach 80 % of its path.
+# (the search asks 3.5 cm more of its 32: with 2.5 cm the export touched 1 of 200 test layouts), at most 3 avoidance episodes per obstacle and no detour that turns a
+# full circle (max_avoid_per_obstacle 3, max_looped_share 0), and a reference that waits must reach 80 % of its
+# path.
+#
+# The rule is the detour (avoidance.style: detour): the law keeps command and tracks the reference moved out of
+# a keep-out disk round the last return seen within `release`, to the path's left or away from the return's
+# side, or, when the robot comes from afar and its line of sight to the reference crosses the disk, the disk's
+# tangent point; a barrier at r_o guards the rest.  One smooth detour per box, where the paper's switch (stop
+# and turn below R_o) toggled 8-15 times per box and looped.  How far a detour swings out trades against
+# clearance: a stronger barrier keeps the detours closer and touches more; with max_wide_share 0.1 (at most 10 %
+# of the detours farther than 0.35 m from the path) no candidate passed (best: 8/200 contacts, 18 % wide), so the
+# study does not ask it and the report states the share (docs/paper-study.md, "The detour rule").
 #
 # No chattering on a plant without lag: the gains keep 4 lambda_d + T^2 lambda_i <= 0.5 * 2 T lambda_p at the
 # 10 Hz control period (search.discrete_margin 0.5, the sampled loop's stability condition with half to spare;
@@ -38,18 +47,18 @@
 #
 # The search: the gains are first tuned on the five free paths (start: free_paths); a mixed-integer CMA-ES (two
 # seeds, 60 Latin-hypercube samples of the rule first) searches the gains (within 5 % of the free-path gains)
-# with the rule's trigger distance R_o, release distance and turn rate, and as integer coordinates the turn
-# direction (left as in the paper, or away) and the reference (runs on as in the paper, or waits after each avoidance episode); every tuned rule stops
-# while it turns (u_avoid = 0) and never drives backwards (reverse: false: the LiDAR rule watches the front only,
-# and the contacts measured with reversing were the robot backing into a box it never saw).  Candidates are raced
+# with the detour's barrier distance r_o, sensing distance release, disk radius (r_o + offset), its lag offset_time and
+# the barrier's rate gamma, and as an integer coordinate the side (the path's left, or away from the return);
+# it never drives backwards (reverse: false: the LiDAR rule watches the front only, and the contacts measured
+# with reversing were the robot backing into a box it never saw).  Candidates are raced
 # on the common random numbers (race: true: one whose ISE so far has passed the best one's stops).  Every run
 # ends when it stagnates (no gain of 0.5 % in its best feasible J for 300 evaluations; Nelder-Mead: 100), not on
-# its budget.  Nelder-Mead searches beside it under the left turn; CasADi polishes the CMA-ES result's gains
+# its budget.  Nelder-Mead searches beside it on the detour away from the return; CasADi polishes the CMA-ES result's gains
 # under its rule (IPOPT on the free paths with exact gradients, within 0.3 of it in log-gains, every answer
 # re-scored on the exact simulator).
 # Measured figures: README, "What the paper study finds".
 name: paper_circle
-description: "The paper's circle with 2-3 boxes on the burger plant: gains and rule tuned to hold on held-out layouts and to track free paths at least as well as the paper's gains"
+description: "The paper's circle with 2-3 boxes on the burger plant: gains and a detour rule tuned to hold on held-out layouts and to track free paths at least as well as the paper's gains"
 seed: 0
 n_jobs: 2
 config:
@@ -98,8 +107,9 @@ objective:
   epsilon: 0.0
   min_clearance: 0.02
   clearance_quantile: 0.05
-  search_margin: 0.025     # 0.04, 0.025, 0.015 and 0.01 measured side by side: README, "The family's ISE against clearance"
-  max_avoid_per_obstacle: 15
+  search_margin: 0.035     # 0.025 touched 1/200 test layouts, 0.035 none in 200 nor in 1,200 fresh ones (docs/paper-study.md)
+  max_avoid_per_obstacle: 3
+  max_looped_share: 0.0
   search_tighten: 0.1
   max_track_ratio: 1.0
   min_progress: 0.8
@@ -118,14 +128,14 @@ search:
   root_margin: 0.05
   discrete_margin: 0.5     # 4 ld + T^2 li <= 0.5 * 2 T lp: no sign flip every period on Gazebo or the ideal plant
   rule:
-    r_o: [0.12, 0.5]
-    release: [0.12, 0.6]
-    w_avoid: [0.2, 2.84]
+    r_o: [0.12, 0.25]        # the barrier's distance [m]
+    release: [0.2, 0.5]      # a return within it is remembered [m]
+    offset: [0.0, 0.2]       # the keep-out disk's radius beyond r_o [m]
+    offset_time: [0.2, 2.0]  # [s]
+    gamma: [0.2, 3.0]        # the barrier's rate [1/s]
   variants:
-    - {name: left, turn: left, wait: "off", reverse: false}
-    - {name: away, turn: away, wait: "off", reverse: false}
-    - {name: left_wait, turn: left, wait: after, reverse: false}
-    - {name: away_wait, turn: away, wait: after, reverse: false}
+    - {name: left, style: detour, turn: left, wait: "off", reverse: false}
+    - {name: away, style: detour, turn: away, wait: "off", reverse: false}
 baseline: paper
 start: free_paths
 optimizers:
@@ -136,7 +146,7 @@ optimizers:
   # 0.5 % for 300 evaluations (stall); the budget is only the cap.
   - {method: cma-es, budget: 1500, stall: 300, seeds: 2, tune_rule: true, mixed: true, presample: 60,
      options: {popsize: 12, sigma0: 0.15, restarts: 4, stagnation: 0.01, rule_scale: 3.3, trust: 0.05}}
-  - {method: nelder-mead, budget: 400, stall: 100, tune_rule: true, variants: [left]}
+  - {method: nelder-mead, budget: 400, stall: 100, tune_rule: true, variants: [away]}
   - {name: casadi, method: casadi, polish: cma-es, budget: 20,
      options: {starts: 2, trust: 0.3, surrogate: free, max_iter: 80}}
 analysis:

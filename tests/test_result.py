@@ -30,8 +30,8 @@ def shipped() -> dict:
 
 def test_the_shipped_result_reads_back_and_writes_the_same_file(tmp_path, shipped):
     r = load_result(SHIPPED)
-    assert r.schema_version == SCHEMA_VERSION and r.best == "nelder-mead"
-    assert r.best_row is r.row("nelder-mead") and r.best_row.gate.passed
+    assert r.schema_version == SCHEMA_VERSION and r.best == shipped["best"]
+    assert r.best_row is r.row(shipped["best"]) and r.best_row.gate.passed
     r.write(tmp_path)
     assert json.loads((tmp_path / "summary.json").read_text()) == shipped  # (NaN written as null, as read)
 

@@ -18,7 +18,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from smc_tune.model.scenario import load_scenario  # noqa: E402
-from smc_tune.runtime.controller import with_rule  # noqa: E402
 from smc_tune.runtime.params import load_gains
 from smc_tune.runtime.records import ControllerSettings
 from smc_tune.sim import SimConfig, default_config, simulate  # noqa: E402
@@ -92,9 +91,11 @@ def avoidance_rule():
     base = default_config()
     literal = replace(base, controller=ControllerSettings())
     fig, ax = plt.subplots(figsize=(6, 6))
+    av = settings.avoidance
+    mine = (f"paper study's export ({av.style}: barrier {av.r_o:.2f} m, disk {av.r_o + av.offset:.2f} m)"
+            if av.style == "detour" else f"paper study's export (R_o {av.r_o:.2f} m, {av.w_avoid:.2f} rad/s)")
     for label, g, cfg, style in (("paper's gains and rule (R_o 0.15 m, 0.05 m/s, 0.5 rad/s)", PAPER, literal, "C3"),
-                                 ("paper study's export (R_o 0.28 m, stop, 1.34 rad/s)", gains.as_array(),
-                                  replace(base, controller=settings), "C0")):
+                                 (mine, gains.as_array(), replace(base, controller=settings), "C0")):
         res = simulate(g[None, :], [sc], cfg, traces=True)
         tr = res.traces
         n = int(np.sum(np.isfinite(tr["x"][0, 0])))
