@@ -146,3 +146,23 @@ def test_a_controller_that_never_reverses_turns_to_a_target_behind_it_instead():
     res = simulate([g], [sc], cfg, engine="numpy", traces=True)
     assert res.traces["u_cmd"].min() >= 0.0
     assert res.metrics["ss_rms"][0, 0] < 0.01  # it gets there all the same
+
+
+@pytest.mark.parametrize("frame", [None, (-0.032, 0.0, 0.1)])
+def test_plus_infinity_is_open_space_as_rep_117_says(frame):
+    from smc_tune.runtime.scan import BIG_RANGE, sector_returns
+
+    r = np.full(360, np.inf)
+    r[5] = 0.4  # one box ahead-left
+    av = AvoidanceSettings()
+    d, th, inv = scan_features(r, av, frame=frame)
+    assert d == pytest.approx(0.4, abs=0.04) and inv == 0.0   # +inf neither triggers nor counts as invalid
+    # Every beam of the sector is a valid return: the beams at 1 deg whose bearing (moved by the frame's yaw)
+    # is within 90 deg of the heading.
+    yaw = np.degrees(frame[2]) if frame else 0.0
+    in_sector = int(np.sum(np.abs((np.arange(360) + yaw + 180.0) % 360.0 - 180.0) <= 90.0))
+    assert sector_returns(r, av, frame=frame) == in_sector
+    r[:] = np.inf
+    assert scan_features(r, av, frame=frame)[0] == BIG_RANGE and sector_returns(r, av, frame=frame) == in_sector
+    r[:] = np.nan
+    assert sector_returns(r, av, frame=frame) == 0          # all NaN: blind

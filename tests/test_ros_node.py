@@ -30,7 +30,7 @@ def test_package_xml_follows_format_3_and_names_what_the_node_needs():
     m = root.find("maintainer")
     assert m is not None and m.text and re.fullmatch(r"[^@\s]+@[^@\s]+", m.get("email"))
     deps = {e.text for e in root.findall("exec_depend")} | {e.text for e in root.findall("depend")}
-    assert {"rclpy", "geometry_msgs", "nav_msgs", "sensor_msgs", "std_msgs", "rcl_interfaces", "tf2_ros",
+    assert {"rclpy", "geometry_msgs", "nav_msgs", "sensor_msgs", "std_msgs", "rcl_interfaces", "tf2_ros_py",
             "python3-numpy", "python3-yaml"} <= deps
     assert root.find("export").findtext("build_type") == "ament_python"
     # Elements in the order the format 3 schema requires.
@@ -62,7 +62,7 @@ def test_setup_files_build_the_node_as_ament_python_expects():
     launch = ast.parse((PKG / "launch" / "smc_controller.launch.py").read_text())
     names = {ast.literal_eval(n.args[0]) for n in ast.walk(launch) if isinstance(n, ast.Call)
              and getattr(n.func, "id", "") == "DeclareLaunchArgument"}
-    assert {"params_file", "use_sim_time", "cmd_vel_stamped", "fixed_frame"} <= names
+    assert {"params_file", "use_sim_time", "enable_stamped_cmd_vel", "fixed_frame", "pose_source", "namespace"} <= names
 
 
 def _flat_overrides():
@@ -99,8 +99,12 @@ def test_the_node_publishes_twist_on_humble_and_twiststamped_after_it(monkeypatc
     assert twist.linear.x > 0.0  # the robot drives
     if stamped:
         assert msg.header.frame_id == "base_footprint" and msg.header.stamp.sec == 1
-    _, _, forced = _start(monkeypatch, distro, cmd_vel_stamped="false")
+    _, _, forced = _start(monkeypatch, distro, enable_stamped_cmd_vel=False)
     assert forced.pubs["cmd_vel"].msg_type is ros_standin.Twist
+    _, _, forced = _start(monkeypatch, distro, enable_stamped_cmd_vel=True)
+    assert forced.pubs["cmd_vel"].msg_type is ros_standin.TwistStamped
+    # A bool, as turtlebot3_bringup's (`-p enable_stamped_cmd_vel:=true` gives one), declared as one:
+    assert isinstance(node.get_parameter("enable_stamped_cmd_vel").value, bool)
 
 
 def test_parameters_are_declared_with_descriptors_and_changed_only_when_safe(monkeypatch):
@@ -271,3 +275,49 @@ def test_the_node_warns_when_its_control_rate_is_where_the_gains_chatter_without
     _, _, fast = _start(monkeypatch, control_rate=40.0)
     msgs = [m for lv, m in fast.logger.lines if lv == "warning" and "control_rate 40 Hz is outside" in m]
     assert len(msgs) == 1 and "Gazebo" in msgs[0]
+
+
+def _stamped(msg, t):
+    msg.header.stamp = ros_standin.Time(int(t // 1), int(round((t % 1) * 1e9)))
+    return msg
+
+
+@pytest.mark.parametrize("offset,moves", [(0.0, True), (-0.1, True), (5.0, False), (-2.0, False)])
+def test_message_ages_count_from_their_header_stamps(monkeypatch, offset, moves):
+    # Odometry stamped `offset` s from the clock: 0.1 s old is fresh; 5 s ahead or 2 s old stops the robot,
+    # though it was received just now.
+    state, mod, node = _start(monkeypatch)
+    state.time = 1.0
+    node.subs["odom"][1](_stamped(ros_standin.odometry(0.02, 0.0, 0.0), 1.0 + offset))
+    node.subs["scan"][1](ros_standin.LaserScan(ranges=WALLS, angle_min=0.0, angle_increment=math.radians(1.0),
+                                               range_min=0.12, range_max=3.5))
+    node.timers[0][1]()
+    cmd = node.pubs["cmd_vel"].sent[-1]
+    assert (cmd.linear.x > 0.0) is moves
+    if not moves:
+        assert "ahead of the clock" in node.pubs["~/mode"].sent[-1].data or "old" in node.pubs["~/mode"].sent[-1].data
+
+
+def test_a_transform_a_little_older_than_the_last_message_is_the_pose_not_a_clock_jump(monkeypatch):
+    # tf's latest transform is always a little behind the newest message: its stamp is its age, not the clock.
+    state, mod, node = _start(monkeypatch, fixed_frame="odom")
+    moved = 0
+    for k in range(1, 30):
+        t = 1.0 + 0.1 * k
+        state.transforms = lambda target, source, t=t: ros_standin.transform(0.02 * t, 0.0, 0.0, t - 0.05)
+        moved += _tick(node, state, t).linear.x > 0.0
+    assert moved == 29 and node.safe.jumped is None
+
+
+@pytest.mark.parametrize("value,moves", [(float("inf"), True), (float("nan"), False), (0.0, False)])
+def test_an_open_scan_is_open_space_and_an_all_invalid_one_is_blind(monkeypatch, value, moves):
+    # REP 117: +inf is "nothing within range_max" (Gazebo's empty world), NaN and the drivers' 0.0 are faults.
+    state, mod, node = _start(monkeypatch)
+    state.time = 1.0
+    node.subs["odom"][1](ros_standin.odometry(0.02, 0.0, 0.0))
+    node.subs["scan"][1](ros_standin.LaserScan(ranges=[value] * 360, angle_min=0.0,
+                                               angle_increment=math.radians(1.0), range_min=0.12, range_max=3.5))
+    node.timers[0][1]()
+    assert (node.pubs["cmd_vel"].sent[-1].linear.x > 0.0) is moves
+    if not moves:
+        assert node.pubs["~/mode"].sent[-1].data.startswith("stopped: blind scan")

@@ -28,7 +28,8 @@ def _sector_valid(ranges, fields, floor):
     n = 0
     for i, r in enumerate(ranges):
         b = math.atan2(math.sin(a0 + i * inc), math.cos(a0 + i * inc))
-        if abs(b) <= math.pi / 2 + 1e-9 and math.isfinite(r) and rmin <= r <= rmax:
+        # (REP 117: +inf is a valid "nothing within range", NaN, -inf and 0.0 are not)
+        if abs(b) <= math.pi / 2 + 1e-9 and ((math.isfinite(r) and rmin <= r <= rmax) or r == math.inf):
             n += 1
     return n
 
@@ -211,3 +212,19 @@ def test_the_controller_reads_the_simulators_lidar_as_the_simulator_does():
     ahead = [Box(center=(0.5, 0.0), size=(0.1, 0.1))]
     gz = _box_scan(360, 0.0, 6.28 / 359, 0.12, box_at=(0.5, 0.0))
     assert gz[0] == pytest.approx(float(raycast([0.0], [0.0], [0.0], ahead, lid)[0][0]), abs=1e-12)
+
+
+@pytest.mark.parametrize("stamp,reason", [(None, None), (0.0, None), (0.95, None), (6.0, "ahead of the clock"),
+                                          (-1.0, "old"), (math.nan, None)])
+def test_an_inputs_age_counts_from_its_stamp_never_taken_as_the_clock(stamp, reason):
+    # Odometry received at t = 1: stamped 0.05 s before is fresh; 5 s after or 2 s before stops the robot; no stamp
+    # (None, 0, NaN) counts from receipt.  The clock itself is the receipts': no jump back from an old stamp.
+    sc = _safe()
+    sc.on_odom(1.0, (0.0, 0.0, 0.0), stamp=stamp)
+    sc.on_scan(1.0, [1.0] * 360)
+    u, w, why = sc.command(1.0)
+    if reason is None:
+        assert why is None and u > 0.0
+    else:
+        assert (u, w) == (0.0, 0.0) and reason in why
+    assert sc.jumped is None

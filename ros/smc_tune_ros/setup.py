@@ -29,5 +29,6 @@ setup(
     description="smc_tune's sliding-mode controller as a ROS 2 node for the TurtleBot3",
     license="MIT",
     tests_require=["pytest"],
-    entry_points={"console_scripts": [f"smc_controller = {PACKAGE}.node:main"]},
+    entry_points={"console_scripts": [f"smc_controller = {PACKAGE}.node:main",
+                                      f"turtlebot3_twin = {PACKAGE}.twin:main"]},
 )

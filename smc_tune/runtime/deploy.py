@@ -6,7 +6,7 @@ thin rclpy shell around it, and the tests drive it directly).  It cannot be
 talked into moving unsafely:
 
 * **stale inputs stop the robot**: odometry older than ``max_odom_age`` or a scan
-  older than ``max_scan_age`` (receive time against now), or received "ahead" of
+  older than ``max_scan_age`` (its header stamp, or its receipt when unstamped, against now), or "ahead" of
   the clock by more than ``max_ahead``, gives a zero command and a reason, which the
   node logs (throttled);
 * **a clock that jumps back** (a simulation reset, ``ros2 bag play --loop``) drops
@@ -122,6 +122,15 @@ def _finite_pose(pose) -> tuple | None:
     return p if len(p) == 3 else None
 
 
+def _stamp_or(stamp, t_received: float) -> float:
+    """The time a message's age counts from: its header stamp when it has a finite, non-zero one, else its
+    receipt."""
+    if stamp is None or isinstance(stamp, bool):
+        return t_received
+    st = float(stamp)
+    return st if math.isfinite(st) and st != 0.0 else t_received
+
+
 class SafeController:
     """A controller that stops on stale, missing, blind or poisoned inputs (see the module docstring)."""
 
@@ -180,22 +189,27 @@ class SafeController:
             self.t_last = t
         return t
 
-    def on_odom(self, t_now: float, pose) -> None:
-        """An odometry pose ``(x, y, psi)`` received at ``t_now`` [s] (the node's clock)."""
+    def on_odom(self, t_now: float, pose, stamp: float | None = None) -> None:
+        """An odometry pose ``(x, y, psi)`` received at ``t_now`` [s] (the node's clock).
+
+        ``stamp``: the message's header stamp [s] on the same clock, when it has one; its age is then judged
+        from the stamp (a message stamped ``max_ahead`` in the future or older than ``max_odom_age`` stops the
+        robot), never taken as the clock.  ``None`` or 0 (an unstamped message): from its receipt."""
         try:
-            self.t_odom = self._clock(t_now)
+            t = self._clock(t_now)
+            self.t_odom = _stamp_or(stamp, t)
             self.pose = pose
         except (TypeError, ValueError, OverflowError):
             self.pose, self.t_odom = None, None
 
-    def on_scan(self, t_now: float, ranges, mount=None, **fields) -> None:
+    def on_scan(self, t_now: float, ranges, mount=None, stamp: float | None = None, **fields) -> None:
         """A scan's ranges (and its ``angle_min``/``angle_increment``/... fields) received at ``t_now`` [s].
 
         ``mount``: the pose ``(x, y, yaw)`` of the scan's frame in the robot's base frame (from tf), when
         known; ``None`` takes it to be where the rule was tuned (``lidar.offset_x`` behind or ahead of the
-        axle, no yaw), the Burger's ``base_scan``."""
+        axle, no yaw), the Burger's ``base_scan``.  ``stamp``: its header stamp, as :meth:`on_odom`'s."""
         try:
-            self.t_scan = self._clock(t_now)
+            self.t_scan = _stamp_or(stamp, self._clock(t_now))
             self.scan, self.scan_fields, self.mount = ranges, dict(fields), mount
         except (TypeError, ValueError, OverflowError):
             self.scan, self.t_scan = None, None

@@ -25,8 +25,8 @@ def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0
     Parameters
     ----------
     ranges : array (..., n_beams)
-        Ranges [m] as the driver publishes them: invalid returns are 0.0 (or
-        non-finite); beam ``j`` is at ``angle_min + j * angle_increment`` rad,
+        Ranges [m] as the driver publishes them: invalid returns are 0.0, NaN or
+        ``-inf``; ``+inf`` is nothing in range (REP 117: open space); beam ``j`` is at ``angle_min + j * angle_increment`` rad,
         counter-clockwise from the heading.
     settings : AvoidanceSettings
         Sector width.
@@ -46,7 +46,7 @@ def scan_features(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0
         of the sector is invalid.
     """
     r = np.asarray(ranges, dtype=float)
-    rel, rs, valid = _sector(r, settings, angle_min, angle_increment, range_min, range_max, frame)
+    rel, rs, valid, _ = _sector(r, settings, angle_min, angle_increment, range_min, range_max, frame)
     masked = np.where(valid, rs, BIG_RANGE)
     j = np.argmin(masked, axis=-1)
     d_near = np.take_along_axis(masked, j[..., None], axis=-1)[..., 0]
@@ -75,17 +75,27 @@ def _sector(r, settings: AvoidanceSettings, angle_min, angle_increment, range_mi
         rel = _wrap_deg(np.degrees(ang))
         in_sector = np.abs(rel) <= half
         rs = r[..., in_sector]
-        return rel[in_sector], rs, np.isfinite(rs) & (rs >= range_min) & (rs <= range_max)
+        return rel[in_sector], np.minimum(rs, BIG_RANGE), _valid(rs, range_min, range_max), None
     fx, fy, fyaw = (float(v) for v in frame)
-    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
-    rv = np.where(valid, r, 0.0)
+    valid = _valid(r, range_min, range_max)
+    rv = np.where(valid & np.isfinite(r), r, 0.0)
     px, py = fx + rv * np.cos(ang + fyaw), fy + rv * np.sin(ang + fyaw)
     rt = np.hypot(px, py)
     # A valid return is placed where it is; an invalid beam keeps its own bearing (moved by the frame's yaw).
-    rel = np.where(valid, _wrap_deg(np.degrees(np.arctan2(py, px))), _wrap_deg(np.degrees(ang + fyaw)))
+    far = valid & ~np.isfinite(r)  # (+inf: nothing in range along the beam, which keeps its own bearing)
+    rel = np.where(valid & ~far, _wrap_deg(np.degrees(np.arctan2(py, px))), _wrap_deg(np.degrees(ang + fyaw)))
+    rt = np.where(far, BIG_RANGE, rt)
     in_sector = np.abs(rel) <= half
     # Beams outside the sector read as far valid returns: they neither trigger nor count as invalid.
-    return np.where(in_sector, rel, 0.0), np.where(in_sector, rt, BIG_RANGE), np.where(in_sector, valid, True)
+    return (np.where(in_sector, rel, 0.0), np.where(in_sector, rt, BIG_RANGE), np.where(in_sector, valid, True),
+            in_sector)
+
+
+def _valid(r, range_min, range_max):
+    """Valid returns as REP 117 has them: a finite range within the limits, or ``+inf`` (nothing within
+    ``range_max`` along the beam: open space, not a fault); NaN, ``-inf`` (too close) and the drivers' 0.0 are
+    invalid."""
+    return (np.isfinite(r) & (r >= range_min) & (r <= range_max)) | (r == np.inf)
 
 
 def sector_returns(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.0,
@@ -93,10 +103,10 @@ def sector_returns(ranges, settings: AvoidanceSettings, *, angle_min: float = 0.
                    range_max: float = 3.5, frame=None) -> int:
     """How many beams of the avoidance sector returned a valid range (the fields as :func:`scan_features`'s)."""
     r = np.asarray(ranges, dtype=float)
-    rel, rs, valid = _sector(r, settings, angle_min, angle_increment, range_min, range_max, frame)
-    if _identity(frame):
+    rel, rs, valid, in_sector = _sector(r, settings, angle_min, angle_increment, range_min, range_max, frame)
+    if in_sector is None:
         return int(valid.sum())
-    return int((valid & (rs < BIG_RANGE)).sum())
+    return int((valid & in_sector).sum())
 
 
 #: The narrowest angle between two beams a scan may give [rad] (a finer one is a malformed message).

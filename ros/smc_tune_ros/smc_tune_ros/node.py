@@ -6,8 +6,8 @@
 It reads the pose from tf2 (``fixed_frame`` -> ``base_frame``: ``odom`` -> ``base_footprint`` by default, ``map``
 under AMCL), falling back to ``odom`` (nav_msgs/Odometry) while no transform is available, and ``scan``
 (sensor_msgs/LaserScan, sensor-data QoS, any beam layout: LDS-01, LDS-02, Gazebo), and publishes ``cmd_vel``:
-``geometry_msgs/Twist``, or ``TwistStamped`` with ``cmd_vel_stamped`` (``auto``: stamped on every distribution but
-Humble, as ``turtlebot3_bringup`` sets ``enable_stamped_cmd_vel``).  It also publishes ``~/reference``
+``geometry_msgs/Twist``, or ``TwistStamped`` with ``enable_stamped_cmd_vel`` (a bool, as ``turtlebot3_bringup``'s;
+default: stamped on every distribution but Humble).  Message ages count from their header stamps.  It also publishes ``~/reference``
 (nav_msgs/Path of the reference it follows, transient local, once anchored) and ``~/mode`` (std_msgs/String:
 ``tracking``, ``avoiding``, or ``stopped: <reason>``, on every change).
 
@@ -61,7 +61,8 @@ SAFETY = (
     ("safety.w_limit", _SAFE.w_limit, "the robot's turn-rate limit [rad/s]", (1e-3, 50.0), False),
 )
 NODE_PARAMS = (
-    ("cmd_vel_stamped", "auto", "TwistStamped on cmd_vel: auto (stamped on every distribution but Humble), true, false"),
+    ("enable_stamped_cmd_vel", None, "TwistStamped on cmd_vel (true) or Twist (false); default: as turtlebot3_bringup "
+                                     "on this distribution (ROS_DISTRO: stamped on every one but Humble)"),
     ("fixed_frame", "odom", "the frame the pose is read in through tf2 (odom; map under AMCL)"),
     ("base_frame", "base_footprint", "the robot's frame"),
     ("pose_source", "tf", "tf (falling back to the odom topic while no transform is available), or odom"),
@@ -78,15 +79,6 @@ def stamped_default(distro: str | None) -> bool:
     return (distro or "").lower() not in ("", "foxy", "galactic", "humble")
 
 
-def _as_bool(value, name: str) -> bool:
-    if isinstance(value, bool):
-        return value
-    v = str(value).strip().lower()
-    if v in ("true", "false"):
-        return v == "true"
-    if v == "auto":
-        return stamped_default(os.environ.get("ROS_DISTRO"))
-    raise ValueError(f"{name} must be auto, true or false, got {value!r}")
 
 
 class SMCControllerNode(Node):
@@ -101,6 +93,8 @@ class SMCControllerNode(Node):
                 d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]))]
             self.declare_parameter(name, default, d)
         for name, default, description in NODE_PARAMS:
+            if default is None:  # (enable_stamped_cmd_vel: the distribution's default)
+                default = stamped_default(os.environ.get("ROS_DISTRO"))
             self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
         p = {name: self.get_parameter(name).value for name, _, _ in PARAMETERS}
         if p["control_rate"] <= 0.0:
@@ -117,7 +111,7 @@ class SMCControllerNode(Node):
             raise SystemExit(f"smc_controller: scan_mount must be (x, y, yaw), got {list(mount)!r}")
         self.scan_mount = tuple(float(v) for v in mount)
         self.mounts = {}  # scan frame id -> its pose in base_frame, from tf (a LiDAR does not move on the robot)
-        self.stamped = _as_bool(self.get_parameter("cmd_vel_stamped").value, "cmd_vel_stamped")
+        self.stamped = bool(self.get_parameter("enable_stamped_cmd_vel").value)
         self.fixed_frame = self.get_parameter("fixed_frame").value
         self.base_frame = self.get_parameter("base_frame").value
         self.pose_source = self.get_parameter("pose_source").value
@@ -178,23 +172,25 @@ class SMCControllerNode(Node):
     def on_odom(self, msg: Odometry):
         if self.tf is None or not self._pose_from_tf():
             p = msg.pose.pose
-            self.safe.on_odom(self.now(), (p.position.x, p.position.y, yaw_of(p.orientation)))
+            self.safe.on_odom(self.now(), (p.position.x, p.position.y, yaw_of(p.orientation)),
+                              stamp=_seconds(msg.header.stamp))
 
     def _pose_from_tf(self) -> bool:
-        """The latest ``fixed_frame -> base_frame`` transform as the pose, received at its own stamp."""
+        """The latest ``fixed_frame -> base_frame`` transform as the pose, read now; its age is judged from its
+        stamp (``safety.max_odom_age``), the stamp never taken as the clock."""
         try:
             import rclpy.time
 
             tr = self.tf_buffer.lookup_transform(self.fixed_frame, self.base_frame, rclpy.time.Time())
         except Exception:  # noqa: BLE001 (no transform yet, a lookup error: odometry is the fallback)
             return False
-        st = tr.header.stamp
         t = tr.transform.translation
-        self.safe.on_odom(st.sec + 1e-9 * st.nanosec, (t.x, t.y, yaw_of(tr.transform.rotation)))
+        self.safe.on_odom(self.now(), (t.x, t.y, yaw_of(tr.transform.rotation)), stamp=_seconds(tr.header.stamp))
         return True
 
     def on_scan(self, msg: LaserScan):
-        self.safe.on_scan(self.now(), msg.ranges, mount=self._mount(msg.header.frame_id), angle_min=msg.angle_min,
+        self.safe.on_scan(self.now(), msg.ranges, mount=self._mount(msg.header.frame_id),
+                          stamp=_seconds(msg.header.stamp), angle_min=msg.angle_min,
                           angle_increment=msg.angle_increment, range_min=msg.range_min, range_max=msg.range_max)
 
     def on_path(self, msg: Path):
@@ -289,6 +285,11 @@ class SMCControllerNode(Node):
         """Send a zero command (a few times: a lost message must not leave the robot moving)."""
         for _ in range(3):
             self.publish_command(0.0, 0.0)
+
+
+def _seconds(stamp) -> float:
+    """A ``builtin_interfaces/Time`` in seconds (0.0 when unset)."""
+    return stamp.sec + 1e-9 * stamp.nanosec
 
 
 SAFETY_CHANGEABLE = {name: changeable for name, _, _, _, changeable in SAFETY}
