@@ -459,7 +459,8 @@ def _start_of(text: str) -> float:
 def _say_recorded(path, case, run) -> None:
     m = run.metrics
     what = (f"contact at {m['collision_time']:.1f} s" if m["collided"] > 0.5 else f"ISE {m['ise']:.4g}")
-    print(f"{path}: {case}, {run.t[-1]:.1f} s ({what}); play it with `ros2 bag play {path}` or open it in Foxglove")
+    print(f"{path}: {case}, {run.t[-1]:.1f} s ({what}); play it with `ros2 bag play {path} --clock` (and "
+          f"use_sim_time:=true) or open it in Foxglove")
 
 
 def _record_results(a) -> int:

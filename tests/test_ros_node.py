@@ -111,7 +111,8 @@ def test_parameters_are_declared_with_descriptors_and_changed_only_when_safe(mon
     state, mod, node = _start(monkeypatch)
     for name, _, description in PARAMETERS:
         d = node.descriptors[name]
-        assert d.description == description and d.read_only  # the tuned controller cannot be changed at run time
+        # the gains and the rule's settings change at run time (checked), the rest of the controller cannot
+        assert d.description == description and d.read_only == (name not in mod.RUNTIME)
     assert node.descriptors["safety.max_odom_age"].floating_point_range[0].to_value == 2.0
     P = ros_standin.Parameter
     ok, = node.set_parameters([P("safety.max_odom_age", 0.1)])
@@ -119,7 +120,7 @@ def test_parameters_are_declared_with_descriptors_and_changed_only_when_safe(mon
     bad, = node.set_parameters([P("safety.blind", "hope")])
     assert not bad.successful and "safety.blind must be 'stop' or 'crawl'" in bad.reason
     assert node.safe.safety.blind == "stop"
-    for name in ("lambda_p", "safety.u_limit", "safety.anchor_reference"):
+    for name in ("control_rate", "safety.u_limit", "safety.anchor_reference"):
         res, = node.set_parameters([P(name, 1.0)])
         assert not res.successful and "read-only" in res.reason
 
@@ -321,3 +322,29 @@ def test_an_open_scan_is_open_space_and_an_all_invalid_one_is_blind(monkeypatch,
     assert (node.pubs["cmd_vel"].sent[-1].linear.x > 0.0) is moves
     if not moves:
         assert node.pubs["~/mode"].sent[-1].data.startswith("stopped: blind scan")
+
+
+def test_ros2_param_set_of_a_gain_is_checked_and_taken_at_the_next_control_instant(monkeypatch):
+    state, mod, node = _start(monkeypatch)
+    _tick(node, state, 1.0)
+    P = ros_standin.Parameter
+    lp = node.get_parameter("lambda_p").value
+    # lambda_d so large that lambda_p^2 > 4 lambda_d lambda_i fails: refused with the reason, nothing changes.
+    bad, = node.set_parameters([P("lambda_d", lp * lp)])
+    assert not bad.successful and "root condition" in bad.reason
+    assert node.safe.ctrl.gains.lambda_d == node.get_parameter("lambda_d").value
+    assert node.descriptors["lambda_p"].floating_point_range[0].to_value == 1e3
+    ok, = node.set_parameters([P("lambda_p", 2.0 * lp)])
+    assert ok.successful and node.safe.ctrl.gains.lambda_p == lp  # (not yet: at the next control instant)
+    mem = dict(node.safe.ctrl._mem)
+    node.timers[0][1]()
+    assert node.safe.ctrl.gains.lambda_p == 2.0 * lp and node.safe.ctrl._P.lp == 2.0 * lp
+    assert mem["ix"] != 0.0 and node.safe.ctrl._mem["ix"] != 0.0  # (the law's memory kept: no restart)
+    ok, = node.set_parameters([P("avoidance.r_o", 0.2)])
+    node.timers[0][1]()
+    assert ok.successful and node.safe.ctrl.settings.avoidance.r_o == 0.2
+    # (the rule's own checks: the release distance may not fall below R_o)
+    bad, = node.set_parameters([P("avoidance.r_o", node.get_parameter("avoidance.release").value + 0.1)])
+    assert not bad.successful and "must be >= avoidance.r_o" in bad.reason
+    bad, = node.set_parameters([P("avoidance.w_avoid", 9.0)])
+    assert not bad.successful and "w_avoid" in bad.reason

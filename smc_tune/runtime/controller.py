@@ -84,6 +84,18 @@ class SMCController:
             reference = reference_of(read_parameters(path))
         return cls(gains, settings, reference=reference)
 
+    def configure(self, gains, settings: ControllerSettings | None = None) -> None:
+        """Take new gains (and settings) from the next :meth:`step` on, keeping the law's memory (the integral,
+        the derivative history, the avoidance state): what ``ros2 param set`` does on the node.  ``gains`` is
+        checked as :class:`Gains` checks it (the root condition); the control rate cannot change."""
+        if not isinstance(gains, Gains):
+            gains = Gains.from_array(gains)
+        settings = settings or self.settings
+        if settings.control_rate != self.settings.control_rate:
+            raise ValueError("control_rate cannot change while the controller runs")
+        P = law_params(gains, settings)
+        self.gains, self.settings, self._P = gains, settings, P
+
     def reset(self) -> None:
         """Forget the integral, the derivative history and the avoidance state."""
         self._mem = law_memory(())

@@ -12,7 +12,9 @@ default: stamped on every distribution but Humble).  Message ages count from the
 ``tracking``, ``avoiding``, or ``stopped: <reason>``, on every change).
 
 It declares exactly the parameters smc_tune exports (names, types and descriptions from
-``smc_tune.runtime.PARAMETERS``), read-only, plus ``safety.*`` (see :class:`smc_tune.runtime.SafetyConfig`),
+``smc_tune.runtime.PARAMETERS``): the gains and the rule's settings (:data:`RUNTIME`) changeable with ``ros2 param
+set`` (checked as the file's are, the root condition included, and taken at the next control instant), the rest
+read-only; plus ``safety.*`` (see :class:`smc_tune.runtime.SafetyConfig`),
 which a parameter callback applies at run time when they are valid and refuses with the reason otherwise
 (the robot limits ``safety.u_limit`` and ``safety.w_limit`` are read-only).
 
@@ -86,7 +88,10 @@ class SMCControllerNode(Node):
         super().__init__("smc_controller", automatically_declare_parameters_from_overrides=False)
         for name, typ, description in PARAMETERS:
             default = OPTIONAL.get(name, _DEFAULTS[typ])  # (what an older export lacks takes its documented value)
-            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
+            d = ParameterDescriptor(description=description, read_only=name not in RUNTIME)
+            if name in RANGES:
+                d.floating_point_range = [FloatingPointRange(from_value=RANGES[name][0], to_value=RANGES[name][1])]
+            self.declare_parameter(name, default, d)
         for name, default, description, rng, _ in SAFETY:
             d = ParameterDescriptor(description=description, read_only=not SAFETY_CHANGEABLE[name])
             if rng is not None:
@@ -102,6 +107,8 @@ class SMCControllerNode(Node):
                              "gains.yaml (the file smc-tune export wrote)")
         settings = settings_from_parameters(p)
         ctrl = SMCController(gains_from_parameters(p), settings, reference=reference_of(p))
+        self.ctrl_params = p  # (the controller's parameters as they are now: ros2 param set changes RUNTIME ones)
+        self.pending = None  # new (gains, settings), taken at the next control instant
         if ctrl.rate_warning:
             self.get_logger().warning(ctrl.rate_warning)
         self.safe = SafeController(ctrl, start=p["reference.start"], safety=self._safety({}),
@@ -151,18 +158,30 @@ class SMCControllerNode(Node):
         return SafetyConfig(**values)
 
     def on_parameters(self, params):
-        changes = {}
+        changes, ctrl = {}, {}
         for prm in params:
+            if prm.name in RUNTIME:
+                ctrl[prm.name] = prm.value
+                continue
             if prm.name not in SAFETY_CHANGEABLE or not SAFETY_CHANGEABLE[prm.name]:
                 return SetParametersResult(successful=False, reason=(
                     f"{prm.name} cannot change while the node runs: restart it with the new value"))
             changes[prm.name.split(".", 1)[1]] = prm.value
         try:
             new = self._safety(changes)
-        except ValueError as exc:
+            if ctrl:
+                p = {**self.ctrl_params, **ctrl}
+                gains, settings = gains_from_parameters(p), settings_from_parameters(p)
+                SafeController(SMCController(gains, settings), safety=new)  # (the robot's limits, checked)
+        except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.safe.safety = new
-        self.get_logger().info(f"safety settings now {new}")
+        if ctrl:
+            self.ctrl_params, self.pending = p, (gains, settings)
+            self.get_logger().info(f"{', '.join(f'{k} = {v}' for k, v in ctrl.items())}: from the next control "
+                                   f"instant")
+        if changes:
+            self.get_logger().info(f"safety settings now {new}")
         return SetParametersResult(successful=True)
 
     # -- inputs -----------------------------------------------------------------------------------
@@ -237,6 +256,9 @@ class SMCControllerNode(Node):
 
     # -- the command ------------------------------------------------------------------------------
     def on_timer(self):
+        if self.pending is not None:
+            self.safe.ctrl.configure(*self.pending)
+            self.pending = None
         if self.tf is not None:
             self._pose_from_tf()
         u, w, reason = self.safe.command(self.now())
@@ -291,6 +313,18 @@ def _seconds(stamp) -> float:
     """A ``builtin_interfaces/Time`` in seconds (0.0 when unset)."""
     return stamp.sec + 1e-9 * stamp.nanosec
 
+
+#: The controller's parameters ``ros2 param set`` may change while the node runs (checked as the file's are:
+#: the root condition, the rule's ranges; taken at the next control instant, the law's memory kept).
+RUNTIME = ("lambda_p", "lambda_i", "lambda_d", "k", "phi", "avoidance.r_o", "avoidance.release",
+           "avoidance.hold_time", "avoidance.u_avoid", "avoidance.w_avoid", "avoidance.turn", "avoidance.wait_rate",
+           "avoidance.settle_time", "avoidance.gamma", "avoidance.offset", "avoidance.offset_time")
+#: Ranges of the run-time parameters that have one of their own (the rest are checked by the records).
+RANGES = {"lambda_p": (0.0, 1e3), "lambda_i": (0.0, 1e3), "lambda_d": (0.0, 1e3), "k": (0.0, 10.0),
+          "avoidance.r_o": (0.0, 10.0), "avoidance.release": (0.0, 10.0), "avoidance.w_avoid": (0.0, 2.84),
+          "avoidance.u_avoid": (0.0, 0.22), "avoidance.offset": (0.0, 2.0), "avoidance.offset_time": (0.0, 60.0),
+          "avoidance.gamma": (0.0, 100.0)}
+#: (0 where a parameter file gives none: the node then stops with "no parameters loaded", not a range error)
 
 SAFETY_CHANGEABLE = {name: changeable for name, _, _, _, changeable in SAFETY}
 
