@@ -2,7 +2,8 @@
 
 It has rclpy's names and call signatures (Node.declare_parameter with a ParameterDescriptor, read-only
 parameters refused by set_parameters, parameter callbacks, publishers that record, a clock the test moves,
-spin_once, init/ok/shutdown, SignalHandlerOptions, ExternalShutdownException) and messages with the fields the
+spin_once, init/ok/shutdown, SignalHandlerOptions, ExternalShutdownException, a LifecycleNode whose transitions
+run synchronously) and messages with the fields the
 node reads and writes.  ``install(overrides)`` puts the modules in ``sys.modules``.
 """
 
@@ -197,6 +198,40 @@ class Node:
         self.destroyed = True
 
 
+class LifecycleNode(Node):
+    """rclpy.lifecycle.LifecycleNode's transitions, run synchronously: each calls the node's ``on_<transition>``
+    and records the state it reached."""
+
+    def __init__(self, name, **kw):
+        super().__init__(name, **kw)
+        self.lifecycle_state = "unconfigured"
+
+    def _transition(self, name, to):
+        res = getattr(self, f"on_{name}")(None)
+        if res == TransitionCallbackReturn.SUCCESS:
+            self.lifecycle_state = to
+        return res
+
+    def trigger_configure(self):
+        return self._transition("configure", "inactive")
+
+    def trigger_activate(self):
+        return self._transition("activate", "active")
+
+    def trigger_deactivate(self):
+        return self._transition("deactivate", "inactive")
+
+    def trigger_cleanup(self):
+        return self._transition("cleanup", "unconfigured")
+
+    def trigger_shutdown(self):
+        return self._transition("shutdown", "finalized")
+
+
+class TransitionCallbackReturn:
+    SUCCESS, FAILURE, ERROR = "success", "failure", "error"
+
+
 @dataclass
 class _State:
     ok: bool = False
@@ -240,6 +275,7 @@ def install(overrides: dict):
                                                         setattr(STATE, "shutdowns", STATE.shutdowns + 1)),
                 spin_once=_spin_once)
     rclpy.node = mod("rclpy.node", Node=Node)
+    rclpy.lifecycle = mod("rclpy.lifecycle", LifecycleNode=LifecycleNode, TransitionCallbackReturn=TransitionCallbackReturn)
     rclpy.qos = mod("rclpy.qos", QoSProfile=lambda **kw: types.SimpleNamespace(**kw),
                     DurabilityPolicy=types.SimpleNamespace(TRANSIENT_LOCAL="transient_local", VOLATILE="volatile"),
                     qos_profile_sensor_data=types.SimpleNamespace(name="sensor_data"))

@@ -184,3 +184,41 @@ def test_enable_stamped_cmd_vel_chooses_twist_or_twiststamped(ros_python, tmp_pa
                                                                 f"enable_stamped_cmd_vel:={v}"],
                        node_args=[f"enable_stamped_cmd_vel:={v}"])
     assert np.abs(d["u"]).max() > 0.05, out
+
+
+#: A lifecycle client in the graph: ``transition id`` per argument, each after the given delay [s].
+LIFECYCLE_CLIENT = """
+import sys, time
+import rclpy
+from lifecycle_msgs.srv import ChangeState
+rclpy.init()
+node = rclpy.create_node("lifecycle_client")
+cli = node.create_client(ChangeState, "/smc_controller/change_state")
+assert cli.wait_for_service(timeout_sec=20.0), "no /smc_controller/change_state"
+for arg in sys.argv[1:]:
+    delay, tid = arg.split(":")
+    time.sleep(float(delay))
+    req = ChangeState.Request()
+    req.transition.id = int(tid)
+    fut = cli.call_async(req)
+    rclpy.spin_until_future_complete(node, fut, timeout_sec=10.0)
+    print("transition", tid, fut.result().success, flush=True)
+rclpy.shutdown()
+"""
+
+
+def test_the_lifecycle_activates_and_deactivates_in_the_graph(ros_python, tmp_path):
+    # autostart:=false: nothing moves until activate (transition 3, after configure 1); deactivate (4) leaves a
+    # zero command, and nothing moves after it.
+    env = _env(68)
+    client = subprocess.Popen([ros_python, "-c", LIFECYCLE_CLIENT, "4:1", "1:3", "6:4"], env=env, cwd=tmp_path,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    d, out, _ = _graph(ros_python, tmp_path, 68, 16.0, twin_args=["scenario:=paper_circle_free",
+                                                                 "scan_layout:=gazebo"],
+                       node_args=["autostart:=false"])
+    said = client.communicate(timeout=30)[0]
+    assert said.count("True") == 3, said + out
+    moving = np.abs(d["u"]) + np.abs(d["w"]) > 0.0
+    t_on, t_off = d["t"][moving][0], d["t"][moving][-1]
+    assert t_on > 4.0 and 4.0 < t_off - t_on < 8.0, (t_on, t_off, out)  # moved only while active (about 6 s)
+    assert d["u"][-1] == 0.0 and d["w"][-1] == 0.0

@@ -348,3 +348,29 @@ def test_ros2_param_set_of_a_gain_is_checked_and_taken_at_the_next_control_insta
     assert not bad.successful and "must be >= avoidance.r_o" in bad.reason
     bad, = node.set_parameters([P("avoidance.w_avoid", 9.0)])
     assert not bad.successful and "w_avoid" in bad.reason
+
+
+def test_the_node_is_a_lifecycle_node_that_waits_for_activate_without_autostart(monkeypatch):
+    state, mod, node = _start(monkeypatch, autostart=False)
+    assert node.lifecycle_state == "unconfigured" and not node.pubs  # nothing built, nothing sent
+    node.trigger_configure()
+    assert node.lifecycle_state == "inactive"
+    state.time = 1.0
+    node.subs["odom"][1](ros_standin.odometry(0.02, 0.0, 0.0))
+    node.timers[0][1]()
+    assert node.pubs["cmd_vel"].sent == []  # inactive: no command at all
+    node.trigger_activate()
+    assert _tick(node, state, 1.1).linear.x > 0.0
+    node.trigger_deactivate()
+    last = node.pubs["cmd_vel"].sent[-1]
+    assert node.lifecycle_state == "inactive" and (last.linear.x, last.angular.z) == (0.0, 0.0)
+    n = len(node.pubs["cmd_vel"].sent)
+    _tick(node, state, 1.2)
+    assert len(node.pubs["cmd_vel"].sent) == n  # (and nothing after)
+    node.trigger_activate()  # the reference starts again from its start
+    assert _tick(node, state, 1.3).linear.x > 0.0 and node.safe.t0 == 1.3
+
+
+def test_with_autostart_the_node_configures_and_activates_itself(monkeypatch):
+    state, mod, node = _start(monkeypatch)
+    assert node.lifecycle_state == "active" and node.active

@@ -33,7 +33,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
@@ -83,9 +83,14 @@ def stamped_default(distro: str | None) -> bool:
 
 
 
-class SMCControllerNode(Node):
+class SMCControllerNode(LifecycleNode):
+    """The controller as a lifecycle node: ``configure`` loads the parameters and builds the controller,
+    ``activate`` starts commanding (the reference from its start), ``deactivate`` sends a zero command and stops;
+    with ``autostart`` (the default) it configures and activates itself at start."""
+
     def __init__(self):
         super().__init__("smc_controller", automatically_declare_parameters_from_overrides=False)
+        self.active = False
         for name, typ, description in PARAMETERS:
             default = OPTIONAL.get(name, _DEFAULTS[typ])  # (what an older export lacks takes its documented value)
             d = ParameterDescriptor(description=description, read_only=name not in RUNTIME)
@@ -101,6 +106,41 @@ class SMCControllerNode(Node):
             if default is None:  # (enable_stamped_cmd_vel: the distribution's default)
                 default = stamped_default(os.environ.get("ROS_DISTRO"))
             self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
+        self.declare_parameter("autostart", True, ParameterDescriptor(
+            description="configure and activate at start (false: wait for the lifecycle transitions)", read_only=True))
+        if self.get_parameter("autostart").value:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    # -- the lifecycle ------------------------------------------------------------------------------
+    def on_configure(self, state):
+        self._configure()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        self.safe.ctrl.reset()  # (the reference starts again from its start, anchored at the pose then)
+        self.safe.t0 = self.safe.t_step = None
+        self.active = True
+        self.get_logger().info("active: commanding cmd_vel")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state):
+        self.active = False
+        self.stop()
+        self.get_logger().info("inactive: zero command sent")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state):
+        self.active = False
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state):
+        if self.active:
+            self.stop()
+        self.active = False
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self):
         p = {name: self.get_parameter(name).value for name, _, _ in PARAMETERS}
         if p["control_rate"] <= 0.0:
             raise SystemExit("smc_controller: no parameters loaded: start it with --ros-args --params-file "
@@ -256,6 +296,8 @@ class SMCControllerNode(Node):
 
     # -- the command ------------------------------------------------------------------------------
     def on_timer(self):
+        if not self.active:
+            return
         if self.pending is not None:
             self.safe.ctrl.configure(*self.pending)
             self.pending = None
