@@ -159,6 +159,9 @@ class Node:
     def get_parameter(self, name):
         return self.params[name]
 
+    def get_name(self):
+        return self.name
+
     def add_on_set_parameters_callback(self, cb):
         self.callbacks.append(cb)
 
@@ -196,6 +199,23 @@ class Node:
 
     def destroy_node(self):
         self.destroyed = True
+
+
+class KeyValue(_Msg):
+    def __init__(self, key="", value=""):
+        self.key, self.value = key, value
+
+
+class DiagnosticStatus(_Msg):
+    OK, WARN, ERROR, STALE = b"\x00", b"\x01", b"\x02", b"\x03"
+
+    def __init__(self):
+        self.level, self.name, self.message, self.hardware_id, self.values = b"\x00", "", "", "", []
+
+
+class DiagnosticArray(_Msg):
+    def __init__(self):
+        self.header, self.status = Header(), []
 
 
 class LifecycleNode(Node):
@@ -282,6 +302,8 @@ def install(overrides: dict):
     rclpy.executors = mod("rclpy.executors", ExternalShutdownException=ExternalShutdownException)
     rclpy.signals = mod("rclpy.signals", SignalHandlerOptions=types.SimpleNamespace(NO="no", ALL="all"))
     rclpy.time = mod("rclpy.time", Time=lambda **kw: types.SimpleNamespace(**kw))
+    mod("diagnostic_msgs")
+    mod("diagnostic_msgs.msg", DiagnosticArray=DiagnosticArray, DiagnosticStatus=DiagnosticStatus, KeyValue=KeyValue)
     mod("geometry_msgs")
     mod("geometry_msgs.msg", Twist=Twist, TwistStamped=TwistStamped, PoseStamped=PoseStamped)
     mod("nav_msgs")

@@ -32,6 +32,7 @@ GAINS = ROOT / "results" / "paper_circle" / "gains.yaml"
 #: imports of the toolkit need.
 ROS_WHEELS = ("ros-jazzy-rclpy[fastrtps]", "ros-jazzy-geometry-msgs", "ros-jazzy-sensor-msgs", "ros-jazzy-nav-msgs",
               "ros-jazzy-std-msgs", "ros-jazzy-builtin-interfaces", "ros-jazzy-rcl-interfaces",
+              "ros-jazzy-diagnostic-msgs", "ros-jazzy-lifecycle-msgs",
               "numpy", "scipy", "pyyaml", "pydantic")
 
 pytestmark = pytest.mark.slow
@@ -45,7 +46,10 @@ def _ros_python() -> str:
 
     from smc_tune.sim.engines import kernel_cache_dir, machine_tag
 
-    venv = kernel_cache_dir().parent / f"ros-jazzy-venv-{machine_tag()}"  # (beside the kernels' own folder)
+    import hashlib
+
+    key = hashlib.sha256(" ".join(ROS_WHEELS).encode()).hexdigest()[:8]  # (a new wheel list: a new venv)
+    venv = kernel_cache_dir().parent / f"ros-jazzy-venv-{machine_tag()}-{key}"  # (beside the kernels' own folder)
     venv.parent.mkdir(parents=True, exist_ok=True)
     py = venv / "bin" / "python"
     with open(venv.parent / f"{venv.name}.lock", "w") as lock:
@@ -222,3 +226,29 @@ def test_the_lifecycle_activates_and_deactivates_in_the_graph(ros_python, tmp_pa
     t_on, t_off = d["t"][moving][0], d["t"][moving][-1]
     assert t_on > 4.0 and 4.0 < t_off - t_on < 8.0, (t_on, t_off, out)  # moved only while active (about 6 s)
     assert d["u"][-1] == 0.0 and d["w"][-1] == 0.0
+
+
+DIAGNOSTICS_LISTENER = """
+import sys, time
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+rclpy.init()
+node = rclpy.create_node("diagnostics_listener")
+got = []
+node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got.extend(m.status), 10)
+end = time.time() + float(sys.argv[1])
+while time.time() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+for st in got[-3:]:
+    print(int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level), st.message, flush=True)
+rclpy.shutdown()
+"""
+
+
+def test_the_node_reports_on_diagnostics(ros_python, tmp_path):
+    env = _env(69)
+    listener = subprocess.Popen([ros_python, "-c", DIAGNOSTICS_LISTENER, "12"], env=env, cwd=tmp_path,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    d, out, _ = _graph(ros_python, tmp_path, 69, 8.0, twin_args=["scenario:=paper_circle_free", "scan_layout:=gazebo"])
+    said = listener.communicate(timeout=30)[0].strip().splitlines()
+    assert said and said[-1].split(" ", 1) == ["0", "tracking"], said  # OK, tracking

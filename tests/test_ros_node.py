@@ -374,3 +374,21 @@ def test_the_node_is_a_lifecycle_node_that_waits_for_activate_without_autostart(
 def test_with_autostart_the_node_configures_and_activates_itself(monkeypatch):
     state, mod, node = _start(monkeypatch)
     assert node.lifecycle_state == "active" and node.active
+
+
+def test_diagnostics_say_ok_while_tracking_error_while_stopped_and_warn_while_inactive(monkeypatch):
+    state, mod, node = _start(monkeypatch)
+    S = ros_standin.DiagnosticStatus
+    _tick(node, state, 1.0)
+    node.timers[1][1]()
+    st = node.pubs["/diagnostics"].sent[-1].status[0]
+    values = {kv.key: kv.value for kv in st.values}
+    assert st.level == S.OK and st.message == "tracking" and values["avoidance"] == "detour"
+    assert values["odometry age [s]"] == "0.000" and values["gains (lambda_p, lambda_i, lambda_d, k)"].count(",") == 3
+    _tick(node, state, 2.0, odom=False)  # odometry 1 s old: stopped
+    node.timers[1][1]()
+    st = node.pubs["/diagnostics"].sent[-1].status[0]
+    assert st.level == S.ERROR and st.message.startswith("stopped: odometry 1.00 s old")
+    node.trigger_deactivate()
+    node.timers[1][1]()
+    assert node.pubs["/diagnostics"].sent[-1].status[0].level == S.WARN

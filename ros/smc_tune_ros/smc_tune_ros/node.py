@@ -30,6 +30,7 @@ import re
 import signal
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
@@ -188,6 +189,8 @@ class SMCControllerNode(LifecycleNode):
         self.reference_sent = False
         self.reasons = set()
         self.create_timer(1.0 / settings.control_rate, self.on_timer)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(f"running {ctrl!r}; cmd_vel as {'TwistStamped' if self.stamped else 'Twist'}; "
                                f"pose from {'tf2 ' + self.fixed_frame if self.tf else 'odom'}")
 
@@ -316,6 +319,34 @@ class SMCControllerNode(LifecycleNode):
             self.pub_mode.publish(String(data=mode))
         if not self.reference_sent and self.safe.t0 is not None:
             self.publish_reference()
+
+    def publish_diagnostics(self) -> None:
+        """One ``diagnostic_msgs/DiagnosticStatus`` a second on ``/diagnostics`` (rqt_robot_monitor, the
+        diagnostic aggregator): OK while tracking or avoiding, WARN while inactive, ERROR while stopped, with the
+        reason, the inputs' ages and the gains as key values."""
+        st = DiagnosticStatus()
+        st.name = f"{self.get_name()}: sliding-mode controller"
+        st.hardware_id = self.base_frame
+        mode = self.mode or "starting"
+        if not self.active:
+            st.level, st.message = DiagnosticStatus.WARN, "inactive (lifecycle): not commanding"
+        elif mode.startswith("stopped"):
+            st.level, st.message = DiagnosticStatus.ERROR, mode
+        else:
+            st.level, st.message = DiagnosticStatus.OK, mode
+        now, sf = self.now(), self.safe
+        g = sf.ctrl.gains
+        values = {"mode": mode,
+                  "odometry age [s]": "none" if sf.t_odom is None else f"{now - sf.t_odom:.3f}",
+                  "scan age [s]": "none" if sf.t_scan is None else f"{now - sf.t_scan:.3f}",
+                  "gains (lambda_p, lambda_i, lambda_d, k)": f"{g.lambda_p:.6g}, {g.lambda_i:.6g}, {g.lambda_d:.6g}, "
+                                                             f"{g.k:.6g}",
+                  "avoidance": sf.ctrl.settings.avoidance.style}
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub_diag.publish(arr)
 
     def publish_command(self, u: float, w: float) -> None:
         if self.stamped:
