@@ -64,6 +64,7 @@ SAFETY = (
     ("safety.w_limit", _SAFE.w_limit, "the robot's turn-rate limit [rad/s]", (1e-3, 50.0), False),
 )
 NODE_PARAMS = (
+    ("autostart", True, "configure and activate at start (false: wait for the lifecycle transitions)"),
     ("enable_stamped_cmd_vel", None, "TwistStamped on cmd_vel (true) or Twist (false); default: as turtlebot3_bringup "
                                      "on this distribution (ROS_DISTRO: stamped on every one but Humble)"),
     ("fixed_frame", "odom", "the frame the pose is read in through tf2 (odom; map under AMCL)"),
@@ -107,8 +108,6 @@ class SMCControllerNode(LifecycleNode):
             if default is None:  # (enable_stamped_cmd_vel: the distribution's default)
                 default = stamped_default(os.environ.get("ROS_DISTRO"))
             self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
-        self.declare_parameter("autostart", True, ParameterDescriptor(
-            description="configure and activate at start (false: wait for the lifecycle transitions)", read_only=True))
         if self.get_parameter("autostart").value:
             self.trigger_configure()
             self.trigger_activate()
