@@ -138,6 +138,9 @@ def test_the_node_stops_on_stale_inputs_publishes_its_mode_and_the_reference(mon
     warnings = [m for level, m in node.logger.lines if level == "warning"]
     _tick(node, state, 2.1, odom=False)
     assert [m for level, m in node.logger.lines if level == "warning"] == warnings  # logged once per cause
+    _tick(node, state, 2.1 + mod.LOG_EVERY, odom=False)  # ... until LOG_EVERY has passed: then once more
+    again = [m for level, m in node.logger.lines if level == "warning"]
+    assert len(again) == len(warnings) + 1 and "odometry" in again[-1]
 
 
 def test_the_pose_comes_from_tf2_and_falls_back_to_the_odom_topic(monkeypatch):

@@ -186,7 +186,7 @@ class SMCControllerNode(LifecycleNode):
                 self.get_logger().warning("tf2_ros is not available: the pose comes from the odom topic")
         self.mode = None
         self.reference_sent = False
-        self.reasons = set()
+        self.reasons = {}  # a stop's cause (its numbers masked) -> when it was last logged [s]
         self.create_timer(1.0 / settings.control_rate, self.on_timer)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self.publish_diagnostics)
@@ -307,9 +307,10 @@ class SMCControllerNode(LifecycleNode):
             self._pose_from_tf()
         u, w, reason = self.safe.command(self.now())
         if reason is not None:
-            key = re.sub(r"[-+]?\d[\d.e+-]*", "#", reason)  # (logged once per cause: "odometry # s old ...")
-            if key not in self.reasons:
-                self.reasons.add(key)
+            key = re.sub(r"[-+]?\d[\d.e+-]*", "#", reason)  # (a cause: "odometry # s old ...", throttled)
+            now = self.now()
+            if key not in self.reasons or now - self.reasons[key] >= LOG_EVERY or now < self.reasons[key]:
+                self.reasons[key] = now
                 self.get_logger().warning(reason)
         self.publish_command(u, w)
         mode = "stopped: " + reason if reason else ("avoiding" if self.safe.ctrl.avoiding else "tracking")
@@ -385,6 +386,9 @@ def _seconds(stamp) -> float:
     """A ``builtin_interfaces/Time`` in seconds (0.0 when unset)."""
     return stamp.sec + 1e-9 * stamp.nanosec
 
+
+#: A stop's cause is logged again after this long if it lasts or returns [s] (once per cause in between).
+LOG_EVERY = 10.0
 
 #: The controller's parameters ``ros2 param set`` may change while the node runs (checked as the file's are:
 #: the root condition, the rule's ranges; taken at the next control instant, the law's memory kept).
