@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -42,6 +43,8 @@ from std_msgs.msg import String
 from smc_tune.runtime import (LIDAR_OFFSET_X, OPTIONAL, PARAMETERS, SafeController, SafetyConfig, SMCController,
                               gains_from_parameters, reference_of, settings_from_parameters, yaw_of)
 
+#: Between the zero commands sent on stopping [s].
+STOP_SPACING = 0.05
 # ROS 2 needs a typed default for every declared parameter.
 _DEFAULTS = {float: 0.0, bool: False, str: "", list: [0.0] * 5}
 _SAFE = SafetyConfig()  # (the defaults of the safety parameters: SafetyConfig's own)
@@ -376,10 +379,16 @@ class SMCControllerNode(LifecycleNode):
         self.pub_ref.publish(path)
         self.reference_sent = True
 
-    def stop(self) -> None:
-        """Send a zero command (a few times: a lost message must not leave the robot moving)."""
-        for _ in range(3):
+    def stop(self, spacing: float = STOP_SPACING) -> None:
+        """Send a zero command a few times, ``spacing`` s apart (a lost message must not leave the robot moving,
+        and DDS needs a moment to deliver them before the node and its context go: measured, without it a loaded
+        machine lost all three on SIGINT)."""
+        for i in range(3):
             self.publish_command(0.0, 0.0)
+            if spacing and i < 2:
+                time.sleep(spacing)
+        if spacing:
+            time.sleep(spacing)
 
 
 def _seconds(stamp) -> float:
