@@ -66,30 +66,17 @@ def test_deployable_controller_gives_the_simulators_commands():
     assert n_avoid > 10  # the replay went through the avoidance rule too
 
 
-def test_the_deployable_barrier_filter_gives_the_simulators_commands():
+@pytest.mark.parametrize("rule", [
+    dict(style="filter", r_o=0.2, release=0.3, gamma=1.0, sector_deg=360.0),
+    dict(style="detour", r_o=0.15, release=0.3, gamma=0.5, offset=0.2, offset_time=0.6, turn="away"),
+], ids=["barrier filter", "detour"])
+def test_the_deployable_rule_styles_give_the_simulators_commands(rule):
     from smc_tune.model.scenario import load_scenario
     from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
 
     from sim_replay import replay
 
-    cfg = SimConfig(controller=ControllerSettings(avoidance=AvoidanceSettings(
-        style="filter", r_o=0.2, release=0.3, gamma=1.0, sector_deg=360.0)))
-    n_avoid = 0
-    for k, tr, (u, w), ctrl in replay(Gains(1.0, 0.5, 1e-6, 0.01), load_scenario("paper_circle"), cfg):
-        assert u == pytest.approx(tr["u_cmd"][k], abs=1e-9)
-        assert w == pytest.approx(tr["w_cmd"][k], abs=1e-9)
-        n_avoid += ctrl.avoiding
-    assert n_avoid > 10
-
-
-def test_the_deployable_detour_gives_the_simulators_commands():
-    from smc_tune.model.scenario import load_scenario
-    from smc_tune.runtime.records import AvoidanceSettings, ControllerSettings
-
-    from sim_replay import replay
-
-    cfg = SimConfig(controller=ControllerSettings(avoidance=AvoidanceSettings(
-        style="detour", r_o=0.15, release=0.3, gamma=0.5, offset=0.2, offset_time=0.6, turn="away")))
+    cfg = SimConfig(controller=ControllerSettings(avoidance=AvoidanceSettings(**rule)))
     n_avoid = 0
     for k, tr, (u, w), ctrl in replay(Gains(1.0, 0.5, 1e-6, 0.01), load_scenario("paper_circle"), cfg):
         assert u == pytest.approx(tr["u_cmd"][k], abs=1e-9)

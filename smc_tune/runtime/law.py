@@ -240,9 +240,14 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
     # the move smoothed by a first-order lag of `offset_time`.  As the reference passes the obstacle its moved
     # copy runs round the disk's edge: one smooth detour.  The barrier below (as style: filter's, at r_o) guards
     # what the disk does not cover (catching up from afar).
+    if avoidance:
+        # The nearest return's direction n in the world (the detour and the barrier both read it).
+        th = feat[1] * (np.pi / 180.0)
+        cth, sth = ops.cos(th), ops.sin(th)
+        nx, ny = c * cth - s_ * sth, s_ * cth + c * sth
     if avoidance and blend is None:
         det = P.style > 1.5
-        d_near, theta_near = feat[0], feat[1]
+        d_near = feat[0]
         nv = ops.sqrt(hd_dot[0] * hd_dot[0] + hd_dot[1] * hd_dot[1])
         moving = nv > 1e-3
         inv_nv = 1.0 / ops.fmax(nv, 1e-3)
@@ -251,11 +256,9 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         ty = ops.where(moving, hd_dot[1] * inv_nv, s_)
         nlx, nly = -ty, tx
         # The return relative to the reference (the tracked point is `a` ahead of the axle centre).
-        th = theta_near * (np.pi / 180.0)
-        cth, sth = ops.cos(th), ops.sin(th)
         seen = ops.and_(det, d_near < P.release)
-        qx = ops.where(seen, d_near * (c * cth - s_ * sth) - P.a * c - ex, mem["orx"] - hd_dot[0] * dt)
-        qy = ops.where(seen, d_near * (s_ * cth + c * sth) - P.a * s_ - ey, mem["ory"] - hd_dot[1] * dt)
+        qx = ops.where(seen, d_near * nx - P.a * c - ex, mem["orx"] - hd_dot[0] * dt)
+        qy = ops.where(seen, d_near * ny - P.a * s_ - ey, mem["ory"] - hd_dot[1] * dt)
         have = ops.where(seen, 1.0, mem["have"])
         # Where the reference is relative to it: along the path and to its left.
         along = -(qx * tx + qy * ty)
@@ -330,9 +333,6 @@ def law_update(ops, P, mem: dict, e, hd_dot, cs, dt, feat, *, sig="sign",
         # nearest return no faster than gamma (d - R_o); what the law asks beyond that is taken off along the
         # direction n of the return and given to a slide along n turned left (or away from the return's side).
         d_near, theta_near = feat[0], feat[1]
-        th = theta_near * (np.pi / 180.0)
-        cth, sth = ops.cos(th), ops.sin(th)
-        nx, ny = c * cth - s_ * sth, s_ * cth + c * sth
         excess = ops.as_float(d_near < P.release) * ops.fmax(vx * nx + vy * ny - P.gamma * (d_near - P.r_o), 0.0)
         side = ops.where(ops.and_(P.turn_away > 0.5, theta_near > 0), -1.0, 1.0)
         filt = ops.and_(P.style > 0.5, P.style < 1.5)
